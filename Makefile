@@ -1,0 +1,26 @@
+# Two commands do all the set-up on a fresh machine (Python 3.11+ with venv):
+#   make run    the main job (see README)
+#   make test   lint + the whole test suite (what .ci/run calls)
+VENV ?= .venv
+PYTHON ?= python3
+BIN = $(VENV)/bin
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $@
+
+.PHONY: setup run test bench
+setup: $(BIN)/.installed
+
+run: $(BIN)/.installed
+	$(BIN)/swarm check configs/paper.toml
+	$(BIN)/swarm sim configs/paper.toml --mode exact --out runs/paper-exact --plots
+
+test: $(BIN)/.installed
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest
+
+bench: $(BIN)/.installed
+	$(BIN)/python benchmarks/bench_exact.py

@@ -1,0 +1,35 @@
+"""Wall time of the exact Section VI run (50 s of simulated time). Prints its figures."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+
+from swarm.config import load_scenario
+from swarm.results import summarize
+from swarm.scenario import build
+from swarm.sim import simulate_exact
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(repeats: int = 5) -> None:
+    model = build(load_scenario(ROOT / "configs" / "paper.toml"))
+    simulate_exact(model, 1.0)  # warm-up (imports, caches)
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = simulate_exact(model)
+        walls.append(time.perf_counter() - t0)
+    s = summarize(res)
+    print(f"exact Section VI run, {s['duration_s']:.0f} s simulated, {repeats} repeats")
+    print(f"  wall time: median {statistics.median(walls):.3f} s, min {min(walls):.3f} s, "
+          f"max {max(walls):.3f} s (target < 2 s)")
+    print(f"  integrator steps {s['integrator_steps']}, rhs evaluations {s['rhs_evaluations']}")
+    print(f"  final max |e| {s['final_max_abs_distance_error_m']:.3e} m, heading settled at "
+          f"{s['heading_settle_time_s']} s")
+
+
+if __name__ == "__main__":
+    main()

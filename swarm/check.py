@@ -1,0 +1,182 @@
+"""Go/no-go checks of a scenario before anything moves (pure; rendering is plain text).
+
+Checks, each with its source:
+* Definition 1 (feasible formation): d_min < d* < d_max on every edge, every c in (0, 180);
+* isostatic desired framework: rank R(p*) = 2N - 1 (Lemmas 5-6), smallest singular value shown;
+* Assumption 1 (infinitesimal rigidity at t = 0): rank R(p(0)) = 2N - 1; Psi_bar reported;
+* Assumption 2: -e*_under < e(0) < e*_over, i.e. d_min < d(0) < d_max on every edge;
+* Theorem 1: |e_theta(0)| < e_bar < 90 deg for every agent; T_max reported;
+* deployability (the sampled, rate-limited controller; docs/controller.md): the target must be
+  slower than the vehicles with margin, and every hard limit must leave room for the motion of
+  both ends during one control period.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm import formation, law
+from swarm.scenario import ScenarioModel
+
+TARGET_SPEED_FRACTION = 0.8  # max |v0| must not exceed this fraction of the vehicle top speed
+TARGET_TURN_FRACTION = 0.8  # nor the target's turn rate this fraction of the vehicle's
+LIMIT_PERIODS = 2.0  # hard-limit room needed: both ends moving this many control periods
+MIN_SINGULAR_VALUE = 1e-3  # below this the framework is numerically flexible (m)
+
+
+@dataclass(frozen=True)
+class EdgeRow:
+    name: str
+    d_star: float
+    d_min: float
+    d_max: float
+    d0: float
+    e0: float
+    lower: float  # -e*_under (m)
+    upper: float  # e*_over (m)
+    margin: float  # min(d0 - d_min, d_max - d0) (m)
+
+
+@dataclass
+class CheckReport:
+    scenario: str
+    edges: list[EdgeRow]
+    heading_errors_deg: list[float]
+    heading_bound_deg: float
+    t_max_s: float
+    rank_star: int
+    sv_star: float
+    rank_init: int
+    sv_init: float
+    psi_bar: float
+    target_max_speed: float
+    vehicle_max_speed: float
+    reasons: list[str] = field(default_factory=list)
+
+    @property
+    def go(self) -> bool:
+        return not self.reasons
+
+
+def target_max_turn_rate(model: ScenarioModel, samples: int = 2001) -> float:
+    """max over one period (or 100 s) of |v0 x a0| / |v0|^2, rad/s."""
+    w = model.target.omega[model.target.omega > 0]
+    horizon = float(2 * np.pi / w.min()) if w.size else 1.0
+    t = np.linspace(0.0, min(horizon, 100.0), samples)
+    v = model.target.velocity(t)
+    a = model.target.acceleration(t)
+    n2 = np.einsum("ij,ij->i", v, v)
+    cross = np.abs(v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.where(n2 > 1e-12, cross / np.where(n2 > 1e-12, n2, 1.0), 0.0)
+    return float(rate.max())
+
+
+def run_checks(model: ScenarioModel) -> CheckReport:
+    """Every go/no-go check on the scenario's formation, limits and initial state."""
+    sc = model.scenario
+    reasons: list[str] = []
+    reasons += formation.feasibility_problems(model.d_star, model.d_min, model.d_max,
+                                              np.array(sc.formation.separation_deg), model.names)
+    rig_star = formation.rigidity(model.p_star, model.edges)
+    if not rig_star.isostatic or rig_star.smallest_nonzero_sv < MIN_SINGULAR_VALUE:
+        reasons.append(f"desired framework is not isostatic: rank {rig_star.rank} "
+                       f"(need {rig_star.expected_rank}), smallest singular value "
+                       f"{rig_star.smallest_nonzero_sv:.3g}")
+    V0 = model.vertices(model.p_init, model.target.p_init)
+    rig0 = formation.rigidity(V0, model.edges)
+    if not rig0.isostatic or rig0.smallest_nonzero_sv < MIN_SINGULAR_VALUE:
+        reasons.append(f"initial framework is not infinitesimally rigid (Assumption 1): rank "
+                       f"{rig0.rank} (need {rig0.expected_rank}), smallest singular value "
+                       f"{rig0.smallest_nonzero_sv:.3g}")
+    e0 = model.d_init - model.d_star
+    e_under, e_over = law.error_bounds(model.d_star, model.d_min, model.d_max, e0,
+                                       sc.control.mu_m)
+    rows = []
+    for k, nm in enumerate(model.names):
+        margin = float(min(model.d_init[k] - model.d_min[k], model.d_max[k] - model.d_init[k]))
+        rows.append(EdgeRow(nm, float(model.d_star[k]), float(model.d_min[k]),
+                            float(model.d_max[k]), float(model.d_init[k]), float(e0[k]),
+                            float(-e_under[k]), float(e_over[k]), margin))
+        if not -e_under[k] < e0[k] < e_over[k]:
+            reasons.append(f"edge {nm}: initial distance {model.d_init[k]:.3f} m is outside the "
+                           f"hard limits ({model.d_min[k]:g}, {model.d_max[k]:g}) m "
+                           f"(Assumption 2)")
+    psi_bar = float(np.sum(np.abs(e0) + sc.control.mu_m))
+
+    # heading errors at t = 0 need the law's u_i(0); outside the limits it is undefined
+    ebar = sc.control.heading_error_bound_rad
+    head_deg: list[float] = []
+    if all(r.lower < r.e0 < r.upper for r in rows):
+        Pdot = np.zeros_like(V0)
+        Pdot[-1] = model.target.velocity(0.0)
+        out = law.evaluate(V0, Pdot, model.theta_init, model.agents, model.edge_params,
+                           model.heading_params, 0.0, model.target.velocity(0.0),
+                           model.target.acceleration(0.0))
+        head_deg = [math.degrees(float(x)) for x in out.e_theta]
+        for i, e in enumerate(out.e_theta):
+            if not abs(e) < ebar:
+                reasons.append(f"agent {i + 1}: initial heading error {math.degrees(e):.1f} deg "
+                               f"is not inside the bound {math.degrees(ebar):g} deg (Theorem 1); "
+                               f"the exact law cannot start (the deployed controller recovers)")
+    kh1, kh2 = sc.control.heading_gains
+    t_max = law.fixed_time_bound(kh1, kh2)
+
+    # deployability of the sampled, rate-limited controller
+    veh = sc.vehicle
+    vt = model.target.max_speed()
+    if vt > TARGET_SPEED_FRACTION * veh.max_speed_m_s:
+        reasons.append(f"target too fast: |v0| up to {vt:.2f} m/s, vehicles need a margin: at "
+                       f"most {TARGET_SPEED_FRACTION:.0%} of max_speed {veh.max_speed_m_s:g} m/s")
+    wt = target_max_turn_rate(model)
+    if wt > TARGET_TURN_FRACTION * veh.max_turn_rate_rad_s:
+        reasons.append(f"target turns too fast: up to {math.degrees(wt):.1f} deg/s, at most "
+                       f"{TARGET_TURN_FRACTION:.0%} of max_turn_rate "
+                       f"{math.degrees(veh.max_turn_rate_rad_s):g} deg/s")
+    room = LIMIT_PERIODS * 2.0 * veh.max_speed_m_s / veh.control_rate_hz
+    for k, nm in enumerate(model.names):
+        slack = min(model.d_star[k] - model.d_min[k], model.d_max[k] - model.d_star[k])
+        if slack < room:
+            reasons.append(f"edge {nm}: hard limits too tight for the vehicles: only {slack:.3f} m "
+                           f"between d* and a limit, need {room:.3f} m (both ends at "
+                           f"{veh.max_speed_m_s:g} m/s for {LIMIT_PERIODS:g} control periods of "
+                           f"{1.0 / veh.control_rate_hz:.3f} s)")
+    return CheckReport(sc.name, rows, head_deg, math.degrees(ebar), t_max, rig_star.rank,
+                       rig_star.smallest_nonzero_sv, rig0.rank, rig0.smallest_nonzero_sv,
+                       psi_bar, vt, veh.max_speed_m_s, reasons)
+
+
+def render(rep: CheckReport) -> str:
+    """The readable report: one row per edge, then headings, T_max and every no-go reason."""
+    lines = [f"scenario {rep.scenario}: {'GO' if rep.go else 'NO-GO'}", ""]
+    hdr = (f"{'edge':>5} {'d*':>8} {'d_min':>7} {'d_max':>7} {'d(0)':>8} {'e(0)':>8} "
+           f"{'-e*_u':>8} {'e*_o':>8} {'margin':>8}")
+    lines += [hdr, "-" * len(hdr)]
+    for r in rep.edges:
+        lines.append(f"{r.name:>5} {r.d_star:8.4f} {r.d_min:7.3f} {r.d_max:7.3f} {r.d0:8.4f} "
+                     f"{r.e0:8.4f} {r.lower:8.4f} {r.upper:8.4f} {r.margin:8.4f}")
+    lines.append("(metres; the error bounds are -e*_under < e(0) < e*_over; margin = distance "
+                 "of d(0) to the nearer hard limit)")
+    lines.append("")
+    if rep.heading_errors_deg:
+        he = "  ".join(f"{i + 1}: {e:+.2f}" for i, e in enumerate(rep.heading_errors_deg))
+        lines.append(f"heading errors at t = 0 (deg, bound {rep.heading_bound_deg:g}): {he}")
+    else:
+        lines.append("heading errors at t = 0: not computed (initial distances outside the "
+                     "limits)")
+    lines.append(f"fixed-time heading bound T_max = {rep.t_max_s:.3f} s")
+    lines.append(f"rigidity: desired rank {rep.rank_star}, smallest singular value "
+                 f"{rep.sv_star:.4f}; initial rank {rep.rank_init}, smallest singular value "
+                 f"{rep.sv_init:.4f}; Psi_bar = {rep.psi_bar:.3f} m")
+    lines.append(f"target top speed {rep.target_max_speed:.3f} m/s, vehicle top speed "
+                 f"{rep.vehicle_max_speed:g} m/s")
+    lines.append("")
+    if rep.go:
+        lines.append("GO: every check passed")
+    else:
+        lines.append(f"NO-GO: {len(rep.reasons)} reason(s)")
+        lines += [f"  - {r}" for r in rep.reasons]
+    return "\n".join(lines)

@@ -1,0 +1,332 @@
+"""Scenario TOML -> frozen, validated dataclasses.
+
+This module is the only home of every default. Unknown keys are errors, and every error
+names the key path and what is wrong (``ConfigError``). Angles are given in degrees in the
+file (``*_deg`` keys) and stored in radians where the name says ``_rad``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from swarm.errors import ConfigError
+
+# ---------------------------------------------------------------- table reader
+
+
+class _Table:
+    """A TOML table being read: tracks the key path and rejects unknown keys."""
+
+    def __init__(self, data: Any, path: str) -> None:
+        if not isinstance(data, dict):
+            raise ConfigError(path, f"expected a table, got {type(data).__name__}")
+        self._data = dict(data)
+        self._path = path
+
+    def key(self, name: str) -> str:
+        return f"{self._path}.{name}" if self._path else name
+
+    def has(self, name: str) -> bool:
+        return name in self._data
+
+    def raw(self, name: str, default: Any = ...) -> Any:
+        if name not in self._data:
+            if default is ...:
+                raise ConfigError(self.key(name), "missing key")
+            return default
+        return self._data.pop(name)
+
+    def table(self, name: str, required: bool = True) -> _Table:
+        if name not in self._data:
+            if required:
+                raise ConfigError(self.key(name), "missing table")
+            return _Table({}, self.key(name))
+        return _Table(self._data.pop(name), self.key(name))
+
+    def number(self, name: str, default: Any = ..., *, positive: bool = False,
+               nonneg: bool = False) -> float:
+        return _number(self.raw(name, default), self.key(name), positive=positive, nonneg=nonneg)
+
+    def integer(self, name: str, default: Any = ..., *, minimum: int | None = None) -> int:
+        v = self.raw(name, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(self.key(name), f"expected an integer, got {v!r}")
+        if minimum is not None and v < minimum:
+            raise ConfigError(self.key(name), f"must be >= {minimum}, got {v}")
+        return v
+
+    def string(self, name: str, default: Any = ...) -> str:
+        v = self.raw(name, default)
+        if not isinstance(v, str) or not v:
+            raise ConfigError(self.key(name), f"expected a non-empty string, got {v!r}")
+        return v
+
+    def boolean(self, name: str, default: Any = ...) -> bool:
+        v = self.raw(name, default)
+        if not isinstance(v, bool):
+            raise ConfigError(self.key(name), f"expected true or false, got {v!r}")
+        return v
+
+    def vector(self, name: str, length: int, default: Any = ..., *, positive: bool = False,
+               nonneg: bool = False, scalar_ok: bool = True) -> tuple[float, ...]:
+        """A list of ``length`` numbers, or one scalar broadcast to that length."""
+        v = self.raw(name, default)
+        key = self.key(name)
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            if not scalar_ok:
+                raise ConfigError(key, f"expected a list of {length} numbers, got a scalar")
+            v = [v] * length
+        if not isinstance(v, list):
+            raise ConfigError(key, f"expected a list of {length} numbers, got {v!r}")
+        if len(v) != length:
+            raise ConfigError(key, f"wrong length: expected {length} values, got {len(v)}")
+        return tuple(_number(x, f"{key}[{i}]", positive=positive, nonneg=nonneg)
+                     for i, x in enumerate(v))
+
+    def done(self) -> None:
+        if self._data:
+            names = ", ".join(sorted(self._data))
+            raise ConfigError(self._path or "<top>", f"unknown key(s): {names}")
+
+
+def _number(v: Any, key: str, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(key, f"expected a number, got {v!r}")
+    x = float(v)
+    if not math.isfinite(x):
+        raise ConfigError(key, f"must be finite, got {v!r}")
+    if positive and x <= 0:
+        raise ConfigError(key, f"must be positive, got {v!r}")
+    if nonneg and x < 0:
+        raise ConfigError(key, f"must not be negative, got {v!r}")
+    return x
+
+
+# ---------------------------------------------------------------- dataclasses
+
+
+@dataclass(frozen=True)
+class FormationConfig:
+    radius_m: float
+    separation_deg: tuple[float, ...]  # c_12, c_23, ..., c_N1
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.separation_deg)
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """Hard distance limits in edge order: ring edges (i, i+1), then target edges (i, 0)."""
+
+    neighbor_max_range_m: tuple[float, ...]
+    neighbor_min_distance_m: tuple[float, ...]
+    target_max_range_m: tuple[float, ...]
+    target_min_distance_m: tuple[float, ...]
+
+    @property
+    def d_max(self) -> tuple[float, ...]:
+        return self.neighbor_max_range_m + self.target_max_range_m
+
+    @property
+    def d_min(self) -> tuple[float, ...]:
+        return self.neighbor_min_distance_m + self.target_min_distance_m
+
+
+@dataclass(frozen=True)
+class PerformanceConfig:
+    initial: float  # beta(0)
+    final: float  # beta(inf)
+    rate: float  # gamma, 1/s
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    edge_gain: tuple[float, ...]  # k_ij in edge order
+    heading_gains: tuple[float, float]  # k_h1, k_h2
+    heading_error_bound_rad: float
+    mu_m: float
+    performance: PerformanceConfig
+
+
+@dataclass(frozen=True)
+class TargetVelocityConfig:
+    """v0(t) = offset + amplitude * cos(omega t + phase), per axis (m/s, rad/s, rad)."""
+
+    offset: tuple[float, float]
+    amplitude: tuple[float, float]
+    omega: tuple[float, float]
+    phase: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    position_m: tuple[float, float]
+    velocity: TargetVelocityConfig
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    position_m: tuple[float, float]
+    heading_rad: float
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    max_speed_m_s: float = 3.0
+    max_turn_rate_rad_s: float = math.radians(90.0)
+    control_rate_hz: float = 20.0
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    duration_s: float = 50.0
+    log_rate_hz: float = 100.0
+    rtol: float = 1e-7
+    atol: float = 1e-9  # metres; the heading tolerance is sim.HEADING_ATOL_RAD
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    formation: FormationConfig
+    limits: LimitsConfig
+    control: ControlConfig
+    target: TargetConfig
+    agents: tuple[AgentConfig, ...]
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    source: str = ""
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.agents)
+
+
+# ---------------------------------------------------------------- parsing
+
+_V = VehicleConfig()
+_S = SimConfig()
+
+
+def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
+    """Validate a TOML document (already parsed) into a ``Scenario``."""
+    top = _Table(data, "")
+    name = top.string("name")
+
+    f = top.table("formation")
+    radius = f.number("radius", positive=True)
+    sep_raw = f.raw("separation_deg")
+    if not isinstance(sep_raw, list) or len(sep_raw) < 3:
+        raise ConfigError(f.key("separation_deg"), "expected a list of at least 3 angles (deg)")
+    n = len(sep_raw)
+    sep = tuple(_number(x, f"{f.key('separation_deg')}[{i}]") for i, x in enumerate(sep_raw))
+    for i, c in enumerate(sep):
+        if not 0.0 < c < 180.0:
+            raise ConfigError(f"{f.key('separation_deg')}[{i}]",
+                              f"angle {c:g} deg is outside (0, 180)")
+    if abs(sum(sep) - 360.0) > 1e-6:
+        raise ConfigError(f.key("separation_deg"),
+                          f"angles must sum to 360 deg, they sum to {sum(sep):g}")
+    f.done()
+    formation = FormationConfig(radius, sep)
+
+    lim = top.table("limits")
+    nmax = lim.vector("neighbor_max_range", n - 1, positive=True)
+    nmin = lim.vector("neighbor_min_distance", n - 1, nonneg=True)
+    tmax = lim.vector("target_max_range", n, positive=True)
+    tmin = lim.vector("target_min_distance", n, nonneg=True)
+    for lo_name, hi_name, lo, hi in (("neighbor_min_distance", "neighbor_max_range", nmin, nmax),
+                                     ("target_min_distance", "target_max_range", tmin, tmax)):
+        for i, (a, b) in enumerate(zip(lo, hi)):
+            if a >= b:
+                raise ConfigError(lim.key(f"{lo_name}[{i}]"),
+                                  f"min {a:g} m >= max {b:g} m ({hi_name}[{i}])")
+    lim.done()
+    limits = LimitsConfig(nmax, nmin, tmax, tmin)
+
+    c = top.table("control")
+    gains = c.vector("edge_gain", 2 * n - 1, positive=True)
+    hg = c.vector("heading_gains", 2, positive=True, scalar_ok=False)
+    ebar = c.number("heading_error_bound_deg", positive=True)
+    if ebar >= 90.0:
+        raise ConfigError(c.key("heading_error_bound_deg"),
+                          f"must be below 90 deg (v = |u|/cos e is singular at 90), got {ebar:g}")
+    mu = c.number("mu", positive=True)
+    perf_t = c.table("performance")
+    perf = PerformanceConfig(perf_t.number("initial", positive=True),
+                             perf_t.number("final", positive=True),
+                             perf_t.number("rate", positive=True))
+    if perf.final > perf.initial:
+        raise ConfigError(perf_t.key("final"),
+                          f"beta(inf) = {perf.final:g} must not exceed beta(0) = {perf.initial:g}")
+    perf_t.done()
+    c.done()
+    control = ControlConfig(gains, (hg[0], hg[1]), math.radians(ebar), mu, perf)
+
+    t = top.table("target")
+    tpos = t.vector("position", 2, scalar_ok=False)
+    tv = t.table("velocity", required=False)
+    vel = TargetVelocityConfig(
+        _pair(tv.vector("offset", 2, [0.0, 0.0], scalar_ok=False)),
+        _pair(tv.vector("amplitude", 2, [0.0, 0.0], scalar_ok=False)),
+        _pair(tv.vector("omega", 2, [0.0, 0.0], nonneg=True, scalar_ok=False)),
+        _pair(tv.vector("phase", 2, [0.0, 0.0], scalar_ok=False)),
+    )
+    tv.done()
+    t.done()
+    target = TargetConfig(_pair(tpos), vel)
+
+    agents_raw = top.raw("agents")
+    if not isinstance(agents_raw, list):
+        raise ConfigError("agents", "expected an array of [[agents]] tables")
+    if len(agents_raw) != n:
+        raise ConfigError("agents", f"wrong length: formation.separation_deg has {n} angles, "
+                                    f"so {n} [[agents]] tables are needed, got {len(agents_raw)}")
+    agents = []
+    for i, a_raw in enumerate(agents_raw):
+        a = _Table(a_raw, f"agents[{i}]")
+        pos = a.vector("position", 2, scalar_ok=False)
+        hdg = a.number("heading_deg")
+        a.done()
+        agents.append(AgentConfig(_pair(pos), math.radians(hdg)))
+
+    v = top.table("vehicle", required=False)
+    vehicle = VehicleConfig(
+        v.number("max_speed", _V.max_speed_m_s, positive=True),
+        math.radians(v.number("max_turn_rate_deg", math.degrees(_V.max_turn_rate_rad_s),
+                              positive=True)),
+        v.number("control_rate_hz", _V.control_rate_hz, positive=True),
+    )
+    v.done()
+
+    s = top.table("sim", required=False)
+    sim = SimConfig(s.number("duration", _S.duration_s, positive=True),
+                    s.number("log_rate_hz", _S.log_rate_hz, positive=True),
+                    s.number("rtol", _S.rtol, positive=True),
+                    s.number("atol", _S.atol, positive=True))
+    s.done()
+    top.done()
+    return Scenario(name, formation, limits, control, target, tuple(agents), vehicle, sim, source)
+
+
+def _pair(v: tuple[float, ...]) -> tuple[float, float]:
+    return (v[0], v[1])
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file; every problem is a ``ConfigError``."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError("", f"cannot read {p}: {exc.strerror or exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("", f"{p}: not valid TOML: {exc}") from None
+    return parse_scenario(data, str(p))

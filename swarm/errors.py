@@ -1,0 +1,28 @@
+"""Exception hierarchy: one root, specific subclasses built with the offending value."""
+
+from __future__ import annotations
+
+
+class SwarmError(Exception):
+    """Root of every error this package raises on purpose."""
+
+
+class ConfigError(SwarmError, ValueError):
+    """A scenario or fleet file is malformed; ``key`` names the offending key path."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        self.key = key
+        self.problem = problem
+        super().__init__(f"{key}: {problem}" if key else problem)
+
+
+class InfeasibleFormation(SwarmError, ValueError):
+    """The desired formation cannot be realised within the hard distance limits."""
+
+
+class LinkError(SwarmError, RuntimeError):
+    """The vehicle link failed (no heartbeat, command refused or timed out)."""
+
+
+class MessageError(SwarmError, ValueError):
+    """A mesh message could not be decoded or is implausible."""

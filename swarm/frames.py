@@ -1,0 +1,104 @@
+"""Angles, frames and units: the one place where planar ENU meets NED and MAVLink integers.
+
+Inside ``swarm`` everything is planar ENU: x east, y north (metres), heading theta
+counter-clockwise from east (radians), turn rate omega positive counter-clockwise (rad/s).
+NED, yaw clockwise from north, degrees, centi-degrees, degE7 and cm/s exist only at the
+MAVLink boundary and are converted here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial radius, flat-earth approximation
+
+
+def wrap_angle(a):
+    """Wrap angles (rad) into (-pi, pi]; works on floats and arrays."""
+    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+    # mod maps +pi to -pi; the convention here is (-pi, pi]
+    w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def heading_to_yaw(theta_rad: float) -> float:
+    """ENU heading (CCW from east, rad) -> NED yaw (CW from north, rad), wrapped to (-pi, pi]."""
+    return wrap_angle(math.pi / 2.0 - theta_rad)
+
+
+def yaw_to_heading(yaw_rad: float) -> float:
+    """NED yaw (CW from north, rad) -> ENU heading (CCW from east, rad), wrapped to (-pi, pi]."""
+    return wrap_angle(math.pi / 2.0 - yaw_rad)
+
+
+def turn_rate_to_yaw_rate(omega_rad_s: float) -> float:
+    """ENU turn rate (CCW positive) -> NED yaw rate (CW positive), rad/s."""
+    return -omega_rad_s
+
+
+def yaw_rate_to_turn_rate(yaw_rate_rad_s: float) -> float:
+    """NED yaw rate (CW positive) -> ENU turn rate (CCW positive), rad/s."""
+    return -yaw_rate_rad_s
+
+
+def enu_to_ned(x_east_m: float, y_north_m: float,
+               z_up_m: float = 0.0) -> tuple[float, float, float]:
+    """ENU position or velocity -> NED (north, east, down)."""
+    return y_north_m, x_east_m, -z_up_m
+
+
+def ned_to_enu(n_m: float, e_m: float, d_m: float = 0.0) -> tuple[float, float, float]:
+    """NED position or velocity -> ENU (east, north, up)."""
+    return e_m, n_m, -d_m
+
+
+def yaw_to_cdeg(yaw_rad: float) -> int:
+    """NED yaw (rad) -> GLOBAL_POSITION_INT.hdg in centi-degrees, 0..35999."""
+    return int(round(math.degrees(yaw_rad) % 360.0 * 100.0)) % 36000
+
+
+def cdeg_to_yaw(hdg_cdeg: int) -> float:
+    """GLOBAL_POSITION_INT.hdg (cdeg, 0..35999) -> NED yaw (rad) in (-pi, pi]; NaN for 65535."""
+    if hdg_cdeg == 65535:
+        return math.nan
+    return wrap_angle(math.radians(hdg_cdeg / 100.0))
+
+
+def mps_to_cmps(v_m_s: float) -> int:
+    """m/s -> cm/s as the int16 MAVLink uses, saturated to the int16 range."""
+    return int(max(-32768, min(32767, round(v_m_s * 100.0))))
+
+
+def cmps_to_mps(v_cm_s: int) -> float:
+    """cm/s -> m/s."""
+    return v_cm_s / 100.0
+
+
+def enu_to_latlon(
+    x_east_m: float, y_north_m: float, lat0_deg: float, lon0_deg: float
+) -> tuple[float, float]:
+    """Flat-earth ENU offset from home -> (lat, lon) in degrees."""
+    lat = lat0_deg + math.degrees(y_north_m / EARTH_RADIUS_M)
+    lon = lon0_deg + math.degrees(x_east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))))
+    return lat, lon
+
+
+def latlon_to_enu(
+    lat_deg: float, lon_deg: float, lat0_deg: float, lon0_deg: float
+) -> tuple[float, float]:
+    """(lat, lon) in degrees -> flat-earth ENU offset (east, north) in metres from home."""
+    y = math.radians(lat_deg - lat0_deg) * EARTH_RADIUS_M
+    x = math.radians(lon_deg - lon0_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))
+    return x, y
+
+
+def deg_to_e7(deg: float) -> int:
+    """Degrees -> degE7 integer (MAVLink lat/lon)."""
+    return int(round(deg * 1e7))
+
+
+def e7_to_deg(e7: int) -> float:
+    """degE7 integer -> degrees."""
+    return e7 / 1e7

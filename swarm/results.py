@@ -1,0 +1,109 @@
+"""Run summaries (``summary.json``) and time series (``timeseries.csv``) from a ``SimResult``."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm.sim import SimResult, Trajectory
+
+HEADING_SETTLE_RAD = math.radians(0.1)  # heading_settle_time_s threshold
+CONVERGED_DISTANCE_M = 0.1  # converged: final max |e_ij| below this ...
+CONVERGED_HEADING_RAD = math.radians(2.0)  # ... and final max |e_theta| below this
+
+
+def settle_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
+    """First logged time after which every |err| (T, K) stays below threshold; None if never."""
+    above = np.any(~(np.abs(err) < threshold), axis=1)
+    if above[-1]:
+        return None
+    idx = np.flatnonzero(above)
+    return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
+
+
+def summarize(res: SimResult) -> dict[str, Any]:
+    """The summary keys of a run (SI units; angles in degrees where the key says ``_deg``)."""
+    tr: Trajectory = res.traj
+    m = res.model
+    e = tr.d - m.d_star[None, :]
+    heading = np.stack([np.cos(tr.theta), np.sin(tr.theta)], axis=-1)
+    vel = tr.v[..., None] * heading
+    vel_err = np.linalg.norm(vel - tr.v0[:, None, :], axis=-1)
+    final_dist = float(np.max(np.abs(e[-1])))
+    final_head = float(np.max(np.abs(tr.e_theta[-1])))
+    c = res.checks
+    summary: dict[str, Any] = {
+        "scenario": m.scenario.name,
+        "mode": res.mode,
+        "completed": res.completed,
+        "message": res.message,
+        "duration_s": float(tr.t[-1]),
+        "n_agents": m.n,
+        "hard_constraints_ok": c.hard_violations == 0 and c.nan_count == 0 and res.completed,
+        "hard_violations": c.hard_violations,
+        "first_violation": c.first_violation,
+        "min_hard_margin_m": _finite(c.min_hard_margin_m),
+        "funnel_ok": c.funnel_violations == 0 and res.completed,
+        "checked_steps": c.steps,
+        "nan_count": c.nan_count,
+        "final_max_abs_distance_error_m": _finite(final_dist),
+        "final_abs_distance_error_m": {nm: _finite(abs(float(x)))
+                                       for nm, x in zip(m.names, e[-1])},
+        "max_abs_heading_error_deg": _finite(math.degrees(float(np.max(np.abs(tr.e_theta))))),
+        "final_max_abs_heading_error_deg": _finite(math.degrees(final_head)),
+        "heading_settle_time_s": settle_time(tr.t, tr.e_theta, HEADING_SETTLE_RAD),
+        "final_max_velocity_error_mps": _finite(float(np.max(vel_err[-1]))),
+        "max_speed_mps": _finite(float(np.max(np.abs(tr.v)))),
+        "max_turn_rate_dps": _finite(math.degrees(float(np.max(np.abs(tr.w))))),
+        "converged": bool(res.completed and final_dist < CONVERGED_DISTANCE_M
+                          and final_head < CONVERGED_HEADING_RAD),
+    }
+    summary.update(res.extras)
+    return summary
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def timeseries_header(res: SimResult) -> list[str]:
+    cols = ["t", "target_x", "target_y"]
+    for i in range(1, res.model.n + 1):
+        cols += [f"x_{i}", f"y_{i}", f"theta_{i}", f"v_{i}", f"w_{i}"]
+    cols += [f"d_{nm}" for nm in res.model.names]
+    if res.traj.status is not None:
+        cols += [f"status_{i}" for i in range(1, res.model.n + 1)]
+    return cols
+
+
+def timeseries_rows(res: SimResult) -> np.ndarray:
+    tr = res.traj
+    T, n = tr.theta.shape
+    per_agent = np.stack([tr.p[..., 0], tr.p[..., 1], tr.theta, tr.v, tr.w], axis=-1)
+    parts = [tr.t[:, None], tr.p0, per_agent.reshape(T, 5 * n), tr.d]
+    if tr.status is not None:
+        parts.append(tr.status.astype(float))
+    return np.hstack(parts)
+
+
+def write_outputs(res: SimResult, out_dir: str | Path, summary: dict[str, Any]) -> None:
+    """Write ``summary.json`` and ``timeseries.csv`` into out_dir (created if needed)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "summary.json", "w", encoding="utf-8") as fh:
+        json.dump(summary, fh, indent=2)
+        fh.write("\n")
+    rows = timeseries_rows(res)
+    n_status = res.model.n if res.traj.status is not None else 0
+    with open(out / "timeseries.csv", "w", encoding="utf-8", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(timeseries_header(res))
+        for r in rows:
+            vals = [f"{x:.9g}" for x in r[: r.size - n_status]]
+            vals += [str(int(x)) for x in r[r.size - n_status:]]
+            w.writerow(vals)

@@ -1,0 +1,71 @@
+"""A validated ``Scenario`` turned into the arrays the law and the simulators use."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm import formation, law
+from swarm.config import Scenario
+from swarm.motion import TargetMotion
+
+
+@dataclass(frozen=True)
+class ScenarioModel:
+    """Everything numeric about one scenario; vertex N is the target."""
+
+    scenario: Scenario
+    n: int
+    edges: np.ndarray  # (2N-1, 2)
+    names: list[str]  # edge labels "1_2", ..., "N_0"
+    d_star: np.ndarray  # (M,) m
+    d_min: np.ndarray  # (M,) m
+    d_max: np.ndarray  # (M,) m
+    p_star: np.ndarray  # (N+1, 2) desired framework (target at the origin)
+    target: TargetMotion
+    p_init: np.ndarray  # (N, 2) m
+    theta_init: np.ndarray  # (N,) rad
+    d_init: np.ndarray  # (M,) m
+    edge_params: law.EdgeParams
+    heading_params: law.HeadingParams
+
+    @property
+    def agents(self) -> np.ndarray:
+        return np.arange(self.n)
+
+    def vertices(self, p: np.ndarray, p0: np.ndarray) -> np.ndarray:
+        """Stack agents (N, 2) and target (2,) into the vertex array (N+1, 2)."""
+        return np.vstack([p, np.reshape(p0, (1, 2))])
+
+    def local_view(self, i: int) -> law.LocalView:
+        return law.local_view(i, self.edge_params, self.heading_params, self.n)
+
+
+def build(sc: Scenario) -> ScenarioModel:
+    """Compute d*, p*, the law's bound constants (from the initial state) and gains."""
+    n = sc.n_agents
+    edges = formation.edge_list(n)
+    sep = np.radians(np.array(sc.formation.separation_deg))
+    d_star = formation.desired_lengths(sc.formation.radius_m, sep)
+    d_min = np.array(sc.limits.d_min)
+    d_max = np.array(sc.limits.d_max)
+    p_star = formation.desired_framework(sc.formation.radius_m, sep)
+    tv = sc.target.velocity
+    target = TargetMotion(np.array(sc.target.position_m), np.array(tv.offset),
+                          np.array(tv.amplitude), np.array(tv.omega), np.array(tv.phase))
+    p_init = np.array([a.position_m for a in sc.agents], dtype=float)
+    theta_init = np.array([a.heading_rad for a in sc.agents], dtype=float)
+    V = np.vstack([p_init, target.p_init[None, :]])
+    d_init = formation.edge_lengths(V, edges)
+    m = edges.shape[0]
+    perf = sc.control.performance
+    ep = law.make_edge_params(edges[:, 0], edges[:, 1], d_star, d_min, d_max, d_init,
+                              sc.control.mu_m, np.array(sc.control.edge_gain),
+                              np.full(m, perf.initial), np.full(m, perf.final),
+                              np.full(m, perf.rate))
+    kh1, kh2 = sc.control.heading_gains
+    hp = law.HeadingParams(np.full(n, sc.control.heading_error_bound_rad), np.full(n, kh1),
+                           np.full(n, kh2))
+    return ScenarioModel(sc, n, edges, formation.edge_names(n), d_star, d_min, d_max, p_star,
+                         target, p_init, theta_init, d_init, ep, hp)

@@ -1,0 +1,78 @@
+import pytest
+
+from swarm import check
+from swarm.cli import main
+from swarm.config import load_scenario
+from swarm.errors import ConfigError
+from swarm.scenario import build
+from tests.conftest import PAPER, ROOT
+
+CFG = ROOT / "tests" / "configs"
+
+BAD = [
+    ("bad_angle_sum", r"formation\.separation_deg: angles must sum to 360 deg, they sum to 355"),
+    ("bad_angle_range", r"separation_deg\[0\]: angle 185 deg is outside \(0, 180\)"),
+    ("bad_length", r"limits\.neighbor_max_range: wrong length: expected 4 values, got 3"),
+    ("bad_min_ge_max", r"limits\.target_min_distance\[0\]: min 16 m >= max 15 m"),
+    ("bad_negative", r"limits\.neighbor_min_distance\[1\]: must not be negative"),
+    ("bad_missing", r"control\.mu: missing key"),
+    ("bad_unknown_key", r"control: unknown key\(s\): mu_typo"),
+    ("bad_toml", r"not valid TOML"),
+    ("bad_agents", r"agents: wrong length: .* 5 \[\[agents\]\] tables are needed, got 4"),
+]
+
+NOGO = [
+    ("nogo_initial_distance", r"edge 2_0: initial distance 0\.566 m is outside the hard limits"),
+    ("nogo_heading", r"agent 2: initial heading error 140\.7 deg is not inside the bound 50"),
+    ("nogo_infeasible", r"edge 1_2: desired length 5\.3730 m is not inside the hard limits"),
+    ("nogo_fast_target", r"target too fast: \|v0\| up to 3\.35 m/s"),
+]
+
+
+@pytest.mark.parametrize("name, message", BAD)
+def test_bad_config_names_key(name, message):
+    with pytest.raises(ConfigError, match=message):
+        load_scenario(CFG / f"{name}.toml")
+
+
+@pytest.mark.parametrize("name, message", BAD)
+def test_cli_check_bad_config_exits_2(name, message, capsys):
+    assert main(["check", str(CFG / f"{name}.toml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("swarm: config error: ")
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("name, message", NOGO)
+def test_nogo_reasons(name, message):
+    rep = check.run_checks(build(load_scenario(CFG / f"{name}.toml")))
+    assert not rep.go
+    assert any(__import__("re").search(message, r) for r in rep.reasons), rep.reasons
+
+
+@pytest.mark.parametrize("name, message", NOGO)
+def test_cli_check_nogo_exits_1(name, message, capsys):
+    assert main(["check", str(CFG / f"{name}.toml")]) == 1
+    assert "NO-GO" in capsys.readouterr().out
+
+
+def test_paper_is_go(capsys):
+    assert main(["check", str(PAPER)]) == 0
+    out = capsys.readouterr().out
+    assert "GO: every check passed" in out
+    # one row per edge, with the paper's d*
+    for name, dstar in [("1_2", "5.3730"), ("4_5", "6.4279"), ("5_0", "5.0000")]:
+        assert any(line.split()[:2] == [name, dstar] for line in out.splitlines())
+    assert "T_max = 5.257 s" in out
+
+
+def test_missing_file_is_config_error():
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_scenario(CFG / "does_not_exist.toml")
+
+
+def test_paper_values_parsed(paper_model):
+    sc = paper_model.scenario
+    assert sc.limits.d_max == (12, 15, 15, 12, 15, 15, 15, 15, 15)
+    assert sc.control.edge_gain == (0.2,) * 9
+    assert sc.vehicle.control_rate_hz == 20
