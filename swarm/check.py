@@ -75,8 +75,12 @@ def target_max_turn_rate(model: ScenarioModel, samples: int = 2001) -> float:
     return float(rate.max())
 
 
-def run_checks(model: ScenarioModel) -> CheckReport:
-    """Every go/no-go check on the scenario's formation, limits and initial state."""
+def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
+    """Every go/no-go check on the scenario's formation, limits and initial state.
+
+    In ``deployed`` mode an initial heading error beyond e_bar is not a no-go: the deployed
+    controller's heading recovery handles it (docs/controller.md).
+    """
     sc = model.scenario
     reasons: list[str] = []
     reasons += formation.feasibility_problems(model.d_star, model.d_min, model.d_max,
@@ -118,7 +122,7 @@ def run_checks(model: ScenarioModel) -> CheckReport:
                            model.target.acceleration(0.0))
         head_deg = [math.degrees(float(x)) for x in out.e_theta]
         for i, e in enumerate(out.e_theta):
-            if not abs(e) < ebar:
+            if not abs(e) < ebar and mode == "exact":
                 reasons.append(f"agent {i + 1}: initial heading error {math.degrees(e):.1f} deg "
                                f"is not inside the bound {math.degrees(ebar):g} deg (Theorem 1); "
                                f"the exact law cannot start (the deployed controller recovers)")

@@ -18,7 +18,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     from swarm.scenario import build
 
     model = build(load_scenario(args.config))
-    rep = check.run_checks(model)
+    rep = check.run_checks(model, mode=args.mode)
     print(check.render(rep))
     return EXIT_OK if rep.go else EXIT_NOGO
 
@@ -55,13 +55,47 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK if summary["hard_constraints_ok"] else EXIT_NOGO
 
 
+def _cmd_montecarlo(args: argparse.Namespace) -> int:
+    from swarm import montecarlo
+
+    if args.count < 1:
+        raise ConfigError("--count", f"must be at least 1, got {args.count}")
+    paths = montecarlo.generate(args.count, args.seed, Path(args.out), args.duration)
+    print(f"wrote {len(paths)} scenarios to {args.out}")
+    return EXIT_OK
+
+
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from swarm import montecarlo
+
+    rows = montecarlo.run_batch(Path(args.folder), args.mode, Path(args.out), args.jobs)
+    bad = [r for r in rows if not r.get("hard_constraints_ok")]
+    return EXIT_OK if not bad else EXIT_NOGO
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="swarm", description="Target-enclosing swarm stack.")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     c = sub.add_parser("check", help="go/no-go report for a scenario config")
     c.add_argument("config")
+    c.add_argument("--mode", choices=("exact", "deployed"), default="exact",
+                   help="deployed: initial heading errors beyond the bound are recovered")
     c.set_defaults(func=_cmd_check)
+
+    mc = sub.add_parser("montecarlo", help="write random feasible scenarios as TOML")
+    mc.add_argument("--count", type=int, required=True)
+    mc.add_argument("--seed", type=int, default=0)
+    mc.add_argument("--out", required=True)
+    mc.add_argument("--duration", type=float, default=60.0)
+    mc.set_defaults(func=_cmd_montecarlo)
+
+    bt = sub.add_parser("batch", help="run every scenario in a folder; results.jsonl + report")
+    bt.add_argument("folder")
+    bt.add_argument("--mode", choices=("exact", "deployed"), default="deployed")
+    bt.add_argument("--out", required=True)
+    bt.add_argument("--jobs", type=int, default=2, help="worker processes")
+    bt.set_defaults(func=_cmd_batch)
 
     s = sub.add_parser("sim", help="simulate a scenario (exact law or deployed controller)")
     s.add_argument("config")

@@ -183,6 +183,17 @@ class VehicleConfig:
 
 
 @dataclass(frozen=True)
+class SensingConfig:
+    """What each agent knows of its neighbours and the target in deployed simulation."""
+
+    position_noise_m: float = 0.0  # std of Gaussian noise on positions
+    velocity_noise_m_s: float = 0.0  # std of Gaussian noise on velocities
+    delay_s: float = 0.0  # age of every received state
+    dropout: float = 0.0  # probability that a sample is lost (the last one is kept)
+    stale_after_s: float = 1.0  # older estimates make the controller stop (reason STALE)
+
+
+@dataclass(frozen=True)
 class SimConfig:
     duration_s: float = 50.0
     log_rate_hz: float = 100.0
@@ -200,6 +211,7 @@ class Scenario:
     agents: tuple[AgentConfig, ...]
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    sensing: SensingConfig = field(default_factory=SensingConfig)
     source: str = ""
 
     @property
@@ -211,6 +223,7 @@ class Scenario:
 
 _V = VehicleConfig()
 _S = SimConfig()
+_N = SensingConfig()
 
 
 def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
@@ -310,8 +323,19 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
                     s.number("rtol", _S.rtol, positive=True),
                     s.number("atol", _S.atol, positive=True))
     s.done()
+
+    se = top.table("sensing", required=False)
+    sensing = SensingConfig(se.number("position_noise_m", _N.position_noise_m, nonneg=True),
+                            se.number("velocity_noise_m_s", _N.velocity_noise_m_s, nonneg=True),
+                            se.number("delay_s", _N.delay_s, nonneg=True),
+                            se.number("dropout", _N.dropout, nonneg=True),
+                            se.number("stale_after_s", _N.stale_after_s, positive=True))
+    if sensing.dropout >= 1.0:
+        raise ConfigError(se.key("dropout"), f"must be below 1, got {sensing.dropout:g}")
+    se.done()
     top.done()
-    return Scenario(name, formation, limits, control, target, tuple(agents), vehicle, sim, source)
+    return Scenario(name, formation, limits, control, target, tuple(agents), vehicle, sim,
+                    sensing, source)
 
 
 def _pair(v: tuple[float, ...]) -> tuple[float, float]:

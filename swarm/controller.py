@@ -1,0 +1,393 @@
+"""The deployed controller: the paper's law sampled at 10-50 Hz within speed and turn-rate limits.
+
+One ``Controller`` per agent; the simulator and the onboard agent call the same object (the
+simulator batches all agents through ``step_batch``, the same code). No I/O, no clock reads:
+time is an argument. The rules are documented in docs/controller.md:
+
+1. managed funnel: per-edge performance clocks tau_ij that pause while the command saturates or
+   the next sample would come within FUNNEL_GUARD of the barrier; an edge whose xi reaches the
+   guard is re-initialised around its current error (never beyond the hard limits);
+2. the law's u_i from ``swarm.law`` with those bounds and clocks;
+3. feed-forward priority: u_cmd = v0 + s g with g = u - v0, s in [0, 1] the largest factor with
+   |u_cmd| <= SPEED_HEADROOM * max_speed and s |g| dt <= STEP_FRACTION * max_j |e_ij|;
+4. heading: the paper's w (and v = |u_cmd| / cos e) while |e| < e_bar; outside, heading recovery:
+   turn at the turn-rate limit toward theta_id and drive only the forward component of u_cmd;
+5. safety filter on v over the next period: each agent keeps, for every edge, its own share of
+   the motion within half the margin left to the hard limit (the whole margin minus the target's
+   predicted motion on target edges), checked along the arc it will drive;
+6. invalid input (NaN, inf, coincident points, stale data) -> stop (v = w = 0) with a reason.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm import law
+
+FUNNEL_GUARD = 0.9  # re-initialise an edge when xi reaches this fraction of its bound
+SPEED_HEADROOM = 0.95  # fraction of max_speed the command may use
+STEP_FRACTION = 0.25  # one period's feedback motion <= this fraction of the largest edge error
+FEEDBACK_RATE = 1.0  # 1/s: and the feedback speed <= this rate times the largest edge error,
+# so the formation loop stays slower than the heading loop the unicycle needs to follow it
+RECOVERY_EXIT = 0.8  # leave heading recovery once |e| < RECOVERY_EXIT * e_bar
+SAFETY_SHARE = 0.5  # each end of an inter-agent edge may use this share of its margin per period
+SAFETY_FLOOR_M = 0.02  # keep at least this much of every margin after a period
+N_SPEED_CANDIDATES = 24  # grid of forward speeds the safety filter considers
+N_ARC_POINTS = 4  # points along the period's arc at which the filter checks
+
+
+class Status(enum.IntEnum):
+    """Primary status of one control step (higher = more severe)."""
+
+    NOMINAL = 0
+    SATURATED = 1
+    FUNNEL_RELAXED = 2
+    HEADING_RECOVERY = 3
+    FALLBACK = 4
+
+
+class Reason(enum.IntEnum):
+    """Why a step fell back, or what limited it."""
+
+    NONE = 0
+    INVALID_OWN_STATE = 1
+    INVALID_NEIGHBOUR = 2
+    INVALID_TARGET = 3
+    COINCIDENT = 4
+    NO_SAFE_SPEED = 5
+    STALE = 6
+
+
+@dataclass(frozen=True)
+class Limits:
+    max_speed_m_s: float
+    max_turn_rate_rad_s: float
+    dt_s: float  # control period
+
+
+@dataclass(frozen=True)
+class Command:
+    """Output of one control step for one agent."""
+
+    v_m_s: float
+    w_rad_s: float
+    status: Status
+    reason: Reason
+    e_theta_rad: float  # heading error against theta_id of u_cmd (NaN in fallback)
+    funnel_paused: bool
+    reinitialised: int  # edges re-initialised this step
+    saturated: bool  # a speed, turn-rate, step or safety limit shaped the command
+
+
+@dataclass
+class FunnelState:
+    """Per local edge: constant xi bounds and the performance clock tau (s)."""
+
+    xi_under: np.ndarray
+    xi_over: np.ndarray
+    tau: np.ndarray
+    initialised: bool = False
+
+
+def _bounds_from_errors(d: np.ndarray, d_star: np.ndarray, d_min: np.ndarray,
+                        d_max: np.ndarray, mu: float,
+                        beta0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """xi bounds around the current lengths d, capped by the hard limits (paper Section III)."""
+    e_under, e_over = law.error_bounds(d_star, d_min, d_max, d - d_star, mu)
+    eta_under, eta_over = law.squared_bounds(e_under, e_over, d_star)
+    return eta_under / beta0, eta_over / beta0
+
+
+@dataclass(frozen=True)
+class Batch:
+    """K agents' local graphs stacked: vertex blocks [self, neighbours..., target] per agent.
+
+    ``self_idx`` (K,) vertex index of each agent; ``target_idx`` (K,) of its target copy; edge
+    arrays are the law's ``EdgeParams`` on the stacked vertex array plus hard limits and owner.
+    """
+
+    edges: law.EdgeParams
+    heading: law.HeadingParams
+    d_min: np.ndarray  # (M,)
+    d_max: np.ndarray  # (M,)
+    owner: np.ndarray  # (M,) which agent (0..K-1) the edge copy belongs to
+    is_target_edge: np.ndarray  # (M,) bool
+    self_idx: np.ndarray  # (K,)
+    target_idx: np.ndarray  # (K,)
+    n_vertices: int
+    mu: float
+
+
+def make_batch(views: list[law.LocalView], d_min: np.ndarray, d_max: np.ndarray,
+               mu: float) -> Batch:
+    """Stack local views (one per agent) into one batch; d_min/d_max are global per edge."""
+    a, b, rows, owner, tgt, self_idx, target_idx = [], [], [], [], [], [], []
+    off = 0
+    for k, v in enumerate(views):
+        nv = len(v.neighbours) + 2
+        a.append(v.edges.a + off)
+        b.append(v.edges.b + off)
+        rows.append(v.edge_rows)
+        owner.append(np.full(v.edge_rows.size, k))
+        tgt.append(v.edges.b == nv - 1)
+        self_idx.append(off)
+        target_idx.append(off + nv - 1)
+        off += nv
+    cat = np.concatenate
+    ep = [v.edges for v in views]
+    edges = law.EdgeParams(cat(a), cat(b), cat([e.d_star for e in ep]),
+                           cat([e.xi_under for e in ep]), cat([e.xi_over for e in ep]),
+                           cat([e.k for e in ep]), cat([e.beta0 for e in ep]),
+                           cat([e.beta_inf for e in ep]), cat([e.gamma for e in ep]))
+    hp = [v.heading for v in views]
+    heading = law.HeadingParams(cat([h.e_bar for h in hp]), cat([h.kh1 for h in hp]),
+                                cat([h.kh2 for h in hp]))
+    r = cat(rows)
+    return Batch(edges, heading, d_min[r], d_max[r], cat(owner), cat(tgt),
+                 np.array(self_idx), np.array(target_idx), off, mu)
+
+
+class BatchController:
+    """The deployed controller for K agents at once (K = 1 onboard). Holds funnel memory."""
+
+    def __init__(self, batch: Batch, limits: Limits) -> None:
+        self.b = batch
+        self.lim = limits
+        m = batch.edges.d_star.size
+        k = batch.self_idx.size
+        self.funnel = FunnelState(np.ones(m), np.ones(m), np.zeros(m))
+        self.recovering = np.zeros(k, dtype=bool)
+        self.relaxed_s = np.zeros(k)
+        self.reinit_count = np.zeros(k, dtype=int)
+
+    # -------------------------------------------------------------- one period
+    def step_batch(self, P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray,
+                   a0: np.ndarray) -> list[Command]:
+        """Commands for all K agents from the stacked vertex positions P and velocities Pdot.
+
+        P, Pdot (V, 2): each agent's own row holds its pose position (velocity row ignored), its
+        neighbour rows the neighbours' estimates, its target row the target estimate. theta (K,),
+        a0 (K, 2) the target acceleration estimate. Rows that are not finite make their agent
+        fall back.
+        """
+        b, lim, fs = self.b, self.lim, self.funnel
+        K = b.self_idx.size
+        dt = lim.dt_s
+        ep = b.edges
+        status = np.full(K, Status.NOMINAL, dtype=int)
+        reason = np.full(K, Reason.NONE, dtype=int)
+
+        # --- input validation: a bad row stops only the agents that use it
+        finite_v = np.all(np.isfinite(P), axis=1) & np.all(np.isfinite(Pdot), axis=1)
+        bad = ~np.isfinite(theta) | ~finite_v[b.self_idx]
+        reason[bad] = Reason.INVALID_OWN_STATE
+        bad_t = ~finite_v[b.target_idx] | ~np.all(np.isfinite(a0), axis=1)
+        reason[bad_t & ~bad] = Reason.INVALID_TARGET
+        bad_edge = ~(finite_v[ep.a] & finite_v[ep.b])
+        bad_n = np.bincount(b.owner, bad_edge, K) > 0
+        reason[bad_n & ~bad & ~bad_t] = Reason.INVALID_NEIGHBOUR
+        Pc = np.where(finite_v[:, None], P, 0.0)
+        Pdc = np.where(finite_v[:, None], Pdot, 0.0)
+        rel = Pc[ep.a] - Pc[ep.b]
+        d = np.hypot(rel[:, 0], rel[:, 1])
+        coincident = np.bincount(b.owner, d < 1e-9, K) > 0
+        reason[coincident & (reason == Reason.NONE)] = Reason.COINCIDENT
+        fallback = reason != Reason.NONE
+
+        # --- rule 1: managed funnel
+        if not fs.initialised:
+            fs.xi_under, fs.xi_over = _bounds_from_errors(d, ep.d_star, b.d_min, b.d_max, b.mu,
+                                                          ep.beta0)
+            fs.initialised = True
+        beta, _ = law.performance(fs.tau, ep.beta0, ep.beta_inf, ep.gamma)
+        xi = (d * d - ep.d_star**2) / beta
+        near = (xi >= FUNNEL_GUARD * fs.xi_over) | (xi <= -FUNNEL_GUARD * fs.xi_under)
+        near &= ~fallback[b.owner]
+        if np.any(near):
+            xu, xo = _bounds_from_errors(d, ep.d_star, b.d_min, b.d_max, b.mu, ep.beta0)
+            fs.xi_under = np.where(near, xu, fs.xi_under)
+            fs.xi_over = np.where(near, xo, fs.xi_over)
+            fs.tau = np.where(near, 0.0, fs.tau)
+            self.reinit_count += np.bincount(b.owner, near, K).astype(int)
+        reinit = np.bincount(b.owner, near, K).astype(int)
+        params = ep.with_bounds(fs.xi_under, fs.xi_over)
+
+        # --- rule 2: the paper's law (u, du) with those bounds and clocks
+        v0 = Pdc[b.target_idx]
+        st = law.edge_state(Pc, params, fs.tau)
+        # outside the (re-initialised) box only for hard-limit breaches: fall back
+        out = np.bincount(b.owner, ~st.in_domain, K) > 0
+        u = law.virtual_input(st, params, b.n_vertices, b.self_idx, v0)
+
+        # --- rule 3: feed-forward priority, speed cap and step cap on the feedback
+        g = u - v0
+        gn = np.hypot(g[:, 0], g[:, 1])
+        vmax = SPEED_HEADROOM * lim.max_speed_m_s
+        s_speed = _max_scale(v0, g, vmax)
+        abs_e = np.abs(d - ep.d_star)
+        e_max = np.zeros(K)
+        np.maximum.at(e_max, b.owner, abs_e)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cap = min(STEP_FRACTION / dt, FEEDBACK_RATE) * e_max
+            s_step = np.where(gn > 0, cap / gn, 1.0)
+        s = np.clip(np.minimum(np.minimum(s_speed, s_step), 1.0), 0.0, 1.0)
+        s = np.where(np.isfinite(s), s, 0.0)
+        speed_sat = s_speed < 1.0
+        u_cmd = v0 + s[:, None] * np.where(np.isfinite(g), g, 0.0)
+
+        # feed-forward rate of u_cmd: d/dt (v0 + s g) ~ a0 + s (du - a0) (s held over the period)
+        Pd_full = Pdc.copy()
+        own_heading = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+        Pd_full[b.self_idx] = np.linalg.norm(u_cmd, axis=1)[:, None] * own_heading
+        du = law.virtual_input_rate(st, params, Pd_full, b.self_idx, a0)
+        du_cmd = a0 + s[:, None] * np.where(np.isfinite(du), du - a0, 0.0)
+
+        # --- rule 4: heading law or recovery
+        theta_id = law.desired_heading(u_cmd)
+        e = np.asarray(np.mod(theta - theta_id + np.pi, 2 * np.pi) - np.pi)
+        h = b.heading
+        self.recovering = np.where(self.recovering, np.abs(e) >= RECOVERY_EXIT * h.e_bar,
+                                   np.abs(e) >= h.e_bar)
+        rec = self.recovering
+        e_in = np.where(rec, 0.0, e)
+        thd = law.desired_heading_rate(u_cmd, du_cmd)
+        w_nom = law.angular_velocity(e_in, thd, h)
+        w = np.where(rec, -np.sign(e) * lim.max_turn_rate_rad_s, w_nom)
+        ucn = np.hypot(u_cmd[:, 0], u_cmd[:, 1])
+        v_nom = np.where(rec, np.maximum(ucn * np.cos(e), 0.0), ucn / np.cos(e_in))
+        turn_sat = np.abs(w) > lim.max_turn_rate_rad_s
+        w = np.clip(np.where(np.isfinite(w), w, 0.0), -lim.max_turn_rate_rad_s,
+                    lim.max_turn_rate_rad_s)
+        v_sat = v_nom > lim.max_speed_m_s
+        v_nom = np.clip(np.where(np.isfinite(v_nom), v_nom, 0.0), 0.0, lim.max_speed_m_s)
+
+        # --- rule 5: safety filter on v along the arc of the next period
+        v, unsafe = self._safety_filter(Pc, Pdc, d, theta, v_nom, w, fallback | out)
+        reason[unsafe & (reason == Reason.NONE)] = Reason.NO_SAFE_SPEED
+        filtered = np.abs(v - v_nom) > 1e-9
+
+        # --- rule 6: fallback
+        fb = (reason != Reason.NONE) & (reason != Reason.NO_SAFE_SPEED)
+        v = np.where(fb, 0.0, v)
+        w = np.where(fb, 0.0, w)
+
+        # --- clocks: advance unless saturated, filtered or near the guard next sample
+        beta_next, _ = law.performance(fs.tau + dt, ep.beta0, ep.beta_inf, ep.gamma)
+        xi_next = (d * d - ep.d_star**2) / beta_next
+        tight = (xi_next >= FUNNEL_GUARD * fs.xi_over) | (xi_next <= -FUNNEL_GUARD * fs.xi_under)
+        agent_sat = speed_sat | turn_sat | v_sat | filtered | rec | fb
+        pause = agent_sat[b.owner] | tight
+        fs.tau = np.where(pause, fs.tau, fs.tau + dt)
+        paused = np.bincount(b.owner, pause, K) > 0
+        self.relaxed_s += np.where(paused, dt, 0.0)
+
+        status[speed_sat | turn_sat | v_sat | filtered] = Status.SATURATED
+        status[paused & (status < Status.FUNNEL_RELAXED)] = Status.FUNNEL_RELAXED
+        status[rec] = Status.HEADING_RECOVERY
+        status[(reason != Reason.NONE)] = Status.FALLBACK
+        sat = speed_sat | turn_sat | v_sat | filtered
+        return [Command(float(v[k]), float(w[k]), Status(int(status[k])), Reason(int(reason[k])),
+                        float("nan") if fb[k] else float(e[k]), bool(paused[k]), int(reinit[k]),
+                        bool(sat[k]))
+                for k in range(K)]
+
+    def _safety_filter(self, P: np.ndarray, Pdot: np.ndarray, d: np.ndarray,
+                       theta: np.ndarray, v_nom: np.ndarray, w: np.ndarray,
+                       skip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Forward speed closest to v_nom that keeps every own edge inside its share of margin."""
+        b, lim = self.b, self.lim
+        K = theta.size
+        dt = lim.dt_s
+        cand = np.concatenate([v_nom[:, None],
+                               np.linspace(0.0, lim.max_speed_m_s, N_SPEED_CANDIDATES)[None, :]
+                               .repeat(K, 0)], axis=1)  # (K, C)
+        frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * dt  # (S,)
+        # own displacement along the arc for each candidate speed: v * integral of heading
+        wt = w[:, None] * frac[None, :]  # (K, S)
+        safe_w = np.where(np.abs(w) < 1e-9, 1.0, w)[:, None]
+        ix = np.where(np.abs(w)[:, None] < 1e-9, frac[None, :] * np.cos(theta)[:, None],
+                      (np.sin(theta[:, None] + wt) - np.sin(theta)[:, None]) / safe_w)
+        iy = np.where(np.abs(w)[:, None] < 1e-9, frac[None, :] * np.sin(theta)[:, None],
+                      (np.cos(theta)[:, None] - np.cos(theta[:, None] + wt)) / safe_w)
+        ep = b.edges
+        own = b.owner
+        sign = np.where(ep.a == b.self_idx[own], 1.0, -1.0)  # p_self enters rel with this sign
+        other = np.where(sign > 0, ep.b, ep.a)
+        rel0 = (P[ep.a] - P[ep.b]) * sign[:, None]  # p_self - p_other, (M, 2)
+        # target edges: the target's predicted motion is included; inter-agent: own share only
+        tgt = b.is_target_edge
+        move_other = np.where(tgt[:, None, None], Pdot[other][:, None, :] * frac[None, :, None],
+                              0.0)  # (M, S, 2)
+        dx = cand[own][:, :, None] * ix[own][:, None, :]  # (M, C, S)
+        dy = cand[own][:, :, None] * iy[own][:, None, :]
+        rx = rel0[:, 0, None, None] + dx - move_other[:, None, :, 0]
+        ry = rel0[:, 1, None, None] + dy - move_other[:, None, :, 1]
+        dn = np.hypot(rx, ry)  # (M, C, S)
+        lo, hi = b.d_min[:, None, None], b.d_max[:, None, None]
+        share = np.where(tgt, 1.0, SAFETY_SHARE)[:, None, None]
+        m_lo = (d - b.d_min)[:, None, None]
+        m_hi = (b.d_max - d)[:, None, None]
+        dd = dn - d[:, None, None]
+        # each end may use its share of the margin toward a limit (moving away is always allowed)
+        ok_lo = -dd <= share * np.maximum(m_lo - SAFETY_FLOOR_M, 0.0)
+        ok_hi = dd <= share * np.maximum(m_hi - SAFETY_FLOOR_M, 0.0)
+        ok_edge = np.all(ok_lo & ok_hi, axis=2)  # (M, C)
+        ok = np.ones((K, cand.shape[1]), dtype=bool)
+        np.logical_and.at(ok, own, ok_edge)
+        worst = np.full((K, cand.shape[1]), np.inf)
+        np.minimum.at(worst, own, np.min(np.minimum(dn - lo, hi - dn), axis=2))
+        dist = np.abs(cand - v_nom[:, None])
+        score = np.where(ok, dist, np.inf)
+        best = np.argmin(score, axis=1)
+        none_ok = ~np.any(ok, axis=1)
+        best = np.where(none_ok, np.argmax(worst, axis=1), best)
+        v = cand[np.arange(K), best]
+        v = np.where(skip, 0.0, v)
+        return v, none_ok & ~skip
+
+
+def _max_scale(v0: np.ndarray, g: np.ndarray, vmax: float) -> np.ndarray:
+    """Largest s >= 0 with |v0 + s g| <= vmax (inf if g = 0; 0 if |v0| > vmax already)."""
+    A = np.einsum("ij,ij->i", g, g)
+    B = 2.0 * np.einsum("ij,ij->i", v0, g)
+    C = np.einsum("ij,ij->i", v0, v0) - vmax * vmax
+    disc = B * B - 4 * A * C
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (-B + np.sqrt(np.maximum(disc, 0.0))) / (2 * A)
+    s = np.where(A > 0, s, np.inf)
+    return np.where(C > 0, 0.0, np.maximum(s, 0.0))
+
+
+class Controller:
+    """The deployed controller of one agent: the onboard agent's call, once per control period."""
+
+    def __init__(self, view: law.LocalView, d_min: np.ndarray, d_max: np.ndarray, mu: float,
+                 limits: Limits) -> None:
+        self.view = view
+        self._c = BatchController(make_batch([view], d_min, d_max, mu), limits)
+
+    @property
+    def relaxed_s(self) -> float:
+        return float(self._c.relaxed_s[0])
+
+    def step(self, p_i: np.ndarray, theta_i: float, p_nbrs: np.ndarray, v_nbrs: np.ndarray,
+             p0: np.ndarray, v0: np.ndarray, a0: np.ndarray | None = None) -> Command:
+        """(v, w) and status from own pose, neighbours' (k, 2) estimates in ``view.neighbours``
+        order, and the target estimate (p0, v0, a0), all planar ENU SI."""
+        P = np.vstack([np.reshape(np.asarray(p_i, float), (1, 2)),
+                       np.reshape(np.asarray(p_nbrs, float), (-1, 2)),
+                       np.reshape(np.asarray(p0, float), (1, 2))])
+        Pd = np.vstack([np.zeros((1, 2)), np.reshape(np.asarray(v_nbrs, float), (-1, 2)),
+                        np.reshape(np.asarray(v0, float), (1, 2))])
+        a = np.zeros((1, 2)) if a0 is None else np.reshape(np.asarray(a0, float), (1, 2))
+        with np.errstate(all="ignore"):
+            return self._c.step_batch(P, Pd, np.array([float(theta_i)]), a)[0]
+
+
+def stale_command() -> Command:
+    """The defined safe command when estimates are stale: stop, with the reason."""
+    return Command(0.0, 0.0, Status.FALLBACK, Reason.STALE, math.nan, True, 0, False)

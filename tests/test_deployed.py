@@ -1,0 +1,67 @@
+"""Deployed mode on the paper's scenario and a small seeded Monte Carlo (the full one: docs)."""
+
+import json
+
+from swarm import deployed_sim, montecarlo
+from swarm.cli import main
+from swarm.results import summarize
+from tests.conftest import PAPER
+
+
+def test_paper_deployed_converges_without_violation(paper_model):
+    res = deployed_sim.simulate_deployed(paper_model, 60.0)
+    s = summarize(res)
+    assert s["hard_constraints_ok"] and s["hard_violations"] == 0 and s["nan_count"] == 0
+    assert s["final_max_abs_distance_error_m"] < 0.05
+    assert s["max_speed_mps"] <= 3.0 + 1e-12
+    assert s["max_turn_rate_dps"] <= 90.0 + 1e-9
+    assert s["converged"]
+    assert s["substeps_per_period"] >= 10  # the limits are checked between samples too
+    for key in ("funnel_relaxed_s", "saturated_fraction", "fallback_count"):
+        assert key in s
+
+
+def test_deployed_with_noisy_delayed_lossy_sensing(paper_model, tmp_path):
+    import dataclasses
+
+    from swarm.config import SensingConfig
+    from swarm.scenario import build
+
+    sc = dataclasses.replace(paper_model.scenario,
+                             sensing=SensingConfig(0.02, 0.05, 0.1, 0.2, 1.0))
+    s = summarize(deployed_sim.simulate_deployed(build(sc), 60.0, seed=4))
+    assert s["hard_constraints_ok"]
+    assert s["final_max_abs_distance_error_m"] < 0.3
+
+
+def test_small_monte_carlo(tmp_path, capsys):
+    folder = tmp_path / "mc"
+    assert main(["montecarlo", "--count", "12", "--seed", "7", "--out", str(folder)]) == 0
+    assert len(list(folder.glob("*.toml"))) == 12
+    out = tmp_path / "out"
+    assert main(["batch", str(folder), "--mode", "deployed", "--out", str(out)]) == 0
+    rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == 12 and all("file" in r for r in rows)
+    assert all(r["hard_constraints_ok"] for r in rows)
+    assert all(r["nan_count"] == 0 for r in rows)
+    assert sum(r["converged"] for r in rows) >= 11
+    assert (out / "report.png").stat().st_size > 5000
+    assert "hard-limit violations          0" in (out / "report.txt").read_text()
+
+
+def test_generated_scenarios_are_deployable(tmp_path):
+    import numpy as np
+
+    rng = np.random.default_rng(11)
+    docs = [montecarlo.draw_scenario(rng, f"x{i}") for i in range(30)]
+    ok = [d for d in docs if montecarlo.is_deployable(d)]
+    assert len(ok) >= 5
+    paths = montecarlo.generate(3, 5, tmp_path)
+    assert main(["check", str(paths[0]), "--mode", "deployed"]) == 0
+
+
+def test_cli_sim_deployed(tmp_path, capsys):
+    assert main(["sim", str(PAPER), "--mode", "deployed", "--out", str(tmp_path), "--duration",
+                 "2"]) == 0
+    hdr = (tmp_path / "timeseries.csv").read_text().splitlines()[0].split(",")
+    assert hdr[-5:] == [f"status_{i}" for i in range(1, 6)]
