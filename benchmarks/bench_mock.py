@@ -1,0 +1,82 @@
+"""CPU of 20 mock vehicles at 20 Hz telemetry, and setpoint-to-motion latency of one mock.
+
+Prints its figures. Everything on 127.0.0.1; every process is stopped at the end.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from swarm.vehicle.mavlink_link import MavlinkLink  # noqa: E402
+from tests.integration.procs import Truth, free_udp_port, mock_vehicle  # noqa: E402
+
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as fh:
+        f = fh.read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / TICK
+
+
+def cpu_of_mocks(n: int = 20, seconds: float = 10.0) -> None:
+    from contextlib import ExitStack
+
+    with ExitStack() as stack:
+        procs = [stack.enter_context(mock_vehicle(i + 1, "px4",
+                                                  [f"udpout:127.0.0.1:{free_udp_port()}"],
+                                                  extra=["--telemetry-rate", "20"]))
+                 for i in range(n)]
+        time.sleep(2.0)  # let them start (benchmark pacing, not test synchronisation)
+        c0 = [cpu_seconds(p.pid) for p in procs]
+        t0 = time.monotonic()
+        time.sleep(seconds)
+        c1 = [cpu_seconds(p.pid) for p in procs]
+        wall = time.monotonic() - t0
+    per = [(b - a) / wall * 100 for a, b in zip(c0, c1)]
+    print(f"{n} mock vehicles, 20 Hz telemetry, 200 Hz physics, {wall:.1f} s:")
+    print(f"  CPU per process: median {statistics.median(per):.1f} %, max {max(per):.1f} % "
+          f"of one core; total {sum(per):.0f} % (machine: {os.cpu_count()} cores = "
+          f"{100 * os.cpu_count()} %)")
+
+
+def latency(trials: int = 20) -> None:
+    truth = Truth()
+    port = free_udp_port()
+    lat = []
+    try:
+        with mock_vehicle(1, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
+                          extra=["--lag", "0.0", "--max-accel", "1000"]):
+            link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=1)
+            try:
+                link.connect(10.0)
+                link.arm()
+                link.start_guided()
+                for _ in range(trials):
+                    link.send_setpoint(0.0, 0.0)
+                    truth.wait_for(lambda s: s and abs(s[-1]["v"]) < 1e-6, 2.0)
+                    t0 = time.monotonic()
+                    link.send_setpoint(1.0, 0.0)
+                    ok = truth.wait_for(lambda s, t0=t0: s and s[-1]["rx"] > t0 and s[-1]["v"] > 0.5,
+                                        2.0)
+                    if ok:
+                        lat.append((truth.samples[-1]["rx"] - t0) * 1000)
+            finally:
+                link.close()
+    finally:
+        truth.close()
+    lat.sort()
+    print(f"setpoint-to-motion latency (send -> first ground-truth sample moving), {len(lat)} "
+          f"trials: median {statistics.median(lat):.1f} ms, p90 {lat[int(0.9 * len(lat)) - 1]:.1f}"
+          f" ms, max {lat[-1]:.1f} ms (physics at 200 Hz: one step is 5 ms)")
+
+
+if __name__ == "__main__":
+    cpu_of_mocks()
+    latency()

@@ -1,0 +1,137 @@
+"""``mock-vehicle``: the documented options, parsed into one ``Options``; runs until SIGTERM/SIGINT.
+
+Example: ``mock-vehicle --sysid 3 --autopilot px4 --mavlink udpout:127.0.0.1:14540 --start 0,0,90``
+(``--start`` = x, y in ENU metres and heading in degrees counter-clockwise from east).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+
+from swarm.vehicle import flavours as fl
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers, "
+                                         f"got {text!r}") from None
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} finite numbers, got {text!r}")
+    return vals
+
+
+def _hostport(text: str) -> tuple[str, int]:
+    body = text.split(":", 1)[1] if text.startswith("udp:") else text
+    host, _, port = body.rpartition(":")
+    if not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"--truth: expected udp:HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, _, val = text.partition("=")
+    try:
+        return name.strip(), float(val)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--param: expected NAME=VALUE, got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mock-vehicle", description=__doc__.splitlines()[0])
+    ap.add_argument("--sysid", type=int, required=True, help="MAVLink system id (1-250)")
+    ap.add_argument("--autopilot", choices=sorted(fl.FLAVOURS), default="px4")
+    ap.add_argument("--type", choices=("rover", "copter"), default="rover")
+    ap.add_argument("--mavlink", action="append", required=True,
+                    help="pymavlink URL, e.g. udpout:127.0.0.1:14540 (repeatable)")
+    ap.add_argument("--home", type=lambda s: _floats(s, 3, "--home"),
+                    default=(47.397742, 8.545594, 488.0), help="lat,lon,alt (deg, deg, m)")
+    ap.add_argument("--start", type=lambda s: _floats(s, 3, "--start"), default=None,
+                    help="x,y,heading: ENU metres, degrees counter-clockwise from east")
+    ap.add_argument("--config", help="scenario TOML to read the start pose from")
+    ap.add_argument("--agent", type=int, help="agent number (1..N) in --config")
+    ap.add_argument("--max-speed", type=float, default=None, help="m/s (default: config or 3)")
+    ap.add_argument("--max-turn-rate", type=float, default=None, help="deg/s (default 90)")
+    ap.add_argument("--max-accel", type=float, default=3.0, help="m/s^2")
+    ap.add_argument("--lag", type=float, default=0.1, help="response time constant, s")
+    ap.add_argument("--telemetry-rate", type=float, default=20.0, help="Hz")
+    ap.add_argument("--physics-rate", type=float, default=200.0, help="Hz (>= 100)")
+    ap.add_argument("--gps-noise", type=float, default=0.0, help="position noise std, m")
+    ap.add_argument("--altitude", type=float, default=5.0, help="copter flight height, m")
+    ap.add_argument("--signing-key", help="file with the 32-byte MAVLink 2 signing key")
+    ap.add_argument("--truth", type=_hostport, help="udp:HOST:PORT for ground-truth JSON")
+    ap.add_argument("--truth-file", help="CSV file for ground truth")
+    ap.add_argument("--param", type=_param, action="append", default=[],
+                    help="override an autopilot parameter, NAME=VALUE (repeatable)")
+    ap.add_argument("--log-level", default="WARNING")
+    return ap
+
+
+def options_from_args(a: argparse.Namespace):
+    from mock_vehicle import dynamics
+    from mock_vehicle.endpoint import Options
+
+    if not 1 <= a.sysid <= 250:
+        raise SystemExit(f"mock-vehicle: --sysid must be in 1..250, got {a.sysid}")
+    if a.physics_rate < 100:
+        raise SystemExit("mock-vehicle: --physics-rate must be at least 100 Hz")
+    max_speed, max_turn = 3.0, 90.0
+    start = a.start
+    if a.config:
+        from swarm.config import load_scenario
+        from swarm.errors import ConfigError
+
+        try:
+            sc = load_scenario(a.config)
+        except ConfigError as exc:
+            raise SystemExit(f"mock-vehicle: config error: {exc}") from None
+        if a.agent is None or not 1 <= a.agent <= sc.n_agents:
+            raise SystemExit(f"mock-vehicle: --agent must be in 1..{sc.n_agents} with --config")
+        ag = sc.agents[a.agent - 1]
+        if start is None:
+            start = (ag.position_m[0], ag.position_m[1], math.degrees(ag.heading_rad))
+        max_speed = sc.vehicle.max_speed_m_s
+        max_turn = math.degrees(sc.vehicle.max_turn_rate_rad_s)
+    start = start or (0.0, 0.0, 0.0)
+    key = None
+    if a.signing_key:
+        with open(a.signing_key, "rb") as fh:
+            key = fh.read().strip()
+        if len(key) == 64:  # hex text
+            key = bytes.fromhex(key.decode())
+        if len(key) != 32:
+            raise SystemExit("mock-vehicle: --signing-key must hold 32 bytes (or 64 hex digits)")
+    lim = dynamics.Limits(a.max_speed if a.max_speed is not None else max_speed,
+                          math.radians(a.max_turn_rate if a.max_turn_rate is not None
+                                       else max_turn), a.max_accel, math.radians(360.0), a.lag)
+    return Options(sysid=a.sysid, flavour=fl.flavour(a.autopilot), endpoints=a.mavlink,
+                   vehicle_type=fl.MAV_TYPE_GROUND_ROVER if a.type == "rover"
+                   else fl.MAV_TYPE_QUADROTOR,
+                   home=a.home, start=(start[0], start[1], math.radians(start[2])), limits=lim,
+                   telemetry_rate_hz=a.telemetry_rate, physics_rate_hz=a.physics_rate,
+                   gps_noise_m=a.gps_noise, signing_key=key, truth=a.truth,
+                   truth_file=a.truth_file,
+                   altitude_m=a.altitude if a.type == "copter" else 0.0,
+                   params=dict(a.param), seed=a.sysid)
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
+    logging.basicConfig(level=a.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s mock_vehicle[%(process)d] %(message)s")
+    from mock_vehicle.endpoint import MockVehicle
+
+    vehicle = MockVehicle(options_from_args(a))
+
+    def stop(signum, frame) -> None:
+        vehicle.running = False
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    vehicle.run()
+    return 0

@@ -1,0 +1,46 @@
+"""Unicycle with speed, turn-rate and acceleration limits and a first-order response lag (pure)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Limits:
+    max_speed_m_s: float = 3.0
+    max_turn_rate_rad_s: float = math.radians(90.0)
+    max_accel_m_s2: float = 3.0
+    max_turn_accel_rad_s2: float = math.radians(360.0)
+    lag_s: float = 0.1  # first-order time constant of speed and turn rate
+
+
+@dataclass(frozen=True)
+class State:
+    x_m: float  # east
+    y_m: float  # north
+    theta_rad: float  # counter-clockwise from east
+    v_m_s: float  # forward speed
+    w_rad_s: float  # turn rate, counter-clockwise positive
+
+
+def _approach(x: float, target: float, dt: float, lag: float, rate_limit: float) -> float:
+    desired = (target - x) * (1.0 - math.exp(-dt / lag)) if lag > 0 else target - x
+    return x + max(-rate_limit * dt, min(rate_limit * dt, desired))
+
+
+def step(s: State, v_cmd: float, w_cmd: float, dt: float, lim: Limits) -> State:
+    """Advance by dt (s): lagged, rate-limited (v, w) toward the clamped command, exact arc."""
+    v_c = max(-lim.max_speed_m_s, min(lim.max_speed_m_s, v_cmd))
+    w_c = max(-lim.max_turn_rate_rad_s, min(lim.max_turn_rate_rad_s, w_cmd))
+    v = _approach(s.v_m_s, v_c, dt, lim.lag_s, lim.max_accel_m_s2)
+    w = _approach(s.w_rad_s, w_c, dt, lim.lag_s, lim.max_turn_accel_rad_s2)
+    th = s.theta_rad
+    if abs(w) < 1e-9:
+        x = s.x_m + v * math.cos(th) * dt
+        y = s.y_m + v * math.sin(th) * dt
+    else:
+        x = s.x_m + v / w * (math.sin(th + w * dt) - math.sin(th))
+        y = s.y_m + v / w * (math.cos(th) - math.cos(th + w * dt))
+    th = math.atan2(math.sin(th + w * dt), math.cos(th + w * dt))
+    return State(x, y, th, v, w)

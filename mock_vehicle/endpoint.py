@@ -1,0 +1,345 @@
+"""pymavlink I/O of the mock vehicle: heartbeats, telemetry, commands, setpoints, signing, truth.
+
+The only I/O module of ``mock_vehicle``. One loop, driven by the monotonic clock: physics at
+``physics_rate_hz``, telemetry at ``telemetry_rate_hz``, 1 Hz status, non-blocking receive.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import socket
+import time
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from mock_vehicle import dynamics  # noqa: E402
+from mock_vehicle.autopilot import MAV_RESULT_ACCEPTED, MAV_RESULT_UNSUPPORTED, Autopilot  # noqa: E402
+from swarm import frames  # noqa: E402
+from swarm.vehicle import flavours as fl  # noqa: E402
+
+log = logging.getLogger("mock_vehicle")
+
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+MAV_CMD_GET_HOME_POSITION = 410
+MSG_AUTOPILOT_VERSION = 148
+MSG_HOME_POSITION = 242
+SENSORS = 0x1 | 0x2 | 0x4 | 0x20 | 0x10000000  # gyro, accel, mag, gps, prearm check
+
+
+@dataclass
+class Options:
+    sysid: int
+    flavour: fl.Flavour
+    endpoints: list[str]
+    vehicle_type: int = fl.MAV_TYPE_GROUND_ROVER
+    home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y (m, ENU), heading (rad)
+    limits: dynamics.Limits = field(default_factory=dynamics.Limits)
+    telemetry_rate_hz: float = 20.0
+    physics_rate_hz: float = 200.0
+    gps_noise_m: float = 0.0
+    signing_key: bytes | None = None
+    truth: tuple[str, int] | None = None  # UDP (host, port) for ground truth
+    truth_file: str | None = None
+    altitude_m: float = 0.0  # copters fly as unicycles at this height
+    params: dict[str, float] = field(default_factory=dict)
+    seed: int = 0
+
+
+class MockVehicle:
+    def __init__(self, opt: Options) -> None:
+        import random
+
+        self.opt = opt
+        self.rng = random.Random(opt.seed)
+        params = {("SYSID_THISMAV" if opt.flavour.name == "ardupilot" else "MAV_SYS_ID"):
+                  float(opt.sysid)}
+        params.update(opt.params)
+        self.ap = Autopilot(opt.flavour, params)
+        x, y, th = opt.start
+        self.state = dynamics.State(x, y, th, 0.0, 0.0)
+        self.t0 = time.monotonic()
+        self.conns = [mavutil.mavlink_connection(url, source_system=opt.sysid,
+                                                 source_component=fl.MAV_COMP_ID_AUTOPILOT1,
+                                                 autoreconnect=True)
+                      for url in opt.endpoints]
+        self.rejected_unsigned = 0
+        for c in self.conns:
+            if opt.signing_key is not None:
+                c.setup_signing(opt.signing_key, sign_outgoing=True,
+                                allow_unsigned_callback=self._allow_unsigned)
+        self.truth_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if opt.truth else None
+        # kept open for the vehicle's life and closed (flushed) in close() on every exit path
+        self.truth_fh = (open(opt.truth_file, "w", encoding="utf-8")  # noqa: SIM115
+                         if opt.truth_file else None)
+        if self.truth_fh:
+            self.truth_fh.write("t_s,sysid,x_m,y_m,theta_rad,v_m_s,w_rad_s,mode,armed\n")
+        self.running = True
+        self.counters = {"commands": 0, "setpoints": 0, "ignored_other_target": 0,
+                         "ignored_setpoints": 0}
+
+    # ------------------------------------------------------------------ helpers
+    def _allow_unsigned(self, mav, msg_id: int) -> bool:
+        # like MAVProxy's default: only radio status may come unsigned
+        ok = msg_id in (109, 166)  # RADIO_STATUS, RADIO
+        if not ok:
+            self.rejected_unsigned += 1
+        return ok
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    def boot_ms(self) -> int:
+        return int(self.now() * 1000) & 0xFFFFFFFF
+
+    def _all(self, fn) -> None:
+        for c in self.conns:
+            try:
+                fn(c.mav)
+            except OSError as exc:  # peer not there yet (udpout) or gone
+                log.debug("send failed: %s", exc)
+
+    def _statustext(self, text: str, severity: int = 4) -> None:
+        log.info("STATUSTEXT: %s", text)
+        self._all(lambda m: m.statustext_send(severity, text.encode()[:50]))
+
+    # ------------------------------------------------------------------ sending
+    def heartbeat(self) -> None:
+        ap = self.ap
+        self._all(lambda m: m.heartbeat_send(
+            self.opt.vehicle_type, ap.flavour.autopilot_id, ap.flavour.base_mode(ap.armed, ap.mode),
+            ap.custom_mode, 4 if ap.armed else 3))
+
+    def telemetry(self) -> None:
+        s = self.state
+        sig = self.opt.gps_noise_m
+        x = s.x_m + (self.rng.gauss(0, sig) if sig else 0.0)
+        y = s.y_m + (self.rng.gauss(0, sig) if sig else 0.0)
+        vx = s.v_m_s * math.cos(s.theta_rad)
+        vy = s.v_m_s * math.sin(s.theta_rad)
+        n, e, d = frames.enu_to_ned(x, y, self.opt.altitude_m)
+        vn, ve, vd = frames.enu_to_ned(vx, vy, 0.0)
+        yaw = frames.heading_to_yaw(s.theta_rad)
+        yaw_rate = frames.turn_rate_to_yaw_rate(s.w_rad_s)
+        lat, lon = frames.enu_to_latlon(x, y, self.opt.home[0], self.opt.home[1])
+        alt_mm = int(round((self.opt.home[2] + self.opt.altitude_m) * 1000))
+        tb = self.boot_ms()
+
+        def send(m) -> None:
+            m.local_position_ned_send(tb, n, e, d, vn, ve, vd)
+            m.attitude_send(tb, 0.0, 0.0, yaw, 0.0, 0.0, yaw_rate)
+            m.global_position_int_send(tb, frames.deg_to_e7(lat), frames.deg_to_e7(lon), alt_mm,
+                                       int(round(self.opt.altitude_m * 1000)),
+                                       frames.mps_to_cmps(vn), frames.mps_to_cmps(ve),
+                                       frames.mps_to_cmps(vd), frames.yaw_to_cdeg(yaw))
+
+        self._all(send)
+
+    def status(self) -> None:
+        self._all(lambda m: m.sys_status_send(SENSORS, SENSORS, SENSORS, 200, 12600, -1, -1, 0,
+                                              0, 0, 0, 0, 0))
+        landed = 1 if self.opt.vehicle_type == fl.MAV_TYPE_GROUND_ROVER else 2
+        self._all(lambda m: m.extended_sys_state_send(0, landed))
+
+    def truth(self) -> None:
+        s = self.state
+        rec = {"sysid": self.opt.sysid, "t": time.time(), "x": s.x_m, "y": s.y_m,
+               "theta": s.theta_rad, "v": s.v_m_s, "w": s.w_rad_s, "mode": self.ap.mode,
+               "armed": self.ap.armed}
+        if self.truth_sock is not None:
+            try:
+                self.truth_sock.sendto(json.dumps(rec).encode(), self.opt.truth)
+            except OSError:
+                pass
+        if self.truth_fh is not None:
+            self.truth_fh.write(f"{rec['t']:.6f},{rec['sysid']},{s.x_m:.6f},{s.y_m:.6f},"
+                                f"{s.theta_rad:.6f},{s.v_m_s:.6f},{s.w_rad_s:.6f},"
+                                f"{self.ap.mode},{int(self.ap.armed)}\n")
+
+    # ------------------------------------------------------------------ receiving
+    def _for_me(self, msg) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        if ts not in (0, self.opt.sysid):
+            self.counters["ignored_other_target"] += 1
+            return False
+        return True
+
+    def _ack(self, conn, msg, result: int) -> None:
+        conn.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                  msg.get_srcComponent())
+
+    def handle(self, conn, msg) -> None:
+        t = msg.get_type()
+        if t == "BAD_DATA" or not self._for_me(msg):
+            return
+        now = self.now()
+        if t in ("COMMAND_LONG", "COMMAND_INT"):
+            self.counters["commands"] += 1
+            self._ack(conn, msg, self._command(conn, msg, now))
+        elif t == "SET_POSITION_TARGET_LOCAL_NED":
+            self._position_target(msg, now)
+        elif t == "SET_ATTITUDE_TARGET":
+            self._attitude_target(msg, now)
+        elif t == "PARAM_REQUEST_LIST":
+            names = sorted(self.ap.params)
+            for i, k in enumerate(names):
+                conn.mav.param_value_send(k.encode(), self.ap.params[k], 9, len(names), i)
+        elif t == "PARAM_REQUEST_READ":
+            names = sorted(self.ap.params)
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            name = name.rstrip("\x00")
+            if msg.param_index >= 0 and msg.param_index < len(names) and not name:
+                name = names[msg.param_index]
+            if name in self.ap.params:
+                conn.mav.param_value_send(name.encode(), self.ap.params[name], 9, len(names),
+                                          names.index(name))
+        elif t == "PARAM_SET":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            name = name.rstrip("\x00")
+            self.ap.params[name] = float(msg.param_value)
+            names = sorted(self.ap.params)
+            conn.mav.param_value_send(name.encode(), float(msg.param_value), 9, len(names),
+                                      names.index(name))
+        elif t == "MISSION_REQUEST_LIST":
+            conn.mav.mission_count_send(msg.get_srcSystem(), msg.get_srcComponent(), 0)
+
+    def _command(self, conn, msg, now: float) -> int:
+        c = msg.command
+        if c == MAV_CMD_COMPONENT_ARM_DISARM:
+            return self.ap.arm(msg.param1 > 0.5)
+        if c == MAV_CMD_DO_SET_MODE:
+            return self.ap.set_mode(msg.param2, msg.param3, now)
+        if c in (MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                 MAV_CMD_GET_HOME_POSITION):
+            what = int(msg.param1) if c == MAV_CMD_REQUEST_MESSAGE else (
+                MSG_AUTOPILOT_VERSION if c == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+                else MSG_HOME_POSITION)
+            if what == MSG_AUTOPILOT_VERSION:
+                conn.mav.autopilot_version_send(0xFFFF, 0x01100000, 0, 0, 0, b"\0" * 8,
+                                                b"\0" * 8, b"\0" * 8, 0, 0, self.opt.sysid)
+                return MAV_RESULT_ACCEPTED
+            if what == MSG_HOME_POSITION:
+                h = self.opt.home
+                conn.mav.home_position_send(frames.deg_to_e7(h[0]), frames.deg_to_e7(h[1]),
+                                            int(h[2] * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+                return MAV_RESULT_ACCEPTED
+            return MAV_RESULT_UNSUPPORTED
+        if c == MAV_CMD_SET_MESSAGE_INTERVAL:
+            return MAV_RESULT_ACCEPTED
+        return MAV_RESULT_UNSUPPORTED
+
+    def _position_target(self, msg, now: float) -> None:
+        mask = msg.type_mask
+        if msg.coordinate_frame not in fl.SETPOINT_FRAMES:
+            self.counters["ignored_setpoints"] += 1
+            return
+        if self.opt.flavour.name == "ardupilot" and (mask & fl.ACCEL_IGNORE) != fl.ACCEL_IGNORE:
+            self.counters["ignored_setpoints"] += 1
+            self._statustext("Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask")
+            return
+        if mask & fl.IGNORE_VX:
+            self.counters["ignored_setpoints"] += 1
+            return
+        body = msg.coordinate_frame in (fl.MAV_FRAME_BODY_NED, fl.MAV_FRAME_BODY_OFFSET_NED)
+        if body:
+            v = float(msg.vx)
+        else:  # a NED velocity: speed along it, turn toward its course
+            v = math.hypot(msg.vx, msg.vy)
+        if mask & fl.IGNORE_YAW_RATE:
+            if body:
+                w = 0.0
+            else:
+                course = frames.yaw_to_heading(math.atan2(msg.vy, msg.vx))
+                err = frames.wrap_angle(course - self.state.theta_rad)
+                w = 2.0 * err
+        else:
+            w = frames.yaw_rate_to_turn_rate(float(msg.yaw_rate))
+        if not (math.isfinite(v) and math.isfinite(w)):
+            self.counters["ignored_setpoints"] += 1
+            return
+        self.counters["setpoints"] += 1
+        self.ap.setpoint(v, w, now)
+
+    def _attitude_target(self, msg, now: float) -> None:
+        mask = msg.type_mask
+        if self.opt.flavour.name != "ardupilot" or mask & fl.ATT_THROTTLE_IGNORE:
+            self.counters["ignored_setpoints"] += 1
+            return
+        speed = max(-1.0, min(1.0, float(msg.thrust))) * float(
+            self.ap.params.get("CRUISE_SPEED", self.opt.limits.max_speed_m_s))
+        w = 0.0 if mask & fl.ATT_BODY_YAW_RATE_IGNORE else frames.yaw_rate_to_turn_rate(
+            float(msg.body_yaw_rate))
+        self.counters["setpoints"] += 1
+        self.ap.setpoint(speed, w, now)
+
+    # ------------------------------------------------------------------ loop
+    def run(self) -> None:
+        dt = 1.0 / self.opt.physics_rate_hz
+        t_next = time.monotonic()
+        next_tel = next_hb = t_next
+        last_phys = t_next
+        self.heartbeat()
+        try:
+            while self.running:
+                for c in self.conns:
+                    while True:
+                        try:
+                            msg = c.recv_match(blocking=False)
+                        except (OSError, ConnectionError):
+                            msg = None
+                        if msg is None:
+                            break
+                        try:
+                            self.handle(c, msg)
+                        except Exception:  # a bad message must never kill the vehicle
+                            log.exception("error handling %s", msg.get_type())
+                now_m = time.monotonic()
+                v, w = self.ap.tick(self.now())
+                for text in self.ap.events:
+                    self._statustext(text)
+                self.ap.events.clear()
+                if self.ap.changed:
+                    self.ap.changed = False
+                    self.heartbeat()
+                self.state = dynamics.step(self.state, v, w, now_m - last_phys, self.opt.limits)
+                last_phys = now_m
+                self.truth()
+                if now_m >= next_tel:
+                    self.telemetry()
+                    next_tel += 1.0 / self.opt.telemetry_rate_hz
+                    if next_tel < now_m:
+                        next_tel = now_m + 1.0 / self.opt.telemetry_rate_hz
+                if now_m >= next_hb:
+                    self.heartbeat()
+                    self.status()
+                    next_hb += 1.0
+                t_next += dt
+                sleep = t_next - time.monotonic()
+                if sleep > 0:
+                    time.sleep(sleep)
+                else:
+                    t_next = time.monotonic()
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        if self.truth_fh is not None:
+            self.truth_fh.flush()
+            self.truth_fh.close()
+            self.truth_fh = None
+        for c in self.conns:
+            try:
+                c.close()
+            except OSError:
+                pass
+        log.info("mock vehicle %d stopped; rejected unsigned: %d; counters %s", self.opt.sysid,
+                 self.rejected_unsigned, self.counters)

@@ -1,0 +1,1 @@
+"""Vehicle link: the ``VehicleLink`` port, pymavlink and MAVSDK backends."""

@@ -1,0 +1,139 @@
+"""PX4 and ArduPilot as data: autopilot ids, mode encodings, setpoint masks, timeouts.
+
+Values from shared/reference/mavlink-notes.md (MAVSDK, PX4 and ArduPilot sources). The mock
+vehicle and the vehicle link both read these tables; nothing else branches on the flavour.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+# MAVLink enums used here (common.xml)
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_INVALID = 8
+MAV_TYPE_QUADROTOR = 2
+MAV_TYPE_GROUND_ROVER = 10
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_COMP_ID_AUTOPILOT1 = 1
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MODE_FLAG_GUIDED_ENABLED = 8
+MODE_FLAG_AUTO_ENABLED = 4
+MODE_FLAG_SAFETY_ARMED = 128
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_LOCAL_OFFSET_NED = 7
+MAV_FRAME_BODY_NED = 8
+MAV_FRAME_BODY_OFFSET_NED = 9
+SETPOINT_FRAMES = (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, MAV_FRAME_BODY_NED,
+                   MAV_FRAME_BODY_OFFSET_NED)
+# SET_POSITION_TARGET_LOCAL_NED type_mask bits
+IGNORE_PX, IGNORE_PY, IGNORE_PZ = 1, 2, 4
+IGNORE_VX, IGNORE_VY, IGNORE_VZ = 8, 16, 32
+IGNORE_AX, IGNORE_AY, IGNORE_AZ = 64, 128, 256
+IGNORE_YAW, IGNORE_YAW_RATE = 1024, 2048
+ACCEL_IGNORE = IGNORE_AX | IGNORE_AY | IGNORE_AZ
+VELOCITY_YAWRATE_MASK = 1479  # 0x05C7: vx, vy, vz and yaw_rate used (what MAVSDK sends)
+# SET_ATTITUDE_TARGET type_mask bits
+ATT_BODY_ROLL_RATE_IGNORE, ATT_BODY_PITCH_RATE_IGNORE, ATT_BODY_YAW_RATE_IGNORE = 1, 2, 4
+ATT_THROTTLE_IGNORE, ATT_ATTITUDE_IGNORE = 64, 128
+ATT_YAWRATE_SPEED_MASK = 131  # attitude, roll and pitch rates ignored: yaw rate + thrust
+
+
+@dataclass(frozen=True)
+class Flavour:
+    """What differs between autopilots, as data."""
+
+    name: str
+    autopilot_id: int
+    modes: dict[str, int] = field(default_factory=dict)  # name -> custom_mode
+    guided_mode: str = ""  # the mode the companion drives in
+    hold_mode: str = ""
+    initial_mode: str = ""
+    setpoint_timeout_param: str = ""
+    setpoint_timeout_s: float = 1.0
+    failsafe_changes_mode: bool = True  # PX4: -> HOLD; ArduPilot: stop, stay in GUIDED
+    needs_prestream: bool = True  # refuse the guided mode unless setpoints are streaming
+    default_params: dict[str, float] = field(default_factory=dict)
+
+    def mode_name(self, custom_mode: int) -> str:
+        for k, v in self.modes.items():
+            if v == custom_mode:
+                return k
+        return f"UNKNOWN({custom_mode})"
+
+    def base_mode(self, armed: bool, mode: str) -> int:
+        bm = MODE_FLAG_CUSTOM_MODE_ENABLED
+        if armed:
+            bm |= MODE_FLAG_SAFETY_ARMED
+        if mode in (self.guided_mode,) or mode.startswith("AUTO"):
+            bm |= MODE_FLAG_GUIDED_ENABLED | MODE_FLAG_AUTO_ENABLED
+        return bm
+
+    def set_mode_params(self, mode: str, armed: bool) -> tuple[float, float, float]:
+        """DO_SET_MODE (176) params 1-3 for this flavour."""
+        cm = self.modes[mode]
+        base = float(self.base_mode(armed, mode))
+        if self.autopilot_id == MAV_AUTOPILOT_PX4:
+            return base, float((cm >> 16) & 0xFF), float((cm >> 24) & 0xFF)
+        return base, float(cm), 0.0
+
+    def mode_from_params(self, p2: float, p3: float) -> str | None:
+        """Inverse of ``set_mode_params`` (None if the mode is not one of ours)."""
+        if self.autopilot_id == MAV_AUTOPILOT_PX4:
+            cm = (int(p2) & 0xFF) << 16 | (int(p3) & 0xFF) << 24
+        else:
+            cm = int(p2)
+        for k, v in self.modes.items():
+            if v == cm:
+                return k
+        return None
+
+
+def _px4(main: int, sub: int = 0) -> int:
+    return (sub << 24) | (main << 16)
+
+
+PX4 = Flavour(
+    name="px4",
+    autopilot_id=MAV_AUTOPILOT_PX4,
+    modes={"MANUAL": _px4(1), "ALTCTL": _px4(2), "POSCTL": _px4(3), "HOLD": _px4(4, 3),
+           "MISSION": _px4(4, 4), "RTL": _px4(4, 5), "LAND": _px4(4, 6), "OFFBOARD": _px4(6),
+           "STABILIZED": _px4(7)},
+    guided_mode="OFFBOARD",
+    hold_mode="HOLD",
+    initial_mode="HOLD",
+    setpoint_timeout_param="COM_OF_LOSS_T",
+    setpoint_timeout_s=1.0,
+    failsafe_changes_mode=True,
+    needs_prestream=True,
+    default_params={"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0, "MAV_SYS_ID": 1.0,
+                    "GND_SPEED_MAX": 3.0},
+)
+
+ARDUPILOT = Flavour(
+    name="ardupilot",
+    autopilot_id=MAV_AUTOPILOT_ARDUPILOTMEGA,
+    modes={"MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "FOLLOW": 6,
+           "SIMPLE": 7, "AUTO": 10, "RTL": 11, "SMART_RTL": 12, "GUIDED": 15},
+    guided_mode="GUIDED",
+    hold_mode="HOLD",
+    initial_mode="HOLD",
+    setpoint_timeout_param="GUID_TIMEOUT",
+    setpoint_timeout_s=3.0,
+    failsafe_changes_mode=False,
+    needs_prestream=False,
+    default_params={"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0.0, "SYSID_THISMAV": 1.0,
+                    "CRUISE_SPEED": 3.0, "WP_SPEED": 3.0},
+)
+
+FLAVOURS = {"px4": PX4, "ardupilot": ARDUPILOT}
+BY_AUTOPILOT_ID = {PX4.autopilot_id: PX4, ARDUPILOT.autopilot_id: ARDUPILOT}
+
+
+def flavour(name: str) -> Flavour:
+    try:
+        return FLAVOURS[name]
+    except KeyError:
+        raise ValueError(f"unknown autopilot flavour {name!r}; use one of "
+                         f"{', '.join(FLAVOURS)}") from None

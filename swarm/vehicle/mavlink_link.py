@@ -1,0 +1,328 @@
+"""``VehicleLink`` over pymavlink: ArduPilot GUIDED and PX4 OFFBOARD by raw MAVLink.
+
+A ``MavlinkHub`` owns one pymavlink connection (UDP URL or serial device) and one reader thread,
+and hands each message to the link of its source system, so several vehicles can share a port
+without cross-talk. A ``MavlinkLink`` is one vehicle: its state in planar ENU, commands that wait
+for their COMMAND_ACK under a timeout (retries with an incremented confirmation), its companion
+heartbeat (component 191, the vehicle's system id), a steady setpoint stream, lost-link
+detection (no autopilot heartbeat for 3 s) and automatic recovery when heartbeats return.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from swarm import frames  # noqa: E402
+from swarm.errors import LinkError  # noqa: E402
+from swarm.vehicle import flavours as fl  # noqa: E402
+from swarm.vehicle.ports import VehicleState  # noqa: E402
+
+log = logging.getLogger("swarm.vehicle")
+
+HEARTBEAT_TIMEOUT_S = 3.0  # MAVSDK's value: no autopilot heartbeat this long = link lost
+COMMAND_TIMEOUT_S = 0.5
+COMMAND_RETRIES = 3
+MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
+                    4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
+
+
+class MavlinkHub:
+    """One pymavlink connection shared by the links of several vehicles."""
+
+    def __init__(self, url: str, baud: int = 57600, source_system: int = 255,
+                 signing_key: bytes | None = None) -> None:
+        self.url = url
+        self.conn = mavutil.mavlink_connection(url, baud=baud, source_system=source_system,
+                                               source_component=fl.MAV_COMP_ID_ONBOARD_COMPUTER,
+                                               autoreconnect=True)
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        self._links: dict[int, MavlinkLink] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, name=f"mavlink-rx {url}", daemon=True)
+        self._thread.start()
+
+    def register(self, link: MavlinkLink) -> None:
+        self._links[link.sysid] = link
+
+    def unregister(self, link: MavlinkLink) -> None:
+        self._links.pop(link.sysid, None)
+
+    def send(self, sysid: int, fn) -> None:
+        """Send with this vehicle's source system id (serialised: the connection is shared)."""
+        with self._lock:
+            self.conn.mav.srcSystem = sysid
+            self.conn.mav.srcComponent = fl.MAV_COMP_ID_ONBOARD_COMPUTER
+            try:
+                fn(self.conn.mav)
+            except OSError as exc:
+                log.debug("send to %s failed: %s", self.url, exc)
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.2)
+            except (OSError, ConnectionError) as exc:
+                log.debug("receive error on %s: %s", self.url, exc)
+                time.sleep(0.05)
+                continue
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            link = self._links.get(msg.get_srcSystem())
+            if link is not None:
+                try:
+                    link._handle(msg)
+                except Exception:  # a handler error must not stop the reader
+                    log.exception("error handling %s from %d", msg.get_type(),
+                                  msg.get_srcSystem())
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        try:
+            self.conn.close()
+        except OSError:
+            pass
+
+
+@dataclass
+class _Waiter:
+    command: int
+    event: threading.Event
+    result: int | None = None
+
+
+class MavlinkLink:
+    """One vehicle's autopilot over pymavlink (the pymavlink backend of ``VehicleLink``)."""
+
+    def __init__(self, url: str | None = None, sysid: int = 1, *, hub: MavlinkHub | None = None,
+                 baud: int = 57600, signing_key: bytes | None = None,
+                 setpoint_rate_hz: float = 20.0) -> None:
+        if hub is None and url is None:
+            raise ValueError("give a connection url or a shared hub")
+        self.sysid = sysid
+        self._own_hub = hub is None
+        self.hub = hub or MavlinkHub(url, baud, sysid, signing_key)  # type: ignore[arg-type]
+        self.setpoint_rate_hz = setpoint_rate_hz
+        self.flavour: fl.Flavour | None = None
+        self._cv = threading.Condition()
+        self._hb_t = -math.inf
+        self._custom_mode: int | None = None
+        self._armed = False
+        self._pos: tuple[float, float, float, float] | None = None  # x, y, vx, vy (ENU)
+        self._heading: float | None = None
+        self._tel_t = -math.inf
+        self._waiters: list[_Waiter] = []
+        self._setpoint = (0.0, 0.0)
+        self._streaming = False
+        self._stop = threading.Event()
+        self._was_ok = False
+        self.lost_count = 0
+        self.recovered_count = 0
+        self.statustexts: list[str] = []
+        self.params: dict[str, float] = {}
+        self.hub.register(self)
+        self._thread = threading.Thread(target=self._tx, name=f"mavlink-tx {sysid}", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ receive side
+    def _handle(self, msg) -> None:
+        t = msg.get_type()
+        now = time.monotonic()
+        comp = msg.get_srcComponent()
+        with self._cv:
+            if t == "HEARTBEAT" and comp == fl.MAV_COMP_ID_AUTOPILOT1:
+                if msg.type == fl.MAV_TYPE_ONBOARD_CONTROLLER:
+                    return
+                self.flavour = fl.BY_AUTOPILOT_ID.get(msg.autopilot, self.flavour)
+                self._hb_t = now
+                self._custom_mode = msg.custom_mode
+                self._armed = bool(msg.base_mode & fl.MODE_FLAG_SAFETY_ARMED)
+                if not self._was_ok:
+                    if self.lost_count:
+                        self.recovered_count += 1
+                        log.warning("vehicle %d: link recovered", self.sysid)
+                    self._was_ok = True
+            elif t == "LOCAL_POSITION_NED":
+                x, y, _ = frames.ned_to_enu(msg.x, msg.y, msg.z)
+                vx, vy, _ = frames.ned_to_enu(msg.vx, msg.vy, msg.vz)
+                self._pos = (x, y, vx, vy)
+                self._tel_t = now
+            elif t == "ATTITUDE":
+                self._heading = frames.yaw_to_heading(msg.yaw)
+            elif t == "COMMAND_ACK":
+                for w in self._waiters:
+                    if w.command == msg.command and msg.result != 5:  # 5 = IN_PROGRESS
+                        w.result = msg.result
+                        w.event.set()
+            elif t == "STATUSTEXT":
+                text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+                self.statustexts.append(text)
+                log.info("vehicle %d: %s", self.sysid, text)
+            elif t == "PARAM_VALUE":
+                pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+                self.params[pid.rstrip("\x00")] = float(msg.param_value)
+            self._cv.notify_all()
+
+    # ------------------------------------------------------------------ transmit side
+    def _tx(self) -> None:
+        period = 1.0 / self.setpoint_rate_hz
+        next_hb = time.monotonic()
+        next_sp = next_hb
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_hb:
+                self.hub.send(self.sysid, lambda m: m.heartbeat_send(
+                    fl.MAV_TYPE_ONBOARD_CONTROLLER, fl.MAV_AUTOPILOT_INVALID, 0, 0, 4))
+                next_hb += 1.0
+            if now >= next_sp:
+                self._check_health(now)
+                if self._streaming:
+                    self._send_setpoint_now(*self._setpoint)
+                next_sp += period
+                if next_sp < now:
+                    next_sp = now + period
+            self._stop.wait(max(0.0, min(next_hb, next_sp) - time.monotonic()))
+
+    def _check_health(self, now: float) -> None:
+        with self._cv:
+            ok = now - self._hb_t <= HEARTBEAT_TIMEOUT_S
+            if self._was_ok and not ok:
+                self._was_ok = False
+                self.lost_count += 1
+                log.warning("vehicle %d: link lost (no heartbeat for %.1f s)", self.sysid,
+                            now - self._hb_t)
+                self._cv.notify_all()
+
+    def _send_setpoint_now(self, v: float, w: float) -> None:
+        frame = fl.MAV_FRAME_BODY_NED
+        yaw_rate = frames.turn_rate_to_yaw_rate(w)
+        self.hub.send(self.sysid, lambda m: m.set_position_target_local_ned_send(
+            0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, frame, fl.VELOCITY_YAWRATE_MASK,
+            0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rate))
+
+    # ------------------------------------------------------------------ VehicleLink
+    @property
+    def link_ok(self) -> bool:
+        return time.monotonic() - self._hb_t <= HEARTBEAT_TIMEOUT_S
+
+    def connect(self, timeout_s: float = 10.0) -> None:
+        """Wait for the autopilot's heartbeat (and flavour) and the first position."""
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            ok = self._cv.wait_for(lambda: self.flavour is not None and self._pos is not None
+                                   and self._heading is not None and self.link_ok,
+                                   timeout=max(0.0, deadline - time.monotonic()))
+        if not ok:
+            raise LinkError(f"no heartbeat and position from system {self.sysid} on "
+                            f"{self.hub.url} within {timeout_s:g} s")
+
+    def state(self) -> VehicleState | None:
+        with self._cv:
+            if self._pos is None or self._heading is None or self.flavour is None:
+                return None
+            now = time.monotonic()
+            mode = (self.flavour.mode_name(self._custom_mode)
+                    if self._custom_mode is not None else "UNKNOWN")
+            x, y, vx, vy = self._pos
+            return VehicleState(self._tel_t, x, y, self._heading, vx, vy, self._armed, mode,
+                                now - self._hb_t <= HEARTBEAT_TIMEOUT_S, now - self._hb_t)
+
+    def command(self, command: int, *params: float, timeout_s: float = COMMAND_TIMEOUT_S,
+                retries: int = COMMAND_RETRIES) -> int:
+        """COMMAND_LONG with an ACK wait; returns MAV_RESULT or raises LinkError on timeout."""
+        p = list(params) + [0.0] * (7 - len(params))
+        w = _Waiter(command, threading.Event())
+        with self._cv:
+            self._waiters.append(w)
+        try:
+            for confirmation in range(retries + 1):
+                self.hub.send(self.sysid, lambda m, c=confirmation: m.command_long_send(
+                    self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, command, c, *p))
+                if w.event.wait(timeout_s):
+                    assert w.result is not None
+                    return w.result
+        finally:
+            with self._cv:
+                self._waiters.remove(w)
+        raise LinkError(f"system {self.sysid}: command {command} not acknowledged after "
+                        f"{retries + 1} tries (state unknown: the vehicle may have acted)")
+
+    def _expect(self, ok, what: str, timeout_s: float) -> None:
+        with self._cv:
+            if not self._cv.wait_for(ok, timeout=timeout_s):
+                raise LinkError(f"system {self.sysid}: {what} not confirmed by heartbeat "
+                                f"within {timeout_s:g} s")
+
+    def _accepted(self, result: int, what: str) -> None:
+        if result != 0:
+            raise LinkError(f"system {self.sysid}: {what} refused: "
+                            f"{MAV_RESULT_NAMES.get(result, result)}")
+
+    def arm(self, timeout_s: float = 3.0) -> None:
+        self._accepted(self.command(400, 1.0), "arm")
+        self._expect(lambda: self._armed, "arming", timeout_s)
+
+    def disarm(self, timeout_s: float = 3.0) -> None:
+        self._accepted(self.command(400, 0.0), "disarm")
+        self._expect(lambda: not self._armed, "disarming", timeout_s)
+
+    def set_mode(self, mode: str, timeout_s: float = 3.0) -> None:
+        if self.flavour is None:
+            raise LinkError(f"system {self.sysid}: not connected")
+        p1, p2, p3 = self.flavour.set_mode_params(mode, self._armed)
+        self._accepted(self.command(176, p1, p2, p3), f"mode {mode}")
+        target = self.flavour.modes[mode]
+        self._expect(lambda: self._custom_mode == target, f"mode {mode}", timeout_s)
+
+    def start_guided(self, timeout_s: float = 5.0, prestream_s: float = 1.0) -> None:
+        """Stream zero setpoints for prestream_s (PX4 needs it), then enter OFFBOARD/GUIDED."""
+        if self.flavour is None:
+            raise LinkError(f"system {self.sysid}: not connected")
+        self._setpoint = (0.0, 0.0)
+        self._streaming = True
+        if self.flavour.needs_prestream:
+            self._stop.wait(prestream_s)
+        self.set_mode(self.flavour.guided_mode, timeout_s)
+
+    def send_setpoint(self, v_m_s: float, w_rad_s: float) -> None:
+        """Hold (v, w) and stream it at setpoint_rate_hz; sent at once too."""
+        if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s)):
+            raise ValueError(f"setpoint must be finite, got ({v_m_s}, {w_rad_s})")
+        self._setpoint = (v_m_s, w_rad_s)
+        self._streaming = True
+        self._send_setpoint_now(v_m_s, w_rad_s)
+
+    def stop_stream(self) -> None:
+        self._streaming = False
+
+    def hold(self, timeout_s: float = 3.0) -> None:
+        """Zero setpoint, then the flavour's hold mode."""
+        self._setpoint = (0.0, 0.0)
+        if self.flavour is not None:
+            self.set_mode(self.flavour.hold_mode, timeout_s)
+        self._streaming = False
+
+    def read_params(self, names: list[str], timeout_s: float = 3.0) -> dict[str, float]:
+        for n in names:
+            self.hub.send(self.sysid, lambda m, n=n: m.param_request_read_send(
+                self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, n.encode(), -1))
+        with self._cv:
+            self._cv.wait_for(lambda: all(n in self.params for n in names), timeout=timeout_s)
+        return {n: self.params[n] for n in names if n in self.params}
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.hub.unregister(self)
+        if self._own_hub:
+            self.hub.close()

@@ -1,0 +1,153 @@
+"""``VehicleLink`` for PX4 offboard through MAVSDK (``mavsdk`` 4.x, the native binding).
+
+Pinned to mavsdk>=4.1,<5 deliberately: 4.x calls the C++ library in-process (no mavsdk_server,
+no gRPC port on 0.0.0.0). MAVSDK cannot sign MAVLink 2 traffic (MAVSDK#1060): a vehicle that
+requires signing needs the pymavlink backend. The asyncio API runs on a private event loop
+thread so that this backend offers the same synchronous interface as ``MavlinkLink``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+from concurrent.futures import Future
+
+from swarm import frames
+from swarm.errors import LinkError
+from swarm.vehicle.ports import VehicleState
+
+
+class MavsdkLink:
+    """PX4 OFFBOARD with VelocityBodyYawspeed(v, 0, 0, yaw rate) through MAVSDK 4."""
+
+    def __init__(self, url: str, sysid: int = 1) -> None:
+        # MAVSDK URL form: udpin://127.0.0.1:14540 (listen), serial:///dev/ttyACM0:57600
+        self.url = url
+        self.sysid = sysid
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="mavsdk",
+                                        daemon=True)
+        self._thread.start()
+        self._sdk = None
+        self._system = None
+        self._lock = threading.Lock()
+        self._pos: tuple[float, float, float, float] | None = None
+        self._heading: float | None = None
+        self._armed = False
+        self._mode = "UNKNOWN"
+        self._t = -math.inf
+        self._tasks: list[Future] = []
+
+    def _run(self, coro, timeout_s: float):
+        fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
+        try:
+            return fut.result(timeout=timeout_s)
+        except TimeoutError:
+            fut.cancel()
+            raise LinkError(f"MAVSDK call timed out after {timeout_s:g} s") from None
+
+    async def _connect(self, timeout_s: float) -> None:
+        from mavsdk.asyncio import Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        # the companion computer on the vehicle's own system id, component 191
+        self._sdk = Mavsdk(Configuration.create_manual(self.sysid, 191, True))
+        await self._sdk.add_any_connection(self.url)
+        system = await self._sdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            raise LinkError(f"MAVSDK found no autopilot on {self.url} within {timeout_s:g} s")
+        self._system = system
+        self.telemetry = TelemetryAsync(system)
+        self.action = ActionAsync(system)
+        self.offboard = OffboardAsync(system)
+        self._loop.create_task(self._watch_position())
+        self._loop.create_task(self._watch_heading())
+        self._loop.create_task(self._watch_armed())
+        self._loop.create_task(self._watch_mode())
+
+    async def _watch_position(self) -> None:
+        async for pv in self.telemetry.subscribe_position_velocity_ned():
+            x, y, _ = frames.ned_to_enu(pv.position.north_m, pv.position.east_m,
+                                        pv.position.down_m)
+            vx, vy, _ = frames.ned_to_enu(pv.velocity.north_m_s, pv.velocity.east_m_s,
+                                          pv.velocity.down_m_s)
+            with self._lock:
+                self._pos = (x, y, vx, vy)
+                self._t = time.monotonic()
+
+    async def _watch_heading(self) -> None:
+        async for h in self.telemetry.subscribe_heading():
+            with self._lock:
+                self._heading = frames.yaw_to_heading(math.radians(h.heading_deg))
+
+    async def _watch_armed(self) -> None:
+        async for a in self.telemetry.subscribe_armed():
+            with self._lock:
+                self._armed = bool(a)
+
+    async def _watch_mode(self) -> None:
+        async for m in self.telemetry.subscribe_flight_mode():
+            with self._lock:
+                self._mode = str(getattr(m, "name", m)).split(".")[-1]
+
+    def connect(self, timeout_s: float = 10.0) -> None:
+        self._run(self._connect(timeout_s), timeout_s + 2.0)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.state() is not None:
+                return
+            time.sleep(0.05)  # polling our own telemetry cache, bounded by the deadline
+        raise LinkError(f"MAVSDK: no position and heading from {self.url} in {timeout_s:g} s")
+
+    def state(self) -> VehicleState | None:
+        with self._lock:
+            if self._pos is None or self._heading is None:
+                return None
+            x, y, vx, vy = self._pos
+            age = time.monotonic() - self._t
+            return VehicleState(self._t, x, y, self._heading, vx, vy, self._armed, self._mode,
+                                age < 3.0, age)
+
+    def arm(self, timeout_s: float = 3.0) -> None:
+        self._run(self.action.arm(), timeout_s)
+
+    def disarm(self, timeout_s: float = 3.0) -> None:
+        self._run(self.action.disarm(), timeout_s)
+
+    def _velocity(self, v: float, w: float):
+        from mavsdk.asyncio.plugins.offboard import VelocityBodyYawspeed
+
+        # yawspeed is NED (clockwise positive), degrees: the ENU turn rate with its sign flipped
+        return VelocityBodyYawspeed(v, 0.0, 0.0, math.degrees(frames.turn_rate_to_yaw_rate(w)))
+
+    def start_guided(self, timeout_s: float = 5.0) -> None:
+        self._run(self.offboard.set_velocity_body(self._velocity(0.0, 0.0)), timeout_s)
+        self._run(self.offboard.start(), timeout_s)
+
+    def send_setpoint(self, v_m_s: float, w_rad_s: float) -> None:
+        if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s)):
+            raise ValueError(f"setpoint must be finite, got ({v_m_s}, {w_rad_s})")
+        # MAVSDK repeats the last setpoint at 20 Hz by itself
+        self._run(self.offboard.set_velocity_body(self._velocity(v_m_s, w_rad_s)), 2.0)
+
+    def hold(self, timeout_s: float = 3.0) -> None:
+        self._run(self.offboard.set_velocity_body(self._velocity(0.0, 0.0)), timeout_s)
+        self._run(self.offboard.stop(), timeout_s)  # MAVSDK sends DO_SET_MODE HOLD
+
+    def close(self) -> None:
+        async def shutdown() -> None:
+            for t in asyncio.all_tasks(self._loop):
+                if t is not asyncio.current_task():
+                    t.cancel()
+            if self._sdk is not None:
+                self._sdk.destroy()
+
+        try:
+            self._run(shutdown(), 5.0)
+        finally:
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(timeout=5.0)

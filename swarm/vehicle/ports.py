@@ -1,0 +1,35 @@
+"""The ``VehicleLink`` port and the plain data that crosses it (planar ENU, SI)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Latest own-vehicle state, converted from MAVLink at the adapter."""
+
+    t_s: float  # local monotonic time of the newest telemetry
+    x_m: float  # east of home
+    y_m: float  # north of home
+    heading_rad: float  # counter-clockwise from east, (-pi, pi]
+    vx_m_s: float  # east
+    vy_m_s: float  # north
+    armed: bool
+    mode: str
+    link_ok: bool  # a heartbeat from the autopilot within the last 3 s
+    heartbeat_age_s: float
+
+
+class VehicleLink(Protocol):
+    """What the onboard agent needs of its autopilot, whatever the backend."""
+
+    def connect(self, timeout_s: float = 10.0) -> None: ...
+    def state(self) -> VehicleState | None: ...
+    def arm(self, timeout_s: float = 3.0) -> None: ...
+    def disarm(self, timeout_s: float = 3.0) -> None: ...
+    def start_guided(self, timeout_s: float = 5.0) -> None: ...
+    def send_setpoint(self, v_m_s: float, w_rad_s: float) -> None: ...
+    def hold(self, timeout_s: float = 3.0) -> None: ...
+    def close(self) -> None: ...

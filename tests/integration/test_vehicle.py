@@ -1,0 +1,245 @@
+"""mock_vehicle and the vehicle links as real processes over UDP on 127.0.0.1."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from swarm.errors import LinkError
+from swarm.vehicle.mavlink_link import MavlinkHub, MavlinkLink
+from tests.integration.procs import Truth, free_udp_port, mock_vehicle
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture
+def truth():
+    t = Truth()
+    yield t
+    t.close()
+
+
+def fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares circle (centre, radius)."""
+    A = np.c_[2 * xy, np.ones(len(xy))]
+    b = (xy**2).sum(1)
+    c, *_ = np.linalg.lstsq(A, b, rcond=None)
+    centre = c[:2]
+    return centre, float(np.sqrt(c[2] + centre @ centre))
+
+
+def _circle_check(samples: list[dict], v: float, w: float) -> None:
+    xy = np.array([[s["x"], s["y"]] for s in samples])
+    th = np.unwrap([s["theta"] for s in samples])
+    _, r = fit_circle(xy)
+    assert r == pytest.approx(v / abs(w), rel=0.05)
+    # the right way round: heading grows for w > 0 (counter-clockwise, ENU)
+    assert np.sign(th[-1] - th[0]) == np.sign(w)
+
+
+def _steady(samples: list[dict], v: float) -> list[dict]:
+    return [s for s in samples if s["armed"] and abs(s["v"] - v) < 0.02 * v + 1e-3]
+
+
+def test_mavsdk_px4_offboard_circle(truth):
+    from swarm.vehicle.mavsdk_link import MavsdkLink
+
+    port = free_udp_port()
+    with mock_vehicle(1, "px4", [f"udpout:127.0.0.1:{port}"], truth.port, "2,3,0"):
+        link = MavsdkLink(f"udpin://127.0.0.1:{port}", sysid=1)
+        try:
+            link.connect(15.0)
+            st = link.state()
+            assert st is not None
+            assert (st.x_m, st.y_m) == pytest.approx((2.0, 3.0), abs=0.05)
+            assert st.heading_rad == pytest.approx(0.0, abs=0.02)
+            link.arm()
+            v, w = 1.0, -0.5  # a right turn: clockwise in ENU
+            link.send_setpoint(v, w)
+            link.start_guided()
+            link.send_setpoint(v, w)
+            t0 = time.monotonic()
+            assert truth.wait_for(lambda s: len([x for x in s if x["rx"] > t0 + 1.0]) > 400,
+                                  timeout_s=15.0)
+            st = link.state()
+            assert st.mode == "OFFBOARD" and st.armed
+            link.hold()
+        finally:
+            link.close()
+    samples = [s for s in _steady(truth.of(1), v) if s["rx"] > t0 + 1.0]
+    assert len(samples) > 200
+    _circle_check(samples, v, w)
+
+
+def test_pymavlink_ardupilot_guided_circle(truth):
+    port = free_udp_port()
+    with mock_vehicle(2, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port, "0,0,45"):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=2)
+        try:
+            link.connect(10.0)
+            assert link.flavour.name == "ardupilot"
+            st = link.state()
+            assert st.heading_rad == pytest.approx(math.radians(45), abs=0.02)
+            link.arm()
+            link.start_guided()
+            assert link.state().mode == "GUIDED"
+            v, w = 1.5, 0.6  # counter-clockwise
+            link.send_setpoint(v, w)
+            t0 = time.monotonic()
+            assert truth.wait_for(lambda s: len([x for x in s if x["rx"] > t0 + 1.0]) > 500,
+                                  timeout_s=15.0)
+            link.hold()
+            assert link.state().mode == "HOLD"
+        finally:
+            link.close()
+    samples = [s for s in _steady(truth.of(2), v) if s["rx"] > t0 + 1.0]
+    assert len(samples) > 200
+    _circle_check(samples, v, w)
+
+
+def _last_setpoint_then_stop(truth, link, sysid: int, v: float) -> tuple[float, float]:
+    """Stream, stop streaming, return (time of last setpoint, time the vehicle stopped)."""
+    link.send_setpoint(v, 0.0)
+    assert truth.wait_for(lambda s: any(x["sysid"] == sysid and x["v"] > 0.9 * v for x in s),
+                          timeout_s=10.0)
+    link.stop_stream()
+    t_last = time.monotonic()
+    assert truth.wait_for(lambda s: any(x["sysid"] == sysid and x["rx"] > t_last and
+                                        x["v"] < 0.8 * v for x in s), timeout_s=10.0)
+    stopped = next(x["rx"] for x in truth.of(sysid) if x["rx"] > t_last and x["v"] < 0.8 * v)
+    return t_last, stopped
+
+
+def test_px4_failsafe_hold_after_1s(truth):
+    port = free_udp_port()
+    with mock_vehicle(3, "px4", [f"udpout:127.0.0.1:{port}"], truth.port,
+                      extra=["--lag", "0.02", "--max-accel", "50"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=3)
+        try:
+            link.connect(10.0)
+            link.arm()
+            link.start_guided()
+            t_last, stopped = _last_setpoint_then_stop(truth, link, 3, 1.0)
+            assert truth.wait_for(lambda s: any(x["sysid"] == 3 and x["mode"] == "HOLD"
+                                                and x["rx"] > t_last for x in s), 5.0)
+            t_hold = next(x["rx"] for x in truth.of(3) if x["rx"] > t_last and x["mode"] == "HOLD")
+            with link._cv:
+                assert link._cv.wait_for(
+                    lambda: any("Failsafe" in s for s in link.statustexts), timeout=2.0)
+        finally:
+            link.close()
+    assert t_hold - t_last == pytest.approx(1.0, abs=0.15)
+    assert stopped - t_last == pytest.approx(1.0, abs=0.2)
+
+
+def test_ardupilot_failsafe_stop_after_3s_stays_guided(truth):
+    port = free_udp_port()
+    with mock_vehicle(4, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
+                      extra=["--lag", "0.02", "--max-accel", "50"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=4)
+        try:
+            link.connect(10.0)
+            link.arm()
+            link.start_guided()
+            t_last, stopped = _last_setpoint_then_stop(truth, link, 4, 1.0)
+            assert truth.wait_for(lambda s: any(x["sysid"] == 4 and x["rx"] > stopped + 0.3
+                                                for x in s), 5.0)
+            assert link.state().mode == "GUIDED"
+            assert any("target not received" in s for s in link.statustexts)
+        finally:
+            link.close()
+    assert stopped - t_last == pytest.approx(3.0, abs=0.2)
+
+
+def test_px4_refuses_offboard_without_stream():
+    port = free_udp_port()
+    with mock_vehicle(5, "px4", [f"udpout:127.0.0.1:{port}"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=5)
+        try:
+            link.connect(10.0)
+            link.arm()
+            with pytest.raises(LinkError, match="TEMPORARILY_REJECTED"):
+                link.set_mode("OFFBOARD")
+            link.start_guided()  # prestreams first: accepted
+            assert link.state().mode == "OFFBOARD"
+        finally:
+            link.close()
+
+
+def test_several_mocks_one_port_no_cross_talk(truth):
+    port = free_udp_port()
+    hub = MavlinkHub(f"udpin:127.0.0.1:{port}")
+    links = []
+    try:
+        with mock_vehicle(11, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port, "0,0,0"), \
+                mock_vehicle(12, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
+                             "10,0,90"):
+            links = [MavlinkLink(sysid=s, hub=hub) for s in (11, 12)]
+            for ln in links:
+                ln.connect(10.0)
+            assert links[0].state().x_m == pytest.approx(0.0, abs=0.05)
+            assert links[1].state().x_m == pytest.approx(10.0, abs=0.05)
+            links[0].arm()
+            links[0].start_guided()
+            links[0].send_setpoint(1.0, 0.0)
+            t0 = time.monotonic()
+            assert truth.wait_for(lambda s: any(x["sysid"] == 11 and x["rx"] > t0 + 2.0
+                                                for x in s), 10.0)
+            assert links[1].state().mode == "HOLD" and not links[1].state().armed
+    finally:
+        for ln in links:
+            ln.close()
+        hub.close()
+    moved = truth.of(11)[-1]
+    still = truth.of(12)[-1]
+    assert moved["x"] > 1.0
+    assert (still["x"], still["y"]) == pytest.approx((10.0, 0.0), abs=1e-9)
+
+
+def test_link_notices_killed_mock_and_reconnects():
+    port = free_udp_port()
+    link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=7)
+    try:
+        with mock_vehicle(7, "px4", [f"udpout:127.0.0.1:{port}"]) as p:
+            link.connect(10.0)
+            assert link.link_ok
+            p.kill()
+            p.wait(5)
+            t_kill = time.monotonic()
+            with link._cv:
+                assert link._cv.wait_for(lambda: link.lost_count == 1, timeout=5.0)
+            # lost = 3 s after the last heartbeat, which came before the kill; checks at 20 Hz
+            assert time.monotonic() - t_kill <= 3.1
+        with mock_vehicle(7, "px4", [f"udpout:127.0.0.1:{port}"]):
+            with link._cv:
+                assert link._cv.wait_for(lambda: link.recovered_count == 1, timeout=10.0)
+            assert link.link_ok
+    finally:
+        link.close()
+
+
+def test_signing_vehicle_ignores_unsigned_obeys_signed(tmp_path, truth):
+    key = bytes(range(32))
+    kf = tmp_path / "key.bin"
+    kf.write_bytes(key)
+    port = free_udp_port()
+    with mock_vehicle(8, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
+                      extra=["--signing-key", str(kf)]):
+        unsigned = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=8)
+        try:
+            unsigned.connect(10.0)  # a receiver without a key still reads signed telemetry
+            with pytest.raises(LinkError, match="not acknowledged"):
+                unsigned.arm()
+            assert not unsigned.state().armed
+        finally:
+            unsigned.close()
+        signed = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=8, signing_key=key)
+        try:
+            signed.connect(10.0)
+            signed.arm()
+            assert signed.state().armed
+        finally:
+            signed.close()
