@@ -63,8 +63,8 @@ def latency(trials: int = 20) -> None:
                     truth.wait_for(lambda s: s and abs(s[-1]["v"]) < 1e-6, 2.0)
                     t0 = time.monotonic()
                     link.send_setpoint(1.0, 0.0)
-                    ok = truth.wait_for(lambda s, t0=t0: s and s[-1]["rx"] > t0 and s[-1]["v"] > 0.5,
-                                        2.0)
+                    ok = truth.wait_for(
+                        lambda s, t0=t0: s and s[-1]["rx"] > t0 and s[-1]["v"] > 0.5, 2.0)
                     if ok:
                         lat.append((truth.samples[-1]["rx"] - t0) * 1000)
             finally:
