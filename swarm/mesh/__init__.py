@@ -1,0 +1,1 @@
+"""The Zenoh mesh: key expressions, versioned messages, the Zenoh adapter."""

@@ -1,0 +1,49 @@
+"""Every key expression of the mesh, built in one place (docs/mesh.md).
+
+swarm/<name>/agent/<i>/state       AgentState, each agent, at control rate
+swarm/<name>/agent/<i>/telemetry   Telemetry, each agent, at a lower rate
+swarm/<name>/target/obs            TargetObs, the target tracker
+swarm/<name>/cmd/<i>, .../cmd/all  Command, the operator
+swarm/<name>/alive/<i>             liveliness token of agent i (target: alive/target)
+"""
+
+from __future__ import annotations
+
+
+def _check(name: str) -> str:
+    if not name or any(c in name for c in "/*$#?") or name != name.strip():
+        raise ValueError(f"swarm name {name!r} is not a valid key chunk")
+    return name
+
+
+def state(name: str, i: int | str) -> str:
+    return f"swarm/{_check(name)}/agent/{i}/state"
+
+
+def telemetry(name: str, i: int | str) -> str:
+    return f"swarm/{_check(name)}/agent/{i}/telemetry"
+
+
+def target_obs(name: str) -> str:
+    return f"swarm/{_check(name)}/target/obs"
+
+
+def command(name: str, i: int | str) -> str:
+    return f"swarm/{_check(name)}/cmd/{i}"
+
+
+def alive(name: str, i: int | str) -> str:
+    return f"swarm/{_check(name)}/alive/{i}"
+
+
+def everything(name: str) -> str:
+    return f"swarm/{_check(name)}/**"
+
+
+def agent_of(key: str) -> int | None:
+    """Agent number in a state/telemetry/alive key, None otherwise."""
+    parts = key.split("/")
+    for k, p in enumerate(parts):
+        if p in ("agent", "alive") and k + 1 < len(parts) and parts[k + 1].isdigit():
+            return int(parts[k + 1])
+    return None

@@ -1,0 +1,129 @@
+"""Versioned mesh messages (msgspec msgpack); decode + validate -> value or MessageError.
+
+Field names carry units; positions and velocities are planar ENU; times are the sender's clock
+in seconds (Unix epoch). A message of another schema version, with a non-finite number or an
+implausible value is a MessageError, never a crash.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+
+from swarm.errors import MessageError
+
+SCHEMA_VERSION = 1
+MAX_ABS_POSITION_M = 1e6
+MAX_SPEED_M_S = 200.0
+COMMANDS = ("start", "hold", "stop")
+
+
+class AgentState(msgspec.Struct, tag="state"):
+    version: int
+    agent: int  # 1..N
+    seq: int
+    t_s: float
+    x_m: float
+    y_m: float
+    vx_m_s: float
+    vy_m_s: float
+    heading_rad: float
+    mode: str  # the agent's mode: idle, running, holding, stopped, fallback
+
+
+class TargetObs(msgspec.Struct, tag="target"):
+    version: int
+    seq: int
+    t_s: float
+    x_m: float
+    y_m: float
+
+
+class Command(msgspec.Struct, tag="cmd"):
+    version: int
+    seq: int
+    t_s: float
+    action: str  # start | hold | stop
+    agent: int = 0  # 0 = all
+    start_epoch_s: float = 0.0  # scenario t = 0 on the senders' clock (start only)
+    sender: str = "operator"
+
+
+class EdgeTelemetry(msgspec.Struct, array_like=True):
+    name: str
+    d_m: float
+    margin_m: float
+
+
+class TrackTelemetry(msgspec.Struct, array_like=True):
+    source: str  # "2" or "target"
+    age_s: float
+    pos_std_m: float
+    x_m: float
+    y_m: float
+    t_s: float  # the instant the estimate is for
+
+
+class Telemetry(msgspec.Struct, tag="telemetry"):
+    version: int
+    agent: int
+    seq: int
+    t_s: float
+    mode: str
+    status: str
+    reason: str
+    edges: list[EdgeTelemetry]
+    tracks: list[TrackTelemetry]
+    funnel_relaxed_s: float
+    loop_period_mean_s: float
+    loop_jitter_s: float  # std of the control period
+    missed_periods: int
+    link_ok: bool
+    received: dict[str, int] = {}
+    lost: dict[str, int] = {}
+    dropped_invalid: int = 0
+    x_m: float = 0.0
+    y_m: float = 0.0
+
+
+Message = AgentState | TargetObs | Command | Telemetry
+_decoder = msgspec.msgpack.Decoder(Message)
+_encoder = msgspec.msgpack.Encoder()
+
+
+def encode(msg: Message) -> bytes:
+    return _encoder.encode(msg)
+
+
+def _finite(*vals: float) -> bool:
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals)
+
+
+def validate(msg: Message) -> Message:
+    if msg.version != SCHEMA_VERSION:
+        raise MessageError(f"schema version {msg.version}, expected {SCHEMA_VERSION}")
+    if isinstance(msg, AgentState):
+        if not _finite(msg.t_s, msg.x_m, msg.y_m, msg.vx_m_s, msg.vy_m_s, msg.heading_rad):
+            raise MessageError(f"state of agent {msg.agent}: non-finite value")
+        if max(abs(msg.x_m), abs(msg.y_m)) > MAX_ABS_POSITION_M or \
+                math.hypot(msg.vx_m_s, msg.vy_m_s) > MAX_SPEED_M_S:
+            raise MessageError(f"state of agent {msg.agent}: implausible position or speed")
+    elif isinstance(msg, TargetObs):
+        if not _finite(msg.t_s, msg.x_m, msg.y_m):
+            raise MessageError("target observation: non-finite value")
+        if max(abs(msg.x_m), abs(msg.y_m)) > MAX_ABS_POSITION_M:
+            raise MessageError("target observation: implausible position")
+    elif isinstance(msg, Command):
+        if msg.action not in COMMANDS or not _finite(msg.t_s, msg.start_epoch_s):
+            raise MessageError(f"command {msg.action!r} is not one of {COMMANDS}")
+    return msg
+
+
+def decode(data: bytes) -> Message:
+    """Bytes -> validated message; MessageError for anything undecodable or implausible."""
+    try:
+        msg = _decoder.decode(data)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        raise MessageError(f"undecodable message: {exc}") from None
+    return validate(msg)
