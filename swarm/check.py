@@ -141,9 +141,16 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                        f"{TARGET_TURN_FRACTION:.0%} of max_turn_rate "
                        f"{math.degrees(veh.max_turn_rate_rad_s):g} deg/s")
     room = LIMIT_PERIODS * 2.0 * veh.max_speed_m_s / veh.control_rate_hz
+    turn_room = vt * math.pi / veh.max_turn_rate_rad_s  # target travel while turning around
     for k, nm in enumerate(model.names):
         slack = min(model.d_star[k] - model.d_min[k], model.d_max[k] - model.d_star[k])
-        if slack < room:
+        # on a target edge one end is the vehicle's, the other the target's (turn_room)
+        if model.edges[k, 1] == model.n and slack < room / 2 + turn_room:
+            reasons.append(f"edge {nm}: hard limits too tight for the vehicles: only {slack:.3f} m "
+                           f"between d* and a limit, need {room / 2 + turn_room:.3f} m (the "
+                           f"target covers {turn_room:.3f} m while a vehicle turns around, plus "
+                           f"{LIMIT_PERIODS:g} control periods of the vehicle at top speed)")
+        elif slack < room:
             reasons.append(f"edge {nm}: hard limits too tight for the vehicles: only {slack:.3f} m "
                            f"between d* and a limit, need {room:.3f} m (both ends at "
                            f"{veh.max_speed_m_s:g} m/s for {LIMIT_PERIODS:g} control periods of "

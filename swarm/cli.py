@@ -73,6 +73,64 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     return EXIT_OK if not bad else EXIT_NOGO
 
 
+def _zenoh_arg(args: argparse.Namespace):
+    if args.zenoh:
+        return args.zenoh
+    from swarm.mesh.zenoh_mesh import peer_config
+
+    return peer_config(args.listen or ["tcp/127.0.0.1:0"], args.connect or [])
+
+
+def _cmd_agent(args: argparse.Namespace) -> int:
+    import logging
+
+    from swarm.agent import Agent, AgentOptions
+    from swarm.config import load_scenario
+
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s swarm-agent %(message)s")
+    key = None
+    if args.signing_key:
+        key = Path(args.signing_key).read_bytes().strip()
+        key = bytes.fromhex(key.decode()) if len(key) == 64 else key
+    opt = AgentOptions(load_scenario(args.config), args.agent, args.vehicle, _zenoh_arg(args),
+                       args.backend, args.sysid, key, args.log_file)
+    return Agent(opt).run()
+
+
+def _cmd_target(args: argparse.Namespace) -> int:
+    from swarm import target_source
+    from swarm.config import load_scenario
+
+    return target_source.run(load_scenario(args.config), _zenoh_arg(args), args.rate,
+                             args.noise, args.dropout, args.seed)
+
+
+def _cmd_sitl(args: argparse.Namespace) -> int:
+    from swarm import sitl
+
+    s = sitl.run(sitl.SitlOptions(args.config, args.duration, Path(args.out), args.plots,
+                                  args.autopilot, args.kill_agent, args.kill_at))
+    for k in ("hard_constraints_ok", "min_hard_margin_m", "final_max_abs_distance_error_m",
+              "final_max_velocity_error_mps", "all_stopped_within_s", "recorded_messages"):
+        print(f"{k:32s} {json.dumps(s.get(k))}")
+    print(f"wrote {Path(args.out) / 'summary.json'}")
+    return EXIT_OK if s["hard_constraints_ok"] else EXIT_NOGO
+
+
+def _cmd_monitor(args: argparse.Namespace) -> int:
+    from swarm import monitor
+
+    return monitor.run(args.swarm, _zenoh_arg(args), args.once)
+
+
+def _add_zenoh(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--zenoh", help="Zenoh JSON5 config file (configs/zenoh/)")
+    p.add_argument("--listen", action="append",
+                   help="Zenoh listen endpoint, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--connect", action="append", help="Zenoh peer endpoint (repeatable)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="swarm", description="Target-enclosing swarm stack.")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -96,6 +154,45 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--out", required=True)
     bt.add_argument("--jobs", type=int, default=2, help="worker processes")
     bt.set_defaults(func=_cmd_batch)
+
+    ag = sub.add_parser("agent", help="the onboard agent of one vehicle")
+    ag.add_argument("config")
+    ag.add_argument("--agent", type=int, required=True, help="agent number 1..N")
+    ag.add_argument("--vehicle", required=True,
+                    help="autopilot connection: udpin:127.0.0.1:14541, /dev/ttyACM0, ...")
+    ag.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
+    ag.add_argument("--sysid", type=int, help="MAVLink system id (default: the agent number)")
+    ag.add_argument("--signing-key", help="MAVLink 2 signing key file (pymavlink backend)")
+    ag.add_argument("--log-file", help="JSON lines of every control step")
+    ag.add_argument("--log-level", default="INFO")
+    _add_zenoh(ag)
+    ag.set_defaults(func=_cmd_agent)
+
+    tg = sub.add_parser("target", help="publish target observations from the configured motion")
+    tg.add_argument("config")
+    tg.add_argument("--rate", type=float, default=10.0, help="Hz")
+    tg.add_argument("--noise", type=float, default=0.0, help="position noise std, m")
+    tg.add_argument("--dropout", type=float, default=0.0, help="fraction of samples not sent")
+    tg.add_argument("--seed", type=int, default=0)
+    _add_zenoh(tg)
+    tg.set_defaults(func=_cmd_target)
+
+    si = sub.add_parser("sitl", help="the whole swarm locally against mock vehicles")
+    si.add_argument("config")
+    si.add_argument("--duration", type=float, default=60.0, help="seconds after the start")
+    si.add_argument("--out", required=True)
+    si.add_argument("--plots", action="store_true")
+    si.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    si.add_argument("--kill-agent", type=int, help="fault injection: SIGKILL this agent ...")
+    si.add_argument("--kill-at", type=float, default=10.0, help="... this many seconds in")
+    si.set_defaults(func=_cmd_sitl)
+
+    mo = sub.add_parser("monitor", help="live terminal view of a running swarm")
+    mo.add_argument("--swarm", default="paper-field", help="swarm name (scenario name)")
+    mo.add_argument("--once", type=float, default=None,
+                    help="collect this many seconds, print one snapshot and exit")
+    _add_zenoh(mo)
+    mo.set_defaults(func=_cmd_monitor)
 
     s = sub.add_parser("sim", help="simulate a scenario (exact law or deployed controller)")
     s.add_argument("config")

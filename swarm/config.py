@@ -194,6 +194,16 @@ class SensingConfig:
 
 
 @dataclass(frozen=True)
+class NetworkConfig:
+    """Impairment of what agents receive over the mesh (software in the loop)."""
+
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+    loss: float = 0.0  # fraction of messages dropped
+    seed: int = 0
+
+
+@dataclass(frozen=True)
 class SimConfig:
     duration_s: float = 50.0
     log_rate_hz: float = 100.0
@@ -212,6 +222,7 @@ class Scenario:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     sensing: SensingConfig = field(default_factory=SensingConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
     source: str = ""
 
     @property
@@ -224,6 +235,7 @@ class Scenario:
 _V = VehicleConfig()
 _S = SimConfig()
 _N = SensingConfig()
+_W = NetworkConfig()
 
 
 def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
@@ -333,9 +345,18 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     if sensing.dropout >= 1.0:
         raise ConfigError(se.key("dropout"), f"must be below 1, got {sensing.dropout:g}")
     se.done()
+
+    nw = top.table("network", required=False)
+    network = NetworkConfig(nw.number("delay_ms", _W.delay_ms, nonneg=True),
+                            nw.number("jitter_ms", _W.jitter_ms, nonneg=True),
+                            nw.number("loss", _W.loss, nonneg=True),
+                            nw.integer("seed", _W.seed, minimum=0))
+    if network.loss >= 1.0:
+        raise ConfigError(nw.key("loss"), f"must be below 1, got {network.loss:g}")
+    nw.done()
     top.done()
     return Scenario(name, formation, limits, control, target, tuple(agents), vehicle, sim,
-                    sensing, source)
+                    sensing, network, source)
 
 
 def _pair(v: tuple[float, ...]) -> tuple[float, float]:

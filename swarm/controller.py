@@ -266,9 +266,21 @@ class BatchController:
         v_nom = np.clip(np.where(np.isfinite(v_nom), v_nom, 0.0), 0.0, lim.max_speed_m_s)
 
         # --- rule 5: safety filter on v along the arc of the next period
-        v, unsafe = self._safety_filter(Pc, Pdc, d, theta, v_nom, w, fallback | out)
+        skip = fallback | out
+        v, unsafe, worst = self._safety_filter(Pc, Pdc, d, theta, v_nom, w, skip)
+        w_nominal = w.copy()
+        if np.any(unsafe):
+            # no safe speed on this arc: try turning hard either way (escape a closing target)
+            wm = lim.max_turn_rate_rad_s
+            for w_try in (np.full(K, wm), np.full(K, -wm)):
+                v2, unsafe2, worst2 = self._safety_filter(Pc, Pdc, d, theta, v_nom, w_try, skip)
+                better = unsafe & (~unsafe2 | (worst2 > worst))
+                v = np.where(better, v2, v)
+                w = np.where(better, w_try, w)
+                worst = np.where(better, worst2, worst)
+                unsafe = unsafe & unsafe2
         reason[unsafe & (reason == Reason.NONE)] = Reason.NO_SAFE_SPEED
-        filtered = np.abs(v - v_nom) > 1e-9
+        filtered = (np.abs(v - v_nom) > 1e-9) | (np.abs(w - w_nominal) > 1e-12)
 
         # --- rule 6: fallback
         fb = (reason != Reason.NONE) & (reason != Reason.NO_SAFE_SPEED)
@@ -297,8 +309,11 @@ class BatchController:
 
     def _safety_filter(self, P: np.ndarray, Pdot: np.ndarray, d: np.ndarray,
                        theta: np.ndarray, v_nom: np.ndarray, w: np.ndarray,
-                       skip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Forward speed closest to v_nom that keeps every own edge inside its share of margin."""
+                       skip: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Forward speed closest to v_nom that keeps every own edge inside its share of margin.
+
+        Returns (v, no_safe_candidate, worst margin along the chosen arc), each (K,).
+        """
         b, lim = self.b, self.lim
         K = theta.size
         dt = lim.dt_s
@@ -329,12 +344,17 @@ class BatchController:
         dn = np.hypot(rx, ry)  # (M, C, S)
         lo, hi = b.d_min[:, None, None], b.d_max[:, None, None]
         share = np.where(tgt, 1.0, SAFETY_SHARE)[:, None, None]
+        # a target edge keeps, beyond the floor, the distance the target covers while the
+        # unicycle turns around (pi / max_turn_rate): a forward-only vehicle needs that to escape
+        v_other = np.hypot(Pdot[other][:, 0], Pdot[other][:, 1])
+        floor = SAFETY_FLOOR_M + np.where(tgt, v_other * math.pi / lim.max_turn_rate_rad_s, 0.0)
+        floor = floor[:, None, None]
         m_lo = (d - b.d_min)[:, None, None]
         m_hi = (b.d_max - d)[:, None, None]
         dd = dn - d[:, None, None]
         # each end may use its share of the margin toward a limit (moving away is always allowed)
-        ok_lo = -dd <= share * np.maximum(m_lo - SAFETY_FLOOR_M, 0.0)
-        ok_hi = dd <= share * np.maximum(m_hi - SAFETY_FLOOR_M, 0.0)
+        ok_lo = -dd <= share * np.maximum(m_lo - floor, 0.0)
+        ok_hi = dd <= share * np.maximum(m_hi - floor, 0.0)
         ok_edge = np.all(ok_lo & ok_hi, axis=2)  # (M, C)
         ok = np.ones((K, cand.shape[1]), dtype=bool)
         np.logical_and.at(ok, own, ok_edge)
@@ -347,7 +367,7 @@ class BatchController:
         best = np.where(none_ok, np.argmax(worst, axis=1), best)
         v = cand[np.arange(K), best]
         v = np.where(skip, 0.0, v)
-        return v, none_ok & ~skip
+        return v, none_ok & ~skip, worst[np.arange(K), best]
 
 
 def _max_scale(v0: np.ndarray, g: np.ndarray, vmax: float) -> np.ndarray:

@@ -110,12 +110,19 @@ def draw_scenario(rng: np.random.Generator, name: str, duration: float = 60.0) -
 
 
 def is_deployable(doc: dict[str, Any]) -> bool:
-    """Passes ``swarm check`` in deployed mode (heading errors beyond e_bar are recovered)."""
+    """Passes ``swarm check`` in deployed mode (heading errors beyond e_bar are recovered), and
+    every agent starts at least the target's turn-around travel away from the target limits."""
     try:
         model = build(parse_scenario(doc))
     except (ConfigError, ValueError):
         return False
-    return check.run_checks(model, mode="deployed").go
+    if not check.run_checks(model, mode="deployed").go:
+        return False
+    veh = model.scenario.vehicle
+    turn_room = model.target.max_speed() * math.pi / veh.max_turn_rate_rad_s
+    tgt = model.edges[:, 1] == model.n
+    margin0 = np.minimum(model.d_init - model.d_min, model.d_max - model.d_init)
+    return bool(np.all(margin0[tgt] > turn_room))
 
 
 def generate(count: int, seed: int, out: Path, duration: float = 60.0) -> list[Path]:

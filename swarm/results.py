@@ -36,6 +36,11 @@ def summarize(res: SimResult) -> dict[str, Any]:
     vel_err = np.linalg.norm(vel - tr.v0[:, None, :], axis=-1)
     final_dist = float(np.max(np.abs(e[-1])))
     final_head = float(np.max(np.abs(tr.e_theta[-1])))
+    # heading against the target's velocity direction: what every heading tends to once the
+    # formation translates with the target (paper claim iii); independent of the command's jitter
+    v0_dir = np.arctan2(tr.v0[-1, 1], tr.v0[-1, 0])
+    final_vs_target = float(np.max(np.abs(np.mod(tr.theta[-1] - v0_dir + np.pi, 2 * np.pi)
+                                          - np.pi)))
     c = res.checks
     summary: dict[str, Any] = {
         "scenario": m.scenario.name,
@@ -60,8 +65,9 @@ def summarize(res: SimResult) -> dict[str, Any]:
         "final_max_velocity_error_mps": _finite(float(np.max(vel_err[-1]))),
         "max_speed_mps": _finite(float(np.max(np.abs(tr.v)))),
         "max_turn_rate_dps": _finite(math.degrees(float(np.max(np.abs(tr.w))))),
+        "final_max_heading_vs_target_deg": _finite(math.degrees(final_vs_target)),
         "converged": bool(res.completed and final_dist < CONVERGED_DISTANCE_M
-                          and final_head < CONVERGED_HEADING_RAD),
+                          and min(final_head, final_vs_target) < CONVERGED_HEADING_RAD),
     }
     summary.update(res.extras)
     return summary

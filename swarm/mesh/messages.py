@@ -50,13 +50,13 @@ class Command(msgspec.Struct, tag="cmd"):
     sender: str = "operator"
 
 
-class EdgeTelemetry(msgspec.Struct, array_like=True):
+class EdgeTelemetry(msgspec.Struct):
     name: str
     d_m: float
     margin_m: float
 
 
-class TrackTelemetry(msgspec.Struct, array_like=True):
+class TrackTelemetry(msgspec.Struct):
     source: str  # "2" or "target"
     age_s: float
     pos_std_m: float
@@ -114,9 +114,9 @@ def validate(msg: Message) -> Message:
             raise MessageError("target observation: non-finite value")
         if max(abs(msg.x_m), abs(msg.y_m)) > MAX_ABS_POSITION_M:
             raise MessageError("target observation: implausible position")
-    elif isinstance(msg, Command):
-        if msg.action not in COMMANDS or not _finite(msg.t_s, msg.start_epoch_s):
-            raise MessageError(f"command {msg.action!r} is not one of {COMMANDS}")
+    elif isinstance(msg, Command) and (msg.action not in COMMANDS
+                                       or not _finite(msg.t_s, msg.start_epoch_s)):
+        raise MessageError(f"command {msg.action!r} is not one of {COMMANDS}")
     return msg
 
 

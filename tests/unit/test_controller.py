@@ -81,8 +81,8 @@ def test_nominal_inputs_give_nominal_structure(paper_model):
 
 def test_heading_recovery_when_facing_away(paper_model):
     m = paper_model
-    c = _controller(paper_model, 1)
-    cmd = c.step(m.p_init[1], m.theta_init[1] + math.pi, m.p_init[[0, 2]], np.zeros((2, 2)),
+    c = _controller(paper_model, 0)  # agent 1: far enough from every limit to turn in place
+    cmd = c.step(m.p_init[0], m.theta_init[0] + math.pi, m.p_init[[1]], np.zeros((1, 2)),
                  m.target.p_init, m.target.velocity(0.0))
     assert cmd.status == ctl.Status.HEADING_RECOVERY
     assert abs(cmd.w_rad_s) == pytest.approx(LIMITS.max_turn_rate_rad_s)

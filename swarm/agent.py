@@ -1,0 +1,325 @@
+"""The onboard agent: composition root for one vehicle (``swarm agent CONFIG --agent i``).
+
+Each control period: read the own vehicle over MAVLink, publish the own state on the mesh,
+feed received neighbour states and target observations into their Kalman tracks, predict them
+to the control instant, run the deployed controller, send (v, w). Safe behaviours (reason in
+telemetry): a graph neighbour or the target stale or gone (liveliness), or a neighbour holding,
+makes the agent hold (zero setpoint; the hold propagates through the graph so no inter-agent
+edge is stretched by half the swarm driving on); a lost vehicle link stops commanding until
+heartbeats return; a controller fallback is sent as its own safe command. Mesh commands: start,
+hold, stop, to one agent or all. SIGTERM/SIGINT: vehicle told to hold, mesh closed, log flushed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import signal
+import statistics
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from swarm import controller as ctl
+from swarm.config import Scenario
+from swarm.errors import LinkError, MessageError
+from swarm.estimation import Track
+from swarm.mesh import keys
+from swarm.mesh import messages as msg
+from swarm.mesh.zenoh_mesh import Impairment, ZenohMesh
+from swarm.scenario import build
+
+log = logging.getLogger("swarm.agent")
+
+TELEMETRY_RATE_HZ = 5.0
+HOLDING_MODES = ("holding", "fallback", "link_lost", "stopped")
+
+
+@dataclass
+class AgentOptions:
+    scenario: Scenario
+    agent: int  # 1..N
+    vehicle_url: str
+    zenoh: dict | str | Path
+    backend: str = "pymavlink"
+    sysid: int | None = None
+    signing_key: bytes | None = None
+    log_file: str | None = None
+    impaired: bool = True  # apply [network] impairment to what this agent receives
+
+
+@dataclass
+class Peer:
+    track: Track = field(default_factory=Track)
+    last_seq: int = -1
+    received: int = 0
+    lost: int = 0
+    left: bool = False
+    mode: str = "unknown"
+
+
+class Agent:
+    def __init__(self, opt: AgentOptions) -> None:
+        self.opt = opt
+        sc = opt.scenario
+        self.model = build(sc)
+        self.name = sc.name
+        self.i = opt.agent
+        if not 1 <= self.i <= self.model.n:
+            raise ValueError(f"--agent must be in 1..{self.model.n}, got {self.i}")
+        self.view = self.model.local_view(self.i - 1)
+        self.nbrs = [j + 1 for j in self.view.neighbours]  # 1-based agent numbers
+        self.dt = 1.0 / sc.vehicle.control_rate_hz
+        self.limits = ctl.Limits(sc.vehicle.max_speed_m_s, sc.vehicle.max_turn_rate_rad_s,
+                                 self.dt)
+        self.controller = self._new_controller()
+        self.peers = {str(j): Peer() for j in self.nbrs}
+        self.peers["target"] = Peer(Track(q_accel=1.0, r_pos_m=0.1))
+        self.mode = "idle"
+        self.reason = "waiting for start"
+        self.status = "idle"
+        self.start_epoch: float | None = None
+        self.seq = 0
+        self.tel_seq = 0
+        self.invalid = 0
+        self.periods: deque[float] = deque(maxlen=200)
+        self.missed = 0
+        self.running = True
+        self.last_cmd: ctl.Command | None = None
+        self.link = None
+        self.logf = None
+
+    def _new_controller(self) -> ctl.Controller:
+        sc = self.opt.scenario
+        return ctl.Controller(self.view, self.model.d_min, self.model.d_max, sc.control.mu_m,
+                              self.limits)
+
+    # ------------------------------------------------------------------ wiring
+    def _open_link(self):
+        sysid = self.opt.sysid or self.i
+        if self.opt.backend == "mavsdk":
+            from swarm.vehicle.mavsdk_link import MavsdkLink
+
+            return MavsdkLink(self.opt.vehicle_url, sysid)
+        from swarm.vehicle.mavlink_link import MavlinkLink
+
+        return MavlinkLink(self.opt.vehicle_url, sysid, signing_key=self.opt.signing_key,
+                           setpoint_rate_hz=max(10.0, self.opt.scenario.vehicle.control_rate_hz))
+
+    def run(self) -> int:
+        """The process's life: returns the exit code."""
+
+        def stop(signum, frame) -> None:
+            self.running = False
+
+        signal.signal(signal.SIGTERM, stop)
+        signal.signal(signal.SIGINT, stop)
+        net = self.opt.scenario.network
+        imp = Impairment(net.delay_ms, net.jitter_ms, net.loss, net.seed * 1000 + self.i) \
+            if self.opt.impaired else Impairment()
+        with contextlib.ExitStack() as stack:
+            if self.opt.log_file:
+                self.logf = stack.enter_context(open(self.opt.log_file, "w", encoding="utf-8"))
+            mesh = stack.enter_context(ZenohMesh(self.opt.zenoh, imp))
+            self.mesh = mesh
+            for j in self.nbrs:
+                mesh.subscribe(keys.state(self.name, j))
+                mesh.watch_alive(keys.alive(self.name, j))
+            mesh.subscribe(keys.target_obs(self.name))
+            mesh.watch_alive(keys.alive(self.name, "target"))
+            mesh.subscribe(keys.command(self.name, self.i), impaired=False)
+            mesh.subscribe(keys.command(self.name, "all"), impaired=False)
+            self.link = self._open_link()
+            stack.callback(self._shutdown_vehicle)
+            try:
+                self.link.connect(timeout_s=20.0)
+            except LinkError as exc:
+                log.error("agent %d: %s", self.i, exc)
+                return 1
+            mesh.declare_alive(keys.alive(self.name, self.i))
+            self._loop()
+        return 0
+
+    def _shutdown_vehicle(self) -> None:
+        if self.link is None:
+            return
+        try:
+            if self.mode == "running":
+                self.link.hold()
+        except (LinkError, ValueError) as exc:
+            log.warning("agent %d: hold on shutdown failed: %s", self.i, exc)
+        finally:
+            self.link.close()
+
+    # ------------------------------------------------------------------ loop
+    def _loop(self) -> None:
+        next_t = time.monotonic()
+        next_tel = next_t
+        last = None
+        while self.running:
+            now_m = time.monotonic()
+            if last is not None:
+                self.periods.append(now_m - last)
+                if now_m - last > 1.5 * self.dt:
+                    self.missed += 1
+            last = now_m
+            self._period(time.time(), now_m)
+            if now_m >= next_tel:
+                self._telemetry(time.time())
+                next_tel += 1.0 / TELEMETRY_RATE_HZ
+            next_t += self.dt
+            wait = next_t - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)  # the loop's own pacing
+            else:
+                next_t = time.monotonic()
+
+    def _period(self, now: float, now_m: float) -> None:
+        st = self.link.state()
+        self._drain(now)
+        if st is None or not st.link_ok:
+            if self.mode == "running":
+                self.mode = "link_lost"
+            self.reason = "vehicle link lost (no heartbeat for 3 s)"
+            self.status = "fallback"
+            return
+        if self.mode == "link_lost":
+            self.mode = "running"
+        # the own state, stamped with the telemetry's age
+        t_state = now - max(0.0, now_m - st.t_s)
+        self.seq += 1
+        self.mesh.put(keys.state(self.name, self.i), msg.encode(msg.AgentState(
+            msg.SCHEMA_VERSION, self.i, self.seq, t_state, st.x_m, st.y_m, st.vx_m_s, st.vy_m_s,
+            st.heading_rad, self.mode)))
+        if self.mode != "running":
+            return
+        problem = self._neighbourhood_problem(now)
+        if problem:
+            self.reason = problem
+            self.status = "holding"
+            self.link.send_setpoint(0.0, 0.0)
+            return
+        p_n = np.array([self.peers[str(j)].track.predict(now)[0] for j in self.nbrs])
+        v_n = np.array([self.peers[str(j)].track.predict(now)[1] for j in self.nbrs])
+        p0, v0, _ = self.peers["target"].track.predict(now)
+        cmd = self.controller.step(np.array([st.x_m, st.y_m]), st.heading_rad, p_n, v_n, p0, v0)
+        self.last_cmd = cmd
+        self.status = cmd.status.name.lower()
+        self.reason = cmd.reason.name.lower()
+        self.link.send_setpoint(cmd.v_m_s, cmd.w_rad_s)
+        if self.logf:
+            self.logf.write(json.dumps({"t": now, "x": st.x_m, "y": st.y_m,
+                                        "heading": st.heading_rad, "v": cmd.v_m_s,
+                                        "w": cmd.w_rad_s, "status": self.status}) + "\n")
+
+    def _neighbourhood_problem(self, now: float) -> str:
+        stale = self.opt.scenario.sensing.stale_after_s
+        for src, peer in self.peers.items():
+            what = "target" if src == "target" else f"neighbour {src}"
+            if peer.left:
+                return f"{what} left the mesh"
+            if not peer.track.initialised:
+                return f"no estimate of {what} yet"
+            if peer.track.age(now) > stale:
+                return f"{what} estimate stale ({peer.track.age(now):.1f} s)"
+            if src != "target" and peer.mode in HOLDING_MODES:
+                return f"neighbour {src} is {peer.mode}"
+        return ""
+
+    def _drain(self, now: float) -> None:
+        for key, data in self.mesh.poll():
+            try:
+                m = msg.decode(data)
+            except MessageError as exc:
+                self.invalid += 1
+                log.warning("agent %d: dropped a message on %s: %s", self.i, key, exc,
+                            extra={"agent": self.i})
+                continue
+            if isinstance(m, msg.AgentState) and str(m.agent) in self.peers:
+                p = self.peers[str(m.agent)]
+                if m.seq > p.last_seq + 1 and p.last_seq >= 0:
+                    p.lost += m.seq - p.last_seq - 1
+                p.last_seq = max(p.last_seq, m.seq)
+                p.received += 1
+                p.mode = m.mode
+                p.left = False
+                p.track.update(m.t_s, [m.x_m, m.y_m], [m.vx_m_s, m.vy_m_s])
+            elif isinstance(m, msg.TargetObs):
+                p = self.peers["target"]
+                if m.seq > p.last_seq + 1 and p.last_seq >= 0:
+                    p.lost += m.seq - p.last_seq - 1
+                p.last_seq = max(p.last_seq, m.seq)
+                p.received += 1
+                p.left = False
+                p.track.update(m.t_s, [m.x_m, m.y_m])
+            elif isinstance(m, msg.Command) and m.agent in (0, self.i):
+                self._command(m)
+        for key, alive in self.mesh.alive_events():
+            src = key.rsplit("/", 1)[-1]
+            if src in self.peers and not alive:
+                self.peers[src].left = True
+                log.warning("agent %d: %s left the mesh", self.i, src)
+
+    def _command(self, m: msg.Command) -> None:
+        log.info("agent %d: command %s", self.i, m.action)
+        try:
+            if m.action == "start":
+                self.start_epoch = m.start_epoch_s or time.time()
+                if not self.link.state().armed:
+                    self.link.arm()
+                self.link.start_guided()
+                self.controller = self._new_controller()
+                self.mode = "running"
+                self.reason = "none"
+            elif m.action == "hold":
+                self.link.hold()
+                self.mode = "holding"
+                self.reason = "operator hold"
+            elif m.action == "stop":
+                if self.mode in ("running", "holding"):
+                    self.link.hold()
+                self.link.disarm()
+                self.mode = "stopped"
+                self.reason = "operator stop"
+        except LinkError as exc:
+            self.reason = f"command {m.action} failed: {exc}"
+            log.error("agent %d: %s", self.i, self.reason)
+
+    def _telemetry(self, now: float) -> None:
+        st = self.link.state() if self.link else None
+        edges = []
+        if st is not None:
+            own = np.array([st.x_m, st.y_m])
+            for r, (a, b) in zip(self.view.edge_rows, zip(self.view.edges.a, self.view.edges.b)):
+                other = b if a == 0 else a
+                src = "target" if other == len(self.nbrs) + 1 else str(self.nbrs[other - 1])
+                tr = self.peers[src].track
+                if not tr.initialised:
+                    continue
+                d = float(np.linalg.norm(own - tr.predict(now)[0]))
+                margin = min(d - self.model.d_min[r], self.model.d_max[r] - d)
+                edges.append(msg.EdgeTelemetry(self.model.names[r], d, float(margin)))
+        tracks = []
+        for src, p in self.peers.items():
+            if p.track.initialised:
+                pos = p.track.predict(now)[0]
+                tracks.append(msg.TrackTelemetry(src, float(p.track.age(now)),
+                                                 float(p.track.position_std(now)),
+                                                 float(pos[0]), float(pos[1]), now))
+        per = list(self.periods)
+        self.tel_seq += 1
+        t = msg.Telemetry(
+            msg.SCHEMA_VERSION, self.i, self.tel_seq, now, self.mode, self.status, self.reason,
+            edges, tracks, self.controller.relaxed_s,
+            statistics.fmean(per) if per else math.nan,
+            statistics.pstdev(per) if len(per) > 1 else 0.0, self.missed,
+            bool(st is not None and st.link_ok),
+            {k: p.received for k, p in self.peers.items()},
+            {k: p.lost for k, p in self.peers.items()}, self.invalid,
+            st.x_m if st else 0.0, st.y_m if st else 0.0)
+        self.mesh.put(keys.telemetry(self.name, self.i), msg.encode(t))

@@ -1,0 +1,164 @@
+"""The mesh over eclipse-zenoh: explicit endpoints, liveliness, and a loss/delay knob.
+
+Zenoh callbacks only store what arrived (never call zenoh, never block: zenoh-notes 4.4, 4.7);
+the owner drains them with ``poll(now)`` on its own loop. The impairment knob drops and delays
+received samples with a seeded generator, so lossy software-in-the-loop runs are reproducible.
+The session is opened by ``__enter__`` and always closed by ``__exit__`` (zenoh-notes 4.1).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import json
+import random
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from swarm.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Impairment:
+    """Per received message: dropped with probability ``loss``, else delayed."""
+
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+    loss: float = 0.0
+    seed: int = 0
+
+
+def peer_config(listen: list[str], connect: list[str], lease_ms: int = 1000,
+                multicast: bool = False, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A peer-mode config with explicit endpoints, multicast scouting off, a short lease."""
+    cfg: dict[str, Any] = {
+        "mode": "peer",
+        "listen": {"endpoints": listen},
+        "connect": {"endpoints": connect},
+        "scouting": {"multicast": {"enabled": multicast}},
+        "transport": {"link": {"tx": {"lease": lease_ms}}},
+    }
+    if extra:
+        _merge(cfg, extra)
+    return cfg
+
+
+def _merge(a: dict[str, Any], b: dict[str, Any]) -> None:
+    for k, v in b.items():
+        if isinstance(v, dict) and isinstance(a.get(k), dict):
+            _merge(a[k], v)
+        else:
+            a[k] = v
+
+
+class ZenohMesh:
+    """One Zenoh session: publish bytes, subscribe into an inbox, liveliness in and out."""
+
+    def __init__(self, config: dict[str, Any] | str | Path,
+                 impairment: Impairment | None = None) -> None:
+        self.config = config
+        self.imp = impairment or Impairment()
+        self._rng = random.Random(self.imp.seed)
+        self._lock = threading.Lock()
+        self._inbox: list[tuple[float, int, str, bytes]] = []
+        self._events: list[tuple[str, bool]] = []  # (key, alive)
+        self._order = itertools.count()
+        self._pubs: dict[str, Any] = {}
+        self._subs: list[Any] = []
+        self._tokens: list[Any] = []
+        self.session = None
+        self.received = 0
+        self.dropped_by_impairment = 0
+
+    def __enter__(self) -> ZenohMesh:
+        try:
+            if isinstance(self.config, dict):
+                cfg = zenoh.Config.from_json5(json.dumps(self.config))
+            else:  # a JSON5 file (configs/zenoh/*.json5 or a rendered bundle's)
+                cfg = zenoh.Config.from_file(str(self.config))
+        except Exception as exc:  # zenoh raises ZError naming the offending key
+            raise ConfigError(str(self.config) if not isinstance(self.config, dict) else "zenoh",
+                              f"invalid Zenoh config: {exc}") from None
+        self.session = zenoh.open(cfg)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.session is None:
+            return
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:  # already gone with the session
+                pass
+        for t in self._tokens:
+            try:
+                t.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+        self._tokens.clear()
+        self.session.close()
+        self.session = None
+
+    # ------------------------------------------------------------------ out
+    def put(self, key: str, payload: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(key,
+                                                 congestion_control=zenoh.CongestionControl.DROP)
+            self._pubs[key] = pub
+        pub.put(payload)
+
+    def declare_alive(self, key: str) -> None:
+        self._tokens.append(self.session.liveliness().declare_token(key))
+
+    # ------------------------------------------------------------------ in
+    def subscribe(self, key_expr: str, impaired: bool = True) -> None:
+        def on_sample(sample) -> None:
+            now = time.monotonic()
+            key = str(sample.key_expr)
+            data = sample.payload.to_bytes()
+            with self._lock:
+                self.received += 1
+                delay = 0.0
+                if impaired:
+                    if self.imp.loss > 0 and self._rng.random() < self.imp.loss:
+                        self.dropped_by_impairment += 1
+                        return
+                    delay = max(0.0, self.imp.delay_ms + self._rng.gauss(0.0, self.imp.jitter_ms)
+                                if self.imp.jitter_ms else self.imp.delay_ms) / 1000.0
+                heapq.heappush(self._inbox, (now + delay, next(self._order), key, data))
+
+        self._subs.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def watch_alive(self, key_expr: str) -> None:
+        def on_token(sample) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            with self._lock:
+                self._events.append((str(sample.key_expr), alive))
+
+        self._subs.append(self.session.liveliness().declare_subscriber(key_expr, on_token,
+                                                                        history=True))
+
+    def poll(self, now: float | None = None) -> list[tuple[str, bytes]]:
+        """Messages whose (impaired) delivery time has come, oldest first."""
+        now = time.monotonic() if now is None else now
+        out = []
+        with self._lock:
+            while self._inbox and self._inbox[0][0] <= now:
+                _, _, key, data = heapq.heappop(self._inbox)
+                out.append((key, data))
+        return out
+
+    def alive_events(self) -> list[tuple[str, bool]]:
+        with self._lock:
+            ev, self._events = self._events, []
+        return ev

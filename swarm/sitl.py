@@ -1,0 +1,333 @@
+"""``swarm sitl``: the whole swarm on one machine, as separate processes, and its recording.
+
+Starts one mock vehicle and one agent per agent and the target source (real Zenoh on 127.0.0.1,
+real MAVLink over UDP), records every mesh message, starts the swarm with a mesh command, stops
+everything at the end (SIGTERM, then SIGKILL after a watchdog timeout) and writes the summary
+computed from the mock vehicles' ground truth.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm.config import Scenario, load_scenario
+from swarm.errors import MessageError, SwarmError
+from swarm.mesh import keys
+from swarm.mesh import messages as msg
+from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config
+from swarm.scenario import build
+from swarm.sim import Checks, SimResult, Trajectory, funnel_margin
+
+STOP_TIMEOUT_S = 5.0
+LOG_RATE_HZ = 50.0
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Proc:
+    name: str
+    popen: subprocess.Popen
+    log_path: Path
+    stopped_in_s: float | None = None
+    killed: bool = False
+
+
+@dataclass
+class SitlOptions:
+    config: str
+    duration_s: float
+    out: Path
+    plots: bool = False
+    autopilot: str = "px4"
+    kill_agent: int | None = None  # fault injection for tests: SIGKILL this agent ...
+    kill_at_s: float = 0.0  # ... this long after the start
+    extra_agent_args: list[str] = field(default_factory=list)
+
+
+class _TruthCollector:
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.rows: list[dict] = []
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, _ = self.sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            with contextlib.suppress(ValueError):
+                self.rows.append(json.loads(data))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(timeout=2)
+        self.sock.close()
+
+
+def _spawn(name: str, args: list[str], logdir: Path) -> Proc:
+    lp = logdir / f"{name}.log"
+    fh = open(lp, "wb")  # noqa: SIM115 - handed to the child, closed right after spawning
+    try:
+        p = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
+                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    finally:
+        fh.close()
+    return Proc(name, p, lp)
+
+
+def _stop_all(procs: list[Proc]) -> None:
+    """SIGTERM every process (agents first: they hold their vehicles), then SIGKILL stragglers."""
+    procs = [p for p in procs if p.stopped_in_s is None]
+    t0 = time.monotonic()
+    for pr in procs:
+        if pr.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pr.popen.pid, signal.SIGTERM)
+    for pr in procs:
+        left = STOP_TIMEOUT_S - (time.monotonic() - t0)
+        try:
+            pr.popen.wait(timeout=max(0.1, left))
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pr.popen.pid, signal.SIGKILL)
+            pr.killed = True
+            pr.popen.wait(timeout=STOP_TIMEOUT_S)
+        pr.stopped_in_s = time.monotonic() - t0
+
+
+def run(opt: SitlOptions) -> dict[str, Any]:
+    """Run the swarm; SIGTERM or SIGINT ends the run early, still stopping every process."""
+    stop_requested = threading.Event()
+
+    def on_signal(signum, frame) -> None:
+        stop_requested.set()
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        return _run(opt, stop_requested)
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
+    sc = load_scenario(opt.config)
+    model = build(sc)
+    n = model.n
+    out = opt.out
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
+    (out / "zenoh").mkdir(exist_ok=True)
+    names = [f"agent_{i}" for i in range(1, n + 1)] + ["target", "recorder"]
+    ports = {nm: _free_port(socket.SOCK_STREAM) for nm in names}
+    eps = {nm: f"tcp/127.0.0.1:{p}" for nm, p in ports.items()}
+    cfgs = {}
+    for nm in names:
+        cfg = peer_config([eps[nm]], [eps[o] for o in names if o != nm])
+        path = out / "zenoh" / f"{nm}.json5"
+        path.write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
+        cfgs[nm] = path
+    truth = _TruthCollector()
+    procs: list[Proc] = []
+    py = sys.executable
+    record_path = out / "recording.jsonl"
+    rec_lines = 0
+    first_seen: dict[str, float] = {}
+    left_seen: dict[str, float] = {}
+    telemetry: dict[int, dict] = {}
+    try:
+        with ZenohMesh(cfgs["recorder"]) as mesh, open(record_path, "w", encoding="utf-8") as rec:
+            mesh.subscribe(keys.everything(sc.name), impaired=False)
+            mesh.watch_alive(f"swarm/{sc.name}/alive/*")
+            mav_ports = [_free_port(socket.SOCK_DGRAM) for _ in range(n)]
+            for i in range(1, n + 1):
+                procs.append(_spawn(f"mock_{i}", [
+                    py, "-m", "mock_vehicle", "--sysid", str(i), "--autopilot", opt.autopilot,
+                    "--config", opt.config, "--agent", str(i), "--mavlink",
+                    f"udpout:127.0.0.1:{mav_ports[i - 1]}", "--truth",
+                    f"udp:127.0.0.1:{truth.port}", "--log-level", "INFO"], out / "logs"))
+            procs.append(_spawn("target", [py, "-m", "swarm", "target", opt.config, "--zenoh",
+                                           str(cfgs["target"])], out / "logs"))
+            agents = []
+            for i in range(1, n + 1):
+                pr = _spawn(f"agent_{i}", [
+                    py, "-m", "swarm", "agent", opt.config, "--agent", str(i), "--vehicle",
+                    f"udpin:127.0.0.1:{mav_ports[i - 1]}", "--zenoh", str(cfgs[f"agent_{i}"]),
+                    *opt.extra_agent_args], out / "logs")
+                agents.append(pr)
+                procs.append(pr)
+
+            def drain() -> None:
+                nonlocal rec_lines
+                now = time.time()
+                for key, data in mesh.poll():
+                    try:
+                        m = msg.decode(data)
+                        body = {**msgspec_to_dict(m), "type": type(m).__name__}
+                    except MessageError as exc:
+                        body = {"type": "invalid", "error": str(exc)}
+                    if body["type"] == "Telemetry":
+                        telemetry[body["agent"]] = body
+                    rec.write(json.dumps({"rx": now, "key": key, "msg": body}) + "\n")
+                    rec_lines += 1
+                for key, alive in mesh.alive_events():
+                    who = key.rsplit("/", 1)[-1]
+                    (first_seen if alive else left_seen).setdefault(who, now)
+                    rec.write(json.dumps({"rx": now, "key": key, "alive": alive}) + "\n")
+
+            deadline = time.monotonic() + 60.0
+            want = {str(i) for i in range(1, n + 1)} | {"target"}
+            while not want <= set(first_seen):
+                drain()
+                dead = [p.name for p in procs if p.popen.poll() is not None]
+                if dead or time.monotonic() > deadline or stop_requested.is_set():
+                    raise SwarmError(f"swarm did not come up (dead: {dead}, alive: "
+                                     f"{sorted(first_seen)}); see {out / 'logs'}")
+                time.sleep(0.05)  # the supervisor's own pacing
+            epoch = time.time() + 1.5  # arming and the 1 s prestream come first
+            mesh.put(keys.command(sc.name, "all"), msg.encode(msg.Command(
+                msg.SCHEMA_VERSION, 1, time.time(), "start", 0, epoch, "sitl")))
+            end = epoch + opt.duration_s
+            killed_at = None
+            while time.time() < end and not stop_requested.is_set():
+                drain()
+                if (opt.kill_agent and killed_at is None
+                        and time.time() >= epoch + opt.kill_at_s):
+                    pr = agents[opt.kill_agent - 1]
+                    os.killpg(pr.popen.pid, signal.SIGKILL)
+                    killed_at = time.time()
+                time.sleep(0.02)
+            t_end = time.time()
+            drain()
+            _stop_all(agents)
+            _stop_all([p for p in procs if p not in agents])
+    finally:
+        _stop_all(procs)
+        truth.close()
+    summary = summarize_sitl(model, sc, truth.rows, epoch, t_end, telemetry, opt, out)
+    summary["processes"] = {p.name: {"stopped_in_s": p.stopped_in_s, "killed": p.killed,
+                                     "returncode": p.popen.returncode} for p in procs}
+    summary["all_stopped_within_s"] = max(p.stopped_in_s or 0.0 for p in procs)
+    summary["start_epoch_s"] = epoch
+    summary["recording"] = str(record_path)
+    summary["recorded_messages"] = rec_lines
+    summary["left_seen_s"] = {k: v - epoch for k, v in left_seen.items()}
+    if opt.kill_agent:
+        summary["killed_agent"] = opt.kill_agent
+        summary["killed_at_s"] = (killed_at - epoch) if killed_at else None
+    with open(out / "summary.json", "w", encoding="utf-8") as fh:
+        json.dump(summary, fh, indent=2, default=float)
+        fh.write("\n")
+    return summary
+
+
+def msgspec_to_dict(m) -> dict[str, Any]:
+    import msgspec
+
+    return msgspec.to_builtins(m)
+
+
+def _interp_truth(rows: list[dict], sysid: int, t: np.ndarray, epoch: float) -> dict[str, Any]:
+    r = [x for x in rows if x["sysid"] == sysid]
+    if len(r) < 2:
+        raise SwarmError(f"no ground truth from vehicle {sysid}")
+    ts = np.array([x["t"] for x in r]) - epoch
+    order = np.argsort(ts)
+    ts = ts[order]
+
+    def col(k: str) -> np.ndarray:
+        return np.array([r[j][k] for j in order], dtype=float)
+
+    th = np.unwrap(col("theta"))
+    return {"x": np.interp(t, ts, col("x")), "y": np.interp(t, ts, col("y")),
+            "theta": np.interp(t, ts, th), "v": np.interp(t, ts, col("v")),
+            "w": np.interp(t, ts, col("w")), "raw_t": ts, "raw_x": col("x"), "raw_y": col("y")}
+
+
+def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: float,
+                   telemetry: dict[int, dict], opt: SitlOptions, out: Path) -> dict[str, Any]:
+    """The sim summary keys from ground truth, plus loop timing, loss and estimate errors."""
+    from swarm import results
+
+    n = model.n
+    t = np.arange(0.0, t_end - epoch, 1.0 / LOG_RATE_HZ)
+    tr = [_interp_truth(rows, i, t, epoch) for i in range(1, n + 1)]
+    p = np.stack([np.c_[x["x"], x["y"]] for x in tr], axis=1)
+    theta = np.stack([x["theta"] for x in tr], axis=1)
+    p0 = model.target.position(t)
+    v0 = model.target.velocity(t)
+    P = np.concatenate([p, p0[:, None, :]], axis=1)
+    rel = P[:, model.edges[:, 0]] - P[:, model.edges[:, 1]]
+    d = np.hypot(rel[..., 0], rel[..., 1])
+    checks = Checks()
+    checks.update(t, d, funnel_margin(model, t, d), model.d_min, model.d_max, model.names)
+    # heading error in SITL: heading against the target's velocity direction (what the law's
+    # theta_id tends to once the formation has converged); the agents' own e_theta is telemetry
+    e_theta = np.mod(theta - np.arctan2(v0[:, 1], v0[:, 0])[:, None] + np.pi, 2 * np.pi) - np.pi
+    traj = Trajectory(t=t, p=p, theta=np.mod(theta + np.pi, 2 * np.pi) - np.pi, p0=p0, v0=v0,
+                      v=np.stack([x["v"] for x in tr], 1), w=np.stack([x["w"] for x in tr], 1),
+                      d=d, e_theta=e_theta)
+    res = SimResult("sitl", model, traj, checks, True, "", {})
+    s = results.summarize(res)
+    results.write_outputs(res, out, s)
+    if opt.plots:
+        from swarm import plot
+
+        plot.write_figures(res, out)
+    # per-agent figures from telemetry
+    per_agent = {}
+    for i in range(1, n + 1):
+        tm = telemetry.get(i, {})
+        err = []
+        for trk in tm.get("tracks", []):
+            if trk["source"] == "target":
+                truth_xy = model.target.position(trk["t_s"] - epoch)
+            else:
+                j = int(trk["source"])
+                tj = _interp_truth(rows, j, np.array([trk["t_s"] - epoch]), epoch)
+                truth_xy = np.array([tj["x"][0], tj["y"][0]])
+            err.append(float(np.hypot(trk["x_m"] - truth_xy[0], trk["y_m"] - truth_xy[1])))
+        recv = sum(tm.get("received", {}).values())
+        lost = sum(tm.get("lost", {}).values())
+        per_agent[str(i)] = {
+            "mode": tm.get("mode"), "status": tm.get("status"), "reason": tm.get("reason"),
+            "loop_period_mean_s": tm.get("loop_period_mean_s"),
+            "loop_jitter_s": tm.get("loop_jitter_s"), "missed_periods": tm.get("missed_periods"),
+            "message_loss": (lost / (recv + lost)) if recv + lost else None,
+            "estimate_error_m": max(err) if err else None,
+            "dropped_invalid": tm.get("dropped_invalid"),
+        }
+    s["agents"] = per_agent
+    s["network"] = {"delay_ms": sc.network.delay_ms, "jitter_ms": sc.network.jitter_ms,
+                    "loss": sc.network.loss, "seed": sc.network.seed}
+    s["truth_samples"] = len(rows)
+    if not math.isfinite(s.get("min_hard_margin_m") or math.nan):
+        s["min_hard_margin_m"] = None
+    return s

@@ -1,0 +1,115 @@
+"""`swarm sitl` end to end: separate processes, real Zenoh on 127.0.0.1, real MAVLink over UDP."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT
+from tests.integration.procs import process
+
+pytestmark = pytest.mark.integration
+FIELD = ROOT / "configs" / "paper-field.toml"
+
+
+def leftovers(marker: str) -> list[str]:
+    """Command lines of live processes that mention marker (our out dir or config)."""
+    found = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if marker in cmd and "pytest" not in cmd:
+            found.append(cmd)
+    return found
+
+
+def sitl(out: Path, config: Path, duration: float, *extra: str) -> dict:
+    r = subprocess.run([sys.executable, "-m", "swarm", "sitl", str(config), "--duration",
+                        str(duration), "--out", str(out), *extra], capture_output=True,
+                       text=True, timeout=duration + 120)
+    assert (out / "summary.json").exists(), r.stdout + r.stderr
+    return json.loads((out / "summary.json").read_text())
+
+
+def _check_clean_stop(s: dict, out: Path) -> None:
+    assert s["all_stopped_within_s"] < 5.0
+    assert not any(p["killed"] for p in s["processes"].values())
+    assert leftovers(str(out)) == []
+
+
+def test_paper_field_60s_converges(tmp_path):
+    out = tmp_path / "run"
+    s = sitl(out, FIELD, 60)
+    assert s["hard_constraints_ok"], s["first_violation"]
+    assert s["final_max_abs_distance_error_m"] < 0.2
+    _check_clean_stop(s, out)
+    assert s["recorded_messages"] > 1000
+    for a in s["agents"].values():
+        assert a["loop_jitter_s"] is not None and a["missed_periods"] is not None
+    assert (out / "timeseries.csv").exists()
+
+
+def test_lossy_delayed_mesh_keeps_hard_limits(tmp_path):
+    cfg = tmp_path / "lossy.toml"
+    cfg.write_text(FIELD.read_text() + "\n[network]\ndelay_ms = 100\njitter_ms = 10\n"
+                   "loss = 0.2\nseed = 3\n")
+    out = tmp_path / "run"
+    s = sitl(out, cfg, 60)
+    assert s["hard_constraints_ok"], s["first_violation"]
+    losses = [a["message_loss"] for a in s["agents"].values() if a["message_loss"] is not None]
+    assert losses and 0.1 < sum(losses) / len(losses) < 0.3  # the impairment was applied
+    _check_clean_stop(s, out)
+
+
+def test_killed_agent_neighbours_hold(tmp_path):
+    out = tmp_path / "run"
+    s = sitl(out, FIELD, 16, "--kill-agent", "3", "--kill-at", "10")
+    killed = s["start_epoch_s"] + s["killed_at_s"]
+    seen = {}
+    with open(out / "recording.jsonl") as fh:
+        for line in fh:
+            r = json.loads(line)
+            m = r.get("msg", {})
+            if m.get("type") == "Telemetry" and m["agent"] in (2, 4) and \
+                    "neighbour 3 left" in m["reason"]:
+                seen.setdefault(m["agent"], r["rx"])
+    assert set(seen) == {2, 4}, seen
+    assert all(t - killed < 2.0 for t in seen.values()), {k: v - killed for k, v in seen.items()}
+    assert s["hard_constraints_ok"], s["first_violation"]
+    assert leftovers(str(out)) == []
+
+
+def test_monitor_shows_every_agent(tmp_path):
+    out = tmp_path / "run"
+    with process([sys.executable, "-m", "swarm", "sitl", str(FIELD), "--duration", "30",
+                  "--out", str(out)], stop_timeout_s=20) as p:
+        rec = out / "recording.jsonl"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # wait for the swarm's first telemetry
+            if rec.exists() and '"Telemetry"' in rec.read_text():
+                break
+            assert p.poll() is None
+            time.sleep(0.2)
+        eps = [json.loads((out / "zenoh" / f"agent_{i}.json5").read_text())["listen"]
+               ["endpoints"][0] for i in range(1, 6)]
+        args = [sys.executable, "-m", "swarm", "monitor", "--swarm", "paper-field", "--once",
+                "3", "--listen", "tcp/127.0.0.1:0"]
+        for e in eps:
+            args += ["--connect", e]
+        r = subprocess.run(args, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+    rows = [ln for ln in r.stdout.splitlines() if ln.strip().startswith("│")]
+    shown = {ln.split("│")[1].strip() for ln in rows}
+    assert {"1", "2", "3", "4", "5"} <= shown, r.stdout
+    assert "running" in r.stdout
+    assert leftovers(str(out)) == []
