@@ -15,8 +15,8 @@ $(BIN)/.installed: pyproject.toml
 setup: $(BIN)/.installed
 
 run: $(BIN)/.installed
-	$(BIN)/swarm check configs/paper.toml
-	$(BIN)/swarm sim configs/paper.toml --mode exact --out runs/paper-exact --plots
+	$(BIN)/swarm check configs/paper-field.toml --mode deployed
+	$(BIN)/swarm sitl configs/paper-field.toml --duration 60 --out runs/sitl --plots
 
 test: $(BIN)/.installed
 	$(BIN)/ruff check .
@@ -24,3 +24,6 @@ test: $(BIN)/.installed
 
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench_exact.py
+	$(BIN)/python benchmarks/bench_deployed.py --count 100
+	$(BIN)/python benchmarks/bench_mock.py
+	$(BIN)/python benchmarks/bench_sitl.py

@@ -213,9 +213,11 @@ class Agent:
         self.reason = cmd.reason.name.lower()
         self.link.send_setpoint(cmd.v_m_s, cmd.w_rad_s)
         if self.logf:
+            used = {k: p.track.last_time() for k, p in self.peers.items()}
             self.logf.write(json.dumps({"t": now, "x": st.x_m, "y": st.y_m,
                                         "heading": st.heading_rad, "v": cmd.v_m_s,
-                                        "w": cmd.w_rad_s, "status": self.status}) + "\n")
+                                        "w": cmd.w_rad_s, "status": self.status,
+                                        "reason": self.reason, "newest_stamp": used}) + "\n")
 
     def _neighbourhood_problem(self, now: float) -> str:
         stale = self.opt.scenario.sensing.stale_after_s

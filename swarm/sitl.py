@@ -180,6 +180,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                 pr = _spawn(f"agent_{i}", [
                     py, "-m", "swarm", "agent", opt.config, "--agent", str(i), "--vehicle",
                     f"udpin:127.0.0.1:{mav_ports[i - 1]}", "--zenoh", str(cfgs[f"agent_{i}"]),
+                    "--log-file", str(out / "logs" / f"agent_{i}.steps.jsonl"),
                     *opt.extra_agent_args], out / "logs")
                 agents.append(pr)
                 procs.append(pr)
