@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from mock_vehicle.truth import TruthReceiver
 from swarm.config import Scenario, load_scenario
 from swarm.errors import MessageError, SwarmError
 from swarm.mesh import keys
@@ -61,34 +62,6 @@ class SitlOptions:
     kill_agent: int | None = None  # fault injection for tests: SIGKILL this agent ...
     kill_at_s: float = 0.0  # ... this long after the start
     extra_agent_args: list[str] = field(default_factory=list)
-
-
-class _TruthCollector:
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.2)
-        self.port = self.sock.getsockname()[1]
-        self.rows: list[dict] = []
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, _ = self.sock.recvfrom(65536)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            with contextlib.suppress(ValueError):
-                self.rows.append(json.loads(data))
-
-    def close(self) -> None:
-        self._stop.set()
-        self._t.join(timeout=2)
-        self.sock.close()
 
 
 def _spawn(name: str, args: list[str], logdir: Path) -> Proc:
@@ -154,7 +127,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
         path = out / "zenoh" / f"{nm}.json5"
         path.write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
         cfgs[nm] = path
-    truth = _TruthCollector()
+    truth = TruthReceiver()
     procs: list[Proc] = []
     py = sys.executable
     record_path = out / "recording.jsonl"
@@ -232,7 +205,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     finally:
         _stop_all(procs)
         truth.close()
-    summary = summarize_sitl(model, sc, truth.rows, epoch, t_end, telemetry, opt, out)
+    summary = summarize_sitl(model, sc, truth.samples, epoch, t_end, telemetry, opt, out)
     summary["processes"] = {p.name: {"stopped_in_s": p.stopped_in_s, "killed": p.killed,
                                      "returncode": p.popen.returncode} for p in procs}
     summary["all_stopped_within_s"] = max(p.stopped_in_s or 0.0 for p in procs)

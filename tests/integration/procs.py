@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
 import subprocess
 import sys
-import threading
-import time
 from contextlib import contextmanager
+
+from mock_vehicle.truth import TruthReceiver
 
 
 def free_udp_port() -> int:
@@ -63,43 +62,4 @@ def mock_vehicle(sysid: int, autopilot: str, mavlink: list[str], truth_port: int
     return process(args + (extra or []))
 
 
-class Truth:
-    """Collects the mock vehicles' ground-truth datagrams; waits on conditions with timeouts."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.2)
-        self.port = self.sock.getsockname()[1]
-        self.samples: list[dict] = []
-        self.cv = threading.Condition()
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, _ = self.sock.recvfrom(65536)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            rec = json.loads(data)
-            rec["rx"] = time.monotonic()
-            with self.cv:
-                self.samples.append(rec)
-                self.cv.notify_all()
-
-    def wait_for(self, pred, timeout_s: float) -> bool:
-        with self.cv:
-            return self.cv.wait_for(lambda: pred(self.samples), timeout=timeout_s)
-
-    def of(self, sysid: int) -> list[dict]:
-        with self.cv:
-            return [s for s in self.samples if s["sysid"] == sysid]
-
-    def close(self) -> None:
-        self._stop.set()
-        self._t.join(timeout=2)
-        self.sock.close()
+Truth = TruthReceiver
