@@ -243,3 +243,37 @@ def test_signing_vehicle_ignores_unsigned_obeys_signed(tmp_path, truth):
             assert signed.state().armed
         finally:
             signed.close()
+
+
+def test_ardupilot_setpoint_rules_raw_mavlink(truth):
+    """Accel not masked -> ignored with a STATUSTEXT; SET_ATTITUDE_TARGET = thrust x speed."""
+    port = free_udp_port()
+    with mock_vehicle(9, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
+                      extra=["--lag", "0.02", "--max-accel", "50", "--param", "CRUISE_SPEED=2"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=9)
+        try:
+            link.connect(10.0)
+            link.arm()
+            link.start_guided()
+            link.stop_stream()
+
+            def raw(fn) -> None:
+                link.hub.send(9, fn)
+
+            raw(lambda m: m.set_position_target_local_ned_send(
+                0, 9, 1, 8, 1479 & ~64, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0))  # ax not masked
+            with link._cv:
+                assert link._cv.wait_for(lambda: any("Ignoring SET_POSITION" in s for s in
+                                                     link.statustexts), timeout=3.0)
+            assert truth.of(9)[-1]["v"] == 0.0
+            t0 = time.monotonic()
+            for _ in range(20):  # thrust 0.5 of CRUISE_SPEED 2 m/s, yaw rate 0.4 rad/s NED
+                raw(lambda m: m.set_attitude_target_send(0, 9, 1, 131, [1, 0, 0, 0], 0, 0, 0.4,
+                                                         0.5))
+                truth.wait_for(lambda s, t0=t0: s[-1]["rx"] > t0 + 0.05, 1.0)
+                t0 = time.monotonic()
+            last = truth.of(9)[-1]
+            assert last["v"] == pytest.approx(1.0, abs=0.02)
+            assert last["w"] == pytest.approx(-0.4, abs=0.01)  # NED clockwise = ENU negative
+        finally:
+            link.close()
