@@ -1,0 +1,144 @@
+"""mTLS and the ACL with real Zenoh sessions on 127.0.0.1."""
+
+from __future__ import annotations
+
+import stat
+import threading
+
+import pytest
+
+from swarm import pki
+from swarm.mesh import keys
+from swarm.mesh.security import acl, tls
+from swarm.mesh.zenoh_mesh import ZenohMesh, _merge, peer_config
+from tests.integration.procs import free_tcp_port
+
+pytestmark = pytest.mark.integration
+NAME = "sec"
+VEHICLES = {"rover1": 1, "rover2": 2, "rover3": 3}
+
+
+@pytest.fixture(scope="module")
+def pkis(tmp_path_factory):
+    fleet = tmp_path_factory.mktemp("fleet")
+    other = tmp_path_factory.mktemp("other")
+    pki.init_ca(fleet)
+    pki.init_ca(other, "rogue fleet")
+    for cn in [*VEHICLES, "operator"]:
+        pki.issue(fleet, cn)
+    pki.issue(other, "rover2")  # same name, wrong CA
+    return fleet, other
+
+
+def node(ca, cn, listen=None, connect=None, with_acl=True):
+    cfg = peer_config([f"tls/127.0.0.1:{listen}"] if listen else [],
+                      [f"tls/127.0.0.1:{connect}"] if connect else [])
+    _merge(cfg, tls(ca / "ca.pem", ca / f"{cn}.pem", ca / f"{cn}.key"))
+    if with_acl:
+        _merge(cfg, acl(NAME, VEHICLES))
+    cfg["connect"]["timeout_ms"] = 2000
+    return cfg
+
+
+def test_keys_are_owner_only(pkis):
+    fleet, _ = pkis
+    for f in ["ca.key", "rover1.key", "rover1.mavlink.key"]:
+        assert stat.S_IMODE((fleet / f).stat().st_mode) == 0o600
+    assert len(pki.read_signing_key(fleet / "rover1.mavlink.key")) == 32
+
+
+class Inbox:
+    def __init__(self, mesh: ZenohMesh) -> None:
+        self.mesh = mesh
+        self.got: list[str] = []
+
+    def wait_key(self, key: str, timeout_s: float) -> bool:
+        ev = threading.Event()
+        deadline = timeout_s
+        while deadline > 0:
+            self.got += [k for k, _ in self.mesh.poll()]
+            if key in self.got:
+                return True
+            ev.wait(0.05)
+            deadline -= 0.05
+        return False
+
+
+def _listener(fleet, port):
+    m = ZenohMesh(node(fleet, "rover1", listen=port))
+    m.__enter__()
+    m.subscribe(f"swarm/{NAME}/**", impaired=False)
+    return m
+
+
+def test_peer_without_certificate_cannot_connect(pkis):
+    fleet, _ = pkis
+    port = free_tcp_port()
+    lst = _listener(fleet, port)
+    try:
+        cfg = peer_config([], [f"tls/127.0.0.1:{port}"])
+        _merge(cfg, {"transport": {"link": {"tls": {"root_ca_certificate": str(fleet / "ca.pem"),
+                                                    "verify_name_on_connect": False}}}})
+        with ZenohMesh(cfg) as bad:
+            bad.put(keys.state(NAME, 2), b"x")
+            assert not Inbox(lst).wait_key(keys.state(NAME, 2), 1.5)
+            assert list(bad.session.info.peers_zid()) == []
+    finally:
+        lst.close()
+
+
+def test_peer_with_other_ca_cannot_connect(pkis):
+    fleet, other = pkis
+    port = free_tcp_port()
+    lst = _listener(fleet, port)
+    try:
+        cfg = node(other, "rover2", connect=port)
+        with ZenohMesh(cfg) as bad:
+            bad.put(keys.state(NAME, 2), b"x")
+            assert not Inbox(lst).wait_key(keys.state(NAME, 2), 1.5)
+            assert list(bad.session.info.peers_zid()) == []
+    finally:
+        lst.close()
+
+
+def test_vehicle_publishes_only_its_own_state_and_only_operator_commands(pkis):
+    fleet, _ = pkis
+    port = free_tcp_port()
+    lst = _listener(fleet, port)
+    inbox = Inbox(lst)
+    try:
+        with ZenohMesh(node(fleet, "rover2", connect=port)) as v2, \
+                ZenohMesh(node(fleet, "operator", connect=port)) as op:
+            assert list(v2.session.info.peers_zid())
+            for _ in range(5):  # repeated: a first put may race the declarations
+                v2.put(keys.state(NAME, 2), b"own")
+                v2.put(keys.state(NAME, 3), b"forged")
+                v2.put(keys.command(NAME, "all"), b"forged")
+                op.put(keys.command(NAME, "all"), b"ok")
+                if inbox.wait_key(keys.state(NAME, 2), 0.3) and \
+                        inbox.wait_key(keys.command(NAME, "all"), 0.3):
+                    break
+            assert inbox.wait_key(keys.state(NAME, 2), 2.0)
+            assert inbox.wait_key(keys.command(NAME, "all"), 2.0)  # the operator's
+            inbox.wait_key("never", 0.5)
+            assert keys.state(NAME, 3) not in inbox.got  # rover2 cannot forge rover3's state
+    finally:
+        lst.close()
+
+
+def test_non_operator_command_refused(pkis):
+    fleet, _ = pkis
+    port = free_tcp_port()
+    lst = _listener(fleet, port)
+    inbox = Inbox(lst)
+    try:
+        with ZenohMesh(node(fleet, "rover3", connect=port)) as v3:
+            assert list(v3.session.info.peers_zid())
+            for _ in range(5):
+                v3.put(keys.command(NAME, "all"), b"forged")
+                v3.put(keys.state(NAME, 3), b"own")
+                inbox.wait_key(keys.state(NAME, 3), 0.3)
+            assert keys.state(NAME, 3) in inbox.got  # the link works ...
+            assert keys.command(NAME, "all") not in inbox.got  # ... the command does not pass
+    finally:
+        lst.close()
