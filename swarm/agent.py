@@ -51,6 +51,7 @@ class AgentOptions:
     signing_key: bytes | None = None
     log_file: str | None = None
     impaired: bool = True  # apply [network] impairment to what this agent receives
+    baud: int = 57600
 
 
 @dataclass
@@ -108,7 +109,8 @@ class Agent:
             return MavsdkLink(self.opt.vehicle_url, sysid)
         from swarm.vehicle.mavlink_link import MavlinkLink
 
-        return MavlinkLink(self.opt.vehicle_url, sysid, signing_key=self.opt.signing_key,
+        return MavlinkLink(self.opt.vehicle_url, sysid, baud=self.opt.baud,
+                           signing_key=self.opt.signing_key,
                            setpoint_rate_hz=max(10.0, self.opt.scenario.vehicle.control_rate_hz))
 
     def run(self) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -89,12 +90,11 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s swarm-agent %(message)s")
-    key = None
-    if args.signing_key:
-        key = Path(args.signing_key).read_bytes().strip()
-        key = bytes.fromhex(key.decode()) if len(key) == 64 else key
+    from swarm.pki import read_signing_key
+
+    key = read_signing_key(args.signing_key) if args.signing_key else None
     opt = AgentOptions(load_scenario(args.config), args.agent, args.vehicle, _zenoh_arg(args),
-                       args.backend, args.sysid, key, args.log_file)
+                       args.backend, args.sysid, key, args.log_file, baud=args.baud)
     return Agent(opt).run()
 
 
@@ -122,6 +122,49 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     from swarm import monitor
 
     return monitor.run(args.swarm, _zenoh_arg(args), args.once)
+
+
+def _cmd_keys(args: argparse.Namespace) -> int:
+    from swarm import pki
+
+    d = Path(args.dir)
+    if args.keys_cmd == "init":
+        print(f"wrote {pki.init_ca(d, args.fleet)} (the CA key stays in {d}, owner-only)")
+    else:
+        for name in args.names:
+            paths = pki.issue(d, name, args.address or [])
+            print(f"issued {name}: {paths['cert']} (+ private key and MAVLink signing key, "
+                  f"owner-only)")
+    return EXIT_OK
+
+
+def _cmd_deploy(args: argparse.Namespace) -> int:
+    from swarm import fleet
+
+    f = fleet.load_fleet(args.fleet)
+    bundles = fleet.render(f, Path(args.out), Path(args.keys) if args.keys else None)
+    for b in bundles:
+        print(f"bundle {b}")
+    print(f"{len(bundles)} bundles; mesh {'mTLS + ACL' if f.secure else 'UNSECURED (tcp)'}")
+    return EXIT_OK
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from swarm.mesh.zenoh_mesh import ZenohMesh
+
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: done.set())
+    signal.signal(signal.SIGINT, lambda *a: done.set())
+    cfg = _zenoh_arg(args)
+    if isinstance(cfg, dict):
+        cfg["mode"] = "router"
+    with ZenohMesh(cfg) as mesh:
+        print(f"zenoh router {mesh.session.zid()} running", flush=True)
+        done.wait()
+    return EXIT_OK
 
 
 def _add_zenoh(p: argparse.ArgumentParser) -> None:
@@ -162,7 +205,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="autopilot connection: udpin:127.0.0.1:14541, /dev/ttyACM0, ...")
     ag.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
     ag.add_argument("--sysid", type=int, help="MAVLink system id (default: the agent number)")
-    ag.add_argument("--signing-key", help="MAVLink 2 signing key file (pymavlink backend)")
+    ag.add_argument("--signing-key", default=os.environ.get("SWARM_SIGNING_KEY") or None,
+                    help="MAVLink 2 signing key file (pymavlink backend; env SWARM_SIGNING_KEY)")
+    ag.add_argument("--baud", type=int, default=int(os.environ.get("SWARM_BAUD", "57600")),
+                    help="serial baud rate when --vehicle is a device (env SWARM_BAUD)")
     ag.add_argument("--log-file", help="JSON lines of every control step")
     ag.add_argument("--log-level", default="INFO")
     _add_zenoh(ag)
@@ -186,6 +232,29 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--kill-agent", type=int, help="fault injection: SIGKILL this agent ...")
     si.add_argument("--kill-at", type=float, default=10.0, help="... this many seconds in")
     si.set_defaults(func=_cmd_sitl)
+
+    ky = sub.add_parser("keys", help="fleet certificate authority and per-vehicle keys")
+    ksub = ky.add_subparsers(dest="keys_cmd", required=True)
+    ki = ksub.add_parser("init", help="create the fleet CA")
+    ki.add_argument("--dir", required=True)
+    ki.add_argument("--fleet", default="swarm fleet")
+    kis = ksub.add_parser("issue", help="certificate + MAVLink signing key per name")
+    kis.add_argument("names", nargs="+", help="vehicle ids (the certificate common names)")
+    kis.add_argument("--dir", required=True)
+    kis.add_argument("--address", action="append", help="IP address for the certificate")
+    ky.set_defaults(func=_cmd_keys)
+
+    dp = sub.add_parser("deploy", help="per-vehicle bundles from a fleet file")
+    dsub = dp.add_subparsers(dest="deploy_cmd", required=True)
+    dr = dsub.add_parser("render", help="write one bundle per vehicle")
+    dr.add_argument("fleet")
+    dr.add_argument("--out", required=True)
+    dr.add_argument("--keys", help="fleet key folder (default: OUT/fleet-keys, created)")
+    dp.set_defaults(func=_cmd_deploy)
+
+    ro = sub.add_parser("router", help="a Zenoh router in this process (no zenohd needed)")
+    _add_zenoh(ro)
+    ro.set_defaults(func=_cmd_router)
 
     mo = sub.add_parser("monitor", help="live terminal view of a running swarm")
     mo.add_argument("--swarm", default="paper-field", help="swarm name (scenario name)")

@@ -1,0 +1,186 @@
+"""Fleet file (TOML) -> validated fleet, and ``swarm deploy render`` of per-vehicle bundles.
+
+A bundle is everything one companion computer needs: the scenario, its Zenoh JSON5 config (its
+own listen endpoint, its peers, mTLS and the ACL unless ``secure = false``), its certificate and
+key, its MAVLink signing key, and a systemd environment file for ``swarm-agent@.service``.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import shutil
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from swarm import pki
+from swarm.config import Scenario, _Table, load_scenario
+from swarm.errors import ConfigError
+from swarm.mesh.security import acl, tls
+from swarm.mesh.zenoh_mesh import _merge, peer_config
+from swarm.scenario import build
+from swarm.vehicle.flavours import FLAVOURS
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    id: str
+    agent: int
+    sysid: int
+    connection: str  # pymavlink URL or serial device
+    baud: int
+    flavour: str
+    backend: str
+    address: str
+    port: int
+    peers: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Fleet:
+    path: Path
+    scenario_path: Path
+    scenario: Scenario
+    secure: bool
+    listen_all: bool
+    operator_address: str
+    operator_port: int
+    vehicles: tuple[Vehicle, ...]
+
+
+def load_fleet(path: str | Path) -> Fleet:
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError("", f"cannot read {p}: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("", f"{p}: not valid TOML: {exc}") from None
+    top = _Table(data, "")
+    sc_path = (p.parent / top.string("scenario")).resolve()
+    sc = load_scenario(sc_path)
+    mesh = top.table("mesh", required=False)
+    secure = mesh.boolean("secure", True)
+    listen_all = mesh.boolean("listen_on_all_interfaces", False)
+    mesh.done()
+    op = top.table("operator", required=False)
+    op_addr = op.string("address", "127.0.0.1")
+    op_port = op.integer("port", 7447, minimum=1)
+    op.done()
+    raw = top.raw("vehicles")
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError("vehicles", "expected one or more [[vehicles]] tables")
+    vehicles = []
+    for k, v_raw in enumerate(raw):
+        t = _Table(v_raw, f"vehicles[{k}]")
+        conn = t.string("autopilot")
+        flavour = t.string("flavour", "px4")
+        if flavour not in FLAVOURS:
+            raise ConfigError(t.key("flavour"), f"{flavour!r} is not one of {sorted(FLAVOURS)}")
+        backend = t.string("backend", "pymavlink")
+        if backend not in ("pymavlink", "mavsdk"):
+            raise ConfigError(t.key("backend"), f"{backend!r} is not pymavlink or mavsdk")
+        addr = t.string("address")
+        try:
+            ipaddress.ip_address(addr)
+        except ValueError:
+            raise ConfigError(t.key("address"), f"{addr!r} is not an IP address") from None
+        peers = t.raw("peers", [])
+        if not isinstance(peers, list) or not all(isinstance(x, str) for x in peers):
+            raise ConfigError(t.key("peers"), "expected a list of vehicle ids")
+        vehicles.append(Vehicle(t.string("id"), t.integer("agent", minimum=1),
+                                t.integer("sysid", minimum=1), conn, t.integer("baud", 57600),
+                                flavour, backend, addr, t.integer("port", 7447, minimum=1),
+                                tuple(peers)))
+        t.done()
+    top.done()
+    fleet = Fleet(p, sc_path, sc, secure, listen_all, op_addr, op_port, tuple(vehicles))
+    validate(fleet)
+    return fleet
+
+
+def validate(f: Fleet) -> None:
+    """Reject inconsistent fleets, naming the reason."""
+    seen: dict[str, dict[Any, str]] = {"id": {}, "agent": {}, "sysid": {}, "endpoint": {}}
+    for v in f.vehicles:
+        for what, val in (("id", v.id), ("agent", v.agent), ("sysid", v.sysid),
+                          ("endpoint", (v.address, v.port))):
+            if val in seen[what]:
+                raise ConfigError("vehicles", f"duplicate {what} {val!r}: vehicles "
+                                              f"{seen[what][val]!r} and {v.id!r}")
+            seen[what][val] = v.id
+    n = f.scenario.n_agents
+    by_agent = {v.agent: v for v in f.vehicles}
+    for v in f.vehicles:
+        if v.agent > n:
+            raise ConfigError("vehicles", f"vehicle {v.id!r}: agent {v.agent} but the scenario "
+                                          f"has {n} agents")
+        for p in v.peers:
+            if p not in seen["id"]:
+                raise ConfigError("vehicles", f"vehicle {v.id!r}: peer {p!r} does not exist")
+    missing = sorted(set(range(1, n + 1)) - set(by_agent))
+    if missing:
+        raise ConfigError("vehicles", f"no vehicle for agent(s) {missing}")
+    links = {frozenset((v.id, p)) for v in f.vehicles for p in v.peers}
+    model = build(f.scenario)
+    for v in f.vehicles:
+        for j in model.local_view(v.agent - 1).neighbours:
+            other = by_agent[j + 1]
+            # Zenoh peers do not relay for others: graph neighbours must be linked directly
+            if frozenset((v.id, other.id)) not in links:
+                raise ConfigError("vehicles", f"vehicle {v.id!r} (agent {v.agent}) and its graph "
+                                              f"neighbour {other.id!r} (agent {j + 1}) are not "
+                                              f"peers: list one in the other's peers")
+
+
+def zenoh_config(f: Fleet, v: Vehicle, keydir: str) -> dict[str, Any]:
+    host = "0.0.0.0" if f.listen_all else v.address
+    proto = "tls" if f.secure else "tcp"
+    by_id = {x.id: x for x in f.vehicles}
+    peer_ids = set(v.peers) | {x.id for x in f.vehicles if v.id in x.peers}
+    connect = [f"{proto}/{by_id[p].address}:{by_id[p].port}" for p in sorted(peer_ids)]
+    cfg = peer_config([f"{proto}/{host}:{v.port}"], connect)
+    if f.secure:
+        _merge(cfg, tls(f"{keydir}/ca.pem", f"{keydir}/{v.id}.pem", f"{keydir}/{v.id}.key"))
+        _merge(cfg, acl(f.scenario.name, {x.id: x.agent for x in f.vehicles}))
+    return cfg
+
+
+def render(f: Fleet, out: Path, keys_dir: Path | None = None,
+           install_prefix: str = "/etc/swarm") -> list[Path]:
+    """Write one bundle per vehicle under out/<id>/; returns the bundle folders."""
+    out.mkdir(parents=True, exist_ok=True)
+    if f.secure:
+        keys_dir = keys_dir or out / "fleet-keys"
+        if not (keys_dir / pki.CA_KEY).exists():
+            pki.init_ca(keys_dir, f.scenario.name)
+    bundles = []
+    for v in f.vehicles:
+        b = out / v.id
+        b.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(f.scenario_path, b / "scenario.toml")
+        prefix = f"{install_prefix}/{v.id}"
+        cfg = zenoh_config(f, v, prefix)
+        (b / "zenoh.json5").write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
+        env = {"SWARM_CONFIG": f"{prefix}/scenario.toml", "SWARM_AGENT": str(v.agent),
+               "SWARM_SYSID": str(v.sysid), "SWARM_VEHICLE": v.connection,
+               "SWARM_BAUD": str(v.baud), "SWARM_BACKEND": v.backend,
+               "SWARM_FLAVOUR": v.flavour, "SWARM_ZENOH": f"{prefix}/zenoh.json5"}
+        if f.secure:
+            issued = pki.issue(keys_dir, v.id, [v.address])
+            shutil.copyfile(keys_dir / "ca.pem", b / "ca.pem")
+            shutil.copyfile(issued["cert"], b / f"{v.id}.pem")
+            for src, dst in ((issued["key"], b / f"{v.id}.key"),
+                             (issued["mavlink_key"], b / "mavlink.key")):
+                pki._write_private(dst, src.read_bytes())
+            if v.backend == "pymavlink":
+                env["SWARM_SIGNING_KEY"] = f"{prefix}/mavlink.key"
+        note = ("# MAVSDK cannot sign MAVLink 2 (MAVSDK#1060): this vehicle's autopilot link is "
+                "unsigned; use backend = \"pymavlink\" to sign it.\n"
+                if f.secure and v.backend == "mavsdk" else "")
+        (b / "agent.env").write_text(note + "".join(f"{k}={val}\n" for k, val in env.items()),
+                                     encoding="utf-8")
+        bundles.append(b)
+    return bundles

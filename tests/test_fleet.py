@@ -1,0 +1,102 @@
+"""Fleet file, bundles, unit files and the install script."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import stat
+import subprocess
+import sys
+
+import pytest
+
+from swarm import fleet
+from swarm.cli import main
+from swarm.errors import ConfigError
+from tests.conftest import ROOT
+
+FLEET = ROOT / "configs" / "fleet-local.toml"
+
+
+def test_render_example_fleet(tmp_path, capsys):
+    out = tmp_path / "bundles"
+    assert main(["deploy", "render", str(FLEET), "--out", str(out)]) == 0
+    assert "mTLS + ACL" in capsys.readouterr().out
+    for i in range(1, 6):
+        b = out / f"rover{i}"
+        names = {p.name for p in b.iterdir()}
+        assert {"scenario.toml", "zenoh.json5", "agent.env", "ca.pem", f"rover{i}.pem",
+                f"rover{i}.key", "mavlink.key"} <= names
+        for k in (f"rover{i}.key", "mavlink.key"):
+            assert stat.S_IMODE((b / k).stat().st_mode) == 0o600
+        cfg = json.loads((b / "zenoh.json5").read_text())
+        assert cfg["listen"]["endpoints"] == [f"tls/127.0.0.1:{17600 + i}"]
+        assert all("0.0.0.0" not in e for e in cfg["listen"]["endpoints"] + cfg["connect"]
+                   ["endpoints"])
+        assert len(cfg["connect"]["endpoints"]) == 4  # everyone peers with everyone here
+        assert cfg["scouting"]["multicast"]["enabled"] is False
+        assert cfg["access_control"]["default_permission"] == "deny"
+        assert cfg["transport"]["link"]["tls"]["enable_mtls"] is True
+        env = dict(line.split("=", 1) for line in (b / "agent.env").read_text().splitlines()
+                   if line and not line.startswith("#"))
+        assert env["SWARM_AGENT"] == str(i) and env["SWARM_SYSID"] == str(i)
+    assert "MAVSDK cannot sign" in (out / "rover5" / "agent.env").read_text()
+    assert "SWARM_SIGNING_KEY" in (out / "rover1" / "agent.env").read_text()
+    # private keys never printed
+    assert "PRIVATE KEY" not in capsys.readouterr().out
+
+
+def _fleet_variant(tmp_path, old: str, new: str):
+    p = tmp_path / "fleet.toml"
+    p.write_text(FLEET.read_text().replace(old, new, 1))
+    shutil.copy(ROOT / "configs" / "paper-field.toml", tmp_path / "paper-field.toml")
+    return p
+
+
+BAD_FLEETS = [
+    ("sysid = 2", "sysid = 1", r"duplicate sysid 1: vehicles 'rover1' and 'rover2'"),
+    ("agent = 2", "agent = 1", r"duplicate agent 1"),
+    ('peers = ["rover2", "rover3", "rover4", "rover5"]', 'peers = ["rover9"]',
+     r"vehicle 'rover1': peer 'rover9' does not exist"),
+    ('peers = ["rover2", "rover3", "rover4", "rover5"]', 'peers = ["rover3"]',
+     r"vehicle 'rover1' \(agent 1\) and its graph neighbour 'rover2' \(agent 2\) are not peers"),
+    ('flavour = "px4"', 'flavour = "inav"', r"vehicles\[0\]\.flavour: 'inav' is not one of"),
+    ('address = "127.0.0.1"\nport = 17601', 'address = "rover1.local"\nport = 17601',
+     r"vehicles\[0\]\.address: 'rover1.local' is not an IP address"),
+    ("port = 17602", "port = 17601", r"duplicate endpoint"),
+]
+
+
+@pytest.mark.parametrize("old, new, message", BAD_FLEETS)
+def test_inconsistent_fleets_rejected(tmp_path, old, new, message):
+    with pytest.raises(ConfigError, match=message):
+        fleet.load_fleet(_fleet_variant(tmp_path, old, new))
+
+
+def test_cli_bad_fleet_exit_2(tmp_path, capsys):
+    p = _fleet_variant(tmp_path, "sysid = 2", "sysid = 1")
+    assert main(["deploy", "render", str(p), "--out", str(tmp_path / "o")]) == 2
+    assert "duplicate sysid" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze here")
+def test_unit_files_verify():
+    r = subprocess.run(["systemd-analyze", "verify", str(ROOT / "deploy" / "swarm-agent@.service"),
+                        str(ROOT / "deploy" / "swarm-router.service")],
+                       capture_output=True, text=True, timeout=60)
+    # the one complaint allowed: the venv does not exist on this machine
+    other = [ln for ln in (r.stdout + r.stderr).splitlines()
+             if ln.strip() and not re.search(r"Command /opt/swarm/venv/bin/swarm is not "
+                                             r"executable", ln)]
+    assert other == []
+
+
+def test_install_script_in_fresh_venv(tmp_path):
+    r = subprocess.run(["bash", str(ROOT / "deploy" / "install.sh"), "--prefix",
+                        str(tmp_path / "opt"), "--skip-system"], capture_output=True, text=True,
+                       timeout=600, env={**os.environ, "PYTHON": sys.executable})
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "system steps skipped" in r.stdout
+    assert (tmp_path / "opt" / "venv" / "bin" / "swarm").exists()
