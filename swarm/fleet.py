@@ -183,4 +183,21 @@ def render(f: Fleet, out: Path, keys_dir: Path | None = None,
         (b / "agent.env").write_text(note + "".join(f"{k}={val}\n" for k, val in env.items()),
                                      encoding="utf-8")
         bundles.append(b)
+    # the operator's laptop and the target tracker get their own identity and mesh config
+    for who, port in (("operator", f.operator_port), ("target", f.operator_port + 1)):
+        b = out / who
+        b.mkdir(parents=True, exist_ok=True)
+        proto = "tls" if f.secure else "tcp"
+        cfg = peer_config([f"{proto}/{f.operator_address}:{port}"],
+                          [f"{proto}/{x.address}:{x.port}" for x in f.vehicles])
+        if f.secure:
+            issued = pki.issue(keys_dir, who, [f.operator_address], signing_key=False)
+            shutil.copyfile(keys_dir / "ca.pem", b / "ca.pem")
+            shutil.copyfile(issued["cert"], b / f"{who}.pem")
+            pki._write_private(b / f"{who}.key", issued["key"].read_bytes())
+            # paths relative to the bundle: these run from the operator's checkout
+            _merge(cfg, tls(b / "ca.pem", b / f"{who}.pem", b / f"{who}.key"))
+            _merge(cfg, acl(f.scenario.name, {x.id: x.agent for x in f.vehicles}))
+        (b / "zenoh.json5").write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
+        bundles.append(b)
     return bundles

@@ -43,6 +43,9 @@ def test_render_example_fleet(tmp_path, capsys):
                    if line and not line.startswith("#"))
         assert env["SWARM_AGENT"] == str(i) and env["SWARM_SYSID"] == str(i)
     assert "MAVSDK cannot sign" in (out / "rover5" / "agent.env").read_text()
+    for who in ("operator", "target"):
+        assert (out / who / f"{who}.pem").exists()
+        assert stat.S_IMODE((out / who / f"{who}.key").stat().st_mode) == 0o600
     assert "SWARM_SIGNING_KEY" in (out / "rover1" / "agent.env").read_text()
     # private keys never printed
     assert "PRIVATE KEY" not in capsys.readouterr().out
