@@ -244,7 +244,10 @@ class BatchController:
         own_heading = np.stack([np.cos(theta), np.sin(theta)], axis=1)
         Pd_full[b.self_idx] = np.linalg.norm(u_cmd, axis=1)[:, None] * own_heading
         du = law.virtual_input_rate(st, params, Pd_full, b.self_idx, a0)
-        du_cmd = a0 + s[:, None] * np.where(np.isfinite(du), du - a0, 0.0)
+        # when the feedback is scaled, s (du - a0) is not the derivative of the command that is
+        # sent (s itself changes from period to period), and at the funnel's high gains it
+        # spikes theta_id_dot: then only the target's acceleration is fed forward
+        du_cmd = np.where((s >= 1.0)[:, None] & np.isfinite(du), du, a0)
 
         # --- rule 4: heading law or recovery
         theta_id = law.desired_heading(u_cmd)
