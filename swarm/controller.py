@@ -83,6 +83,20 @@ class Command:
     saturated: bool  # a speed, turn-rate, step or safety limit shaped the command
 
 
+@dataclass(frozen=True)
+class BatchOutput:
+    """One control step of K agents as arrays (K,), fields as in ``Command``."""
+
+    v: np.ndarray
+    w: np.ndarray
+    status: np.ndarray
+    reason: np.ndarray
+    e_theta: np.ndarray
+    paused: np.ndarray
+    reinit: np.ndarray
+    saturated: np.ndarray
+
+
 @dataclass
 class FunnelState:
     """Per local edge: constant xi bounds and the performance clock tau (s)."""
@@ -119,7 +133,7 @@ class Batch:
     self_idx: np.ndarray  # (K,)
     target_idx: np.ndarray  # (K,)
     n_vertices: int
-    mu: float
+    mu: np.ndarray  # (M,) m
 
 
 def make_batch(views: list[law.LocalView], d_min: np.ndarray, d_max: np.ndarray,
@@ -148,17 +162,47 @@ def make_batch(views: list[law.LocalView], d_min: np.ndarray, d_max: np.ndarray,
                                 cat([h.kh2 for h in hp]))
     r = cat(rows)
     return Batch(edges, heading, d_min[r], d_max[r], cat(owner), cat(tgt),
-                 np.array(self_idx), np.array(target_idx), off, mu)
+                 np.array(self_idx), np.array(target_idx), off, np.full(r.size, float(mu)))
+
+
+def concat_batches(batches: list[Batch]) -> Batch:
+    """Several batches (e.g. one per scenario) as one, on a stacked vertex array."""
+    cat = np.concatenate
+    v_off = np.cumsum([0] + [b.n_vertices for b in batches[:-1]])
+    k_off = np.cumsum([0] + [b.self_idx.size for b in batches[:-1]])
+    es = [b.edges for b in batches]
+    edges = law.EdgeParams(cat([e.a + o for e, o in zip(es, v_off)]),
+                           cat([e.b + o for e, o in zip(es, v_off)]),
+                           cat([e.d_star for e in es]), cat([e.xi_under for e in es]),
+                           cat([e.xi_over for e in es]), cat([e.k for e in es]),
+                           cat([e.beta0 for e in es]), cat([e.beta_inf for e in es]),
+                           cat([e.gamma for e in es]))
+    hs = [b.heading for b in batches]
+    heading = law.HeadingParams(cat([h.e_bar for h in hs]), cat([h.kh1 for h in hs]),
+                                cat([h.kh2 for h in hs]))
+    return Batch(edges, heading, cat([b.d_min for b in batches]),
+                 cat([b.d_max for b in batches]),
+                 cat([b.owner + o for b, o in zip(batches, k_off)]),
+                 cat([b.is_target_edge for b in batches]),
+                 cat([b.self_idx + o for b, o in zip(batches, v_off)]),
+                 cat([b.target_idx + o for b, o in zip(batches, v_off)]),
+                 int(sum(b.n_vertices for b in batches)), cat([b.mu for b in batches]))
 
 
 class BatchController:
-    """The deployed controller for K agents at once (K = 1 onboard). Holds funnel memory."""
+    """The deployed controller for K agents at once (K = 1 onboard). Holds funnel memory.
+
+    ``limits`` may hold one value for all agents or (K,) arrays (agents of several scenarios);
+    the control period is common.
+    """
 
     def __init__(self, batch: Batch, limits: Limits) -> None:
         self.b = batch
         self.lim = limits
         m = batch.edges.d_star.size
         k = batch.self_idx.size
+        self.vmax = np.broadcast_to(np.asarray(limits.max_speed_m_s, float), (k,)).copy()
+        self.wmax = np.broadcast_to(np.asarray(limits.max_turn_rate_rad_s, float), (k,)).copy()
         self.funnel = FunnelState(np.ones(m), np.ones(m), np.zeros(m))
         self.recovering = np.zeros(k, dtype=bool)
         self.relaxed_s = np.zeros(k)
@@ -167,6 +211,14 @@ class BatchController:
     # -------------------------------------------------------------- one period
     def step_batch(self, P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray,
                    a0: np.ndarray) -> list[Command]:
+        """``step_arrays`` as one ``Command`` per agent."""
+        o = self.step_arrays(P, Pdot, theta, a0)
+        return [Command(float(o.v[k]), float(o.w[k]), Status(int(o.status[k])),
+                        Reason(int(o.reason[k])), float(o.e_theta[k]), bool(o.paused[k]),
+                        int(o.reinit[k]), bool(o.saturated[k])) for k in range(o.v.size)]
+
+    def step_arrays(self, P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray,
+                    a0: np.ndarray) -> BatchOutput:
         """Commands for all K agents from the stacked vertex positions P and velocities Pdot.
 
         P, Pdot (V, 2): each agent's own row holds its pose position (velocity row ignored), its
@@ -226,7 +278,7 @@ class BatchController:
         # --- rule 3: feed-forward priority, speed cap and step cap on the feedback
         g = u - v0
         gn = np.hypot(g[:, 0], g[:, 1])
-        vmax = SPEED_HEADROOM * lim.max_speed_m_s
+        vmax = SPEED_HEADROOM * self.vmax
         s_speed = _max_scale(v0, g, vmax)
         abs_e = np.abs(d - ep.d_star)
         e_max = np.zeros(K)
@@ -259,14 +311,13 @@ class BatchController:
         e_in = np.where(rec, 0.0, e)
         thd = law.desired_heading_rate(u_cmd, du_cmd)
         w_nom = law.angular_velocity(e_in, thd, h)
-        w = np.where(rec, -np.sign(e) * lim.max_turn_rate_rad_s, w_nom)
+        w = np.where(rec, -np.sign(e) * self.wmax, w_nom)
         ucn = np.hypot(u_cmd[:, 0], u_cmd[:, 1])
         v_nom = np.where(rec, np.maximum(ucn * np.cos(e), 0.0), ucn / np.cos(e_in))
-        turn_sat = np.abs(w) > lim.max_turn_rate_rad_s
-        w = np.clip(np.where(np.isfinite(w), w, 0.0), -lim.max_turn_rate_rad_s,
-                    lim.max_turn_rate_rad_s)
-        v_sat = v_nom > lim.max_speed_m_s
-        v_nom = np.clip(np.where(np.isfinite(v_nom), v_nom, 0.0), 0.0, lim.max_speed_m_s)
+        turn_sat = np.abs(w) > self.wmax
+        w = np.clip(np.where(np.isfinite(w), w, 0.0), -self.wmax, self.wmax)
+        v_sat = v_nom > self.vmax
+        v_nom = np.clip(np.where(np.isfinite(v_nom), v_nom, 0.0), 0.0, self.vmax)
 
         # --- rule 5: safety filter on v along the arc of the next period
         skip = fallback | out
@@ -274,8 +325,7 @@ class BatchController:
         w_nominal = w.copy()
         if np.any(unsafe):
             # no safe speed on this arc: try turning hard either way (escape a closing target)
-            wm = lim.max_turn_rate_rad_s
-            for w_try in (np.full(K, wm), np.full(K, -wm)):
+            for w_try in (self.wmax, -self.wmax):
                 v2, unsafe2, worst2 = self._safety_filter(Pc, Pdc, d, theta, v_nom, w_try, skip)
                 better = unsafe & (~unsafe2 | (worst2 > worst))
                 v = np.where(better, v2, v)
@@ -304,11 +354,8 @@ class BatchController:
         status[paused & (status < Status.FUNNEL_RELAXED)] = Status.FUNNEL_RELAXED
         status[rec] = Status.HEADING_RECOVERY
         status[(reason != Reason.NONE)] = Status.FALLBACK
-        sat = speed_sat | turn_sat | v_sat | filtered
-        return [Command(float(v[k]), float(w[k]), Status(int(status[k])), Reason(int(reason[k])),
-                        float("nan") if fb[k] else float(e[k]), bool(paused[k]), int(reinit[k]),
-                        bool(sat[k]))
-                for k in range(K)]
+        return BatchOutput(v, w, status, reason, np.where(fb, np.nan, e), paused, reinit,
+                           speed_sat | turn_sat | v_sat | filtered)
 
     def _safety_filter(self, P: np.ndarray, Pdot: np.ndarray, d: np.ndarray,
                        theta: np.ndarray, v_nom: np.ndarray, w: np.ndarray,
@@ -320,9 +367,8 @@ class BatchController:
         b, lim = self.b, self.lim
         K = theta.size
         dt = lim.dt_s
-        cand = np.concatenate([v_nom[:, None],
-                               np.linspace(0.0, lim.max_speed_m_s, N_SPEED_CANDIDATES)[None, :]
-                               .repeat(K, 0)], axis=1)  # (K, C)
+        grid = np.linspace(0.0, 1.0, N_SPEED_CANDIDATES)[None, :] * self.vmax[:, None]
+        cand = np.concatenate([v_nom[:, None], grid], axis=1)  # (K, C)
         frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * dt  # (S,)
         # own displacement along the arc for each candidate speed: v * integral of heading
         wt = w[:, None] * frac[None, :]  # (K, S)
@@ -350,7 +396,7 @@ class BatchController:
         # a target edge keeps, beyond the floor, the distance the target covers while the
         # unicycle turns around (pi / max_turn_rate): a forward-only vehicle needs that to escape
         v_other = np.hypot(Pdot[other][:, 0], Pdot[other][:, 1])
-        floor = SAFETY_FLOOR_M + np.where(tgt, v_other * math.pi / lim.max_turn_rate_rad_s, 0.0)
+        floor = SAFETY_FLOOR_M + np.where(tgt, v_other * math.pi / self.wmax[own], 0.0)
         floor = floor[:, None, None]
         m_lo = (d - b.d_min)[:, None, None]
         m_hi = (b.d_max - d)[:, None, None]

@@ -143,46 +143,85 @@ def generate(count: int, seed: int, out: Path, duration: float = 60.0) -> list[P
     return paths
 
 
-def _run_one(args: tuple[str, str, int]) -> dict[str, Any]:
-    path, mode, seed = args
-    from swarm import deployed_sim, results, sim
-
-    t0 = time.perf_counter()
-    try:
-        model = build(load_scenario(path))
-        res = (sim.simulate_exact(model) if mode == "exact"
-               else deployed_sim.simulate_deployed(model, seed=seed))
-        s = results.summarize(res)
-    except Exception as exc:  # one bad scenario must not stop the batch; it is reported
-        s = {"error": f"{type(exc).__name__}: {exc}", "completed": False, "converged": False,
-             "hard_constraints_ok": False}
+def _summary_row(s: dict[str, Any], path: str, wall: float) -> dict[str, Any]:
     s.pop("final_abs_distance_error_m", None)
     s["file"] = Path(path).name
-    s["wall_s"] = time.perf_counter() - t0
+    s["wall_s"] = wall
     return s
 
 
-def run_batch(folder: Path, mode: str, out: Path, jobs: int = 2) -> list[dict[str, Any]]:
-    """Run every *.toml in folder; writes OUT/results.jsonl, report.txt and report.png."""
+def _run_exact(path: str) -> list[dict[str, Any]]:
+    from swarm import results, sim
+
+    t0 = time.perf_counter()
+    try:
+        s = results.summarize(sim.simulate_exact(build(load_scenario(path))))
+    except Exception as exc:  # one bad scenario must not stop the batch; it is reported
+        s = {"error": f"{type(exc).__name__}: {exc}", "completed": False, "converged": False,
+             "hard_constraints_ok": False}
+    return [_summary_row(s, path, time.perf_counter() - t0)]
+
+
+def _run_deployed_chunk(paths: list[str]) -> list[dict[str, Any]]:
+    """Scenarios of one control rate as one vectorised batch (swarm.deployed_sim)."""
+    from swarm import deployed_sim, results
+
+    t0 = time.perf_counter()
+    try:
+        models = [build(load_scenario(p)) for p in paths]
+        res = deployed_sim.simulate_deployed_many(models)
+    except Exception as exc:  # reported per file, the batch goes on
+        err = {"error": f"{type(exc).__name__}: {exc}", "completed": False,
+               "converged": False, "hard_constraints_ok": False}
+        return [_summary_row(dict(err), p, 0.0) for p in paths]
+    wall = (time.perf_counter() - t0) / len(paths)
+    return [_summary_row(results.summarize(r), p, wall) for r, p in zip(res, paths)]
+
+
+def _chunks(files: list[str], size: int) -> list[list[str]]:
+    by_rate: dict[float, list[str]] = {}
+    for f in files:
+        by_rate.setdefault(load_scenario(f).vehicle.control_rate_hz, []).append(f)
+    out = []
+    for group in by_rate.values():
+        out += [group[i:i + size] for i in range(0, len(group), size)]
+    return out
+
+
+def run_batch(folder: Path, mode: str, out: Path, jobs: int = 2,
+              chunk: int = 100) -> list[dict[str, Any]]:
+    """Run every *.toml in folder; writes OUT/results.jsonl, report.txt and report.png.
+
+    Deployed mode runs scenarios of the same control rate in vectorised chunks of ``chunk``;
+    ``wall_s`` of a row is then its share of its chunk's wall time.
+    """
     files = sorted(str(p) for p in folder.glob("*.toml"))
     if not files:
         raise ConfigError(str(folder), "no *.toml scenario files in this folder")
     out.mkdir(parents=True, exist_ok=True)
+    tasks = [[f] for f in files] if mode == "exact" else _chunks(files, chunk)
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     with open(out / "results.jsonl", "w", encoding="utf-8") as fh, \
             ProcessPoolExecutor(max_workers=jobs) as pool:
-        for i, s in enumerate(pool.map(_run_one, [(f, mode, 0) for f in files], chunksize=1)):
-            rows.append(s)
-            fh.write(json.dumps(s) + "\n")
+        work = _run_exact_task if mode == "exact" else _run_deployed_chunk
+        for part in pool.map(work, tasks):
+            for s in part:
+                rows.append(s)
+                fh.write(json.dumps(s) + "\n")
             fh.flush()
-            _progress(i + 1, len(files), time.perf_counter() - t0)
+            _progress(len(rows), len(files), time.perf_counter() - t0)
     sys.stderr.write("\n")
-    text = report_text(rows)
+    rows.sort(key=lambda r: r["file"])
+    text = report_text(rows) + f"\n\nbatch wall time {time.perf_counter() - t0:.1f} s"
     (out / "report.txt").write_text(text + "\n", encoding="utf-8")
     report_png(rows, out / "report.png")
     print(text)
     return rows
+
+
+def _run_exact_task(task: list[str]) -> list[dict[str, Any]]:
+    return _run_exact(task[0])
 
 
 def _progress(done: int, total: int, elapsed: float) -> None:
