@@ -202,6 +202,10 @@ class BatchController:
         m = batch.edges.d_star.size
         k = batch.self_idx.size
         self.vmax = np.broadcast_to(np.asarray(limits.max_speed_m_s, float), (k,)).copy()
+        own = batch.owner
+        if np.any(np.diff(own) < 0) or np.unique(own).size != k:
+            raise ValueError("batch edges must be grouped by owner, every agent owning one")
+        self._owner_starts = np.flatnonzero(np.r_[True, own[1:] != own[:-1]])
         self.wmax = np.broadcast_to(np.asarray(limits.max_turn_rate_rad_s, float), (k,)).copy()
         self.funnel = FunnelState(np.ones(m), np.ones(m), np.zeros(m))
         self.recovering = np.zeros(k, dtype=bool)
@@ -386,33 +390,38 @@ class BatchController:
         tgt = b.is_target_edge
         move_other = np.where(tgt[:, None, None], Pdot[other][:, None, :] * frac[None, :, None],
                               0.0)  # (M, S, 2)
-        dx = cand[own][:, :, None] * ix[own][:, None, :]  # (M, C, S)
-        dy = cand[own][:, :, None] * iy[own][:, None, :]
-        rx = rel0[:, 0, None, None] + dx - move_other[:, None, :, 0]
-        ry = rel0[:, 1, None, None] + dy - move_other[:, None, :, 1]
-        dn = np.hypot(rx, ry)  # (M, C, S)
-        lo, hi = b.d_min[:, None, None], b.d_max[:, None, None]
-        share = np.where(tgt, 1.0, SAFETY_SHARE)[:, None, None]
+        # |r + v I|^2 = c0 + v c1 + v^2 c2 per edge and arc point, with r the relative position
+        # without the own motion and I the own unit-speed displacement: no (M, C, S) vectors
+        r = rel0[:, None, :] - move_other
+        Ix, Iy = ix[own], iy[own]  # (M, S)
+        c0 = r[..., 0] ** 2 + r[..., 1] ** 2
+        c1 = 2.0 * (r[..., 0] * Ix + r[..., 1] * Iy)
+        c2 = Ix * Ix + Iy * Iy
+        V = cand[own][:, :, None]  # (M, C, 1)
+        dn2 = c0[:, None, :] + V * (c1[:, None, :] + V * c2[:, None, :])  # (M, C, S)
+        share = np.where(tgt, 1.0, SAFETY_SHARE)
         # a target edge keeps, beyond the floor, the distance the target covers while the
         # unicycle turns around (pi / max_turn_rate): a forward-only vehicle needs that to escape
         v_other = np.hypot(Pdot[other][:, 0], Pdot[other][:, 1])
         floor = SAFETY_FLOOR_M + np.where(tgt, v_other * math.pi / self.wmax[own], 0.0)
-        floor = floor[:, None, None]
-        m_lo = (d - b.d_min)[:, None, None]
-        m_hi = (b.d_max - d)[:, None, None]
-        dd = dn - d[:, None, None]
-        # each end may use its share of the margin toward a limit (moving away is always allowed)
-        ok_lo = -dd <= share * np.maximum(m_lo - floor, 0.0)
-        ok_hi = dd <= share * np.maximum(m_hi - floor, 0.0)
-        ok_edge = np.all(ok_lo & ok_hi, axis=2)  # (M, C)
-        ok = np.ones((K, cand.shape[1]), dtype=bool)
-        np.logical_and.at(ok, own, ok_edge)
+        # each end may use its share of the margin toward a limit (moving away is always
+        # allowed): d_next >= d - share (m_lo - floor)^+ and d_next <= d + share (m_hi - floor)^+
+        lo_ok = d - share * np.maximum(d - b.d_min - floor, 0.0)
+        hi_ok = d + share * np.maximum(b.d_max - d - floor, 0.0)
+        ok_edge = (dn2.min(axis=2) >= (lo_ok**2)[:, None]) & \
+            (dn2.max(axis=2) <= (hi_ok**2)[:, None])  # (M, C)
+        starts = self._owner_starts
+        ok = np.logical_and.reduceat(ok_edge, starts, axis=0)  # (K, C); owners are contiguous
+        none_ok = ~np.any(ok, axis=1)
         worst = np.full((K, cand.shape[1]), np.inf)
-        np.minimum.at(worst, own, np.min(np.minimum(dn - lo, hi - dn), axis=2))
+        if np.any(none_ok & ~skip):  # worst-case margins only where no candidate is safe
+            dn = np.sqrt(np.maximum(dn2, 0.0))
+            wm = np.min(np.minimum(dn - b.d_min[:, None, None], b.d_max[:, None, None] - dn),
+                        axis=2)
+            worst = np.minimum.reduceat(wm, starts, axis=0)
         dist = np.abs(cand - v_nom[:, None])
         score = np.where(ok, dist, np.inf)
         best = np.argmin(score, axis=1)
-        none_ok = ~np.any(ok, axis=1)
         best = np.where(none_ok, np.argmax(worst, axis=1), best)
         v = cand[np.arange(K), best]
         v = np.where(skip, 0.0, v)

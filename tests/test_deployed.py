@@ -65,3 +65,26 @@ def test_cli_sim_deployed(tmp_path, capsys):
                  "2"]) == 0
     hdr = (tmp_path / "timeseries.csv").read_text().splitlines()[0].split(",")
     assert hdr[-5:] == [f"status_{i}" for i in range(1, 6)]
+
+
+def test_batched_scenarios_equal_separate_runs(tmp_path):
+    import dataclasses
+
+    import numpy as np
+
+    from swarm.config import VehicleConfig, load_scenario
+    from swarm.scenario import build
+
+    models = []
+    for p in montecarlo.generate(3, 21, tmp_path):
+        sc = load_scenario(p)
+        v = sc.vehicle
+        models.append(build(dataclasses.replace(
+            sc, vehicle=VehicleConfig(v.max_speed_m_s, v.max_turn_rate_rad_s, 20.0))))
+    many = deployed_sim.simulate_deployed_many(models, 10.0)
+    for m, r in zip(models, many):
+        one = deployed_sim.simulate_deployed(m, 10.0)
+        np.testing.assert_array_equal(r.traj.p, one.traj.p)
+        np.testing.assert_array_equal(r.traj.v, one.traj.v)
+        assert r.checks.min_hard_margin_m == one.checks.min_hard_margin_m
+        assert r.checks.hard_violations == one.checks.hard_violations == 0
