@@ -3,11 +3,13 @@
 Each control period: read the own vehicle over MAVLink, publish the own state on the mesh,
 feed received neighbour states and target observations into their Kalman tracks, predict them
 to the control instant, run the deployed controller, send (v, w). Safe behaviours (reason in
-telemetry): a graph neighbour or the target stale or gone (liveliness), or a neighbour holding,
-makes the agent hold (zero setpoint; the hold propagates through the graph so no inter-agent
-edge is stretched by half the swarm driving on); a lost vehicle link stops commanding until
-heartbeats return; a controller fallback is sent as its own safe command. Mesh commands: start,
-hold, stop, to one agent or all. SIGTERM/SIGINT: vehicle told to hold, mesh closed, log flushed.
+telemetry): a graph neighbour that leaves (liveliness) or goes stale is kept at its last known
+position, standing still, so its edge stays protected while the agent keeps enclosing the
+target (holding instead lets the target run into a stopped agent: measured in the kill test);
+the target gone or stale makes the agent hold (zero setpoint); a lost vehicle link stops
+commanding until heartbeats return; a controller fallback is sent as its own safe command. Mesh
+commands: start, hold, stop, to one agent or all. SIGTERM/SIGINT: vehicle told to hold, mesh
+closed, log flushed.
 """
 
 from __future__ import annotations
@@ -37,7 +39,6 @@ from swarm.scenario import build
 log = logging.getLogger("swarm.agent")
 
 TELEMETRY_RATE_HZ = 5.0
-HOLDING_MODES = ("holding", "fallback", "link_lost", "stopped")
 
 
 @dataclass
@@ -200,19 +201,30 @@ class Agent:
             st.heading_rad, self.mode)))
         if self.mode != "running":
             return
-        problem = self._neighbourhood_problem(now)
+        problem, lost = self._neighbourhood_problem(now)
         if problem:
             self.reason = problem
             self.status = "holding"
             self.link.send_setpoint(0.0, 0.0)
             return
-        p_n = np.array([self.peers[str(j)].track.predict(now)[0] for j in self.nbrs])
-        v_n = np.array([self.peers[str(j)].track.predict(now)[1] for j in self.nbrs])
+        p_n, v_n = [], []
+        for j in self.nbrs:
+            tr = self.peers[str(j)].track
+            if str(j) in lost:
+                # a lost neighbour is kept where it was last seen, standing still (its vehicle's
+                # own failsafe stops it): its edge stays protected by the safety filter
+                p_n.append(tr.predict(tr.last_time())[0])
+                v_n.append(np.zeros(2))
+            else:
+                pos, vel, _ = tr.predict(now)
+                p_n.append(pos)
+                v_n.append(vel)
         p0, v0, _ = self.peers["target"].track.predict(now)
-        cmd = self.controller.step(np.array([st.x_m, st.y_m]), st.heading_rad, p_n, v_n, p0, v0)
+        cmd = self.controller.step(np.array([st.x_m, st.y_m]), st.heading_rad, np.array(p_n),
+                                   np.array(v_n), p0, v0)
         self.last_cmd = cmd
         self.status = cmd.status.name.lower()
-        self.reason = cmd.reason.name.lower()
+        self.reason = "; ".join([cmd.reason.name.lower()] + [lost[k] for k in sorted(lost)])
         self.link.send_setpoint(cmd.v_m_s, cmd.w_rad_s)
         if self.logf:
             used = {k: p.track.last_time() for k, p in self.peers.items()}
@@ -221,19 +233,28 @@ class Agent:
                                         "w": cmd.w_rad_s, "status": self.status,
                                         "reason": self.reason, "newest_stamp": used}) + "\n")
 
-    def _neighbourhood_problem(self, now: float) -> str:
+    def _neighbourhood_problem(self, now: float) -> tuple[str, dict[str, str]]:
+        """(reason to hold, {neighbour: why it is treated as lost}).
+
+        The agent holds when it cannot follow the target (gone, stale, never seen) or has never
+        seen a neighbour; a neighbour that leaves or goes stale is kept at its last position.
+        """
         stale = self.opt.scenario.sensing.stale_after_s
+        lost: dict[str, str] = {}
         for src, peer in self.peers.items():
             what = "target" if src == "target" else f"neighbour {src}"
-            if peer.left:
-                return f"{what} left the mesh"
             if not peer.track.initialised:
-                return f"no estimate of {what} yet"
-            if peer.track.age(now) > stale:
-                return f"{what} estimate stale ({peer.track.age(now):.1f} s)"
-            if src != "target" and peer.mode in HOLDING_MODES:
-                return f"neighbour {src} is {peer.mode}"
-        return ""
+                return f"no estimate of {what} yet", lost
+            why = ""
+            if peer.left:
+                why = f"{what} left the mesh"
+            elif peer.track.age(now) > stale:
+                why = f"{what} estimate stale ({peer.track.age(now):.1f} s)"
+            if why and src == "target":
+                return why, lost
+            if why:
+                lost[src] = why + ", kept at its last position"
+        return "", lost
 
     def _drain(self, now: float) -> None:
         for key, data in self.mesh.poll():
