@@ -15,11 +15,13 @@ closed, log flushed.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import logging
 import math
 import signal
 import statistics
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -53,6 +55,18 @@ class AgentOptions:
     log_file: str | None = None
     impaired: bool = True  # apply [network] impairment to what this agent receives
     baud: int = 57600
+    clock_offset_s: float = 0.0  # fault injection for tests: this agent's clock runs ahead
+
+
+CLOCK_SYNC_PERIOD_S = 5.0
+
+
+def scenario_hash(path: str) -> str:
+    """sha256 of the scenario file's bytes: every vehicle of a run must show the same."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return ""
 
 
 @dataclass
@@ -95,6 +109,25 @@ class Agent:
         self.last_cmd: ctl.Command | None = None
         self.link = None
         self.logf = None
+        self.sha256 = scenario_hash(sc.source)
+        self.offsets: dict[str, tuple[float, float]] = {}  # neighbour -> (offset, jitter) s
+        self._sync_stop = threading.Event()
+
+    def clock(self) -> float:
+        """This agent's clock (Unix seconds), with the test-only injected offset."""
+        return time.time() + self.opt.clock_offset_s
+
+    def _clock_sync(self) -> None:
+        """Offsets to every graph neighbour's clock, re-estimated every few seconds."""
+        while not self._sync_stop.wait(0.5 if not self.offsets else CLOCK_SYNC_PERIOD_S):
+            for j in self.nbrs:
+                try:
+                    r = self.mesh.clock_offset(keys.time(self.name, j), self.clock)
+                except Exception as exc:  # a failed query only leaves the old estimate
+                    log.debug("agent %d: clock query to %d failed: %s", self.i, j, exc)
+                    continue
+                if r is not None:
+                    self.offsets[str(j)] = (r[0], r[1])
 
     def _new_controller(self) -> ctl.Controller:
         sc = self.opt.scenario
@@ -145,6 +178,11 @@ class Agent:
                 log.error("agent %d: %s", self.i, exc)
                 return 1
             mesh.declare_alive(keys.alive(self.name, self.i))
+            mesh.serve_clock(keys.time(self.name, self.i), self.clock)
+            sync = threading.Thread(target=self._clock_sync, name="clock-sync", daemon=True)
+            sync.start()
+            stack.callback(sync.join, 2.0)
+            stack.callback(self._sync_stop.set)
             self._loop()
         return 0
 
@@ -171,9 +209,9 @@ class Agent:
                 if now_m - last > 1.5 * self.dt:
                     self.missed += 1
             last = now_m
-            self._period(time.time(), now_m)
+            self._period(self.clock(), now_m)
             if now_m >= next_tel:
-                self._telemetry(time.time())
+                self._telemetry(self.clock())
                 next_tel += 1.0 / TELEMETRY_RATE_HZ
             next_t += self.dt
             wait = next_t - time.monotonic()
@@ -273,7 +311,9 @@ class Agent:
                 p.received += 1
                 p.mode = m.mode
                 p.left = False
-                p.track.update(m.t_s, [m.x_m, m.y_m], [m.vx_m_s, m.vy_m_s])
+                # the sender's stamp on our clock: minus its measured offset
+                off = self.offsets.get(str(m.agent), (0.0, 0.0))[0]
+                p.track.update(m.t_s - off, [m.x_m, m.y_m], [m.vx_m_s, m.vy_m_s])
             elif isinstance(m, msg.TargetObs):
                 p = self.peers["target"]
                 if m.seq > p.last_seq + 1 and p.last_seq >= 0:
@@ -294,7 +334,7 @@ class Agent:
         log.info("agent %d: command %s", self.i, m.action)
         try:
             if m.action == "start":
-                self.start_epoch = m.start_epoch_s or time.time()
+                self.start_epoch = m.start_epoch_s or self.clock()
                 if not self.link.state().armed:
                     self.link.arm()
                 self.link.start_guided()
@@ -346,5 +386,6 @@ class Agent:
             bool(st is not None and st.link_ok),
             {k: p.received for k, p in self.peers.items()},
             {k: p.lost for k, p in self.peers.items()}, self.invalid,
-            st.x_m if st else 0.0, st.y_m if st else 0.0)
+            st.x_m if st else 0.0, st.y_m if st else 0.0, self.sha256,
+            {k: v[0] for k, v in self.offsets.items()}, {k: v[1] for k, v in self.offsets.items()})
         self.mesh.put(keys.telemetry(self.name, self.i), msg.encode(t))

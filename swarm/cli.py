@@ -94,7 +94,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
     key = read_signing_key(args.signing_key) if args.signing_key else None
     opt = AgentOptions(load_scenario(args.config), args.agent, args.vehicle, _zenoh_arg(args),
-                       args.backend, args.sysid, key, args.log_file, baud=args.baud)
+                       args.backend, args.sysid, key, args.log_file, baud=args.baud,
+                       clock_offset_s=args.inject_clock_offset)
     return Agent(opt).run()
 
 
@@ -142,11 +143,20 @@ def _cmd_deploy(args: argparse.Namespace) -> int:
     from swarm import fleet
 
     f = fleet.load_fleet(args.fleet)
-    bundles = fleet.render(f, Path(args.out), Path(args.keys) if args.keys else None)
+    bundles = fleet.render(f, Path(args.out), Path(args.keys) if args.keys else None,
+                           args.install_prefix)
     for b in bundles:
         print(f"bundle {b}")
     print(f"{len(bundles)} bundles; mesh {'mTLS + ACL' if f.secure else 'UNSECURED (tcp)'}")
     return EXIT_OK
+
+
+def _cmd_preflight(args: argparse.Namespace) -> int:
+    from swarm import preflight
+
+    go, rows = preflight.run(Path(args.bundle), args.wait, args.max_offset, args.max_jitter)
+    print(preflight.render(go, rows))
+    return EXIT_OK if go else EXIT_NOGO
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
@@ -210,6 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--baud", type=int, default=int(os.environ.get("SWARM_BAUD", "57600")),
                     help="serial baud rate when --vehicle is a device (env SWARM_BAUD)")
     ag.add_argument("--log-file", help="JSON lines of every control step")
+    ag.add_argument("--inject-clock-offset", type=float, default=0.0,
+                    help="fault injection for tests: run this agent's clock ahead by S seconds")
     ag.add_argument("--log-level", default="INFO")
     _add_zenoh(ag)
     ag.set_defaults(func=_cmd_agent)
@@ -250,7 +262,16 @@ def build_parser() -> argparse.ArgumentParser:
     dr.add_argument("fleet")
     dr.add_argument("--out", required=True)
     dr.add_argument("--keys", help="fleet key folder (default: OUT/fleet-keys, created)")
+    dr.add_argument("--install-prefix", default="/etc/swarm",
+                    help="where bundles will live on the vehicles (paths inside the configs)")
     dp.set_defaults(func=_cmd_deploy)
+
+    pf = sub.add_parser("preflight", help="go/no-go on a companion computer, from its bundle")
+    pf.add_argument("bundle", help="the vehicle's bundle folder (swarm deploy render)")
+    pf.add_argument("--wait", type=float, default=3.0, help="seconds to listen on the mesh")
+    pf.add_argument("--max-offset", type=float, default=0.05, help="clock offset bound, s")
+    pf.add_argument("--max-jitter", type=float, default=0.02, help="clock jitter bound, s")
+    pf.set_defaults(func=_cmd_preflight)
 
     ro = sub.add_parser("router", help="a Zenoh router in this process (no zenohd needed)")
     _add_zenoh(ro)

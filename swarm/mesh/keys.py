@@ -5,6 +5,7 @@ swarm/<name>/agent/<i>/telemetry   Telemetry, each agent, at a lower rate
 swarm/<name>/target/obs            TargetObs, the target tracker
 swarm/<name>/cmd/<i>, .../cmd/all  Command, the operator
 swarm/<name>/alive/<i>             liveliness token of agent i (target: alive/target)
+swarm/<name>/time/<i>              queryable: agent i's clock, for offset estimation
 """
 
 from __future__ import annotations
@@ -34,6 +35,11 @@ def command(name: str, i: int | str) -> str:
 
 def alive(name: str, i: int | str) -> str:
     return f"swarm/{_check(name)}/alive/{i}"
+
+
+def time(name: str, i: int | str) -> str:
+    """Queryable answering with the agent's clock (clock-offset estimation)."""
+    return f"swarm/{_check(name)}/time/{i}"
 
 
 def everything(name: str) -> str:

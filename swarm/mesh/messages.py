@@ -85,6 +85,9 @@ class Telemetry(msgspec.Struct, tag="telemetry"):
     dropped_invalid: int = 0
     x_m: float = 0.0
     y_m: float = 0.0
+    scenario_sha256: str = ""
+    clock_offsets_s: dict[str, float] = {}  # neighbour -> its clock minus ours (s)
+    clock_jitter_s: dict[str, float] = {}
 
 
 Message = AgentState | TargetObs | Command | Telemetry

@@ -34,6 +34,8 @@ def acl(name: str, vehicles: dict[str, int], operator: str = "operator",
         {"id": "subscribe", "permission": "allow", "flows": ["ingress"],
          "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
          "key_exprs": [f"{base}/**"]},
+        {"id": "clock", "permission": "allow", "flows": ["ingress"],
+         "messages": ["query", "reply", "declare_queryable"], "key_exprs": [f"{base}/time/**"]},
         {"id": "commands", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
          "key_exprs": [f"{base}/cmd/**"]},
         {"id": "target-obs", "permission": "allow", "flows": ["ingress"],
@@ -46,7 +48,7 @@ def acl(name: str, vehicles: dict[str, int], operator: str = "operator",
         {"id": "target", "cert_common_names": [target]},
     ]
     policies: list[dict[str, Any]] = [
-        {"rules": ["egress", "subscribe"], "subjects": ["fleet"]},
+        {"rules": ["egress", "subscribe", "clock"], "subjects": ["fleet"]},
         {"rules": ["commands"], "subjects": ["operator"]},
         {"rules": ["target-obs"], "subjects": ["target"]},
     ]

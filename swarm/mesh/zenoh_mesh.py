@@ -12,6 +12,8 @@ import heapq
 import itertools
 import json
 import random
+import statistics
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -147,6 +149,32 @@ class ZenohMesh:
 
         self._subs.append(self.session.liveliness().declare_subscriber(key_expr, on_token,
                                                                         history=True))
+
+    def serve_clock(self, key: str, clock) -> None:
+        """Answer queries on key with our clock reading (8-byte float, seconds)."""
+        def on_query(query) -> None:
+            query.reply(query.key_expr, struct.pack("<d", clock()))
+
+        self._subs.append(self.session.declare_queryable(key, on_query))
+
+    def clock_offset(self, key: str, clock, samples: int = 5,
+                     timeout_s: float = 1.0) -> tuple[float, float, float] | None:
+        """NTP-style offset of the clock served on key relative to ``clock``: (offset median,
+        offset jitter (std), round trip median), seconds; None if nobody answered."""
+        offs, rtts = [], []
+        for _ in range(samples):
+            t0 = clock()
+            for r in self.session.get(key, timeout=timeout_s):
+                if r.ok is None:
+                    continue
+                t3 = clock()
+                (t1,) = struct.unpack("<d", r.ok.payload.to_bytes())
+                offs.append(t1 - (t0 + t3) / 2.0)
+                rtts.append(t3 - t0)
+                break
+        if not offs:
+            return None
+        return statistics.median(offs), statistics.pstdev(offs), statistics.median(rtts)
 
     def poll(self, now: float | None = None) -> list[tuple[str, bytes]]:
         """Messages whose (impaired) delivery time has come, oldest first."""

@@ -52,9 +52,11 @@ def stop(p: subprocess.Popen, timeout_s: float = 5.0) -> None:
 
 
 def mock_vehicle(sysid: int, autopilot: str, mavlink: list[str], truth_port: int | None = None,
-                 start: str = "0,0,90", extra: list[str] | None = None):
+                 start: str | None = "0,0,90", extra: list[str] | None = None):
     args = [sys.executable, "-m", "mock_vehicle", "--sysid", str(sysid), "--autopilot",
-            autopilot, "--start", start]
+            autopilot]
+    if start is not None:
+        args += ["--start", start]
     for url in mavlink:
         args += ["--mavlink", url]
     if truth_port is not None:

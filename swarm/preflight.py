@@ -1,0 +1,184 @@
+"""``swarm preflight BUNDLE``: go/no-go on a companion computer before anything moves.
+
+Checks, one table row each: the autopilot link and heartbeat; flavour and mode list; the
+failsafe parameters read back against what the agent expects; position validity; every graph
+neighbour and the target heard on the mesh with fresh data; the same scenario (sha256) on every
+neighbour; clock offsets and their jitter to every neighbour; chrony's tracking report when
+chrony is there; and ``swarm check`` at the actual positions. Exit 0 go, 1 no-go.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from swarm import check
+from swarm.agent import scenario_hash
+from swarm.config import AgentConfig, load_scenario
+from swarm.errors import ConfigError, LinkError, MessageError
+from swarm.mesh import keys
+from swarm.mesh import messages as msg
+from swarm.mesh.zenoh_mesh import ZenohMesh
+from swarm.scenario import build
+
+# what the agent expects of the autopilot's failsafes: (parameter, test, description)
+EXPECTED = {
+    "px4": [("COM_OF_LOSS_T", lambda v: 0.0 < v <= 1.0, "in (0, 1] s"),
+            ("COM_OBL_RC_ACT", lambda v: int(v) == 5, "5 (Hold)")],
+    "ardupilot": [("GUID_TIMEOUT", lambda v: 0.0 < v <= 3.0, "in (0, 3] s"),
+                  ("FS_GCS_ENABLE", lambda v: True, "reported")],
+}
+
+
+@dataclass
+class Row:
+    check: str
+    value: str
+    expected: str
+    ok: bool
+
+
+def read_env(path: Path) -> dict[str, str]:
+    env = {}
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if line.strip() and not line.startswith("#") and "=" in line:
+            k, v = line.split("=", 1)
+            env[k.strip()] = v.strip()
+    return env
+
+
+def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
+        max_jitter_s: float = 0.02) -> tuple[bool, list[Row]]:
+    env = read_env(bundle / "agent.env")
+    try:
+        sc_path = bundle / "scenario.toml"
+        sc = load_scenario(sc_path)
+        i = int(env["SWARM_AGENT"])
+        sysid = int(env["SWARM_SYSID"])
+        flavour = env.get("SWARM_FLAVOUR", "px4")
+    except (KeyError, ValueError) as exc:
+        raise ConfigError(str(bundle / "agent.env"), f"incomplete bundle: {exc}") from None
+    model = build(sc)
+    rows: list[Row] = []
+    own_pos = None
+
+    # --- autopilot
+    from swarm.vehicle.mavlink_link import MavlinkLink
+
+    link = MavlinkLink(env["SWARM_VEHICLE"], sysid, baud=int(env.get("SWARM_BAUD", "57600")))
+    try:
+        try:
+            link.connect(timeout_s=10.0)
+            st = link.state()
+            rows.append(Row("autopilot heartbeat", f"system {sysid}, age "
+                            f"{st.heartbeat_age_s:.2f} s", "< 3 s", st.link_ok))
+            rows.append(Row("autopilot flavour", link.flavour.name, flavour,
+                            link.flavour.name == flavour))
+            rows.append(Row("mode list", ", ".join(link.flavour.modes), f"has "
+                            f"{link.flavour.guided_mode} and {link.flavour.hold_mode}", True))
+            names = [n for n, _, _ in EXPECTED[link.flavour.name]]
+            params = link.read_params(names)
+            for name, test, desc in EXPECTED[link.flavour.name]:
+                val = params.get(name)
+                rows.append(Row(f"param {name}", "missing" if val is None else f"{val:g}", desc,
+                                val is not None and test(val)))
+            valid = all(math.isfinite(x) for x in (st.x_m, st.y_m, st.heading_rad))
+            rows.append(Row("position", f"({st.x_m:.2f}, {st.y_m:.2f}) m, heading "
+                            f"{math.degrees(st.heading_rad):.1f} deg", "finite, fresh", valid))
+            own_pos = (st.x_m, st.y_m, st.heading_rad)
+        except LinkError as exc:
+            rows.append(Row("autopilot heartbeat", str(exc), "heartbeat within 10 s", False))
+    finally:
+        link.close()
+
+    # --- mesh: neighbours, target, scenario hash, clocks
+    view = model.local_view(i - 1)
+    nbrs = [j + 1 for j in view.neighbours]
+    states: dict[int, msg.AgentState] = {}
+    tel: dict[int, msg.Telemetry] = {}
+    target: msg.TargetObs | None = None
+    offsets: dict[int, tuple[float, float, float] | None] = {}
+    with ZenohMesh(bundle / "zenoh.json5") as mesh:
+        mesh.subscribe(f"swarm/{sc.name}/agent/*/state", impaired=False)
+        mesh.subscribe(f"swarm/{sc.name}/agent/*/telemetry", impaired=False)
+        mesh.subscribe(keys.target_obs(sc.name), impaired=False)
+        t_end = time.monotonic() + wait_s
+        while time.monotonic() < t_end:
+            for _, data in mesh.poll():
+                try:
+                    m = msg.decode(data)
+                except MessageError:
+                    continue
+                if isinstance(m, msg.AgentState):
+                    states[m.agent] = m
+                elif isinstance(m, msg.Telemetry):
+                    tel[m.agent] = m
+                elif isinstance(m, msg.TargetObs):
+                    target = m
+            time.sleep(0.05)  # the collection window's own pacing
+        for j in nbrs:
+            offsets[j] = mesh.clock_offset(keys.time(sc.name, j), time.time)
+    now = time.time()
+    stale = sc.sensing.stale_after_s
+    mine = scenario_hash(str(sc_path))
+    for j in nbrs:
+        s = states.get(j)
+        if s is None:
+            rows.append(Row(f"neighbour {j}", "not heard", f"state within {wait_s:g} s", False))
+            continue
+        off = offsets.get(j)
+        age = now - s.t_s - (off[0] if off else 0.0)
+        rows.append(Row(f"neighbour {j}", f"state age {age:.2f} s, mode {s.mode}",
+                        f"< {stale:g} s", age < stale))
+        h = tel[j].scenario_sha256 if j in tel else ""
+        rows.append(Row(f"scenario hash of {j}", h[:12] or "no telemetry", mine[:12],
+                        h == mine))
+        if off is None:
+            rows.append(Row(f"clock offset to {j}", "no answer", "answer", False))
+        else:
+            rows.append(Row(f"clock offset to {j}", f"{off[0] * 1000:+.1f} ms, jitter "
+                            f"{off[1] * 1000:.1f} ms, rtt {off[2] * 1000:.1f} ms",
+                            f"|offset| <= {max_offset_s * 1000:g} ms, jitter <= "
+                            f"{max_jitter_s * 1000:g} ms",
+                            abs(off[0]) <= max_offset_s and off[1] <= max_jitter_s))
+    if target is None:
+        rows.append(Row("target", "not heard", f"observation within {wait_s:g} s", False))
+    else:
+        rows.append(Row("target", f"observation age {now - target.t_s:.2f} s", f"< {stale:g} s",
+                        now - target.t_s < stale))
+    if shutil.which("chronyc"):
+        out = subprocess.run(["chronyc", "tracking"], capture_output=True, text=True, timeout=5)
+        line = next((ln for ln in out.stdout.splitlines() if ln.startswith("System time")),
+                    out.stdout.strip()[:60] or out.stderr.strip()[:60])
+        rows.append(Row("chrony", line, "reported", True))
+
+    # --- swarm check at the actual positions
+    agents = list(sc.agents)
+    if own_pos is not None:
+        agents[i - 1] = AgentConfig((own_pos[0], own_pos[1]), own_pos[2])
+    for j, s in states.items():
+        if 1 <= j <= len(agents) and j != i:
+            agents[j - 1] = AgentConfig((s.x_m, s.y_m), s.heading_rad)
+    live = dataclasses.replace(sc, agents=tuple(agents))
+    rep = check.run_checks(build(live), mode="deployed")
+    rows.append(Row("swarm check at actual positions", "go" if rep.go else "; ".join(rep.reasons),
+                    "go", rep.go))
+    return all(r.ok for r in rows), rows
+
+
+def render(go: bool, rows: list[Row]) -> str:
+    w1 = max(len(r.check) for r in rows)
+    w2 = min(60, max(len(r.value) for r in rows))
+    lines = [f"{'check':{w1}}  {'value':{w2}}  {'expected':28}  result", "-" * (w1 + w2 + 40)]
+    for r in rows:
+        lines.append(f"{r.check:{w1}}  {r.value[:w2]:{w2}}  {r.expected[:28]:28}  "
+                     f"{'ok' if r.ok else 'NO-GO'}")
+    bad = [r for r in rows if not r.ok]
+    lines += ["", "GO: every check passed" if go else f"NO-GO: {len(bad)} check(s) failed"]
+    lines += [f"  - {r.check}: {r.value} (expected {r.expected})" for r in bad]
+    return "\n".join(lines)

@@ -1,0 +1,95 @@
+"""`swarm preflight BUNDLE` on purpose-built good and bad setups, over a secured mesh."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from contextlib import ExitStack
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT
+from tests.integration.procs import mock_vehicle, process
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def bundles(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("bundles")
+    r = subprocess.run([sys.executable, "-m", "swarm", "deploy", "render",
+                        str(ROOT / "configs" / "fleet-local.toml"), "--out", str(out),
+                        "--install-prefix", str(out)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def env(b: Path) -> dict[str, str]:
+    from swarm.preflight import read_env
+
+    return read_env(b / "agent.env")
+
+
+def setup(stack: ExitStack, bundles: Path, *, mock1_extra=(), agent2=True, agent2_extra=(),
+          scenario2: Path | None = None) -> None:
+    """Vehicle 1's mock (preflight connects to it), neighbour 2 (mock + agent), the target."""
+    port1 = env(bundles / "rover1")["SWARM_VEHICLE"].rsplit(":", 1)[1]
+    stack.enter_context(mock_vehicle(1, "px4", [f"udpout:127.0.0.1:{port1}"], start=None,
+                                     extra=["--config", str(bundles / "rover1" / "scenario.toml"),
+                                            "--agent", "1", *mock1_extra]))
+    if agent2:
+        e2 = env(bundles / "rover2")
+        port2 = e2["SWARM_VEHICLE"].rsplit(":", 1)[1]
+        stack.enter_context(mock_vehicle(2, "px4", [f"udpout:127.0.0.1:{port2}"], start=None,
+                                         extra=["--config", str(bundles / "rover2" /
+                                                               "scenario.toml"), "--agent", "2"]))
+        stack.enter_context(process([
+            sys.executable, "-m", "swarm", "agent",
+            str(scenario2 or bundles / "rover2" / "scenario.toml"), "--agent", "2",
+            "--vehicle", e2["SWARM_VEHICLE"], "--zenoh", str(bundles / "rover2" / "zenoh.json5"),
+            *agent2_extra]))
+    stack.enter_context(process([sys.executable, "-m", "swarm", "target",
+                                 str(bundles / "rover1" / "scenario.toml"), "--zenoh",
+                                 str(bundles / "target" / "zenoh.json5")]))
+
+
+def preflight(bundles: Path) -> subprocess.CompletedProcess:
+    # no synchronisation by sleeping: preflight itself waits up to 10 s for the autopilot and
+    # listens 4 s on the mesh
+    return subprocess.run([sys.executable, "-m", "swarm", "preflight", str(bundles / "rover1"),
+                           "--wait", "4"], capture_output=True, text=True, timeout=90)
+
+
+def test_good_setup_is_go(bundles):
+    with ExitStack() as st:
+        setup(st, bundles)
+        r = preflight(bundles)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "GO: every check passed" in r.stdout
+    for row in ("autopilot heartbeat", "param COM_OF_LOSS_T", "neighbour 2",
+                "scenario hash of 2", "clock offset to 2", "target",
+                "swarm check at actual positions"):
+        assert row in r.stdout
+
+
+@pytest.mark.parametrize("case, kwargs, reason", [
+    ("wrong failsafe", {"mock1_extra": ["--param", "COM_OF_LOSS_T=5"]},
+     "param COM_OF_LOSS_T: 5 (expected in (0, 1] s)"),
+    ("dead neighbour", {"agent2": False}, "neighbour 2: not heard"),
+    ("clock offset", {"agent2_extra": ["--inject-clock-offset", "0.5"]},
+     "clock offset to 2: +500"),
+    ("scenario hash", {"scenario2": "MODIFIED"}, "scenario hash of 2"),
+])
+def test_bad_setups_are_no_go_with_their_cause(bundles, tmp_path, case, kwargs, reason):
+    if kwargs.get("scenario2") == "MODIFIED":
+        changed = tmp_path / "scenario.toml"
+        changed.write_text((bundles / "rover2" / "scenario.toml").read_text()
+                           .replace("edge_gain = 0.2", "edge_gain = 0.25"))
+        kwargs = {"scenario2": changed}
+    with ExitStack() as st:
+        setup(st, bundles, **kwargs)
+        r = preflight(bundles)
+    assert r.returncode == 1, r.stdout + r.stderr
+    nogo = r.stdout.split("NO-GO:", 1)[1]
+    assert reason in nogo, r.stdout
