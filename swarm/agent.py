@@ -140,7 +140,7 @@ class Agent:
         if self.opt.backend == "mavsdk":
             from swarm.vehicle.mavsdk_link import MavsdkLink
 
-            return MavsdkLink(self.opt.vehicle_url, sysid)
+            return MavsdkLink(self.opt.vehicle_url, sysid, self.opt.baud)
         from swarm.vehicle.mavlink_link import MavlinkLink
 
         return MavlinkLink(self.opt.vehicle_url, sysid, baud=self.opt.baud,

@@ -111,7 +111,8 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     from swarm import sitl
 
     s = sitl.run(sitl.SitlOptions(args.config, args.duration, Path(args.out), args.plots,
-                                  args.autopilot, args.kill_agent, args.kill_at))
+                                  args.autopilot, args.kill_agent, args.kill_at,
+                                  bundles=args.bundles))
     for k in ("hard_constraints_ok", "min_hard_margin_m", "final_max_abs_distance_error_m",
               "final_max_velocity_error_mps", "all_stopped_within_s", "recorded_messages"):
         print(f"{k:32s} {json.dumps(s.get(k))}")
@@ -243,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     si.add_argument("--kill-agent", type=int, help="fault injection: SIGKILL this agent ...")
     si.add_argument("--kill-at", type=float, default=10.0, help="... this many seconds in")
+    si.add_argument("--bundles", help="run the processes of rendered bundles (secured mesh); "
+                                      "render with --install-prefix pointing at them")
     si.set_defaults(func=_cmd_sitl)
 
     ky = sub.add_parser("keys", help="fleet certificate authority and per-vehicle keys")

@@ -61,6 +61,7 @@ class SitlOptions:
     autopilot: str = "px4"
     kill_agent: int | None = None  # fault injection for tests: SIGKILL this agent ...
     kill_at_s: float = 0.0  # ... this long after the start
+    bundles: str | None = None  # run the processes of rendered bundles (secured mesh)
     extra_agent_args: list[str] = field(default_factory=list)
 
 
@@ -95,6 +96,68 @@ def _stop_all(procs: list[Proc]) -> None:
         pr.stopped_in_s = time.monotonic() - t0
 
 
+@dataclass
+class _Specs:
+    """How to start each process: the scenario file, per-agent arguments, mesh configs."""
+
+    config: str
+    mock_args: list[list[str]]
+    agent_args: list[list[str]]
+    target: Path | dict
+    recorder: Path | dict
+
+
+def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
+    """Unsecured loopback mesh: every process its own port, connected to all others."""
+    names = [f"agent_{i}" for i in range(1, n + 1)] + ["target", "recorder"]
+    eps = {nm: f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}" for nm in names}
+    (out / "zenoh").mkdir(exist_ok=True)
+    cfgs = {}
+    for nm in names:
+        cfg = peer_config([eps[nm]], [eps[o] for o in names if o != nm])
+        path = out / "zenoh" / f"{nm}.json5"
+        path.write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
+        cfgs[nm] = path
+    mav = [_free_port(socket.SOCK_DGRAM) for _ in range(n)]
+    return _Specs(opt.config,
+                  [["--sysid", str(i), "--autopilot", opt.autopilot, "--mavlink",
+                    f"udpout:127.0.0.1:{mav[i - 1]}"] for i in range(1, n + 1)],
+                  [["--vehicle", f"udpin:127.0.0.1:{mav[i - 1]}", "--zenoh",
+                    str(cfgs[f"agent_{i}"])] for i in range(1, n + 1)],
+                  cfgs["target"], cfgs["recorder"])
+
+
+def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
+    """The processes of rendered bundles (``swarm deploy render --install-prefix DIR``): each
+    agent with its own bundle's mesh config, certificate and MAVLink signing key; the recorder
+    runs as the operator, the target source as the target identity."""
+    from swarm.preflight import read_env
+
+    root = Path(opt.bundles)
+    by_agent = {}
+    for b in sorted(p for p in root.iterdir() if (p / "agent.env").exists()):
+        by_agent[int(read_env(b / "agent.env")["SWARM_AGENT"])] = b
+    missing = sorted(set(range(1, n + 1)) - set(by_agent))
+    if missing:
+        raise SwarmError(f"no bundle for agent(s) {missing} in {root}")
+    mocks, agents = [], []
+    for i in range(1, n + 1):
+        b = by_agent[i]
+        e = read_env(b / "agent.env")
+        url = e["SWARM_VEHICLE"]
+        if not url.startswith("udpin:127.0.0.1:"):
+            raise SwarmError(f"{b}: sitl needs a udpin:127.0.0.1 autopilot URL, got {url}")
+        port = url.rsplit(":", 1)[1]
+        signed = "SWARM_SIGNING_KEY" in e
+        key = ["--signing-key", str(b / "mavlink.key")] if signed else []
+        mocks.append(["--sysid", e["SWARM_SYSID"], "--autopilot", e["SWARM_FLAVOUR"],
+                      "--mavlink", f"udpout:127.0.0.1:{port}", *key])
+        agents.append(["--vehicle", url, "--sysid", e["SWARM_SYSID"], "--backend",
+                       e["SWARM_BACKEND"], "--zenoh", str(b / "zenoh.json5"), *key])
+    return _Specs(str(by_agent[1] / "scenario.toml"), mocks, agents,
+                  root / "target" / "zenoh.json5", root / "operator" / "zenoh.json5")
+
+
 def run(opt: SitlOptions) -> dict[str, Any]:
     """Run the swarm; SIGTERM or SIGINT ends the run early, still stopping every process."""
     stop_requested = threading.Event()
@@ -118,15 +181,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     (out / "zenoh").mkdir(exist_ok=True)
-    names = [f"agent_{i}" for i in range(1, n + 1)] + ["target", "recorder"]
-    ports = {nm: _free_port(socket.SOCK_STREAM) for nm in names}
-    eps = {nm: f"tcp/127.0.0.1:{p}" for nm, p in ports.items()}
-    cfgs = {}
-    for nm in names:
-        cfg = peer_config([eps[nm]], [eps[o] for o in names if o != nm])
-        path = out / "zenoh" / f"{nm}.json5"
-        path.write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
-        cfgs[nm] = path
+    specs = (_bundle_specs(opt, n) if opt.bundles else _local_specs(opt, n, out))
     truth = TruthReceiver()
     procs: list[Proc] = []
     py = sys.executable
@@ -136,25 +191,22 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     left_seen: dict[str, float] = {}
     telemetry: dict[int, dict] = {}
     try:
-        with ZenohMesh(cfgs["recorder"]) as mesh, open(record_path, "w", encoding="utf-8") as rec:
+        with ZenohMesh(specs.recorder) as mesh, open(record_path, "w", encoding="utf-8") as rec:
             mesh.subscribe(keys.everything(sc.name), impaired=False)
             mesh.watch_alive(f"swarm/{sc.name}/alive/*")
-            mav_ports = [_free_port(socket.SOCK_DGRAM) for _ in range(n)]
             for i in range(1, n + 1):
                 procs.append(_spawn(f"mock_{i}", [
-                    py, "-m", "mock_vehicle", "--sysid", str(i), "--autopilot", opt.autopilot,
-                    "--config", opt.config, "--agent", str(i), "--mavlink",
-                    f"udpout:127.0.0.1:{mav_ports[i - 1]}", "--truth",
-                    f"udp:127.0.0.1:{truth.port}", "--log-level", "INFO"], out / "logs"))
-            procs.append(_spawn("target", [py, "-m", "swarm", "target", opt.config, "--zenoh",
-                                           str(cfgs["target"])], out / "logs"))
+                    py, "-m", "mock_vehicle", "--config", specs.config, "--agent", str(i),
+                    "--truth", f"udp:127.0.0.1:{truth.port}", "--log-level", "INFO",
+                    *specs.mock_args[i - 1]], out / "logs"))
+            procs.append(_spawn("target", [py, "-m", "swarm", "target", specs.config, "--zenoh",
+                                           str(specs.target)], out / "logs"))
             agents = []
             for i in range(1, n + 1):
                 pr = _spawn(f"agent_{i}", [
-                    py, "-m", "swarm", "agent", opt.config, "--agent", str(i), "--vehicle",
-                    f"udpin:127.0.0.1:{mav_ports[i - 1]}", "--zenoh", str(cfgs[f"agent_{i}"]),
+                    py, "-m", "swarm", "agent", specs.config, "--agent", str(i),
                     "--log-file", str(out / "logs" / f"agent_{i}.steps.jsonl"),
-                    *opt.extra_agent_args], out / "logs")
+                    *specs.agent_args[i - 1], *opt.extra_agent_args], out / "logs")
                 agents.append(pr)
                 procs.append(pr)
 

@@ -19,12 +19,23 @@ from swarm.errors import LinkError
 from swarm.vehicle.ports import VehicleState
 
 
+def mavsdk_url(url: str, baud: int = 57600) -> str:
+    """pymavlink-style URLs (udpin:H:P, udpout:H:P, /dev/tty...) in MAVSDK's form."""
+    if "://" in url:
+        return url
+    for scheme in ("udpin", "udpout", "tcpin", "tcpout"):
+        if url.startswith(scheme + ":"):
+            return f"{scheme}://{url[len(scheme) + 1:]}"
+    if url.startswith("/dev/"):
+        return f"serial://{url}:{baud}"
+    raise ValueError(f"cannot express {url!r} as a MAVSDK connection URL")
+
+
 class MavsdkLink:
     """PX4 OFFBOARD with VelocityBodyYawspeed(v, 0, 0, yaw rate) through MAVSDK 4."""
 
-    def __init__(self, url: str, sysid: int = 1) -> None:
-        # MAVSDK URL form: udpin://127.0.0.1:14540 (listen), serial:///dev/ttyACM0:57600
-        self.url = url
+    def __init__(self, url: str, sysid: int = 1, baud: int = 57600) -> None:
+        self.url = mavsdk_url(url, baud)
         self.sysid = sysid
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._loop.run_forever, name="mavsdk",

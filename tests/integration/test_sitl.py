@@ -113,3 +113,22 @@ def test_monitor_shows_every_agent(tmp_path):
     assert {"1", "2", "3", "4", "5"} <= shown, r.stdout
     assert "running" in r.stdout
     assert leftovers(str(out)) == []
+
+
+def test_secured_sitl_from_rendered_bundles(tmp_path):
+    """The bundles of configs/fleet-local.toml (mTLS + ACL mesh, signed MAVLink for the pymavlink
+    vehicles, MAVSDK for rover5, PX4 and ArduPilot mocks) converge as the unsecured run does."""
+    b = tmp_path / "bundles"
+    r = subprocess.run([sys.executable, "-m", "swarm", "deploy", "render",
+                        str(ROOT / "configs" / "fleet-local.toml"), "--out", str(b),
+                        "--install-prefix", str(b)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "run"
+    s = sitl(out, FIELD, 60, "--bundles", str(b))
+    assert s["hard_constraints_ok"], s["first_violation"]
+    assert s["final_max_abs_distance_error_m"] < 0.2
+    _check_clean_stop(s, out)
+    for i in (1, 2, 3, 4):  # signing vehicles: every setpoint the agent sent was signed
+        last = (out / "logs" / f"mock_{i}.log").read_text().strip().splitlines()[-1]
+        assert "rejected unsigned: 0;" in last and "'setpoints': 0" not in last, last
+    assert all(a["mode"] == "running" for a in s["agents"].values())
