@@ -112,14 +112,21 @@ class Agent:
         self.sha256 = scenario_hash(sc.source)
         self.offsets: dict[str, tuple[float, float]] = {}  # neighbour -> (offset, jitter) s
         self._sync_stop = threading.Event()
+        self._preflight_queries: list = []
 
     def clock(self) -> float:
         """This agent's clock (Unix seconds), with the test-only injected offset."""
         return time.time() + self.opt.clock_offset_s
 
     def _clock_sync(self) -> None:
-        """Offsets to every graph neighbour's clock, re-estimated every few seconds."""
-        while not self._sync_stop.wait(0.5 if not self.offsets else CLOCK_SYNC_PERIOD_S):
+        """Offsets to every graph neighbour's clock, re-estimated every few seconds; preflight
+        queries answered from here (it may read autopilot parameters: never in a callback)."""
+        next_sync = 0.0
+        while not self._sync_stop.wait(0.2):
+            self._answer_preflight()
+            if time.monotonic() < next_sync:
+                continue
+            next_sync = time.monotonic() + (0.5 if not self.offsets else CLOCK_SYNC_PERIOD_S)
             for j in self.nbrs:
                 try:
                     r = self.mesh.clock_offset(keys.time(self.name, j), self.clock)
@@ -128,6 +135,23 @@ class Agent:
                     continue
                 if r is not None:
                     self.offsets[str(j)] = (r[0], r[1])
+
+    def _answer_preflight(self) -> None:
+        from swarm import preflight
+
+        with self.mesh._lock:
+            queries, self._preflight_queries[:] = list(self._preflight_queries), []
+        for q in queries:
+            with q:  # dropping the query finalises it for the asker
+                try:
+                    body = preflight.agent_report(self)
+                except Exception as exc:  # the report must answer, whatever fails inside it
+                    body = {"agent": self.i, "sha256": self.sha256, "position": None,
+                            "rows": [["agent report", f"failed: {exc}", "report", False]]}
+                try:
+                    q.reply(keys.preflight(self.name, self.i), json.dumps(body).encode())
+                except Exception as exc:
+                    log.warning("agent %d: preflight reply failed: %s", self.i, exc)
 
     def _new_controller(self) -> ctl.Controller:
         sc = self.opt.scenario
@@ -179,6 +203,7 @@ class Agent:
                 return 1
             mesh.declare_alive(keys.alive(self.name, self.i))
             mesh.serve_clock(keys.time(self.name, self.i), self.clock)
+            mesh.serve_deferred(keys.preflight(self.name, self.i), self._preflight_queries)
             sync = threading.Thread(target=self._clock_sync, name="clock-sync", daemon=True)
             sync.start()
             stack.callback(sync.join, 2.0)

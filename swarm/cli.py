@@ -112,7 +112,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
 
     s = sitl.run(sitl.SitlOptions(args.config, args.duration, Path(args.out), args.plots,
                                   args.autopilot, args.kill_agent, args.kill_at,
-                                  bundles=args.bundles))
+                                  bundles=args.bundles, start=not args.no_start))
     for k in ("hard_constraints_ok", "min_hard_margin_m", "final_max_abs_distance_error_m",
               "final_max_velocity_error_mps", "all_stopped_within_s", "recorded_messages"):
         print(f"{k:32s} {json.dumps(s.get(k))}")
@@ -155,7 +155,16 @@ def _cmd_deploy(args: argparse.Namespace) -> int:
 def _cmd_preflight(args: argparse.Namespace) -> int:
     from swarm import preflight
 
-    go, rows = preflight.run(Path(args.bundle), args.wait, args.max_offset, args.max_jitter)
+    if args.fleet:
+        if not args.zenoh:
+            raise ConfigError("--zenoh", "with --fleet, give the operator's Zenoh config "
+                                         "(bundles/operator/zenoh.json5)")
+        go, rows = preflight.run_fleet(Path(args.fleet), args.zenoh)
+    elif args.bundle:
+        go, rows = preflight.run(Path(args.bundle), args.wait, args.max_offset,
+                                 args.max_jitter)
+    else:
+        raise ConfigError("preflight", "give a BUNDLE folder or --fleet FLEET")
     print(preflight.render(go, rows))
     return EXIT_OK if go else EXIT_NOGO
 
@@ -244,6 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     si.add_argument("--kill-agent", type=int, help="fault injection: SIGKILL this agent ...")
     si.add_argument("--kill-at", type=float, default=10.0, help="... this many seconds in")
+    si.add_argument("--no-start", action="store_true",
+                    help="leave the swarm idle (no start command): for preflight")
     si.add_argument("--bundles", help="run the processes of rendered bundles (secured mesh); "
                                       "render with --install-prefix pointing at them")
     si.set_defaults(func=_cmd_sitl)
@@ -270,7 +281,9 @@ def build_parser() -> argparse.ArgumentParser:
     dp.set_defaults(func=_cmd_deploy)
 
     pf = sub.add_parser("preflight", help="go/no-go on a companion computer, from its bundle")
-    pf.add_argument("bundle", help="the vehicle's bundle folder (swarm deploy render)")
+    pf.add_argument("bundle", nargs="?", help="the vehicle's bundle folder (swarm deploy render)")
+    pf.add_argument("--fleet", help="fleet file: ask every running agent over the mesh")
+    pf.add_argument("--zenoh", help="with --fleet: the operator's Zenoh config")
     pf.add_argument("--wait", type=float, default=3.0, help="seconds to listen on the mesh")
     pf.add_argument("--max-offset", type=float, default=0.05, help="clock offset bound, s")
     pf.add_argument("--max-jitter", type=float, default=0.02, help="clock jitter bound, s")

@@ -52,6 +52,97 @@ def read_env(path: Path) -> dict[str, str]:
     return env
 
 
+def autopilot_rows(link, flavour: str) -> tuple[list[Row], tuple[float, float, float] | None]:
+    """Rows for a connected vehicle link: heartbeat, flavour, modes, failsafes, position."""
+    rows: list[Row] = []
+    st = link.state()
+    if st is None:
+        return [Row("autopilot heartbeat", "no state", "heartbeat and position", False)], None
+    fl_name = link.flavour.name if getattr(link, "flavour", None) else flavour
+    rows.append(Row("autopilot heartbeat", f"age {st.heartbeat_age_s:.2f} s", "< 3 s",
+                    st.link_ok))
+    rows.append(Row("autopilot flavour", fl_name, flavour, fl_name == flavour))
+    from swarm.vehicle.flavours import flavour as get_flavour
+
+    f = get_flavour(fl_name)
+    rows.append(Row("mode list", ", ".join(f.modes), f"has {f.guided_mode} and {f.hold_mode}",
+                    True))
+    names = [n for n, _, _ in EXPECTED[fl_name]]
+    try:
+        params = link.read_params(names)
+    except (LinkError, AttributeError) as exc:
+        params = {}
+        rows.append(Row("parameters", f"not readable: {exc}", "read back", False))
+    for name, test, desc in EXPECTED[fl_name]:
+        val = params.get(name)
+        rows.append(Row(f"param {name}", "missing" if val is None else f"{val:g}", desc,
+                        val is not None and test(val)))
+    valid = all(math.isfinite(x) for x in (st.x_m, st.y_m, st.heading_rad))
+    rows.append(Row("position", f"({st.x_m:.2f}, {st.y_m:.2f}) m, heading "
+                    f"{math.degrees(st.heading_rad):.1f} deg", "finite, fresh", valid))
+    return rows, (st.x_m, st.y_m, st.heading_rad)
+
+
+def agent_report(agent) -> dict:
+    """What a running agent answers on its preflight queryable (plain JSON-able data)."""
+    rows, pos = autopilot_rows(agent.link, agent.link.flavour.name
+                               if getattr(agent.link, "flavour", None) else "px4")
+    now = agent.clock()
+    stale = agent.opt.scenario.sensing.stale_after_s
+    for src, peer in agent.peers.items():
+        what = "target" if src == "target" else f"neighbour {src}"
+        age = peer.track.age(now)
+        rows.append(Row(what, "not heard" if not math.isfinite(age) else f"age {age:.2f} s",
+                        f"< {stale:g} s", age < stale))
+    for src, (off, jit) in sorted(agent.offsets.items()):
+        rows.append(Row(f"clock offset to {src}", f"{off * 1000:+.1f} ms, jitter "
+                        f"{jit * 1000:.1f} ms", "|offset| <= 50 ms, jitter <= 20 ms",
+                        abs(off) <= 0.05 and jit <= 0.02))
+    for j in agent.nbrs:
+        if str(j) not in agent.offsets:
+            rows.append(Row(f"clock offset to {j}", "not measured", "measured", False))
+    return {"agent": agent.i, "sha256": agent.sha256, "position": pos,
+            "rows": [dataclasses.astuple(r) for r in rows]}
+
+
+def run_fleet(fleet_path: Path, zenoh_cfg, timeout_s: float = 15.0) -> tuple[bool, list[Row]]:
+    """``swarm preflight --fleet``: every agent's own report over the mesh, plus the fleet-wide
+    checks (every vehicle answers, one scenario hash, ``swarm check`` at the actual positions)."""
+    import json
+
+    from swarm.fleet import load_fleet
+
+    f = load_fleet(fleet_path)
+    sc = f.scenario
+    mine = scenario_hash(str(f.scenario_path))
+    rows: list[Row] = []
+    reports: dict[int, dict] = {}
+    with ZenohMesh(zenoh_cfg) as mesh:
+        for v in f.vehicles:
+            for r in mesh.session.get(keys.preflight(sc.name, v.agent), timeout=timeout_s):
+                if r.ok is not None:
+                    reports[v.agent] = json.loads(r.ok.payload.to_bytes())
+                    break
+    agents = list(sc.agents)
+    for v in f.vehicles:
+        rep = reports.get(v.agent)
+        if rep is None:
+            rows.append(Row(f"{v.id}: preflight", "no answer", f"answer within {timeout_s:g} s",
+                            False))
+            continue
+        rows += [Row(f"{v.id}: {c}", val, exp, bool(ok)) for c, val, exp, ok in rep["rows"]]
+        rows.append(Row(f"{v.id}: scenario hash", rep["sha256"][:12], mine[:12],
+                        rep["sha256"] == mine))
+        if rep["position"]:
+            x, y, th = rep["position"]
+            agents[v.agent - 1] = AgentConfig((x, y), th)
+    live = dataclasses.replace(sc, agents=tuple(agents))
+    chk = check.run_checks(build(live), mode="deployed")
+    rows.append(Row("swarm check at actual positions", "go" if chk.go else "; ".join(chk.reasons),
+                    "go", chk.go))
+    return all(r.ok for r in rows), rows
+
+
 def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
         max_jitter_s: float = 0.02) -> tuple[bool, list[Row]]:
     env = read_env(bundle / "agent.env")
@@ -74,23 +165,8 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
     try:
         try:
             link.connect(timeout_s=10.0)
-            st = link.state()
-            rows.append(Row("autopilot heartbeat", f"system {sysid}, age "
-                            f"{st.heartbeat_age_s:.2f} s", "< 3 s", st.link_ok))
-            rows.append(Row("autopilot flavour", link.flavour.name, flavour,
-                            link.flavour.name == flavour))
-            rows.append(Row("mode list", ", ".join(link.flavour.modes), f"has "
-                            f"{link.flavour.guided_mode} and {link.flavour.hold_mode}", True))
-            names = [n for n, _, _ in EXPECTED[link.flavour.name]]
-            params = link.read_params(names)
-            for name, test, desc in EXPECTED[link.flavour.name]:
-                val = params.get(name)
-                rows.append(Row(f"param {name}", "missing" if val is None else f"{val:g}", desc,
-                                val is not None and test(val)))
-            valid = all(math.isfinite(x) for x in (st.x_m, st.y_m, st.heading_rad))
-            rows.append(Row("position", f"({st.x_m:.2f}, {st.y_m:.2f}) m, heading "
-                            f"{math.degrees(st.heading_rad):.1f} deg", "finite, fresh", valid))
-            own_pos = (st.x_m, st.y_m, st.heading_rad)
+            ap_rows, own_pos = autopilot_rows(link, flavour)
+            rows += ap_rows
         except LinkError as exc:
             rows.append(Row("autopilot heartbeat", str(exc), "heartbeat within 10 s", False))
     finally:

@@ -62,6 +62,7 @@ class SitlOptions:
     kill_agent: int | None = None  # fault injection for tests: SIGKILL this agent ...
     kill_at_s: float = 0.0  # ... this long after the start
     bundles: str | None = None  # run the processes of rendered bundles (secured mesh)
+    start: bool = True  # False: the swarm stays idle (preflight demonstrations)
     extra_agent_args: list[str] = field(default_factory=list)
 
 
@@ -238,8 +239,9 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                                      f"{sorted(first_seen)}); see {out / 'logs'}")
                 time.sleep(0.05)  # the supervisor's own pacing
             epoch = time.time() + 1.5  # arming and the 1 s prestream come first
-            mesh.put(keys.command(sc.name, "all"), msg.encode(msg.Command(
-                msg.SCHEMA_VERSION, 1, time.time(), "start", 0, epoch, "sitl")))
+            if opt.start:
+                mesh.put(keys.command(sc.name, "all"), msg.encode(msg.Command(
+                    msg.SCHEMA_VERSION, 1, time.time(), "start", 0, epoch, "sitl")))
             end = epoch + opt.duration_s
             killed_at = None
             while time.time() < end and not stop_requested.is_set():

@@ -6,6 +6,7 @@ swarm/<name>/target/obs            TargetObs, the target tracker
 swarm/<name>/cmd/<i>, .../cmd/all  Command, the operator
 swarm/<name>/alive/<i>             liveliness token of agent i (target: alive/target)
 swarm/<name>/time/<i>              queryable: agent i's clock, for offset estimation
+swarm/<name>/preflight/<i>         queryable: agent i's own preflight report (JSON)
 """
 
 from __future__ import annotations
@@ -40,6 +41,11 @@ def alive(name: str, i: int | str) -> str:
 def time(name: str, i: int | str) -> str:
     """Queryable answering with the agent's clock (clock-offset estimation)."""
     return f"swarm/{_check(name)}/time/{i}"
+
+
+def preflight(name: str, i: int | str) -> str:
+    """Queryable: agent i's own preflight report (JSON)."""
+    return f"swarm/{_check(name)}/preflight/{i}"
 
 
 def everything(name: str) -> str:

@@ -157,6 +157,17 @@ class ZenohMesh:
 
         self._subs.append(self.session.declare_queryable(key, on_query))
 
+    def serve_deferred(self, key: str, pending: list) -> None:
+        """Queries on key are appended to ``pending`` and answered later by their owner
+        (``query.reply(key, payload)`` from its own thread), never inside the callback."""
+        lock = self._lock
+
+        def on_query(query) -> None:
+            with lock:
+                pending.append(query)
+
+        self._subs.append(self.session.declare_queryable(key, on_query))
+
     def clock_offset(self, key: str, clock, samples: int = 5,
                      timeout_s: float = 1.0) -> tuple[float, float, float] | None:
         """NTP-style offset of the clock served on key relative to ``clock``: (offset median,

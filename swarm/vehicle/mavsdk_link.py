@@ -149,6 +149,24 @@ class MavsdkLink:
         self._run(self.offboard.set_velocity_body(self._velocity(0.0, 0.0)), timeout_s)
         self._run(self.offboard.stop(), timeout_s)  # MAVSDK sends DO_SET_MODE HOLD
 
+    def read_params(self, names: list[str], timeout_s: float = 3.0) -> dict[str, float]:
+        """Parameters through MAVSDK's param plugin (float first, then int)."""
+        from mavsdk.asyncio.plugins.param import ParamAsync
+
+        async def read() -> dict[str, float]:
+            p = ParamAsync(self._system)
+            out: dict[str, float] = {}
+            for n in names:
+                for getter in (p.get_param_float, p.get_param_int):
+                    try:
+                        out[n] = float(await getter(n))
+                        break
+                    except Exception:  # wrong type or missing: try the other, else leave out
+                        continue
+            return out
+
+        return self._run(read(), timeout_s * max(1, len(names)))
+
     def close(self) -> None:
         async def shutdown() -> None:
             for t in asyncio.all_tasks(self._loop):

@@ -93,3 +93,37 @@ def test_bad_setups_are_no_go_with_their_cause(bundles, tmp_path, case, kwargs, 
     assert r.returncode == 1, r.stdout + r.stderr
     nogo = r.stdout.split("NO-GO:", 1)[1]
     assert reason in nogo, r.stdout
+
+
+def test_fleet_preflight_over_the_mesh(bundles, tmp_path):
+    """`swarm preflight --fleet` asks every running agent (idle secured swarm) for its report."""
+    import json
+
+    op = json.loads((bundles / "operator" / "zenoh.json5").read_text())
+    op["listen"]["endpoints"] = []  # sitl's recorder already holds the operator's port
+    opcfg = tmp_path / "operator.json5"
+    opcfg.write_text(json.dumps(op))
+    out = tmp_path / "run"
+    with process([sys.executable, "-m", "swarm", "sitl", str(ROOT / "configs" /
+                  "paper-field.toml"), "--bundles", str(bundles), "--no-start", "--duration", "40",
+                  "--out", str(out)], stop_timeout_s=20) as p:
+        rec = out / "recording.jsonl"
+        seen: set[int] = set()
+        import time as _t
+        deadline = _t.monotonic() + 60
+        while len(seen) < 5 and _t.monotonic() < deadline:  # every agent's first telemetry
+            assert p.poll() is None
+            if rec.exists():
+                for line in rec.read_text().splitlines():
+                    m = json.loads(line).get("msg", {})
+                    if m.get("type") == "Telemetry" and m.get("clock_offsets_s"):
+                        seen.add(m["agent"])
+            _t.sleep(0.2)
+        assert len(seen) == 5, seen
+        r = subprocess.run([sys.executable, "-m", "swarm", "preflight", "--fleet",
+                            str(ROOT / "configs" / "fleet-local.toml"), "--zenoh", str(opcfg)],
+                           capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    for v in ("rover1", "rover3", "rover5"):
+        assert f"{v}: param" in r.stdout and f"{v}: scenario hash" in r.stdout
+    assert "GO: every check passed" in r.stdout
