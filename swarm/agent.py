@@ -126,7 +126,8 @@ class Agent:
             self._answer_preflight()
             if time.monotonic() < next_sync:
                 continue
-            next_sync = time.monotonic() + (0.5 if not self.offsets else CLOCK_SYNC_PERIOD_S)
+            missing = len(self.offsets) < len(self.nbrs)  # retry soon until every one answered
+            next_sync = time.monotonic() + (0.5 if missing else CLOCK_SYNC_PERIOD_S)
             for j in self.nbrs:
                 try:
                     r = self.mesh.clock_offset(keys.time(self.name, j), self.clock)

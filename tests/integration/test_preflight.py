@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -109,16 +110,18 @@ def test_fleet_preflight_over_the_mesh(bundles, tmp_path):
                   "--out", str(out)], stop_timeout_s=20) as p:
         rec = out / "recording.jsonl"
         seen: set[int] = set()
-        import time as _t
-        deadline = _t.monotonic() + 60
-        while len(seen) < 5 and _t.monotonic() < deadline:  # every agent's first telemetry
+        n_nbrs = {1: 1, 2: 2, 3: 2, 4: 2, 5: 1}  # the paper's ring
+        deadline = time.monotonic() + 60
+        while len(seen) < 5 and time.monotonic() < deadline:
+            # wait until every agent reports an offset to each of its neighbours
             assert p.poll() is None
             if rec.exists():
                 for line in rec.read_text().splitlines():
                     m = json.loads(line).get("msg", {})
-                    if m.get("type") == "Telemetry" and m.get("clock_offsets_s"):
+                    if m.get("type") == "Telemetry" and \
+                            len(m.get("clock_offsets_s", {})) == n_nbrs[m["agent"]]:
                         seen.add(m["agent"])
-            _t.sleep(0.2)
+            time.sleep(0.2)
         assert len(seen) == 5, seen
         r = subprocess.run([sys.executable, "-m", "swarm", "preflight", "--fleet",
                             str(ROOT / "configs" / "fleet-local.toml"), "--zenoh", str(opcfg)],
