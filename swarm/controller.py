@@ -139,12 +139,11 @@ class Batch:
 def make_batch(views: list[law.LocalView], d_min: np.ndarray, d_max: np.ndarray,
                mu: float) -> Batch:
     """Stack local views (one per agent) into one batch; d_min/d_max are global per edge."""
-    a, b, rows, owner, tgt, self_idx, target_idx = [], [], [], [], [], [], []
+    rows, owner, tgt, self_idx, target_idx, offs = [], [], [], [], [], []
     off = 0
     for k, v in enumerate(views):
         nv = len(v.neighbours) + 2
-        a.append(v.edges.a + off)
-        b.append(v.edges.b + off)
+        offs.append(off)
         rows.append(v.edge_rows)
         owner.append(np.full(v.edge_rows.size, k))
         tgt.append(v.edges.b == nv - 1)
@@ -152,14 +151,7 @@ def make_batch(views: list[law.LocalView], d_min: np.ndarray, d_max: np.ndarray,
         target_idx.append(off + nv - 1)
         off += nv
     cat = np.concatenate
-    ep = [v.edges for v in views]
-    edges = law.EdgeParams(cat(a), cat(b), cat([e.d_star for e in ep]),
-                           cat([e.xi_under for e in ep]), cat([e.xi_over for e in ep]),
-                           cat([e.k for e in ep]), cat([e.beta0 for e in ep]),
-                           cat([e.beta_inf for e in ep]), cat([e.gamma for e in ep]))
-    hp = [v.heading for v in views]
-    heading = law.HeadingParams(cat([h.e_bar for h in hp]), cat([h.kh1 for h in hp]),
-                                cat([h.kh2 for h in hp]))
+    edges, heading = law.stack([v.edges for v in views], [v.heading for v in views], offs)
     r = cat(rows)
     return Batch(edges, heading, d_min[r], d_max[r], cat(owner), cat(tgt),
                  np.array(self_idx), np.array(target_idx), off, np.full(r.size, float(mu)))
@@ -170,16 +162,7 @@ def concat_batches(batches: list[Batch]) -> Batch:
     cat = np.concatenate
     v_off = np.cumsum([0] + [b.n_vertices for b in batches[:-1]])
     k_off = np.cumsum([0] + [b.self_idx.size for b in batches[:-1]])
-    es = [b.edges for b in batches]
-    edges = law.EdgeParams(cat([e.a + o for e, o in zip(es, v_off)]),
-                           cat([e.b + o for e, o in zip(es, v_off)]),
-                           cat([e.d_star for e in es]), cat([e.xi_under for e in es]),
-                           cat([e.xi_over for e in es]), cat([e.k for e in es]),
-                           cat([e.beta0 for e in es]), cat([e.beta_inf for e in es]),
-                           cat([e.gamma for e in es]))
-    hs = [b.heading for b in batches]
-    heading = law.HeadingParams(cat([h.e_bar for h in hs]), cat([h.kh1 for h in hs]),
-                                cat([h.kh2 for h in hs]))
+    edges, heading = law.stack([b.edges for b in batches], [b.heading for b in batches], v_off)
     return Batch(edges, heading, cat([b.d_min for b in batches]),
                  cat([b.d_max for b in batches]),
                  cat([b.owner + o for b, o in zip(batches, k_off)]),

@@ -19,6 +19,7 @@ u_i (virtual input), theta_id, e_theta, v_i, w_i.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, replace
 from functools import cached_property
 
@@ -342,19 +343,24 @@ def evaluate_local(view: LocalView, p_i: np.ndarray, theta_i: float, p_nbrs: np.
                     view.heading, t, np.reshape(v0, (1, 2)), np.reshape(a0, (1, 2)))
 
 
+def stack(edges: list[EdgeParams], headings: list[HeadingParams],
+          vertex_offsets: list[int] | np.ndarray) -> tuple[EdgeParams, HeadingParams]:
+    """Several graphs as one: edge indices shifted by each graph's vertex offset, every other
+    per-edge and per-agent array concatenated in order."""
+    cat = np.concatenate
+    fields = [f.name for f in dataclasses.fields(EdgeParams) if f.name not in ("a", "b")]
+    ep = EdgeParams(cat([e.a + o for e, o in zip(edges, vertex_offsets)]),
+                    cat([e.b + o for e, o in zip(edges, vertex_offsets)]),
+                    *(cat([getattr(e, f) for e in edges]) for f in fields))
+    hp = HeadingParams(*(cat([getattr(h, f.name) for h in headings])
+                         for f in dataclasses.fields(HeadingParams)))
+    return ep, hp
+
+
 def tile(p: EdgeParams, h: HeadingParams, count: int,
          n_vertices: int) -> tuple[EdgeParams, HeadingParams]:
     """``count`` independent copies of one graph on a stacked vertex array (count * V, 2).
 
     Used to evaluate the law at many instants (or many scenarios of the same shape) in one call.
     """
-    off = (np.arange(count, dtype=np.intp) * n_vertices)[:, None]
-
-    def rep(x: np.ndarray) -> np.ndarray:
-        return np.tile(x, count)
-
-    ep = EdgeParams((p.a[None, :] + off).ravel(), (p.b[None, :] + off).ravel(), rep(p.d_star),
-                    rep(p.xi_under), rep(p.xi_over), rep(p.k), rep(p.beta0), rep(p.beta_inf),
-                    rep(p.gamma))
-    hp = HeadingParams(rep(h.e_bar), rep(h.kh1), rep(h.kh2))
-    return ep, hp
+    return stack([p] * count, [h] * count, np.arange(count, dtype=np.intp) * n_vertices)
