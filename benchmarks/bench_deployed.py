@@ -13,9 +13,10 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from swarm import deployed_sim, montecarlo
 from swarm.config import VehicleConfig, load_scenario
 from swarm.scenario import build
+from swarm.sim import deployed as deployed_sim
+from swarm.sim import montecarlo
 
 
 def chunk(paths: list[str]) -> int:

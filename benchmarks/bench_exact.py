@@ -7,9 +7,9 @@ import time
 from pathlib import Path
 
 from swarm.config import load_scenario
-from swarm.results import summarize
 from swarm.scenario import build
-from swarm.sim import simulate_exact
+from swarm.sim.exact import simulate_exact
+from swarm.sim.summary import summarize
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from swarm.core.geometry import arc_step
+
 
 @dataclass(frozen=True)
 class Limits:
@@ -35,12 +37,5 @@ def step(s: State, v_cmd: float, w_cmd: float, dt: float, lim: Limits) -> State:
     w_c = max(-lim.max_turn_rate_rad_s, min(lim.max_turn_rate_rad_s, w_cmd))
     v = _approach(s.v_m_s, v_c, dt, lim.lag_s, lim.max_accel_m_s2)
     w = _approach(s.w_rad_s, w_c, dt, lim.lag_s, lim.max_turn_accel_rad_s2)
-    th = s.theta_rad
-    if abs(w) < 1e-9:
-        x = s.x_m + v * math.cos(th) * dt
-        y = s.y_m + v * math.sin(th) * dt
-    else:
-        x = s.x_m + v / w * (math.sin(th + w * dt) - math.sin(th))
-        y = s.y_m + v / w * (math.cos(th) - math.cos(th + w * dt))
-    th = math.atan2(math.sin(th + w * dt), math.cos(th + w * dt))
+    x, y, th = arc_step(s.x_m, s.y_m, s.theta_rad, v, w, dt)
     return State(x, y, th, v, w)

@@ -19,8 +19,8 @@ from pymavlink import mavutil  # noqa: E402
 
 from mock_vehicle import dynamics  # noqa: E402
 from mock_vehicle.autopilot import MAV_RESULT_ACCEPTED, MAV_RESULT_UNSUPPORTED, Autopilot  # noqa: E402
-from swarm import frames  # noqa: E402
 from swarm.vehicle import flavours as fl  # noqa: E402
+from swarm.vehicle import frames  # noqa: E402
 
 log = logging.getLogger("mock_vehicle")
 

@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm import formation, law
+from swarm.core import formation, law
+from swarm.core.geometry import turn_around_travel
 from swarm.scenario import ScenarioModel
 
 TARGET_SPEED_FRACTION = 0.8  # max |v0| must not exceed this fraction of the vehicle top speed
@@ -141,7 +142,7 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                        f"{TARGET_TURN_FRACTION:.0%} of max_turn_rate "
                        f"{math.degrees(veh.max_turn_rate_rad_s):g} deg/s")
     room = LIMIT_PERIODS * 2.0 * veh.max_speed_m_s / veh.control_rate_hz
-    turn_room = vt * math.pi / veh.max_turn_rate_rad_s  # target travel while turning around
+    turn_room = turn_around_travel(vt, veh.max_turn_rate_rad_s)
     for k, nm in enumerate(model.names):
         slack = min(model.d_star[k] - model.d_min[k], model.d_max[k] - model.d_star[k])
         # on a target edge one end is the vehicle's, the other the target's (turn_room)

@@ -25,9 +25,10 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
-    from swarm import results, sim
     from swarm.config import load_scenario
     from swarm.scenario import build
+    from swarm.sim import exact as sim
+    from swarm.sim import summary as results
 
     model = build(load_scenario(args.config))
     if args.duration is not None and args.duration <= 0:
@@ -35,13 +36,13 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.mode == "exact":
         res = sim.simulate_exact(model, args.duration)
     else:
-        from swarm import deployed_sim
+        from swarm.sim import deployed as deployed_sim
 
         res = deployed_sim.simulate_deployed(model, args.duration, seed=args.seed)
     summary = results.summarize(res)
     results.write_outputs(res, args.out, summary)
     if args.plots:
-        from swarm import plot
+        from swarm.sim import plot
 
         plot.write_figures(res, args.out)
     keys = ("mode", "completed", "hard_constraints_ok", "min_hard_margin_m", "funnel_ok",
@@ -57,7 +58,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _cmd_montecarlo(args: argparse.Namespace) -> int:
-    from swarm import montecarlo
+    from swarm.sim import montecarlo
 
     if args.count < 1:
         raise ConfigError("--count", f"must be at least 1, got {args.count}")
@@ -67,7 +68,7 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def _cmd_batch(args: argparse.Namespace) -> int:
-    from swarm import montecarlo
+    from swarm.sim import montecarlo
 
     rows = montecarlo.run_batch(Path(args.folder), args.mode, Path(args.out), args.jobs)
     bad = [r for r in rows if not r.get("hard_constraints_ok")]
@@ -85,30 +86,30 @@ def _zenoh_arg(args: argparse.Namespace):
 def _cmd_agent(args: argparse.Namespace) -> int:
     import logging
 
-    from swarm.agent import Agent, AgentOptions
     from swarm.config import load_scenario
+    from swarm.field.agent import Agent, AgentOptions
 
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s swarm-agent %(message)s")
-    from swarm.pki import read_signing_key
+    from swarm.field.pki import read_signing_key
 
     key = read_signing_key(args.signing_key) if args.signing_key else None
     opt = AgentOptions(load_scenario(args.config), args.agent, args.vehicle, _zenoh_arg(args),
-                       args.backend, args.sysid, key, args.log_file, baud=args.baud,
+                       args.backend, args.sysid, key, args.record, baud=args.baud,
                        clock_offset_s=args.inject_clock_offset)
     return Agent(opt).run()
 
 
 def _cmd_target(args: argparse.Namespace) -> int:
-    from swarm import target_source
     from swarm.config import load_scenario
+    from swarm.field import target_source
 
     return target_source.run(load_scenario(args.config), _zenoh_arg(args), args.rate,
                              args.noise, args.dropout, args.seed)
 
 
 def _cmd_sitl(args: argparse.Namespace) -> int:
-    from swarm import sitl
+    from swarm.field import sitl
 
     s = sitl.run(sitl.SitlOptions(args.config, args.duration, Path(args.out), args.plots,
                                   args.autopilot, args.kill_agent, args.kill_at,
@@ -121,13 +122,13 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
-    from swarm import monitor
+    from swarm.field import monitor
 
     return monitor.run(args.swarm, _zenoh_arg(args), args.once)
 
 
 def _cmd_keys(args: argparse.Namespace) -> int:
-    from swarm import pki
+    from swarm.field import pki
 
     d = Path(args.dir)
     if args.keys_cmd == "init":
@@ -141,7 +142,7 @@ def _cmd_keys(args: argparse.Namespace) -> int:
 
 
 def _cmd_deploy(args: argparse.Namespace) -> int:
-    from swarm import fleet
+    from swarm.field import fleet
 
     f = fleet.load_fleet(args.fleet)
     bundles = fleet.render(f, Path(args.out), Path(args.keys) if args.keys else None,
@@ -153,7 +154,7 @@ def _cmd_deploy(args: argparse.Namespace) -> int:
 
 
 def _cmd_preflight(args: argparse.Namespace) -> int:
-    from swarm import preflight
+    from swarm.field import preflight
 
     if args.fleet:
         if not args.zenoh:
@@ -167,6 +168,21 @@ def _cmd_preflight(args: argparse.Namespace) -> int:
         raise ConfigError("preflight", "give a BUNDLE folder or --fleet FLEET")
     print(preflight.render(go, rows))
     return EXIT_OK if go else EXIT_NOGO
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from swarm.field import replay
+
+    res = replay.replay(Path(args.run), args.agent, args.config)
+    if args.config:
+        out = Path(args.out or Path(args.run) / f"whatif_agent_{args.agent}")
+        paths = replay.write_whatif(res, out, Path(args.config).name)
+        print(f"agent {res.agent}: {res.steps} steps replayed with {args.config}; "
+              f"wrote {', '.join(str(p) for p in paths)}")
+        return EXIT_OK
+    print(f"agent {res.agent}: {res.steps} steps replayed, {res.mismatches} setpoint "
+          f"mismatches" + (f"; first: {res.first_mismatch}" if res.first_mismatch else ""))
+    return EXIT_OK if res.mismatches == 0 and res.steps > 0 else EXIT_NOGO
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
@@ -229,7 +245,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="MAVLink 2 signing key file (pymavlink backend; env SWARM_SIGNING_KEY)")
     ag.add_argument("--baud", type=int, default=int(os.environ.get("SWARM_BAUD", "57600")),
                     help="serial baud rate when --vehicle is a device (env SWARM_BAUD)")
-    ag.add_argument("--log-file", help="JSON lines of every control step")
+    ag.add_argument("--record", help="write every input and output of the onboard core to this "
+                                     "file (for swarm replay)")
     ag.add_argument("--inject-clock-offset", type=float, default=0.0,
                     help="fault injection for tests: run this agent's clock ahead by S seconds")
     ag.add_argument("--log-level", default="INFO")
@@ -288,6 +305,14 @@ def build_parser() -> argparse.ArgumentParser:
     pf.add_argument("--max-offset", type=float, default=0.05, help="clock offset bound, s")
     pf.add_argument("--max-jitter", type=float, default=0.02, help="clock jitter bound, s")
     pf.set_defaults(func=_cmd_preflight)
+
+    rp = sub.add_parser("replay", help="feed an agent's recorded inputs through the onboard core "
+                                       "again; exit 0 when every setpoint matches")
+    rp.add_argument("run", help="a swarm sitl output folder, or one agent's .inputs recording")
+    rp.add_argument("--agent", type=int, required=True, help="agent number 1..N")
+    rp.add_argument("--config", help="what-if: another scenario (tuning) for the same inputs")
+    rp.add_argument("--out", help="with --config: folder for whatif.csv and whatif.png")
+    rp.set_defaults(func=_cmd_replay)
 
     ro = sub.add_parser("router", help="a Zenoh router in this process (no zenohd needed)")
     _add_zenoh(ro)

@@ -7,6 +7,7 @@ file (``*_deg`` keys) and stored in radians where the name says ``_rad``.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -361,6 +362,14 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
 
 def _pair(v: tuple[float, ...]) -> tuple[float, float]:
     return (v[0], v[1])
+
+
+def scenario_sha256(path: str | Path) -> str:
+    """sha256 of a scenario file's bytes ('' if unreadable): every vehicle must show the same."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return ""
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -26,3 +26,11 @@ class LinkError(SwarmError, RuntimeError):
 
 class MessageError(SwarmError, ValueError):
     """A mesh message could not be decoded or is implausible."""
+
+
+class RecordingError(SwarmError, ValueError):
+    """An agent input recording is missing, truncated at its start, or of another version."""
+
+
+class MeshError(SwarmError, RuntimeError):
+    """The Zenoh session could not be opened (an endpoint that cannot be bound or reached)."""

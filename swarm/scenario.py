@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm import formation, law
 from swarm.config import Scenario
-from swarm.motion import TargetMotion
+from swarm.core import formation, law
+from swarm.core.motion import TargetMotion
 
 
 @dataclass(frozen=True)

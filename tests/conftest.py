@@ -20,6 +20,6 @@ def paper_model():
 
 @pytest.fixture(scope="session")
 def paper_exact(paper_model):
-    from swarm.sim import simulate_exact
+    from swarm.sim.exact import simulate_exact
 
     return simulate_exact(paper_model)

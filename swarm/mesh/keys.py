@@ -52,6 +52,16 @@ def everything(name: str) -> str:
     return f"swarm/{_check(name)}/**"
 
 
+def alive_source(key: str) -> int | None:
+    """The source of a liveliness key: agent number, 0 for the target, None if not one."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != "swarm" or parts[2] != "alive":
+        return None
+    if parts[3] == "target":
+        return 0
+    return int(parts[3]) if parts[3].isdigit() else None
+
+
 def agent_of(key: str) -> int | None:
     """Agent number in a state/telemetry/alive key, None otherwise."""
     parts = key.split("/")

@@ -11,6 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from swarm.mesh import keys
+
 
 def tls(ca: Path | str, cert: Path | str, key: Path | str) -> dict[str, Any]:
     """transport/link/tls with mTLS: the same certificate on the listen and the connect side."""
@@ -24,24 +26,23 @@ def tls(ca: Path | str, cert: Path | str, key: Path | str) -> dict[str, Any]:
 def acl(name: str, vehicles: dict[str, int], operator: str = "operator",
         target: str = "target") -> dict[str, Any]:
     """access_control for swarm ``name``; vehicles maps certificate name -> agent number."""
-    base = f"swarm/{name}"
     rules: list[dict[str, Any]] = [
         {"id": "egress", "permission": "allow", "flows": ["egress"],
          "messages": ["put", "delete", "declare_subscriber", "liveliness_token",
                       "declare_liveliness_subscriber", "liveliness_query", "query", "reply",
                       "declare_queryable"],
-         "key_exprs": [f"{base}/**"]},
+         "key_exprs": [keys.everything(name)]},
         {"id": "subscribe", "permission": "allow", "flows": ["ingress"],
          "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
-         "key_exprs": [f"{base}/**"]},
+         "key_exprs": [keys.everything(name)]},
         {"id": "clock", "permission": "allow", "flows": ["ingress"],
          "messages": ["query", "reply", "declare_queryable"],
-         "key_exprs": [f"{base}/time/**", f"{base}/preflight/**"]},
+         "key_exprs": [keys.time(name, "**"), keys.preflight(name, "**")]},
         {"id": "commands", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-         "key_exprs": [f"{base}/cmd/**"]},
+         "key_exprs": [keys.command(name, "**")]},
         {"id": "target-obs", "permission": "allow", "flows": ["ingress"],
          "messages": ["put", "liveliness_token"],
-         "key_exprs": [f"{base}/target/obs", f"{base}/alive/target"]},
+         "key_exprs": [keys.target_obs(name), keys.alive(name, "target")]},
     ]
     subjects: list[dict[str, Any]] = [
         {"id": "fleet", "cert_common_names": sorted([*vehicles, operator, target])},
@@ -57,8 +58,8 @@ def acl(name: str, vehicles: dict[str, int], operator: str = "operator",
         rid = f"own-{cn}"
         rules.append({"id": rid, "permission": "allow", "flows": ["ingress"],
                       "messages": ["put", "liveliness_token"],
-                      "key_exprs": [f"{base}/agent/{i}/state", f"{base}/agent/{i}/telemetry",
-                                    f"{base}/alive/{i}"]})
+                      "key_exprs": [keys.state(name, i), keys.telemetry(name, i),
+                                    keys.alive(name, i)]})
         subjects.append({"id": f"vehicle-{cn}", "cert_common_names": [cn]})
         policies.append({"rules": [rid], "subjects": [f"vehicle-{cn}"]})
     return {"access_control": {"enabled": True, "default_permission": "deny", "rules": rules,

@@ -22,7 +22,7 @@ from typing import Any
 
 import zenoh
 
-from swarm.errors import ConfigError
+from swarm.errors import ConfigError, MeshError
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,30 @@ def _merge(a: dict[str, Any], b: dict[str, Any]) -> None:
             a[k] = v
 
 
+def _endpoints(cfg: zenoh.Config, what: str) -> str:
+    try:
+        return ", ".join(json.loads(cfg.get_json(f"{what}/endpoints"))) or "none"
+    except Exception:  # an unusual config shape: the error text still names the cause
+        return "?"
+
+
+class DeferredQueries:
+    """Queries waiting for an answer from their owner's thread."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._queries: list[Any] = []
+
+    def put(self, query: Any) -> None:
+        with self._lock:
+            self._queries.append(query)
+
+    def take(self) -> list[Any]:
+        with self._lock:
+            out, self._queries = self._queries, []
+        return out
+
+
 class ZenohMesh:
     """One Zenoh session: publish bytes, subscribe into an inbox, liveliness in and out."""
 
@@ -86,7 +110,11 @@ class ZenohMesh:
         except Exception as exc:  # zenoh raises ZError naming the offending key
             raise ConfigError(str(self.config) if not isinstance(self.config, dict) else "zenoh",
                               f"invalid Zenoh config: {exc}") from None
-        self.session = zenoh.open(cfg)
+        try:
+            self.session = zenoh.open(cfg)
+        except Exception as exc:  # zenoh.ZError: an endpoint that cannot be bound or reached
+            raise MeshError(f"cannot open the Zenoh session (listen {_endpoints(cfg, 'listen')}"
+                            f", connect {_endpoints(cfg, 'connect')}): {exc}") from None
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -157,16 +185,12 @@ class ZenohMesh:
 
         self._subs.append(self.session.declare_queryable(key, on_query))
 
-    def serve_deferred(self, key: str, pending: list) -> None:
-        """Queries on key are appended to ``pending`` and answered later by their owner
-        (``query.reply(key, payload)`` from its own thread), never inside the callback."""
-        lock = self._lock
-
-        def on_query(query) -> None:
-            with lock:
-                pending.append(query)
-
-        self._subs.append(self.session.declare_queryable(key, on_query))
+    def serve_deferred(self, key: str) -> DeferredQueries:
+        """Queries on key are queued and answered later by their owner from its own thread
+        (``DeferredQueries.take``, then ``query.reply(key, payload)``), never in the callback."""
+        pending = DeferredQueries()
+        self._subs.append(self.session.declare_queryable(key, pending.put))
+        return pending
 
     def clock_offset(self, key: str, clock, samples: int = 5,
                      timeout_s: float = 1.0) -> tuple[float, float, float] | None:

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from swarm import frames  # noqa: E402
 from swarm.errors import LinkError  # noqa: E402
 from swarm.vehicle import flavours as fl  # noqa: E402
+from swarm.vehicle import frames  # noqa: E402
 from swarm.vehicle.ports import VehicleState  # noqa: E402
 
 log = logging.getLogger("swarm.vehicle")
@@ -235,7 +235,8 @@ class MavlinkLink:
                     if self._custom_mode is not None else "UNKNOWN")
             x, y, vx, vy = self._pos
             return VehicleState(self._tel_t, x, y, self._heading, vx, vy, self._armed, mode,
-                                now - self._hb_t <= HEARTBEAT_TIMEOUT_S, now - self._hb_t)
+                                now - self._hb_t <= HEARTBEAT_TIMEOUT_S, now - self._hb_t,
+                                mode == self.flavour.guided_mode)
 
     def command(self, command: int, *params: float, timeout_s: float = COMMAND_TIMEOUT_S,
                 retries: int = COMMAND_RETRIES) -> int:

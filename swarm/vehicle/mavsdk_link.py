@@ -14,8 +14,9 @@ import threading
 import time
 from concurrent.futures import Future
 
-from swarm import frames
 from swarm.errors import LinkError
+from swarm.vehicle import flavours as fl
+from swarm.vehicle import frames
 from swarm.vehicle.ports import VehicleState
 
 
@@ -37,6 +38,7 @@ class MavsdkLink:
     def __init__(self, url: str, sysid: int = 1, baud: int = 57600) -> None:
         self.url = mavsdk_url(url, baud)
         self.sysid = sysid
+        self.flavour = fl.PX4  # this backend drives PX4 offboard only
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._loop.run_forever, name="mavsdk",
                                         daemon=True)
@@ -121,7 +123,7 @@ class MavsdkLink:
             x, y, vx, vy = self._pos
             age = time.monotonic() - self._t
             return VehicleState(self._t, x, y, self._heading, vx, vy, self._armed, self._mode,
-                                age < 3.0, age)
+                                age < 3.0, age, self._mode == "OFFBOARD")
 
     def arm(self, timeout_s: float = 3.0) -> None:
         self._run(self.action.arm(), timeout_s)
@@ -144,6 +146,12 @@ class MavsdkLink:
             raise ValueError(f"setpoint must be finite, got ({v_m_s}, {w_rad_s})")
         # MAVSDK repeats the last setpoint at 20 Hz by itself
         self._run(self.offboard.set_velocity_body(self._velocity(v_m_s, w_rad_s)), 2.0)
+
+    def stop_stream(self) -> None:
+        """MAVSDK resends the last setpoint at 20 Hz by itself and cannot pause that short of
+        leaving offboard (``hold``): the nearest safe thing is a zero setpoint."""
+        if self._system is not None:
+            self._run(self.offboard.set_velocity_body(self._velocity(0.0, 0.0)), 2.0)
 
     def hold(self, timeout_s: float = 3.0) -> None:
         self._run(self.offboard.set_velocity_body(self._velocity(0.0, 0.0)), timeout_s)

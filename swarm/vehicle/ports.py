@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+from swarm.vehicle.flavours import Flavour
+
 
 @dataclass(frozen=True)
 class VehicleState:
@@ -20,10 +22,17 @@ class VehicleState:
     mode: str
     link_ok: bool  # a heartbeat from the autopilot within the last 3 s
     heartbeat_age_s: float
+    guided: bool = False  # in the mode the agent drives in (PX4 OFFBOARD, ArduPilot GUIDED)
 
 
 class VehicleLink(Protocol):
-    """What the onboard agent needs of its autopilot, whatever the backend."""
+    """What the onboard agent and preflight need of an autopilot, whatever the backend.
+
+    ``flavour`` is the autopilot's table (None until its first heartbeat); every wait is
+    bounded by its timeout and a refusal or timeout raises ``LinkError``.
+    """
+
+    flavour: Flavour | None
 
     def connect(self, timeout_s: float = 10.0) -> None: ...
     def state(self) -> VehicleState | None: ...
@@ -31,5 +40,7 @@ class VehicleLink(Protocol):
     def disarm(self, timeout_s: float = 3.0) -> None: ...
     def start_guided(self, timeout_s: float = 5.0) -> None: ...
     def send_setpoint(self, v_m_s: float, w_rad_s: float) -> None: ...
+    def stop_stream(self) -> None: ...
     def hold(self, timeout_s: float = 3.0) -> None: ...
+    def read_params(self, names: list[str], timeout_s: float = 3.0) -> dict[str, float]: ...
     def close(self) -> None: ...

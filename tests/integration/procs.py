@@ -9,7 +9,7 @@ import subprocess
 import sys
 from contextlib import contextmanager
 
-from mock_vehicle.truth import TruthReceiver
+from swarm.field.truth import TruthReceiver
 
 
 def free_udp_port() -> int:

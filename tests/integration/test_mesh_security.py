@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from swarm import pki
+from swarm.field import pki
 from swarm.mesh import keys
 from swarm.mesh.security import acl, tls
 from swarm.mesh.zenoh_mesh import ZenohMesh, _merge, peer_config

@@ -27,7 +27,7 @@ def bundles(tmp_path_factory) -> Path:
 
 
 def env(b: Path) -> dict[str, str]:
-    from swarm.preflight import read_env
+    from swarm.field.preflight import read_env
 
     return read_env(b / "agent.env")
 

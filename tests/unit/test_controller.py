@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm import controller as ctl
+from swarm.core import controller as ctl
 
 LIMITS = ctl.Limits(max_speed_m_s=3.0, max_turn_rate_rad_s=math.radians(90), dt_s=0.05)
 

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm import formation
+from swarm.core import formation
 
 
 def test_paper_desired_lengths():

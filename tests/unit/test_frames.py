@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from swarm import frames
+from swarm.vehicle import frames
 
 
 @pytest.mark.parametrize("a, expected", [(0.0, 0.0), (math.pi, math.pi), (-math.pi, math.pi),

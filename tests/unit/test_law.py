@@ -4,8 +4,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from swarm import law
-from swarm.sim import _ExactClosedLoop
+from swarm.core import law
+from swarm.sim.exact import _ExactClosedLoop
 
 pos = st.floats(0.05, 50.0)
 

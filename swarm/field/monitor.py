@@ -91,7 +91,7 @@ def run(name: str, zenoh_cfg: dict | str | Path, once_after_s: float | None = No
     signal.signal(signal.SIGTERM, stop)
     with contextlib.ExitStack() as stack:
         mesh = stack.enter_context(ZenohMesh(zenoh_cfg))
-        mesh.subscribe(f"swarm/{name}/agent/*/telemetry", impaired=False)
+        mesh.subscribe(keys.telemetry(name, "*"), impaired=False)
         mesh.watch_alive(keys.alive(name, "*"))
         if once_after_s is not None:
             t_end = time.monotonic() + once_after_s

@@ -12,9 +12,9 @@ import sys
 
 import pytest
 
-from swarm import fleet
 from swarm.cli import main
 from swarm.errors import ConfigError
+from swarm.field import fleet
 from tests.conftest import ROOT
 
 FLEET = ROOT / "configs" / "fleet-local.toml"

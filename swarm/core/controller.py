@@ -1,13 +1,14 @@
 """The deployed controller: the paper's law sampled at 10-50 Hz within speed and turn-rate limits.
 
-One ``Controller`` per agent; the simulator and the onboard agent call the same object (the
-simulator batches all agents through ``step_batch``, the same code). No I/O, no clock reads:
+``BatchController`` computes the commands of K agents at once; the onboard core runs it with
+K = 1 and the deployed simulator with every agent of every scenario in a batch (the same code:
+``swarm.onboard``). ``Controller`` is the one-agent convenience wrapper. No I/O, no clock reads:
 time is an argument. The rules are documented in docs/controller.md:
 
 1. managed funnel: per-edge performance clocks tau_ij that pause while the command saturates or
    the next sample would come within FUNNEL_GUARD of the barrier; an edge whose xi reaches the
    guard is re-initialised around its current error (never beyond the hard limits);
-2. the law's u_i from ``swarm.law`` with those bounds and clocks;
+2. the law's u_i from ``swarm.core.law`` with those bounds and clocks;
 3. feed-forward priority: u_cmd = v0 + s g with g = u - v0, s in [0, 1] the largest factor with
    |u_cmd| <= SPEED_HEADROOM * max_speed and s |g| dt <= STEP_FRACTION * max_j |e_ij|;
 4. heading: the paper's w (and v = |u_cmd| / cos e) while |e| < e_bar; outside, heading recovery:
@@ -15,7 +16,9 @@ time is an argument. The rules are documented in docs/controller.md:
 5. safety filter on v over the next period: each agent keeps, for every edge, its own share of
    the motion within half the margin left to the hard limit (the whole margin minus the target's
    predicted motion on target edges), checked along the arc it will drive;
-6. invalid input (NaN, inf, coincident points, stale data) -> stop (v = w = 0) with a reason.
+6. invalid input (NaN, inf, coincident points) -> stop (v = w = 0) with a reason; stale or lost
+   estimates are the onboard core's policy (``swarm.onboard.policy``), which uses
+   ``stale_command``.
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm import law
+from swarm.core import law
+from swarm.core.geometry import arc_integrals, edge_lengths, turn_around_travel, wrap_angle
 
 FUNNEL_GUARD = 0.9  # re-initialise an edge when xi reaches this fraction of its bound
 SPEED_HEADROOM = 0.95  # fraction of max_speed the command may use
@@ -99,12 +103,13 @@ class BatchOutput:
 
 @dataclass
 class FunnelState:
-    """Per local edge: constant xi bounds and the performance clock tau (s)."""
+    """Per local edge: constant xi bounds, the performance clock tau (s), and whether the
+    bounds were set yet (at an agent's first active step)."""
 
     xi_under: np.ndarray
     xi_over: np.ndarray
     tau: np.ndarray
-    initialised: bool = False
+    initialised: np.ndarray  # (M,) bool
 
 
 def _bounds_from_errors(d: np.ndarray, d_star: np.ndarray, d_min: np.ndarray,
@@ -176,7 +181,8 @@ class BatchController:
     """The deployed controller for K agents at once (K = 1 onboard). Holds funnel memory.
 
     ``limits`` may hold one value for all agents or (K,) arrays (agents of several scenarios);
-    the control period is common.
+    the control period is common. Every operation is elementwise or a reduction over one
+    agent's own edges, so an agent's command does not depend on the other agents in the batch.
     """
 
     def __init__(self, batch: Batch, limits: Limits) -> None:
@@ -190,10 +196,20 @@ class BatchController:
             raise ValueError("batch edges must be grouped by owner, every agent owning one")
         self._owner_starts = np.flatnonzero(np.r_[True, own[1:] != own[:-1]])
         self.wmax = np.broadcast_to(np.asarray(limits.max_turn_rate_rad_s, float), (k,)).copy()
-        self.funnel = FunnelState(np.ones(m), np.ones(m), np.zeros(m))
+        self.funnel = FunnelState(np.ones(m), np.ones(m), np.zeros(m), np.zeros(m, dtype=bool))
         self.recovering = np.zeros(k, dtype=bool)
         self.relaxed_s = np.zeros(k)
         self.reinit_count = np.zeros(k, dtype=int)
+
+    def reset(self, agents: np.ndarray) -> None:
+        """Forget the funnel memory of the agents in the boolean mask (K,): a fresh start."""
+        e = np.asarray(agents, dtype=bool)[self.b.owner]
+        fs = self.funnel
+        fs.initialised = fs.initialised & ~e
+        fs.tau = np.where(e, 0.0, fs.tau)
+        self.recovering = self.recovering & ~agents
+        self.relaxed_s = np.where(agents, 0.0, self.relaxed_s)
+        self.reinit_count = np.where(agents, 0, self.reinit_count)
 
     # -------------------------------------------------------------- one period
     def step_batch(self, P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray,
@@ -204,23 +220,49 @@ class BatchController:
                         Reason(int(o.reason[k])), float(o.e_theta[k]), bool(o.paused[k]),
                         int(o.reinit[k]), bool(o.saturated[k])) for k in range(o.v.size)]
 
-    def step_arrays(self, P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray,
-                    a0: np.ndarray) -> BatchOutput:
+    def step_arrays(self, P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray, a0: np.ndarray,
+                    active: np.ndarray | None = None) -> BatchOutput:
         """Commands for all K agents from the stacked vertex positions P and velocities Pdot.
 
         P, Pdot (V, 2): each agent's own row holds its pose position (velocity row ignored), its
         neighbour rows the neighbours' estimates, its target row the target estimate. theta (K,),
         a0 (K, 2) the target acceleration estimate. Rows that are not finite make their agent
-        fall back.
+        fall back. Only agents in ``active`` (K,) bool, default all, update their funnel memory:
+        the others' commands are computed and discarded by the caller.
         """
-        b, lim, fs = self.b, self.lim, self.funnel
+        b = self.b
         K = b.self_idx.size
-        dt = lim.dt_s
-        ep = b.edges
+        act = np.ones(K, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        reason, Pc, Pdc, d = self._validate(P, Pdot, theta, a0)
+        fallback = reason != Reason.NONE
+        reinit, params = self._managed_funnel(d, ~fallback & act)
+        st = law.edge_state(Pc, params, self.funnel.tau)
+        # outside the (re-initialised) box only for hard-limit breaches: fall back
+        out = np.bincount(b.owner, ~st.in_domain, K) > 0
+        v0 = Pdc[b.target_idx]
+        u_cmd, du_cmd, s_speed = self._feedforward(st, params, Pdc, d, theta, v0, a0)
+        e, v_nom, w, rec, turn_sat, v_sat = self._heading(u_cmd, du_cmd, theta, act)
+        v, w, unsafe, filtered = self._safe_command(Pc, Pdc, d, theta, v_nom, w, fallback | out)
+        reason[unsafe & (reason == Reason.NONE)] = Reason.NO_SAFE_SPEED
+        fb = (reason != Reason.NONE) & (reason != Reason.NO_SAFE_SPEED)
+        v = np.where(fb, 0.0, v)
+        w = np.where(fb, 0.0, w)
+        speed_sat = s_speed < 1.0
+        limited = speed_sat | turn_sat | v_sat | filtered
+        paused = self._advance_clocks(d, limited | rec | fb, act)
         status = np.full(K, Status.NOMINAL, dtype=int)
-        reason = np.full(K, Reason.NONE, dtype=int)
+        status[limited] = Status.SATURATED
+        status[paused & (status < Status.FUNNEL_RELAXED)] = Status.FUNNEL_RELAXED
+        status[rec] = Status.HEADING_RECOVERY
+        status[reason != Reason.NONE] = Status.FALLBACK
+        return BatchOutput(v, w, status, reason, np.where(fb, np.nan, e), paused, reinit, limited)
 
-        # --- input validation: a bad row stops only the agents that use it
+    def _validate(self, P, Pdot, theta, a0):
+        """Rule 6's input checks: a bad row stops only the agents that use it."""
+        b = self.b
+        K = b.self_idx.size
+        ep = b.edges
+        reason = np.full(K, Reason.NONE, dtype=int)
         finite_v = np.all(np.isfinite(P), axis=1) & np.all(np.isfinite(Pdot), axis=1)
         bad = ~np.isfinite(theta) | ~finite_v[b.self_idx]
         reason[bad] = Reason.INVALID_OWN_STATE
@@ -231,73 +273,70 @@ class BatchController:
         reason[bad_n & ~bad & ~bad_t] = Reason.INVALID_NEIGHBOUR
         Pc = np.where(finite_v[:, None], P, 0.0)
         Pdc = np.where(finite_v[:, None], Pdot, 0.0)
-        rel = Pc[ep.a] - Pc[ep.b]
-        d = np.hypot(rel[:, 0], rel[:, 1])
+        d = edge_lengths(Pc, ep.a, ep.b)
         coincident = np.bincount(b.owner, d < 1e-9, K) > 0
         reason[coincident & (reason == Reason.NONE)] = Reason.COINCIDENT
-        fallback = reason != Reason.NONE
+        return reason, Pc, Pdc, d
 
-        # --- rule 1: managed funnel
-        if not fs.initialised:
-            fs.xi_under, fs.xi_over = _bounds_from_errors(d, ep.d_star, b.d_min, b.d_max, b.mu,
-                                                          ep.beta0)
-            fs.initialised = True
-        beta, _ = law.performance(fs.tau, ep.beta0, ep.beta_inf, ep.gamma)
-        xi = (d * d - ep.d_star**2) / beta
-        near = (xi >= FUNNEL_GUARD * fs.xi_over) | (xi <= -FUNNEL_GUARD * fs.xi_under)
-        near &= ~fallback[b.owner]
-        if np.any(near):
+    def _managed_funnel(self, d: np.ndarray, ok: np.ndarray):
+        """Rule 1: bounds at the first step; re-initialisation of edges that reach the guard."""
+        b, fs = self.b, self.funnel
+        ep = b.edges
+        K = b.self_idx.size
+        first = ~fs.initialised & ok[b.owner]
+        near = np.zeros_like(first)
+        if np.any(first | fs.initialised):
+            beta, _ = law.performance(fs.tau, ep.beta0, ep.beta_inf, ep.gamma)
+            xi = (d * d - ep.d_star**2) / beta
+            near = (xi >= FUNNEL_GUARD * fs.xi_over) | (xi <= -FUNNEL_GUARD * fs.xi_under)
+            near &= fs.initialised & ok[b.owner]
+        renew = first | near
+        if np.any(renew):
             xu, xo = _bounds_from_errors(d, ep.d_star, b.d_min, b.d_max, b.mu, ep.beta0)
-            fs.xi_under = np.where(near, xu, fs.xi_under)
-            fs.xi_over = np.where(near, xo, fs.xi_over)
-            fs.tau = np.where(near, 0.0, fs.tau)
-            self.reinit_count += np.bincount(b.owner, near, K).astype(int)
+            fs.xi_under = np.where(renew, xu, fs.xi_under)
+            fs.xi_over = np.where(renew, xo, fs.xi_over)
+            fs.tau = np.where(renew, 0.0, fs.tau)
+            fs.initialised = fs.initialised | first
         reinit = np.bincount(b.owner, near, K).astype(int)
-        params = ep.with_bounds(fs.xi_under, fs.xi_over)
+        self.reinit_count += reinit
+        return reinit, ep.with_bounds(fs.xi_under, fs.xi_over)
 
-        # --- rule 2: the paper's law (u, du) with those bounds and clocks
-        v0 = Pdc[b.target_idx]
-        st = law.edge_state(Pc, params, fs.tau)
-        # outside the (re-initialised) box only for hard-limit breaches: fall back
-        out = np.bincount(b.owner, ~st.in_domain, K) > 0
+    def _feedforward(self, st, params, Pdc, d, theta, v0, a0):
+        """Rule 3: u_cmd = v0 + s (u - v0) within the speed, step and rate caps, and its rate."""
+        b, dt = self.b, self.lim.dt_s
+        K = b.self_idx.size
         u = law.virtual_input(st, params, b.n_vertices, b.self_idx, v0)
-
-        # --- rule 3: feed-forward priority, speed cap and step cap on the feedback
         g = u - v0
         gn = np.hypot(g[:, 0], g[:, 1])
-        vmax = SPEED_HEADROOM * self.vmax
-        s_speed = _max_scale(v0, g, vmax)
-        abs_e = np.abs(d - ep.d_star)
+        s_speed = _max_scale(v0, g, SPEED_HEADROOM * self.vmax)
         e_max = np.zeros(K)
-        np.maximum.at(e_max, b.owner, abs_e)
+        np.maximum.at(e_max, b.owner, np.abs(d - params.d_star))
         with np.errstate(divide="ignore", invalid="ignore"):
             cap = min(STEP_FRACTION / dt, FEEDBACK_RATE) * e_max
             s_step = np.where(gn > 0, cap / gn, 1.0)
         s = np.clip(np.minimum(np.minimum(s_speed, s_step), 1.0), 0.0, 1.0)
         s = np.where(np.isfinite(s), s, 0.0)
-        speed_sat = s_speed < 1.0
         u_cmd = v0 + s[:, None] * np.where(np.isfinite(g), g, 0.0)
-
         # feed-forward rate of u_cmd: d/dt (v0 + s g) ~ a0 + s (du - a0) (s held over the period)
         Pd_full = Pdc.copy()
         own_heading = np.stack([np.cos(theta), np.sin(theta)], axis=1)
-        Pd_full[b.self_idx] = np.linalg.norm(u_cmd, axis=1)[:, None] * own_heading
+        Pd_full[b.self_idx] = np.hypot(u_cmd[:, 0], u_cmd[:, 1])[:, None] * own_heading
         du = law.virtual_input_rate(st, params, Pd_full, b.self_idx, a0)
         # when the feedback is scaled, s (du - a0) is not the derivative of the command that is
         # sent (s itself changes from period to period), and at the funnel's high gains it
         # spikes theta_id_dot: then only the target's acceleration is fed forward
         du_cmd = np.where((s >= 1.0)[:, None] & np.isfinite(du), du, a0)
+        return u_cmd, du_cmd, s_speed
 
-        # --- rule 4: heading law or recovery
-        theta_id = law.desired_heading(u_cmd)
-        e = np.asarray(np.mod(theta - theta_id + np.pi, 2 * np.pi) - np.pi)
-        h = b.heading
-        self.recovering = np.where(self.recovering, np.abs(e) >= RECOVERY_EXIT * h.e_bar,
-                                   np.abs(e) >= h.e_bar)
-        rec = self.recovering
+    def _heading(self, u_cmd, du_cmd, theta, act):
+        """Rule 4: the paper's heading law inside the bound, heading recovery outside it."""
+        h = self.b.heading
+        e = wrap_angle(theta - law.desired_heading(u_cmd))
+        rec = np.where(self.recovering, np.abs(e) >= RECOVERY_EXIT * h.e_bar,
+                       np.abs(e) >= h.e_bar)
+        self.recovering = np.where(act, rec, self.recovering)
         e_in = np.where(rec, 0.0, e)
-        thd = law.desired_heading_rate(u_cmd, du_cmd)
-        w_nom = law.angular_velocity(e_in, thd, h)
+        w_nom = law.angular_velocity(e_in, law.desired_heading_rate(u_cmd, du_cmd), h)
         w = np.where(rec, -np.sign(e) * self.wmax, w_nom)
         ucn = np.hypot(u_cmd[:, 0], u_cmd[:, 1])
         v_nom = np.where(rec, np.maximum(ucn * np.cos(e), 0.0), ucn / np.cos(e_in))
@@ -305,9 +344,10 @@ class BatchController:
         w = np.clip(np.where(np.isfinite(w), w, 0.0), -self.wmax, self.wmax)
         v_sat = v_nom > self.vmax
         v_nom = np.clip(np.where(np.isfinite(v_nom), v_nom, 0.0), 0.0, self.vmax)
+        return e, v_nom, w, rec, turn_sat, v_sat
 
-        # --- rule 5: safety filter on v along the arc of the next period
-        skip = fallback | out
+    def _safe_command(self, Pc, Pdc, d, theta, v_nom, w, skip):
+        """Rule 5: the safety filter on the nominal arc, then hard turns if nothing is safe."""
         v, unsafe, worst = self._safety_filter(Pc, Pdc, d, theta, v_nom, w, skip)
         w_nominal = w.copy()
         if np.any(unsafe):
@@ -319,30 +359,21 @@ class BatchController:
                 w = np.where(better, w_try, w)
                 worst = np.where(better, worst2, worst)
                 unsafe = unsafe & unsafe2
-        reason[unsafe & (reason == Reason.NONE)] = Reason.NO_SAFE_SPEED
         filtered = (np.abs(v - v_nom) > 1e-9) | (np.abs(w - w_nominal) > 1e-12)
+        return v, w, unsafe, filtered
 
-        # --- rule 6: fallback
-        fb = (reason != Reason.NONE) & (reason != Reason.NO_SAFE_SPEED)
-        v = np.where(fb, 0.0, v)
-        w = np.where(fb, 0.0, w)
-
-        # --- clocks: advance unless saturated, filtered or near the guard next sample
+    def _advance_clocks(self, d, limited, act):
+        """Clocks advance unless the command was limited or the next sample nears the guard."""
+        b, fs, dt = self.b, self.funnel, self.lim.dt_s
+        ep = b.edges
         beta_next, _ = law.performance(fs.tau + dt, ep.beta0, ep.beta_inf, ep.gamma)
         xi_next = (d * d - ep.d_star**2) / beta_next
         tight = (xi_next >= FUNNEL_GUARD * fs.xi_over) | (xi_next <= -FUNNEL_GUARD * fs.xi_under)
-        agent_sat = speed_sat | turn_sat | v_sat | filtered | rec | fb
-        pause = agent_sat[b.owner] | tight
-        fs.tau = np.where(pause, fs.tau, fs.tau + dt)
-        paused = np.bincount(b.owner, pause, K) > 0
-        self.relaxed_s += np.where(paused, dt, 0.0)
-
-        status[speed_sat | turn_sat | v_sat | filtered] = Status.SATURATED
-        status[paused & (status < Status.FUNNEL_RELAXED)] = Status.FUNNEL_RELAXED
-        status[rec] = Status.HEADING_RECOVERY
-        status[(reason != Reason.NONE)] = Status.FALLBACK
-        return BatchOutput(v, w, status, reason, np.where(fb, np.nan, e), paused, reinit,
-                           speed_sat | turn_sat | v_sat | filtered)
+        pause = limited[b.owner] | tight
+        fs.tau = np.where(pause | ~act[b.owner], fs.tau, fs.tau + dt)
+        paused = np.bincount(b.owner, pause, b.self_idx.size) > 0
+        self.relaxed_s += np.where(paused & act, dt, 0.0)
+        return paused
 
     def _safety_filter(self, P: np.ndarray, Pdot: np.ndarray, d: np.ndarray,
                        theta: np.ndarray, v_nom: np.ndarray, w: np.ndarray,
@@ -358,12 +389,7 @@ class BatchController:
         cand = np.concatenate([v_nom[:, None], grid], axis=1)  # (K, C)
         frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * dt  # (S,)
         # own displacement along the arc for each candidate speed: v * integral of heading
-        wt = w[:, None] * frac[None, :]  # (K, S)
-        safe_w = np.where(np.abs(w) < 1e-9, 1.0, w)[:, None]
-        ix = np.where(np.abs(w)[:, None] < 1e-9, frac[None, :] * np.cos(theta)[:, None],
-                      (np.sin(theta[:, None] + wt) - np.sin(theta)[:, None]) / safe_w)
-        iy = np.where(np.abs(w)[:, None] < 1e-9, frac[None, :] * np.sin(theta)[:, None],
-                      (np.cos(theta)[:, None] - np.cos(theta[:, None] + wt)) / safe_w)
+        ix, iy = arc_integrals(theta, np.broadcast_to(w, theta.shape), frac)  # (K, S)
         ep = b.edges
         own = b.owner
         sign = np.where(ep.a == b.self_idx[own], 1.0, -1.0)  # p_self enters rel with this sign
@@ -386,7 +412,7 @@ class BatchController:
         # a target edge keeps, beyond the floor, the distance the target covers while the
         # unicycle turns around (pi / max_turn_rate): a forward-only vehicle needs that to escape
         v_other = np.hypot(Pdot[other][:, 0], Pdot[other][:, 1])
-        floor = SAFETY_FLOOR_M + np.where(tgt, v_other * math.pi / self.wmax[own], 0.0)
+        floor = SAFETY_FLOOR_M + np.where(tgt, turn_around_travel(v_other, self.wmax[own]), 0.0)
         # each end may use its share of the margin toward a limit (moving away is always
         # allowed): d_next >= d - share (m_lo - floor)^+ and d_next <= d + share (m_hi - floor)^+
         lo_ok = d - share * np.maximum(d - b.d_min - floor, 0.0)
@@ -411,11 +437,11 @@ class BatchController:
         return v, none_ok & ~skip, worst[np.arange(K), best]
 
 
-def _max_scale(v0: np.ndarray, g: np.ndarray, vmax: float) -> np.ndarray:
+def _max_scale(v0: np.ndarray, g: np.ndarray, vmax: np.ndarray) -> np.ndarray:
     """Largest s >= 0 with |v0 + s g| <= vmax (inf if g = 0; 0 if |v0| > vmax already)."""
-    A = np.einsum("ij,ij->i", g, g)
-    B = 2.0 * np.einsum("ij,ij->i", v0, g)
-    C = np.einsum("ij,ij->i", v0, v0) - vmax * vmax
+    A = g[:, 0] * g[:, 0] + g[:, 1] * g[:, 1]
+    B = 2.0 * (v0[:, 0] * g[:, 0] + v0[:, 1] * g[:, 1])
+    C = v0[:, 0] * v0[:, 0] + v0[:, 1] * v0[:, 1] - vmax * vmax
     disc = B * B - 4 * A * C
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (-B + np.sqrt(np.maximum(disc, 0.0))) / (2 * A)

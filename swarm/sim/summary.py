@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm.sim import SimResult, Trajectory
+from swarm.sim.result import SimResult, Trajectory
 
 HEADING_SETTLE_RAD = math.radians(0.1)  # heading_settle_time_s threshold
 CONVERGED_DISTANCE_M = 0.1  # converged: final max |e_ij| below this ...

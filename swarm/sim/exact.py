@@ -1,92 +1,24 @@
-"""Simulators: the exact continuous closed loop, and (``deployed``) the sampled controller.
+"""The exact simulator: the paper's continuous closed loop integrated with LSODA.
 
-Both integrate unicycles plus the closed-form target, check every edge against its hard limits
-at every integration step, log at ``log_rate_hz`` and return a ``SimResult``. The law is the
-one in ``swarm.law``; nothing here re-implements an equation.
+Unicycles plus the closed-form target; every edge is checked against its hard limits and the
+funnel at every integration step; logged at ``log_rate_hz``; returns a ``SimResult``. The law is
+``swarm.core.law``; nothing here re-implements an equation.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
-
 import numpy as np
 from scipy.integrate import LSODA
 
-from swarm import law
-from swarm.frames import wrap_angle
+from swarm.core import law
+from swarm.core.geometry import edge_lengths, wrap_angle
 from swarm.scenario import ScenarioModel
+from swarm.sim.result import Checks, SimResult, Trajectory, funnel_margin
 
 # heading tolerance of the exact integrator (rad): the fixed-time term |sigma_e|^(1/2) is not
 # Lipschitz at e = 0, so a tighter heading tolerance only makes the step size chatter (h ~
 # sqrt(tol)/k_h2) without changing any observable; 1e-4 rad = 0.006 deg.
 HEADING_ATOL_RAD = 1e-4
-
-
-@dataclass
-class Trajectory:
-    """Logged samples: T rows. Positions m, angles rad (wrapped), speeds m/s, rates rad/s."""
-
-    t: np.ndarray  # (T,)
-    p: np.ndarray  # (T, N, 2)
-    theta: np.ndarray  # (T, N)
-    p0: np.ndarray  # (T, 2)
-    v0: np.ndarray  # (T, 2)
-    v: np.ndarray  # (T, N) forward speed applied
-    w: np.ndarray  # (T, N) turn rate applied
-    d: np.ndarray  # (T, M) edge lengths
-    e_theta: np.ndarray  # (T, N) heading error against the law's theta_id
-    status: np.ndarray | None = None  # (T, N) controller status codes (deployed only)
-
-
-@dataclass
-class Checks:
-    """Constraint checks over every integration (sub)step."""
-
-    steps: int = 0
-    hard_violations: int = 0  # (step, edge) pairs outside (d_min, d_max)
-    min_hard_margin_m: float = np.inf
-    funnel_violations: int = 0  # (step, edge) pairs outside the nominal prescribed funnel
-    nan_count: int = 0
-    first_violation: str | None = None
-
-    def update(self, t: np.ndarray, d: np.ndarray, xi_margin: np.ndarray | None,
-               d_min: np.ndarray, d_max: np.ndarray, names: list[str]) -> None:
-        """d (K, M) edge lengths at K instants t (K,); xi_margin (K, M) > 0 inside the funnel."""
-        bad_nan = ~np.isfinite(d)
-        self.nan_count += int(bad_nan.sum())
-        margin = np.minimum(d - d_min, d_max - d)
-        margin = np.where(bad_nan, -np.inf, margin)
-        self.steps += d.shape[0]
-        self.min_hard_margin_m = min(self.min_hard_margin_m, float(margin.min()))
-        viol = margin <= 0.0
-        n_viol = int(viol.sum())
-        if n_viol and self.first_violation is None:
-            k, e = np.argwhere(viol)[0]
-            self.first_violation = (f"edge {names[e]} at t = {t[k]:.4f} s: d = {d[k, e]:.4f} m "
-                                    f"outside ({d_min[e]:g}, {d_max[e]:g})")
-        self.hard_violations += n_viol
-        if xi_margin is not None:
-            self.funnel_violations += int((~(xi_margin > 0.0)).sum())
-
-
-@dataclass
-class SimResult:
-    mode: str
-    model: ScenarioModel
-    traj: Trajectory
-    checks: Checks
-    completed: bool  # integrated to the end (False: the law left its domain)
-    message: str = ""
-    extras: dict[str, Any] = field(default_factory=dict)
-
-
-def funnel_margin(model: ScenarioModel, t: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Distance of xi = eta / beta(t) to the nominal funnel (-xi_under, xi_over), (K, M)."""
-    p = model.edge_params
-    beta, _ = law.performance(t[:, None], p.beta0, p.beta_inf, p.gamma)
-    xi = (d * d - p.d_star**2) / beta
-    return np.minimum(xi + p.xi_under, p.xi_over - xi)
 
 
 def evaluate_samples(model: ScenarioModel, t: np.ndarray, p: np.ndarray,
@@ -208,8 +140,7 @@ def _check_states(model: ScenarioModel, checks: Checks, t: np.ndarray,
     n = model.n
     p = y[:, : 2 * n].reshape(-1, n, 2)
     P = np.concatenate([p, model.target.position(t).reshape(-1, 1, 2)], axis=1)
-    rel = P[:, model.edges[:, 0]] - P[:, model.edges[:, 1]]
-    d = np.hypot(rel[..., 0], rel[..., 1])
+    d = edge_lengths(P, model.edges[:, 0], model.edges[:, 1])
     fm = funnel_margin(model, t, d)
     # in exact mode the law's domain is the funnel: stop counting at the first step outside it
     outside = np.flatnonzero(np.any(~(fm > 0.0), axis=1))
@@ -225,7 +156,7 @@ def _exact_trajectory(model: ScenarioModel, t: np.ndarray, y: np.ndarray) -> Tra
     out = evaluate_samples(model, t, p, theta)
     T = t.size
     P = np.concatenate([p, model.target.position(t)[:, None, :]], axis=1)
-    rel = P[:, model.edges[:, 0]] - P[:, model.edges[:, 1]]
     return Trajectory(t=t, p=p, theta=wrap_angle(theta), p0=model.target.position(t),
                       v0=model.target.velocity(t), v=out.v.reshape(T, n), w=out.w.reshape(T, n),
-                      d=np.hypot(rel[..., 0], rel[..., 1]), e_theta=out.e_theta.reshape(T, n))
+                      d=edge_lengths(P, model.edges[:, 0], model.edges[:, 1]),
+                      e_theta=out.e_theta.reshape(T, n))

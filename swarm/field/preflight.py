@@ -18,8 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swarm import check
-from swarm.agent import scenario_hash
-from swarm.config import AgentConfig, load_scenario
+from swarm.config import AgentConfig, load_scenario, scenario_sha256
 from swarm.errors import ConfigError, LinkError, MessageError
 from swarm.mesh import keys
 from swarm.mesh import messages as msg
@@ -58,7 +57,7 @@ def autopilot_rows(link, flavour: str) -> tuple[list[Row], tuple[float, float, f
     st = link.state()
     if st is None:
         return [Row("autopilot heartbeat", "no state", "heartbeat and position", False)], None
-    fl_name = link.flavour.name if getattr(link, "flavour", None) else flavour
+    fl_name = link.flavour.name if link.flavour else flavour
     rows.append(Row("autopilot heartbeat", f"age {st.heartbeat_age_s:.2f} s", "< 3 s",
                     st.link_ok))
     rows.append(Row("autopilot flavour", fl_name, flavour, fl_name == flavour))
@@ -83,25 +82,26 @@ def autopilot_rows(link, flavour: str) -> tuple[list[Row], tuple[float, float, f
     return rows, (st.x_m, st.y_m, st.heading_rad)
 
 
-def agent_report(agent) -> dict:
-    """What a running agent answers on its preflight queryable (plain JSON-able data)."""
-    rows, pos = autopilot_rows(agent.link, agent.link.flavour.name
-                               if getattr(agent.link, "flavour", None) else "px4")
-    now = agent.clock()
-    stale = agent.opt.scenario.sensing.stale_after_s
-    for src, peer in agent.peers.items():
+def agent_report(agent: int, sha256: str, link, snapshot, offsets: dict[str, tuple[float, float]],
+                 neighbours: list[int], stale_after_s: float) -> dict:
+    """What a running agent answers on its preflight queryable (plain JSON-able data), from its
+    link and the onboard core's snapshot (``OnboardCore.snapshot``)."""
+    rows, pos = autopilot_rows(link, link.flavour.name if link.flavour else "px4")
+    tracks = {t.source: t for t in snapshot.tracks} if snapshot else {}
+    for src in [str(j) for j in neighbours] + ["target"]:
         what = "target" if src == "target" else f"neighbour {src}"
-        age = peer.track.age(now)
+        tr = tracks.get(src)
+        age = tr.age_s if tr is not None else math.inf
         rows.append(Row(what, "not heard" if not math.isfinite(age) else f"age {age:.2f} s",
-                        f"< {stale:g} s", age < stale))
-    for src, (off, jit) in sorted(agent.offsets.items()):
+                        f"< {stale_after_s:g} s", age < stale_after_s))
+    for src, (off, jit) in sorted(offsets.items()):
         rows.append(Row(f"clock offset to {src}", f"{off * 1000:+.1f} ms, jitter "
                         f"{jit * 1000:.1f} ms", "|offset| <= 50 ms, jitter <= 20 ms",
                         abs(off) <= 0.05 and jit <= 0.02))
-    for j in agent.nbrs:
-        if str(j) not in agent.offsets:
+    for j in neighbours:
+        if str(j) not in offsets:
             rows.append(Row(f"clock offset to {j}", "not measured", "measured", False))
-    return {"agent": agent.i, "sha256": agent.sha256, "position": pos,
+    return {"agent": agent, "sha256": sha256, "position": pos,
             "rows": [dataclasses.astuple(r) for r in rows]}
 
 
@@ -110,11 +110,11 @@ def run_fleet(fleet_path: Path, zenoh_cfg, timeout_s: float = 15.0) -> tuple[boo
     checks (every vehicle answers, one scenario hash, ``swarm check`` at the actual positions)."""
     import json
 
-    from swarm.fleet import load_fleet
+    from swarm.field.fleet import load_fleet
 
     f = load_fleet(fleet_path)
     sc = f.scenario
-    mine = scenario_hash(str(f.scenario_path))
+    mine = scenario_sha256(str(f.scenario_path))
     rows: list[Row] = []
     reports: dict[int, dict] = {}
     with ZenohMesh(zenoh_cfg) as mesh:
@@ -180,8 +180,8 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
     target: msg.TargetObs | None = None
     offsets: dict[int, tuple[float, float, float] | None] = {}
     with ZenohMesh(bundle / "zenoh.json5") as mesh:
-        mesh.subscribe(f"swarm/{sc.name}/agent/*/state", impaired=False)
-        mesh.subscribe(f"swarm/{sc.name}/agent/*/telemetry", impaired=False)
+        mesh.subscribe(keys.state(sc.name, "*"), impaired=False)
+        mesh.subscribe(keys.telemetry(sc.name, "*"), impaired=False)
         mesh.subscribe(keys.target_obs(sc.name), impaired=False)
         t_end = time.monotonic() + wait_s
         while time.monotonic() < t_end:
@@ -201,7 +201,7 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
             offsets[j] = mesh.clock_offset(keys.time(sc.name, j), time.time)
     now = time.time()
     stale = sc.sensing.stale_after_s
-    mine = scenario_hash(str(sc_path))
+    mine = scenario_sha256(str(sc_path))
     for j in nbrs:
         s = states.get(j)
         if s is None:

@@ -12,8 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from swarm import check, formation
+from swarm import check
 from swarm.config import load_scenario, parse_scenario
+from swarm.core import formation
+from swarm.core.geometry import turn_around_travel
 from swarm.errors import ConfigError
 from swarm.scenario import build
 
@@ -119,7 +121,7 @@ def is_deployable(doc: dict[str, Any]) -> bool:
     if not check.run_checks(model, mode="deployed").go:
         return False
     veh = model.scenario.vehicle
-    turn_room = model.target.max_speed() * math.pi / veh.max_turn_rate_rad_s
+    turn_room = turn_around_travel(model.target.max_speed(), veh.max_turn_rate_rad_s)
     tgt = model.edges[:, 1] == model.n
     margin0 = np.minimum(model.d_init - model.d_min, model.d_max - model.d_init)
     return bool(np.all(margin0[tgt] > turn_room))
@@ -151,7 +153,8 @@ def _summary_row(s: dict[str, Any], path: str, wall: float) -> dict[str, Any]:
 
 
 def _run_exact(path: str) -> list[dict[str, Any]]:
-    from swarm import results, sim
+    from swarm.sim import exact as sim
+    from swarm.sim import summary as results
 
     t0 = time.perf_counter()
     try:
@@ -164,7 +167,8 @@ def _run_exact(path: str) -> list[dict[str, Any]]:
 
 def _run_deployed_chunk(paths: list[str]) -> list[dict[str, Any]]:
     """Scenarios of one control rate as one vectorised batch (swarm.deployed_sim)."""
-    from swarm import deployed_sim, results
+    from swarm.sim import deployed as deployed_sim
+    from swarm.sim import summary as results
 
     t0 = time.perf_counter()
     try:
@@ -215,7 +219,9 @@ def run_batch(folder: Path, mode: str, out: Path, jobs: int = 2,
     rows.sort(key=lambda r: r["file"])
     text = report_text(rows) + f"\n\nbatch wall time {time.perf_counter() - t0:.1f} s"
     (out / "report.txt").write_text(text + "\n", encoding="utf-8")
-    report_png(rows, out / "report.png")
+    from swarm.sim import plot
+
+    plot.campaign(rows, out / "report.png")
     print(text)
     return rows
 
@@ -265,25 +271,3 @@ def report_text(rows: list[dict[str, Any]]) -> str:
     if failed:
         lines += ["", "not converged: " + ", ".join(failed)]
     return "\n".join(lines)
-
-
-def report_png(rows: list[dict[str, Any]], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fe = np.array([r.get("final_max_abs_distance_error_m") or np.nan for r in rows], float)
-    mm = np.array([r.get("min_hard_margin_m") or np.nan for r in rows], float)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    axes[0].hist(np.log10(np.clip(fe[np.isfinite(fe)], 1e-12, None)), bins=30)
-    axes[0].axvline(-1, color="r", ls="--", label="0.1 m")
-    axes[0].set_xlabel("log10 final max |e| (m)")
-    axes[0].legend()
-    axes[1].hist(mm[np.isfinite(mm)], bins=30)
-    axes[1].axvline(0, color="r", ls="--")
-    axes[1].set_xlabel("min hard margin (m)")
-    fig.suptitle(f"{len(rows)} scenarios")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)

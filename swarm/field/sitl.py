@@ -24,14 +24,15 @@ from typing import Any
 
 import numpy as np
 
-from mock_vehicle.truth import TruthReceiver
 from swarm.config import Scenario, load_scenario
+from swarm.core.geometry import edge_lengths
 from swarm.errors import MessageError, SwarmError
+from swarm.field.truth import TruthReceiver
 from swarm.mesh import keys
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config
 from swarm.scenario import build
-from swarm.sim import Checks, SimResult, Trajectory, funnel_margin
+from swarm.sim.result import Checks, SimResult, Trajectory, funnel_margin
 
 STOP_TIMEOUT_S = 5.0
 LOG_RATE_HZ = 50.0
@@ -132,7 +133,7 @@ def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
     """The processes of rendered bundles (``swarm deploy render --install-prefix DIR``): each
     agent with its own bundle's mesh config, certificate and MAVLink signing key; the recorder
     runs as the operator, the target source as the target identity."""
-    from swarm.preflight import read_env
+    from swarm.field.preflight import read_env
 
     root = Path(opt.bundles)
     by_agent = {}
@@ -181,6 +182,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     out = opt.out
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
+    (out / "inputs").mkdir(exist_ok=True)
     (out / "zenoh").mkdir(exist_ok=True)
     specs = (_bundle_specs(opt, n) if opt.bundles else _local_specs(opt, n, out))
     truth = TruthReceiver()
@@ -194,7 +196,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     try:
         with ZenohMesh(specs.recorder) as mesh, open(record_path, "w", encoding="utf-8") as rec:
             mesh.subscribe(keys.everything(sc.name), impaired=False)
-            mesh.watch_alive(f"swarm/{sc.name}/alive/*")
+            mesh.watch_alive(keys.alive(sc.name, "*"))
             for i in range(1, n + 1):
                 procs.append(_spawn(f"mock_{i}", [
                     py, "-m", "mock_vehicle", "--config", specs.config, "--agent", str(i),
@@ -206,7 +208,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
             for i in range(1, n + 1):
                 pr = _spawn(f"agent_{i}", [
                     py, "-m", "swarm", "agent", specs.config, "--agent", str(i),
-                    "--log-file", str(out / "logs" / f"agent_{i}.steps.jsonl"),
+                    "--record", str(out / "inputs" / f"agent_{i}.inputs"),
                     *specs.agent_args[i - 1], *opt.extra_agent_args], out / "logs")
                 agents.append(pr)
                 procs.append(pr)
@@ -302,7 +304,7 @@ def _interp_truth(rows: list[dict], sysid: int, t: np.ndarray, epoch: float) -> 
 def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: float,
                    telemetry: dict[int, dict], opt: SitlOptions, out: Path) -> dict[str, Any]:
     """The sim summary keys from ground truth, plus loop timing, loss and estimate errors."""
-    from swarm import results
+    from swarm.sim import summary as results
 
     n = model.n
     t = np.arange(0.0, t_end - epoch, 1.0 / LOG_RATE_HZ)
@@ -312,8 +314,7 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
     p0 = model.target.position(t)
     v0 = model.target.velocity(t)
     P = np.concatenate([p, p0[:, None, :]], axis=1)
-    rel = P[:, model.edges[:, 0]] - P[:, model.edges[:, 1]]
-    d = np.hypot(rel[..., 0], rel[..., 1])
+    d = edge_lengths(P, model.edges[:, 0], model.edges[:, 1])
     checks = Checks()
     checks.update(t, d, funnel_margin(model, t, d), model.d_min, model.d_max, model.names)
     # heading error in SITL: heading against the target's velocity direction (what the law's
@@ -326,7 +327,7 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
     s = results.summarize(res)
     results.write_outputs(res, out, s)
     if opt.plots:
-        from swarm import plot
+        from swarm.sim import plot
 
         plot.write_figures(res, out)
     # per-agent figures from telemetry

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm.core import geometry
 from swarm.errors import InfeasibleFormation
 
 
@@ -135,5 +136,4 @@ def feasibility_problems(d_star: np.ndarray, d_min: np.ndarray, d_max: np.ndarra
 
 def edge_lengths(vertices: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Edge lengths d (M,) in metres for vertex positions (V, 2)."""
-    rel = vertices[edges[:, 0]] - vertices[edges[:, 1]]
-    return np.hypot(rel[:, 0], rel[:, 1])
+    return geometry.edge_lengths(vertices, edges[:, 0], edges[:, 1])

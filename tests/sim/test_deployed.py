@@ -2,9 +2,10 @@
 
 import json
 
-from swarm import deployed_sim, montecarlo
 from swarm.cli import main
-from swarm.results import summarize
+from swarm.sim import deployed as deployed_sim
+from swarm.sim import montecarlo
+from swarm.sim.summary import summarize
 from tests.conftest import PAPER
 
 

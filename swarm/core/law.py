@@ -8,7 +8,7 @@ indices ``agents`` (n,). Per-edge parameters are (M,) arrays, per-agent ones (n,
 The same functions serve every use:
 
 * all agents of a scenario at once: vertices ``[p_1..p_N, p_0]``, edges from
-  ``formation.edge_list``, ``agents = 0..N-1`` (see ``scenario_law``);
+  ``formation.edge_list``, ``agents = 0..N-1`` (see ``swarm.sim.exact``);
 * one agent onboard: vertices ``[p_i, neighbours..., p_0]``, its own 2-3 edges, ``agents=[0]``
   (see ``local_view``);
 * many scenarios batched: their vertex and edge arrays concatenated.
@@ -25,7 +25,7 @@ from functools import cached_property
 
 import numpy as np
 
-from swarm.frames import wrap_angle
+from swarm.core.geometry import wrap_angle
 
 _EPS_U = 1e-12  # |u| below this: theta_id = 0 and theta_id_dot = 0 (the paper's u_i = 0 case)
 

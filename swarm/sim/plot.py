@@ -11,8 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from swarm import law  # noqa: E402
-from swarm.sim import SimResult  # noqa: E402
+from swarm.core import law  # noqa: E402
+from swarm.sim.result import SimResult  # noqa: E402
 
 SNAPSHOTS_S = (0.0, 1.0, 16.0, 30.0, 50.0)
 
@@ -156,3 +156,40 @@ def write_figures(res: SimResult, out_dir: str | Path) -> list[Path]:
         fn(res, p)
         paths.append(p)
     return paths
+
+
+def setpoint_comparison(t: np.ndarray, a: np.ndarray, b: np.ndarray, labels: tuple[str, str],
+                        title: str, path: Path) -> None:
+    """Two setpoint histories (S, 2) of (v m/s, w rad/s) against t (S,) s, one panel each,
+    drawn as held between steps (the vehicle flies each setpoint until the next)."""
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for k, (ax, lab) in enumerate(zip(axes, ("forward speed v (m/s)", "turn rate w (deg/s)"))):
+        scale = 1.0 if k == 0 else 180.0 / math.pi
+        ax.plot(t, a[:, k] * scale, "k-", lw=1.2, label=labels[0], drawstyle="steps-post")
+        ax.plot(t, b[:, k] * scale, "r--", lw=1.0, label=labels[1], drawstyle="steps-post")
+        ax.set_ylabel(lab)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[-1].set_xlabel("t since the first recorded step (s)")
+    axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def campaign(rows: list[dict], path: Path) -> None:
+    """Histograms of a campaign's final distance errors and smallest hard margins."""
+    fe = np.array([r.get("final_max_abs_distance_error_m") or np.nan for r in rows], float)
+    mm = np.array([r.get("min_hard_margin_m") or np.nan for r in rows], float)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    axes[0].hist(np.log10(np.clip(fe[np.isfinite(fe)], 1e-12, None)), bins=30)
+    axes[0].axvline(-1, color="r", ls="--", label="0.1 m")
+    axes[0].set_xlabel("log10 final max |e| (m)")
+    axes[0].legend()
+    axes[1].hist(mm[np.isfinite(mm)], bins=30)
+    axes[1].axvline(0, color="r", ls="--")
+    axes[1].set_xlabel("min hard margin (m)")
+    fig.suptitle(f"{len(rows)} scenarios")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

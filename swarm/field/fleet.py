@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from swarm import pki
 from swarm.config import Scenario, _Table, load_scenario
 from swarm.errors import ConfigError
+from swarm.field import pki
 from swarm.mesh.security import acl, tls
 from swarm.mesh.zenoh_mesh import _merge, peer_config
 from swarm.scenario import build

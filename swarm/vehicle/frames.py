@@ -10,17 +10,9 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
+from swarm.core.geometry import wrap_angle
 
 EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial radius, flat-earth approximation
-
-
-def wrap_angle(a):
-    """Wrap angles (rad) into (-pi, pi]; works on floats and arrays."""
-    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
-    # mod maps +pi to -pi; the convention here is (-pi, pi]
-    w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
-    return float(w) if np.ndim(w) == 0 else w
 
 
 def heading_to_yaw(theta_rad: float) -> float:

@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 
-from swarm import law
-from swarm.results import summarize
+from swarm.core import law
+from swarm.sim.summary import summarize
 
 
 def test_exact_run_reproduces_section_vi(paper_exact, paper_model):

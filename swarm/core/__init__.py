@@ -1,0 +1,1 @@
+"""Pure maths on arrays: law, formation, controller, estimation, target motion, geometry."""

@@ -1,0 +1,1 @@
+"""The processes and their files: agent, target source, sitl, monitor, preflight, fleet, keys."""

@@ -1,0 +1,295 @@
+"""The onboard agent (``swarm agent CONFIG --agent i``): the I/O shell around the onboard core.
+
+Each control period: the own vehicle's state from MAVLink, the mesh samples and liveliness
+changes that arrived, decoded (``swarm.field.inbox``), one ``OnboardCore.step``, then the
+core's vehicle request carried out (arm and enter OFFBOARD/GUIDED, hold, stop), its setpoint
+streamed, the own state published on the mesh, telemetry at ``TELEMETRY_RATE_HZ``, and with
+``--record`` every input and output written for ``swarm replay``. Every decision is the core's
+(docs/onboard.md); this module only moves data. A clock-sync thread measures the neighbours'
+clock offsets (inputs of the next step) and answers preflight queries from the core's
+snapshot. SIGTERM/SIGINT: the vehicle is told to hold, the mesh closed, files flushed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import signal
+import statistics
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+from swarm.config import Scenario, scenario_sha256
+from swarm.errors import LinkError
+from swarm.field import inbox, recording
+from swarm.mesh import keys
+from swarm.mesh import messages as msg
+from swarm.mesh.zenoh_mesh import Impairment, ZenohMesh
+from swarm.onboard.core import OnboardCore, StepResult
+from swarm.onboard.inputs import Inputs, OwnState, Request
+from swarm.scenario import build
+
+log = logging.getLogger("swarm.agent")
+
+TELEMETRY_RATE_HZ = 5.0
+CLOCK_SYNC_PERIOD_S = 5.0
+
+
+@dataclass
+class AgentOptions:
+    scenario: Scenario
+    agent: int  # 1..N
+    vehicle_url: str
+    zenoh: dict | str | Path
+    backend: str = "pymavlink"
+    sysid: int | None = None
+    signing_key: bytes | None = None
+    record: str | None = None  # input recording for swarm replay
+    impaired: bool = True  # apply [network] impairment to what this agent receives
+    baud: int = 57600
+    clock_offset_s: float = 0.0  # fault injection for tests: this agent's clock runs ahead
+
+
+def own_state(st, now: float, now_m: float) -> OwnState | None:
+    """The link's VehicleState on the agent's clock (its age kept)."""
+    if st is None:
+        return None
+    return OwnState(now - max(0.0, now_m - st.t_s), st.x_m, st.y_m, st.heading_rad, st.vx_m_s,
+                    st.vy_m_s, st.armed, st.guided, st.link_ok, st.mode)
+
+
+class Agent:
+    def __init__(self, opt: AgentOptions) -> None:
+        self.opt = opt
+        sc = opt.scenario
+        self.model = build(sc)
+        self.name = sc.name
+        self.i = opt.agent
+        self.core = OnboardCore(self.model, self.i)  # raises for an agent outside 1..N
+        self.nbrs = self.core.neighbours
+        self.sources = set(self.nbrs) | {0}
+        self.dt = 1.0 / sc.vehicle.control_rate_hz
+        self.counters = inbox.Counters()
+        self.sha256 = scenario_sha256(sc.source)
+        self.offsets: dict[str, tuple[float, float]] = {}  # neighbour -> (offset, jitter) s
+        self.periods: deque[float] = deque(maxlen=200)
+        self.missed = 0
+        self.running = True
+        self.seq = 0
+        self.tel_seq = 0
+        self.request_failed = ""
+        self.link = None
+        self.mesh: ZenohMesh | None = None
+        self.recorder: recording.Writer | None = None
+        self._sync_stop = threading.Event()
+        self._preflight = None
+
+    def clock(self) -> float:
+        """This agent's clock (Unix seconds), with the test-only injected offset."""
+        return time.time() + self.opt.clock_offset_s
+
+    # ------------------------------------------------------------------ wiring
+    def _open_link(self):
+        sysid = self.opt.sysid or self.i
+        if self.opt.backend == "mavsdk":
+            from swarm.vehicle.mavsdk_link import MavsdkLink
+
+            return MavsdkLink(self.opt.vehicle_url, sysid, self.opt.baud)
+        from swarm.vehicle.mavlink_link import MavlinkLink
+
+        return MavlinkLink(self.opt.vehicle_url, sysid, baud=self.opt.baud,
+                           signing_key=self.opt.signing_key,
+                           setpoint_rate_hz=max(10.0, self.opt.scenario.vehicle.control_rate_hz))
+
+    def run(self) -> int:
+        """The process's life: returns the exit code."""
+
+        def stop(signum, frame) -> None:
+            self.running = False
+
+        signal.signal(signal.SIGTERM, stop)
+        signal.signal(signal.SIGINT, stop)
+        net = self.opt.scenario.network
+        imp = Impairment(net.delay_ms, net.jitter_ms, net.loss, net.seed * 1000 + self.i) \
+            if self.opt.impaired else Impairment()
+        with contextlib.ExitStack() as stack:
+            if self.opt.record:
+                self.recorder = stack.enter_context(recording.Writer(
+                    self.opt.record, recording.Header(
+                        recording.VERSION, self.i, self.name, self.sha256,
+                        Path(self.opt.scenario.source).read_text(encoding="utf-8")
+                        if self.opt.scenario.source else "")))
+            mesh = stack.enter_context(ZenohMesh(self.opt.zenoh, imp))
+            self.mesh = mesh
+            for j in self.nbrs:
+                mesh.subscribe(keys.state(self.name, j))
+                mesh.watch_alive(keys.alive(self.name, j))
+            mesh.subscribe(keys.target_obs(self.name))
+            mesh.watch_alive(keys.alive(self.name, "target"))
+            mesh.subscribe(keys.command(self.name, self.i), impaired=False)
+            mesh.subscribe(keys.command(self.name, "all"), impaired=False)
+            self.link = self._open_link()
+            stack.callback(self._shutdown_vehicle)
+            try:
+                self.link.connect(timeout_s=20.0)
+            except LinkError as exc:
+                log.error("agent %d: %s", self.i, exc)
+                return 1
+            mesh.declare_alive(keys.alive(self.name, self.i))
+            mesh.serve_clock(keys.time(self.name, self.i), self.clock)
+            self._preflight = mesh.serve_deferred(keys.preflight(self.name, self.i))
+            sync = threading.Thread(target=self._clock_sync, name="clock-sync", daemon=True)
+            sync.start()
+            stack.callback(sync.join, 2.0)
+            stack.callback(self._sync_stop.set)
+            self._loop()
+        return 0
+
+    def _shutdown_vehicle(self) -> None:
+        if self.link is None:
+            return
+        try:
+            snap = self.core.snapshot()
+            if snap is not None and snap.phase in ("starting", "running"):
+                self.link.hold()
+        except (LinkError, ValueError) as exc:
+            log.warning("agent %d: hold on shutdown failed: %s", self.i, exc)
+        finally:
+            self.link.close()
+
+    # ------------------------------------------------------------------ background
+    def _clock_sync(self) -> None:
+        """Offsets to every graph neighbour's clock, re-estimated every few seconds; preflight
+        queries answered from here (it may read autopilot parameters: never in a callback)."""
+        next_sync = 0.0
+        while not self._sync_stop.wait(0.2):
+            self._answer_preflight()
+            if time.monotonic() < next_sync:
+                continue
+            missing = len(self.offsets) < len(self.nbrs)  # retry soon until every one answered
+            next_sync = time.monotonic() + (0.5 if missing else CLOCK_SYNC_PERIOD_S)
+            for j in self.nbrs:
+                try:
+                    r = self.mesh.clock_offset(keys.time(self.name, j), self.clock)
+                except Exception as exc:  # a failed query only leaves the old estimate
+                    log.debug("agent %d: clock query to %d failed: %s", self.i, j, exc)
+                    continue
+                if r is not None:
+                    self.offsets = {**self.offsets, str(j): (r[0], r[1])}
+
+    def _answer_preflight(self) -> None:
+        from swarm.field import preflight
+
+        for q in self._preflight.take():
+            with q:  # dropping the query finalises it for the asker
+                try:
+                    body = preflight.agent_report(self.i, self.sha256, self.link,
+                                                  self.core.snapshot(), self.offsets, self.nbrs,
+                                                  self.opt.scenario.sensing.stale_after_s)
+                except Exception as exc:  # the report must answer, whatever fails inside it
+                    body = {"agent": self.i, "sha256": self.sha256, "position": None,
+                            "rows": [["agent report", f"failed: {exc}", "report", False]]}
+                try:
+                    q.reply(keys.preflight(self.name, self.i), json.dumps(body).encode())
+                except Exception as exc:
+                    log.warning("agent %d: preflight reply failed: %s", self.i, exc)
+
+    # ------------------------------------------------------------------ loop
+    def _loop(self) -> None:
+        next_t = time.monotonic()
+        next_tel = next_t
+        last = None
+        while self.running:
+            now_m = time.monotonic()
+            if last is not None:
+                self.periods.append(now_m - last)
+                if now_m - last > 1.5 * self.dt:
+                    self.missed += 1
+            last = now_m
+            res = self._period(self.clock(), now_m)
+            if now_m >= next_tel:
+                self._telemetry(self.clock(), res)
+                next_tel += 1.0 / TELEMETRY_RATE_HZ
+            next_t += self.dt
+            wait = next_t - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)  # the loop's own pacing
+            else:
+                next_t = time.monotonic()
+
+    def _period(self, now: float, now_m: float) -> StepResult:
+        st = self.link.state()
+        samples = self.mesh.poll()
+        alive = self.mesh.alive_events()
+        d = inbox.decode(samples, alive, self.i, self.sources, self.counters)
+        offsets = {int(k): v[0] for k, v in self.offsets.items()}
+        inp = Inputs(now, own_state(st, now, now_m), d.observations, d.liveliness, d.action,
+                     self.request_failed, offsets)
+        res = self.core.step(inp)
+        for e in res.events:
+            log.info("agent %d: %s", self.i, e)
+        sp = res.setpoint
+        if self.recorder is not None:
+            self._record(inp, samples, alive, now, res)
+        self.request_failed = self._carry_out(sp.request)
+        if sp.stream:
+            self.link.send_setpoint(sp.v_m_s, sp.w_rad_s)
+        if st is not None and st.link_ok:
+            self.seq += 1
+            self.mesh.put(keys.state(self.name, self.i), msg.encode(msg.AgentState(
+                msg.SCHEMA_VERSION, self.i, self.seq, inp.own.t_s, st.x_m, st.y_m, st.vx_m_s,
+                st.vy_m_s, st.heading_rad, res.telemetry.phase)))
+        return res
+
+    def _carry_out(self, request: Request) -> str:
+        """The core's vehicle request; '' on success, else why it failed (next step's input)."""
+        try:
+            if request == Request.ENGAGE:
+                st = self.link.state()
+                if st is None or not st.armed:
+                    self.link.arm()
+                self.link.start_guided()
+            elif request == Request.HOLD:
+                self.link.hold()
+            elif request == Request.STOP:
+                self.link.hold()
+                self.link.disarm()
+        except LinkError as exc:
+            log.error("agent %d: %s failed: %s", self.i, request.name.lower(), exc)
+            return str(exc)
+        return ""
+
+    def _record(self, inp: Inputs, samples, alive, now: float, res: StepResult) -> None:
+        o = inp.own
+        own = None if o is None else recording.Own(o.t_s, o.x_m, o.y_m, o.heading_rad,
+                                                   o.vx_m_s, o.vy_m_s, o.armed, o.guided,
+                                                   o.link_ok, o.mode)
+        sp = res.setpoint
+        self.recorder.write(recording.Step(
+            now, own, [recording.Sample(now, k, b) for k, b in samples],
+            [(k, a) for k, a in alive], inp.request_failed,
+            {str(k): v for k, v in inp.clock_offsets_s.items()}, sp.v_m_s, sp.w_rad_s,
+            sp.stream, int(sp.request)))
+
+    def _telemetry(self, now: float, res: StepResult) -> None:
+        st = self.link.state() if self.link else None
+        tel = res.telemetry
+        per = list(self.periods)
+        self.tel_seq += 1
+        c = self.counters
+        t = msg.Telemetry(
+            msg.SCHEMA_VERSION, self.i, self.tel_seq, now, tel.phase, tel.status, tel.reason,
+            [msg.EdgeTelemetry(e.name, e.d_m, e.margin_m) for e in tel.edges],
+            [msg.TrackTelemetry(tr.source, tr.age_s, tr.pos_std_m, tr.x_m, tr.y_m, now)
+             for tr in tel.tracks if tr.state != "never_seen"],
+            tel.funnel_relaxed_s, statistics.fmean(per) if per else math.nan,
+            statistics.pstdev(per) if len(per) > 1 else 0.0, self.missed,
+            bool(st is not None and st.link_ok), dict(c.received), dict(c.lost), c.invalid,
+            st.x_m if st else 0.0, st.y_m if st else 0.0, self.sha256,
+            {k: v[0] for k, v in self.offsets.items()}, {k: v[1] for k, v in self.offsets.items()})
+        self.mesh.put(keys.telemetry(self.name, self.i), msg.encode(t))

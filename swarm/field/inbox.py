@@ -1,0 +1,78 @@
+"""Raw mesh samples -> the onboard core's inputs: the one decoder the agent and replay share.
+
+A sample that does not decode or validate (``swarm.mesh.messages.decode``) is counted and
+dropped, never raised; a message about a source this agent does not track is ignored. Sequence
+gaps per source are counted as lost messages.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+from swarm.errors import MessageError
+from swarm.mesh import keys
+from swarm.mesh import messages as msg
+from swarm.onboard.inputs import Action, Liveliness, Observation
+
+log = logging.getLogger("swarm.inbox")
+
+ACTIONS = {"start": Action.START, "hold": Action.HOLD, "stop": Action.STOP}
+
+
+@dataclass
+class Counters:
+    """Per source ("2", "target"): messages received and sequence gaps; undecodable total."""
+
+    received: dict[str, int] = field(default_factory=dict)
+    lost: dict[str, int] = field(default_factory=dict)
+    last_seq: dict[str, int] = field(default_factory=dict)
+    invalid: int = 0
+
+    def count(self, src: str, seq: int) -> None:
+        last = self.last_seq.get(src, -1)
+        if last >= 0 and seq > last + 1:
+            self.lost[src] = self.lost.get(src, 0) + seq - last - 1
+        self.last_seq[src] = max(last, seq)
+        self.received[src] = self.received.get(src, 0) + 1
+
+
+@dataclass(frozen=True)
+class Decoded:
+    observations: tuple[Observation, ...]
+    liveliness: tuple[Liveliness, ...]
+    action: Action
+    start_epoch_s: float
+
+
+def decode(samples: list[tuple[str, bytes]], alive: list[tuple[str, bool]], agent: int,
+           sources: set[int], counters: Counters) -> Decoded:
+    """The core's view of one period's mesh samples (key, payload) and liveliness changes.
+
+    ``sources`` are the agent numbers this agent tracks (0 = the target).
+    """
+    obs: list[Observation] = []
+    action, epoch = Action.NONE, math.nan
+    for key, data in samples:
+        try:
+            m = msg.decode(data)
+        except MessageError as exc:
+            counters.invalid += 1
+            log.warning("agent %d: dropped a message on %s: %s", agent, key, exc,
+                        extra={"agent": agent})
+            continue
+        if isinstance(m, msg.AgentState) and m.agent in sources and m.agent != 0:
+            counters.count(str(m.agent), m.seq)
+            obs.append(Observation(m.agent, m.t_s, m.x_m, m.y_m, m.vx_m_s, m.vy_m_s))
+        elif isinstance(m, msg.TargetObs) and 0 in sources:
+            counters.count("target", m.seq)
+            obs.append(Observation(0, m.t_s, m.x_m, m.y_m))
+        elif isinstance(m, msg.Command) and m.agent in (0, agent):
+            action, epoch = ACTIONS[m.action], m.start_epoch_s
+    live = []
+    for key, up in alive:
+        src = keys.alive_source(key)
+        if src is not None and src in sources:
+            live.append(Liveliness(src, up))
+    return Decoded(tuple(obs), tuple(live), action, epoch)

@@ -1,0 +1,1 @@
+"""The onboard core: one vehicle's whole decision as a pure step (``swarm.onboard.core``)."""

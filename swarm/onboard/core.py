@@ -1,0 +1,354 @@
+"""The whole decision of a vehicle as one pure step, for one agent or a batch of agents.
+
+``BatchCore`` holds, for K agents (of one or many scenarios, one control rate), their Kalman
+tracks of neighbours and target (``swarm.core.estimation``), the loss/staleness policy
+(``swarm.onboard.policy``), the flight-phase machine (``swarm.onboard.phase``) and the deployed
+controller (``swarm.core.controller``). ``step`` takes plain arrays and returns plain arrays: no
+clock, no sockets, no threads. ``OnboardCore`` is one agent: the onboard agent's shell and the
+replay tool call it with ``Inputs`` and get a ``Setpoint``, telemetry and events; underneath it
+is a ``BatchCore`` of one, so the deployed simulator (which steps every agent of a batch of
+scenarios through one ``BatchCore``) runs the same arithmetic: every operation is elementwise
+or reduces over one agent's own tracks and edges, and the setpoints are bit-identical
+(``tests/unit/test_onboard.py``).
+
+One step, in order: operator action -> phase; autopilot report -> phase; observations into the
+tracks (arrival order, stamps minus the measured clock offsets), then liveliness; the policy;
+estimates predicted to ``now`` (lost neighbours kept at their last position, still); the
+controller for the agents that are RUNNING and need not hold; the setpoint.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm.core import controller as ctl
+from swarm.core.estimation import make_tracks
+from swarm.onboard import phase as ph
+from swarm.onboard import policy
+from swarm.onboard.inputs import Action, Inputs, Phase, Request, Setpoint, TrackState
+from swarm.scenario import ScenarioModel
+
+# Track noise. Neighbours publish their autopilot's position and velocity; a unicycle at 3 m/s
+# turning at 90 deg/s accelerates 4.7 m/s^2 sideways, so the acceleration intensity is
+# q = 20 m^2/s^3 (with q = 1 the chi-square gate rejected 765 of a 41-scenario campaign's
+# neighbour states, with 20 it rejected 9; docs/onboard.md). The target tracker sends positions
+# only; q = 1 suits a target that accelerates gently. R is fixed here until the filters take
+# it from the reported GNSS accuracy.
+NEIGHBOUR_NOISE = dict(q=20.0, r_pos=0.05, r_vel=0.1, init_vel_std=3.0)
+TARGET_NOISE = dict(q=1.0, r_pos=0.1, r_vel=0.1, init_vel_std=3.0)
+
+
+@dataclass
+class BatchInputs:
+    """One step's inputs for K agents and their T tracks (arrays; see ``BatchCore.step``)."""
+
+    now: np.ndarray | float  # (K,) or scalar, agent clock s
+    x: np.ndarray  # (K,) own position, heading, armed, guided, autopilot link healthy
+    y: np.ndarray
+    heading: np.ndarray
+    armed: np.ndarray
+    guided: np.ndarray
+    link_ok: np.ndarray
+    obs_track: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # (J,)
+    obs_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (J,) sender stamps
+    obs_z: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))  # (J, axis, p/v)
+    obs_has_vel: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    left: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # tracks
+    joined: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
+    action: np.ndarray | None = None  # (K,) Action codes
+    failed: np.ndarray | None = None  # (K,) bool: the last request could not be carried out
+    offsets: np.ndarray | None = None  # (T,) s, source clock minus ours
+
+
+@dataclass
+class BatchOutputs:
+    v: np.ndarray  # (K,) m/s
+    w: np.ndarray  # (K,) rad/s
+    stream: np.ndarray  # (K,) bool
+    request: np.ndarray  # (K,) Request
+    phase: np.ndarray  # (K,) Phase
+    status: np.ndarray  # (K,) controller Status (FALLBACK while holding)
+    reason: np.ndarray  # (K,) controller Reason (STALE while holding)
+    hold: np.ndarray  # (K,) policy hold cause
+    e_theta: np.ndarray  # (K,) rad
+    track_state: np.ndarray  # (T,) TrackState
+    P: np.ndarray  # (V, 2) what the controller saw: own positions and estimates
+
+
+class BatchCore:
+    """The onboard decision of K agents; ``groups`` lists (scenario model, agent indices)."""
+
+    def __init__(self, groups: list[tuple[ScenarioModel, list[int]]]) -> None:
+        rates = {m.scenario.vehicle.control_rate_hz for m, _ in groups}
+        if len(rates) != 1:
+            raise ValueError(f"one batch needs one control rate, got {sorted(rates)}")
+        self.dt = 1.0 / rates.pop()
+        batches, self.views, sources, vmax, wmax, stale = [], [], [], [], [], []
+        for m, idx in groups:
+            views = [m.local_view(i) for i in idx]
+            batches.append(ctl.make_batch(views, m.d_min, m.d_max, m.scenario.control.mu_m))
+            for v in views:
+                self.views.append(v)
+                sources += [j + 1 for j in v.neighbours] + [0]
+                stale += [m.scenario.sensing.stale_after_s] * (len(v.neighbours) + 1)
+            vmax += [m.scenario.vehicle.max_speed_m_s] * len(idx)
+            wmax += [m.scenario.vehicle.max_turn_rate_rad_s] * len(idx)
+        b = ctl.concat_batches(batches)
+        self.batch = b
+        self.K = b.self_idx.size
+        self.controller = ctl.BatchController(b, ctl.Limits(np.array(vmax), np.array(wmax),
+                                                            self.dt))
+        own = np.zeros(b.n_vertices, dtype=bool)
+        own[b.self_idx] = True
+        self.track_vertex = np.flatnonzero(~own)  # tracks are the non-self vertex rows
+        vertex_owner = np.cumsum(own) - 1
+        self.track_owner = vertex_owner[self.track_vertex]
+        self.track_source = np.array(sources, dtype=np.intp)  # agent number, 0 = target
+        self.track_is_target = self.track_source == 0
+        self.stale_after = np.array(stale)
+        T = self.track_vertex.size
+        noise = {k: np.where(self.track_is_target, TARGET_NOISE[k], NEIGHBOUR_NOISE[k])
+                 for k in NEIGHBOUR_NOISE}
+        self.tracks = make_tracks(noise["q"], noise["r_pos"], noise["r_vel"],
+                                  noise["init_vel_std"])
+        self.left = np.zeros(T, dtype=bool)
+        self.phase = np.full(self.K, Phase.IDLE, dtype=np.int8)
+        self._a0 = np.zeros((self.K, 2))  # the CV tracks estimate no target acceleration
+
+    # -------------------------------------------------------------- one step
+    def step(self, inp: BatchInputs) -> BatchOutputs:
+        """Advance every agent by one control period (see the module docstring)."""
+        K = self.K
+        action = np.zeros(K, dtype=np.intp) if inp.action is None else inp.action
+        failed = np.zeros(K, dtype=bool) if inp.failed is None else inp.failed
+        nxt, request, reset = ph.on_action(self.phase, action)
+        if np.any(reset):
+            self.controller.reset(reset)
+        self.phase = ph.on_vehicle(nxt, inp.armed, inp.guided, failed)
+        self._observe(inp)
+        tr = self.tracks
+        now_t = np.broadcast_to(np.asarray(inp.now, dtype=float), (K,))[self.track_owner]
+        states = policy.track_states(tr.initialised, self.left, tr.age(now_t), self.stale_after)
+        hold = policy.hold_causes(states, self.track_is_target, self.track_owner, K)
+        P, Pd = self._vertices(inp, states, now_t)
+        running = (self.phase == Phase.RUNNING) & inp.link_ok
+        active = running & (hold == policy.HOLD_NONE)
+        with np.errstate(all="ignore"):
+            out = self.controller.step_arrays(P, Pd, inp.heading, self._a0, active)
+        held = running & ~active
+        stale = ctl.stale_command()
+        return BatchOutputs(
+            v=np.where(active, out.v, 0.0), w=np.where(active, out.w, 0.0),
+            stream=((self.phase == Phase.STARTING) | (self.phase == Phase.RUNNING))
+            & inp.link_ok,
+            request=request, phase=self.phase.copy(),
+            status=np.where(held, int(stale.status), out.status),
+            reason=np.where(held, int(stale.reason), out.reason), hold=hold,
+            e_theta=np.where(active, out.e_theta, np.nan), track_state=states, P=P)
+
+    def _observe(self, inp: BatchInputs) -> None:
+        """Observations into the tracks in arrival order (round r = each track's r-th message of
+        this step), then liveliness."""
+        k = np.asarray(inp.obs_track, dtype=np.intp)
+        if k.size:
+            t = np.asarray(inp.obs_t, dtype=float)
+            if inp.offsets is not None:
+                t = t - inp.offsets[k]
+            self.left[k] = False
+            order = np.argsort(k, kind="stable")
+            ks = k[order]
+            first = np.r_[0, np.flatnonzero(ks[1:] != ks[:-1]) + 1]
+            rank = np.empty(k.size, dtype=np.intp)
+            rank[order] = np.arange(k.size) - np.repeat(first, np.diff(np.r_[first, k.size]))
+            for r in range(int(rank.max()) + 1):
+                j = rank == r
+                self.tracks.add(k[j], t[j], inp.obs_z[j], inp.obs_has_vel[j])
+        self.left[np.asarray(inp.joined, dtype=np.intp)] = False
+        self.left[np.asarray(inp.left, dtype=np.intp)] = True
+
+    def _vertices(self, inp: BatchInputs, states: np.ndarray,
+                  now_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The controller's vertex arrays: own positions and the policy's estimates."""
+        b = self.batch
+        pos, vel, _ = self.tracks.estimate(now_t)
+        still = policy.kept_still(states, self.track_is_target)
+        last, _ = self.tracks.last_seen()
+        pos = np.where(still[:, None], last, pos)
+        vel = np.where(still[:, None], 0.0, vel)
+        P = np.empty((b.n_vertices, 2))
+        Pd = np.zeros((b.n_vertices, 2))
+        P[b.self_idx, 0] = inp.x
+        P[b.self_idx, 1] = inp.y
+        P[self.track_vertex] = pos
+        Pd[self.track_vertex] = vel
+        return P, Pd
+
+
+# ---------------------------------------------------------------- one agent
+
+
+@dataclass(frozen=True)
+class EdgeView:
+    name: str
+    d_m: float
+    margin_m: float
+
+
+@dataclass(frozen=True)
+class TrackView:
+    source: str  # "2" or "target"
+    state: str  # fresh, never_seen, stale, left
+    age_s: float
+    pos_std_m: float
+    x_m: float
+    y_m: float
+
+
+@dataclass(frozen=True)
+class CoreTelemetry:
+    """What the core knows after a step, for telemetry, preflight and the monitor."""
+
+    phase: str
+    status: str
+    reason: str
+    e_theta_rad: float
+    edges: tuple[EdgeView, ...]
+    tracks: tuple[TrackView, ...]
+    funnel_relaxed_s: float
+    accepted: int
+    rejected: int
+    replayed: int
+    too_old: int
+
+
+@dataclass(frozen=True)
+class StepResult:
+    setpoint: Setpoint
+    telemetry: CoreTelemetry
+    events: tuple[str, ...]
+
+
+class OnboardCore:
+    """One agent's core (agent numbers 1..N at this boundary; source 0 is the target)."""
+
+    def __init__(self, model: ScenarioModel, agent: int) -> None:
+        if not 1 <= agent <= model.n:
+            raise ValueError(f"agent must be in 1..{model.n}, got {agent}")
+        self.model = model
+        self.agent = agent
+        self.batch = BatchCore([(model, [agent - 1])])
+        self.neighbours = [j + 1 for j in self.batch.views[0].neighbours]
+        self._track_of = {int(s): k for k, s in enumerate(self.batch.track_source)}
+        self.last: StepResult | None = None
+
+    def _names(self, source: int) -> str:
+        return "target" if source == 0 else str(source)
+
+    def step(self, inp: Inputs) -> StepResult:
+        """One control period: plain data in, setpoint, telemetry and events out."""
+        bc = self.batch
+        own = inp.own
+        obs = [o for o in inp.observations if o.source in self._track_of]
+        z = np.array([[[o.x_m, o.vx_m_s], [o.y_m, o.vy_m_s]] for o in obs]).reshape(-1, 2, 2)
+        offsets = np.array([inp.clock_offsets_s.get(int(s), 0.0) for s in bc.track_source])
+        live = [lv for lv in inp.liveliness if lv.source in self._track_of]
+        nan = math.nan
+        bi = BatchInputs(
+            now=inp.now,
+            x=np.array([own.x_m if own else nan]), y=np.array([own.y_m if own else nan]),
+            heading=np.array([own.heading_rad if own else nan]),
+            armed=np.array([bool(own and own.armed)]),
+            guided=np.array([bool(own and own.guided)]),
+            link_ok=np.array([bool(own and own.link_ok)]),
+            obs_track=np.array([self._track_of[o.source] for o in obs], dtype=np.intp),
+            obs_t=np.array([o.t_s for o in obs], dtype=float), obs_z=z,
+            obs_has_vel=np.array([math.isfinite(o.vx_m_s) and math.isfinite(o.vy_m_s)
+                                  for o in obs], dtype=bool),
+            left=np.array([self._track_of[lv.source] for lv in live if not lv.alive],
+                          dtype=np.intp),
+            joined=np.array([self._track_of[lv.source] for lv in live if lv.alive],
+                            dtype=np.intp),
+            action=np.array([int(inp.action)]), failed=np.array([bool(inp.request_failed)]),
+            offsets=offsets)
+        prev = self.last
+        out = bc.step(bi)
+        sp = Setpoint(float(out.v[0]), float(out.w[0]), bool(out.stream[0]),
+                      Request(int(out.request[0])))
+        tel = self._telemetry(inp, out)
+        res = StepResult(sp, tel, self._events(prev, tel, inp))
+        self.last = res
+        return res
+
+    def _telemetry(self, inp: Inputs, out: BatchOutputs) -> CoreTelemetry:
+        bc = self.batch
+        tr = bc.tracks
+        pos, _, std = tr.estimate(inp.now)
+        age = tr.age(inp.now)
+        tracks = tuple(TrackView(self._names(int(s)), TrackState(int(st)).name.lower(),
+                                 float(a), float(sd), float(p[0]), float(p[1]))
+                       for s, st, a, sd, p in zip(bc.track_source, out.track_state, age, std,
+                                                  pos))
+        edges = []
+        b = bc.batch
+        view = bc.views[0]
+        for r, a, bb in zip(view.edge_rows, b.edges.a, b.edges.b):
+            d = float(np.hypot(*(out.P[a] - out.P[bb])))
+            if math.isfinite(d):
+                edges.append(EdgeView(self.model.names[r], d, float(min(
+                    d - self.model.d_min[r], self.model.d_max[r] - d))))
+        return CoreTelemetry(Phase(int(out.phase[0])).name.lower(),
+                             ctl.Status(int(out.status[0])).name.lower(),
+                             self._reason(inp, out), float(out.e_theta[0]), tuple(edges), tracks,
+                             float(bc.controller.relaxed_s[0]), int(tr.accepted.sum()),
+                             int(tr.rejected.sum()), int(tr.replayed.sum()),
+                             int(tr.too_old.sum()))
+
+    def _reason(self, inp: Inputs, out: BatchOutputs) -> str:
+        phase = Phase(int(out.phase[0]))
+        if inp.request_failed:
+            return f"request failed: {inp.request_failed}"
+        if inp.own is None or not inp.own.link_ok:
+            return "vehicle link lost (no autopilot heartbeat)"
+        if phase != Phase.RUNNING:
+            return {Phase.IDLE: "waiting for start", Phase.STARTING: "arming, entering guided",
+                    Phase.HOLDING: "operator hold", Phase.STOPPED: "operator stop"}[phase]
+        parts = []
+        bc = self.batch
+        for s, st in zip(bc.track_source, out.track_state):
+            what = "target" if s == 0 else f"neighbour {s}"
+            st = TrackState(int(st))
+            if st == TrackState.NEVER_SEEN:
+                parts.append(f"no estimate of {what} yet")
+            elif st == TrackState.LEFT:
+                parts.append(f"{what} left the mesh")
+            elif st == TrackState.STALE:
+                parts.append(f"{what} estimate stale")
+        if int(out.hold[0]) == policy.HOLD_NONE:
+            parts = [p + ", kept at its last position" for p in parts]
+            return "; ".join([ctl.Reason(int(out.reason[0])).name.lower()] + parts)
+        return "holding: " + "; ".join(parts)
+
+    def _events(self, prev: StepResult | None, tel: CoreTelemetry,
+                inp: Inputs) -> tuple[str, ...]:
+        ev = []
+        if inp.action != Action.NONE:
+            ev.append(f"command {inp.action.name.lower()}")
+        if prev is None or prev.telemetry.phase != tel.phase:
+            ev.append(f"phase {prev.telemetry.phase if prev else 'none'} -> {tel.phase}")
+        before = {t.source: t.state for t in prev.telemetry.tracks} if prev else {}
+        for t in tel.tracks:
+            if before.get(t.source, "never_seen") != t.state:
+                ev.append(f"{'target' if t.source == 'target' else 'neighbour ' + t.source}: "
+                          f"{before.get(t.source, 'never_seen')} -> {t.state}")
+        return tuple(ev)
+
+    def snapshot(self) -> CoreTelemetry | None:
+        """The newest step's telemetry (preflight reads this, never the agent's attributes)."""
+        return self.last.telemetry if self.last else None
+
+
+__all__ = ["Action", "BatchCore", "BatchInputs", "BatchOutputs", "Inputs", "OnboardCore",
+           "Phase", "Request", "Setpoint", "StepResult"]

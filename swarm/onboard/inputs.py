@@ -1,0 +1,108 @@
+"""Plain data into and out of the onboard core (planar ENU, SI, times on the agent's clock).
+
+The agent's shell builds these from MAVLink and Zenoh (``swarm.field.inbox``); the replay tool
+builds them from a recording; the deployed simulator builds their array form directly.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+
+class Phase(enum.IntEnum):
+    """The flight phase of one vehicle (``swarm.onboard.phase``)."""
+
+    IDLE = 0  # waiting for an operator start; nothing is sent to the autopilot
+    STARTING = 1  # arming and entering the guided mode; zero setpoints stream
+    RUNNING = 2  # enclosing: the controller's setpoints stream
+    HOLDING = 3  # operator hold: the autopilot's own hold mode, no setpoints
+    STOPPED = 4  # operator stop: held and disarmed
+
+
+class Action(enum.IntEnum):
+    """Operator commands, as the core sees them."""
+
+    NONE = 0
+    START = 1
+    HOLD = 2
+    STOP = 3
+
+
+class Request(enum.IntEnum):
+    """What the core asks the shell to do on the vehicle this step (at most one)."""
+
+    NONE = 0
+    ENGAGE = 1  # arm if needed, stream zero setpoints, enter OFFBOARD / GUIDED
+    HOLD = 2  # the autopilot's hold mode
+    STOP = 3  # hold, then disarm
+
+
+class TrackState(enum.IntEnum):
+    """The loss/staleness policy's view of one track (``swarm.onboard.policy``)."""
+
+    FRESH = 0
+    NEVER_SEEN = 1
+    STALE = 2
+    LEFT = 3  # liveliness said the source left the mesh
+
+
+@dataclass(frozen=True)
+class OwnState:
+    """The own vehicle, as the autopilot reports it."""
+
+    t_s: float  # agent clock time the telemetry describes
+    x_m: float
+    y_m: float
+    heading_rad: float
+    vx_m_s: float
+    vy_m_s: float
+    armed: bool
+    guided: bool  # in the mode the agent drives in (OFFBOARD / GUIDED)
+    link_ok: bool  # autopilot heartbeat fresh
+    mode: str = ""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """A neighbour's state or a target observation, decoded from the mesh.
+
+    ``source`` is the neighbour's agent number (1..N) or 0 for the target; ``t_s`` is the
+    sender's stamp (sender's clock; the core subtracts the measured offset); velocity NaN when
+    the message carries none (target observations).
+    """
+
+    source: int
+    t_s: float
+    x_m: float
+    y_m: float
+    vx_m_s: float = math.nan
+    vy_m_s: float = math.nan
+
+
+@dataclass(frozen=True)
+class Liveliness:
+    source: int  # agent number or 0 for the target
+    alive: bool
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """Everything one step of one agent depends on."""
+
+    now: float  # agent clock, s
+    own: OwnState | None  # None: no telemetry from the autopilot yet
+    observations: tuple[Observation, ...] = ()  # in arrival order
+    liveliness: tuple[Liveliness, ...] = ()
+    action: Action = Action.NONE  # the operator's command, if one arrived
+    request_failed: str = ""  # the shell could not carry out the last request: why
+    clock_offsets_s: dict[int, float] = field(default_factory=dict)  # source -> its - ours
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    v_m_s: float
+    w_rad_s: float
+    stream: bool  # send it (and keep the autopilot's setpoint watchdog fed)
+    request: Request = Request.NONE

@@ -1,0 +1,1 @@
+"""Simulators: the exact law (``exact``), the deployed onboard core (``deployed``), Monte Carlo."""

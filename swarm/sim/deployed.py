@@ -1,0 +1,235 @@
+"""Deployed-mode simulation: every agent's onboard core, simulated sensing, exact unicycles.
+
+Each control period: every agent and the target tracker publish (``swarm.sim.sensing``), the
+mesh delivers what has arrived, and one ``swarm.onboard.core.BatchCore`` steps every agent of
+every scenario in the batch, the same code the onboard agent runs (Kalman tracks, loss and
+staleness policy, phase machine, controller). The commanded (v, w) is held for the period and
+each unicycle drives its exact arc; every edge is checked against its hard limits at every
+substep (at most ``MAX_SUBSTEP_S``), not only at the samples. Many scenarios with one control
+rate run as one batch; a single scenario is a batch of one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.core.controller import Status
+from swarm.core.geometry import arc, edge_lengths, wrap_angle
+from swarm.core.motion import TargetMotion
+from swarm.onboard.core import BatchCore, BatchInputs
+from swarm.onboard.inputs import Action
+from swarm.scenario import ScenarioModel
+from swarm.sim.result import Checks, SimResult, Trajectory
+from swarm.sim.sensing import DelayLine, LinkParams
+
+MAX_SUBSTEP_S = 0.005  # integration substep for the limit checks
+
+
+@dataclass
+class _Layout:
+    """Index arrays of a batch of scenarios (A agents, B targets, E edges, T tracks)."""
+
+    agent_off: np.ndarray  # (B,) first global agent index of each scenario
+    n_agents: int
+    edge_a: np.ndarray  # (E,) global vertex indices (agents 0..A-1, targets A..A+B-1)
+    edge_b: np.ndarray
+    edge_scn: np.ndarray  # (E,) scenario of each edge
+    agent_scn: np.ndarray  # (A,)
+    edge_off: list[int]  # first edge of each scenario
+    track_src: np.ndarray  # (T,) global publisher of each track (agent, or A + target)
+
+
+def _layout(models: list[ScenarioModel], core: BatchCore) -> _Layout:
+    ns = [m.n for m in models]
+    agent_off = np.cumsum([0] + ns[:-1])
+    A = int(sum(ns))
+    agent_scn = np.repeat(np.arange(len(models)), ns)
+    ea = [m.edges[:, 0] + off for m, off in zip(models, agent_off)]
+    eb = [np.where(m.edges[:, 1] == m.n, A + s, m.edges[:, 1] + agent_off[s])
+          for s, m in enumerate(models)]
+    es = [np.full(m.edges.shape[0], s) for s, m in enumerate(models)]
+    scn = agent_scn[core.track_owner]
+    src = np.where(core.track_source == 0, A + scn, agent_off[scn] + core.track_source - 1)
+    cat = np.concatenate
+    return _Layout(agent_off, A, cat(ea), cat(eb), cat(es), agent_scn,
+                   list(np.cumsum([0] + [m.edges.shape[0] for m in models])), src)
+
+
+def _stack_targets(models: list[ScenarioModel]) -> TargetMotion:
+    t = [m.target for m in models]
+    return TargetMotion(np.array([x.p_init for x in t]), np.array([x.offset for x in t]),
+                        np.array([x.amplitude for x in t]), np.array([x.omega for x in t]),
+                        np.array([x.phase for x in t]))
+
+
+class _Log:
+    """Logged samples of every agent, and the running constraint checks per scenario."""
+
+    def __init__(self, models, lay: _Layout, n_steps: int, n_sub: int, log_every: int):
+        A, B = lay.n_agents, len(models)
+        T = n_steps * n_sub // log_every + 1
+        self.t = np.empty(T)
+        self.p = np.empty((T, A, 2))
+        self.th, self.v, self.w, self.e = (np.empty((T, A)) for _ in range(4))
+        self.s = np.empty((T, A), dtype=np.int8)
+        self.k = 0
+        self.sub = 0
+        self.every = log_every
+        cat = np.concatenate
+        self.d_min = cat([m.d_min for m in models])
+        self.d_max = cat([m.d_max for m in models])
+        p = [m.edge_params for m in models]
+        self.d_star, self.xi_u, self.xi_o = (cat([getattr(x, f) for x in p])
+                                             for f in ("d_star", "xi_under", "xi_over"))
+        self.beta0, self.beta_inf, self.gamma = (cat([getattr(x, f) for x in p])
+                                                 for f in ("beta0", "beta_inf", "gamma"))
+        self.min_margin = np.full(lay.edge_a.size, np.inf)
+        self.hard = np.zeros(B, dtype=np.int64)
+        self.funnel = np.zeros(B, dtype=np.int64)
+        self.nans = np.zeros(B, dtype=np.int64)
+        self.first: list[str | None] = [None] * B
+
+    def sample(self, t, p, th, v, w, e, s) -> None:
+        k = self.k
+        self.t[k], self.p[k], self.th[k] = t, p, th
+        self.v[k], self.w[k], self.e[k], self.s[k] = v, w, e, s
+        self.k += 1
+
+    def substeps(self, ts, ps, ths, v, w, e, s) -> None:
+        for j in range(ts.size):
+            self.sub += 1
+            if self.sub % self.every == 0:
+                self.sample(ts[j], ps[j], ths[j], v, w, e, s)
+
+    def check(self, models, lay: _Layout, ts: np.ndarray, d: np.ndarray) -> None:
+        """Hard limits and the nominal funnel at substep times ts (S,), lengths d (S, E)."""
+        B = len(models)
+        margin = np.minimum(d - self.d_min, self.d_max - d)
+        finite = np.isfinite(d)
+        margin = np.where(finite, margin, -np.inf)
+        self.min_margin = np.minimum(self.min_margin, margin.min(axis=0))
+        bad = margin <= 0.0
+        if bad.any():
+            per_scn = np.bincount(lay.edge_scn, bad.sum(axis=0), B).astype(np.int64)
+            for s in np.flatnonzero(per_scn):
+                if self.first[s] is None:
+                    j, e = np.argwhere(bad[:, lay.edge_scn == s])[0]
+                    ee = lay.edge_off[s] + e
+                    self.first[s] = (f"edge {models[s].names[e]} at t = {ts[j]:.4f} s: d = "
+                                     f"{d[j, ee]:.4f} m outside ({self.d_min[ee]:g}, "
+                                     f"{self.d_max[ee]:g})")
+            self.hard += per_scn
+        self.nans += np.bincount(lay.edge_scn, (~finite).sum(axis=0), B).astype(np.int64)
+        beta = (self.beta0 - self.beta_inf) * np.exp(-self.gamma * ts[:, None]) + self.beta_inf
+        xi = (d * d - self.d_star**2) / beta
+        out_f = ~((xi > -self.xi_u) & (xi < self.xi_o))
+        self.funnel += np.bincount(lay.edge_scn, out_f.sum(axis=0), B).astype(np.int64)
+
+
+def simulate_deployed(model: ScenarioModel, duration: float | None = None,
+                      seed: int = 0) -> SimResult:
+    """Run every agent's onboard core at vehicle.control_rate_hz on one scenario."""
+    return simulate_deployed_many([model], duration, seed)[0]
+
+
+def _publish(lay: _Layout, p, theta, v, p0, noise_p, noise_v, rng) -> tuple:
+    """This period's message to every track: (z (T, 2, 2), has_vel (T,))."""
+    A = lay.n_agents
+    vel = np.concatenate([v[:, None] * np.stack([np.cos(theta), np.sin(theta)], axis=1),
+                          np.full((p0.shape[0], 2), np.nan)])
+    pos = np.concatenate([p, p0])
+    pos = pos + rng.standard_normal(pos.shape) * noise_p[:, None]
+    vel = vel + rng.standard_normal(vel.shape) * noise_v[:, None]
+    z = np.stack([pos, vel], axis=-1)[lay.track_src]  # (T, axis, p/v)
+    return z, lay.track_src < A
+
+
+def simulate_deployed_many(models: list[ScenarioModel], duration: float | None = None,
+                           seed: int = 0) -> list[SimResult]:
+    """Run several scenarios with the same control rate as one vectorised batch."""
+    core = BatchCore([(m, list(range(m.n))) for m in models])
+    dt = core.dt
+    duration = models[0].scenario.sim.duration_s if duration is None else duration
+    n_steps = int(round(duration / dt))
+    n_sub = max(1, math.ceil(dt / MAX_SUBSTEP_S))
+    log_rate = max(m.scenario.sim.log_rate_hz for m in models)
+    log_every = max(1, int(round(n_sub / max(1.0, log_rate * dt))))
+    tau = np.arange(1, n_sub + 1) / n_sub * dt
+    lay = _layout(models, core)
+    A = lay.n_agents
+    scn = lay.agent_scn[core.track_owner]
+    line = DelayLine(LinkParams.of([m.scenario for m in models], scn), dt)
+    src_scn = np.r_[lay.agent_scn, np.arange(len(models))]
+    noise_p = np.array([m.scenario.sensing.position_noise_m for m in models])[src_scn]
+    noise_v = np.array([m.scenario.sensing.velocity_noise_m_s for m in models])[src_scn]
+    targets = _stack_targets(models)
+    rng = np.random.default_rng(seed)
+    p = np.concatenate([m.p_init for m in models])
+    theta = np.concatenate([m.theta_init for m in models])
+    v = np.zeros(A)
+    log = _Log(models, lay, n_steps, n_sub, log_every)
+    n_sat = np.zeros(A, dtype=np.int64)
+    n_fb = np.zeros(A, dtype=np.int64)
+    ones = np.ones(A, dtype=bool)
+    for k in range(n_steps):
+        t = k * dt
+        z, hv = _publish(lay, p, theta, v, targets.position(t), noise_p, noise_v, rng)
+        line.send(k, t, z, hv, rng)
+        track, ts, zz, hvv = line.deliver(t)
+        out = core.step(BatchInputs(
+            now=t, x=p[:, 0], y=p[:, 1], heading=theta, armed=ones, guided=ones, link_ok=ones,
+            obs_track=track, obs_t=ts, obs_z=zz, obs_has_vel=hvv,
+            action=np.full(A, Action.START if k == 0 else Action.NONE)))
+        v = np.where(out.stream, out.v, 0.0)
+        w = np.where(out.stream, out.w, 0.0)
+        n_sat += (out.status == Status.SATURATED) | (out.status == Status.FUNNEL_RELAXED)
+        n_fb += out.status == Status.FALLBACK
+        if k == 0:
+            log.sample(0.0, p, theta, v, w, out.e_theta, out.status)
+        ps, ths = arc(p, theta, v, w, tau)  # exact arcs; every substep is checked
+        sub_t = t + tau
+        Vs = np.concatenate([ps, np.stack([targets.position(x) for x in sub_t])], axis=1)
+        log.check(models, lay, sub_t, edge_lengths(Vs, lay.edge_a, lay.edge_b))
+        log.substeps(sub_t, ps, ths, v, w, out.e_theta, out.status)
+        p, theta = ps[-1], wrap_angle(ths[-1])
+    extras = {"control_rate_hz": 1.0 / dt, "substeps_per_period": n_sub, "seed": seed,
+              "batch_size": len(models), "messages_sent": line.sent,
+              "messages_dropped": line.dropped, "messages_overflowed": line.overflowed}
+    return [_result(m, s, lay, log, core, n_steps * n_sub, n_steps, n_sat, n_fb, extras)
+            for s, m in enumerate(models)]
+
+
+def _result(m: ScenarioModel, s: int, lay: _Layout, log: _Log, core: BatchCore, steps: int,
+            n_steps: int, n_sat, n_fb, extras) -> SimResult:
+    a = slice(int(lay.agent_off[s]), int(lay.agent_off[s]) + m.n)
+    es = slice(lay.edge_off[s], lay.edge_off[s + 1])
+    lt = log.t[:log.k]
+    P0 = m.target.position(lt)
+    Vall = np.concatenate([log.p[:log.k, a], P0[:, None, :]], axis=1)
+    checks = Checks(steps=steps, hard_violations=int(log.hard[s]),
+                    min_hard_margin_m=float(log.min_margin[es].min()),
+                    funnel_violations=int(log.funnel[s]), nan_count=int(log.nans[s]),
+                    first_violation=log.first[s])
+    traj = Trajectory(t=lt, p=log.p[:log.k, a], theta=wrap_angle(log.th[:log.k, a]), p0=P0,
+                      v0=m.target.velocity(lt), v=log.v[:log.k, a], w=log.w[:log.k, a],
+                      d=edge_lengths(Vall, m.edges[:, 0], m.edges[:, 1]),
+                      # the controller's e_theta of the held sample (fallback, hold: pi)
+                      e_theta=np.nan_to_num(log.e[:log.k, a], nan=math.pi),
+                      status=log.s[:log.k, a].astype(int))
+    c = core.controller
+    tr = core.tracks
+    mine = (lay.agent_scn[core.track_owner] == s)
+    agent_steps = max(1, n_steps * m.n)
+    out = {**extras,
+           "funnel_relaxed_s": float(np.max(c.relaxed_s[a])),
+           "funnel_relaxed_s_per_agent": [float(x) for x in c.relaxed_s[a]],
+           "saturated_fraction": float(n_sat[a].sum()) / agent_steps,
+           "fallback_count": int(n_fb[a].sum()),
+           "funnel_reinitialisations": int(c.reinit_count[a].sum()),
+           "track_rejected": int(tr.rejected[mine].sum()),
+           "track_replayed": int(tr.replayed[mine].sum()),
+           "track_restarts": int(tr.restarts[mine].sum())}
+    return SimResult("deployed", m, traj, checks, True, "", out)

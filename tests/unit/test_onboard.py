@@ -1,0 +1,245 @@
+"""The onboard core: phase machine, loss/staleness policy, and one agent == the batch."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from swarm.config import VehicleConfig, load_scenario
+from swarm.onboard import phase as ph
+from swarm.onboard import policy
+from swarm.onboard.core import BatchCore, BatchInputs, OnboardCore
+from swarm.onboard.inputs import (
+    Action,
+    Inputs,
+    Liveliness,
+    Observation,
+    OwnState,
+    Phase,
+    Request,
+    TrackState,
+)
+from swarm.scenario import build
+from tests.conftest import ROOT
+
+P, A, R = Phase, Action, Request
+
+
+@pytest.mark.parametrize("phase", list(Phase))
+@pytest.mark.parametrize("action, nxt, req", [(A.START, P.STARTING, R.ENGAGE),
+                                              (A.HOLD, P.HOLDING, R.HOLD),
+                                              (A.STOP, P.STOPPED, R.STOP)])
+def test_every_command_from_every_phase(phase, action, nxt, req):
+    n, r, reset = ph.on_action(np.array([phase]), np.array([action]))
+    assert (n[0], r[0], reset[0]) == (nxt, req, action == A.START)
+
+
+def test_no_command_keeps_the_phase_and_the_vehicle_moves_starting_on():
+    phases = np.array(list(Phase))
+    n, r, _ = ph.on_action(phases, np.zeros(len(Phase), dtype=int))
+    np.testing.assert_array_equal(n, phases)
+    assert np.all(r == R.NONE)
+    s = np.full(4, P.STARTING)
+    out = ph.on_vehicle(s, np.array([1, 1, 0, 1], bool), np.array([1, 0, 1, 0], bool),
+                        np.array([0, 0, 0, 1], bool))
+    assert list(out) == [P.RUNNING, P.STARTING, P.STARTING, P.IDLE]
+    assert ph.on_vehicle(np.array([P.HOLDING]), np.array([True]), np.array([True]),
+                         np.array([True]))[0] == P.HOLDING
+
+
+def test_policy_known_values():
+    st = policy.track_states(np.array([1, 1, 1, 0, 1], bool), np.array([0, 0, 1, 0, 0], bool),
+                             np.array([0.1, 2.0, 0.1, np.inf, 0.5]), np.full(5, 1.0))
+    assert list(st) == [TrackState.FRESH, TrackState.STALE, TrackState.LEFT,
+                        TrackState.NEVER_SEEN, TrackState.FRESH]
+    # agent 0 owns tracks 0-2 (2 = its target), agent 1 owns 3-4 (4 = its target)
+    is_t = np.array([0, 0, 1, 0, 1], bool)
+    owner = np.array([0, 0, 0, 1, 1])
+    assert list(policy.hold_causes(st, is_t, owner, 2)) == [policy.HOLD_TARGET_LOST,
+                                                            policy.HOLD_NEVER_SEEN]
+    assert list(policy.kept_still(st, is_t)) == [False, True, False, False, False]
+
+
+# ---------------------------------------------------------------- one agent == the batch
+
+FIELD = ROOT / "configs" / "paper-field.toml"
+
+
+def _models():
+    a = build(load_scenario(FIELD))
+    sc = load_scenario(ROOT / "configs" / "paper.toml")
+    b = build(dataclasses.replace(sc, vehicle=VehicleConfig(2.5, math.radians(70), 20.0)))
+    return [a, b]
+
+
+def _observations(models, p, v, theta, t, rng):
+    """Each agent's messages this period: neighbours' states and the target, some dropped,
+    some stamped earlier (late), in a random arrival order. Keyed by (scenario, agent)."""
+    out = {}
+    for s, m in enumerate(models):
+        p0 = m.target.position(t)
+        for i in range(m.n):
+            msgs = []
+            for j in [j for j in m.local_view(i).neighbours] + [None]:
+                if rng.random() < 0.15:
+                    continue
+                stamp = t - (0.05 * rng.integers(1, 3) if rng.random() < 0.1 else 0.0)
+                if j is None:
+                    msgs.append(Observation(0, stamp, *(p0 + rng.normal(0, 0.02, 2))))
+                else:
+                    vel = v[s][j] * np.array([math.cos(theta[s][j]), math.sin(theta[s][j])])
+                    msgs.append(Observation(j + 1, stamp, *p[s][j], *vel))
+            rng.shuffle(msgs)
+            out[s, i] = msgs
+    return out
+
+
+def test_agents_cores_and_the_batched_core_give_identical_setpoints():
+    models = _models()
+    rng = np.random.default_rng(5)
+    singles = {(s, i): OnboardCore(m, i + 1) for s, m in enumerate(models) for i in range(m.n)}
+    batch = BatchCore([(m, list(range(m.n))) for m in models])
+    track_of = {}  # (scenario, agent, source) -> batch track
+    k = 0
+    for s, m in enumerate(models):
+        for i in range(m.n):
+            for src in [j + 1 for j in m.local_view(i).neighbours] + [0]:
+                track_of[s, i, src] = k
+                k += 1
+    p = [m.p_init.copy() for m in models]
+    theta = [m.theta_init.copy() for m in models]
+    v = [np.zeros(m.n) for m in models]
+    dt = 0.05
+    compared = 0
+    for step in range(120):
+        t = step * dt
+        obs = _observations(models, p, v, theta, t, rng)
+        left = {(0, 2, 3)} if step == 60 else set()  # agent 3 of scenario 0 leaves the mesh
+        action = A.START if step == 1 else A.NONE
+        flat = [(s, i, o) for (s, i), msgs in obs.items() for o in msgs]
+        bi = BatchInputs(
+            now=t, x=np.concatenate([q[:, 0] for q in p]), y=np.concatenate([q[:, 1] for q in p]),
+            heading=np.concatenate(theta), armed=np.ones(sum(m.n for m in models), bool),
+            guided=np.ones(sum(m.n for m in models), bool),
+            link_ok=np.ones(sum(m.n for m in models), bool),
+            obs_track=np.array([track_of[s, i, o.source] for s, i, o in flat]),
+            obs_t=np.array([o.t_s for _, _, o in flat]),
+            obs_z=np.array([[[o.x_m, o.vx_m_s], [o.y_m, o.vy_m_s]] for _, _, o in flat]),
+            obs_has_vel=np.array([o.source != 0 for _, _, o in flat]),
+            left=np.array([track_of[s, i, src] for (s, src, _) in left for i in range(models[s].n)
+                           if (s, i, src) in track_of], dtype=np.intp),
+            action=np.full(sum(m.n for m in models), action))
+        out = batch.step(bi)
+        row = 0
+        for s, m in enumerate(models):
+            for i in range(m.n):
+                lv = tuple(Liveliness(src, False) for (ss, src, _) in left if ss == s
+                           and (s, i, src) in track_of)
+                own = OwnState(t, *p[s][i], theta[s][i], 0.0, 0.0, True, True, True)
+                sp = singles[s, i].step(Inputs(t, own, tuple(obs[s, i]), lv, action)).setpoint
+                assert (sp.v_m_s, sp.w_rad_s, sp.stream, sp.request) == \
+                    (out.v[row], out.w[row], out.stream[row], out.request[row]), (step, s, i)
+                compared += out.v[row] != 0.0
+                row += 1
+        vv = np.where(out.stream, out.v, 0.0)
+        ww = np.where(out.stream, out.w, 0.0)
+        row = 0
+        for s, m in enumerate(models):
+            for i in range(m.n):
+                th = theta[s][i]
+                p[s][i] += vv[row] * dt * np.array([math.cos(th), math.sin(th)])
+                theta[s][i] += ww[row] * dt
+                v[s][i] = vv[row]
+                row += 1
+    assert compared > 500  # the agents really moved: the comparison is not of zeros
+
+
+# ---------------------------------------------------------------- behaviours of one agent
+
+
+def _own(x, y, heading=0.0, link_ok=True):
+    return OwnState(0.0, x, y, heading, 0.0, 0.0, True, True, link_ok)
+
+
+@pytest.fixture
+def core():
+    m = build(load_scenario(FIELD))
+    c = OnboardCore(m, 2)  # neighbours 1 and 3
+    assert c.neighbours == [1, 3]
+    return c, m
+
+
+def _everyone(m, t, skip=()):
+    p0 = m.target.position(0.0)
+    out = [Observation(0, t, *p0)] if 0 not in skip else []
+    out += [Observation(j, t, *m.p_init[j - 1], 0.0, 0.0) for j in (1, 3) if j not in skip]
+    return tuple(out)
+
+
+def test_a_start_runs_the_controller_once_the_vehicle_is_guided(core):
+    c, m = core
+    r = c.step(Inputs(0.0, _own(*m.p_init[1], m.theta_init[1]), _everyone(m, 0.0)))
+    assert r.telemetry.phase == "idle" and not r.setpoint.stream
+    r = c.step(Inputs(0.05, _own(*m.p_init[1], m.theta_init[1]), _everyone(m, 0.05),
+                      action=Action.START))
+    assert r.setpoint.request == Request.ENGAGE and r.telemetry.phase == "running"
+    assert r.setpoint.stream and r.setpoint.v_m_s > 0.0
+    assert "phase idle -> running" in r.events
+
+
+def test_target_never_seen_or_stale_holds_with_a_zero_setpoint(core):
+    c, m = core
+    own = _own(*m.p_init[1], m.theta_init[1])
+    r = c.step(Inputs(0.0, own, _everyone(m, 0.0, skip=(0,)), action=Action.START))
+    assert r.setpoint.stream and (r.setpoint.v_m_s, r.setpoint.w_rad_s) == (0.0, 0.0)
+    assert r.telemetry.reason == "holding: no estimate of target yet"
+    c.step(Inputs(0.1, own, _everyone(m, 0.1)))
+    r = c.step(Inputs(2.0, own, _everyone(m, 2.0, skip=(0,))))  # target 1.9 s old
+    assert (r.setpoint.v_m_s, r.setpoint.w_rad_s) == (0.0, 0.0)
+    assert "target estimate stale" in r.telemetry.reason and r.telemetry.status == "fallback"
+
+
+def test_a_neighbour_that_leaves_is_kept_still_and_the_agent_keeps_enclosing(core):
+    c, m = core
+    own = _own(*m.p_init[1], m.theta_init[1])
+    c.step(Inputs(0.0, own, _everyone(m, 0.0), action=Action.START))
+    moving = Observation(3, 0.05, *m.p_init[2], 1.0, 0.5)
+    c.step(Inputs(0.05, own, (moving,) + _everyone(m, 0.05, skip=(3,))))
+    r = c.step(Inputs(0.10, own, _everyone(m, 0.10, skip=(3,)),
+                      liveliness=(Liveliness(3, False),)))
+    assert "neighbour 3 left the mesh, kept at its last position" in r.telemetry.reason
+    assert r.setpoint.v_m_s > 0.0
+    t3 = next(t for t in r.telemetry.tracks if t.source == "3")
+    assert t3.state == "left"
+    # the controller saw agent 3 where it last was, not extrapolated by its 1 m/s
+    P = c.batch.step(BatchInputs(
+        now=0.5, x=np.array([own.x_m]), y=np.array([own.y_m]), heading=np.array([0.0]),
+        armed=np.array([True]), guided=np.array([True]), link_ok=np.array([True]))).P
+    k3 = c._track_of[3]
+    np.testing.assert_array_equal(P[c.batch.track_vertex[k3]], c.batch.tracks.x[k3, :, 0])
+
+
+def test_a_failed_start_returns_to_idle_and_a_lost_link_stops_streaming(core):
+    c, m = core
+    own = _own(*m.p_init[1], m.theta_init[1])
+    not_guided = dataclasses.replace(own, guided=False)
+    r = c.step(Inputs(0.0, not_guided, _everyone(m, 0.0), action=Action.START))
+    assert r.telemetry.phase == "starting" and r.setpoint.stream
+    r = c.step(Inputs(0.05, not_guided, _everyone(m, 0.05), request_failed="arm refused"))
+    assert r.telemetry.phase == "idle" and "arm refused" in r.telemetry.reason
+    c.step(Inputs(0.1, own, _everyone(m, 0.1), action=Action.START))
+    r = c.step(Inputs(0.15, dataclasses.replace(own, link_ok=False), _everyone(m, 0.15)))
+    assert not r.setpoint.stream and "vehicle link lost" in r.telemetry.reason
+
+
+def test_clock_offsets_move_the_stamps():
+    m = build(load_scenario(FIELD))
+    a, b = OnboardCore(m, 2), OnboardCore(m, 2)
+    own = _own(*m.p_init[1], m.theta_init[1])
+    late = (Observation(1, 10.5, 1.0, 2.0, 0.0, 0.0),)
+    a.step(Inputs(10.0, own, late, clock_offsets_s={1: 0.5}))
+    b.step(Inputs(10.0, own, late))
+    ta = next(t for t in a.snapshot().tracks if t.source == "1")
+    tb = next(t for t in b.snapshot().tracks if t.source == "1")
+    assert ta.age_s == pytest.approx(0.0) and tb.age_s == pytest.approx(-0.5)
