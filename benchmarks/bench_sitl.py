@@ -1,8 +1,8 @@
 """SITL timing: state-to-neighbour-setpoint latency, control-loop jitter, largest real-time swarm.
 
-Runs `swarm sitl` on generated circle scenarios of N agents and prints, from the agents' step
-logs and telemetry: the latency from a vehicle's state (its stamp) to the neighbour's next
-control step that used it, which sends the setpoint at once (p50, p99); the control-period
+Runs `swarm sitl` on generated circle scenarios of N agents and prints, from the agents' input
+recordings and telemetry: the latency from a vehicle's state (its stamp) to the neighbour's
+next control step that used it, which sends the setpoint at once (p50, p99); the control-period
 jitter; missed periods (a period longer than 1.5 x nominal). Everything on 127.0.0.1.
 """
 
@@ -16,6 +16,9 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from swarm.field import recording
+from swarm.mesh import messages
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,13 +69,12 @@ def run(n: int, duration: float, tmp: Path) -> None:
     s = json.loads((out / "summary.json").read_text())
     lat = []
     for i in range(1, n + 1):
-        seen: dict[str, float] = {}
-        for line in (out / "logs" / f"agent_{i}.steps.jsonl").read_text().splitlines():
-            r = json.loads(line)
-            for src, stamp in r["newest_stamp"].items():
-                if src != "target" and stamp is not None and seen.get(src) != stamp:
-                    seen[src] = stamp
-                    lat.append(r["t"] - stamp)
+        _, steps = recording.read(out / "inputs" / f"agent_{i}.inputs")
+        for st in steps:
+            for smp in st.samples:
+                m = messages.decode(smp.payload)
+                if isinstance(m, messages.AgentState):
+                    lat.append(st.now - m.t_s)
     lat_ms = np.array(lat) * 1000
     jit = [a["loop_jitter_s"] * 1000 for a in s["agents"].values() if a["loop_jitter_s"]]
     missed = sum(a["missed_periods"] or 0 for a in s["agents"].values())

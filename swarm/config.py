@@ -243,25 +243,48 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     """Validate a TOML document (already parsed) into a ``Scenario``."""
     top = _Table(data, "")
     name = top.string("name")
+    formation = _formation(top.table("formation"))
+    n = formation.n_agents
+    limits = _limits(top.table("limits"), n)
+    control = _control(top.table("control"), n)
+    target = _target(top.table("target"))
+    agents = _agents(top.raw("agents"), n)
+    vehicle = _vehicle(top.table("vehicle", required=False))
+    s = top.table("sim", required=False)
+    sim = SimConfig(s.number("duration", _S.duration_s, positive=True),
+                    s.number("log_rate_hz", _S.log_rate_hz, positive=True),
+                    s.number("rtol", _S.rtol, positive=True),
+                    s.number("atol", _S.atol, positive=True))
+    s.done()
+    sensing = _sensing(top.table("sensing", required=False))
+    network = _network(top.table("network", required=False))
+    top.done()
+    return Scenario(name, formation, limits, control, target, agents, vehicle, sim, sensing,
+                    network, source)
 
-    f = top.table("formation")
+
+ANGLE_SUM_TOL_DEG = 1e-3  # separations written with a few decimals still close the circle
+
+
+def _formation(f: _Table) -> FormationConfig:
     radius = f.number("radius", positive=True)
     sep_raw = f.raw("separation_deg")
     if not isinstance(sep_raw, list) or len(sep_raw) < 3:
         raise ConfigError(f.key("separation_deg"), "expected a list of at least 3 angles (deg)")
-    n = len(sep_raw)
     sep = tuple(_number(x, f"{f.key('separation_deg')}[{i}]") for i, x in enumerate(sep_raw))
     for i, c in enumerate(sep):
         if not 0.0 < c < 180.0:
             raise ConfigError(f"{f.key('separation_deg')}[{i}]",
                               f"angle {c:g} deg is outside (0, 180)")
-    if abs(sum(sep) - 360.0) > 1e-6:
+    if abs(sum(sep) - 360.0) > ANGLE_SUM_TOL_DEG:
         raise ConfigError(f.key("separation_deg"),
-                          f"angles must sum to 360 deg, they sum to {sum(sep):g}")
+                          f"angles must sum to 360 deg (within {ANGLE_SUM_TOL_DEG:g}), they sum "
+                          f"to {sum(sep):.6f}")
     f.done()
-    formation = FormationConfig(radius, sep)
+    return FormationConfig(radius, sep)
 
-    lim = top.table("limits")
+
+def _limits(lim: _Table, n: int) -> LimitsConfig:
     nmax = lim.vector("neighbor_max_range", n - 1, positive=True)
     nmin = lim.vector("neighbor_min_distance", n - 1, nonneg=True)
     tmax = lim.vector("target_max_range", n, positive=True)
@@ -273,9 +296,10 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
                 raise ConfigError(lim.key(f"{lo_name}[{i}]"),
                                   f"min {a:g} m >= max {b:g} m ({hi_name}[{i}])")
     lim.done()
-    limits = LimitsConfig(nmax, nmin, tmax, tmin)
+    return LimitsConfig(nmax, nmin, tmax, tmin)
 
-    c = top.table("control")
+
+def _control(c: _Table, n: int) -> ControlConfig:
     gains = c.vector("edge_gain", 2 * n - 1, positive=True)
     hg = c.vector("heading_gains", 2, positive=True, scalar_ok=False)
     ebar = c.number("heading_error_bound_deg", positive=True)
@@ -292,9 +316,10 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
                           f"beta(inf) = {perf.final:g} must not exceed beta(0) = {perf.initial:g}")
     perf_t.done()
     c.done()
-    control = ControlConfig(gains, (hg[0], hg[1]), math.radians(ebar), mu, perf)
+    return ControlConfig(gains, (hg[0], hg[1]), math.radians(ebar), mu, perf)
 
-    t = top.table("target")
+
+def _target(t: _Table) -> TargetConfig:
     tpos = t.vector("position", 2, scalar_ok=False)
     tv = t.table("velocity", required=False)
     vel = TargetVelocityConfig(
@@ -305,9 +330,10 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     )
     tv.done()
     t.done()
-    target = TargetConfig(_pair(tpos), vel)
+    return TargetConfig(_pair(tpos), vel)
 
-    agents_raw = top.raw("agents")
+
+def _agents(agents_raw: Any, n: int) -> tuple[AgentConfig, ...]:
     if not isinstance(agents_raw, list):
         raise ConfigError("agents", "expected an array of [[agents]] tables")
     if len(agents_raw) != n:
@@ -320,24 +346,21 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
         hdg = a.number("heading_deg")
         a.done()
         agents.append(AgentConfig(_pair(pos), math.radians(hdg)))
+    return tuple(agents)
 
-    v = top.table("vehicle", required=False)
-    vehicle = VehicleConfig(
+
+def _vehicle(v: _Table) -> VehicleConfig:
+    out = VehicleConfig(
         v.number("max_speed", _V.max_speed_m_s, positive=True),
         math.radians(v.number("max_turn_rate_deg", math.degrees(_V.max_turn_rate_rad_s),
                               positive=True)),
         v.number("control_rate_hz", _V.control_rate_hz, positive=True),
     )
     v.done()
+    return out
 
-    s = top.table("sim", required=False)
-    sim = SimConfig(s.number("duration", _S.duration_s, positive=True),
-                    s.number("log_rate_hz", _S.log_rate_hz, positive=True),
-                    s.number("rtol", _S.rtol, positive=True),
-                    s.number("atol", _S.atol, positive=True))
-    s.done()
 
-    se = top.table("sensing", required=False)
+def _sensing(se: _Table) -> SensingConfig:
     sensing = SensingConfig(se.number("position_noise_m", _N.position_noise_m, nonneg=True),
                             se.number("velocity_noise_m_s", _N.velocity_noise_m_s, nonneg=True),
                             se.number("delay_s", _N.delay_s, nonneg=True),
@@ -346,8 +369,10 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     if sensing.dropout >= 1.0:
         raise ConfigError(se.key("dropout"), f"must be below 1, got {sensing.dropout:g}")
     se.done()
+    return sensing
 
-    nw = top.table("network", required=False)
+
+def _network(nw: _Table) -> NetworkConfig:
     network = NetworkConfig(nw.number("delay_ms", _W.delay_ms, nonneg=True),
                             nw.number("jitter_ms", _W.jitter_ms, nonneg=True),
                             nw.number("loss", _W.loss, nonneg=True),
@@ -355,9 +380,7 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     if network.loss >= 1.0:
         raise ConfigError(nw.key("loss"), f"must be below 1, got {network.loss:g}")
     nw.done()
-    top.done()
-    return Scenario(name, formation, limits, control, target, tuple(agents), vehicle, sim,
-                    sensing, network, source)
+    return network
 
 
 def _pair(v: tuple[float, ...]) -> tuple[float, float]:

@@ -143,8 +143,19 @@ def run_fleet(fleet_path: Path, zenoh_cfg, timeout_s: float = 15.0) -> tuple[boo
     return all(r.ok for r in rows), rows
 
 
+@dataclass
+class _Heard:
+    """What the mesh said during the collection window."""
+
+    states: dict[int, msg.AgentState]
+    telemetry: dict[int, msg.Telemetry]
+    target: msg.TargetObs | None
+    offsets: dict[int, tuple[float, float, float] | None]
+
+
 def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
         max_jitter_s: float = 0.02) -> tuple[bool, list[Row]]:
+    """Every check of one companion computer's bundle; (go, rows)."""
     env = read_env(bundle / "agent.env")
     try:
         sc_path = bundle / "scenario.toml"
@@ -154,35 +165,49 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
         flavour = env.get("SWARM_FLAVOUR", "px4")
     except (KeyError, ValueError) as exc:
         raise ConfigError(str(bundle / "agent.env"), f"incomplete bundle: {exc}") from None
-    model = build(sc)
-    rows: list[Row] = []
-    own_pos = None
+    rows, own_pos = _autopilot(env, sysid, flavour)
+    nbrs = [j + 1 for j in build(sc).local_view(i - 1).neighbours]
+    heard = _listen(bundle / "zenoh.json5", sc.name, nbrs, wait_s)
+    rows += _mesh_rows(heard, nbrs, sc.sensing.stale_after_s, scenario_sha256(str(sc_path)),
+                       wait_s, max_offset_s, max_jitter_s)
+    if shutil.which("chronyc"):
+        out = subprocess.run(["chronyc", "tracking"], capture_output=True, text=True, timeout=5)
+        line = next((ln for ln in out.stdout.splitlines() if ln.startswith("System time")),
+                    out.stdout.strip()[:60] or out.stderr.strip()[:60])
+        rows.append(Row("chrony", line, "reported", True))
+    # swarm check at the actual positions: own from the autopilot, the others' from the mesh
+    agents = list(sc.agents)
+    if own_pos is not None:
+        agents[i - 1] = AgentConfig((own_pos[0], own_pos[1]), own_pos[2])
+    for j, st in heard.states.items():
+        if 1 <= j <= len(agents) and j != i:
+            agents[j - 1] = AgentConfig((st.x_m, st.y_m), st.heading_rad)
+    rep = check.run_checks(build(dataclasses.replace(sc, agents=tuple(agents))), mode="deployed")
+    rows.append(Row("swarm check at actual positions", "go" if rep.go else "; ".join(rep.reasons),
+                    "go", rep.go))
+    return all(r.ok for r in rows), rows
 
-    # --- autopilot
+
+def _autopilot(env: dict[str, str], sysid: int,
+               flavour: str) -> tuple[list[Row], tuple[float, float, float] | None]:
     from swarm.vehicle.mavlink_link import MavlinkLink
 
     link = MavlinkLink(env["SWARM_VEHICLE"], sysid, baud=int(env.get("SWARM_BAUD", "57600")))
     try:
-        try:
-            link.connect(timeout_s=10.0)
-            ap_rows, own_pos = autopilot_rows(link, flavour)
-            rows += ap_rows
-        except LinkError as exc:
-            rows.append(Row("autopilot heartbeat", str(exc), "heartbeat within 10 s", False))
+        link.connect(timeout_s=10.0)
+        return autopilot_rows(link, flavour)
+    except LinkError as exc:
+        return [Row("autopilot heartbeat", str(exc), "heartbeat within 10 s", False)], None
     finally:
         link.close()
 
-    # --- mesh: neighbours, target, scenario hash, clocks
-    view = model.local_view(i - 1)
-    nbrs = [j + 1 for j in view.neighbours]
-    states: dict[int, msg.AgentState] = {}
-    tel: dict[int, msg.Telemetry] = {}
-    target: msg.TargetObs | None = None
-    offsets: dict[int, tuple[float, float, float] | None] = {}
-    with ZenohMesh(bundle / "zenoh.json5") as mesh:
-        mesh.subscribe(keys.state(sc.name, "*"), impaired=False)
-        mesh.subscribe(keys.telemetry(sc.name, "*"), impaired=False)
-        mesh.subscribe(keys.target_obs(sc.name), impaired=False)
+
+def _listen(zenoh_cfg: Path, name: str, nbrs: list[int], wait_s: float) -> _Heard:
+    heard = _Heard({}, {}, None, {})
+    with ZenohMesh(zenoh_cfg) as mesh:
+        mesh.subscribe(keys.state(name, "*"), impaired=False)
+        mesh.subscribe(keys.telemetry(name, "*"), impaired=False)
+        mesh.subscribe(keys.target_obs(name), impaired=False)
         t_end = time.monotonic() + wait_s
         while time.monotonic() < t_end:
             for _, data in mesh.poll():
@@ -191,27 +216,31 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
                 except MessageError:
                     continue
                 if isinstance(m, msg.AgentState):
-                    states[m.agent] = m
+                    heard.states[m.agent] = m
                 elif isinstance(m, msg.Telemetry):
-                    tel[m.agent] = m
+                    heard.telemetry[m.agent] = m
                 elif isinstance(m, msg.TargetObs):
-                    target = m
+                    heard.target = m
             time.sleep(0.05)  # the collection window's own pacing
         for j in nbrs:
-            offsets[j] = mesh.clock_offset(keys.time(sc.name, j), time.time)
+            heard.offsets[j] = mesh.clock_offset(keys.time(name, j), time.time)
+    return heard
+
+
+def _mesh_rows(heard: _Heard, nbrs: list[int], stale: float, mine: str, wait_s: float,
+               max_offset_s: float, max_jitter_s: float) -> list[Row]:
+    rows = []
     now = time.time()
-    stale = sc.sensing.stale_after_s
-    mine = scenario_sha256(str(sc_path))
     for j in nbrs:
-        s = states.get(j)
+        s = heard.states.get(j)
         if s is None:
             rows.append(Row(f"neighbour {j}", "not heard", f"state within {wait_s:g} s", False))
             continue
-        off = offsets.get(j)
+        off = heard.offsets.get(j)
         age = now - s.t_s - (off[0] if off else 0.0)
         rows.append(Row(f"neighbour {j}", f"state age {age:.2f} s, mode {s.mode}",
                         f"< {stale:g} s", age < stale))
-        h = tel[j].scenario_sha256 if j in tel else ""
+        h = heard.telemetry[j].scenario_sha256 if j in heard.telemetry else ""
         rows.append(Row(f"scenario hash of {j}", h[:12] or "no telemetry", mine[:12],
                         h == mine))
         if off is None:
@@ -222,29 +251,13 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
                             f"|offset| <= {max_offset_s * 1000:g} ms, jitter <= "
                             f"{max_jitter_s * 1000:g} ms",
                             abs(off[0]) <= max_offset_s and off[1] <= max_jitter_s))
-    if target is None:
+    t = heard.target
+    if t is None:
         rows.append(Row("target", "not heard", f"observation within {wait_s:g} s", False))
     else:
-        rows.append(Row("target", f"observation age {now - target.t_s:.2f} s", f"< {stale:g} s",
-                        now - target.t_s < stale))
-    if shutil.which("chronyc"):
-        out = subprocess.run(["chronyc", "tracking"], capture_output=True, text=True, timeout=5)
-        line = next((ln for ln in out.stdout.splitlines() if ln.startswith("System time")),
-                    out.stdout.strip()[:60] or out.stderr.strip()[:60])
-        rows.append(Row("chrony", line, "reported", True))
-
-    # --- swarm check at the actual positions
-    agents = list(sc.agents)
-    if own_pos is not None:
-        agents[i - 1] = AgentConfig((own_pos[0], own_pos[1]), own_pos[2])
-    for j, s in states.items():
-        if 1 <= j <= len(agents) and j != i:
-            agents[j - 1] = AgentConfig((s.x_m, s.y_m), s.heading_rad)
-    live = dataclasses.replace(sc, agents=tuple(agents))
-    rep = check.run_checks(build(live), mode="deployed")
-    rows.append(Row("swarm check at actual positions", "go" if rep.go else "; ".join(rep.reasons),
-                    "go", rep.go))
-    return all(r.ok for r in rows), rows
+        rows.append(Row("target", f"observation age {now - t.t_s:.2f} s", f"< {stale:g} s",
+                        now - t.t_s < stale))
+    return rows
 
 
 def render(go: bool, rows: list[Row]) -> str:

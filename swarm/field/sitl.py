@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from swarm.config import Scenario, load_scenario
@@ -175,100 +176,116 @@ def run(opt: SitlOptions) -> dict[str, Any]:
             signal.signal(sig, h)
 
 
+class _Recorder:
+    """The operator-side recording: every mesh message and liveliness change, as JSON lines,
+    and the newest telemetry of each agent."""
+
+    def __init__(self, mesh: ZenohMesh, fh) -> None:
+        self.mesh, self.fh = mesh, fh
+        self.lines = 0
+        self.first_seen: dict[str, float] = {}
+        self.left_seen: dict[str, float] = {}
+        self.telemetry: dict[int, dict] = {}
+
+    def drain(self) -> None:
+        now = time.time()
+        for key, data in self.mesh.poll():
+            try:
+                m = msg.decode(data)
+                body = {**msgspec.to_builtins(m), "type": type(m).__name__}
+            except MessageError as exc:
+                body = {"type": "invalid", "error": str(exc)}
+            if body["type"] == "Telemetry":
+                self.telemetry[body["agent"]] = body
+            self.fh.write(json.dumps({"rx": now, "key": key, "msg": body}) + "\n")
+            self.lines += 1
+        for key, alive in self.mesh.alive_events():
+            who = key.rsplit("/", 1)[-1]
+            (self.first_seen if alive else self.left_seen).setdefault(who, now)
+            self.fh.write(json.dumps({"rx": now, "key": key, "alive": alive}) + "\n")
+
+
+def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: Path,
+                 procs: list[Proc]) -> list[Proc]:
+    """The mocks, the target source and the agents, each appended to ``procs`` as soon as it
+    runs (so that a failure half-way still stops what started); returns the agents."""
+    py = sys.executable
+    for i in range(1, n + 1):
+        procs.append(_spawn(f"mock_{i}", [
+            py, "-m", "mock_vehicle", "--config", specs.config, "--agent", str(i), "--truth",
+            f"udp:127.0.0.1:{truth_port}", "--log-level", "INFO", *specs.mock_args[i - 1]],
+            out / "logs"))
+    procs.append(_spawn("target", [py, "-m", "swarm", "target", specs.config, "--zenoh",
+                                   str(specs.target)], out / "logs"))
+    agents = []
+    for i in range(1, n + 1):
+        agents.append(_spawn(f"agent_{i}", [
+            py, "-m", "swarm", "agent", specs.config, "--agent", str(i), "--record",
+            str(out / "inputs" / f"agent_{i}.inputs"), *specs.agent_args[i - 1],
+            *opt.extra_agent_args], out / "logs"))
+        procs.append(agents[-1])
+    return agents
+
+
+def _wait_up(rec: _Recorder, procs: list[Proc], n: int, stop: threading.Event,
+             out: Path) -> None:
+    """Until every agent's and the target's liveliness token is seen (60 s at most)."""
+    deadline = time.monotonic() + 60.0
+    want = {str(i) for i in range(1, n + 1)} | {"target"}
+    while not want <= set(rec.first_seen):
+        rec.drain()
+        dead = [p.name for p in procs if p.popen.poll() is not None]
+        if dead or time.monotonic() > deadline or stop.is_set():
+            raise SwarmError(f"swarm did not come up (dead: {dead}, alive: "
+                             f"{sorted(rec.first_seen)}); see {out / 'logs'}")
+        time.sleep(0.05)  # the supervisor's own pacing
+
+
 def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     sc = load_scenario(opt.config)
     model = build(sc)
     n = model.n
     out = opt.out
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "logs").mkdir(exist_ok=True)
-    (out / "inputs").mkdir(exist_ok=True)
-    (out / "zenoh").mkdir(exist_ok=True)
+    for sub in ("", "logs", "inputs", "zenoh"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
     specs = (_bundle_specs(opt, n) if opt.bundles else _local_specs(opt, n, out))
     truth = TruthReceiver()
     procs: list[Proc] = []
-    py = sys.executable
     record_path = out / "recording.jsonl"
-    rec_lines = 0
-    first_seen: dict[str, float] = {}
-    left_seen: dict[str, float] = {}
-    telemetry: dict[int, dict] = {}
+    killed_at = None
     try:
-        with ZenohMesh(specs.recorder) as mesh, open(record_path, "w", encoding="utf-8") as rec:
+        with ZenohMesh(specs.recorder) as mesh, open(record_path, "w", encoding="utf-8") as fh:
+            rec = _Recorder(mesh, fh)
             mesh.subscribe(keys.everything(sc.name), impaired=False)
             mesh.watch_alive(keys.alive(sc.name, "*"))
-            for i in range(1, n + 1):
-                procs.append(_spawn(f"mock_{i}", [
-                    py, "-m", "mock_vehicle", "--config", specs.config, "--agent", str(i),
-                    "--truth", f"udp:127.0.0.1:{truth.port}", "--log-level", "INFO",
-                    *specs.mock_args[i - 1]], out / "logs"))
-            procs.append(_spawn("target", [py, "-m", "swarm", "target", specs.config, "--zenoh",
-                                           str(specs.target)], out / "logs"))
-            agents = []
-            for i in range(1, n + 1):
-                pr = _spawn(f"agent_{i}", [
-                    py, "-m", "swarm", "agent", specs.config, "--agent", str(i),
-                    "--record", str(out / "inputs" / f"agent_{i}.inputs"),
-                    *specs.agent_args[i - 1], *opt.extra_agent_args], out / "logs")
-                agents.append(pr)
-                procs.append(pr)
-
-            def drain() -> None:
-                nonlocal rec_lines
-                now = time.time()
-                for key, data in mesh.poll():
-                    try:
-                        m = msg.decode(data)
-                        body = {**msgspec_to_dict(m), "type": type(m).__name__}
-                    except MessageError as exc:
-                        body = {"type": "invalid", "error": str(exc)}
-                    if body["type"] == "Telemetry":
-                        telemetry[body["agent"]] = body
-                    rec.write(json.dumps({"rx": now, "key": key, "msg": body}) + "\n")
-                    rec_lines += 1
-                for key, alive in mesh.alive_events():
-                    who = key.rsplit("/", 1)[-1]
-                    (first_seen if alive else left_seen).setdefault(who, now)
-                    rec.write(json.dumps({"rx": now, "key": key, "alive": alive}) + "\n")
-
-            deadline = time.monotonic() + 60.0
-            want = {str(i) for i in range(1, n + 1)} | {"target"}
-            while not want <= set(first_seen):
-                drain()
-                dead = [p.name for p in procs if p.popen.poll() is not None]
-                if dead or time.monotonic() > deadline or stop_requested.is_set():
-                    raise SwarmError(f"swarm did not come up (dead: {dead}, alive: "
-                                     f"{sorted(first_seen)}); see {out / 'logs'}")
-                time.sleep(0.05)  # the supervisor's own pacing
+            agents = _spawn_swarm(opt, specs, n, truth.port, out, procs)
+            _wait_up(rec, procs, n, stop_requested, out)
             epoch = time.time() + 1.5  # arming and the 1 s prestream come first
             if opt.start:
                 mesh.put(keys.command(sc.name, "all"), msg.encode(msg.Command(
                     msg.SCHEMA_VERSION, 1, time.time(), "start", 0, epoch, "sitl")))
-            end = epoch + opt.duration_s
-            killed_at = None
-            while time.time() < end and not stop_requested.is_set():
-                drain()
-                if (opt.kill_agent and killed_at is None
-                        and time.time() >= epoch + opt.kill_at_s):
-                    pr = agents[opt.kill_agent - 1]
-                    os.killpg(pr.popen.pid, signal.SIGKILL)
+            while time.time() < epoch + opt.duration_s and not stop_requested.is_set():
+                rec.drain()
+                if opt.kill_agent and killed_at is None and \
+                        time.time() >= epoch + opt.kill_at_s:
+                    os.killpg(agents[opt.kill_agent - 1].popen.pid, signal.SIGKILL)
                     killed_at = time.time()
                 time.sleep(0.02)
             t_end = time.time()
-            drain()
-            _stop_all(agents)
-            _stop_all([p for p in procs if p not in agents])
+            rec.drain()
+            _stop_all(agents)  # first: they hold their vehicles
+            _stop_all(procs)
     finally:
         _stop_all(procs)
         truth.close()
-    summary = summarize_sitl(model, sc, truth.samples, epoch, t_end, telemetry, opt, out)
-    summary["processes"] = {p.name: {"stopped_in_s": p.stopped_in_s, "killed": p.killed,
-                                     "returncode": p.popen.returncode} for p in procs}
-    summary["all_stopped_within_s"] = max(p.stopped_in_s or 0.0 for p in procs)
-    summary["start_epoch_s"] = epoch
-    summary["recording"] = str(record_path)
-    summary["recorded_messages"] = rec_lines
-    summary["left_seen_s"] = {k: v - epoch for k, v in left_seen.items()}
+    summary = summarize_sitl(model, sc, truth.samples, epoch, t_end, rec.telemetry, opt, out)
+    summary.update({
+        "processes": {p.name: {"stopped_in_s": p.stopped_in_s, "killed": p.killed,
+                               "returncode": p.popen.returncode} for p in procs},
+        "all_stopped_within_s": max(p.stopped_in_s or 0.0 for p in procs),
+        "start_epoch_s": epoch, "recording": str(record_path), "recorded_messages": rec.lines,
+        "inputs": str(out / "inputs"),
+        "left_seen_s": {k: v - epoch for k, v in rec.left_seen.items()}})
     if opt.kill_agent:
         summary["killed_agent"] = opt.kill_agent
         summary["killed_at_s"] = (killed_at - epoch) if killed_at else None
@@ -276,12 +293,6 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
         json.dump(summary, fh, indent=2, default=float)
         fh.write("\n")
     return summary
-
-
-def msgspec_to_dict(m) -> dict[str, Any]:
-    import msgspec
-
-    return msgspec.to_builtins(m)
 
 
 def _interp_truth(rows: list[dict], sysid: int, t: np.ndarray, epoch: float) -> dict[str, Any]:

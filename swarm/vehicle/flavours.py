@@ -1,6 +1,6 @@
 """PX4 and ArduPilot as data: autopilot ids, mode encodings, setpoint masks, timeouts.
 
-Values from shared/reference/mavlink-notes.md (MAVSDK, PX4 and ArduPilot sources). The mock
+Values read from the MAVSDK, PX4 and ArduPilot sources (docs/vehicle.md cites them). The mock
 vehicle and the vehicle link both read these tables; nothing else branches on the flavour.
 """
 

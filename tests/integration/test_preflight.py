@@ -116,7 +116,8 @@ def test_fleet_preflight_over_the_mesh(bundles, tmp_path):
             # wait until every agent reports an offset to each of its neighbours
             assert p.poll() is None
             if rec.exists():
-                for line in rec.read_text().splitlines():
+                # the recorder is still writing: only whole lines
+                for line in rec.read_text().split("\n")[:-1]:
                     m = json.loads(line).get("msg", {})
                     if m.get("type") == "Telemetry" and \
                             len(m.get("clock_offsets_s", {})) == n_nbrs[m["agent"]]:

@@ -57,6 +57,31 @@ def test_paper_field_60s_converges(tmp_path):
     for a in s["agents"].values():
         assert a["loop_jitter_s"] is not None and a["missed_periods"] is not None
     assert (out / "timeseries.csv").exists()
+    _replays_exactly(out, tmp_path)
+
+
+def _replays_exactly(out: Path, tmp_path: Path) -> None:
+    """Every agent's recorded inputs give its recorded setpoints again, bit for bit; another
+    tuning on the same inputs gives other setpoints and the what-if files."""
+    from swarm.field import replay
+
+    for i in range(1, 6):
+        r = subprocess.run([sys.executable, "-m", "swarm", "replay", str(out), "--agent",
+                            str(i)], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stdout + r.stderr
+        steps = int(r.stdout.split(":")[1].split()[0])
+        assert steps > 1000 and " 0 setpoint mismatches" in r.stdout, r.stdout
+    other = tmp_path / "other.toml"
+    other.write_text(FIELD.read_text().replace("max_speed = 3.0 ", "max_speed = 2.0 "))
+    res = replay.replay(out, 3, str(other))
+    assert res.mismatches > 100  # the comparison sees a different tuning
+    assert float(res.replayed[:, 0].max()) <= 2.0 < float(res.recorded[:, 0].max())
+    r = subprocess.run([sys.executable, "-m", "swarm", "replay", str(out), "--agent", "3",
+                        "--config", str(other), "--out", str(tmp_path / "whatif")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "whatif" / "whatif.png").stat().st_size > 20_000
+    assert len((tmp_path / "whatif" / "whatif.csv").read_text().splitlines()) == res.steps + 1
 
 
 def test_lossy_delayed_mesh_keeps_hard_limits(tmp_path):

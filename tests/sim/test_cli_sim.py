@@ -1,6 +1,8 @@
 import csv
 import json
 
+import pytest
+
 from swarm.cli import main
 from tests.conftest import PAPER
 
@@ -10,12 +12,10 @@ def test_sim_exact_writes_outputs_and_plots(tmp_path, capsys):
     assert main(["sim", str(PAPER), "--mode", "exact", "--out", str(out), "--duration", "3",
                  "--plots"]) == 0
     s = json.loads((out / "summary.json").read_text())
-    for key in ("mode", "duration_s", "hard_constraints_ok", "min_hard_margin_m", "funnel_ok",
-                "final_max_abs_distance_error_m", "max_abs_heading_error_deg",
-                "heading_settle_time_s", "final_max_velocity_error_mps", "max_speed_mps",
-                "max_turn_rate_dps", "converged"):
-        assert key in s
-    assert s["mode"] == "exact" and s["duration_s"] == 3.0
+    assert s["mode"] == "exact" and s["duration_s"] == 3.0 and s["completed"]
+    assert s["hard_constraints_ok"] and s["funnel_ok"] and s["hard_violations"] == 0
+    assert 0.0 < s["min_hard_margin_m"] < 2.0  # edge 2_0 starts 1.7 m from its limit
+    assert s["max_speed_mps"] > 100.0  # the paper's stiff start
     with open(out / "timeseries.csv") as fh:
         rows = list(csv.reader(fh))
     hdr = rows[0]
@@ -24,6 +24,10 @@ def test_sim_exact_writes_outputs_and_plots(tmp_path, capsys):
                         "d_5_0"]
     assert len(rows) == 1 + 301  # 100 Hz over 3 s, both ends
     assert float(rows[1][0]) == 0.0 and float(rows[1][3]) == 7.9
+    # the summary is computed from what the time series holds
+    d_star = [5.373, 6.0876, 6.0876, 6.4279] + [5.0] * 5
+    final = [abs(float(x) - ds) for x, ds in zip(rows[-1][-9:], d_star)]
+    assert s["final_max_abs_distance_error_m"] == pytest.approx(max(final), abs=1e-4)
     for name in ("positions", "heading_errors", "velocities", "formation_errors"):
         assert (out / f"{name}.png").stat().st_size > 10_000
 

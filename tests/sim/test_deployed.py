@@ -18,8 +18,10 @@ def test_paper_deployed_converges_without_violation(paper_model):
     assert s["max_turn_rate_dps"] <= 90.0 + 1e-9
     assert s["converged"]
     assert s["substeps_per_period"] >= 10  # the limits are checked between samples too
-    for key in ("funnel_relaxed_s", "saturated_fraction", "fallback_count"):
-        assert key in s
+    assert 0.0 < s["funnel_relaxed_s"] < 60.0  # the funnel paused at the stiff start only
+    assert 0.0 < s["saturated_fraction"] < 0.5
+    assert s["fallback_count"] == 0
+    assert s["messages_sent"] == 1200 * 13 and s["messages_dropped"] == 0  # 13 tracks, 20 Hz
 
 
 def test_deployed_with_noisy_delayed_lossy_sensing(paper_model, tmp_path):

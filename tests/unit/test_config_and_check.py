@@ -10,7 +10,8 @@ from tests.conftest import PAPER, ROOT
 CFG = ROOT / "tests" / "configs"
 
 BAD = [
-    ("bad_angle_sum", r"formation\.separation_deg: angles must sum to 360 deg, they sum to 355"),
+    ("bad_angle_sum", r"formation\.separation_deg: angles must sum to 360 deg \(within 0\.001\), "
+                      r"they sum to 355\.000000"),
     ("bad_angle_range", r"separation_deg\[0\]: angle 185 deg is outside \(0, 180\)"),
     ("bad_length", r"limits\.neighbor_max_range: wrong length: expected 4 values, got 3"),
     ("bad_min_ge_max", r"limits\.target_min_distance\[0\]: min 16 m >= max 15 m"),
@@ -76,3 +77,13 @@ def test_paper_values_parsed(paper_model):
     assert sc.limits.d_max == (12, 15, 15, 12, 15, 15, 15, 15, 15)
     assert sc.control.edge_gain == (0.2,) * 9
     assert sc.vehicle.control_rate_hz == 20
+
+
+def test_angles_with_six_decimals_are_accepted(tmp_path):
+    """Separations rounded to 1e-6 deg (as generators write them) still close the circle."""
+    text = PAPER.read_text().replace("separation_deg = [65, 75, 75, 80, 65]",
+                                     "separation_deg = [65.000001, 74.999999, 75.000002, "
+                                     "79.999997, 65.000003]")
+    assert "65.000001" in text
+    (tmp_path / "six.toml").write_text(text)
+    assert abs(sum(load_scenario(tmp_path / "six.toml").formation.separation_deg) - 360) < 1e-5

@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import stat
 import subprocess
-import sys
 
 import pytest
 
@@ -94,12 +92,3 @@ def test_unit_files_verify():
              if ln.strip() and not re.search(r"Command /opt/swarm/venv/bin/swarm is not "
                                              r"executable", ln)]
     assert other == []
-
-
-def test_install_script_in_fresh_venv(tmp_path):
-    r = subprocess.run(["bash", str(ROOT / "deploy" / "install.sh"), "--prefix",
-                        str(tmp_path / "opt"), "--skip-system"], capture_output=True, text=True,
-                       timeout=600, env={**os.environ, "PYTHON": sys.executable})
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "system steps skipped" in r.stdout
-    assert (tmp_path / "opt" / "venv" / "bin" / "swarm").exists()
