@@ -73,6 +73,13 @@ class Autopilot:
                 self.v_cmd = self.w_cmd = 0.0
         return MAV_RESULT_ACCEPTED
 
+    def pilot_takeover(self) -> None:
+        """The pilot's RC mode switch: the flavour's manual mode, sticks centred (stop)."""
+        self.mode = self.flavour.pilot_mode
+        self.changed = True
+        self.failsafe_active = False
+        self.v_cmd = self.w_cmd = 0.0
+
     def setpoint(self, v: float, w: float, now: float) -> None:
         """A (forward speed, ENU turn rate) setpoint arrived; it drives only in the guided mode."""
         self.last_setpoint_t = now

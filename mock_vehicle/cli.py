@@ -2,6 +2,8 @@
 
 Example: ``mock-vehicle --sysid 3 --autopilot px4 --mavlink udpout:127.0.0.1:14540 --start 0,0,90``
 (``--start`` = x, y in ENU metres and heading in degrees counter-clockwise from east).
+SIGUSR1 is an RC takeover: the pilot switches to the flavour's manual mode (PX4 POSCTL,
+ArduPilot MANUAL) and centres the sticks.
 """
 
 from __future__ import annotations
@@ -131,7 +133,11 @@ def main(argv: list[str] | None = None) -> int:
     def stop(signum, frame) -> None:
         vehicle.running = False
 
+    def takeover(signum, frame) -> None:  # fault injection: the pilot flips the mode switch
+        vehicle.takeover_requested = True
+
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGUSR1, takeover)
     vehicle.run()
     return 0

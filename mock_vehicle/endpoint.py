@@ -84,6 +84,7 @@ class MockVehicle:
         if self.truth_fh:
             self.truth_fh.write("t_s,sysid,x_m,y_m,theta_rad,v_m_s,w_rad_s,mode,armed\n")
         self.running = True
+        self.takeover_requested = False
         self.counters = {"commands": 0, "setpoints": 0, "ignored_other_target": 0,
                          "ignored_setpoints": 0}
 
@@ -190,27 +191,33 @@ class MockVehicle:
         elif t == "SET_ATTITUDE_TARGET":
             self._attitude_target(msg, now)
         elif t == "PARAM_REQUEST_LIST":
-            names = sorted(self.ap.params)
-            for i, k in enumerate(names):
-                conn.mav.param_value_send(k.encode(), self.ap.params[k], 9, len(names), i)
+            for k in sorted(self.ap.params):
+                self._param_value(conn, k)
         elif t == "PARAM_REQUEST_READ":
             names = sorted(self.ap.params)
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            name = name.rstrip("\x00")
-            if msg.param_index >= 0 and msg.param_index < len(names) and not name:
+            name = _param_name(msg.param_id)
+            if 0 <= msg.param_index < len(names) and not name:
                 name = names[msg.param_index]
             if name in self.ap.params:
-                conn.mav.param_value_send(name.encode(), self.ap.params[name], 9, len(names),
-                                          names.index(name))
+                self._param_value(conn, name)
         elif t == "PARAM_SET":
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            name = name.rstrip("\x00")
-            self.ap.params[name] = float(msg.param_value)
-            names = sorted(self.ap.params)
-            conn.mav.param_value_send(name.encode(), float(msg.param_value), 9, len(names),
-                                      names.index(name))
+            # both autopilots store the value in the parameter's own type: PX4 copies the
+            # float field's bytes (param_set), ArduPilot casts it (GCS_Param.cpp)
+            name = _param_name(msg.param_id)
+            fl_ = self.opt.flavour
+            self.ap.params[name] = frames.param_from_wire(
+                float(msg.param_value), fl_.param_types.get(name, fl.PARAM_REAL32),
+                fl_.param_bytewise)
+            self._param_value(conn, name)
         elif t == "MISSION_REQUEST_LIST":
             conn.mav.mission_count_send(msg.get_srcSystem(), msg.get_srcComponent(), 0)
+
+    def _param_value(self, conn, name: str) -> None:
+        """PARAM_VALUE in the autopilot's encoding: its type, integers bytewise on PX4."""
+        names = sorted(self.ap.params)
+        ptype = self.opt.flavour.param_types.get(name, fl.PARAM_REAL32)
+        raw = frames.param_to_wire(self.ap.params[name], ptype, self.opt.flavour.param_bytewise)
+        conn.mav.param_value_send(name.encode(), raw, ptype, len(names), names.index(name))
 
     def _command(self, conn, msg, now: float) -> int:
         c = msg.command
@@ -224,7 +231,8 @@ class MockVehicle:
                 MSG_AUTOPILOT_VERSION if c == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
                 else MSG_HOME_POSITION)
             if what == MSG_AUTOPILOT_VERSION:
-                conn.mav.autopilot_version_send(0xFFFF, 0x01100000, 0, 0, 0, b"\0" * 8,
+                conn.mav.autopilot_version_send(self.opt.flavour.capabilities, 0x01100000, 0,
+                                                0, 0, b"\0" * 8,
                                                 b"\0" * 8, b"\0" * 8, 0, 0, self.opt.sysid)
                 return MAV_RESULT_ACCEPTED
             if what == MSG_HOME_POSITION:
@@ -303,6 +311,9 @@ class MockVehicle:
                         except Exception:  # a bad message must never kill the vehicle
                             log.exception("error handling %s", msg.get_type())
                 now_m = time.monotonic()
+                if self.takeover_requested:
+                    self.takeover_requested = False
+                    self.ap.pilot_takeover()
                 v, w = self.ap.tick(self.now())
                 for text in self.ap.events:
                     self._statustext(text)
@@ -343,3 +354,8 @@ class MockVehicle:
                 pass
         log.info("mock vehicle %d stopped; rejected unsigned: %d; counters %s", self.opt.sysid,
                  self.rejected_unsigned, self.counters)
+
+
+def _param_name(raw) -> str:
+    name = raw if isinstance(raw, str) else raw.decode(errors="replace")
+    return name.rstrip("\x00")

@@ -113,6 +113,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
 
     s = sitl.run(sitl.SitlOptions(args.config, args.duration, Path(args.out), args.plots,
                                   args.autopilot, args.kill_agent, args.kill_at,
+                                  args.takeover, args.takeover_at,
                                   bundles=args.bundles, start=not args.no_start))
     for k in ("hard_constraints_ok", "min_hard_margin_m", "final_max_abs_distance_error_m",
               "final_max_velocity_error_mps", "all_stopped_within_s", "recorded_messages"):
@@ -270,6 +271,9 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     si.add_argument("--kill-agent", type=int, help="fault injection: SIGKILL this agent ...")
     si.add_argument("--kill-at", type=float, default=10.0, help="... this many seconds in")
+    si.add_argument("--takeover", type=int, help="fault injection: the pilot of vehicle I "
+                                                  "switches to manual (SIGUSR1 to its mock) ...")
+    si.add_argument("--takeover-at", type=float, default=10.0, help="... this many seconds in")
     si.add_argument("--no-start", action="store_true",
                     help="leave the swarm idle (no start command): for preflight")
     si.add_argument("--bundles", help="run the processes of rendered bundles (secured mesh); "

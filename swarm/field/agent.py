@@ -55,12 +55,13 @@ class AgentOptions:
     clock_offset_s: float = 0.0  # fault injection for tests: this agent's clock runs ahead
 
 
-def own_state(st, now: float, now_m: float) -> OwnState | None:
-    """The link's VehicleState on the agent's clock (its age kept)."""
+def own_state(st, now: float, now_m: float, flavour) -> OwnState | None:
+    """The link's VehicleState on the agent's clock (its age kept), its mode classified."""
     if st is None:
         return None
+    who = flavour.mode_class(st.mode) if flavour is not None else "unknown"
     return OwnState(now - max(0.0, now_m - st.t_s), st.x_m, st.y_m, st.heading_rad, st.vx_m_s,
-                    st.vy_m_s, st.armed, st.guided, st.link_ok, st.mode)
+                    st.vy_m_s, st.armed, st.guided, st.link_ok, st.mode, who)
 
 
 class Agent:
@@ -102,9 +103,11 @@ class Agent:
             return MavsdkLink(self.opt.vehicle_url, sysid, self.opt.baud)
         from swarm.vehicle.mavlink_link import MavlinkLink
 
+        # the stream stops 2 control periods after the newest setpoint (the watchdog)
         return MavlinkLink(self.opt.vehicle_url, sysid, baud=self.opt.baud,
                            signing_key=self.opt.signing_key,
-                           setpoint_rate_hz=max(10.0, self.opt.scenario.vehicle.control_rate_hz))
+                           setpoint_rate_hz=max(10.0, self.opt.scenario.vehicle.control_rate_hz),
+                           watchdog_s=2.0 * self.dt)
 
     def run(self) -> int:
         """The process's life: returns the exit code."""
@@ -228,7 +231,8 @@ class Agent:
         alive = self.mesh.alive_events()
         d = inbox.decode(samples, alive, self.i, self.sources, self.counters)
         offsets = {int(k): v[0] for k, v in self.offsets.items()}
-        inp = Inputs(now, own_state(st, now, now_m), d.observations, d.liveliness, d.action,
+        inp = Inputs(now, own_state(st, now, now_m, self.link.flavour), d.observations,
+                     d.liveliness, d.action,
                      self.request_failed, offsets)
         res = self.core.step(inp)
         for e in res.events:
@@ -268,7 +272,7 @@ class Agent:
         o = inp.own
         own = None if o is None else recording.Own(o.t_s, o.x_m, o.y_m, o.heading_rad,
                                                    o.vx_m_s, o.vy_m_s, o.armed, o.guided,
-                                                   o.link_ok, o.mode)
+                                                   o.link_ok, o.mode, o.mode_class)
         sp = res.setpoint
         self.recorder.write(recording.Step(
             now, own, [recording.Sample(now, k, b) for k, b in samples],

@@ -42,6 +42,7 @@ class Own(msgspec.Struct, array_like=True):
     guided: bool
     link_ok: bool
     mode: str
+    mode_class: str
 
 
 class Sample(msgspec.Struct, array_like=True):

@@ -63,6 +63,8 @@ class SitlOptions:
     autopilot: str = "px4"
     kill_agent: int | None = None  # fault injection for tests: SIGKILL this agent ...
     kill_at_s: float = 0.0  # ... this long after the start
+    takeover: int | None = None  # fault injection: the pilot of this vehicle takes over ...
+    takeover_at_s: float = 0.0  # ... this long after the start (SIGUSR1 to its mock)
     bundles: str | None = None  # run the processes of rendered bundles (secured mesh)
     start: bool = True  # False: the swarm stays idle (preflight demonstrations)
     extra_agent_args: list[str] = field(default_factory=list)
@@ -252,7 +254,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     truth = TruthReceiver()
     procs: list[Proc] = []
     record_path = out / "recording.jsonl"
-    killed_at = None
+    killed_at = taken_at = None
     try:
         with ZenohMesh(specs.recorder) as mesh, open(record_path, "w", encoding="utf-8") as fh:
             rec = _Recorder(mesh, fh)
@@ -270,6 +272,11 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                         time.time() >= epoch + opt.kill_at_s:
                     os.killpg(agents[opt.kill_agent - 1].popen.pid, signal.SIGKILL)
                     killed_at = time.time()
+                if opt.takeover and taken_at is None and \
+                        time.time() >= epoch + opt.takeover_at_s:
+                    mock = next(p for p in procs if p.name == f"mock_{opt.takeover}")
+                    os.killpg(mock.popen.pid, signal.SIGUSR1)
+                    taken_at = time.time()
                 time.sleep(0.02)
             t_end = time.time()
             rec.drain()
@@ -289,6 +296,9 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     if opt.kill_agent:
         summary["killed_agent"] = opt.kill_agent
         summary["killed_at_s"] = (killed_at - epoch) if killed_at else None
+    if opt.takeover:
+        summary["takeover_vehicle"] = opt.takeover
+        summary["takeover_at_s"] = (taken_at - epoch) if taken_at else None
     with open(out / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(summary, fh, indent=2, default=float)
         fh.write("\n")

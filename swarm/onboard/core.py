@@ -313,6 +313,11 @@ class OnboardCore:
         if inp.own is None or not inp.own.link_ok:
             return "vehicle link lost (no autopilot heartbeat)"
         if phase != Phase.RUNNING:
+            if phase == Phase.PREEMPTED:
+                own = inp.own
+                who = own.mode_class or "unknown"
+                state = f"mode {own.mode or '?'}" if own.armed else "disarmed"
+                return f"autopilot took over ({who}): {state}; waiting for a new start"
             return {Phase.IDLE: "waiting for start", Phase.STARTING: "arming, entering guided",
                     Phase.HOLDING: "operator hold", Phase.STOPPED: "operator stop"}[phase]
         parts = []

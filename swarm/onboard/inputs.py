@@ -19,6 +19,7 @@ class Phase(enum.IntEnum):
     RUNNING = 2  # enclosing: the controller's setpoints stream
     HOLDING = 3  # operator hold: the autopilot's own hold mode, no setpoints
     STOPPED = 4  # operator stop: held and disarmed
+    PREEMPTED = 5  # the autopilot left the guided mode while RUNNING (pilot, failsafe): hands off
 
 
 class Action(enum.IntEnum):
@@ -62,6 +63,7 @@ class OwnState:
     guided: bool  # in the mode the agent drives in (OFFBOARD / GUIDED)
     link_ok: bool  # autopilot heartbeat fresh
     mode: str = ""
+    mode_class: str = ""  # who the current mode belongs to: guided, pilot, failsafe, unknown
 
 
 @dataclass(frozen=True)

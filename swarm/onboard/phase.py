@@ -1,11 +1,14 @@
 """The flight-phase machine of a vehicle, vectorised over K agents (pure, table-driven).
 
-    any phase --start--> STARTING --armed and guided--> RUNNING
-    any phase --hold---> HOLDING          STARTING --request failed--> IDLE
-    any phase --stop---> STOPPED
+    any phase --start--> STARTING --armed and guided--> RUNNING --not guided or disarmed-->
+    any phase --hold---> HOLDING          |                                     PREEMPTED
+    any phase --stop---> STOPPED          +--request failed--> IDLE
 
 An operator command always wins and issues its vehicle request; the autopilot's own reports
-(armed, in the guided mode) move STARTING on. The shell carries the requests out.
+(armed, in the guided mode) move STARTING on, and the autopilot leaving the guided mode while
+RUNNING (a pilot's mode switch, an autopilot failsafe) hands the vehicle over at once: PREEMPTED
+sends nothing and never re-enters the guided mode by itself; only a new operator start does.
+The shell carries the requests out.
 """
 
 from __future__ import annotations
@@ -36,4 +39,5 @@ def on_vehicle(phase: np.ndarray, armed: np.ndarray, guided: np.ndarray,
     or when the shell could not carry the start out (IDLE)."""
     starting = phase == Phase.STARTING
     nxt = np.where(starting & armed & guided, Phase.RUNNING, phase)
+    nxt = np.where((phase == Phase.RUNNING) & ~(armed & guided), Phase.PREEMPTED, nxt)
     return np.where(starting & failed, Phase.IDLE, nxt).astype(np.int8)

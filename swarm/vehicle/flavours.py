@@ -38,6 +38,14 @@ VELOCITY_YAWRATE_MASK = 1479  # 0x05C7: vx, vy, vz and yaw_rate used (what MAVSD
 ATT_BODY_ROLL_RATE_IGNORE, ATT_BODY_PITCH_RATE_IGNORE, ATT_BODY_YAW_RATE_IGNORE = 1, 2, 4
 ATT_THROTTLE_IGNORE, ATT_ATTITUDE_IGNORE = 64, 128
 ATT_YAWRATE_SPEED_MASK = 131  # attitude, roll and pitch rates ignored: yaw rate + thrust
+# MAV_PARAM_TYPE
+PARAM_UINT8, PARAM_INT8, PARAM_UINT16, PARAM_INT16 = 1, 2, 3, 4
+PARAM_UINT32, PARAM_INT32, PARAM_REAL32 = 5, 6, 9
+# MAV_PROTOCOL_CAPABILITY bits (AUTOPILOT_VERSION.capabilities)
+CAP_MISSION_FLOAT, CAP_PARAM_FLOAT, CAP_MISSION_INT, CAP_COMMAND_INT = 1, 2, 4, 8
+CAP_PARAM_ENCODE_BYTEWISE, CAP_FTP, CAP_SET_ATTITUDE_TARGET = 16, 32, 64
+CAP_SET_POSITION_TARGET_LOCAL_NED, CAP_MAVLINK2, CAP_MISSION_FENCE = 128, 8192, 16384
+CAP_MISSION_RALLY, CAP_PARAM_ENCODE_C_CAST = 32768, 131072
 
 
 @dataclass(frozen=True)
@@ -55,6 +63,23 @@ class Flavour:
     failsafe_changes_mode: bool = True  # PX4: -> HOLD; ArduPilot: stop, stay in GUIDED
     needs_prestream: bool = True  # refuse the guided mode unless setpoints are streaming
     default_params: dict[str, float] = field(default_factory=dict)
+    param_types: dict[str, int] = field(default_factory=dict)  # MAV_PARAM_TYPE; REAL32 if absent
+    # integer parameters travel in PARAM_VALUE's float field bytewise (PX4) or numerically cast
+    # (ArduPilot): the autopilot says which in AUTOPILOT_VERSION.capabilities
+    param_bytewise: bool = False
+    capabilities: int = 0
+    pilot_modes: tuple[str, ...] = ()
+    failsafe_modes: tuple[str, ...] = ()
+    pilot_mode: str = ""  # what a pilot's RC mode switch selects in the mock (takeover)
+
+    def mode_class(self, mode: str) -> str:
+        """Whose mode it is: guided (ours), pilot (a manual mode on the RC switch), failsafe
+        (an automatic mode the autopilot enters by itself: hold, return, land), or unknown."""
+        if mode == self.guided_mode:
+            return "guided"
+        if mode in self.pilot_modes:
+            return "pilot"
+        return "failsafe" if mode in self.failsafe_modes else "unknown"
 
     def mode_name(self, custom_mode: int) -> str:
         for k, v in self.modes.items():
@@ -109,6 +134,16 @@ PX4 = Flavour(
     needs_prestream=True,
     default_params={"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0, "MAV_SYS_ID": 1.0,
                     "GND_SPEED_MAX": 3.0},
+    # PX4 parameter definitions: COM_OBL_RC_ACT and MAV_SYS_ID are INT32, the others FLOAT;
+    # src/modules/mavlink/mavlink_parameters.cpp send_param() copies the value's bytes
+    param_types={"COM_OBL_RC_ACT": PARAM_INT32, "MAV_SYS_ID": PARAM_INT32},
+    param_bytewise=True,
+    pilot_modes=("MANUAL", "ALTCTL", "POSCTL", "STABILIZED"),
+    failsafe_modes=("HOLD", "RTL", "LAND"),
+    pilot_mode="POSCTL",
+    capabilities=(CAP_MISSION_INT | CAP_COMMAND_INT | CAP_PARAM_ENCODE_BYTEWISE
+                  | CAP_SET_ATTITUDE_TARGET | CAP_SET_POSITION_TARGET_LOCAL_NED | CAP_MAVLINK2
+                  | CAP_MISSION_FENCE | CAP_MISSION_RALLY),
 )
 
 ARDUPILOT = Flavour(
@@ -125,6 +160,16 @@ ARDUPILOT = Flavour(
     needs_prestream=False,
     default_params={"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0.0, "SYSID_THISMAV": 1.0,
                     "CRUISE_SPEED": 3.0, "WP_SPEED": 3.0},
+    # AP_Param types (Rover/Parameters.cpp: FS_GCS_ENABLE AP_Int8, SYSID_THISMAV AP_Int16);
+    # libraries/GCS_MAVLink/GCS_Param.cpp sends cast_to_float(): a numeric cast
+    param_types={"FS_GCS_ENABLE": PARAM_INT8, "SYSID_THISMAV": PARAM_INT16},
+    param_bytewise=False,
+    pilot_modes=("MANUAL", "ACRO", "STEERING"),
+    failsafe_modes=("HOLD", "RTL", "SMART_RTL"),
+    pilot_mode="MANUAL",
+    capabilities=(CAP_MISSION_FLOAT | CAP_PARAM_FLOAT | CAP_MISSION_INT | CAP_COMMAND_INT
+                  | CAP_SET_ATTITUDE_TARGET | CAP_SET_POSITION_TARGET_LOCAL_NED | CAP_MAVLINK2
+                  | CAP_MISSION_FENCE | CAP_MISSION_RALLY | CAP_FTP | CAP_PARAM_ENCODE_C_CAST),
 )
 
 FLAVOURS = {"px4": PX4, "ardupilot": ARDUPILOT}

@@ -9,6 +9,7 @@ MAVLink boundary and are converted here.
 from __future__ import annotations
 
 import math
+import struct
 
 from swarm.core.geometry import wrap_angle
 
@@ -94,3 +95,25 @@ def deg_to_e7(deg: float) -> int:
 def e7_to_deg(e7: int) -> float:
     """degE7 integer -> degrees."""
     return e7 / 1e7
+
+
+_PARAM_CODE = {1: "B", 2: "b", 3: "H", 4: "h", 5: "I", 6: "i"}  # MAV_PARAM_TYPE -> struct
+
+
+def param_to_wire(value: float, param_type: int, bytewise: bool) -> float:
+    """A parameter value -> PARAM_VALUE/PARAM_SET's float field: REAL32 as is; integers
+    bytewise (PX4: the integer's little-endian bytes memcpy'd into the float, zero-padded) or
+    as a numeric cast (ArduPilot)."""
+    code = _PARAM_CODE.get(param_type)
+    if code is None or not bytewise:
+        return float(value)
+    return struct.unpack("<f", struct.pack("<" + code, int(value)).ljust(4, b"\0"))[0]
+
+
+def param_from_wire(raw: float, param_type: int, bytewise: bool) -> float:
+    """The inverse of ``param_to_wire``: the parameter's value from the float field."""
+    code = _PARAM_CODE.get(param_type)
+    if code is None or not bytewise:
+        return float(raw)
+    size = struct.calcsize(code)
+    return float(struct.unpack("<" + code, struct.pack("<f", raw)[:size])[0])

@@ -106,7 +106,7 @@ class MavlinkLink:
 
     def __init__(self, url: str | None = None, sysid: int = 1, *, hub: MavlinkHub | None = None,
                  baud: int = 57600, signing_key: bytes | None = None,
-                 setpoint_rate_hz: float = 20.0) -> None:
+                 setpoint_rate_hz: float = 20.0, watchdog_s: float = 0.1) -> None:
         if hub is None and url is None:
             raise ValueError("give a connection url or a shared hub")
         self.sysid = sysid
@@ -124,6 +124,11 @@ class MavlinkLink:
         self._waiters: list[_Waiter] = []
         self._setpoint = (0.0, 0.0)
         self._streaming = False
+        # the setpoint watchdog: the stream stops when nobody called send_setpoint for this
+        # long, so that a stalled control loop trips the autopilot's own failsafe
+        self.watchdog_s = watchdog_s
+        self._fresh_until = -math.inf
+        self.watchdog_trips = 0
         self._stop = threading.Event()
         self._was_ok = False
         self.lost_count = 0
@@ -170,7 +175,9 @@ class MavlinkLink:
                 log.info("vehicle %d: %s", self.sysid, text)
             elif t == "PARAM_VALUE":
                 pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-                self.params[pid.rstrip("\x00")] = float(msg.param_value)
+                bytewise = self.flavour.param_bytewise if self.flavour else False
+                self.params[pid.rstrip("\x00")] = frames.param_from_wire(
+                    float(msg.param_value), msg.param_type, bytewise)
             self._cv.notify_all()
 
     # ------------------------------------------------------------------ transmit side
@@ -186,8 +193,14 @@ class MavlinkLink:
                 next_hb += 1.0
             if now >= next_sp:
                 self._check_health(now)
-                if self._streaming:
+                if self._streaming and now <= self._fresh_until:
                     self._send_setpoint_now(*self._setpoint)
+                elif self._streaming:
+                    self._streaming = False
+                    self.watchdog_trips += 1
+                    log.warning("vehicle %d: no fresh setpoint for %.2f s: streaming stopped, the "
+                                "autopilot's own failsafe takes over", self.sysid,
+                                now - self._fresh_until + self.watchdog_s)
                 next_sp += period
                 if next_sp < now:
                     next_sp = now + period
@@ -290,6 +303,7 @@ class MavlinkLink:
         if self.flavour is None:
             raise LinkError(f"system {self.sysid}: not connected")
         self._setpoint = (0.0, 0.0)
+        self._fresh_until = time.monotonic() + prestream_s + timeout_s  # the link streams
         self._streaming = True
         if self.flavour.needs_prestream:
             self._stop.wait(prestream_s)
@@ -300,6 +314,7 @@ class MavlinkLink:
         if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s)):
             raise ValueError(f"setpoint must be finite, got ({v_m_s}, {w_rad_s})")
         self._setpoint = (v_m_s, w_rad_s)
+        self._fresh_until = time.monotonic() + self.watchdog_s
         self._streaming = True
         self._send_setpoint_now(v_m_s, w_rad_s)
 

@@ -9,6 +9,7 @@ thread so that this backend offers the same synchronous interface as ``MavlinkLi
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import threading
 import time
@@ -19,16 +20,22 @@ from swarm.vehicle import flavours as fl
 from swarm.vehicle import frames
 from swarm.vehicle.ports import VehicleState
 
+log = logging.getLogger("swarm.vehicle")
+
 
 def mavsdk_url(url: str, baud: int = 57600) -> str:
-    """pymavlink-style URLs (udpin:H:P, udpout:H:P, /dev/tty...) in MAVSDK's form."""
+    """pymavlink-style URLs in MAVSDK's form: udpin:H:P, udpout:H:P, udp:H:P (pymavlink's
+    listen), tcp:H:P (connect), tcpin:H:P, /dev/ttyX or /dev/ttyX,BAUD, serial:/dev/ttyX."""
     if "://" in url:
         return url
-    for scheme in ("udpin", "udpout", "tcpin", "tcpout"):
-        if url.startswith(scheme + ":"):
-            return f"{scheme}://{url[len(scheme) + 1:]}"
-    if url.startswith("/dev/"):
-        return f"serial://{url}:{baud}"
+    aliases = {"udp": "udpin", "tcp": "tcpout"}
+    scheme, sep, rest = url.partition(":")
+    if sep and scheme in ("udpin", "udpout", "tcpin", "tcpout", "udp", "tcp"):
+        return f"{aliases.get(scheme, scheme)}://{rest}"
+    dev = rest if scheme == "serial" else url
+    if dev.startswith("/dev/"):
+        dev, _, b = dev.partition(",")
+        return f"serial://{dev}:{int(b) if b.isdigit() else baud}"
     raise ValueError(f"cannot express {url!r} as a MAVSDK connection URL")
 
 
@@ -51,15 +58,33 @@ class MavsdkLink:
         self._armed = False
         self._mode = "UNKNOWN"
         self._t = -math.inf
-        self._tasks: list[Future] = []
+        self._pending: Future | None = None
+        self.setpoint_errors = 0
 
     def _run(self, coro, timeout_s: float):
+        """Run a coroutine on the MAVSDK loop; every failure is a LinkError (a refused arm,
+        an offboard error, a timeout), never MAVSDK's own exception types."""
         fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
         try:
             return fut.result(timeout=timeout_s)
         except TimeoutError:
             fut.cancel()
             raise LinkError(f"MAVSDK call timed out after {timeout_s:g} s") from None
+        except LinkError:
+            raise
+        except Exception as exc:  # ActionError, OffboardError, ParamError, MavsdkError ...
+            raise LinkError(f"MAVSDK: {type(exc).__name__}: {exc}") from None
+
+    async def _autopilot(self, timeout_s: float):
+        """The autopilot with our system id (first_autopilot would take any)."""
+        deadline = self._loop.time() + timeout_s
+        while self._loop.time() < deadline:
+            for s in await self._sdk.get_systems():
+                if await s.get_system_id() == self.sysid and await s.has_autopilot() \
+                        and await s.is_connected():
+                    return s
+            await asyncio.sleep(0.05)  # bounded by the deadline: MAVSDK discovers in the bg
+        return None
 
     async def _connect(self, timeout_s: float) -> None:
         from mavsdk.asyncio import Configuration, Mavsdk
@@ -70,9 +95,10 @@ class MavsdkLink:
         # the companion computer on the vehicle's own system id, component 191
         self._sdk = Mavsdk(Configuration.create_manual(self.sysid, 191, True))
         await self._sdk.add_any_connection(self.url)
-        system = await self._sdk.first_autopilot(timeout_s=timeout_s)
+        system = await self._autopilot(timeout_s)
         if system is None:
-            raise LinkError(f"MAVSDK found no autopilot on {self.url} within {timeout_s:g} s")
+            raise LinkError(f"MAVSDK found no autopilot with system id {self.sysid} on "
+                            f"{self.url} within {timeout_s:g} s")
         self._system = system
         self.telemetry = TelemetryAsync(system)
         self.action = ActionAsync(system)
@@ -142,10 +168,20 @@ class MavsdkLink:
         self._run(self.offboard.start(), timeout_s)
 
     def send_setpoint(self, v_m_s: float, w_rad_s: float) -> None:
+        """Hand (v, w) to MAVSDK without waiting (it repeats the last setpoint at 20 Hz): the
+        control loop never blocks here; a setpoint still queued is replaced by the newer one."""
         if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s)):
             raise ValueError(f"setpoint must be finite, got ({v_m_s}, {w_rad_s})")
-        # MAVSDK repeats the last setpoint at 20 Hz by itself
-        self._run(self.offboard.set_velocity_body(self._velocity(v_m_s, w_rad_s)), 2.0)
+        if self._pending is not None and not self._pending.done():
+            self._pending.cancel()
+        self._pending = asyncio.run_coroutine_threadsafe(
+            self.offboard.set_velocity_body(self._velocity(v_m_s, w_rad_s)), self._loop)
+        self._pending.add_done_callback(self._setpoint_done)
+
+    def _setpoint_done(self, fut: Future) -> None:
+        if not fut.cancelled() and fut.exception() is not None:
+            self.setpoint_errors += 1
+            log.warning("MAVSDK setpoint failed: %s", fut.exception())
 
     def stop_stream(self) -> None:
         """MAVSDK resends the last setpoint at 20 Hz by itself and cannot pause that short of

@@ -114,6 +114,31 @@ def test_killed_agent_neighbours_hold(tmp_path):
     assert leftovers(str(out)) == []
 
 
+def test_rc_takeover_hands_the_vehicle_over_at_once(tmp_path):
+    """The pilot of vehicle 2 switches to POSCTL at 8 s: from the first step its agent sees the
+    mode, it stops streaming, says who took over, never re-enters OFFBOARD; the others keep
+    every hard limit."""
+    from swarm.field import recording
+
+    out = tmp_path / "run"
+    s = sitl(out, FIELD, 14, "--takeover", "2", "--takeover-at", "8")
+    assert s["hard_constraints_ok"], s["first_violation"]
+    taken = s["start_epoch_s"] + s["takeover_at_s"]
+    _, steps = recording.read(out / "inputs" / "agent_2.inputs")
+    steps = [st for st in steps if st.own is not None]
+    ran = [st for st in steps if st.own.guided]
+    after = [st for st in steps if st.now > ran[-1].now]
+    assert ran and after and after[0].own.mode == "POSCTL" and after[0].own.mode_class == "pilot"
+    assert not any(st.stream for st in after)  # hands off from the first step that saw it
+    assert after[0].now - taken < 0.3  # heartbeat at once + one 50 ms period, on 2 busy cores
+    assert not any(st.own.guided for st in after)  # never fought back
+    reasons = [json.loads(ln)["msg"].get("reason", "") for ln in
+               (out / "recording.jsonl").read_text().splitlines()
+               if '"agent": 2' in ln and "Telemetry" in ln]
+    assert any("autopilot took over (pilot): mode POSCTL" in r for r in reasons)
+    assert leftovers(str(out)) == []
+
+
 def test_monitor_shows_every_agent(tmp_path):
     out = tmp_path / "run"
     with process([sys.executable, "-m", "swarm", "sitl", str(FIELD), "--duration", "30",

@@ -13,6 +13,9 @@ from swarm.vehicle.mavlink_link import MavlinkHub, MavlinkLink
 from tests.integration.procs import Truth, free_udp_port, mock_vehicle
 
 pytestmark = pytest.mark.integration
+# these tests are the control loop and hold one setpoint for seconds: the link's setpoint
+# watchdog (which stops the stream 0.1 s after the newest setpoint by default) is set long
+HELD = 30.0
 
 
 @pytest.fixture
@@ -77,7 +80,7 @@ def test_mavsdk_px4_offboard_circle(truth):
 def test_pymavlink_ardupilot_guided_circle(truth):
     port = free_udp_port()
     with mock_vehicle(2, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port, "0,0,45"):
-        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=2)
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=2, watchdog_s=HELD)
         try:
             link.connect(10.0)
             assert link.flavour.name == "ardupilot"
@@ -117,7 +120,7 @@ def test_px4_failsafe_hold_after_1s(truth):
     port = free_udp_port()
     with mock_vehicle(3, "px4", [f"udpout:127.0.0.1:{port}"], truth.port,
                       extra=["--lag", "0.02", "--max-accel", "50"]):
-        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=3)
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=3, watchdog_s=HELD)
         try:
             link.connect(10.0)
             link.arm()
@@ -139,7 +142,7 @@ def test_ardupilot_failsafe_stop_after_3s_stays_guided(truth):
     port = free_udp_port()
     with mock_vehicle(4, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
                       extra=["--lag", "0.02", "--max-accel", "50"]):
-        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=4)
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=4, watchdog_s=HELD)
         try:
             link.connect(10.0)
             link.arm()
@@ -157,7 +160,7 @@ def test_ardupilot_failsafe_stop_after_3s_stays_guided(truth):
 def test_px4_refuses_offboard_without_stream():
     port = free_udp_port()
     with mock_vehicle(5, "px4", [f"udpout:127.0.0.1:{port}"]):
-        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=5)
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=5, watchdog_s=HELD)
         try:
             link.connect(10.0)
             link.arm()
@@ -177,7 +180,7 @@ def test_several_mocks_one_port_no_cross_talk(truth):
         with mock_vehicle(11, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port, "0,0,0"), \
                 mock_vehicle(12, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
                              "10,0,90"):
-            links = [MavlinkLink(sysid=s, hub=hub) for s in (11, 12)]
+            links = [MavlinkLink(sysid=s, hub=hub, watchdog_s=HELD) for s in (11, 12)]
             for ln in links:
                 ln.connect(10.0)
             assert links[0].state().x_m == pytest.approx(0.0, abs=0.05)
@@ -201,7 +204,7 @@ def test_several_mocks_one_port_no_cross_talk(truth):
 
 def test_link_notices_killed_mock_and_reconnects():
     port = free_udp_port()
-    link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=7)
+    link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=7, watchdog_s=HELD)
     try:
         with mock_vehicle(7, "px4", [f"udpout:127.0.0.1:{port}"]) as p:
             link.connect(10.0)
@@ -228,7 +231,7 @@ def test_signing_vehicle_ignores_unsigned_obeys_signed(tmp_path, truth):
     port = free_udp_port()
     with mock_vehicle(8, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
                       extra=["--signing-key", str(kf)]):
-        unsigned = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=8)
+        unsigned = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=8, watchdog_s=HELD)
         try:
             unsigned.connect(10.0)  # a receiver without a key still reads signed telemetry
             with pytest.raises(LinkError, match="not acknowledged"):
@@ -236,7 +239,8 @@ def test_signing_vehicle_ignores_unsigned_obeys_signed(tmp_path, truth):
             assert not unsigned.state().armed
         finally:
             unsigned.close()
-        signed = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=8, signing_key=key)
+        signed = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=8, signing_key=key,
+                             watchdog_s=HELD)
         try:
             signed.connect(10.0)
             signed.arm()
@@ -250,7 +254,7 @@ def test_ardupilot_setpoint_rules_raw_mavlink(truth):
     port = free_udp_port()
     with mock_vehicle(9, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
                       extra=["--lag", "0.02", "--max-accel", "50", "--param", "CRUISE_SPEED=2"]):
-        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=9)
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=9, watchdog_s=HELD)
         try:
             link.connect(10.0)
             link.arm()
@@ -277,3 +281,86 @@ def test_ardupilot_setpoint_rules_raw_mavlink(truth):
             assert last["w"] == pytest.approx(-0.4, abs=0.01)  # NED clockwise = ENU negative
         finally:
             link.close()
+
+
+@pytest.mark.parametrize("autopilot, name, value, ptype, bytewise", [
+    ("px4", "COM_OBL_RC_ACT", 5, 6, True), ("px4", "COM_OF_LOSS_T", 0.5, 9, False),
+    ("ardupilot", "FS_GCS_ENABLE", 2, 2, False), ("ardupilot", "GUID_TIMEOUT", 2.5, 9, False)])
+def test_typed_parameters_read_back_as_each_autopilot_encodes_them(autopilot, name, value, ptype,
+                                                                  bytewise):
+    """PX4 puts an INT32's bytes into PARAM_VALUE's float (5 arrives as 7e-45), ArduPilot casts;
+    the link decodes both to the value that was set."""
+    import struct
+
+    port = free_udp_port()
+    with mock_vehicle(21, autopilot, [f"udpout:127.0.0.1:{port}"],
+                      extra=["--param", f"{name}={value}"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=21, watchdog_s=HELD)
+        raw = []
+        try:
+            link.connect(10.0)
+            orig = link._handle
+
+            def spy(msg):
+                if msg.get_type() == "PARAM_VALUE":
+                    raw.append((msg.param_value, msg.param_type))
+                orig(msg)
+
+            link._handle = spy
+            assert link.read_params([name]) == {name: value}
+        finally:
+            link.close()
+    wire, wire_type = raw[-1]
+    assert wire_type == ptype
+    if bytewise:
+        assert struct.pack("<f", wire) == struct.pack("<i", value)
+    else:
+        assert wire == pytest.approx(value)
+
+
+def test_a_stalled_control_loop_trips_the_px4_failsafe(truth):
+    """The caller stops producing setpoints while the link's transmit thread lives: the stream
+    stops after the watchdog (0.1 s) and PX4's COM_OF_LOSS_T (1 s) switches to HOLD."""
+    port = free_udp_port()
+    with mock_vehicle(22, "px4", [f"udpout:127.0.0.1:{port}"], truth.port):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=22, watchdog_s=0.1)
+        try:
+            link.connect(10.0)
+            link.arm()
+            link.start_guided()
+            t_end = time.monotonic() + 1.0
+            while time.monotonic() < t_end:  # a healthy 20 Hz loop for 1 s, paced by truth
+                link.send_setpoint(1.0, 0.0)
+                t0 = time.monotonic()
+                truth.wait_for(lambda s, t0=t0: s[-1]["rx"] > t0 + 0.05, 1.0)
+            t_last = time.monotonic()  # ... then the loop stalls
+            assert truth.wait_for(lambda s: any(x["sysid"] == 22 and x["mode"] == "HOLD"
+                                                and x["rx"] > t_last for x in s), 5.0)
+            t_hold = next(x["rx"] for x in truth.of(22) if x["rx"] > t_last
+                          and x["mode"] == "HOLD")
+            assert link.watchdog_trips == 1
+        finally:
+            link.close()
+    assert 1.0 <= t_hold - t_last <= 1.0 + 0.3  # COM_OF_LOSS_T + 0.3 s
+
+
+def test_mavsdk_takes_the_autopilot_with_its_own_system_id():
+    """Two PX4 mocks on one port: the link for system 2 reads system 2, not the first heard;
+    a system id nobody has is a LinkError naming it."""
+    from swarm.vehicle.mavsdk_link import MavsdkLink
+
+    port = free_udp_port()
+    with mock_vehicle(1, "px4", [f"udpout:127.0.0.1:{port}"], start="0,0,0"), \
+            mock_vehicle(2, "px4", [f"udpout:127.0.0.1:{port}"], start="7,3,0"):
+        link = MavsdkLink(f"udpin:127.0.0.1:{port}", sysid=2)
+        try:
+            link.connect(15.0)
+            assert (link.state().x_m, link.state().y_m) == pytest.approx((7.0, 3.0), abs=0.05)
+        finally:
+            link.close()
+        nobody = MavsdkLink(f"udpin:127.0.0.1:{port}", sysid=9)
+        try:
+            with pytest.raises(LinkError, match="no autopilot with system id 9"):
+                nobody.connect(3.0)
+        finally:
+            nobody.close()

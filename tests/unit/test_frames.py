@@ -62,3 +62,50 @@ def test_latlon_round_trip_and_known_value():
     assert (x, y) == pytest.approx((120.0, -35.0), abs=1e-6)
     assert frames.deg_to_e7(47.3977419) == 473977419
     assert frames.e7_to_deg(473977419) == pytest.approx(47.3977419)
+
+
+@pytest.mark.parametrize("value, ptype, wire_hex", [
+    (5, 6, "05000000"),  # PX4 INT32 COM_OBL_RC_ACT = 5: 7.0e-45 as a float
+    (-3, 6, "fdffffff"),
+    (70000, 5, "70110100"),
+    (200, 1, "c8000000"),
+    (-2, 4, "feff0000"),
+])
+def test_px4_integer_parameters_travel_bytewise(value, ptype, wire_hex):
+    import struct
+
+    wire = frames.param_to_wire(value, ptype, bytewise=True)
+    assert struct.pack("<f", wire).hex() == wire_hex
+    assert frames.param_from_wire(wire, ptype, bytewise=True) == value
+    # read as a plain float, the way a C-cast decoder would, it is nonsense
+    assert frames.param_from_wire(wire, ptype, bytewise=False) != value
+
+
+def test_ardupilot_parameters_are_numeric_casts_and_floats_pass_through():
+    assert frames.param_to_wire(5, 2, bytewise=False) == 5.0
+    assert frames.param_from_wire(5.0, 2, bytewise=False) == 5.0
+    assert frames.param_to_wire(1.25, 9, bytewise=True) == 1.25
+    assert frames.param_from_wire(1.25, 9, bytewise=True) == 1.25
+
+
+@pytest.mark.parametrize("url, expected", [
+    ("udpin:127.0.0.1:14540", "udpin://127.0.0.1:14540"),
+    ("udp:127.0.0.1:14540", "udpin://127.0.0.1:14540"),  # pymavlink's udp: listens
+    ("udpout:10.0.0.2:14550", "udpout://10.0.0.2:14550"),
+    ("tcp:127.0.0.1:5760", "tcpout://127.0.0.1:5760"),
+    ("/dev/ttyACM0", "serial:///dev/ttyACM0:57600"),
+    ("/dev/ttyAMA0,921600", "serial:///dev/ttyAMA0:921600"),
+    ("serial:/dev/ttyUSB0", "serial:///dev/ttyUSB0:57600"),
+    ("udpin://0.0.0.0:1", "udpin://0.0.0.0:1"),
+])
+def test_mavsdk_urls_from_pymavlink_style(url, expected):
+    from swarm.vehicle.mavsdk_link import mavsdk_url
+
+    assert mavsdk_url(url) == expected
+
+
+def test_mavsdk_url_rejects_what_it_cannot_express():
+    from swarm.vehicle.mavsdk_link import mavsdk_url
+
+    with pytest.raises(ValueError, match="cannot express 'COM3'"):
+        mavsdk_url("COM3")

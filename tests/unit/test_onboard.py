@@ -46,6 +46,14 @@ def test_no_command_keeps_the_phase_and_the_vehicle_moves_starting_on():
     assert list(out) == [P.RUNNING, P.STARTING, P.STARTING, P.IDLE]
     assert ph.on_vehicle(np.array([P.HOLDING]), np.array([True]), np.array([True]),
                          np.array([True]))[0] == P.HOLDING
+    # the autopilot leaving the guided mode (or disarming) while RUNNING hands it over
+    r = np.full(3, P.RUNNING)
+    out = ph.on_vehicle(r, np.array([1, 1, 0], bool), np.array([1, 0, 1], bool),
+                        np.zeros(3, bool))
+    assert list(out) == [P.RUNNING, P.PREEMPTED, P.PREEMPTED]
+    # and PREEMPTED never goes back by itself
+    assert ph.on_vehicle(np.array([P.PREEMPTED]), np.array([True]), np.array([True]),
+                         np.array([False]))[0] == P.PREEMPTED
 
 
 def test_policy_known_values():
@@ -243,3 +251,19 @@ def test_clock_offsets_move_the_stamps():
     ta = next(t for t in a.snapshot().tracks if t.source == "1")
     tb = next(t for t in b.snapshot().tracks if t.source == "1")
     assert ta.age_s == pytest.approx(0.0) and tb.age_s == pytest.approx(-0.5)
+
+
+def test_a_pilot_takeover_stops_the_stream_at_once_and_waits_for_a_new_start(core):
+    c, m = core
+    own = _own(*m.p_init[1], m.theta_init[1])
+    c.step(Inputs(0.0, own, _everyone(m, 0.0), action=Action.START))
+    pilot = dataclasses.replace(own, guided=False, mode="POSCTL", mode_class="pilot")
+    r = c.step(Inputs(0.05, pilot, _everyone(m, 0.05)))
+    assert r.telemetry.phase == "preempted" and not r.setpoint.stream
+    assert r.setpoint.request == Request.NONE
+    assert r.telemetry.reason == ("autopilot took over (pilot): mode POSCTL; waiting for a new "
+                                  "start")
+    r = c.step(Inputs(0.10, own, _everyone(m, 0.10)))  # guided again (not by us): still hands off
+    assert r.telemetry.phase == "preempted" and not r.setpoint.stream
+    r = c.step(Inputs(0.15, own, _everyone(m, 0.15), action=Action.START))
+    assert r.telemetry.phase == "running" and r.setpoint.request == Request.ENGAGE
