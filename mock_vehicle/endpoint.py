@@ -30,6 +30,13 @@ MAV_CMD_REQUEST_MESSAGE = 512
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 MAV_CMD_GET_HOME_POSITION = 410
+MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT = 1, 30, 32, 33
+MSG_EXTENDED_SYS_STATE = 245
+STREAMED = (MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT,
+            MSG_EXTENDED_SYS_STATE)
+# REQUEST_DATA_STREAM groups, as ArduPilot's GCS_MAVLink streams them (of what the mock sends)
+STREAM_GROUPS = {2: (MSG_SYS_STATUS,), 6: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),
+                 10: (MSG_ATTITUDE,)}
 MSG_AUTOPILOT_VERSION = 148
 MSG_HOME_POSITION = 242
 SENSORS = 0x1 | 0x2 | 0x4 | 0x20 | 0x10000000  # gyro, accel, mag, gps, prearm check
@@ -55,6 +62,35 @@ class Options:
     seed: int = 0
 
 
+@dataclass
+class _Port:
+    """One MAVLink port's stream rates (message id -> interval s, None = off)."""
+
+    intervals: dict[int, float | None]
+    due: dict[int, float] = field(default_factory=dict)
+
+    def set_interval(self, msg_id: int, interval_us: float,
+                     defaults: dict[int, float | None]) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 off, 0 the default rate, else microseconds."""
+        if msg_id not in STREAMED:
+            return MAV_RESULT_UNSUPPORTED
+        if interval_us < 0:
+            self.intervals[msg_id] = None
+        elif interval_us == 0:
+            self.intervals[msg_id] = defaults.get(msg_id)
+        else:
+            self.intervals[msg_id] = interval_us / 1e6
+        self.due.pop(msg_id, None)
+        return MAV_RESULT_ACCEPTED
+
+    def request_stream(self, stream_id: int, rate_hz: int, start: int) -> None:
+        """REQUEST_DATA_STREAM (ArduPilot's SRx groups; 0 = every group)."""
+        groups = STREAM_GROUPS.values() if stream_id == 0 else [STREAM_GROUPS.get(stream_id, ())]
+        for msg_id in (m for g in groups for m in g):
+            self.intervals[msg_id] = 1.0 / rate_hz if start and rate_hz > 0 else None
+            self.due.pop(msg_id, None)
+
+
 class MockVehicle:
     def __init__(self, opt: Options) -> None:
         import random
@@ -72,6 +108,7 @@ class MockVehicle:
                                                  source_component=fl.MAV_COMP_ID_AUTOPILOT1,
                                                  autoreconnect=True)
                       for url in opt.endpoints]
+        self.ports = [_Port(self._default_intervals()) for _ in self.conns]
         self.rejected_unsigned = 0
         for c in self.conns:
             if opt.signing_key is not None:
@@ -120,36 +157,49 @@ class MockVehicle:
             self.opt.vehicle_type, ap.flavour.autopilot_id, ap.flavour.base_mode(ap.armed, ap.mode),
             ap.custom_mode, 4 if ap.armed else 3))
 
-    def telemetry(self) -> None:
+    def _message(self, msg_id: int, tb: int):
+        """A sender for one streamed message (planar state converted at the MAVLink edge)."""
         s = self.state
-        sig = self.opt.gps_noise_m
-        x = s.x_m + (self.rng.gauss(0, sig) if sig else 0.0)
-        y = s.y_m + (self.rng.gauss(0, sig) if sig else 0.0)
-        vx = s.v_m_s * math.cos(s.theta_rad)
-        vy = s.v_m_s * math.sin(s.theta_rad)
-        n, e, d = frames.enu_to_ned(x, y, self.opt.altitude_m)
-        vn, ve, vd = frames.enu_to_ned(vx, vy, 0.0)
+        if msg_id in (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT):
+            sig = self.opt.gps_noise_m
+            x = s.x_m + (self.rng.gauss(0, sig) if sig else 0.0)
+            y = s.y_m + (self.rng.gauss(0, sig) if sig else 0.0)
+            n, e, d = frames.enu_to_ned(x, y, self.opt.altitude_m)
+            vn, ve, vd = frames.enu_to_ned(s.v_m_s * math.cos(s.theta_rad),
+                                           s.v_m_s * math.sin(s.theta_rad), 0.0)
         yaw = frames.heading_to_yaw(s.theta_rad)
-        yaw_rate = frames.turn_rate_to_yaw_rate(s.w_rad_s)
-        lat, lon = frames.enu_to_latlon(x, y, self.opt.home[0], self.opt.home[1])
-        alt_mm = int(round((self.opt.home[2] + self.opt.altitude_m) * 1000))
-        tb = self.boot_ms()
-
-        def send(m) -> None:
-            m.local_position_ned_send(tb, n, e, d, vn, ve, vd)
-            m.attitude_send(tb, 0.0, 0.0, yaw, 0.0, 0.0, yaw_rate)
-            m.global_position_int_send(tb, frames.deg_to_e7(lat), frames.deg_to_e7(lon), alt_mm,
-                                       int(round(self.opt.altitude_m * 1000)),
-                                       frames.mps_to_cmps(vn), frames.mps_to_cmps(ve),
-                                       frames.mps_to_cmps(vd), frames.yaw_to_cdeg(yaw))
-
-        self._all(send)
-
-    def status(self) -> None:
-        self._all(lambda m: m.sys_status_send(SENSORS, SENSORS, SENSORS, 200, 12600, -1, -1, 0,
-                                              0, 0, 0, 0, 0))
+        if msg_id == MSG_LOCAL_POSITION_NED:
+            return lambda m: m.local_position_ned_send(tb, n, e, d, vn, ve, vd)
+        if msg_id == MSG_ATTITUDE:
+            rate = frames.turn_rate_to_yaw_rate(s.w_rad_s)
+            return lambda m: m.attitude_send(tb, 0.0, 0.0, yaw, 0.0, 0.0, rate)
+        if msg_id == MSG_GLOBAL_POSITION_INT:
+            lat, lon = frames.enu_to_latlon(x, y, self.opt.home[0], self.opt.home[1])
+            alt_mm = int(round((self.opt.home[2] + self.opt.altitude_m) * 1000))
+            return lambda m: m.global_position_int_send(
+                tb, frames.deg_to_e7(lat), frames.deg_to_e7(lon), alt_mm,
+                int(round(self.opt.altitude_m * 1000)), frames.mps_to_cmps(vn),
+                frames.mps_to_cmps(ve), frames.mps_to_cmps(vd), frames.yaw_to_cdeg(yaw))
+        if msg_id == MSG_SYS_STATUS:
+            return lambda m: m.sys_status_send(SENSORS, SENSORS, SENSORS, 200, 12600, -1, -1, 0,
+                                               0, 0, 0, 0, 0)
         landed = 1 if self.opt.vehicle_type == fl.MAV_TYPE_GROUND_ROVER else 2
-        self._all(lambda m: m.extended_sys_state_send(0, landed))
+        return lambda m: m.extended_sys_state_send(0, landed)
+
+    def streams(self, now_m: float) -> None:
+        """Every port's due messages: each port streams what it was asked for (PX4 starts with
+        its onboard-mode defaults, ArduPilot with nothing, its SRx rates being 0)."""
+        tb = self.boot_ms()
+        for c, port in zip(self.conns, self.ports):
+            for msg_id, interval in port.intervals.items():
+                if interval is None or now_m < port.due.get(msg_id, 0.0):
+                    continue
+                nxt = port.due.get(msg_id, now_m) + interval
+                port.due[msg_id] = nxt if nxt > now_m else now_m + interval
+                try:
+                    self._message(msg_id, tb)(c.mav)
+                except OSError as exc:  # peer not there yet (udpout) or gone
+                    log.debug("send failed: %s", exc)
 
     def truth(self) -> None:
         s = self.state
@@ -209,8 +259,21 @@ class MockVehicle:
                 float(msg.param_value), fl_.param_types.get(name, fl.PARAM_REAL32),
                 fl_.param_bytewise)
             self._param_value(conn, name)
+        elif t == "REQUEST_DATA_STREAM":
+            self._port(conn).request_stream(msg.req_stream_id, msg.req_message_rate,
+                                            msg.start_stop)
         elif t == "MISSION_REQUEST_LIST":
             conn.mav.mission_count_send(msg.get_srcSystem(), msg.get_srcComponent(), 0)
+
+    def _default_intervals(self) -> dict[int, float | None]:
+        if not self.opt.flavour.streams_by_default:
+            return {}
+        tel = 1.0 / self.opt.telemetry_rate_hz
+        return {MSG_LOCAL_POSITION_NED: tel, MSG_ATTITUDE: tel, MSG_GLOBAL_POSITION_INT: tel,
+                MSG_SYS_STATUS: 1.0, MSG_EXTENDED_SYS_STATE: 1.0}
+
+    def _port(self, conn) -> _Port:
+        return self.ports[self.conns.index(conn)]
 
     def _param_value(self, conn, name: str) -> None:
         """PARAM_VALUE in the autopilot's encoding: its type, integers bytewise on PX4."""
@@ -242,7 +305,8 @@ class MockVehicle:
                 return MAV_RESULT_ACCEPTED
             return MAV_RESULT_UNSUPPORTED
         if c == MAV_CMD_SET_MESSAGE_INTERVAL:
-            return MAV_RESULT_ACCEPTED
+            return self._port(conn).set_interval(int(msg.param1), msg.param2,
+                                                 self._default_intervals())
         return MAV_RESULT_UNSUPPORTED
 
     def _position_target(self, msg, now: float) -> None:
@@ -293,7 +357,7 @@ class MockVehicle:
     def run(self) -> None:
         dt = 1.0 / self.opt.physics_rate_hz
         t_next = time.monotonic()
-        next_tel = next_hb = t_next
+        next_hb = t_next
         last_phys = t_next
         self.heartbeat()
         try:
@@ -324,14 +388,9 @@ class MockVehicle:
                 self.state = dynamics.step(self.state, v, w, now_m - last_phys, self.opt.limits)
                 last_phys = now_m
                 self.truth()
-                if now_m >= next_tel:
-                    self.telemetry()
-                    next_tel += 1.0 / self.opt.telemetry_rate_hz
-                    if next_tel < now_m:
-                        next_tel = now_m + 1.0 / self.opt.telemetry_rate_hz
+                self.streams(now_m)
                 if now_m >= next_hb:
                     self.heartbeat()
-                    self.status()
                     next_hb += 1.0
                 t_next += dt
                 sleep = t_next - time.monotonic()

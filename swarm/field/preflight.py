@@ -26,11 +26,21 @@ from swarm.mesh.zenoh_mesh import ZenohMesh
 from swarm.scenario import build
 
 # what the agent expects of the autopilot's failsafes: (parameter, test, description)
+# PX4: COM_OF_LOSS_T and COM_OBL_RC_ACT from commander_params.c (the offboard-loss failsafe);
+# COM_RCL_EXCEPT bit 2 = Offboard (RC loss ignored while offboard), COM_RC_IN_MODE 4 = no stick
+# input (a swarm without a transmitter): either keeps an absent transmitter from failing every
+# vehicle out of offboard at once. ArduPilot: GUID_TIMEOUT (Rover/Parameters.cpp); the GCS
+# failsafe counts only heartbeats from SYSID_MYGCS, not the agent's, so FS_GCS_ENABLE must be 0
+# (GUID_TIMEOUT is what catches a lost agent).
 EXPECTED = {
-    "px4": [("COM_OF_LOSS_T", lambda v: 0.0 < v <= 1.0, "in (0, 1] s"),
-            ("COM_OBL_RC_ACT", lambda v: int(v) == 5, "5 (Hold)")],
-    "ardupilot": [("GUID_TIMEOUT", lambda v: 0.0 < v <= 3.0, "in (0, 3] s"),
-                  ("FS_GCS_ENABLE", lambda v: True, "reported")],
+    "px4": [("COM_OF_LOSS_T", lambda v, p: 0.0 < v <= 1.0, "in (0, 1] s"),
+            ("COM_OBL_RC_ACT", lambda v, p: int(v) == 5, "5 (Hold)"),
+            ("COM_RCL_EXCEPT", lambda v, p: int(v) & 4 or int(p.get("COM_RC_IN_MODE", 0)) == 4,
+             "bit 2 (Offboard) set, or COM_RC_IN_MODE = 4"),
+            ("COM_RC_IN_MODE", lambda v, p: 0 <= int(v) <= 4, "0-4 (reported)")],
+    "ardupilot": [("GUID_TIMEOUT", lambda v, p: 0.0 < v <= 3.0, "in (0, 3] s"),
+                  ("FS_GCS_ENABLE", lambda v, p: int(v) == 0,
+                   "0 (the agent is not SYSID_MYGCS)")],
 }
 
 
@@ -75,7 +85,7 @@ def autopilot_rows(link, flavour: str) -> tuple[list[Row], tuple[float, float, f
     for name, test, desc in EXPECTED[fl_name]:
         val = params.get(name)
         rows.append(Row(f"param {name}", "missing" if val is None else f"{val:g}", desc,
-                        val is not None and test(val)))
+                        bool(val is not None and test(val, params))))
     valid = all(math.isfinite(x) for x in (st.x_m, st.y_m, st.heading_rad))
     rows.append(Row("position", f"({st.x_m:.2f}, {st.y_m:.2f}) m, heading "
                     f"{math.degrees(st.heading_rad):.1f} deg", "finite, fresh", valid))

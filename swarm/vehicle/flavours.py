@@ -71,6 +71,9 @@ class Flavour:
     pilot_modes: tuple[str, ...] = ()
     failsafe_modes: tuple[str, ...] = ()
     pilot_mode: str = ""  # what a pilot's RC mode switch selects in the mock (takeover)
+    # PX4 streams its onboard-mode set on a companion port by itself; ArduPilot streams on a
+    # port only what its SRx_ parameters or a REQUEST_DATA_STREAM / SET_MESSAGE_INTERVAL ask
+    streams_by_default: bool = True
 
     def mode_class(self, mode: str) -> str:
         """Whose mode it is: guided (ours), pilot (a manual mode on the RC switch), failsafe
@@ -133,10 +136,11 @@ PX4 = Flavour(
     failsafe_changes_mode=True,
     needs_prestream=True,
     default_params={"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0, "MAV_SYS_ID": 1.0,
-                    "GND_SPEED_MAX": 3.0},
+                    "GND_SPEED_MAX": 3.0, "COM_RCL_EXCEPT": 4.0, "COM_RC_IN_MODE": 0.0},
     # PX4 parameter definitions: COM_OBL_RC_ACT and MAV_SYS_ID are INT32, the others FLOAT;
     # src/modules/mavlink/mavlink_parameters.cpp send_param() copies the value's bytes
-    param_types={"COM_OBL_RC_ACT": PARAM_INT32, "MAV_SYS_ID": PARAM_INT32},
+    param_types={"COM_OBL_RC_ACT": PARAM_INT32, "MAV_SYS_ID": PARAM_INT32,
+                 "COM_RCL_EXCEPT": PARAM_INT32, "COM_RC_IN_MODE": PARAM_INT32},
     param_bytewise=True,
     pilot_modes=("MANUAL", "ALTCTL", "POSCTL", "STABILIZED"),
     failsafe_modes=("HOLD", "RTL", "LAND"),
@@ -167,6 +171,7 @@ ARDUPILOT = Flavour(
     pilot_modes=("MANUAL", "ACRO", "STEERING"),
     failsafe_modes=("HOLD", "RTL", "SMART_RTL"),
     pilot_mode="MANUAL",
+    streams_by_default=False,
     capabilities=(CAP_MISSION_FLOAT | CAP_PARAM_FLOAT | CAP_MISSION_INT | CAP_COMMAND_INT
                   | CAP_SET_ATTITUDE_TARGET | CAP_SET_POSITION_TARGET_LOCAL_NED | CAP_MAVLINK2
                   | CAP_MISSION_FENCE | CAP_MISSION_RALLY | CAP_FTP | CAP_PARAM_ENCODE_C_CAST),

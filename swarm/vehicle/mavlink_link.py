@@ -28,6 +28,7 @@ from swarm.vehicle.ports import VehicleState  # noqa: E402
 log = logging.getLogger("swarm.vehicle")
 
 HEARTBEAT_TIMEOUT_S = 3.0  # MAVSDK's value: no autopilot heartbeat this long = link lost
+STREAM_RETRY_S = 1.0  # no telemetry this long while heartbeats arrive: request the streams
 COMMAND_TIMEOUT_S = 0.5
 COMMAND_RETRIES = 3
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
@@ -129,6 +130,7 @@ class MavlinkLink:
         self.watchdog_s = watchdog_s
         self._fresh_until = -math.inf
         self.watchdog_trips = 0
+        self._next_stream_req = -math.inf
         self._stop = threading.Event()
         self._was_ok = False
         self.lost_count = 0
@@ -215,6 +217,27 @@ class MavlinkLink:
                 log.warning("vehicle %d: link lost (no heartbeat for %.1f s)", self.sysid,
                             now - self._hb_t)
                 self._cv.notify_all()
+            # heartbeats but no telemetry (a fresh or rebooted autopilot, an ArduPilot port
+            # whose SRx rates are 0): ask for the streams again, once a second
+            ask = ok and now - self._tel_t > STREAM_RETRY_S and now >= self._next_stream_req
+        if ask:
+            self._next_stream_req = now + STREAM_RETRY_S
+            self.request_streams()
+
+    def request_streams(self) -> None:
+        """SET_MESSAGE_INTERVAL for what the agent reads (both autopilots honour it), and
+        ArduPilot's REQUEST_DATA_STREAM groups too for firmware without it. Not waited for:
+        the telemetry arriving is the acknowledgement (``_check_health`` repeats it)."""
+        period_us = 1e6 / self.setpoint_rate_hz
+        for msg_id, us in ((32, period_us), (30, period_us), (33, period_us), (1, 1e6),
+                           (245, 1e6)):
+            self.hub.send(self.sysid, lambda m, i=msg_id, u=us: m.command_long_send(
+                self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, 511, 0, float(i), float(u), 0, 0, 0, 0, 0))
+        if self.flavour is not None and not self.flavour.streams_by_default:
+            rate = int(round(self.setpoint_rate_hz))
+            for stream_id, hz in ((6, rate), (10, rate), (2, 1)):  # POSITION, EXTRA1, STATUS
+                self.hub.send(self.sysid, lambda m, s=stream_id, r=hz: m.request_data_stream_send(
+                    self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, s, r, 1))
 
     def _send_setpoint_now(self, v: float, w: float) -> None:
         frame = fl.MAV_FRAME_BODY_NED

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import time
@@ -76,11 +77,13 @@ def test_good_setup_is_go(bundles):
 
 @pytest.mark.parametrize("case, kwargs, reason", [
     ("wrong failsafe", {"mock1_extra": ["--param", "COM_OF_LOSS_T=5"]},
-     "param COM_OF_LOSS_T: 5 (expected in (0, 1] s)"),
-    ("dead neighbour", {"agent2": False}, "neighbour 2: not heard"),
+     r"param COM_OF_LOSS_T: 5 \(expected in \(0, 1\] s\)"),
+    ("wrong RC-loss exception", {"mock1_extra": ["--param", "COM_RCL_EXCEPT=0"]},
+     r"param COM_RCL_EXCEPT: 0 \(expected bit 2 \(Offboard\) set"),
+    ("dead neighbour", {"agent2": False}, r"neighbour 2: not heard"),
     ("clock offset", {"agent2_extra": ["--inject-clock-offset", "0.5"]},
-     "clock offset to 2: +500"),
-    ("scenario hash", {"scenario2": "MODIFIED"}, "scenario hash of 2"),
+     r"clock offset to 2: \+(49\d|50\d)\.\d ms"),  # 0.5 s, measured
+    ("scenario hash", {"scenario2": "MODIFIED"}, r"scenario hash of 2"),
 ])
 def test_bad_setups_are_no_go_with_their_cause(bundles, tmp_path, case, kwargs, reason):
     if kwargs.get("scenario2") == "MODIFIED":
@@ -93,7 +96,7 @@ def test_bad_setups_are_no_go_with_their_cause(bundles, tmp_path, case, kwargs, 
         r = preflight(bundles)
     assert r.returncode == 1, r.stdout + r.stderr
     nogo = r.stdout.split("NO-GO:", 1)[1]
-    assert reason in nogo, r.stdout
+    assert re.search(reason, nogo), r.stdout
 
 
 def test_fleet_preflight_over_the_mesh(bundles, tmp_path):

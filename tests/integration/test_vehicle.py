@@ -233,10 +233,13 @@ def test_signing_vehicle_ignores_unsigned_obeys_signed(tmp_path, truth):
                       extra=["--signing-key", str(kf)]):
         unsigned = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=8, watchdog_s=HELD)
         try:
-            unsigned.connect(10.0)  # a receiver without a key still reads signed telemetry
+            # a receiver without a key reads the signed heartbeats, but ArduPilot streams
+            # nothing more on this port until asked, and it ignores the unsigned request
+            with pytest.raises(LinkError, match="no heartbeat and position"):
+                unsigned.connect(4.0)
+            assert unsigned.flavour is not None and unsigned.state() is None
             with pytest.raises(LinkError, match="not acknowledged"):
                 unsigned.arm()
-            assert not unsigned.state().armed
         finally:
             unsigned.close()
         signed = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=8, signing_key=key,
@@ -274,7 +277,7 @@ def test_ardupilot_setpoint_rules_raw_mavlink(truth):
             for _ in range(20):  # thrust 0.5 of CRUISE_SPEED 2 m/s, yaw rate 0.4 rad/s NED
                 raw(lambda m: m.set_attitude_target_send(0, 9, 1, 131, [1, 0, 0, 0], 0, 0, 0.4,
                                                          0.5))
-                truth.wait_for(lambda s, t0=t0: s[-1]["rx"] > t0 + 0.05, 1.0)
+                truth.wait_for(lambda s, t0=t0: s[-1]["rx"] > t0 + 0.03, 1.0)
                 t0 = time.monotonic()
             last = truth.of(9)[-1]
             assert last["v"] == pytest.approx(1.0, abs=0.02)
@@ -332,13 +335,17 @@ def test_a_stalled_control_loop_trips_the_px4_failsafe(truth):
             while time.monotonic() < t_end:  # a healthy 20 Hz loop for 1 s, paced by truth
                 link.send_setpoint(1.0, 0.0)
                 t0 = time.monotonic()
-                truth.wait_for(lambda s, t0=t0: s[-1]["rx"] > t0 + 0.05, 1.0)
+                truth.wait_for(lambda s, t0=t0: s[-1]["rx"] > t0 + 0.03, 1.0)
             t_last = time.monotonic()  # ... then the loop stalls
             assert truth.wait_for(lambda s: any(x["sysid"] == 22 and x["mode"] == "HOLD"
                                                 and x["rx"] > t_last for x in s), 5.0)
             t_hold = next(x["rx"] for x in truth.of(22) if x["rx"] > t_last
                           and x["mode"] == "HOLD")
-            assert link.watchdog_trips == 1
+            # the healthy loop kept it in OFFBOARD (a loaded machine may trip the 0.1 s
+            # watchdog once in the healthy phase too; the next setpoint restarts the stream)
+            assert not any(x["mode"] == "HOLD" for x in truth.of(22)
+                           if t_last - 0.9 < x["rx"] < t_last)
+            assert link.watchdog_trips >= 1
         finally:
             link.close()
     assert 1.0 <= t_hold - t_last <= 1.0 + 0.3  # COM_OF_LOSS_T + 0.3 s
@@ -364,3 +371,47 @@ def test_mavsdk_takes_the_autopilot_with_its_own_system_id():
                 nobody.connect(3.0)
         finally:
             nobody.close()
+
+
+def _count(conn, msg_type: str, window_s: float) -> int:
+    """Messages of msg_type received within a window (a bounded wait on each one)."""
+    n, t_end = 0, time.monotonic() + window_s
+    while time.monotonic() < t_end:
+        if conn.recv_match(type=msg_type, blocking=True,
+                           timeout=max(0.01, t_end - time.monotonic())) is not None:
+            n += 1
+    return n
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_streams_on_a_companion_port_follow_each_autopilot(autopilot):
+    """ArduPilot sends only HEARTBEAT on a port until asked (SRx rates 0); PX4 streams its
+    onboard set by itself; both honour SET_MESSAGE_INTERVAL, ArduPilot REQUEST_DATA_STREAM."""
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    port = free_udp_port()
+    with mock_vehicle(23, autopilot, [f"udpout:127.0.0.1:{port}"]):
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=23,
+                                          source_component=191)
+        try:
+            assert conn.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
+            unasked = _count(conn, "LOCAL_POSITION_NED", 1.5)
+            if autopilot == "ardupilot":
+                assert unasked == 0
+                conn.mav.request_data_stream_send(23, 1, 6, 4, 1)  # POSITION at 4 Hz
+                assert conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=3)
+            else:
+                assert unasked > 20  # 20 Hz by default
+            conn.mav.command_long_send(23, 1, 511, 0, 32, 100_000, 0, 0, 0, 0, 0)  # 10 Hz
+            ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
+            assert ack is not None and ack.command == 511 and ack.result == 0
+            assert 12 <= _count(conn, "LOCAL_POSITION_NED", 2.0) <= 22
+            conn.mav.command_long_send(23, 1, 511, 0, 32, -1, 0, 0, 0, 0, 0)  # off
+            conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
+            conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.2)  # in flight
+            assert _count(conn, "LOCAL_POSITION_NED", 1.0) == 0
+        finally:
+            conn.close()

@@ -92,3 +92,25 @@ def test_unit_files_verify():
              if ln.strip() and not re.search(r"Command /opt/swarm/venv/bin/swarm is not "
                                              r"executable", ln)]
     assert other == []
+
+
+@pytest.mark.parametrize("flavour, params, bad", [
+    ("px4", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
+             "COM_RC_IN_MODE": 0}, []),
+    ("px4", {"COM_OF_LOSS_T": 5.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
+             "COM_RC_IN_MODE": 0}, ["COM_OF_LOSS_T"]),
+    ("px4", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0, "COM_RCL_EXCEPT": 4,
+             "COM_RC_IN_MODE": 0}, ["COM_OBL_RC_ACT"]),
+    ("px4", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 0,
+             "COM_RC_IN_MODE": 0}, ["COM_RCL_EXCEPT"]),
+    ("px4", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 0,
+             "COM_RC_IN_MODE": 4}, []),
+    ("ardupilot", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0}, []),
+    ("ardupilot", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 1}, ["FS_GCS_ENABLE"]),
+    ("ardupilot", {"GUID_TIMEOUT": 5.0, "FS_GCS_ENABLE": 0}, ["GUID_TIMEOUT"]),
+])
+def test_each_wrong_failsafe_setting_is_a_no_go_naming_the_parameter(flavour, params, bad):
+    from swarm.field.preflight import EXPECTED
+
+    failed = [name for name, test, _ in EXPECTED[flavour] if not test(params[name], params)]
+    assert failed == bad
