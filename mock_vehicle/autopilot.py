@@ -25,6 +25,7 @@ class Autopilot:
     v_cmd: float = 0.0  # m/s forward
     w_cmd: float = 0.0  # rad/s counter-clockwise (ENU)
     last_setpoint_t: float = -math.inf
+    bearing_cmd: float | None = None  # PX4 rover: steer along this ENU heading (rad)
     events: list[str] = field(default_factory=list)  # STATUSTEXTs to send
     changed: bool = False  # mode or arming changed: send an extra heartbeat
     failsafe_active: bool = False
@@ -80,17 +81,19 @@ class Autopilot:
         self.failsafe_active = False
         self.v_cmd = self.w_cmd = 0.0
 
-    def setpoint(self, v: float, w: float, now: float) -> None:
-        """A (forward speed, ENU turn rate) setpoint arrived; it drives only in the guided mode."""
+    def setpoint(self, v: float, w: float, now: float, bearing: float | None = None) -> None:
+        """A (forward speed, ENU turn rate) setpoint arrived, or (speed, bearing) for a rover
+        that steers by velocity; it drives only in the guided mode."""
         self.last_setpoint_t = now
         if self.mode == self.flavour.guided_mode:
-            self.v_cmd, self.w_cmd = v, w
+            self.v_cmd, self.w_cmd, self.bearing_cmd = v, w, bearing
             if self.failsafe_active:
                 self.failsafe_active = False
 
     # ------------------------------------------------------------------ time
-    def tick(self, now: float) -> tuple[float, float]:
-        """Failsafes, then the (v, w) the vehicle should follow now."""
+    def tick(self, now: float, heading: float = 0.0) -> tuple[float, float]:
+        """Failsafes, then the (v, w) the vehicle should follow now (heading: ENU rad, for a
+        rover steering toward a bearing with its proportional yaw controller)."""
         guided = self.mode == self.flavour.guided_mode
         if guided and now - self.last_setpoint_t > self.setpoint_timeout_s:
             if self.flavour.failsafe_changes_mode:
@@ -104,6 +107,11 @@ class Autopilot:
                 self._say(f"target not received last {self.setpoint_timeout_s:.1f} secs, "
                           f"stopping")
                 self.v_cmd = self.w_cmd = 0.0
+                self.bearing_cmd = None
         if not (self.armed and self.mode == self.flavour.guided_mode) or self.failsafe_active:
             return 0.0, 0.0
+        if self.bearing_cmd is not None:
+            err = math.atan2(math.sin(self.bearing_cmd - heading),
+                             math.cos(self.bearing_cmd - heading))
+            return self.v_cmd, float(self.params.get("RO_YAW_P", self.flavour.rover_yaw_p)) * err
         return self.v_cmd, self.w_cmd

@@ -311,8 +311,14 @@ class MockVehicle:
 
     def _position_target(self, msg, now: float) -> None:
         mask = msg.type_mask
-        if msg.coordinate_frame not in fl.SETPOINT_FRAMES:
+        if msg.coordinate_frame not in self.opt.flavour.setpoint_frames:
             self.counters["ignored_setpoints"] += 1
+            if self.opt.flavour.name == "px4":  # ArduPilot drops other frames silently
+                self._statustext(f"SET_POSITION_TARGET_LOCAL_NED coordinate frame "
+                                 f"{msg.coordinate_frame} unsupported", severity=2)
+            return
+        if self.opt.flavour.steers_by_velocity(self.opt.vehicle_type):
+            self._rover_velocity(msg, now)
             return
         if self.opt.flavour.name == "ardupilot" and (mask & fl.ACCEL_IGNORE) != fl.ACCEL_IGNORE:
             self.counters["ignored_setpoints"] += 1
@@ -340,6 +346,25 @@ class MockVehicle:
             return
         self.counters["setpoints"] += 1
         self.ap.setpoint(v, w, now)
+
+    def _rover_velocity(self, msg, now: float) -> None:
+        """PX4 differential/Ackermann rover offboard: vx, vy (LOCAL_NED, or BODY_NED rotated by
+        the yaw) give speed and bearing; yaw, yaw rate and accelerations are ignored."""
+        if msg.type_mask & (fl.IGNORE_VX | fl.IGNORE_VY) or \
+                int(self.ap.params.get("MAV_FWDEXTSP", 1)) == 0:  # not forwarded to the rover
+            self.counters["ignored_setpoints"] += 1
+            return
+        vx, vy = float(msg.vx), float(msg.vy)
+        if not (math.isfinite(vx) and math.isfinite(vy)):
+            self.counters["ignored_setpoints"] += 1
+            return
+        speed = math.hypot(vx, vy)
+        if msg.coordinate_frame == fl.MAV_FRAME_BODY_NED:  # forward, right
+            bearing = self.state.theta_rad - math.atan2(vy, vx)
+        else:  # north, east
+            bearing = frames.yaw_to_heading(math.atan2(vy, vx))
+        self.counters["setpoints"] += 1
+        self.ap.setpoint(speed, 0.0, now, bearing if speed > 1e-3 else None)
 
     def _attitude_target(self, msg, now: float) -> None:
         mask = msg.type_mask
@@ -378,7 +403,7 @@ class MockVehicle:
                 if self.takeover_requested:
                     self.takeover_requested = False
                     self.ap.pilot_takeover()
-                v, w = self.ap.tick(self.now())
+                v, w = self.ap.tick(self.now(), self.state.theta_rad)
                 for text in self.ap.events:
                     self._statustext(text)
                 self.ap.events.clear()

@@ -27,6 +27,8 @@ MAV_FRAME_BODY_NED = 8
 MAV_FRAME_BODY_OFFSET_NED = 9
 SETPOINT_FRAMES = (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, MAV_FRAME_BODY_NED,
                    MAV_FRAME_BODY_OFFSET_NED)
+MAV_TYPE_SURFACE_BOAT = 11
+ROVER_TYPES = (MAV_TYPE_GROUND_ROVER, MAV_TYPE_SURFACE_BOAT)
 # SET_POSITION_TARGET_LOCAL_NED type_mask bits
 IGNORE_PX, IGNORE_PY, IGNORE_PZ = 1, 2, 4
 IGNORE_VX, IGNORE_VY, IGNORE_VZ = 8, 16, 32
@@ -34,6 +36,9 @@ IGNORE_AX, IGNORE_AY, IGNORE_AZ = 64, 128, 256
 IGNORE_YAW, IGNORE_YAW_RATE = 1024, 2048
 ACCEL_IGNORE = IGNORE_AX | IGNORE_AY | IGNORE_AZ
 VELOCITY_YAWRATE_MASK = 1479  # 0x05C7: vx, vy, vz and yaw_rate used (what MAVSDK sends)
+# vx, vy only: position, vz, acceleration, yaw and yaw rate ignored (a PX4 rover's velocity)
+VELOCITY_XY_MASK = (IGNORE_PX | IGNORE_PY | IGNORE_PZ | IGNORE_VZ | ACCEL_IGNORE | IGNORE_YAW
+                    | IGNORE_YAW_RATE)
 # SET_ATTITUDE_TARGET type_mask bits
 ATT_BODY_ROLL_RATE_IGNORE, ATT_BODY_PITCH_RATE_IGNORE, ATT_BODY_YAW_RATE_IGNORE = 1, 2, 4
 ATT_THROTTLE_IGNORE, ATT_ATTITUDE_IGNORE = 64, 128
@@ -74,6 +79,15 @@ class Flavour:
     # PX4 streams its onboard-mode set on a companion port by itself; ArduPilot streams on a
     # port only what its SRx_ parameters or a REQUEST_DATA_STREAM / SET_MESSAGE_INTERVAL ask
     streams_by_default: bool = True
+    setpoint_frames: tuple[int, ...] = SETPOINT_FRAMES  # SET_POSITION_TARGET_LOCAL_NED frames
+    # PX4 differential/Ackermann rovers ignore yaw and yaw rate in offboard and steer along the
+    # velocity vector (PX4 user guide, offboard mode, "MAVLink Offboard Control: Rover")
+    rover_steers_by_velocity: bool = False
+    rover_yaw_p: float = 2.0  # 1/s: the rover's proportional yaw controller (PX4 RO_YAW_P)
+
+    def steers_by_velocity(self, mav_type: int) -> bool:
+        """Whether a vehicle of this MAV_TYPE takes a velocity vector instead of a yaw rate."""
+        return self.rover_steers_by_velocity and mav_type in ROVER_TYPES
 
     def mode_class(self, mode: str) -> str:
         """Whose mode it is: guided (ours), pilot (a manual mode on the RC switch), failsafe
@@ -136,15 +150,21 @@ PX4 = Flavour(
     failsafe_changes_mode=True,
     needs_prestream=True,
     default_params={"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0, "MAV_SYS_ID": 1.0,
-                    "GND_SPEED_MAX": 3.0, "COM_RCL_EXCEPT": 4.0, "COM_RC_IN_MODE": 0.0},
+                    "GND_SPEED_MAX": 3.0, "COM_RCL_EXCEPT": 4.0, "COM_RC_IN_MODE": 0.0,
+                    "MAV_FWDEXTSP": 1.0, "RO_YAW_P": 2.0},
     # PX4 parameter definitions: COM_OBL_RC_ACT and MAV_SYS_ID are INT32, the others FLOAT;
     # src/modules/mavlink/mavlink_parameters.cpp send_param() copies the value's bytes
     param_types={"COM_OBL_RC_ACT": PARAM_INT32, "MAV_SYS_ID": PARAM_INT32,
-                 "COM_RCL_EXCEPT": PARAM_INT32, "COM_RC_IN_MODE": PARAM_INT32},
+                 "COM_RCL_EXCEPT": PARAM_INT32, "COM_RC_IN_MODE": PARAM_INT32,
+                 "MAV_FWDEXTSP": PARAM_INT32},
     param_bytewise=True,
     pilot_modes=("MANUAL", "ALTCTL", "POSCTL", "STABILIZED"),
     failsafe_modes=("HOLD", "RTL", "LAND"),
     pilot_mode="POSCTL",
+    # mavlink_receiver.cpp: any other frame is "SET_POSITION_TARGET_LOCAL_NED coordinate frame
+    # %d unsupported" (mavlink_log_critical) and dropped
+    setpoint_frames=(MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED),
+    rover_steers_by_velocity=True,
     capabilities=(CAP_MISSION_INT | CAP_COMMAND_INT | CAP_PARAM_ENCODE_BYTEWISE
                   | CAP_SET_ATTITUDE_TARGET | CAP_SET_POSITION_TARGET_LOCAL_NED | CAP_MAVLINK2
                   | CAP_MISSION_FENCE | CAP_MISSION_RALLY),

@@ -117,3 +117,13 @@ def param_from_wire(raw: float, param_type: int, bytewise: bool) -> float:
         return float(raw)
     size = struct.calcsize(code)
     return float(struct.unpack("<" + code, struct.pack("<f", raw)[:size])[0])
+
+
+def rover_velocity_ned(v_m_s: float, w_rad_s: float, heading_rad: float,
+                       yaw_p: float) -> tuple[float, float]:
+    """(v, w) for a rover that steers along its velocity vector with a proportional yaw
+    controller of gain yaw_p (1/s): speed v along the bearing heading + w / yaw_p, so that the
+    controller's yaw rate yaw_p * (bearing - heading) is w. Returns (north, east) m/s."""
+    bearing = heading_rad + w_rad_s / yaw_p
+    n, e, _ = enu_to_ned(v_m_s * math.cos(bearing), v_m_s * math.sin(bearing))
+    return n, e

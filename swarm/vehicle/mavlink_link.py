@@ -121,6 +121,8 @@ class MavlinkLink:
         self._armed = False
         self._pos: tuple[float, float, float, float] | None = None  # x, y, vx, vy (ENU)
         self._heading: float | None = None
+        self._mav_type = 0
+        self.rover_yaw_p = fl.PX4.rover_yaw_p  # read from the rover (RO_YAW_P) at connect
         self._tel_t = -math.inf
         self._waiters: list[_Waiter] = []
         self._setpoint = (0.0, 0.0)
@@ -151,6 +153,7 @@ class MavlinkLink:
                 if msg.type == fl.MAV_TYPE_ONBOARD_CONTROLLER:
                     return
                 self.flavour = fl.BY_AUTOPILOT_ID.get(msg.autopilot, self.flavour)
+                self._mav_type = msg.type
                 self._hb_t = now
                 self._custom_mode = msg.custom_mode
                 self._armed = bool(msg.base_mode & fl.MODE_FLAG_SAFETY_ARMED)
@@ -240,6 +243,14 @@ class MavlinkLink:
                     self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, s, r, 1))
 
     def _send_setpoint_now(self, v: float, w: float) -> None:
+        f = self.flavour
+        if f is not None and f.steers_by_velocity(self._mav_type) and self._heading is not None:
+            # a PX4 rover ignores yaw rate: the turn is a bearing lead (frames.rover_velocity_ned)
+            vn, ve = frames.rover_velocity_ned(v, w, self._heading, self.rover_yaw_p)
+            self.hub.send(self.sysid, lambda m: m.set_position_target_local_ned_send(
+                0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, fl.MAV_FRAME_LOCAL_NED,
+                fl.VELOCITY_XY_MASK, 0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            return
         frame = fl.MAV_FRAME_BODY_NED
         yaw_rate = frames.turn_rate_to_yaw_rate(w)
         self.hub.send(self.sysid, lambda m: m.set_position_target_local_ned_send(
@@ -261,6 +272,10 @@ class MavlinkLink:
         if not ok:
             raise LinkError(f"no heartbeat and position from system {self.sysid} on "
                             f"{self.hub.url} within {timeout_s:g} s")
+        if self.flavour.steers_by_velocity(self._mav_type):
+            gain = self.read_params(["RO_YAW_P"], timeout_s=2.0).get("RO_YAW_P")
+            if gain is not None and gain > 0:
+                self.rover_yaw_p = gain
 
     def state(self) -> VehicleState | None:
         with self._cv:

@@ -59,6 +59,7 @@ class MavsdkLink:
         self._mode = "UNKNOWN"
         self._t = -math.inf
         self._pending: Future | None = None
+        self._rover = False
         self.setpoint_errors = 0
 
     def _run(self, coro, timeout_s: float):
@@ -100,6 +101,9 @@ class MavsdkLink:
             raise LinkError(f"MAVSDK found no autopilot with system id {self.sysid} on "
                             f"{self.url} within {timeout_s:g} s")
         self._system = system
+        from mavsdk.asyncio import Vehicle
+
+        self._rover = (await system.vehicle_type()) == Vehicle.ROVER
         self.telemetry = TelemetryAsync(system)
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
@@ -158,13 +162,20 @@ class MavsdkLink:
         self._run(self.action.disarm(), timeout_s)
 
     def _velocity(self, v: float, w: float):
-        from mavsdk.asyncio.plugins.offboard import VelocityBodyYawspeed
+        """The offboard call for (v, w): a PX4 rover steers along a NED velocity (it ignores yaw
+        and yaw rate, frames.rover_velocity_ned), anything else flies VelocityBodyYawspeed."""
+        from mavsdk.asyncio.plugins.offboard import VelocityBodyYawspeed, VelocityNedYaw
 
+        if self._rover and self._heading is not None:
+            vn, ve = frames.rover_velocity_ned(v, w, self._heading, self.flavour.rover_yaw_p)
+            yaw = math.degrees(frames.heading_to_yaw(self._heading))
+            return self.offboard.set_velocity_ned(VelocityNedYaw(vn, ve, 0.0, yaw))
         # yawspeed is NED (clockwise positive), degrees: the ENU turn rate with its sign flipped
-        return VelocityBodyYawspeed(v, 0.0, 0.0, math.degrees(frames.turn_rate_to_yaw_rate(w)))
+        return self.offboard.set_velocity_body(
+            VelocityBodyYawspeed(v, 0.0, 0.0, math.degrees(frames.turn_rate_to_yaw_rate(w))))
 
     def start_guided(self, timeout_s: float = 5.0) -> None:
-        self._run(self.offboard.set_velocity_body(self._velocity(0.0, 0.0)), timeout_s)
+        self._run(self._velocity(0.0, 0.0), timeout_s)
         self._run(self.offboard.start(), timeout_s)
 
     def send_setpoint(self, v_m_s: float, w_rad_s: float) -> None:
@@ -174,8 +185,8 @@ class MavsdkLink:
             raise ValueError(f"setpoint must be finite, got ({v_m_s}, {w_rad_s})")
         if self._pending is not None and not self._pending.done():
             self._pending.cancel()
-        self._pending = asyncio.run_coroutine_threadsafe(
-            self.offboard.set_velocity_body(self._velocity(v_m_s, w_rad_s)), self._loop)
+        self._pending = asyncio.run_coroutine_threadsafe(self._velocity(v_m_s, w_rad_s),
+                                                         self._loop)
         self._pending.add_done_callback(self._setpoint_done)
 
     def _setpoint_done(self, fut: Future) -> None:
@@ -187,10 +198,10 @@ class MavsdkLink:
         """MAVSDK resends the last setpoint at 20 Hz by itself and cannot pause that short of
         leaving offboard (``hold``): the nearest safe thing is a zero setpoint."""
         if self._system is not None:
-            self._run(self.offboard.set_velocity_body(self._velocity(0.0, 0.0)), 2.0)
+            self._run(self._velocity(0.0, 0.0), 2.0)
 
     def hold(self, timeout_s: float = 3.0) -> None:
-        self._run(self.offboard.set_velocity_body(self._velocity(0.0, 0.0)), timeout_s)
+        self._run(self._velocity(0.0, 0.0), timeout_s)
         self._run(self.offboard.stop(), timeout_s)  # MAVSDK sends DO_SET_MODE HOLD
 
     def read_params(self, names: list[str], timeout_s: float = 3.0) -> dict[str, float]:

@@ -47,34 +47,80 @@ def _steady(samples: list[dict], v: float) -> list[dict]:
     return [s for s in samples if s["armed"] and abs(s["v"] - v) < 0.02 * v + 1e-3]
 
 
-def test_mavsdk_px4_offboard_circle(truth):
-    from swarm.vehicle.mavsdk_link import MavsdkLink
+def _make_link(backend: str, port: int, sysid: int):
+    if backend == "mavsdk":
+        from swarm.vehicle.mavsdk_link import MavsdkLink
 
+        return MavsdkLink(f"udpin://127.0.0.1:{port}", sysid=sysid)
+    return MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=sysid, watchdog_s=HELD)
+
+
+@pytest.mark.parametrize("backend", ["mavsdk", "pymavlink"])
+def test_px4_rover_turns_by_velocity_vector_with_either_backend(truth, backend):
+    """A PX4 rover ignores yaw rate in offboard: both links send (v, w) as a velocity whose
+    bearing leads the heading by w / yaw_p, streamed every period as the agent does; the rover
+    drives a circle of radius about v / |w|, turning the right way."""
     port = free_udp_port()
     with mock_vehicle(1, "px4", [f"udpout:127.0.0.1:{port}"], truth.port, "2,3,0"):
-        link = MavsdkLink(f"udpin://127.0.0.1:{port}", sysid=1)
+        link = _make_link(backend, port, 1)
         try:
             link.connect(15.0)
             st = link.state()
-            assert st is not None
             assert (st.x_m, st.y_m) == pytest.approx((2.0, 3.0), abs=0.05)
             assert st.heading_rad == pytest.approx(0.0, abs=0.02)
             link.arm()
             v, w = 1.0, -0.5  # a right turn: clockwise in ENU
             link.send_setpoint(v, w)
             link.start_guided()
-            link.send_setpoint(v, w)
             t0 = time.monotonic()
-            assert truth.wait_for(lambda s: len([x for x in s if x["rx"] > t0 + 1.0]) > 400,
-                                  timeout_s=15.0)
+            while time.monotonic() < t0 + 6.0:  # the control loop, paced by ground truth
+                link.send_setpoint(v, w)
+                t1 = time.monotonic()
+                truth.wait_for(lambda s, t1=t1: s[-1]["rx"] > t1 + 0.04, 1.0)
             st = link.state()
             assert st.mode == "OFFBOARD" and st.armed
             link.hold()
         finally:
             link.close()
-    samples = [s for s in _steady(truth.of(1), v) if s["rx"] > t0 + 1.0]
+    samples = [s for s in _steady(truth.of(1), v) if s["rx"] > t0 + 1.5]
     assert len(samples) > 200
-    _circle_check(samples, v, w)
+    xy = np.array([[s["x"], s["y"]] for s in samples])
+    th = np.unwrap([s["theta"] for s in samples])
+    _, r = fit_circle(xy)
+    # the bearing is computed from a heading up to one telemetry period old, so the turn is a
+    # little slower than w: measured radii 2.0-2.3 m for v / |w| = 2 m
+    assert r == pytest.approx(v / abs(w), rel=0.2)
+    assert np.sign(th[-1] - th[0]) == np.sign(w)
+
+
+def test_px4_rover_ignores_yaw_rate_and_px4_rejects_offset_frames(truth):
+    """Raw MAVLink: BODY_NED forward 1 m/s with a yaw rate drives a PX4 rover straight; frame 9
+    (BODY_OFFSET_NED, which ArduPilot takes) is dropped with PX4's critical STATUSTEXT."""
+    port = free_udp_port()
+    with mock_vehicle(24, "px4", [f"udpout:127.0.0.1:{port}"], truth.port, "0,0,0",
+                      extra=["--lag", "0.02", "--max-accel", "50"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=24, watchdog_s=HELD)
+        try:
+            link.connect(10.0)
+            link.arm()
+            link.start_guided()
+            link.stop_stream()
+            t0 = time.monotonic()
+            while time.monotonic() < t0 + 2.0:  # 20 Hz, paced by ground truth
+                link.hub.send(24, lambda m: m.set_position_target_local_ned_send(
+                    0, 24, 1, 8, 1479, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0.8))
+                t1 = time.monotonic()
+                truth.wait_for(lambda s, t1=t1: s[-1]["rx"] > t1 + 0.04, 1.0)
+            last = truth.of(24)[-1]
+            assert last["v"] == pytest.approx(1.0, abs=0.05) and abs(last["w"]) < 1e-6
+            assert abs(last["theta"]) < 1e-6
+            link.hub.send(24, lambda m: m.set_position_target_local_ned_send(
+                0, 24, 1, 9, 1479, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0.0))
+            with link._cv:
+                assert link._cv.wait_for(lambda: any(
+                    "coordinate frame 9" in t for t in link.statustexts), 3.0)  # 50 chars
+        finally:
+            link.close()
 
 
 def test_pymavlink_ardupilot_guided_circle(truth):
