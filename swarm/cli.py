@@ -96,7 +96,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     key = read_signing_key(args.signing_key) if args.signing_key else None
     opt = AgentOptions(load_scenario(args.config), args.agent, args.vehicle, _zenoh_arg(args),
                        args.backend, args.sysid, key, args.record, baud=args.baud,
-                       clock_offset_s=args.inject_clock_offset)
+                       clock_offset_s=args.inject_clock_offset,
+                       stall=tuple(args.inject_stall) if args.inject_stall else None)
     return Agent(opt).run()
 
 
@@ -114,12 +115,23 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     s = sitl.run(sitl.SitlOptions(args.config, args.duration, Path(args.out), args.plots,
                                   args.autopilot, args.kill_agent, args.kill_at,
                                   args.takeover, args.takeover_at,
+                                  stall=_fault(args.stall), sigstop=_fault(args.sigstop),
                                   bundles=args.bundles, start=not args.no_start))
     for k in ("hard_constraints_ok", "min_hard_margin_m", "final_max_abs_distance_error_m",
               "final_max_velocity_error_mps", "all_stopped_within_s", "recorded_messages"):
         print(f"{k:32s} {json.dumps(s.get(k))}")
     print(f"wrote {Path(args.out) / 'summary.json'}")
     return EXIT_OK if s["hard_constraints_ok"] else EXIT_NOGO
+
+
+def _fault(values: list[float] | None) -> tuple[int, float, float] | None:
+    """(agent, first time s, second time s) of a --stall or --sigstop option."""
+    if values is None:
+        return None
+    if values[0] != int(values[0]) or values[0] < 1 or min(values[1:]) < 0:
+        raise ConfigError("--stall/--sigstop", f"expected an agent number and two durations, "
+                                               f"got {values}")
+    return int(values[0]), values[1], values[2]
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
@@ -248,6 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="serial baud rate when --vehicle is a device (env SWARM_BAUD)")
     ag.add_argument("--record", help="write every input and output of the onboard core to this "
                                      "file (for swarm replay)")
+    ag.add_argument("--inject-stall", type=float, nargs=2, metavar=("AFTER_S", "FOR_S"),
+                    help="fault injection for tests: AFTER_S s after starting to run, the "
+                         "control loop blocks for FOR_S s (the process and its threads live)")
     ag.add_argument("--inject-clock-offset", type=float, default=0.0,
                     help="fault injection for tests: run this agent's clock ahead by S seconds")
     ag.add_argument("--log-level", default="INFO")
@@ -274,6 +289,11 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--takeover", type=int, help="fault injection: the pilot of vehicle I "
                                                   "switches to manual (SIGUSR1 to its mock) ...")
     si.add_argument("--takeover-at", type=float, default=10.0, help="... this many seconds in")
+    si.add_argument("--stall", type=float, nargs=3, metavar=("I", "AFTER_S", "FOR_S"),
+                    help="fault injection: agent I's control loop blocks FOR_S s, AFTER_S s "
+                         "after it starts running (its process and threads live)")
+    si.add_argument("--sigstop", type=float, nargs=3, metavar=("I", "AT_S", "FOR_S"),
+                    help="fault injection: SIGSTOP agent I AT_S s in, SIGCONT FOR_S s later")
     si.add_argument("--no-start", action="store_true",
                     help="leave the swarm idle (no start command): for preflight")
     si.add_argument("--bundles", help="run the processes of rendered bundles (secured mesh); "

@@ -53,6 +53,8 @@ class AgentOptions:
     impaired: bool = True  # apply [network] impairment to what this agent receives
     baud: int = 57600
     clock_offset_s: float = 0.0  # fault injection for tests: this agent's clock runs ahead
+    stall: tuple[float, float] | None = None  # fault injection: (after S s running, for D s)
+    # the control loop blocks while the process and the link's transmit thread live
 
 
 def own_state(st, now: float, now_m: float, flavour) -> OwnState | None:
@@ -89,6 +91,7 @@ class Agent:
         self.recorder: recording.Writer | None = None
         self._sync_stop = threading.Event()
         self._preflight = None
+        self._running_since: float | None = None
 
     def clock(self) -> float:
         """This agent's clock (Unix seconds), with the test-only injected offset."""
@@ -215,6 +218,7 @@ class Agent:
                     self.missed += 1
             last = now_m
             res = self._period(self.clock(), now_m)
+            self._maybe_stall(res, now_m)
             if now_m >= next_tel:
                 self._telemetry(self.clock(), res)
                 next_tel += 1.0 / TELEMETRY_RATE_HZ
@@ -224,6 +228,23 @@ class Agent:
                 time.sleep(wait)  # the loop's own pacing
             else:
                 next_t = time.monotonic()
+
+    def _maybe_stall(self, res: StepResult, now_m: float) -> None:
+        """The stall knob: once RUNNING for stall[0] s, this loop blocks for stall[1] s while
+        the process and the link's transmit thread go on (the watchdog then stops the stream)."""
+        if self.opt.stall is None:
+            return
+        if res.telemetry.phase == "running" and self._running_since is None:
+            self._running_since = now_m
+        if self._running_since is None or now_m - self._running_since < self.opt.stall[0]:
+            return
+        after, duration = self.opt.stall
+        self.opt.stall = None
+        log.warning("agent %d: fault injection: control loop stalled for %.1f s", self.i,
+                    duration)
+        t_end = now_m + duration
+        while time.monotonic() < t_end and self.running:  # the injected fault: no steps
+            time.sleep(min(0.05, max(0.0, t_end - time.monotonic())))
 
     def _period(self, now: float, now_m: float) -> StepResult:
         st = self.link.state()

@@ -65,6 +65,8 @@ class SitlOptions:
     kill_at_s: float = 0.0  # ... this long after the start
     takeover: int | None = None  # fault injection: the pilot of this vehicle takes over ...
     takeover_at_s: float = 0.0  # ... this long after the start (SIGUSR1 to its mock)
+    stall: tuple[int, float, float] | None = None  # (agent, after s, for s): its loop blocks
+    sigstop: tuple[int, float, float] | None = None  # (agent, at s, for s): SIGSTOP, SIGCONT
     bundles: str | None = None  # run the processes of rendered bundles (secured mesh)
     start: bool = True  # False: the swarm stays idle (preflight demonstrations)
     extra_agent_args: list[str] = field(default_factory=list)
@@ -215,7 +217,9 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
     for i in range(1, n + 1):
         procs.append(_spawn(f"mock_{i}", [
             py, "-m", "mock_vehicle", "--config", specs.config, "--agent", str(i), "--truth",
-            f"udp:127.0.0.1:{truth_port}", "--log-level", "INFO", *specs.mock_args[i - 1]],
+            f"udp:127.0.0.1:{truth_port}", "--truth-file",
+            str(out / "logs" / f"mock_{i}.truth.csv"), "--log-level", "INFO",
+            *specs.mock_args[i - 1]],
             out / "logs"))
     procs.append(_spawn("target", [py, "-m", "swarm", "target", specs.config, "--zenoh",
                                    str(specs.target)], out / "logs"))
@@ -224,9 +228,24 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
         agents.append(_spawn(f"agent_{i}", [
             py, "-m", "swarm", "agent", specs.config, "--agent", str(i), "--record",
             str(out / "inputs" / f"agent_{i}.inputs"), *specs.agent_args[i - 1],
-            *opt.extra_agent_args], out / "logs"))
+            *opt.extra_agent_args, *(["--inject-stall", str(opt.stall[1]), str(opt.stall[2])]
+                                     if opt.stall and opt.stall[0] == i else [])],
+            out / "logs"))
         procs.append(agents[-1])
     return agents
+
+
+def _sigstop(opt: SitlOptions, agents: list[Proc], epoch: float,
+             done: list[float]) -> list[float]:
+    """The freeze fault: SIGSTOP agent i at its time, SIGCONT after its duration."""
+    if not opt.sigstop or len(done) == 2:
+        return done
+    i, at, duration = opt.sigstop
+    due = epoch + at + (duration if done else 0.0)
+    if time.time() >= due:
+        os.killpg(agents[i - 1].popen.pid, signal.SIGCONT if done else signal.SIGSTOP)
+        done = [*done, time.time()]
+    return done
 
 
 def _wait_up(rec: _Recorder, procs: list[Proc], n: int, stop: threading.Event,
@@ -255,6 +274,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     procs: list[Proc] = []
     record_path = out / "recording.jsonl"
     killed_at = taken_at = None
+    frozen: list[float] = []  # SIGSTOP and SIGCONT times
     try:
         with ZenohMesh(specs.recorder) as mesh, open(record_path, "w", encoding="utf-8") as fh:
             rec = _Recorder(mesh, fh)
@@ -272,6 +292,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                         time.time() >= epoch + opt.kill_at_s:
                     os.killpg(agents[opt.kill_agent - 1].popen.pid, signal.SIGKILL)
                     killed_at = time.time()
+                frozen = _sigstop(opt, agents, epoch, frozen)
                 if opt.takeover and taken_at is None and \
                         time.time() >= epoch + opt.takeover_at_s:
                     mock = next(p for p in procs if p.name == f"mock_{opt.takeover}")
@@ -296,6 +317,9 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     if opt.kill_agent:
         summary["killed_agent"] = opt.kill_agent
         summary["killed_at_s"] = (killed_at - epoch) if killed_at else None
+    if opt.sigstop:
+        summary["sigstop_agent"] = opt.sigstop[0]
+        summary["sigstop_s"] = [t - epoch for t in frozen]
     if opt.takeover:
         summary["takeover_vehicle"] = opt.takeover
         summary["takeover_at_s"] = (taken_at - epoch) if taken_at else None

@@ -182,3 +182,41 @@ def test_secured_sitl_from_rendered_bundles(tmp_path):
         last = (out / "logs" / f"mock_{i}.log").read_text().strip().splitlines()[-1]
         assert "rejected unsigned: 0;" in last and "'setpoints': 0" not in last, last
     assert all(a["mode"] == "running" for a in s["agents"].values())
+
+
+def _truth(out: Path, i: int) -> list[dict]:
+    """A mock's ground-truth file (written for every sitl run)."""
+    rows = []
+    for ln in (out / "logs" / f"mock_{i}.truth.csv").read_text().splitlines()[1:]:
+        t, _, _, _, _, v, _, mode, _ = ln.split(",")
+        rows.append({"t": float(t), "v": float(v), "mode": mode})
+    return rows
+
+
+def test_a_stalled_and_a_frozen_agent_let_their_vehicles_failsafe(tmp_path):
+    """Agent 1's control loop blocks at 5 s for 3 s (its process and transmit thread live);
+    agent 4 is SIGSTOPped at 5 s for 3 s. Their setpoint streams stop and the PX4 vehicles' own
+    failsafe (HOLD) acts within COM_OF_LOSS_T + 0.3 s of the last setpoint; then each agent
+    finds its vehicle in HOLD and hands off; the swarm keeps every hard limit. (ArduPilot's
+    GUID_TIMEOUT stop under the same watchdog: tests/integration/test_vehicle.py.)"""
+    autopilot = "px4"
+    out = tmp_path / "run"
+    s = sitl(out, FIELD, 12, "--autopilot", autopilot, "--stall", "1", "5", "3", "--sigstop",
+             "4", "5", "3")
+    assert s["hard_constraints_ok"], s["first_violation"]
+    # the last setpoint each vehicle got before the fault, from the agents' recordings
+    from swarm.field import recording
+
+    bound = {"px4": 1.0, "ardupilot": 3.0}[autopilot] + 0.3
+    for agent in (1, 4):
+        _, steps = recording.read(out / "inputs" / f"agent_{agent}.inputs")
+        steps = list(steps)
+        k = max(i for i, st in enumerate(steps) if st.stream)  # the last setpoint it produced
+        last = steps[k].now  # the agent's clock is the host's here
+        assert steps[k + 1].now - last > 2.5  # the fault interrupted the loop right after it
+        rows = _truth(out, agent)
+        t_fs = next((r["t"] for r in rows if r["t"] > last and r["mode"] == "HOLD"), None)
+        assert t_fs is not None and t_fs - last <= bound, (agent, t_fs and t_fs - last)
+        # and after the fault the agent found its vehicle in HOLD: hands off (PREEMPTED)
+        assert steps[-1].own.mode == "HOLD" and steps[-1].own.mode_class == "failsafe"
+    assert leftovers(str(out)) == []

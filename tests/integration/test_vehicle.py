@@ -367,11 +367,14 @@ def test_typed_parameters_read_back_as_each_autopilot_encodes_them(autopilot, na
         assert wire == pytest.approx(value)
 
 
-def test_a_stalled_control_loop_trips_the_px4_failsafe(truth):
+@pytest.mark.parametrize("autopilot, timeout_s", [("px4", 1.0), ("ardupilot", 3.0)])
+def test_a_stalled_control_loop_trips_the_autopilot_failsafe(truth, autopilot, timeout_s):
     """The caller stops producing setpoints while the link's transmit thread lives: the stream
-    stops after the watchdog (0.1 s) and PX4's COM_OF_LOSS_T (1 s) switches to HOLD."""
+    stops after the watchdog (0.1 s) and the autopilot's own failsafe acts: PX4 HOLD after
+    COM_OF_LOSS_T, ArduPilot stops after GUID_TIMEOUT (still GUIDED)."""
     port = free_udp_port()
-    with mock_vehicle(22, "px4", [f"udpout:127.0.0.1:{port}"], truth.port):
+    with mock_vehicle(22, autopilot, [f"udpout:127.0.0.1:{port}"], truth.port,
+                      extra=["--lag", "0.02", "--max-accel", "50"]):
         link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=22, watchdog_s=0.1)
         try:
             link.connect(10.0)
@@ -383,18 +386,21 @@ def test_a_stalled_control_loop_trips_the_px4_failsafe(truth):
                 t0 = time.monotonic()
                 truth.wait_for(lambda s, t0=t0: s[-1]["rx"] > t0 + 0.03, 1.0)
             t_last = time.monotonic()  # ... then the loop stalls
-            assert truth.wait_for(lambda s: any(x["sysid"] == 22 and x["mode"] == "HOLD"
-                                                and x["rx"] > t_last for x in s), 5.0)
-            t_hold = next(x["rx"] for x in truth.of(22) if x["rx"] > t_last
-                          and x["mode"] == "HOLD")
-            # the healthy loop kept it in OFFBOARD (a loaded machine may trip the 0.1 s
-            # watchdog once in the healthy phase too; the next setpoint restarts the stream)
-            assert not any(x["mode"] == "HOLD" for x in truth.of(22)
-                           if t_last - 0.9 < x["rx"] < t_last)
+
+            def acted(x) -> bool:
+                return x["sysid"] == 22 and x["rx"] > t_last and (
+                    x["mode"] == "HOLD" if autopilot == "px4" else x["v"] < 0.5)
+
+            assert truth.wait_for(lambda s: any(acted(x) for x in s), timeout_s + 3.0)
+            t_fs = next(x["rx"] for x in truth.of(22) if acted(x))
+            # the healthy loop kept it driving (a loaded machine may trip the 0.1 s watchdog
+            # once in the healthy phase too; the next setpoint restarts the stream)
+            assert all(x["v"] > 0.5 for x in truth.of(22) if t_last - 0.5 < x["rx"] < t_last)
             assert link.watchdog_trips >= 1
+            assert link.state().mode == ("HOLD" if autopilot == "px4" else "GUIDED")
         finally:
             link.close()
-    assert 1.0 <= t_hold - t_last <= 1.0 + 0.3  # COM_OF_LOSS_T + 0.3 s
+    assert timeout_s <= t_fs - t_last <= timeout_s + 0.3
 
 
 def test_mavsdk_takes_the_autopilot_with_its_own_system_id():
