@@ -59,13 +59,17 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--agent", type=int, help="agent number (1..N) in --config")
     ap.add_argument("--max-speed", type=float, default=None, help="m/s (default: config or 3)")
     ap.add_argument("--max-turn-rate", type=float, default=None, help="deg/s (default 90)")
-    ap.add_argument("--max-accel", type=float, default=3.0, help="m/s^2")
+    ap.add_argument("--max-accel", type=float, default=None,
+                    help="m/s^2 (default: config or 3)")
     ap.add_argument("--lag", type=float, default=0.1, help="response time constant, s")
     ap.add_argument("--telemetry-rate", type=float, default=20.0, help="Hz")
     ap.add_argument("--physics-rate", type=float, default=200.0, help="Hz (>= 100)")
     ap.add_argument("--gps-noise", type=float, default=0.0, help="position noise std, m")
     ap.add_argument("--altitude", type=float, default=5.0, help="copter flight height, m")
-    ap.add_argument("--signing-key", help="file with the 32-byte MAVLink 2 signing key")
+    ap.add_argument("--signing-key", help="file with the 32-byte MAVLink 2 signing key (one "
+                                          "already provisioned into the autopilot)")
+    ap.add_argument("--signing-store", help="the autopilot's key storage: SETUP_SIGNING writes "
+                                            "it, the next boot reads it (ArduPilot flavour)")
     ap.add_argument("--truth", type=_hostport, help="udp:HOST:PORT for ground-truth JSON")
     ap.add_argument("--truth-file", help="CSV file for ground truth")
     ap.add_argument("--param", type=_param, action="append", default=[],
@@ -82,7 +86,7 @@ def options_from_args(a: argparse.Namespace):
         raise SystemExit(f"mock-vehicle: --sysid must be in 1..250, got {a.sysid}")
     if a.physics_rate < 100:
         raise SystemExit("mock-vehicle: --physics-rate must be at least 100 Hz")
-    max_speed, max_turn = 3.0, 90.0
+    max_speed, max_turn, max_accel = 3.0, 90.0, 3.0
     start = a.start
     if a.config:
         from swarm.config import load_scenario
@@ -99,6 +103,7 @@ def options_from_args(a: argparse.Namespace):
             start = (ag.position_m[0], ag.position_m[1], math.degrees(ag.heading_rad))
         max_speed = sc.vehicle.max_speed_m_s
         max_turn = math.degrees(sc.vehicle.max_turn_rate_rad_s)
+        max_accel = sc.vehicle.max_accel_m_s2
     start = start or (0.0, 0.0, 0.0)
     key = None
     if a.signing_key:
@@ -110,13 +115,16 @@ def options_from_args(a: argparse.Namespace):
             raise SystemExit("mock-vehicle: --signing-key must hold 32 bytes (or 64 hex digits)")
     lim = dynamics.Limits(a.max_speed if a.max_speed is not None else max_speed,
                           math.radians(a.max_turn_rate if a.max_turn_rate is not None
-                                       else max_turn), a.max_accel, math.radians(360.0), a.lag)
+                                       else max_turn),
+                          a.max_accel if a.max_accel is not None else max_accel,
+                          math.radians(360.0), a.lag)
     return Options(sysid=a.sysid, flavour=fl.flavour(a.autopilot), endpoints=a.mavlink,
                    vehicle_type=fl.MAV_TYPE_GROUND_ROVER if a.type == "rover"
                    else fl.MAV_TYPE_QUADROTOR,
                    home=a.home, start=(start[0], start[1], math.radians(start[2])), limits=lim,
                    telemetry_rate_hz=a.telemetry_rate, physics_rate_hz=a.physics_rate,
-                   gps_noise_m=a.gps_noise, signing_key=key, truth=a.truth,
+                   gps_noise_m=a.gps_noise, signing_key=key, signing_store=a.signing_store,
+                   truth=a.truth,
                    truth_file=a.truth_file,
                    altitude_m=a.altitude if a.type == "copter" else 0.0,
                    params=dict(a.param), seed=a.sysid)

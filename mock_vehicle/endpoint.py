@@ -54,7 +54,8 @@ class Options:
     telemetry_rate_hz: float = 20.0
     physics_rate_hz: float = 200.0
     gps_noise_m: float = 0.0
-    signing_key: bytes | None = None
+    signing_key: bytes | None = None  # a key already in the autopilot's storage
+    signing_store: str | None = None  # the autopilot's storage for a provisioned key
     truth: tuple[str, int] | None = None  # UDP (host, port) for ground truth
     truth_file: str | None = None
     altitude_m: float = 0.0  # copters fly as unicycles at this height
@@ -110,10 +111,11 @@ class MockVehicle:
                       for url in opt.endpoints]
         self.ports = [_Port(self._default_intervals()) for _ in self.conns]
         self.rejected_unsigned = 0
-        for c in self.conns:
-            if opt.signing_key is not None:
-                c.setup_signing(opt.signing_key, sign_outgoing=True,
-                                allow_unsigned_callback=self._allow_unsigned)
+        key = opt.signing_key
+        if key is None and opt.signing_store and os.path.exists(opt.signing_store):
+            with open(opt.signing_store, "rb") as fh:  # provisioned before this boot
+                key = fh.read()[:32]
+        self._activate_signing(key)
         self.truth_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if opt.truth else None
         # kept open for the vehicle's life and closed (flushed) in close() on every exit path
         self.truth_fh = (open(opt.truth_file, "w", encoding="utf-8")  # noqa: SIM115
@@ -126,6 +128,29 @@ class MockVehicle:
                          "ignored_setpoints": 0}
 
     # ------------------------------------------------------------------ helpers
+    def _activate_signing(self, key: bytes | None) -> None:
+        """Signing on every port (an all-zero key turns it off), as ArduPilot's
+        load_signing_key does (libraries/GCS_MAVLink/GCS_Signing.cpp)."""
+        for c in self.conns:
+            if key is None or not any(key):
+                c.disable_signing()
+            else:
+                c.setup_signing(key, sign_outgoing=True,
+                                allow_unsigned_callback=self._allow_unsigned)
+
+    def _setup_signing(self, msg) -> None:
+        """SETUP_SIGNING: ArduPilot saves the key to storage and activates it at once; the
+        PX4 flavour does not take keys this way (its signing is provisioned with PX4's tools)."""
+        if self.opt.flavour.name != "ardupilot":
+            log.info("SETUP_SIGNING ignored (PX4 flavour)")
+            return
+        key = bytes(msg.secret_key)
+        if self.opt.signing_store:
+            with open(self.opt.signing_store, "wb") as fh:
+                fh.write(key)
+        self._activate_signing(key)
+        log.info("signing %s by SETUP_SIGNING", "disabled" if not any(key) else "enabled")
+
     def _allow_unsigned(self, mav, msg_id: int) -> bool:
         # like MAVProxy's default: only radio status may come unsigned
         ok = msg_id in (109, 166)  # RADIO_STATUS, RADIO
@@ -259,6 +284,8 @@ class MockVehicle:
                 float(msg.param_value), fl_.param_types.get(name, fl.PARAM_REAL32),
                 fl_.param_bytewise)
             self._param_value(conn, name)
+        elif t == "SETUP_SIGNING":
+            self._setup_signing(msg)
         elif t == "REQUEST_DATA_STREAM":
             self._port(conn).request_stream(msg.req_stream_id, msg.req_message_rate,
                                             msg.start_stop)

@@ -143,6 +143,8 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
 def _cmd_keys(args: argparse.Namespace) -> int:
     from swarm.field import pki
 
+    if args.keys_cmd == "provision":
+        return _provision(args)
     d = Path(args.dir)
     if args.keys_cmd == "init":
         print(f"wrote {pki.init_ca(d, args.fleet)} (the CA key stays in {d}, owner-only)")
@@ -151,6 +153,26 @@ def _cmd_keys(args: argparse.Namespace) -> int:
             paths = pki.issue(d, name, args.address or [])
             print(f"issued {name}: {paths['cert']} (+ private key and MAVLink signing key, "
                   f"owner-only)")
+    return EXIT_OK
+
+
+def _provision(args: argparse.Namespace) -> int:
+    """``swarm keys provision BUNDLE``: the bundle's MAVLink key into its ArduPilot autopilot."""
+    from swarm.field.pki import read_signing_key
+    from swarm.field.preflight import read_env
+    from swarm.vehicle.mavlink_link import provision_signing
+
+    b = Path(args.bundle)
+    env = read_env(b / "agent.env")
+    key_path = b / "mavlink.key"
+    if not key_path.exists():
+        raise ConfigError(str(key_path), "this bundle has no MAVLink signing key (backend "
+                                         "mavsdk or an unsecured fleet)")
+    url = args.vehicle or env["SWARM_VEHICLE"]
+    fl_name = provision_signing(url, int(env["SWARM_SYSID"]), read_signing_key(key_path),
+                                int(env.get("SWARM_BAUD", "57600")))
+    print(f"{b.name}: signing key provisioned into the {fl_name} autopilot on {url}; a signed "
+          f"request was answered. Unsigned commands are now refused on every port but USB.")
     return EXIT_OK
 
 
@@ -309,6 +331,11 @@ def build_parser() -> argparse.ArgumentParser:
     kis.add_argument("names", nargs="+", help="vehicle ids (the certificate common names)")
     kis.add_argument("--dir", required=True)
     kis.add_argument("--address", action="append", help="IP address for the certificate")
+    kp = ksub.add_parser("provision", help="put a bundle's MAVLink signing key into its "
+                                           "ArduPilot autopilot (SETUP_SIGNING, trusted link)")
+    kp.add_argument("bundle", help="the vehicle's bundle folder")
+    kp.add_argument("--vehicle", help="autopilot URL for this once (default: the bundle's, "
+                                      "e.g. the USB port /dev/ttyACM0)")
     ky.set_defaults(func=_cmd_keys)
 
     dp = sub.add_parser("deploy", help="per-vehicle bundles from a fleet file")

@@ -181,6 +181,7 @@ class VehicleConfig:
     max_speed_m_s: float = 3.0
     max_turn_rate_rad_s: float = math.radians(90.0)
     control_rate_hz: float = 20.0
+    max_accel_m_s2: float = 3.0  # braking the safety filter keeps room for
 
 
 @dataclass(frozen=True)
@@ -355,6 +356,7 @@ def _vehicle(v: _Table) -> VehicleConfig:
         math.radians(v.number("max_turn_rate_deg", math.degrees(_V.max_turn_rate_rad_s),
                               positive=True)),
         v.number("control_rate_hz", _V.control_rate_hz, positive=True),
+        v.number("max_accel", _V.max_accel_m_s2, positive=True),
     )
     v.done()
     return out

@@ -42,6 +42,7 @@ SAFETY_SHARE = 0.5  # each end of an inter-agent edge may use this share of its 
 SAFETY_FLOOR_M = 0.02  # keep at least this much of every margin after a period
 N_SPEED_CANDIDATES = 24  # grid of forward speeds the safety filter considers
 N_ARC_POINTS = 4  # points along the period's arc at which the filter checks
+RESPONSE_S = 0.1  # s: a vehicle reaches a new speed command this much later (first-order lag)
 
 
 class Status(enum.IntEnum):
@@ -71,6 +72,7 @@ class Limits:
     max_speed_m_s: float
     max_turn_rate_rad_s: float
     dt_s: float  # control period
+    max_accel_m_s2: float = 3.0  # the vehicle's braking: the safety filter keeps room to stop
 
 
 @dataclass(frozen=True)
@@ -196,6 +198,7 @@ class BatchController:
             raise ValueError("batch edges must be grouped by owner, every agent owning one")
         self._owner_starts = np.flatnonzero(np.r_[True, own[1:] != own[:-1]])
         self.wmax = np.broadcast_to(np.asarray(limits.max_turn_rate_rad_s, float), (k,)).copy()
+        self.amax = np.broadcast_to(np.asarray(limits.max_accel_m_s2, float), (k,)).copy()
         self.funnel = FunnelState(np.ones(m), np.ones(m), np.zeros(m), np.zeros(m, dtype=bool))
         self.recovering = np.zeros(k, dtype=bool)
         self.relaxed_s = np.zeros(k)
@@ -375,6 +378,19 @@ class BatchController:
         self.relaxed_s += np.where(paused & act, dt, 0.0)
         return paused
 
+    def _room_to_stop(self, r_end, ix_end, iy_end, V, th_end, own, lo_ok, hi_ok) -> np.ndarray:
+        """(M, C): after the period the vehicle still moves at the candidate speed; what it
+        covers while stopping, along the edge, must fit inside the same share of the margin.
+        Without this a vehicle at 3 m/s reached a limit with 1.5 m of braking still to go
+        (seen in SITL: edge 1_2 7.5 cm beyond d_max next to a held neighbour)."""
+        rx = r_end[:, None, 0] + V * ix_end[:, None]  # (M, C) relative position at the end
+        ry = r_end[:, None, 1] + V * iy_end[:, None]
+        d_end = np.maximum(np.hypot(rx, ry), 1e-9)
+        along = (rx * np.cos(th_end)[:, None] + ry * np.sin(th_end)[:, None]) / d_end
+        stop = _stopping_distance(V, self.amax[own][:, None])
+        return (d_end + stop * np.maximum(along, 0.0) <= hi_ok[:, None]) & \
+            (d_end - stop * np.maximum(-along, 0.0) >= lo_ok[:, None])
+
     def _safety_filter(self, P: np.ndarray, Pdot: np.ndarray, d: np.ndarray,
                        theta: np.ndarray, v_nom: np.ndarray, w: np.ndarray,
                        skip: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -419,6 +435,8 @@ class BatchController:
         hi_ok = d + share * np.maximum(b.d_max - d - floor, 0.0)
         ok_edge = (dn2.min(axis=2) >= (lo_ok**2)[:, None]) & \
             (dn2.max(axis=2) <= (hi_ok**2)[:, None])  # (M, C)
+        ok_edge &= self._room_to_stop(r[:, -1, :], Ix[:, -1], Iy[:, -1], V[..., 0],
+                                      theta[own] + w[own] * dt, own, lo_ok, hi_ok)
         starts = self._owner_starts
         ok = np.logical_and.reduceat(ok_edge, starts, axis=0)  # (K, C); owners are contiguous
         none_ok = ~np.any(ok, axis=1)
@@ -435,6 +453,12 @@ class BatchController:
         v = cand[np.arange(K), best]
         v = np.where(skip, 0.0, v)
         return v, none_ok & ~skip, worst[np.arange(K), best]
+
+
+def _stopping_distance(v: np.ndarray, amax: np.ndarray) -> np.ndarray:
+    """Travel (m) of a vehicle commanded to stop from v (m/s): its response lag, then braking
+    at amax (m/s^2)."""
+    return v * RESPONSE_S + v * v / (2.0 * amax)
 
 
 def _max_scale(v0: np.ndarray, g: np.ndarray, vmax: np.ndarray) -> np.ndarray:

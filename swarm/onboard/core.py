@@ -86,7 +86,8 @@ class BatchCore:
         if len(rates) != 1:
             raise ValueError(f"one batch needs one control rate, got {sorted(rates)}")
         self.dt = 1.0 / rates.pop()
-        batches, self.views, sources, vmax, wmax, stale = [], [], [], [], [], []
+        batches, self.views, sources, stale = [], [], [], []
+        vmax, wmax, amax = [], [], []
         for m, idx in groups:
             views = [m.local_view(i) for i in idx]
             batches.append(ctl.make_batch(views, m.d_min, m.d_max, m.scenario.control.mu_m))
@@ -96,11 +97,12 @@ class BatchCore:
                 stale += [m.scenario.sensing.stale_after_s] * (len(v.neighbours) + 1)
             vmax += [m.scenario.vehicle.max_speed_m_s] * len(idx)
             wmax += [m.scenario.vehicle.max_turn_rate_rad_s] * len(idx)
+            amax += [m.scenario.vehicle.max_accel_m_s2] * len(idx)
         b = ctl.concat_batches(batches)
         self.batch = b
         self.K = b.self_idx.size
         self.controller = ctl.BatchController(b, ctl.Limits(np.array(vmax), np.array(wmax),
-                                                            self.dt))
+                                                            self.dt, np.array(amax)))
         own = np.zeros(b.n_vertices, dtype=bool)
         own[b.self_idx] = True
         self.track_vertex = np.flatnonzero(~own)  # tracks are the non-self vertex rows

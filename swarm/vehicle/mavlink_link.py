@@ -380,3 +380,46 @@ class MavlinkLink:
         self.hub.unregister(self)
         if self._own_hub:
             self.hub.close()
+
+
+SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z: MAVLink 2 signing timestamps count from it
+
+
+def provision_signing(url: str, sysid: int, key: bytes, baud: int = 57600,
+                      timeout_s: float = 10.0) -> str:
+    """Put a MAVLink 2 signing key into an ArduPilot autopilot (SETUP_SIGNING over a trusted
+    link: USB, or the companion port before signing is on) and prove it works: a signed
+    request is answered. Returns the autopilot's flavour name; LinkError says what failed.
+
+    ArduPilot saves the key to storage and enables signing on every port at once
+    (GCS_Signing.cpp); PX4 takes its key another way, so a PX4 autopilot is refused here with
+    the fix named.
+    """
+    if len(key) != 32:
+        raise LinkError("a MAVLink signing key is 32 bytes")
+    conn = mavutil.mavlink_connection(url, baud=baud, source_system=sysid,
+                                      source_component=fl.MAV_COMP_ID_ONBOARD_COMPUTER)
+    try:
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=timeout_s,
+                             condition=f"HEARTBEAT.get_srcSystem() == {sysid} and "
+                                       f"HEARTBEAT.get_srcComponent() == 1")
+        if hb is None:
+            raise LinkError(f"no heartbeat from system {sysid} on {url} within {timeout_s:g} s")
+        if hb.autopilot != fl.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            raise LinkError(f"system {sysid} is not ArduPilot (autopilot id {hb.autopilot}): "
+                            f"provision a PX4 key with PX4's own tools, or use this vehicle "
+                            f"unsigned (bundle backend mavsdk or no signing key)")
+        stamp = int((time.time() - SIGNING_EPOCH_S) * 1e5)
+        for _ in range(3):  # no acknowledgement exists for SETUP_SIGNING: send it a few times
+            conn.mav.setup_signing_send(sysid, fl.MAV_COMP_ID_AUTOPILOT1, key, stamp)
+        conn.setup_signing(key, sign_outgoing=True, initial_timestamp=stamp + 1000)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            conn.mav.command_long_send(sysid, fl.MAV_COMP_ID_AUTOPILOT1, 512, 0, 148, 0, 0, 0,
+                                       0, 0, 0)
+            ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0)
+            if ack is not None and ack.command == 512 and ack.result == 0:
+                return "ardupilot"
+        raise LinkError(f"system {sysid} did not answer a signed request after SETUP_SIGNING")
+    finally:
+        conn.close()

@@ -184,6 +184,27 @@ def test_secured_sitl_from_rendered_bundles(tmp_path):
     assert all(a["mode"] == "running" for a in s["agents"].values())
 
 
+def _min_margins(out: Path, exclude: tuple[str, ...]) -> float:
+    """The smallest margin to a hard limit over the run (ground truth at 50 Hz), edges in
+    ``exclude`` left out."""
+    import numpy as np
+
+    from swarm.config import load_scenario
+    from swarm.scenario import build
+
+    m = build(load_scenario(FIELD))
+    rows = (out / "timeseries.csv").read_text().splitlines()
+    hdr = rows[0].split(",")
+    data = np.array([[float(x) for x in r.split(",")] for r in rows[1:]])
+    worst = np.inf
+    for k, name in enumerate(m.names):
+        if name in exclude:
+            continue
+        d = data[:, hdr.index(f"d_{name}")]
+        worst = min(worst, float(np.min(np.minimum(d - m.d_min[k], m.d_max[k] - d))))
+    return worst
+
+
 def _truth(out: Path, i: int) -> list[dict]:
     """A mock's ground-truth file (written for every sitl run)."""
     rows = []
@@ -201,9 +222,12 @@ def test_a_stalled_and_a_frozen_agent_let_their_vehicles_failsafe(tmp_path):
     GUID_TIMEOUT stop under the same watchdog: tests/integration/test_vehicle.py.)"""
     autopilot = "px4"
     out = tmp_path / "run"
-    s = sitl(out, FIELD, 12, "--autopilot", autopilot, "--stall", "1", "5", "3", "--sigstop",
-             "4", "5", "3")
-    assert s["hard_constraints_ok"], s["first_violation"]
+    sitl(out, FIELD, 12, "--autopilot", autopilot, "--stall", "1", "5", "3", "--sigstop", "4",
+         "5", "3")
+    # a held vehicle cannot follow the target: its own target edge may open beyond its range
+    # (nobody controls both ends); every other edge, the ring edges to the held vehicles
+    # included, stays inside its limits
+    assert _min_margins(out, exclude=("1_0", "4_0")) > 0.0
     # the last setpoint each vehicle got before the fault, from the agents' recordings
     from swarm.field import recording
 

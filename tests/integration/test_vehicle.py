@@ -284,18 +284,26 @@ def test_signing_vehicle_ignores_unsigned_obeys_signed(tmp_path, truth):
             with pytest.raises(LinkError, match="no heartbeat and position"):
                 unsigned.connect(4.0)
             assert unsigned.flavour is not None and unsigned.state() is None
-            with pytest.raises(LinkError, match="not acknowledged"):
-                unsigned.arm()
         finally:
             unsigned.close()
-        signed = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=8, signing_key=key,
-                             watchdog_s=HELD)
-        try:
-            signed.connect(10.0)
-            signed.arm()
-            assert signed.state().armed
-        finally:
-            signed.close()
+        _unsigned_refused_signed_obeyed(port, 8, key)
+
+
+def _unsigned_refused_signed_obeyed(port: int, sysid: int, key: bytes) -> None:
+    unsigned = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=sysid, watchdog_s=HELD)
+    try:
+        with pytest.raises(LinkError, match="not acknowledged"):
+            unsigned.arm()
+    finally:
+        unsigned.close()
+    signed = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=sysid, signing_key=key,
+                         watchdog_s=HELD)
+    try:
+        signed.connect(10.0)
+        signed.arm()
+        assert signed.state().armed
+    finally:
+        signed.close()
 
 
 def test_ardupilot_setpoint_rules_raw_mavlink(truth):
@@ -467,3 +475,44 @@ def test_streams_on_a_companion_port_follow_each_autopilot(autopilot):
             assert _count(conn, "LOCAL_POSITION_NED", 1.0) == 0
         finally:
             conn.close()
+
+
+def test_signing_key_provisioned_into_an_ardupilot_autopilot(tmp_path):
+    """`swarm keys provision BUNDLE` sends SETUP_SIGNING over the trusted link; from then on the
+    autopilot obeys only signed commands, and a reboot keeps the key (its storage)."""
+    import subprocess
+    import sys
+
+    key = bytes(range(1, 33))
+    bundle = tmp_path / "rover3"
+    bundle.mkdir()
+    (bundle / "mavlink.key").write_text(key.hex() + "\n")
+    port = free_udp_port()
+    (bundle / "agent.env").write_text(f"SWARM_VEHICLE=udpin:127.0.0.1:{port}\nSWARM_SYSID=26\n")
+    store = tmp_path / "storage.bin"
+    mock = ["--signing-store", str(store)]
+    with mock_vehicle(26, "ardupilot", [f"udpout:127.0.0.1:{port}"], extra=mock):
+        r = subprocess.run([sys.executable, "-m", "swarm", "keys", "provision", str(bundle)],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert "a signed request was answered" in r.stdout
+    assert store.read_bytes() == key
+    with mock_vehicle(26, "ardupilot", [f"udpout:127.0.0.1:{port}"], extra=mock):  # rebooted
+        _unsigned_refused_signed_obeyed(port, 26, key)
+
+
+def test_a_px4_autopilot_is_refused_naming_the_fix(tmp_path):
+    import subprocess
+    import sys
+
+    bundle = tmp_path / "rover1"
+    bundle.mkdir()
+    (bundle / "mavlink.key").write_text(bytes(32).hex() + "\n")
+    port = free_udp_port()
+    (bundle / "agent.env").write_text(f"SWARM_VEHICLE=udpin:127.0.0.1:{port}\nSWARM_SYSID=27\n")
+    with mock_vehicle(27, "px4", [f"udpout:127.0.0.1:{port}"]):
+        r = subprocess.run([sys.executable, "-m", "swarm", "keys", "provision", str(bundle)],
+                           capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "is not ArduPilot" in r.stderr and "PX4's own tools" in r.stderr
+    assert "Traceback" not in r.stderr
