@@ -38,6 +38,7 @@ from swarm.scenario import ScenarioModel
 # only; q = 1 suits a target that accelerates gently. R is fixed here until the filters take
 # it from the reported GNSS accuracy.
 NEIGHBOUR_NOISE = dict(q=20.0, r_pos=0.05, r_vel=0.1, init_vel_std=3.0)
+OWN_STALE_S = 0.5  # s: an own state older than this is not commanded from (link lost)
 TARGET_NOISE = dict(q=1.0, r_pos=0.1, r_vel=0.1, init_vel_std=3.0)
 
 
@@ -52,6 +53,7 @@ class BatchInputs:
     armed: np.ndarray
     guided: np.ndarray
     link_ok: np.ndarray
+    own_age: np.ndarray | None = None  # (K,) s since the own state was measured (None: 0)
     obs_track: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # (J,)
     obs_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (J,) sender stamps
     obs_z: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))  # (J, axis, p/v)
@@ -136,7 +138,9 @@ class BatchCore:
         states = policy.track_states(tr.initialised, self.left, tr.age(now_t), self.stale_after)
         hold = policy.hold_causes(states, self.track_is_target, self.track_owner, K)
         P, Pd = self._vertices(inp, states, now_t)
-        running = (self.phase == Phase.RUNNING) & inp.link_ok
+        # never command from a stale own state (after a freeze the link's cache is old)
+        fresh = inp.link_ok if inp.own_age is None else inp.link_ok & (inp.own_age <= OWN_STALE_S)
+        running = (self.phase == Phase.RUNNING) & fresh
         active = running & (hold == policy.HOLD_NONE)
         with np.errstate(all="ignore"):
             out = self.controller.step_arrays(P, Pd, inp.heading, self._a0, active)
@@ -144,8 +148,7 @@ class BatchCore:
         stale = ctl.stale_command()
         return BatchOutputs(
             v=np.where(active, out.v, 0.0), w=np.where(active, out.w, 0.0),
-            stream=((self.phase == Phase.STARTING) | (self.phase == Phase.RUNNING))
-            & inp.link_ok,
+            stream=((self.phase == Phase.STARTING) | (self.phase == Phase.RUNNING)) & fresh,
             request=request, phase=self.phase.copy(),
             status=np.where(held, int(stale.status), out.status),
             reason=np.where(held, int(stale.reason), out.reason), hold=hold,
@@ -265,6 +268,7 @@ class OnboardCore:
             armed=np.array([bool(own and own.armed)]),
             guided=np.array([bool(own and own.guided)]),
             link_ok=np.array([bool(own and own.link_ok)]),
+            own_age=np.array([inp.now - own.t_s if own else math.inf]),
             obs_track=np.array([self._track_of[o.source] for o in obs], dtype=np.intp),
             obs_t=np.array([o.t_s for o in obs], dtype=float), obs_z=z,
             obs_has_vel=np.array([math.isfinite(o.vx_m_s) and math.isfinite(o.vy_m_s)
@@ -314,6 +318,8 @@ class OnboardCore:
             return f"request failed: {inp.request_failed}"
         if inp.own is None or not inp.own.link_ok:
             return "vehicle link lost (no autopilot heartbeat)"
+        if inp.now - inp.own.t_s > OWN_STALE_S:
+            return f"own state {inp.now - inp.own.t_s:.1f} s old: not commanding"
         if phase != Phase.RUNNING:
             if phase == Phase.PREEMPTED:
                 own = inp.own

@@ -119,11 +119,18 @@ def param_from_wire(raw: float, param_type: int, bytewise: bool) -> float:
     return float(struct.unpack("<" + code, struct.pack("<f", raw)[:size])[0])
 
 
+BEARING_SPEED_M_S = 0.01  # the least speed that still carries a bearing (a turn on the spot)
+
+
 def rover_velocity_ned(v_m_s: float, w_rad_s: float, heading_rad: float,
                        yaw_p: float) -> tuple[float, float]:
     """(v, w) for a rover that steers along its velocity vector with a proportional yaw
     controller of gain yaw_p (1/s): speed v along the bearing heading + w / yaw_p, so that the
-    controller's yaw rate yaw_p * (bearing - heading) is w. Returns (north, east) m/s."""
+    controller's yaw rate yaw_p * (bearing - heading) is w. A turn on the spot (v = 0, w != 0)
+    has no velocity direction: it is sent at BEARING_SPEED_M_S, which a differential rover
+    turns toward on the spot. Returns (north, east) m/s."""
+    if abs(v_m_s) < BEARING_SPEED_M_S and w_rad_s != 0.0:
+        v_m_s = BEARING_SPEED_M_S
     bearing = heading_rad + w_rad_s / yaw_p
     n, e, _ = enu_to_ned(v_m_s * math.cos(bearing), v_m_s * math.sin(bearing))
     return n, e

@@ -109,3 +109,14 @@ def test_mavsdk_url_rejects_what_it_cannot_express():
 
     with pytest.raises(ValueError, match="cannot express 'COM3'"):
         mavsdk_url("COM3")
+
+
+def test_rover_velocity_leads_the_heading_by_w_over_k_and_turns_on_the_spot():
+    # heading east, w = +0.5 rad/s, k = 2: bearing 0.25 rad north of east, speed kept
+    n, e = frames.rover_velocity_ned(2.0, 0.5, 0.0, 2.0)
+    assert (n, e) == pytest.approx((2.0 * math.sin(0.25), 2.0 * math.cos(0.25)))
+    # a turn on the spot still carries a bearing, at the least speed
+    n, e = frames.rover_velocity_ned(0.0, -1.0, math.pi / 2, 2.0)
+    assert math.hypot(n, e) == pytest.approx(frames.BEARING_SPEED_M_S)
+    assert math.atan2(n, e) == pytest.approx(math.pi / 2 - 0.5)
+    assert frames.rover_velocity_ned(0.0, 0.0, 1.0, 2.0) == (0.0, 0.0)

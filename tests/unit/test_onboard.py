@@ -203,7 +203,8 @@ def test_target_never_seen_or_stale_holds_with_a_zero_setpoint(core):
     assert r.setpoint.stream and (r.setpoint.v_m_s, r.setpoint.w_rad_s) == (0.0, 0.0)
     assert r.telemetry.reason == "holding: no estimate of target yet"
     c.step(Inputs(0.1, own, _everyone(m, 0.1)))
-    r = c.step(Inputs(2.0, own, _everyone(m, 2.0, skip=(0,))))  # target 1.9 s old
+    r = c.step(Inputs(2.0, dataclasses.replace(own, t_s=2.0),
+                      _everyone(m, 2.0, skip=(0,))))  # target 1.9 s old
     assert (r.setpoint.v_m_s, r.setpoint.w_rad_s) == (0.0, 0.0)
     assert "target estimate stale" in r.telemetry.reason and r.telemetry.status == "fallback"
 
@@ -267,3 +268,14 @@ def test_a_pilot_takeover_stops_the_stream_at_once_and_waits_for_a_new_start(cor
     assert r.telemetry.phase == "preempted" and not r.setpoint.stream
     r = c.step(Inputs(0.15, own, _everyone(m, 0.15), action=Action.START))
     assert r.telemetry.phase == "running" and r.setpoint.request == Request.ENGAGE
+
+
+def test_a_stale_own_state_is_never_commanded_from(core):
+    """After a freeze the link's cached vehicle state is old: no setpoint until it is fresh."""
+    c, m = core
+    own = _own(*m.p_init[1], m.theta_init[1])
+    c.step(Inputs(0.0, own, _everyone(m, 0.0), action=Action.START))
+    r = c.step(Inputs(3.0, own, _everyone(m, 3.0)))  # the own state is 3 s old
+    assert not r.setpoint.stream and "own state 3.0 s old" in r.telemetry.reason
+    r = c.step(Inputs(3.05, dataclasses.replace(own, t_s=3.04), _everyone(m, 3.05)))
+    assert r.setpoint.stream and r.telemetry.phase == "running"
