@@ -47,6 +47,16 @@ def _steady(samples: list[dict], v: float) -> list[dict]:
     return [s for s in samples if s["armed"] and abs(s["v"] - v) < 0.02 * v + 1e-3]
 
 
+def _every_period(truth, seconds: float, send) -> None:
+    """Call send() about every 40 ms for ``seconds``: a control loop, paced by the arrival of
+    ground-truth samples (a bounded wait on each), not by sleeping."""
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        send()
+        t1 = time.monotonic()
+        truth.wait_for(lambda s, t1=t1: s[-1]["rx"] > t1 + 0.04, 1.0)
+
+
 def _make_link(backend: str, port: int, sysid: int):
     if backend == "mavsdk":
         from swarm.vehicle.mavsdk_link import MavsdkLink
@@ -73,10 +83,7 @@ def test_px4_rover_turns_by_velocity_vector_with_either_backend(truth, backend):
             link.send_setpoint(v, w)
             link.start_guided()
             t0 = time.monotonic()
-            while time.monotonic() < t0 + 6.0:  # the control loop, paced by ground truth
-                link.send_setpoint(v, w)
-                t1 = time.monotonic()
-                truth.wait_for(lambda s, t1=t1: s[-1]["rx"] > t1 + 0.04, 1.0)
+            _every_period(truth, 6.0, lambda: link.send_setpoint(v, w))  # the control loop
             st = link.state()
             assert st.mode == "OFFBOARD" and st.armed
             link.hold()
@@ -105,12 +112,9 @@ def test_px4_rover_ignores_yaw_rate_and_px4_rejects_offset_frames(truth):
             link.arm()
             link.start_guided()
             link.stop_stream()
-            t0 = time.monotonic()
-            while time.monotonic() < t0 + 2.0:  # 20 Hz, paced by ground truth
-                link.hub.send(24, lambda m: m.set_position_target_local_ned_send(
-                    0, 24, 1, 8, 1479, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0.8))
-                t1 = time.monotonic()
-                truth.wait_for(lambda s, t1=t1: s[-1]["rx"] > t1 + 0.04, 1.0)
+            _every_period(truth, 2.0, lambda: link.hub.send(24, lambda m: (
+                m.set_position_target_local_ned_send(0, 24, 1, 8, 1479, 0, 0, 0, 1.0, 0, 0, 0, 0,
+                                                     0, 0, 0.8))))
             last = truth.of(24)[-1]
             assert last["v"] == pytest.approx(1.0, abs=0.05) and abs(last["w"]) < 1e-6
             assert abs(last["theta"]) < 1e-6
@@ -388,11 +392,7 @@ def test_a_stalled_control_loop_trips_the_autopilot_failsafe(truth, autopilot, t
             link.connect(10.0)
             link.arm()
             link.start_guided()
-            t_end = time.monotonic() + 1.0
-            while time.monotonic() < t_end:  # a healthy 20 Hz loop for 1 s, paced by truth
-                link.send_setpoint(1.0, 0.0)
-                t0 = time.monotonic()
-                truth.wait_for(lambda s, t0=t0: s[-1]["rx"] > t0 + 0.03, 1.0)
+            _every_period(truth, 1.0, lambda: link.send_setpoint(1.0, 0.0))  # a healthy loop
             t_last = time.monotonic()  # ... then the loop stalls
 
             def acted(x) -> bool:
