@@ -110,6 +110,7 @@ class MockVehicle:
                                                  autoreconnect=True)
                       for url in opt.endpoints]
         self.ports = [_Port(self._default_intervals()) for _ in self.conns]
+        self._reported = None  # (state, x, y): the noisy position of the current physics step
         self.rejected_unsigned = 0
         key = opt.signing_key
         if key is None and opt.signing_store and os.path.exists(opt.signing_store):
@@ -182,13 +183,20 @@ class MockVehicle:
             self.opt.vehicle_type, ap.flavour.autopilot_id, ap.flavour.base_mode(ap.armed, ap.mode),
             ap.custom_mode, 4 if ap.armed else 3))
 
+    def _reported_position(self) -> tuple[float, float]:
+        """The position estimate of this instant (with the GNSS noise): one draw per physics
+        step, so LOCAL_POSITION_NED, GLOBAL_POSITION_INT and every port agree."""
+        if self._reported is None or self._reported[0] is not self.state:
+            s, sig = self.state, self.opt.gps_noise_m
+            self._reported = (s, s.x_m + (self.rng.gauss(0, sig) if sig else 0.0),
+                              s.y_m + (self.rng.gauss(0, sig) if sig else 0.0))
+        return self._reported[1], self._reported[2]
+
     def _message(self, msg_id: int, tb: int):
         """A sender for one streamed message (planar state converted at the MAVLink edge)."""
         s = self.state
         if msg_id in (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT):
-            sig = self.opt.gps_noise_m
-            x = s.x_m + (self.rng.gauss(0, sig) if sig else 0.0)
-            y = s.y_m + (self.rng.gauss(0, sig) if sig else 0.0)
+            x, y = self._reported_position()
             n, e, d = frames.enu_to_ned(x, y, self.opt.altitude_m)
             vn, ve, vd = frames.enu_to_ned(s.v_m_s * math.cos(s.theta_rad),
                                            s.v_m_s * math.sin(s.theta_rad), 0.0)
