@@ -1,6 +1,8 @@
-"""The flavour state machine: arming, modes, guided/offboard setpoints and their failsafes.
+"""The autopilot state machine of one vehicle kind: arming, modes, takeoff, land, return,
+guided/offboard setpoints and the failsafes (setpoint loss, battery), as PX4 and ArduPilot do.
 
 No I/O: ``endpoint`` feeds it decoded commands with the current time and sends what it returns.
+Every rule is cited in docs/vehicle.md.
 """
 
 from __future__ import annotations
@@ -14,27 +16,62 @@ MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_TEMPORARILY_REJECTED = 1
 MAV_RESULT_DENIED = 2
 MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+
+LANDED_Z_M = 0.05  # at or below this height (m) with no climb commanded: on the ground
+HOME_REACHED_M = 1.0  # return: descend once this close to home (horizontally)
+BATTERY_CELLS = 3  # the mock's pack: 3S, 9.9 V empty .. 12.6 V full
+# ArduPilot BATT_FS_LOW_ACT (AP_BattMonitor_Params.cpp; Copter and Rover differ)
+ARDUPILOT_BATT_ACTIONS = {"copter": {1: "LAND", 2: "RTL", 3: "RTL", 4: "LAND", 7: "LAND"},
+                          "rover": {1: "RTL", 2: "HOLD", 3: "RTL", 4: "HOLD"}}
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the vehicle should follow now: (v, w) forward speed and ENU turn rate, vz climb."""
+
+    v: float = 0.0
+    w: float = 0.0
+    vz: float = 0.0
 
 
 @dataclass
 class Autopilot:
     flavour: fl.Flavour
     params: dict[str, float] = field(default_factory=dict)
+    home_alt_m: float = 0.0  # AMSL of home (PX4's takeoff altitude is AMSL)
+    battery_drain_per_s: float = 0.0  # fraction of the pack per armed second
     armed: bool = False
     mode: str = ""
     v_cmd: float = 0.0  # m/s forward
     w_cmd: float = 0.0  # rad/s counter-clockwise (ENU)
+    vz_cmd: float = 0.0  # m/s up
     last_setpoint_t: float = -math.inf
     bearing_cmd: float | None = None  # PX4 rover: steer along this ENU heading (rad)
     events: list[str] = field(default_factory=list)  # STATUSTEXTs to send
     changed: bool = False  # mode or arming changed: send an extra heartbeat
     failsafe_active: bool = False
+    landed: bool = True
+    takeoff_alt_m: float | None = None  # climbing to this height (m above home)
+    ground_since: float = 0.0  # armed and on the ground since (auto-disarm clock)
+    home_xy: tuple[float, float] = (0.0, 0.0)  # where it armed (both autopilots set home there)
+    battery: float = 1.0  # remaining fraction
+    battery_failsafe: str = ""  # the mode the battery failsafe chose ('' = not triggered)
+    flew: bool = False  # left the ground since arming (PX4: COM_DISARM_LAND, not _PRFLT)
+    rtl_cruise: bool = False  # return: at the return altitude, flying home
+    # ArduPilot's GUID_TIMEOUT guards velocity targets only: entering GUIDED holds position
+    # until the first one (Rover and Copter mode_guided.cpp); PX4 needs the stream to enter
+    guided_target: bool = False
 
     def __post_init__(self) -> None:
         merged = dict(self.flavour.default_params)
         merged.update(self.params)
         self.params = merged
         self.mode = self.mode or self.flavour.initial_mode
+
+    @property
+    def copter(self) -> bool:
+        return self.flavour.is_copter
 
     @property
     def custom_mode(self) -> int:
@@ -45,73 +82,262 @@ class Autopilot:
         return float(self.params.get(self.flavour.setpoint_timeout_param,
                                      self.flavour.setpoint_timeout_s))
 
+    @property
+    def landed_state(self) -> int:
+        """EXTENDED_SYS_STATE.landed_state."""
+        if not self.copter or self.landed:
+            return fl.LANDED_ON_GROUND
+        if self.takeoff_alt_m is not None:
+            return fl.LANDED_TAKEOFF
+        if self.mode == self.flavour.land_mode:
+            return fl.LANDED_LANDING
+        return fl.LANDED_IN_AIR
+
     def _say(self, text: str) -> None:
         self.events.append(text)
 
-    # ------------------------------------------------------------------ commands
-    def arm(self, arm: bool) -> int:
-        if self.armed != arm:
-            self.armed = arm
+    def _set_mode(self, mode: str) -> None:
+        if mode != self.mode:
+            self.mode = mode
             self.changed = True
-            self._say("Armed" if arm else "Disarmed")
-            if not arm:
-                self.v_cmd = self.w_cmd = 0.0
+            self.guided_target = False
+        self.failsafe_active = False
+        self.takeoff_alt_m = None if mode != self.flavour.takeoff_mode else self.takeoff_alt_m
+        if mode != self.flavour.guided_mode:
+            self.v_cmd = self.w_cmd = self.vz_cmd = 0.0
+            self.bearing_cmd = None
+
+    # ------------------------------------------------------------------ commands
+    def arm(self, arm: bool, now: float = 0.0, xy: tuple[float, float] = (0.0, 0.0),
+            force: bool = False) -> int:
+        if arm == self.armed:
+            return MAV_RESULT_ACCEPTED
+        if not arm and self.copter and not self.landed and not force:
+            # PX4 Commander.cpp: "Disarming denied: not landed"; ArduCopter
+            # AP_Arming_Copter::disarm refuses a GCS disarm unless land_complete
+            if self.flavour.name == "px4":
+                self._say("Disarming denied: not landed")
+                return MAV_RESULT_TEMPORARILY_REJECTED
+            return MAV_RESULT_FAILED
+        self.armed = arm
+        self.changed = True
+        self._say("Armed" if arm else "Disarmed")
+        if arm:
+            self.ground_since = now
+            self.home_xy = xy
+        else:
+            self.v_cmd = self.w_cmd = self.vz_cmd = 0.0
+            self.takeoff_alt_m = None
         return MAV_RESULT_ACCEPTED
 
     def set_mode(self, p2: float, p3: float, now: float) -> int:
         mode = self.flavour.mode_from_params(p2, p3)
         if mode is None:
             return MAV_RESULT_UNSUPPORTED
+        return self.enter(mode, now)
+
+    def enter(self, mode: str, now: float) -> int:
         streaming = now - self.last_setpoint_t <= self.setpoint_timeout_s
         if mode == self.flavour.guided_mode and self.flavour.needs_prestream and not streaming:
             self._say("Offboard mode rejected: no setpoint stream")
             return MAV_RESULT_TEMPORARILY_REJECTED
-        if mode != self.mode:
-            self.mode = mode
-            self.changed = True
-            self.failsafe_active = False
-            if mode != self.flavour.guided_mode:
-                self.v_cmd = self.w_cmd = 0.0
+        self._set_mode(mode)
+        return MAV_RESULT_ACCEPTED
+
+    def takeoff(self, param7: float, z: float, now: float) -> int:
+        """MAV_CMD_NAV_TAKEOFF, the way each autopilot takes it."""
+        if not self.copter:
+            return MAV_RESULT_UNSUPPORTED
+        if self.flavour.takeoff_amsl:
+            # PX4: switch to AUTO.TAKEOFF (Commander.cpp), climb once armed to param7 AMSL or
+            # MIS_TAKEOFF_ALT above home (navigator/takeoff.cpp)
+            alt = (param7 - self.home_alt_m if math.isfinite(param7)
+                   else float(self.params.get("MIS_TAKEOFF_ALT", 2.5)))
+            self._set_mode(self.flavour.takeoff_mode)
+            self.takeoff_alt_m = max(alt, 0.5)
+            return MAV_RESULT_ACCEPTED
+        # ArduCopter takeoff.cpp do_user_takeoff: armed, landed, a mode with user takeoff
+        # (GUIDED), above the current height; otherwise MAV_RESULT_FAILED
+        if not self.armed or not self.landed or self.mode != self.flavour.guided_mode or \
+                not math.isfinite(param7) or param7 <= z:
+            return MAV_RESULT_FAILED
+        self.takeoff_alt_m = float(param7)
+        self.landed = False
+        self.flew = True
         return MAV_RESULT_ACCEPTED
 
     def pilot_takeover(self) -> None:
-        """The pilot's RC mode switch: the flavour's manual mode, sticks centred (stop)."""
-        self.mode = self.flavour.pilot_mode
-        self.changed = True
-        self.failsafe_active = False
-        self.v_cmd = self.w_cmd = 0.0
+        """The pilot's RC mode switch: the kind's manual/position mode, sticks centred."""
+        self._set_mode(self.flavour.pilot_mode)
 
-    def setpoint(self, v: float, w: float, now: float, bearing: float | None = None) -> None:
-        """A (forward speed, ENU turn rate) setpoint arrived, or (speed, bearing) for a rover
-        that steers by velocity; it drives only in the guided mode."""
+    def setpoint(self, v: float, w: float, now: float, bearing: float | None = None,
+                 vz: float = 0.0) -> None:
+        """A (forward speed, ENU turn rate, climb rate) setpoint arrived, or (speed, bearing)
+        for a rover that steers by velocity; it drives only in the guided mode."""
         self.last_setpoint_t = now
         if self.mode == self.flavour.guided_mode:
-            self.v_cmd, self.w_cmd, self.bearing_cmd = v, w, bearing
+            self.v_cmd, self.w_cmd, self.bearing_cmd, self.vz_cmd = v, w, bearing, vz
+            self.guided_target = True
             if self.failsafe_active:
                 self.failsafe_active = False
+            if self.takeoff_alt_m is not None and self.flavour.name == "ardupilot":
+                # ArduCopter: a velocity target switches Guided out of its takeoff sub-mode
+                self.takeoff_alt_m = None
 
     # ------------------------------------------------------------------ time
-    def tick(self, now: float, heading: float = 0.0) -> tuple[float, float]:
-        """Failsafes, then the (v, w) the vehicle should follow now (heading: ENU rad, for a
-        rover steering toward a bearing with its proportional yaw controller)."""
-        guided = self.mode == self.flavour.guided_mode
-        if guided and now - self.last_setpoint_t > self.setpoint_timeout_s:
+    def tick(self, now: float, heading: float = 0.0, x: float = 0.0, y: float = 0.0,
+             z: float = 0.0, dt: float = 0.0) -> Command:
+        """Failsafes, then what the vehicle should follow now (heading: ENU rad, for a rover
+        steering toward a bearing; x, y, z: ENU m, for takeoff, land and return)."""
+        self._battery(dt)
+        guided = self.mode == self.flavour.guided_mode and (
+            self.guided_target or self.flavour.failsafe_changes_mode)
+        if guided and now - self.last_setpoint_t > self.setpoint_timeout_s and \
+                self.takeoff_alt_m is None:
             if self.flavour.failsafe_changes_mode:
-                self.mode = self.flavour.hold_mode
-                self.changed = True
+                self._set_mode(self.flavour.hold_mode)
                 self._say(f"Failsafe: offboard setpoints lost for {self.setpoint_timeout_s:g} s, "
                           f"switching to {self.mode}")
-                self.v_cmd = self.w_cmd = 0.0
             elif not self.failsafe_active:
                 self.failsafe_active = True
                 self._say(f"target not received last {self.setpoint_timeout_s:.1f} secs, "
                           f"stopping")
-                self.v_cmd = self.w_cmd = 0.0
+                self.v_cmd = self.w_cmd = self.vz_cmd = 0.0
                 self.bearing_cmd = None
-        if not (self.armed and self.mode == self.flavour.guided_mode) or self.failsafe_active:
-            return 0.0, 0.0
+        if self.copter:
+            return self._copter(now, heading, x, y, z)
+        if not self.armed:
+            return Command()
+        if self.mode == self.flavour.rtl_mode:
+            return self._go_home(heading, x, y, float(self.params.get("WP_SPEED", 3.0)))
+        if self.mode != self.flavour.guided_mode or self.failsafe_active:
+            return Command()
         if self.bearing_cmd is not None:
             err = math.atan2(math.sin(self.bearing_cmd - heading),
                              math.cos(self.bearing_cmd - heading))
-            return self.v_cmd, float(self.params.get("RO_YAW_P", self.flavour.rover_yaw_p)) * err
-        return self.v_cmd, self.w_cmd
+            gain = float(self.params.get("RO_YAW_P", self.flavour.rover_yaw_p))
+            return Command(self.v_cmd, gain * err)
+        return Command(self.v_cmd, self.w_cmd)
+
+    def _go_home(self, heading: float, x: float, y: float, speed: float) -> Command:
+        dx, dy = self.home_xy[0] - x, self.home_xy[1] - y
+        if math.hypot(dx, dy) < HOME_REACHED_M:
+            return Command()
+        err = math.atan2(math.sin(math.atan2(dy, dx) - heading),
+                         math.cos(math.atan2(dy, dx) - heading))
+        return Command(speed * max(0.0, math.cos(err)), 2.0 * err)
+
+    def _copter(self, now: float, heading: float, x: float, y: float, z: float) -> Command:
+        f, p = self.flavour, self.params
+        if not self.armed:
+            self.landed = z <= LANDED_Z_M
+            return Command()
+        cmd = Command()  # hover: every mode not listed holds its position and height
+        if self.takeoff_alt_m is not None:
+            speed = (float(p.get("MPC_TKO_SPEED", 1.5)) if f.name == "px4"
+                     else float(p.get("WPNAV_SPEED_UP", 250.0)) / 100.0)
+            if z >= self.takeoff_alt_m - 0.05:
+                self.takeoff_alt_m = None
+                if f.name == "px4":  # navigator: takeoff done -> AUTO.LOITER
+                    self._set_mode(f.hold_mode)
+                    self._say("Takeoff complete, holding")
+            else:
+                cmd = Command(0.0, 0.0, min(speed, 2.0 * (self.takeoff_alt_m - z) + 0.2))
+        elif self.mode == f.guided_mode and not self.failsafe_active:
+            if self.landed and (f.name == "ardupilot" or self.vz_cmd <= 0.1):
+                # ArduCopter: is_disarmed_or_landed() -> ground handling (needs a takeoff);
+                # PX4 offboard keeps zero thrust on the ground unless asked to climb
+                cmd = Command()
+            else:
+                cmd = Command(self.v_cmd, self.w_cmd, self.vz_cmd)
+        elif self.mode == f.land_mode:
+            cmd = Command(0.0, 0.0, -self._land_speed(z))
+        elif self.mode == f.rtl_mode:
+            cmd = self._copter_return(heading, x, y, z)
+        if self.landed and cmd.vz > 0.1:
+            self.landed = False
+            self.flew = True
+        elif not self.landed and z <= LANDED_Z_M and cmd.vz <= 0.0:
+            self.landed = True
+            self.ground_since = now
+            self._say("Landing detected")
+        if self.landed:
+            self._auto_disarm(now)
+            return Command(0.0, 0.0, max(0.0, cmd.vz))
+        return cmd
+
+    def _land_speed(self, z: float) -> float:
+        """Descent rate at height z: PX4 MPC_Z_V_AUTO_DN above MPC_LAND_ALT2, MPC_LAND_SPEED
+        below; ArduCopter WPNAV_SPEED_DN above LAND_ALT_LOW, LAND_SPEED below (cm, cm/s)."""
+        p = self.params
+        if self.flavour.name == "px4":
+            high = z > float(p.get("MPC_LAND_ALT2", 5.0))
+            return float(p.get("MPC_Z_V_AUTO_DN", 1.5) if high else p.get("MPC_LAND_SPEED", 0.7))
+        high = z * 100.0 > float(p.get("LAND_ALT_LOW", 1000.0))
+        return float(p.get("WPNAV_SPEED_DN", 150.0) if high else p.get("LAND_SPEED", 50.0)) / 100
+
+    def _copter_return(self, heading: float, x: float, y: float, z: float) -> Command:
+        """PX4 RTL / ArduCopter RTL: climb to the return altitude, fly home, descend, land."""
+        p = self.params
+        if self.flavour.name == "px4":
+            ret_alt, speed = float(p.get("RTL_RETURN_ALT", 60.0)), float(p.get("MPC_XY_CRUISE", 5))
+        else:
+            ret_alt = float(p.get("RTL_ALT", 1500.0)) / 100.0
+            speed = float(p.get("WPNAV_SPEED", 1000.0)) / 100.0
+        home = math.hypot(self.home_xy[0] - x, self.home_xy[1] - y) < HOME_REACHED_M
+        if home:
+            return Command(0.0, 0.0, -self._land_speed(z))
+        if z < ret_alt - 0.3 and not self.rtl_cruise:
+            return Command(0.0, 0.0, min(2.0, 2.0 * (ret_alt - z) + 0.2))
+        self.rtl_cruise = True
+        c = self._go_home(heading, x, y, speed)
+        return Command(c.v, c.w, 0.0)
+
+    def _auto_disarm(self, now: float) -> None:
+        """Armed on the ground: PX4 disarms after COM_DISARM_PRFLT (never took off) or
+        COM_DISARM_LAND (after a landing); ArduCopter after DISARM_DELAY, and at once when its
+        LAND or RTL completes (mode_land.cpp)."""
+        f, p = self.flavour, self.params
+        if f.name == "px4":
+            delay = float(p.get("COM_DISARM_LAND" if self.flew else "COM_DISARM_PRFLT", 10.0))
+            why = "landing" if self.flew else "auto preflight disarming"
+        else:
+            landing = self.mode in (f.land_mode, f.rtl_mode)
+            delay = 0.0 if landing else float(p.get("DISARM_DELAY", 10.0))
+            why = "landing" if landing else "auto disarm"
+        if now - self.ground_since >= delay:
+            self.armed = False
+            self.changed = True
+            self.flew = self.rtl_cruise = False
+            self._say(f"Disarmed by {why}")
+
+    def _battery(self, dt: float) -> None:
+        """Drain while armed; below the low level the autopilot's battery failsafe acts once."""
+        if self.armed and dt > 0:
+            self.battery = max(0.0, self.battery - self.battery_drain_per_s * dt)
+        if self.battery_failsafe or not self.armed:
+            return
+        f, p = self.flavour, self.params
+        mode = ""
+        if f.name == "px4":
+            # COM_LOW_BAT_ACT: 0 warn, 2 land at critical, 3 return at critical (land at
+            # emergency); thresholds BAT_CRIT_THR / BAT_EMERGEN_THR (commander_params.c)
+            act = int(p.get("COM_LOW_BAT_ACT", 0))
+            if self.battery <= float(p.get("BAT_CRIT_THR", 0.07)):
+                mode = {2: f.land_mode or f.hold_mode, 3: f.rtl_mode}.get(act, "")
+                if not mode:
+                    self._say("Critical battery level!")
+                    self.battery_failsafe = "warn"
+        elif self.voltage() <= float(p.get("BATT_LOW_VOLT", 10.5)):
+            act = int(p.get("BATT_FS_LOW_ACT", 0))
+            mode = ARDUPILOT_BATT_ACTIONS[f.vehicle].get(act, "")
+            if not mode:
+                self._say(f"Battery 1 is low {self.voltage():.2f}V")
+                self.battery_failsafe = "warn"
+        if mode:
+            self.battery_failsafe = mode
+            self._set_mode(mode)
+            self._say(f"Failsafe: battery low, {mode}")
+
+    def voltage(self) -> float:
+        return BATTERY_CELLS * (3.3 + 0.9 * self.battery)

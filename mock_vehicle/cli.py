@@ -47,8 +47,10 @@ def _param(text: str) -> tuple[str, float]:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mock-vehicle", description=__doc__.splitlines()[0])
     ap.add_argument("--sysid", type=int, required=True, help="MAVLink system id (1-250)")
-    ap.add_argument("--autopilot", choices=sorted(fl.FLAVOURS), default="px4")
-    ap.add_argument("--type", choices=("rover", "copter"), default="rover")
+    ap.add_argument("--autopilot", choices=sorted(fl.FLAVOURS), default="px4",
+                    help="px4 or ardupilot, or a whole kind (px4-copter, ardupilot-rover, ...)")
+    ap.add_argument("--type", choices=("rover", "copter"), default=None,
+                    help="vehicle class (default: the kind's, else the config's, else rover)")
     ap.add_argument("--mavlink", action="append", required=True,
                     help="pymavlink URL, e.g. udpout:127.0.0.1:14540 (repeatable)")
     ap.add_argument("--home", type=lambda s: _floats(s, 3, "--home"),
@@ -65,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--telemetry-rate", type=float, default=20.0, help="Hz")
     ap.add_argument("--physics-rate", type=float, default=200.0, help="Hz (>= 100)")
     ap.add_argument("--gps-noise", type=float, default=0.0, help="position noise std, m")
-    ap.add_argument("--altitude", type=float, default=5.0, help="copter flight height, m")
+    ap.add_argument("--battery-drain", type=float, default=0.0,
+                    help="battery use, percent per armed minute (low-battery failsafe tests)")
     ap.add_argument("--signing-key", help="file with the 32-byte MAVLink 2 signing key (one "
                                           "already provisioned into the autopilot)")
     ap.add_argument("--signing-store", help="the autopilot's key storage: SETUP_SIGNING writes "
@@ -88,6 +91,8 @@ def options_from_args(a: argparse.Namespace):
         raise SystemExit("mock-vehicle: --physics-rate must be at least 100 Hz")
     max_speed, max_turn, max_accel = 3.0, 90.0, 3.0
     start = a.start
+    kind = fl.flavour(a.autopilot)
+    vtype = a.type or (kind.vehicle if "-" in a.autopilot else None)
     if a.config:
         from swarm.config import load_scenario
         from swarm.errors import ConfigError
@@ -104,6 +109,7 @@ def options_from_args(a: argparse.Namespace):
         max_speed = sc.vehicle.max_speed_m_s
         max_turn = math.degrees(sc.vehicle.max_turn_rate_rad_s)
         max_accel = sc.vehicle.max_accel_m_s2
+        vtype = vtype or sc.vehicle.type
     start = start or (0.0, 0.0, 0.0)
     key = None
     if a.signing_key:
@@ -118,16 +124,18 @@ def options_from_args(a: argparse.Namespace):
                                        else max_turn),
                           a.max_accel if a.max_accel is not None else max_accel,
                           math.radians(360.0), a.lag)
-    return Options(sysid=a.sysid, flavour=fl.flavour(a.autopilot), endpoints=a.mavlink,
-                   vehicle_type=fl.MAV_TYPE_GROUND_ROVER if a.type == "rover"
+    vtype = vtype or "rover"
+    if "-" in a.autopilot and vtype != kind.vehicle:
+        raise SystemExit(f"mock-vehicle: --autopilot {a.autopilot} is not a {vtype}")
+    return Options(sysid=a.sysid, flavour=fl.flavour(f"{kind.name}-{vtype}"), endpoints=a.mavlink,
+                   vehicle_type=fl.MAV_TYPE_GROUND_ROVER if vtype == "rover"
                    else fl.MAV_TYPE_QUADROTOR,
                    home=a.home, start=(start[0], start[1], math.radians(start[2])), limits=lim,
                    telemetry_rate_hz=a.telemetry_rate, physics_rate_hz=a.physics_rate,
                    gps_noise_m=a.gps_noise, signing_key=key, signing_store=a.signing_store,
                    truth=a.truth,
                    truth_file=a.truth_file,
-                   altitude_m=a.altitude if a.type == "copter" else 0.0,
-                   params=dict(a.param), seed=a.sysid)
+                   params=dict(a.param), seed=a.sysid, battery_drain_per_min=a.battery_drain)
 
 
 def main(argv: list[str] | None = None) -> int:

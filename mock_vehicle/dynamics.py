@@ -1,4 +1,5 @@
-"""Unicycle with speed, turn-rate and acceleration limits and a first-order response lag (pure)."""
+"""Unicycle with speed, turn-rate and acceleration limits and a first-order response lag, plus
+a vertical axis for copters (climb rate lagged and limited, the ground at z = 0) (pure)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ class Limits:
     max_accel_m_s2: float = 3.0
     max_turn_accel_rad_s2: float = math.radians(360.0)
     lag_s: float = 0.1  # first-order time constant of speed and turn rate
+    max_climb_m_s: float = 3.0  # up and down
+    max_vert_accel_m_s2: float = 4.0
 
 
 @dataclass(frozen=True)
@@ -24,6 +27,8 @@ class State:
     theta_rad: float  # counter-clockwise from east
     v_m_s: float  # forward speed
     w_rad_s: float  # turn rate, counter-clockwise positive
+    z_m: float = 0.0  # height above home, up
+    vz_m_s: float = 0.0  # climb rate, up
 
 
 def _approach(x: float, target: float, dt: float, lag: float, rate_limit: float) -> float:
@@ -31,11 +36,18 @@ def _approach(x: float, target: float, dt: float, lag: float, rate_limit: float)
     return x + max(-rate_limit * dt, min(rate_limit * dt, desired))
 
 
-def step(s: State, v_cmd: float, w_cmd: float, dt: float, lim: Limits) -> State:
-    """Advance by dt (s): lagged, rate-limited (v, w) toward the clamped command, exact arc."""
+def step(s: State, v_cmd: float, w_cmd: float, dt: float, lim: Limits,
+         vz_cmd: float = 0.0) -> State:
+    """Advance by dt (s): lagged, rate-limited (v, w, vz) toward the clamped command, exact arc;
+    the ground stops a descent."""
     v_c = max(-lim.max_speed_m_s, min(lim.max_speed_m_s, v_cmd))
     w_c = max(-lim.max_turn_rate_rad_s, min(lim.max_turn_rate_rad_s, w_cmd))
+    vz_c = max(-lim.max_climb_m_s, min(lim.max_climb_m_s, vz_cmd))
     v = _approach(s.v_m_s, v_c, dt, lim.lag_s, lim.max_accel_m_s2)
     w = _approach(s.w_rad_s, w_c, dt, lim.lag_s, lim.max_turn_accel_rad_s2)
+    vz = _approach(s.vz_m_s, vz_c, dt, lim.lag_s, lim.max_vert_accel_m_s2)
     x, y, th = arc_step(s.x_m, s.y_m, s.theta_rad, v, w, dt)
-    return State(x, y, th, v, w)
+    z = s.z_m + vz * dt
+    if z <= 0.0:
+        z, vz = 0.0, max(0.0, vz)
+    return State(x, y, th, v, w, z, vz)

@@ -18,7 +18,11 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from mock_vehicle import dynamics  # noqa: E402
-from mock_vehicle.autopilot import MAV_RESULT_ACCEPTED, MAV_RESULT_UNSUPPORTED, Autopilot  # noqa: E402
+from mock_vehicle.autopilot import (  # noqa: E402
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_UNSUPPORTED,
+    Autopilot,
+)
 from swarm.vehicle import flavours as fl  # noqa: E402
 from swarm.vehicle import frames  # noqa: E402
 
@@ -58,8 +62,8 @@ class Options:
     signing_store: str | None = None  # the autopilot's storage for a provisioned key
     truth: tuple[str, int] | None = None  # UDP (host, port) for ground truth
     truth_file: str | None = None
-    altitude_m: float = 0.0  # copters fly as unicycles at this height
     params: dict[str, float] = field(default_factory=dict)
+    battery_drain_per_min: float = 0.0  # percent of the pack per armed minute
     seed: int = 0
 
 
@@ -101,7 +105,8 @@ class MockVehicle:
         params = {("SYSID_THISMAV" if opt.flavour.name == "ardupilot" else "MAV_SYS_ID"):
                   float(opt.sysid)}
         params.update(opt.params)
-        self.ap = Autopilot(opt.flavour, params)
+        self.ap = Autopilot(opt.flavour, params, home_alt_m=opt.home[2],
+                            battery_drain_per_s=opt.battery_drain_per_min / 100.0 / 60.0)
         x, y, th = opt.start
         self.state = dynamics.State(x, y, th, 0.0, 0.0)
         self.t0 = time.monotonic()
@@ -122,7 +127,8 @@ class MockVehicle:
         self.truth_fh = (open(opt.truth_file, "w", encoding="utf-8")  # noqa: SIM115
                          if opt.truth_file else None)
         if self.truth_fh:
-            self.truth_fh.write("t_s,sysid,x_m,y_m,theta_rad,v_m_s,w_rad_s,mode,armed\n")
+            self.truth_fh.write("t_s,sysid,x_m,y_m,z_m,theta_rad,v_m_s,w_rad_s,mode,armed,"
+                                "landed,battery\n")
         self.running = True
         self.takeover_requested = False
         self.counters = {"commands": 0, "setpoints": 0, "ignored_other_target": 0,
@@ -197,9 +203,9 @@ class MockVehicle:
         s = self.state
         if msg_id in (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT):
             x, y = self._reported_position()
-            n, e, d = frames.enu_to_ned(x, y, self.opt.altitude_m)
+            n, e, d = frames.enu_to_ned(x, y, s.z_m)
             vn, ve, vd = frames.enu_to_ned(s.v_m_s * math.cos(s.theta_rad),
-                                           s.v_m_s * math.sin(s.theta_rad), 0.0)
+                                           s.v_m_s * math.sin(s.theta_rad), s.vz_m_s)
         yaw = frames.heading_to_yaw(s.theta_rad)
         if msg_id == MSG_LOCAL_POSITION_NED:
             return lambda m: m.local_position_ned_send(tb, n, e, d, vn, ve, vd)
@@ -208,15 +214,17 @@ class MockVehicle:
             return lambda m: m.attitude_send(tb, 0.0, 0.0, yaw, 0.0, 0.0, rate)
         if msg_id == MSG_GLOBAL_POSITION_INT:
             lat, lon = frames.enu_to_latlon(x, y, self.opt.home[0], self.opt.home[1])
-            alt_mm = int(round((self.opt.home[2] + self.opt.altitude_m) * 1000))
+            alt_mm = int(round((self.opt.home[2] + s.z_m) * 1000))
             return lambda m: m.global_position_int_send(
                 tb, frames.deg_to_e7(lat), frames.deg_to_e7(lon), alt_mm,
-                int(round(self.opt.altitude_m * 1000)), frames.mps_to_cmps(vn),
+                int(round(s.z_m * 1000)), frames.mps_to_cmps(vn),
                 frames.mps_to_cmps(ve), frames.mps_to_cmps(vd), frames.yaw_to_cdeg(yaw))
         if msg_id == MSG_SYS_STATUS:
-            return lambda m: m.sys_status_send(SENSORS, SENSORS, SENSORS, 200, 12600, -1, -1, 0,
+            mv = int(round(self.ap.voltage() * 1000))
+            pct = int(round(self.ap.battery * 100))
+            return lambda m: m.sys_status_send(SENSORS, SENSORS, SENSORS, 200, mv, -1, pct, 0,
                                                0, 0, 0, 0, 0)
-        landed = 1 if self.opt.vehicle_type == fl.MAV_TYPE_GROUND_ROVER else 2
+        landed = self.ap.landed_state
         return lambda m: m.extended_sys_state_send(0, landed)
 
     def streams(self, now_m: float) -> None:
@@ -237,8 +245,9 @@ class MockVehicle:
     def truth(self) -> None:
         s = self.state
         rec = {"sysid": self.opt.sysid, "t": time.time(), "x": s.x_m, "y": s.y_m,
-               "theta": s.theta_rad, "v": s.v_m_s, "w": s.w_rad_s, "mode": self.ap.mode,
-               "armed": self.ap.armed}
+               "z": s.z_m, "theta": s.theta_rad, "v": s.v_m_s, "w": s.w_rad_s,
+               "mode": self.ap.mode, "armed": self.ap.armed, "landed": self.ap.landed,
+               "battery": self.ap.battery}
         if self.truth_sock is not None:
             try:
                 self.truth_sock.sendto(json.dumps(rec).encode(), self.opt.truth)
@@ -246,8 +255,9 @@ class MockVehicle:
                 pass
         if self.truth_fh is not None:
             self.truth_fh.write(f"{rec['t']:.6f},{rec['sysid']},{s.x_m:.6f},{s.y_m:.6f},"
-                                f"{s.theta_rad:.6f},{s.v_m_s:.6f},{s.w_rad_s:.6f},"
-                                f"{self.ap.mode},{int(self.ap.armed)}\n")
+                                f"{s.z_m:.6f},{s.theta_rad:.6f},{s.v_m_s:.6f},{s.w_rad_s:.6f},"
+                                f"{self.ap.mode},{int(self.ap.armed)},{int(self.ap.landed)},"
+                                f"{self.ap.battery:.4f}\n")
 
     # ------------------------------------------------------------------ receiving
     def _for_me(self, msg) -> bool:
@@ -320,9 +330,16 @@ class MockVehicle:
     def _command(self, conn, msg, now: float) -> int:
         c = msg.command
         if c == MAV_CMD_COMPONENT_ARM_DISARM:
-            return self.ap.arm(msg.param1 > 0.5)
+            return self.ap.arm(msg.param1 > 0.5, now, (self.state.x_m, self.state.y_m),
+                               force=msg.param2 == fl.FORCE_DISARM_MAGIC)  # NaN from MAVSDK
         if c == MAV_CMD_DO_SET_MODE:
             return self.ap.set_mode(msg.param2, msg.param3, now)
+        if c == fl.MAV_CMD_NAV_TAKEOFF:
+            return self.ap.takeoff(float(msg.param7), self.state.z_m, now)
+        if c == fl.MAV_CMD_NAV_LAND and self.opt.flavour.land_mode:
+            return self.ap.enter(self.opt.flavour.land_mode, now)
+        if c == fl.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self.ap.enter(self.opt.flavour.rtl_mode, now)
         if c in (MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                  MAV_CMD_GET_HOME_POSITION):
             what = int(msg.param1) if c == MAV_CMD_REQUEST_MESSAGE else (
@@ -367,6 +384,7 @@ class MockVehicle:
             v = float(msg.vx)
         else:  # a NED velocity: speed along it, turn toward its course
             v = math.hypot(msg.vx, msg.vy)
+        vz = 0.0 if mask & fl.IGNORE_VZ else -float(msg.vz)  # NED down -> up
         if mask & fl.IGNORE_YAW_RATE:
             if body:
                 w = 0.0
@@ -376,11 +394,11 @@ class MockVehicle:
                 w = 2.0 * err
         else:
             w = frames.yaw_rate_to_turn_rate(float(msg.yaw_rate))
-        if not (math.isfinite(v) and math.isfinite(w)):
+        if not (math.isfinite(v) and math.isfinite(w) and math.isfinite(vz)):
             self.counters["ignored_setpoints"] += 1
             return
         self.counters["setpoints"] += 1
-        self.ap.setpoint(v, w, now)
+        self.ap.setpoint(v, w, now, vz=vz)
 
     def _rover_velocity(self, msg, now: float) -> None:
         """PX4 differential/Ackermann rover offboard: vx, vy (LOCAL_NED, or BODY_NED rotated by
@@ -403,7 +421,8 @@ class MockVehicle:
 
     def _attitude_target(self, msg, now: float) -> None:
         mask = msg.type_mask
-        if self.opt.flavour.name != "ardupilot" or mask & fl.ATT_THROTTLE_IGNORE:
+        # Rover: thrust is a speed fraction; ArduCopter takes it as a climb rate (not ours)
+        if self.opt.flavour.kind != "ardupilot-rover" or mask & fl.ATT_THROTTLE_IGNORE:
             self.counters["ignored_setpoints"] += 1
             return
         speed = max(-1.0, min(1.0, float(msg.thrust))) * float(
@@ -438,14 +457,17 @@ class MockVehicle:
                 if self.takeover_requested:
                     self.takeover_requested = False
                     self.ap.pilot_takeover()
-                v, w = self.ap.tick(self.now(), self.state.theta_rad)
+                s = self.state
+                cmd = self.ap.tick(self.now(), s.theta_rad, s.x_m, s.y_m, s.z_m,
+                                   now_m - last_phys)
                 for text in self.ap.events:
                     self._statustext(text)
                 self.ap.events.clear()
                 if self.ap.changed:
                     self.ap.changed = False
                     self.heartbeat()
-                self.state = dynamics.step(self.state, v, w, now_m - last_phys, self.opt.limits)
+                self.state = dynamics.step(self.state, cmd.v, cmd.w, now_m - last_phys,
+                                           self.opt.limits, cmd.vz)
                 last_phys = now_m
                 self.truth()
                 self.streams(now_m)

@@ -56,6 +56,7 @@ class CheckReport:
     target_max_speed: float
     vehicle_max_speed: float
     reasons: list[str] = field(default_factory=list)
+    layers_m: list[float] = field(default_factory=list)  # copters: each agent's layer
 
     @property
     def go(self) -> bool:
@@ -156,9 +157,25 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                            f"between d* and a limit, need {room:.3f} m (both ends at "
                            f"{veh.max_speed_m_s:g} m/s for {LIMIT_PERIODS:g} control periods of "
                            f"{1.0 / veh.control_rate_hz:.3f} s)")
+    reasons += layer_reasons(sc.layers_m, veh.min_vertical_separation_m) if sc.copters else []
     return CheckReport(sc.name, rows, head_deg, math.degrees(ebar), t_max, rig_star.rank,
                        rig_star.smallest_nonzero_sv, rig0.rank, rig0.smallest_nonzero_sv,
-                       psi_bar, vt, veh.max_speed_m_s, reasons)
+                       psi_bar, vt, veh.max_speed_m_s, reasons,
+                       layers_m=list(sc.layers_m) if sc.copters else [])
+
+
+def layer_reasons(layers: tuple[float, ...], min_sep: float) -> list[str]:
+    """Copters in different layers must be at least min_sep apart vertically (the planar law
+    keeps d_min within a layer; two layers closer than that would be neither)."""
+    out = []
+    for i in range(len(layers)):
+        for j in range(i + 1, len(layers)):
+            dz = abs(layers[i] - layers[j])
+            if 0.0 < dz < min_sep:
+                out.append(f"agents {i + 1} and {j + 1}: layers {layers[i]:g} m and "
+                           f"{layers[j]:g} m are {dz:g} m apart, less than the minimum vertical "
+                           f"separation {min_sep:g} m (use one layer or separate them)")
+    return out
 
 
 def render(rep: CheckReport) -> str:
@@ -185,6 +202,8 @@ def render(rep: CheckReport) -> str:
                  f"{rep.sv_init:.4f}; Psi_bar = {rep.psi_bar:.3f} m")
     lines.append(f"target top speed {rep.target_max_speed:.3f} m/s, vehicle top speed "
                  f"{rep.vehicle_max_speed:g} m/s")
+    if rep.layers_m:
+        lines.append("copter layers (m above home): " + ", ".join(f"{z:g}" for z in rep.layers_m))
     lines.append("")
     if rep.go:
         lines.append("GO: every check passed")

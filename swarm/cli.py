@@ -97,7 +97,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     opt = AgentOptions(load_scenario(args.config), args.agent, args.vehicle, _zenoh_arg(args),
                        args.backend, args.sysid, key, args.record, baud=args.baud,
                        clock_offset_s=args.inject_clock_offset,
-                       stall=tuple(args.inject_stall) if args.inject_stall else None)
+                       stall=tuple(args.inject_stall) if args.inject_stall else None,
+                       kind=args.kind)
     return Agent(opt).run()
 
 
@@ -116,12 +117,28 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
                                   args.autopilot, args.kill_agent, args.kill_at,
                                   args.takeover, args.takeover_at,
                                   stall=_fault(args.stall), sigstop=_fault(args.sigstop),
-                                  bundles=args.bundles, start=not args.no_start))
+                                  bundles=args.bundles, start=not args.no_start,
+                                  external=_externals(args.vehicle), end=args.end,
+                                  battery_drain=(int(args.battery_drain[0]),
+                                                 args.battery_drain[1])
+                                  if args.battery_drain else None))
     for k in ("hard_constraints_ok", "min_hard_margin_m", "final_max_abs_distance_error_m",
               "final_max_velocity_error_mps", "all_stopped_within_s", "recorded_messages"):
         print(f"{k:32s} {json.dumps(s.get(k))}")
     print(f"wrote {Path(args.out) / 'summary.json'}")
     return EXIT_OK if s["hard_constraints_ok"] else EXIT_NOGO
+
+
+def _externals(items: list[str]) -> dict[int, str]:
+    """--vehicle I=URL options as {agent: url}."""
+    out = {}
+    for it in items:
+        i, sep, url = it.partition("=")
+        if not sep or not i.strip().isdigit() or not url.strip():
+            raise ConfigError("--vehicle", f"expected I=URL (e.g. 2=udpin:127.0.0.1:14560), "
+                                           f"got {it!r}")
+        out[int(i)] = url.strip()
+    return out
 
 
 def _fault(values: list[float] | None) -> tuple[int, float, float] | None:
@@ -275,6 +292,10 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--vehicle", required=True,
                     help="autopilot connection: udpin:127.0.0.1:14541, /dev/ttyACM0, ...")
     ag.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
+    ag.add_argument("--kind", default=os.environ.get("SWARM_FLAVOUR") or None,
+                    help="what the vehicle must be: px4, ardupilot or a whole kind (px4-copter, "
+                         "ardupilot-rover, ...); a contradicting HEARTBEAT is refused (env "
+                         "SWARM_FLAVOUR)")
     ag.add_argument("--sysid", type=int, help="MAVLink system id (default: the agent number)")
     ag.add_argument("--signing-key", default=os.environ.get("SWARM_SIGNING_KEY") or None,
                     help="MAVLink 2 signing key file (pymavlink backend; env SWARM_SIGNING_KEY)")
@@ -305,7 +326,17 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--duration", type=float, default=60.0, help="seconds after the start")
     si.add_argument("--out", required=True)
     si.add_argument("--plots", action="store_true")
-    si.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    si.add_argument("--autopilot", default="px4",
+                    help="the mocks' autopilot: px4, ardupilot, mixed (alternating, agent 1 "
+                         "px4) or a comma-separated list, one per agent")
+    si.add_argument("--vehicle", action="append", default=[], metavar="I=URL",
+                    help="agent I flies the external MAVLink vehicle at URL (a real "
+                         "autopilot's SITL, a bench vehicle) instead of a started mock "
+                         "(repeatable)")
+    si.add_argument("--end", choices=("land", "rtl", "hold"), default="land",
+                    help="at the end: land (copters land, rovers stop and disarm), rtl, or hold")
+    si.add_argument("--battery-drain", type=float, nargs=2, metavar=("I", "PCT_PER_MIN"),
+                    help="fault injection: vehicle I's battery drains this fast")
     si.add_argument("--kill-agent", type=int, help="fault injection: SIGKILL this agent ...")
     si.add_argument("--kill-at", type=float, default=10.0, help="... this many seconds in")
     si.add_argument("--takeover", type=int, help="fault injection: the pilot of vehicle I "

@@ -174,6 +174,7 @@ class TargetConfig:
 class AgentConfig:
     position_m: tuple[float, float]
     heading_rad: float
+    altitude_m: float | None = None  # a copter's layer, m above home (None: [vehicle] altitude)
 
 
 @dataclass(frozen=True)
@@ -182,6 +183,10 @@ class VehicleConfig:
     max_turn_rate_rad_s: float = math.radians(90.0)
     control_rate_hz: float = 20.0
     max_accel_m_s2: float = 3.0  # braking the safety filter keeps room for
+    type: str = "rover"  # rover or copter
+    altitude_m: float = 5.0  # copters: the default layer, m above home
+    min_vertical_separation_m: float = 2.0  # copters in different layers: at least this apart
+    max_climb_rate_m_s: float = 1.0  # copters: the altitude hold's climb/descent limit
 
 
 @dataclass(frozen=True)
@@ -230,6 +235,19 @@ class Scenario:
     @property
     def n_agents(self) -> int:
         return len(self.agents)
+
+    @property
+    def copters(self) -> bool:
+        return self.vehicle.type == "copter"
+
+    @property
+    def layers_m(self) -> tuple[float, ...]:
+        """Each agent's flight height above home (m): its own altitude or the vehicle's;
+        rovers 0."""
+        if not self.copters:
+            return (0.0,) * len(self.agents)
+        return tuple(a.altitude_m if a.altitude_m is not None else self.vehicle.altitude_m
+                     for a in self.agents)
 
 
 # ---------------------------------------------------------------- parsing
@@ -345,8 +363,9 @@ def _agents(agents_raw: Any, n: int) -> tuple[AgentConfig, ...]:
         a = _Table(a_raw, f"agents[{i}]")
         pos = a.vector("position", 2, scalar_ok=False)
         hdg = a.number("heading_deg")
+        alt = a.number("altitude", positive=True) if a.has("altitude") else None
         a.done()
-        agents.append(AgentConfig(_pair(pos), math.radians(hdg)))
+        agents.append(AgentConfig(_pair(pos), math.radians(hdg), alt))
     return tuple(agents)
 
 
@@ -357,7 +376,13 @@ def _vehicle(v: _Table) -> VehicleConfig:
                               positive=True)),
         v.number("control_rate_hz", _V.control_rate_hz, positive=True),
         v.number("max_accel", _V.max_accel_m_s2, positive=True),
+        v.string("type", _V.type),
+        v.number("altitude", _V.altitude_m, positive=True),
+        v.number("min_vertical_separation", _V.min_vertical_separation_m, nonneg=True),
+        v.number("max_climb_rate", _V.max_climb_rate_m_s, positive=True),
     )
+    if out.type not in ("rover", "copter"):
+        raise ConfigError(v.key("type"), f"expected \"rover\" or \"copter\", got {out.type!r}")
     v.done()
     return out
 

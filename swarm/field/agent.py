@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swarm.config import Scenario, scenario_sha256
-from swarm.errors import LinkError
+from swarm.errors import ConfigError, LinkError
 from swarm.field import inbox, recording
 from swarm.mesh import keys
 from swarm.mesh import messages as msg
@@ -55,6 +55,7 @@ class AgentOptions:
     clock_offset_s: float = 0.0  # fault injection for tests: this agent's clock runs ahead
     stall: tuple[float, float] | None = None  # fault injection: (after S s running, for D s)
     # the control loop blocks while the process and the link's transmit thread live
+    kind: str | None = None  # the fleet file's vehicle kind ("px4", "px4-copter", ...)
 
 
 def own_state(st, now: float, now_m: float, flavour) -> OwnState | None:
@@ -63,7 +64,8 @@ def own_state(st, now: float, now_m: float, flavour) -> OwnState | None:
         return None
     who = flavour.mode_class(st.mode) if flavour is not None else "unknown"
     return OwnState(now - max(0.0, now_m - st.t_s), st.x_m, st.y_m, st.heading_rad, st.vx_m_s,
-                    st.vy_m_s, st.armed, st.guided, st.link_ok, st.mode, who)
+                    st.vy_m_s, st.armed, st.guided, st.link_ok, st.mode, who, st.z_m, st.vz_m_s,
+                    st.landed)
 
 
 class Agent:
@@ -74,6 +76,13 @@ class Agent:
         self.name = sc.name
         self.i = opt.agent
         self.core = OnboardCore(self.model, self.i)  # raises for an agent outside 1..N
+        if opt.backend == "mavsdk" and sc.copters:
+            raise ConfigError("--backend", "the mavsdk backend drives PX4 rovers only: fly "
+                                           "copters (takeoff, altitude hold, land) with pymavlink")
+        try:
+            self.expected_kind()
+        except ValueError as exc:
+            raise ConfigError("--kind", str(exc)) from None
         self.nbrs = self.core.neighbours
         self.sources = set(self.nbrs) | {0}
         self.dt = 1.0 / sc.vehicle.control_rate_hz
@@ -110,7 +119,17 @@ class Agent:
         return MavlinkLink(self.opt.vehicle_url, sysid, baud=self.opt.baud,
                            signing_key=self.opt.signing_key,
                            setpoint_rate_hz=max(10.0, self.opt.scenario.vehicle.control_rate_hz),
-                           watchdog_s=2.0 * self.dt)
+                           watchdog_s=2.0 * self.dt, expect_kind=self.expected_kind())
+
+    def expected_kind(self) -> str:
+        """The fleet file's kind, completed with the scenario's vehicle type."""
+        kind, vtype = self.opt.kind, self.opt.scenario.vehicle.type
+        if kind and "-" in kind:
+            if not kind.endswith("-" + vtype):
+                raise ValueError(f"the fleet file says {kind} but the scenario's [vehicle] "
+                                 f"type is {vtype}")
+            return kind
+        return f"{kind}-{vtype}" if kind else vtype
 
     def run(self) -> int:
         """The process's life: returns the exit code."""
@@ -161,8 +180,8 @@ class Agent:
             return
         try:
             snap = self.core.snapshot()
-            if snap is not None and snap.phase in ("starting", "running"):
-                self.link.hold()
+            if snap is not None and snap.phase in ("starting", "running", "taking_off"):
+                self.link.hold()  # copters hover, rovers stop
         except (LinkError, ValueError) as exc:
             log.warning("agent %d: hold on shutdown failed: %s", self.i, exc)
         finally:
@@ -263,12 +282,12 @@ class Agent:
             self._record(inp, samples, alive, now, res)
         self.request_failed = self._carry_out(sp.request)
         if sp.stream:
-            self.link.send_setpoint(sp.v_m_s, sp.w_rad_s)
+            self.link.send_setpoint(sp.v_m_s, sp.w_rad_s, sp.vz_m_s)
         if st is not None and st.link_ok:
             self.seq += 1
             self.mesh.put(keys.state(self.name, self.i), msg.encode(msg.AgentState(
                 msg.SCHEMA_VERSION, self.i, self.seq, inp.own.t_s, st.x_m, st.y_m, st.vx_m_s,
-                st.vy_m_s, st.heading_rad, res.telemetry.phase)))
+                st.vy_m_s, st.heading_rad, res.telemetry.phase, st.z_m)))
         return res
 
     def _carry_out(self, request: Request) -> str:
@@ -283,7 +302,13 @@ class Agent:
                 self.link.hold()
             elif request == Request.STOP:
                 self.link.hold()
-                self.link.disarm()
+                self.link.disarm()  # the link itself refuses a vehicle in the air
+            elif request == Request.TAKEOFF:
+                self.link.takeoff(float(self.core.batch.layer[0]))
+            elif request == Request.LAND:
+                self.link.land()
+            elif request == Request.RTL:
+                self.link.return_to_launch()
         except LinkError as exc:
             log.error("agent %d: %s failed: %s", self.i, request.name.lower(), exc)
             return str(exc)
@@ -293,13 +318,14 @@ class Agent:
         o = inp.own
         own = None if o is None else recording.Own(o.t_s, o.x_m, o.y_m, o.heading_rad,
                                                    o.vx_m_s, o.vy_m_s, o.armed, o.guided,
-                                                   o.link_ok, o.mode, o.mode_class)
+                                                   o.link_ok, o.mode, o.mode_class, o.z_m,
+                                                   o.vz_m_s, o.landed)
         sp = res.setpoint
         self.recorder.write(recording.Step(
             now, own, [recording.Sample(now, k, b) for k, b in samples],
             [(k, a) for k, a in alive], inp.request_failed,
             {str(k): v for k, v in inp.clock_offsets_s.items()}, sp.v_m_s, sp.w_rad_s,
-            sp.stream, int(sp.request)))
+            sp.stream, int(sp.request), sp.vz_m_s))
 
     def _telemetry(self, now: float, res: StepResult) -> None:
         st = self.link.state() if self.link else None

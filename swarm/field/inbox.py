@@ -18,7 +18,8 @@ from swarm.onboard.inputs import Action, Liveliness, Observation
 
 log = logging.getLogger("swarm.inbox")
 
-ACTIONS = {"start": Action.START, "hold": Action.HOLD, "stop": Action.STOP}
+ACTIONS = {"start": Action.START, "hold": Action.HOLD, "stop": Action.STOP,
+           "land": Action.LAND, "rtl": Action.RTL}
 
 
 @dataclass

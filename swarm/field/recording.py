@@ -43,6 +43,9 @@ class Own(msgspec.Struct, array_like=True):
     link_ok: bool
     mode: str
     mode_class: str
+    z_m: float = 0.0
+    vz_m_s: float = 0.0
+    landed: bool = True
 
 
 class Sample(msgspec.Struct, array_like=True):
@@ -62,6 +65,7 @@ class Step(msgspec.Struct, tag="step"):
     w_rad_s: float
     stream: bool
     request: int
+    vz_m_s: float = 0.0
 
 
 Frame = Header | Step

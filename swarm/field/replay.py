@@ -67,7 +67,8 @@ def replay(run: Path, agent: int, config: str | None = None) -> ReplayResult:
                                s.request_failed, {int(k): v for k, v in s.offsets.items()}))
         sp = res.setpoint
         same = (_bits(sp.v_m_s) == _bits(s.v_m_s) and _bits(sp.w_rad_s) == _bits(s.w_rad_s)
-                and sp.stream == s.stream and int(sp.request) == s.request)
+                and _bits(sp.vz_m_s) == _bits(s.vz_m_s) and sp.stream == s.stream
+                and int(sp.request) == s.request)
         if not same:
             mismatches += 1
             if first is None:

@@ -1,9 +1,13 @@
 """``swarm sitl``: the whole swarm on one machine, as separate processes, and its recording.
 
-Starts one mock vehicle and one agent per agent and the target source (real Zenoh on 127.0.0.1,
-real MAVLink over UDP), records every mesh message, starts the swarm with a mesh command, stops
-everything at the end (SIGTERM, then SIGKILL after a watchdog timeout) and writes the summary
-computed from the mock vehicles' ground truth.
+Starts one mock vehicle (or uses an external MAVLink vehicle, ``--vehicle I=URL``) and one
+agent per agent and the target source (real Zenoh on 127.0.0.1, real MAVLink over UDP),
+records every mesh message, starts the swarm with a mesh command (copters arm and take off to
+their layers), at the end of the duration sends the end command (land: copters land, rovers
+stop and disarm) and waits until every vehicle is disarmed on the ground (with a timeout that
+is reported), stops everything (SIGTERM, then SIGKILL after a watchdog timeout) and writes the
+summary: computed from the mock vehicles' ground truth, or for an external vehicle from its
+agent's own published states (which the summary says).
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from swarm.sim.result import Checks, SimResult, Trajectory, funnel_margin
 
 STOP_TIMEOUT_S = 5.0
 LOG_RATE_HZ = 50.0
+END_TIMEOUT_S = 90.0  # land / stop: every vehicle disarmed on the ground within this
 
 
 def _free_port(kind: int) -> int:
@@ -70,6 +75,31 @@ class SitlOptions:
     bundles: str | None = None  # run the processes of rendered bundles (secured mesh)
     start: bool = True  # False: the swarm stays idle (preflight demonstrations)
     extra_agent_args: list[str] = field(default_factory=list)
+    external: dict[int, str] = field(default_factory=dict)  # agent -> MAVLink URL (no mock)
+    end: str = "land"  # the end command: land, rtl or hold
+    battery_drain: tuple[int, float] | None = None  # (vehicle, percent per armed minute)
+    end_timeout_s: float = END_TIMEOUT_S
+
+
+START_LEAD_S = 1.5  # arming and the 1 s prestream before scenario time 0
+TAKEOFF_RATE_M_S = 1.0  # the slowest climb we plan for (PX4 MPC_TKO_SPEED is 1.5)
+
+
+def takeoff_allowance_s(sc: Scenario) -> float:
+    """Copters: the time to climb to the highest layer and enter the guided mode."""
+    return max(sc.layers_m) / TAKEOFF_RATE_M_S + 3.0 if sc.copters else 0.0
+
+
+def autopilots(spec: str, n: int) -> list[str]:
+    """The mocks' autopilot per agent from --autopilot: px4, ardupilot, mixed or a list."""
+    if spec == "mixed":
+        return ["px4" if i % 2 else "ardupilot" for i in range(1, n + 1)]
+    names = [x.strip() for x in spec.split(",")]
+    bad = [x for x in names if x not in ("px4", "ardupilot")]
+    if bad or len(names) not in (1, n):
+        raise SwarmError(f"--autopilot: expected px4, ardupilot, mixed or {n} of them "
+                         f"comma-separated, got {spec!r}")
+    return names * n if len(names) == 1 else names
 
 
 def _spawn(name: str, args: list[str], logdir: Path) -> Proc:
@@ -108,7 +138,7 @@ class _Specs:
     """How to start each process: the scenario file, per-agent arguments, mesh configs."""
 
     config: str
-    mock_args: list[list[str]]
+    mock_args: list[list[str] | None]  # None: an external vehicle
     agent_args: list[list[str]]
     target: Path | dict
     recorder: Path | dict
@@ -126,12 +156,23 @@ def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
         path.write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
         cfgs[nm] = path
     mav = [_free_port(socket.SOCK_DGRAM) for _ in range(n)]
-    return _Specs(opt.config,
-                  [["--sysid", str(i), "--autopilot", opt.autopilot, "--mavlink",
-                    f"udpout:127.0.0.1:{mav[i - 1]}"] for i in range(1, n + 1)],
-                  [["--vehicle", f"udpin:127.0.0.1:{mav[i - 1]}", "--zenoh",
-                    str(cfgs[f"agent_{i}"])] for i in range(1, n + 1)],
-                  cfgs["target"], cfgs["recorder"])
+    aps = autopilots(opt.autopilot, n)
+    drain = opt.battery_drain
+    mocks: list[list[str] | None] = []
+    agents = []
+    for i in range(1, n + 1):
+        url = opt.external.get(i)
+        if url is None:
+            mocks.append(["--sysid", str(i), "--autopilot", aps[i - 1], "--mavlink",
+                          f"udpout:127.0.0.1:{mav[i - 1]}",
+                          *(["--battery-drain", str(drain[1])] if drain and drain[0] == i
+                            else [])])
+            agents.append(["--vehicle", f"udpin:127.0.0.1:{mav[i - 1]}", "--kind", aps[i - 1],
+                           "--zenoh", str(cfgs[f"agent_{i}"])])
+        else:
+            mocks.append(None)
+            agents.append(["--vehicle", url, "--zenoh", str(cfgs[f"agent_{i}"])])
+    return _Specs(opt.config, mocks, agents, cfgs["target"], cfgs["recorder"])
 
 
 def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
@@ -190,6 +231,7 @@ class _Recorder:
         self.first_seen: dict[str, float] = {}
         self.left_seen: dict[str, float] = {}
         self.telemetry: dict[int, dict] = {}
+        self.states: dict[int, list[dict]] = {}  # each agent's published own states
 
     def drain(self) -> None:
         now = time.time()
@@ -201,6 +243,8 @@ class _Recorder:
                 body = {"type": "invalid", "error": str(exc)}
             if body["type"] == "Telemetry":
                 self.telemetry[body["agent"]] = body
+            elif body["type"] == "AgentState":
+                self.states.setdefault(body["agent"], []).append(body)
             self.fh.write(json.dumps({"rx": now, "key": key, "msg": body}) + "\n")
             self.lines += 1
         for key, alive in self.mesh.alive_events():
@@ -215,6 +259,8 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
     runs (so that a failure half-way still stops what started); returns the agents."""
     py = sys.executable
     for i in range(1, n + 1):
+        if specs.mock_args[i - 1] is None:
+            continue
         procs.append(_spawn(f"mock_{i}", [
             py, "-m", "mock_vehicle", "--config", specs.config, "--agent", str(i), "--truth",
             f"udp:127.0.0.1:{truth_port}", "--truth-file",
@@ -282,7 +328,9 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
             mesh.watch_alive(keys.alive(sc.name, "*"))
             agents = _spawn_swarm(opt, specs, n, truth.port, out, procs)
             _wait_up(rec, procs, n, stop_requested, out)
-            epoch = time.time() + 1.5  # arming and the 1 s prestream come first
+            # arming and the 1 s prestream come first; copters climb to their layers before
+            # the target starts moving (scenario time 0)
+            epoch = time.time() + START_LEAD_S + takeoff_allowance_s(sc)
             if opt.start:
                 mesh.put(keys.command(sc.name, "all"), msg.encode(msg.Command(
                     msg.SCHEMA_VERSION, 1, time.time(), "start", 0, epoch, "sitl")))
@@ -301,12 +349,14 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                 time.sleep(0.02)
             t_end = time.time()
             rec.drain()
+            ending = _end(opt, mesh, rec, truth, sc.name, agents) if opt.start else None
             _stop_all(agents)  # first: they hold their vehicles
             _stop_all(procs)
     finally:
         _stop_all(procs)
         truth.close()
-    summary = summarize_sitl(model, sc, truth.samples, epoch, t_end, rec.telemetry, opt, out)
+    summary = summarize_sitl(model, sc, truth.samples, epoch, t_end, rec, opt, out)
+    summary["end"] = ending
     summary.update({
         "processes": {p.name: {"stopped_in_s": p.stopped_in_s, "killed": p.killed,
                                "returncode": p.popen.returncode} for p in procs},
@@ -329,6 +379,44 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     return summary
 
 
+def _down(i: int, opt: SitlOptions, rec: _Recorder, truth: TruthReceiver) -> bool:
+    """Vehicle i disarmed on the ground: its mock's truth, or (external) its agent's phase."""
+    if i in opt.external:
+        st = rec.states.get(i)
+        return bool(st) and st[-1]["mode"] == "stopped"
+    last = truth.latest.get(i)
+    return last is not None and not last["armed"] and bool(last.get("landed", True))
+
+
+def _end(opt: SitlOptions, mesh: ZenohMesh, rec: _Recorder, truth: TruthReceiver,
+         name: str, agents: list[Proc]) -> dict[str, Any]:
+    """The end command to every agent, then wait (bounded) until every vehicle whose agent
+    still runs is disarmed on the ground; the times are in the summary."""
+    n = len(agents)
+    t0 = time.time()
+    mesh.put(keys.command(name, "all"), msg.encode(msg.Command(
+        msg.SCHEMA_VERSION, 2, t0, opt.end, 0, 0.0, "sitl")))
+    res: dict[str, Any] = {"command": opt.end, "timeout_s": opt.end_timeout_s, "vehicles": {}}
+    if opt.end == "hold":
+        res["all_disarmed_on_ground"] = None
+        return res
+    down: dict[int, float] = {}
+    gone = {i for i in range(1, n + 1) if agents[i - 1].popen.poll() is not None}
+    deadline = time.monotonic() + opt.end_timeout_s
+    while len(down) + len(gone) < n and time.monotonic() < deadline:
+        rec.drain()
+        for i in range(1, n + 1):
+            if i not in down and i not in gone and _down(i, opt, rec, truth):
+                down[i] = time.time() - t0
+        time.sleep(0.05)  # the supervisor's own pacing
+    rec.drain()
+    res["vehicles"] = {str(i): {"disarmed_on_ground_after_s": down.get(i),
+                                "agent_running": i not in gone} for i in range(1, n + 1)}
+    res["all_disarmed_on_ground"] = len(down) == n
+    res["within_s"] = max(down.values()) if len(down) == n else None
+    return res
+
+
 def _interp_truth(rows: list[dict], sysid: int, t: np.ndarray, epoch: float) -> dict[str, Any]:
     r = [x for x in rows if x["sysid"] == sysid]
     if len(r) < 2:
@@ -337,21 +425,66 @@ def _interp_truth(rows: list[dict], sysid: int, t: np.ndarray, epoch: float) -> 
     order = np.argsort(ts)
     ts = ts[order]
 
-    def col(k: str) -> np.ndarray:
-        return np.array([r[j][k] for j in order], dtype=float)
+    def col(k: str, default: float = 0.0) -> np.ndarray:
+        return np.array([r[j].get(k, default) for j in order], dtype=float)
 
     th = np.unwrap(col("theta"))
     return {"x": np.interp(t, ts, col("x")), "y": np.interp(t, ts, col("y")),
+            "z": np.interp(t, ts, col("z")),
             "theta": np.interp(t, ts, th), "v": np.interp(t, ts, col("v")),
-            "w": np.interp(t, ts, col("w")), "raw_t": ts, "raw_x": col("x"), "raw_y": col("y")}
+            "w": np.interp(t, ts, col("w")), "raw_t": ts, "raw_x": col("x"), "raw_y": col("y"),
+            "raw_z": col("z"), "raw_mode": [r[j].get("mode", "") for j in order]}
+
+
+def _telemetry_rows(states: list[dict], sysid: int) -> list[dict]:
+    """An external vehicle's 'truth': its agent's published own states (the autopilot's own
+    estimate, not ground truth; turn rate unknown)."""
+    return [{"sysid": sysid, "t": s["t_s"], "x": s["x_m"], "y": s["y_m"], "z": s.get("z_m", 0.0),
+             "theta": s["heading_rad"], "v": math.hypot(s["vx_m_s"], s["vy_m_s"]), "w": 0.0,
+             "mode": s["mode"]} for s in states]
+
+
+def _altitudes(sc: Scenario, tr: list[dict], start_s: float) -> dict[str, Any]:
+    """Copters: each vehicle's height error against its layer while enclosing (in the guided
+    mode from scenario time 0), and how long after the start command (at start_s, scenario
+    time) it reached the layer."""
+    out = {}
+    for i, (x, layer) in enumerate(zip(tr, sc.layers_m), start=1):
+        t, z = x["raw_t"], x["raw_z"]
+        guided = np.array([m in ("OFFBOARD", "GUIDED", "running") for m in x["raw_mode"]])
+        started = t >= start_s
+        reached = np.flatnonzero((z >= layer - 0.5) & started)
+        win = guided & (t >= 0)
+        if win.any():
+            first = np.flatnonzero(win)[0]
+            win &= t >= t[first] + 2.0  # after entering the guided mode and settling
+        err = np.abs(z[win] - layer) if win.any() else np.array([])
+        out[str(i)] = {"layer_m": layer,
+                       "reached_layer_after_start_s": float(t[reached[0]] - start_s)
+                       if reached.size else None,
+                       "max_altitude_error_enclosing_m": float(err.max()) if err.size else None}
+    return out
+
+
+def _phase_times(states: list[dict], epoch: float) -> dict[str, float]:
+    """When (s after the start) each agent first published each phase."""
+    first: dict[str, float] = {}
+    for st in states:
+        first.setdefault(st["mode"], st["t_s"] - epoch)
+    return first
 
 
 def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: float,
-                   telemetry: dict[int, dict], opt: SitlOptions, out: Path) -> dict[str, Any]:
-    """The sim summary keys from ground truth, plus loop timing, loss and estimate errors."""
+                   rec: _Recorder, opt: SitlOptions, out: Path) -> dict[str, Any]:
+    """The sim summary keys from ground truth (external vehicles: their agents' published
+    states), plus altitudes, loop timing, loss and estimate errors."""
     from swarm.sim import summary as results
 
     n = model.n
+    telemetry = rec.telemetry
+    rows = [r for r in rows if r.get("sysid") not in opt.external]
+    for i in opt.external:
+        rows += _telemetry_rows(rec.states.get(i, []), i)
     t = np.arange(0.0, t_end - epoch, 1.0 / LOG_RATE_HZ)
     tr = [_interp_truth(rows, i, t, epoch) for i in range(1, n + 1)]
     p = np.stack([np.c_[x["x"], x["y"]] for x in tr], axis=1)
@@ -402,6 +535,12 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
     s["network"] = {"delay_ms": sc.network.delay_ms, "jitter_ms": sc.network.jitter_ms,
                     "loss": sc.network.loss, "seed": sc.network.seed}
     s["truth_samples"] = len(rows)
+    s["truth_source"] = {str(i): ("agent telemetry: external vehicle, no ground truth"
+                                  if i in opt.external else "mock ground truth")
+                         for i in range(1, n + 1)}
+    if sc.copters:
+        s["altitude"] = _altitudes(sc, tr, -(START_LEAD_S + takeoff_allowance_s(sc)))
+    s["phases"] = {str(i): _phase_times(rec.states.get(i, []), epoch) for i in range(1, n + 1)}
     if not math.isfinite(s.get("min_hard_margin_m") or math.nan):
         s["min_hard_margin_m"] = None
     return s

@@ -18,6 +18,7 @@ class TruthReceiver:
         self.sock.settimeout(0.2)
         self.port = self.sock.getsockname()[1]
         self.samples: list[dict] = []
+        self.latest: dict[int, dict] = {}  # sysid -> its newest sample
         self.cv = threading.Condition()
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, name="truth-rx", daemon=True)
@@ -38,6 +39,7 @@ class TruthReceiver:
             rec["rx"] = time.monotonic()
             with self.cv:
                 self.samples.append(rec)
+                self.latest[rec.get("sysid", -1)] = rec
                 self.cv.notify_all()
 
     def wait_for(self, pred, timeout_s: float) -> bool:

@@ -16,7 +16,7 @@ from swarm.errors import MessageError
 SCHEMA_VERSION = 1
 MAX_ABS_POSITION_M = 1e6
 MAX_SPEED_M_S = 200.0
-COMMANDS = ("start", "hold", "stop")
+COMMANDS = ("start", "hold", "stop", "land", "rtl")
 
 
 class AgentState(msgspec.Struct, tag="state"):
@@ -29,7 +29,8 @@ class AgentState(msgspec.Struct, tag="state"):
     vx_m_s: float
     vy_m_s: float
     heading_rad: float
-    mode: str  # the agent's mode: idle, running, holding, stopped, fallback
+    mode: str  # the agent's phase: idle, starting, taking_off, running, holding, ...
+    z_m: float = 0.0  # height above home, up (copters)
 
 
 class TargetObs(msgspec.Struct, tag="target"):
@@ -44,7 +45,7 @@ class Command(msgspec.Struct, tag="cmd"):
     version: int
     seq: int
     t_s: float
-    action: str  # start | hold | stop
+    action: str  # start | hold | stop | land | rtl
     agent: int = 0  # 0 = all
     start_epoch_s: float = 0.0  # scenario t = 0 on the senders' clock (start only)
     sender: str = "operator"
@@ -107,7 +108,8 @@ def validate(msg: Message) -> Message:
     if msg.version != SCHEMA_VERSION:
         raise MessageError(f"schema version {msg.version}, expected {SCHEMA_VERSION}")
     if isinstance(msg, AgentState):
-        if not _finite(msg.t_s, msg.x_m, msg.y_m, msg.vx_m_s, msg.vy_m_s, msg.heading_rad):
+        if not _finite(msg.t_s, msg.x_m, msg.y_m, msg.vx_m_s, msg.vy_m_s, msg.heading_rad,
+                       msg.z_m):
             raise MessageError(f"state of agent {msg.agent}: non-finite value")
         if max(abs(msg.x_m), abs(msg.y_m)) > MAX_ABS_POSITION_M or \
                 math.hypot(msg.vx_m_s, msg.vy_m_s) > MAX_SPEED_M_S:

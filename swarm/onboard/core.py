@@ -39,6 +39,7 @@ from swarm.scenario import ScenarioModel
 # it from the reported GNSS accuracy.
 NEIGHBOUR_NOISE = dict(q=20.0, r_pos=0.05, r_vel=0.1, init_vel_std=3.0)
 OWN_STALE_S = 0.5  # s: an own state older than this is not commanded from (link lost)
+ALTITUDE_GAIN = 1.0  # 1/s: a copter's climb rate toward its layer (limited by max_climb_rate)
 TARGET_NOISE = dict(q=1.0, r_pos=0.1, r_vel=0.1, init_vel_std=3.0)
 
 
@@ -54,6 +55,9 @@ class BatchInputs:
     guided: np.ndarray
     link_ok: np.ndarray
     own_age: np.ndarray | None = None  # (K,) s since the own state was measured (None: 0)
+    z: np.ndarray | None = None  # (K,) m above home, up (None: on the ground, rovers)
+    landed: np.ndarray | None = None  # (K,) bool on the ground (None: rovers, all True)
+    pilot: np.ndarray | None = None  # (K,) bool: the autopilot is in a pilot's mode
     obs_track: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # (J,)
     obs_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (J,) sender stamps
     obs_z: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))  # (J, axis, p/v)
@@ -69,6 +73,7 @@ class BatchInputs:
 class BatchOutputs:
     v: np.ndarray  # (K,) m/s
     w: np.ndarray  # (K,) rad/s
+    vz: np.ndarray  # (K,) m/s up (copters hold their layer)
     stream: np.ndarray  # (K,) bool
     request: np.ndarray  # (K,) Request
     phase: np.ndarray  # (K,) Phase
@@ -89,7 +94,7 @@ class BatchCore:
             raise ValueError(f"one batch needs one control rate, got {sorted(rates)}")
         self.dt = 1.0 / rates.pop()
         batches, self.views, sources, stale = [], [], [], []
-        vmax, wmax, amax = [], [], []
+        vmax, wmax, amax, layer, copter, climb = [], [], [], [], [], []
         for m, idx in groups:
             views = [m.local_view(i) for i in idx]
             batches.append(ctl.make_batch(views, m.d_min, m.d_max, m.scenario.control.mu_m))
@@ -100,6 +105,9 @@ class BatchCore:
             vmax += [m.scenario.vehicle.max_speed_m_s] * len(idx)
             wmax += [m.scenario.vehicle.max_turn_rate_rad_s] * len(idx)
             amax += [m.scenario.vehicle.max_accel_m_s2] * len(idx)
+            layer += [m.scenario.layers_m[i] for i in idx]
+            copter += [m.scenario.copters] * len(idx)
+            climb += [m.scenario.vehicle.max_climb_rate_m_s] * len(idx)
         b = ctl.concat_batches(batches)
         self.batch = b
         self.K = b.self_idx.size
@@ -120,6 +128,9 @@ class BatchCore:
                                   noise["init_vel_std"])
         self.left = np.zeros(T, dtype=bool)
         self.phase = np.full(self.K, Phase.IDLE, dtype=np.int8)
+        self.layer = np.array(layer, dtype=float)  # (K,) m above home (rovers 0)
+        self.copter = np.array(copter, dtype=bool)
+        self.max_climb = np.array(climb, dtype=float)
         self._a0 = np.zeros((self.K, 2))  # the CV tracks estimate no target acceleration
 
     # -------------------------------------------------------------- one step
@@ -128,10 +139,16 @@ class BatchCore:
         K = self.K
         action = np.zeros(K, dtype=np.intp) if inp.action is None else inp.action
         failed = np.zeros(K, dtype=bool) if inp.failed is None else inp.failed
-        nxt, request, reset = ph.on_action(self.phase, action)
+        z = np.zeros(K) if inp.z is None else np.asarray(inp.z, dtype=float)
+        landed = np.ones(K, dtype=bool) if inp.landed is None else np.asarray(inp.landed, bool)
+        nxt, request, reset = ph.on_action(self.phase, action, self.copter, ~landed)
         if np.any(reset):
             self.controller.reset(reset)
-        self.phase = ph.on_vehicle(nxt, inp.armed, inp.guided, failed)
+        at_layer = z >= self.layer - ph.LAYER_TOLERANCE_M
+        self.phase, vehicle_request = ph.on_vehicle(
+            nxt, inp.armed, inp.guided, failed, landed, inp.pilot, at_layer,
+            just=request != Request.NONE)
+        request = np.where(request != Request.NONE, request, vehicle_request).astype(np.int8)
         self._observe(inp)
         tr = self.tracks
         now_t = np.broadcast_to(np.asarray(inp.now, dtype=float), (K,))[self.track_owner]
@@ -146,9 +163,13 @@ class BatchCore:
             out = self.controller.step_arrays(P, Pd, inp.heading, self._a0, active)
         held = running & ~active
         stale = ctl.stale_command()
+        with np.errstate(invalid="ignore"):
+            vz = np.where(self.copter, np.clip(ALTITUDE_GAIN * (self.layer - z), -self.max_climb,
+                                               self.max_climb), 0.0)
+        stream = ((self.phase == Phase.STARTING) | (self.phase == Phase.RUNNING)) & fresh
         return BatchOutputs(
             v=np.where(active, out.v, 0.0), w=np.where(active, out.w, 0.0),
-            stream=((self.phase == Phase.STARTING) | (self.phase == Phase.RUNNING)) & fresh,
+            vz=np.where(stream & np.isfinite(vz), vz, 0.0), stream=stream,
             request=request, phase=self.phase.copy(),
             status=np.where(held, int(stale.status), out.status),
             reason=np.where(held, int(stale.reason), out.reason), hold=hold,
@@ -269,6 +290,9 @@ class OnboardCore:
             guided=np.array([bool(own and own.guided)]),
             link_ok=np.array([bool(own and own.link_ok)]),
             own_age=np.array([inp.now - own.t_s if own else math.inf]),
+            z=np.array([own.z_m if own else nan]),
+            landed=np.array([bool(own.landed) if own else True]),
+            pilot=np.array([bool(own and own.mode_class == "pilot")]),
             obs_track=np.array([self._track_of[o.source] for o in obs], dtype=np.intp),
             obs_t=np.array([o.t_s for o in obs], dtype=float), obs_z=z,
             obs_has_vel=np.array([math.isfinite(o.vx_m_s) and math.isfinite(o.vy_m_s)
@@ -282,7 +306,7 @@ class OnboardCore:
         prev = self.last
         out = bc.step(bi)
         sp = Setpoint(float(out.v[0]), float(out.w[0]), bool(out.stream[0]),
-                      Request(int(out.request[0])))
+                      Request(int(out.request[0])), float(out.vz[0]))
         tel = self._telemetry(inp, out)
         res = StepResult(sp, tel, self._events(prev, tel, inp))
         self.last = res
@@ -326,8 +350,13 @@ class OnboardCore:
                 who = own.mode_class or "unknown"
                 state = f"mode {own.mode or '?'}" if own.armed else "disarmed"
                 return f"autopilot took over ({who}): {state}; waiting for a new start"
+            z = inp.own.z_m
+            layer = float(self.batch.layer[0])
             return {Phase.IDLE: "waiting for start", Phase.STARTING: "arming, entering guided",
-                    Phase.HOLDING: "operator hold", Phase.STOPPED: "operator stop"}[phase]
+                    Phase.HOLDING: "operator hold", Phase.STOPPED: "on the ground, disarmed",
+                    Phase.TAKING_OFF: f"taking off: {z:.1f} of {layer:.1f} m",
+                    Phase.LANDING: f"landing: {z:.1f} m",
+                    Phase.RETURNING: f"returning to launch: {z:.1f} m"}[phase]
         parts = []
         bc = self.batch
         for s, st in zip(bc.track_source, out.track_state):
@@ -349,6 +378,9 @@ class OnboardCore:
         ev = []
         if inp.action != Action.NONE:
             ev.append(f"command {inp.action.name.lower()}")
+            if inp.action == Action.STOP and tel.phase == "holding":
+                ev.append("stop in the air: holding instead (no command disarms a flying "
+                          "vehicle); send land or rtl")
         if prev is None or prev.telemetry.phase != tel.phase:
             ev.append(f"phase {prev.telemetry.phase if prev else 'none'} -> {tel.phase}")
         before = {t.source: t.state for t in prev.telemetry.tracks} if prev else {}

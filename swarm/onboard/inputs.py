@@ -15,11 +15,15 @@ class Phase(enum.IntEnum):
     """The flight phase of one vehicle (``swarm.onboard.phase``)."""
 
     IDLE = 0  # waiting for an operator start; nothing is sent to the autopilot
-    STARTING = 1  # arming and entering the guided mode; zero setpoints stream
+    STARTING = 1  # arming and entering the guided mode; zero setpoints stream (copters: hold
+    # their layer)
     RUNNING = 2  # enclosing: the controller's setpoints stream
-    HOLDING = 3  # operator hold: the autopilot's own hold mode, no setpoints
-    STOPPED = 4  # operator stop: held and disarmed
-    PREEMPTED = 5  # the autopilot left the guided mode while RUNNING (pilot, failsafe): hands off
+    HOLDING = 3  # operator hold: the autopilot's own hold mode (copters hover), no setpoints
+    STOPPED = 4  # on the ground and disarmed: after stop (rovers, landed copters), land, return
+    PREEMPTED = 5  # the autopilot left our control (pilot, failsafe, disarm): hands off
+    TAKING_OFF = 6  # copters: armed and climbing to the layer the autopilot's own way
+    LANDING = 7  # copters: the autopilot's land mode, until landed and disarmed
+    RETURNING = 8  # the autopilot's return-to-launch, until landed and disarmed
 
 
 class Action(enum.IntEnum):
@@ -28,7 +32,9 @@ class Action(enum.IntEnum):
     NONE = 0
     START = 1
     HOLD = 2
-    STOP = 3
+    STOP = 3  # rovers and landed copters: hold and disarm; a flying copter only holds
+    LAND = 4  # copters: land where they are; rovers: as stop
+    RTL = 5  # return to launch (and land)
 
 
 class Request(enum.IntEnum):
@@ -37,7 +43,10 @@ class Request(enum.IntEnum):
     NONE = 0
     ENGAGE = 1  # arm if needed, stream zero setpoints, enter OFFBOARD / GUIDED
     HOLD = 2  # the autopilot's hold mode
-    STOP = 3  # hold, then disarm
+    STOP = 3  # hold, then disarm (never sent for a copter in the air)
+    TAKEOFF = 4  # copters: arm and take off to the layer, the autopilot's documented way
+    LAND = 5  # copters: the autopilot's land mode
+    RTL = 6  # the autopilot's return to launch
 
 
 class TrackState(enum.IntEnum):
@@ -64,6 +73,9 @@ class OwnState:
     link_ok: bool  # autopilot heartbeat fresh
     mode: str = ""
     mode_class: str = ""  # who the current mode belongs to: guided, pilot, failsafe, unknown
+    z_m: float = 0.0  # height above home, up
+    vz_m_s: float = 0.0  # climb rate, up
+    landed: bool = True  # on the ground (EXTENDED_SYS_STATE; rovers always)
 
 
 @dataclass(frozen=True)
@@ -108,3 +120,4 @@ class Setpoint:
     w_rad_s: float
     stream: bool  # send it (and keep the autopilot's setpoint watchdog fed)
     request: Request = Request.NONE
+    vz_m_s: float = 0.0  # climb rate, up (copters hold their layer with it)

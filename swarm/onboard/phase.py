@@ -1,14 +1,20 @@
-"""The flight-phase machine of a vehicle, vectorised over K agents (pure, table-driven).
+"""The flight cycle of a vehicle, vectorised over K agents (pure).
 
-    any phase --start--> STARTING --armed and guided--> RUNNING --not guided or disarmed-->
-    any phase --hold---> HOLDING          |                                     PREEMPTED
-    any phase --stop---> STOPPED          +--request failed--> IDLE
+    IDLE --start--> STARTING (rovers, copters in the air: arm, enter OFFBOARD / GUIDED)
+         --start--> TAKING_OFF (copters on the ground: arm, take off to the layer)
+    TAKING_OFF --at the layer--> STARTING --armed and guided--> RUNNING (enclosing)
+    any --hold--> HOLDING (the autopilot's hold: copters hover, rovers stop)
+    any --land--> LANDING (copters) --landed and disarmed--> STOPPED
+    any --rtl---> RETURNING --landed and disarmed--> STOPPED
+    any --stop--> STOPPED (hold and disarm; a copter in the air is held instead: no command
+                  ever disarms a vehicle in the air)
+    RUNNING, TAKING_OFF, HOLDING, LANDING, RETURNING --the autopilot takes over--> PREEMPTED
 
 An operator command always wins and issues its vehicle request; the autopilot's own reports
-(armed, in the guided mode) move STARTING on, and the autopilot leaving the guided mode while
-RUNNING (a pilot's mode switch, an autopilot failsafe) hands the vehicle over at once: PREEMPTED
-sends nothing and never re-enters the guided mode by itself; only a new operator start does.
-The shell carries the requests out.
+(armed, mode, landed, height) move the cycle on. The autopilot leaving our control (a pilot's
+mode switch, an autopilot failsafe, a disarm) hands the vehicle over at once: PREEMPTED sends
+nothing and never re-enters the guided mode by itself; only a new operator start does. The
+shell carries the requests out.
 """
 
 from __future__ import annotations
@@ -17,27 +23,59 @@ import numpy as np
 
 from swarm.onboard.inputs import Action, Phase, Request
 
-# NEXT[action][phase] and REQUEST[action] (Action.NONE keeps the phase)
-_N = len(Phase)
-NEXT = np.array([list(range(_N)),
-                 [Phase.STARTING] * _N,
-                 [Phase.HOLDING] * _N,
-                 [Phase.STOPPED] * _N], dtype=np.int8)
-REQUEST = np.array([Request.NONE, Request.ENGAGE, Request.HOLD, Request.STOP], dtype=np.int8)
+LAYER_TOLERANCE_M = 0.5  # a copter within this of its layer has finished its takeoff
 
 
-def on_action(phase: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def on_action(phase: np.ndarray, action: np.ndarray, copter: np.ndarray,
+              airborne: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(next phase, vehicle request, controller reset) for operator actions (K,)."""
     action = np.asarray(action, dtype=np.intp)
-    nxt = NEXT[action, np.asarray(phase, dtype=np.intp)]
-    return nxt, REQUEST[action], action == Action.START
+    flying = np.asarray(copter, dtype=bool) & np.asarray(airborne, dtype=bool)
+    ground_copter = np.asarray(copter, dtype=bool) & ~flying
+    nxt = np.asarray(phase, dtype=np.int8).copy()
+    req = np.zeros(nxt.shape, dtype=np.int8)
+
+    def put(mask, ph, rq) -> None:
+        nxt[mask] = np.broadcast_to(ph, nxt.shape)[mask]
+        req[mask] = np.broadcast_to(rq, req.shape)[mask]
+
+    start = action == Action.START
+    put(start, np.where(ground_copter, Phase.TAKING_OFF, Phase.STARTING),
+        np.where(ground_copter, Request.TAKEOFF, Request.ENGAGE))
+    put(action == Action.HOLD, Phase.HOLDING, Request.HOLD)
+    put(action == Action.STOP, np.where(flying, Phase.HOLDING, Phase.STOPPED),
+        np.where(flying, Request.HOLD, Request.STOP))
+    put(action == Action.LAND, np.where(flying, Phase.LANDING, Phase.STOPPED),
+        np.where(flying, Request.LAND, Request.STOP))
+    put(action == Action.RTL, Phase.RETURNING, Request.RTL)
+    return nxt, req, start
 
 
 def on_vehicle(phase: np.ndarray, armed: np.ndarray, guided: np.ndarray,
-               failed: np.ndarray) -> np.ndarray:
-    """The phase after the autopilot's report: STARTING ends when armed and guided (RUNNING)
-    or when the shell could not carry the start out (IDLE)."""
+               failed: np.ndarray, landed: np.ndarray | None = None,
+               pilot: np.ndarray | None = None, at_layer: np.ndarray | None = None,
+               just: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(next phase, vehicle request) after the autopilot's report. ``just``: the phase was set
+    by an operator command this step (its request not carried out yet: no verdict on it)."""
+    K = np.shape(phase)
+    landed = np.ones(K, dtype=bool) if landed is None else np.asarray(landed, dtype=bool)
+    pilot = np.zeros(K, dtype=bool) if pilot is None else np.asarray(pilot, dtype=bool)
+    at_layer = np.zeros(K, dtype=bool) if at_layer is None else np.asarray(at_layer, dtype=bool)
+    settled = np.ones(K, dtype=bool) if just is None else ~np.asarray(just, dtype=bool)
     starting = phase == Phase.STARTING
     nxt = np.where(starting & armed & guided, Phase.RUNNING, phase)
     nxt = np.where((phase == Phase.RUNNING) & ~(armed & guided), Phase.PREEMPTED, nxt)
-    return np.where(starting & failed, Phase.IDLE, nxt).astype(np.int8)
+    nxt = np.where(starting & failed, Phase.IDLE, nxt)
+    req = np.zeros(K, dtype=np.int8)
+    tk = (phase == Phase.TAKING_OFF) & settled
+    up = tk & armed & at_layer & ~failed
+    nxt = np.where(up, Phase.STARTING, nxt)
+    req = np.where(up, Request.ENGAGE, req)
+    nxt = np.where(tk & failed, Phase.IDLE, nxt)
+    nxt = np.where(tk & ~failed & (~armed | pilot), Phase.PREEMPTED, nxt)
+    down = np.isin(phase, (Phase.LANDING, Phase.RETURNING)) & settled
+    nxt = np.where(down & ~failed & landed & ~armed, Phase.STOPPED, nxt)
+    nxt = np.where(down & ~failed & pilot, Phase.PREEMPTED, nxt)
+    nxt = np.where(down & failed, Phase.IDLE, nxt)
+    nxt = np.where((phase == Phase.HOLDING) & settled & pilot, Phase.PREEMPTED, nxt)
+    return nxt.astype(np.int8), req.astype(np.int8)

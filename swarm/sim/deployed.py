@@ -181,6 +181,7 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
         track, ts, zz, hvv = line.deliver(t)
         out = core.step(BatchInputs(
             now=t, x=p[:, 0], y=p[:, 1], heading=theta, armed=ones, guided=ones, link_ok=ones,
+            z=core.layer, landed=~core.copter,  # planar: copters fly at their layers
             obs_track=track, obs_t=ts, obs_z=zz, obs_has_vel=hvv,
             action=np.full(A, Action.START if k == 0 else Action.NONE)))
         v = np.where(out.stream, out.v, 0.0)

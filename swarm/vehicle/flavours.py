@@ -1,7 +1,10 @@
-"""PX4 and ArduPilot as data: autopilot ids, mode encodings, setpoint masks, timeouts.
+"""Vehicle kinds as data: px4-rover, px4-copter, ardupilot-rover, ardupilot-copter.
 
-Values read from the MAVSDK, PX4 and ArduPilot sources (docs/vehicle.md cites them). The mock
-vehicle and the vehicle link both read these tables; nothing else branches on the flavour.
+A ``Flavour`` is one kind: its autopilot (``name``: px4 or ardupilot) and vehicle class
+(``vehicle``: rover or copter), mode table, setpoint masks and frames, takeoff/land/return
+commands, timeouts and failsafe parameters. Values read from the MAVSDK, PX4 and ArduPilot
+sources (docs/vehicle.md cites them). The kind is detected from HEARTBEAT.autopilot + type. The
+mock vehicle and the vehicle link both read these tables; nothing else branches on the kind.
 """
 
 from __future__ import annotations
@@ -29,6 +32,12 @@ SETPOINT_FRAMES = (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, MAV_FRAME_BO
                    MAV_FRAME_BODY_OFFSET_NED)
 MAV_TYPE_SURFACE_BOAT = 11
 ROVER_TYPES = (MAV_TYPE_GROUND_ROVER, MAV_TYPE_SURFACE_BOAT)
+# multirotors and helicopters: ArduPilot's Copter firmware, PX4's multicopter
+COPTER_TYPES = (MAV_TYPE_QUADROTOR, 3, 4, 13, 14, 15)  # coaxial, heli, hexa, octo, tri
+MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH = 22, 21, 20
+FORCE_DISARM_MAGIC = 21196  # ARM_DISARM param2: disarm even in the air (never sent by us)
+# EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)
+LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
 # SET_POSITION_TARGET_LOCAL_NED type_mask bits
 IGNORE_PX, IGNORE_PY, IGNORE_PZ = 1, 2, 4
 IGNORE_VX, IGNORE_VY, IGNORE_VZ = 8, 16, 32
@@ -57,8 +66,9 @@ CAP_MISSION_RALLY, CAP_PARAM_ENCODE_C_CAST = 32768, 131072
 class Flavour:
     """What differs between autopilots, as data."""
 
-    name: str
+    name: str  # the autopilot: px4 or ardupilot
     autopilot_id: int
+    vehicle: str = "rover"  # rover or copter
     modes: dict[str, int] = field(default_factory=dict)  # name -> custom_mode
     guided_mode: str = ""  # the mode the companion drives in
     hold_mode: str = ""
@@ -84,6 +94,22 @@ class Flavour:
     # velocity vector (PX4 user guide, offboard mode, "MAVLink Offboard Control: Rover")
     rover_steers_by_velocity: bool = False
     rover_yaw_p: float = 2.0  # 1/s: the rover's proportional yaw controller (PX4 RO_YAW_P)
+    land_mode: str = ""  # the autopilot's land mode (rovers: none)
+    rtl_mode: str = "RTL"
+    takeoff_mode: str = ""  # PX4: NAV_TAKEOFF switches to this mode, which ends in hold_mode
+    takeoff_amsl: bool = False  # NAV_TAKEOFF param7: PX4 AMSL, ArduCopter above home
+    takeoff_needs_guided: bool = False  # ArduCopter: NAV_TAKEOFF only in a mode with takeoff
+    # armed on the ground without taking off: the autopilot disarms itself after this long
+    auto_disarm_param: str = ""
+    auto_disarm_s: float = 10.0
+
+    @property
+    def kind(self) -> str:
+        return f"{self.name}-{self.vehicle}"
+
+    @property
+    def is_copter(self) -> bool:
+        return self.vehicle == "copter"
 
     def steers_by_velocity(self, mav_type: int) -> bool:
         """Whether a vehicle of this MAV_TYPE takes a velocity vector instead of a yaw rate."""
@@ -94,6 +120,8 @@ class Flavour:
         (an automatic mode the autopilot enters by itself: hold, return, land), or unknown."""
         if mode == self.guided_mode:
             return "guided"
+        if mode and mode == self.takeoff_mode:
+            return "takeoff"
         if mode in self.pilot_modes:
             return "pilot"
         return "failsafe" if mode in self.failsafe_modes else "unknown"
@@ -136,12 +164,21 @@ def _px4(main: int, sub: int = 0) -> int:
     return (sub << 24) | (main << 16)
 
 
+PX4_MODES = {"MANUAL": _px4(1), "ALTCTL": _px4(2), "POSCTL": _px4(3), "TAKEOFF": _px4(4, 2),
+             "HOLD": _px4(4, 3), "MISSION": _px4(4, 4), "RTL": _px4(4, 5), "LAND": _px4(4, 6),
+             "ACRO": _px4(5), "OFFBOARD": _px4(6), "STABILIZED": _px4(7)}
+PX4_CAPABILITIES = (CAP_MISSION_INT | CAP_COMMAND_INT | CAP_PARAM_ENCODE_BYTEWISE
+                    | CAP_SET_ATTITUDE_TARGET | CAP_SET_POSITION_TARGET_LOCAL_NED | CAP_MAVLINK2
+                    | CAP_MISSION_FENCE | CAP_MISSION_RALLY)
+# PX4 parameter definitions: the INT32 ones; src/modules/mavlink/mavlink_parameters.cpp
+# send_param() copies the value's bytes into the float field
+PX4_INT_PARAMS = ("COM_OBL_RC_ACT", "MAV_SYS_ID", "COM_RCL_EXCEPT", "COM_RC_IN_MODE",
+                  "MAV_FWDEXTSP", "COM_LOW_BAT_ACT")
+
 PX4 = Flavour(
     name="px4",
     autopilot_id=MAV_AUTOPILOT_PX4,
-    modes={"MANUAL": _px4(1), "ALTCTL": _px4(2), "POSCTL": _px4(3), "HOLD": _px4(4, 3),
-           "MISSION": _px4(4, 4), "RTL": _px4(4, 5), "LAND": _px4(4, 6), "OFFBOARD": _px4(6),
-           "STABILIZED": _px4(7)},
+    modes=PX4_MODES,
     guided_mode="OFFBOARD",
     hold_mode="HOLD",
     initial_mode="HOLD",
@@ -151,24 +188,34 @@ PX4 = Flavour(
     needs_prestream=True,
     default_params={"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0, "MAV_SYS_ID": 1.0,
                     "GND_SPEED_MAX": 3.0, "COM_RCL_EXCEPT": 4.0, "COM_RC_IN_MODE": 0.0,
-                    "MAV_FWDEXTSP": 1.0, "RO_YAW_P": 2.0},
-    # PX4 parameter definitions: COM_OBL_RC_ACT and MAV_SYS_ID are INT32, the others FLOAT;
-    # src/modules/mavlink/mavlink_parameters.cpp send_param() copies the value's bytes
-    param_types={"COM_OBL_RC_ACT": PARAM_INT32, "MAV_SYS_ID": PARAM_INT32,
-                 "COM_RCL_EXCEPT": PARAM_INT32, "COM_RC_IN_MODE": PARAM_INT32,
-                 "MAV_FWDEXTSP": PARAM_INT32},
+                    "MAV_FWDEXTSP": 1.0, "RO_YAW_P": 2.0, "COM_LOW_BAT_ACT": 0.0,
+                    "BAT_LOW_THR": 0.15, "BAT_CRIT_THR": 0.07, "BAT_EMERGEN_THR": 0.05},
+    param_types={k: PARAM_INT32 for k in PX4_INT_PARAMS},
     param_bytewise=True,
-    pilot_modes=("MANUAL", "ALTCTL", "POSCTL", "STABILIZED"),
+    pilot_modes=("MANUAL", "ALTCTL", "POSCTL", "STABILIZED", "ACRO"),
     failsafe_modes=("HOLD", "RTL", "LAND"),
     pilot_mode="POSCTL",
     # mavlink_receiver.cpp: any other frame is "SET_POSITION_TARGET_LOCAL_NED coordinate frame
     # %d unsupported" (mavlink_log_critical) and dropped
     setpoint_frames=(MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED),
     rover_steers_by_velocity=True,
-    capabilities=(CAP_MISSION_INT | CAP_COMMAND_INT | CAP_PARAM_ENCODE_BYTEWISE
-                  | CAP_SET_ATTITUDE_TARGET | CAP_SET_POSITION_TARGET_LOCAL_NED | CAP_MAVLINK2
-                  | CAP_MISSION_FENCE | CAP_MISSION_RALLY),
+    capabilities=PX4_CAPABILITIES,
 )
+
+# PX4 multicopter: the same commander; takeoff by MAV_CMD_NAV_TAKEOFF (AUTO.TAKEOFF, param7 AMSL,
+# then AUTO.LOITER), disarm refused in the air, auto-disarm COM_DISARM_PRFLT / COM_DISARM_LAND
+PX4_COPTER = Flavour(
+    **{**PX4.__dict__, "vehicle": "copter", "rover_steers_by_velocity": False,
+       "land_mode": "LAND", "takeoff_mode": "TAKEOFF", "takeoff_amsl": True,
+       "auto_disarm_param": "COM_DISARM_PRFLT", "auto_disarm_s": 10.0,
+       "default_params": {**{k: v for k, v in PX4.default_params.items()
+                             if k not in ("GND_SPEED_MAX", "RO_YAW_P", "MAV_FWDEXTSP")},
+                          "COM_DISARM_PRFLT": 10.0, "COM_DISARM_LAND": 2.0,
+                          "MIS_TAKEOFF_ALT": 2.5, "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7,
+                          "MPC_Z_V_AUTO_DN": 1.5, "MPC_LAND_ALT2": 5.0,
+                          "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN": 1.5,
+                          "MPC_XY_CRUISE": 5.0, "RTL_RETURN_ALT": 60.0,
+                          "RTL_DESCEND_ALT": 30.0}})
 
 ARDUPILOT = Flavour(
     name="ardupilot",
@@ -183,10 +230,12 @@ ARDUPILOT = Flavour(
     failsafe_changes_mode=False,
     needs_prestream=False,
     default_params={"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0.0, "SYSID_THISMAV": 1.0,
-                    "CRUISE_SPEED": 3.0, "WP_SPEED": 3.0},
-    # AP_Param types (Rover/Parameters.cpp: FS_GCS_ENABLE AP_Int8, SYSID_THISMAV AP_Int16);
-    # libraries/GCS_MAVLink/GCS_Param.cpp sends cast_to_float(): a numeric cast
-    param_types={"FS_GCS_ENABLE": PARAM_INT8, "SYSID_THISMAV": PARAM_INT16},
+                    "CRUISE_SPEED": 3.0, "WP_SPEED": 3.0, "BATT_LOW_VOLT": 10.5,
+                    "BATT_FS_LOW_ACT": 0.0},
+    # AP_Param types (Rover/Parameters.cpp: FS_GCS_ENABLE AP_Int8, SYSID_THISMAV AP_Int16;
+    # AP_BattMonitor_Params.cpp: BATT_FS_LOW_ACT AP_Int8); GCS_Param.cpp sends cast_to_float()
+    param_types={"FS_GCS_ENABLE": PARAM_INT8, "SYSID_THISMAV": PARAM_INT16,
+                 "BATT_FS_LOW_ACT": PARAM_INT8},
     param_bytewise=False,
     pilot_modes=("MANUAL", "ACRO", "STEERING"),
     failsafe_modes=("HOLD", "RTL", "SMART_RTL"),
@@ -197,13 +246,56 @@ ARDUPILOT = Flavour(
                   | CAP_MISSION_FENCE | CAP_MISSION_RALLY | CAP_FTP | CAP_PARAM_ENCODE_C_CAST),
 )
 
-FLAVOURS = {"px4": PX4, "ardupilot": ARDUPILOT}
+# ArduCopter (ArduCopter/mode.h Mode::Number): GUIDED is 4, not Rover's 15; takeoff by
+# MAV_CMD_NAV_TAKEOFF in GUIDED after arming (ArduCopter/takeoff.cpp do_user_takeoff), param7
+# above home; MAVLink disarm refused unless landed (AP_Arming_Copter.cpp); DISARM_DELAY
+ARDUPILOT_COPTER = Flavour(
+    **{**ARDUPILOT.__dict__, "vehicle": "copter",
+       "modes": {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5,
+                 "RTL": 6, "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14,
+                 "AUTOTUNE": 15, "POSHOLD": 16, "BRAKE": 17, "THROW": 18, "SMART_RTL": 21,
+                 "FOLLOW": 23},
+       "hold_mode": "BRAKE", "initial_mode": "STABILIZE", "land_mode": "LAND",
+       "takeoff_needs_guided": True, "auto_disarm_param": "DISARM_DELAY",
+       "auto_disarm_s": 10.0,
+       "default_params": {**{k: v for k, v in ARDUPILOT.default_params.items()
+                             if k not in ("CRUISE_SPEED", "WP_SPEED")},
+                          "DISARM_DELAY": 10.0, "WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0,
+                          "LAND_SPEED": 50.0, "RTL_ALT": 1500.0, "PILOT_SPEED_UP": 250.0,
+                          "WPNAV_SPEED_DN": 150.0, "LAND_ALT_LOW": 1000.0},
+       # ArduCopter/Parameters.cpp: DISARM_DELAY AP_Int8, RTL_ALT AP_Int32, LAND_SPEED AP_Int16
+       "param_types": {**ARDUPILOT.param_types, "DISARM_DELAY": PARAM_INT8,
+                       "RTL_ALT": PARAM_INT32, "LAND_SPEED": PARAM_INT16},
+       "pilot_modes": ("STABILIZE", "ACRO", "ALT_HOLD", "LOITER", "POSHOLD", "SPORT", "DRIFT"),
+       "failsafe_modes": ("RTL", "LAND", "SMART_RTL", "BRAKE"),
+       "pilot_mode": "LOITER"})
+
+KINDS = {f.kind: f for f in (PX4, PX4_COPTER, ARDUPILOT, ARDUPILOT_COPTER)}
+# an autopilot name alone means its rover (what the rover-only releases called a flavour)
+FLAVOURS = {**KINDS, "px4": PX4, "ardupilot": ARDUPILOT}
 BY_AUTOPILOT_ID = {PX4.autopilot_id: PX4, ARDUPILOT.autopilot_id: ARDUPILOT}
 
 
+def vehicle_class(mav_type: int) -> str | None:
+    """rover or copter for a HEARTBEAT.type we drive, None for any other airframe."""
+    if mav_type in ROVER_TYPES:
+        return "rover"
+    return "copter" if mav_type in COPTER_TYPES else None
+
+
+def detect(autopilot_id: int, mav_type: int) -> Flavour | None:
+    """The kind a HEARTBEAT describes (autopilot + type), None if we do not drive it."""
+    auto = BY_AUTOPILOT_ID.get(autopilot_id)
+    cls = vehicle_class(mav_type)
+    if auto is None or cls is None:
+        return None
+    return KINDS[f"{auto.name}-{cls}"]
+
+
 def flavour(name: str) -> Flavour:
+    """A kind by name (px4-copter, ...); a bare autopilot name means its rover."""
     try:
         return FLAVOURS[name]
     except KeyError:
-        raise ValueError(f"unknown autopilot flavour {name!r}; use one of "
+        raise ValueError(f"unknown vehicle kind {name!r}; use one of "
                          f"{', '.join(FLAVOURS)}") from None

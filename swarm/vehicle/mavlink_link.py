@@ -108,7 +108,8 @@ class MavlinkLink:
 
     def __init__(self, url: str | None = None, sysid: int = 1, *, hub: MavlinkHub | None = None,
                  baud: int = 57600, signing_key: bytes | None = None,
-                 setpoint_rate_hz: float = 20.0, watchdog_s: float = 0.1) -> None:
+                 setpoint_rate_hz: float = 20.0, watchdog_s: float = 0.1,
+                 expect_kind: str | None = None) -> None:
         if hub is None and url is None:
             raise ValueError("give a connection url or a shared hub")
         self.sysid = sysid
@@ -116,6 +117,13 @@ class MavlinkLink:
         self.hub = hub or MavlinkHub(url, baud, sysid, signing_key)  # type: ignore[arg-type]
         self.setpoint_rate_hz = setpoint_rate_hz
         self.flavour: fl.Flavour | None = None
+        # what the fleet file and scenario say this vehicle is: "px4-copter", or "px4" / a
+        # class alone ("copter") when only that is known; connect() refuses a contradiction
+        self.expect_kind = expect_kind
+        self._seen: tuple[int, int] | None = None  # HEARTBEAT (autopilot, type)
+        self._z = (0.0, 0.0)  # height, climb rate (m, m/s, up)
+        self._landed_state: int | None = None
+        self._home_amsl: float | None = None
         self._cv = threading.Condition()
         self._hb_t = -math.inf
         self._custom_mode: int | None = None
@@ -129,7 +137,7 @@ class MavlinkLink:
         self.rover_yaw_p = fl.PX4.rover_yaw_p  # read from the rover (RO_YAW_P) at connect
         self._tel_t = -math.inf
         self._waiters: list[_Waiter] = []
-        self._setpoint = (0.0, 0.0)
+        self._setpoint = (0.0, 0.0, 0.0)
         self._streaming = False
         # the setpoint watchdog: the stream stops when nobody called send_setpoint for this
         # long, so that a stalled control loop trips the autopilot's own failsafe
@@ -156,7 +164,8 @@ class MavlinkLink:
             if t == "HEARTBEAT" and comp == fl.MAV_COMP_ID_AUTOPILOT1:
                 if msg.type == fl.MAV_TYPE_ONBOARD_CONTROLLER:
                     return
-                self.flavour = fl.BY_AUTOPILOT_ID.get(msg.autopilot, self.flavour)
+                self._seen = (msg.autopilot, msg.type)
+                self.flavour = fl.detect(msg.autopilot, msg.type) or self.flavour
                 self._mav_type = msg.type
                 self._hb_t = now
                 self._custom_mode = msg.custom_mode
@@ -168,11 +177,16 @@ class MavlinkLink:
                     self._was_ok = True
             elif t == "LOCAL_POSITION_NED":
                 x, y, _ = frames.ned_to_enu(msg.x, msg.y, msg.z)
-                vx, vy, _ = frames.ned_to_enu(msg.vx, msg.vy, msg.vz)
+                vx, vy, vz = frames.ned_to_enu(msg.vx, msg.vy, msg.vz)
                 self._pos = (x, y, vx, vy)
+                self._z = (-float(msg.z), vz)
                 self._tel_t = self._measured_at(now, msg.time_boot_ms)
             elif t == "ATTITUDE":
                 self._heading = frames.yaw_to_heading(msg.yaw)
+            elif t == "EXTENDED_SYS_STATE":
+                self._landed_state = msg.landed_state
+            elif t == "GLOBAL_POSITION_INT":
+                self._home_amsl = (msg.alt - msg.relative_alt) / 1000.0
             elif t == "COMMAND_ACK":
                 for w in self._waiters:
                     if w.command == msg.command and msg.result != 5:  # 5 = IN_PROGRESS
@@ -261,7 +275,7 @@ class MavlinkLink:
                 self.hub.send(self.sysid, lambda m, s=stream_id, r=hz: m.request_data_stream_send(
                     self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, s, r, 1))
 
-    def _send_setpoint_now(self, v: float, w: float) -> None:
+    def _send_setpoint_now(self, v: float, w: float, vz: float = 0.0) -> None:
         f = self.flavour
         if f is not None and f.steers_by_velocity(self._mav_type) and self._heading is not None:
             # a PX4 rover ignores yaw rate: the turn is a bearing lead (frames.rover_velocity_ned)
@@ -272,9 +286,10 @@ class MavlinkLink:
             return
         frame = fl.MAV_FRAME_BODY_NED
         yaw_rate = frames.turn_rate_to_yaw_rate(w)
+        down = -vz if f is not None and f.is_copter else 0.0  # BODY_NED z is down
         self.hub.send(self.sysid, lambda m: m.set_position_target_local_ned_send(
             0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, frame, fl.VELOCITY_YAWRATE_MASK,
-            0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rate))
+            0.0, 0.0, 0.0, v, 0.0, down, 0.0, 0.0, 0.0, 0.0, yaw_rate))
 
     # ------------------------------------------------------------------ VehicleLink
     @property
@@ -282,15 +297,17 @@ class MavlinkLink:
         return time.monotonic() - self._hb_t <= HEARTBEAT_TIMEOUT_S
 
     def connect(self, timeout_s: float = 10.0) -> None:
-        """Wait for the autopilot's heartbeat (and flavour) and the first position."""
+        """Wait for the autopilot's heartbeat and the first position; refuse a vehicle whose
+        kind (HEARTBEAT autopilot + type) we do not drive or that contradicts ``expect_kind``."""
         deadline = time.monotonic() + timeout_s
         with self._cv:
-            ok = self._cv.wait_for(lambda: self.flavour is not None and self._pos is not None
+            ok = self._cv.wait_for(lambda: self._seen is not None and self._pos is not None
                                    and self._heading is not None and self.link_ok,
                                    timeout=max(0.0, deadline - time.monotonic()))
         if not ok:
             raise LinkError(f"no heartbeat and position from system {self.sysid} on "
                             f"{self.hub.url} within {timeout_s:g} s")
+        check_kind(self.flavour, self._seen, self.expect_kind, self.sysid)
         if self.flavour.steers_by_velocity(self._mav_type):
             gain = self.read_params(["RO_YAW_P"], timeout_s=2.0).get("RO_YAW_P")
             if gain is not None and gain > 0:
@@ -304,9 +321,19 @@ class MavlinkLink:
             mode = (self.flavour.mode_name(self._custom_mode)
                     if self._custom_mode is not None else "UNKNOWN")
             x, y, vx, vy = self._pos
+            z, vz = self._z
             return VehicleState(self._tel_t, x, y, self._heading, vx, vy, self._armed, mode,
                                 now - self._hb_t <= HEARTBEAT_TIMEOUT_S, now - self._hb_t,
-                                mode == self.flavour.guided_mode)
+                                mode == self.flavour.guided_mode, z, vz, self._on_ground(z))
+
+    def _on_ground(self, z: float) -> bool:
+        """EXTENDED_SYS_STATE's landed state; without one, a copter below 0.3 m."""
+        if self.flavour is None or not self.flavour.is_copter:
+            return True
+        if self._landed_state in (fl.LANDED_ON_GROUND, fl.LANDED_IN_AIR, fl.LANDED_TAKEOFF,
+                                  fl.LANDED_LANDING):
+            return self._landed_state == fl.LANDED_ON_GROUND
+        return z < 0.3
 
     def command(self, command: int, *params: float, timeout_s: float = COMMAND_TIMEOUT_S,
                 retries: int = COMMAND_RETRIES) -> int:
@@ -344,6 +371,10 @@ class MavlinkLink:
         self._expect(lambda: self._armed, "arming", timeout_s)
 
     def disarm(self, timeout_s: float = 3.0) -> None:
+        st = self.state()
+        if st is not None and not st.landed:
+            raise LinkError(f"system {self.sysid}: not disarming a vehicle in the air "
+                            f"({st.z_m:.1f} m): land or return first")
         self._accepted(self.command(400, 0.0), "disarm")
         self._expect(lambda: not self._armed, "disarming", timeout_s)
 
@@ -359,28 +390,69 @@ class MavlinkLink:
         """Stream zero setpoints for prestream_s (PX4 needs it), then enter OFFBOARD/GUIDED."""
         if self.flavour is None:
             raise LinkError(f"system {self.sysid}: not connected")
-        self._setpoint = (0.0, 0.0)
+        self._setpoint = (0.0, 0.0, 0.0)
         self._fresh_until = time.monotonic() + prestream_s + timeout_s  # the link streams
         self._streaming = True
         if self.flavour.needs_prestream:
             self._stop.wait(prestream_s)
         self.set_mode(self.flavour.guided_mode, timeout_s)
 
-    def send_setpoint(self, v_m_s: float, w_rad_s: float) -> None:
-        """Hold (v, w) and stream it at setpoint_rate_hz; sent at once too."""
-        if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s)):
-            raise ValueError(f"setpoint must be finite, got ({v_m_s}, {w_rad_s})")
-        self._setpoint = (v_m_s, w_rad_s)
+    def send_setpoint(self, v_m_s: float, w_rad_s: float, vz_m_s: float = 0.0) -> None:
+        """Hold (v, w, vz: forward m/s, ENU turn rad/s, climb m/s up) and stream it at
+        setpoint_rate_hz; sent at once too. Rovers ignore vz."""
+        if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s) and math.isfinite(vz_m_s)):
+            raise ValueError(f"setpoint must be finite, got ({v_m_s}, {w_rad_s}, {vz_m_s})")
+        self._setpoint = (v_m_s, w_rad_s, vz_m_s)
         self._fresh_until = time.monotonic() + self.watchdog_s
         self._streaming = True
-        self._send_setpoint_now(v_m_s, w_rad_s)
+        self._send_setpoint_now(v_m_s, w_rad_s, vz_m_s)
+
+    def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
+        """Arm and climb to altitude_m above home, each autopilot's way: ArduCopter in GUIDED
+        (arm, then MAV_CMD_NAV_TAKEOFF with param7 above home), PX4 from its hold (arm, then
+        MAV_CMD_NAV_TAKEOFF with param7 AMSL: AUTO.TAKEOFF, which ends in AUTO.LOITER)."""
+        f = self._need_copter("take off")
+        if f.takeoff_needs_guided and self.state().mode != f.guided_mode:
+            self.set_mode(f.guided_mode, timeout_s)
+        if not self._armed:
+            self.arm()
+        if f.takeoff_amsl:
+            with self._cv:
+                if not self._cv.wait_for(lambda: self._home_amsl is not None, timeout_s):
+                    raise LinkError(f"system {self.sysid}: no GLOBAL_POSITION_INT: the home "
+                                    f"altitude (PX4's takeoff altitude is AMSL) is unknown")
+            p7 = self._home_amsl + altitude_m
+        else:
+            p7 = altitude_m
+        nan = math.nan
+        self._accepted(self.command(fl.MAV_CMD_NAV_TAKEOFF, nan if f.takeoff_amsl else 0.0,
+                                    0.0, 0.0, nan, nan, nan, p7), "takeoff")
+
+    def land(self, timeout_s: float = 3.0) -> None:
+        """The autopilot's land mode (PX4 AUTO.LAND, ArduCopter LAND): it disarms on the ground."""
+        f = self._need_copter("land")
+        self._streaming = False
+        self.set_mode(f.land_mode, timeout_s)
+
+    def return_to_launch(self, timeout_s: float = 3.0) -> None:
+        if self.flavour is None:
+            raise LinkError(f"system {self.sysid}: not connected")
+        self._streaming = False
+        self.set_mode(self.flavour.rtl_mode, timeout_s)
+
+    def _need_copter(self, what: str) -> fl.Flavour:
+        if self.flavour is None:
+            raise LinkError(f"system {self.sysid}: not connected")
+        if not self.flavour.is_copter:
+            raise LinkError(f"system {self.sysid}: a {self.flavour.kind} cannot {what}")
+        return self.flavour
 
     def stop_stream(self) -> None:
         self._streaming = False
 
     def hold(self, timeout_s: float = 3.0) -> None:
-        """Zero setpoint, then the flavour's hold mode."""
-        self._setpoint = (0.0, 0.0)
+        """Zero setpoint, then the kind's hold mode (copters hover, rovers stop)."""
+        self._setpoint = (0.0, 0.0, 0.0)
         if self.flavour is not None:
             self.set_mode(self.flavour.hold_mode, timeout_s)
         self._streaming = False
@@ -399,6 +471,24 @@ class MavlinkLink:
         self.hub.unregister(self)
         if self._own_hub:
             self.hub.close()
+
+
+def check_kind(flavour: fl.Flavour | None, seen: tuple[int, int] | None, expect: str | None,
+               sysid: int) -> None:
+    """LinkError unless the HEARTBEAT's kind is one we drive and matches ``expect`` (a kind,
+    an autopilot name or a vehicle class)."""
+    auto, mav_type = seen if seen is not None else (-1, -1)
+    if flavour is None:
+        raise LinkError(f"system {sysid}: HEARTBEAT autopilot {auto}, type {mav_type} is not a "
+                        f"vehicle kind we drive ({', '.join(fl.KINDS)})")
+    if not expect:
+        return
+    ok = (flavour.kind == expect if "-" in expect
+          else expect in (flavour.name, flavour.vehicle))
+    if not ok:
+        raise LinkError(f"system {sysid} is a {flavour.kind} (HEARTBEAT autopilot {auto}, type "
+                        f"{mav_type}) but the fleet file and scenario say {expect}: fix the "
+                        f"fleet file's flavour or the scenario's [vehicle] type")
 
 
 SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z: MAVLink 2 signing timestamps count from it

@@ -178,7 +178,7 @@ class MavsdkLink:
         self._run(self._velocity(0.0, 0.0), timeout_s)
         self._run(self.offboard.start(), timeout_s)
 
-    def send_setpoint(self, v_m_s: float, w_rad_s: float) -> None:
+    def send_setpoint(self, v_m_s: float, w_rad_s: float, vz_m_s: float = 0.0) -> None:
         """Hand (v, w) to MAVSDK without waiting (it repeats the last setpoint at 20 Hz): the
         control loop never blocks here; a setpoint still queued is replaced by the newer one."""
         if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s)):
@@ -203,6 +203,15 @@ class MavsdkLink:
     def hold(self, timeout_s: float = 3.0) -> None:
         self._run(self._velocity(0.0, 0.0), timeout_s)
         self._run(self.offboard.stop(), timeout_s)  # MAVSDK sends DO_SET_MODE HOLD
+
+    def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
+        raise LinkError("the mavsdk backend drives PX4 rovers only: fly copters with pymavlink")
+
+    def land(self, timeout_s: float = 3.0) -> None:
+        raise LinkError("the mavsdk backend drives PX4 rovers only: fly copters with pymavlink")
+
+    def return_to_launch(self, timeout_s: float = 3.0) -> None:
+        self._run(self.action.return_to_launch(), timeout_s)
 
     def read_params(self, names: list[str], timeout_s: float = 3.0) -> dict[str, float]:
         """Parameters through MAVSDK's param plugin (float first, then int)."""

@@ -48,8 +48,11 @@ def _check_clean_stop(s: dict, out: Path) -> None:
 
 
 def test_paper_field_60s_converges(tmp_path):
+    """Mixed rovers (PX4 1, 3, 5 steering by velocity; ArduPilot 2, 4 by turn rate) enclose;
+    at the end each stops and disarms."""
     out = tmp_path / "run"
-    s = sitl(out, FIELD, 60)
+    s = sitl(out, FIELD, 60, "--autopilot", "mixed")
+    assert s["end"]["all_disarmed_on_ground"], s["end"]
     assert s["hard_constraints_ok"], s["first_violation"]
     assert s["final_max_abs_distance_error_m"] < 0.2
     _check_clean_stop(s, out)
@@ -82,6 +85,31 @@ def _replays_exactly(out: Path, tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "whatif" / "whatif.png").stat().st_size > 20_000
     assert len((tmp_path / "whatif" / "whatif.csv").read_text().splitlines()) == res.steps + 1
+
+
+COPTERS = ROOT / "configs" / "paper-field-copters.toml"
+
+
+def test_mixed_copters_take_off_enclose_in_their_layers_and_land(tmp_path):
+    """Five copters, PX4 (1, 3, 5) and ArduCopter (2, 4) mocks: each takes off its own way to
+    its layer, encloses holding the layer, and on land every one lands and disarms."""
+    out = tmp_path / "run"
+    s = sitl(out, COPTERS, 35, "--autopilot", "mixed")
+    assert s["hard_constraints_ok"], s["first_violation"]
+    assert s["final_max_abs_distance_error_m"] < 0.2
+    for i, alt in s["altitude"].items():
+        assert alt["reached_layer_after_start_s"] is not None, (i, alt)
+        assert alt["max_altitude_error_enclosing_m"] < 0.5, (i, alt)
+    end = s["end"]
+    assert end["command"] == "land" and end["all_disarmed_on_ground"], end
+    for i, ph in s["phases"].items():
+        assert {"taking_off", "starting", "running", "landing"} <= set(ph), (i, ph)
+    # each autopilot's own way: PX4 switched to TAKEOFF, ArduCopter took off in GUIDED
+    truth = (out / "logs" / "mock_1.truth.csv").read_text()
+    assert ",TAKEOFF," in truth and ",LAND," in truth
+    truth2 = (out / "logs" / "mock_2.truth.csv").read_text()
+    assert ",TAKEOFF," not in truth2 and ",GUIDED," in truth2 and ",LAND," in truth2
+    _check_clean_stop(s, out)
 
 
 def test_lossy_delayed_mesh_keeps_hard_limits(tmp_path):
@@ -181,7 +209,9 @@ def test_secured_sitl_from_rendered_bundles(tmp_path):
     for i in (1, 2, 3, 4):  # signing vehicles: every setpoint the agent sent was signed
         last = (out / "logs" / f"mock_{i}.log").read_text().strip().splitlines()[-1]
         assert "rejected unsigned: 0;" in last and "'setpoints': 0" not in last, last
-    assert all(a["mode"] == "running" for a in s["agents"].values())
+    # every agent ran until the end, then stopped and disarmed on the end command
+    assert all("running" in ph and "stopped" in ph for ph in s["phases"].values()), s["phases"]
+    assert s["end"]["all_disarmed_on_ground"], s["end"]
 
 
 def _min_margins(out: Path, exclude: tuple[str, ...]) -> float:
@@ -207,10 +237,13 @@ def _min_margins(out: Path, exclude: tuple[str, ...]) -> float:
 
 def _truth(out: Path, i: int) -> list[dict]:
     """A mock's ground-truth file (written for every sitl run)."""
+    lines = (out / "logs" / f"mock_{i}.truth.csv").read_text().splitlines()
+    hdr = lines[0].split(",")
     rows = []
-    for ln in (out / "logs" / f"mock_{i}.truth.csv").read_text().splitlines()[1:]:
-        t, _, _, _, _, v, _, mode, _ = ln.split(",")
-        rows.append({"t": float(t), "v": float(v), "mode": mode})
+    for ln in lines[1:]:
+        r = dict(zip(hdr, ln.split(",")))
+        rows.append({"t": float(r["t_s"]), "v": float(r["v_m_s"]), "z": float(r["z_m"]),
+                     "mode": r["mode"], "armed": r["armed"] == "1"})
     return rows
 
 

@@ -405,7 +405,10 @@ def test_a_stalled_control_loop_trips_the_autopilot_failsafe(truth, autopilot, t
             # once in the healthy phase too; the next setpoint restarts the stream)
             assert all(x["v"] > 0.5 for x in truth.of(22) if t_last - 0.5 < x["rx"] < t_last)
             assert link.watchdog_trips >= 1
-            assert link.state().mode == ("HOLD" if autopilot == "px4" else "GUIDED")
+            # the mode arrives by heartbeat on the link's own reader thread: bounded wait
+            want = "HOLD" if autopilot == "px4" else "GUIDED"
+            with link._cv:
+                assert link._cv.wait_for(lambda: link.state().mode == want, 1.0)
         finally:
             link.close()
     assert timeout_s <= t_fs - t_last <= timeout_s + 0.3

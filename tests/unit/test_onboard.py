@@ -29,31 +29,85 @@ P, A, R = Phase, Action, Request
 @pytest.mark.parametrize("phase", list(Phase))
 @pytest.mark.parametrize("action, nxt, req", [(A.START, P.STARTING, R.ENGAGE),
                                               (A.HOLD, P.HOLDING, R.HOLD),
-                                              (A.STOP, P.STOPPED, R.STOP)])
-def test_every_command_from_every_phase(phase, action, nxt, req):
-    n, r, reset = ph.on_action(np.array([phase]), np.array([action]))
+                                              (A.STOP, P.STOPPED, R.STOP),
+                                              (A.LAND, P.STOPPED, R.STOP),
+                                              (A.RTL, P.RETURNING, R.RTL)])
+def test_every_command_from_every_phase_rover(phase, action, nxt, req):
+    n, r, reset = ph.on_action(np.array([phase]), np.array([action]), np.array([False]),
+                               np.array([False]))
     assert (n[0], r[0], reset[0]) == (nxt, req, action == A.START)
+
+
+@pytest.mark.parametrize("phase", list(Phase))
+@pytest.mark.parametrize("airborne, action, nxt, req", [
+    (False, A.START, P.TAKING_OFF, R.TAKEOFF), (True, A.START, P.STARTING, R.ENGAGE),
+    (True, A.HOLD, P.HOLDING, R.HOLD), (False, A.HOLD, P.HOLDING, R.HOLD),
+    # no command ever disarms a copter in the air: stop holds it
+    (True, A.STOP, P.HOLDING, R.HOLD), (False, A.STOP, P.STOPPED, R.STOP),
+    (True, A.LAND, P.LANDING, R.LAND), (False, A.LAND, P.STOPPED, R.STOP),
+    (True, A.RTL, P.RETURNING, R.RTL)])
+def test_every_command_from_every_phase_copter(phase, airborne, action, nxt, req):
+    n, r, _ = ph.on_action(np.array([phase]), np.array([action]), np.array([True]),
+                           np.array([airborne]))
+    assert (n[0], r[0]) == (nxt, req)
+
+
+def test_no_request_ever_disarms_a_flying_copter():
+    phases = np.repeat(np.array(list(Phase)), len(Action))
+    actions = np.tile(np.array(list(Action)), len(Phase))
+    _, r, _ = ph.on_action(phases, actions, np.ones(phases.size, bool), np.ones(phases.size, bool))
+    assert not np.any(r == R.STOP)
+    _, r2 = ph.on_vehicle(phases, np.ones(phases.size, bool), np.ones(phases.size, bool),
+                          np.zeros(phases.size, bool), np.zeros(phases.size, bool))
+    assert not np.any(r2 == R.STOP)
+
+
+def _vehicle(phase, armed, guided, failed=False, landed=True, pilot=False, at_layer=False,
+             just=False):
+    n, r = ph.on_vehicle(np.array([phase]), np.array([armed]), np.array([guided]),
+                         np.array([failed]), np.array([landed]), np.array([pilot]),
+                         np.array([at_layer]), np.array([just]))
+    return Phase(int(n[0])), Request(int(r[0]))
 
 
 def test_no_command_keeps_the_phase_and_the_vehicle_moves_starting_on():
     phases = np.array(list(Phase))
-    n, r, _ = ph.on_action(phases, np.zeros(len(Phase), dtype=int))
+    n, r, _ = ph.on_action(phases, np.zeros(len(Phase), dtype=int), np.zeros(len(Phase), bool),
+                           np.zeros(len(Phase), bool))
     np.testing.assert_array_equal(n, phases)
     assert np.all(r == R.NONE)
     s = np.full(4, P.STARTING)
-    out = ph.on_vehicle(s, np.array([1, 1, 0, 1], bool), np.array([1, 0, 1, 0], bool),
-                        np.array([0, 0, 0, 1], bool))
+    out, _ = ph.on_vehicle(s, np.array([1, 1, 0, 1], bool), np.array([1, 0, 1, 0], bool),
+                           np.array([0, 0, 0, 1], bool))
     assert list(out) == [P.RUNNING, P.STARTING, P.STARTING, P.IDLE]
-    assert ph.on_vehicle(np.array([P.HOLDING]), np.array([True]), np.array([True]),
-                         np.array([True]))[0] == P.HOLDING
+    assert _vehicle(P.HOLDING, True, True, True)[0] == P.HOLDING
     # the autopilot leaving the guided mode (or disarming) while RUNNING hands it over
     r = np.full(3, P.RUNNING)
-    out = ph.on_vehicle(r, np.array([1, 1, 0], bool), np.array([1, 0, 1], bool),
-                        np.zeros(3, bool))
+    out, _ = ph.on_vehicle(r, np.array([1, 1, 0], bool), np.array([1, 0, 1], bool),
+                           np.zeros(3, bool))
     assert list(out) == [P.RUNNING, P.PREEMPTED, P.PREEMPTED]
     # and PREEMPTED never goes back by itself
-    assert ph.on_vehicle(np.array([P.PREEMPTED]), np.array([True]), np.array([True]),
-                         np.array([False]))[0] == P.PREEMPTED
+    assert _vehicle(P.PREEMPTED, True, True)[0] == P.PREEMPTED
+
+
+def test_copter_cycle_transitions():
+    # climbing: nothing until the layer, then enter the guided mode
+    assert _vehicle(P.TAKING_OFF, True, False, landed=False) == (P.TAKING_OFF, R.NONE)
+    assert _vehicle(P.TAKING_OFF, True, False, landed=False, at_layer=True) == \
+        (P.STARTING, R.ENGAGE)
+    # the takeoff request failed / the autopilot disarmed itself / the pilot took it
+    assert _vehicle(P.TAKING_OFF, False, False, failed=True)[0] == P.IDLE
+    assert _vehicle(P.TAKING_OFF, False, False)[0] == P.PREEMPTED
+    assert _vehicle(P.TAKING_OFF, True, False, landed=False, pilot=True)[0] == P.PREEMPTED
+    # the step that set TAKING_OFF has not armed yet: no verdict
+    assert _vehicle(P.TAKING_OFF, False, False, just=True)[0] == P.TAKING_OFF
+    # landing and returning end on the ground, disarmed
+    for p in (P.LANDING, P.RETURNING):
+        assert _vehicle(p, True, False, landed=False)[0] == p
+        assert _vehicle(p, True, False, landed=True)[0] == p  # landed, not yet disarmed
+        assert _vehicle(p, False, False, landed=True)[0] == P.STOPPED
+        assert _vehicle(p, True, False, landed=False, pilot=True)[0] == P.PREEMPTED
+    assert _vehicle(P.HOLDING, True, False, landed=False, pilot=True)[0] == P.PREEMPTED
 
 
 def test_policy_known_values():

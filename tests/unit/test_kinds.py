@@ -1,0 +1,139 @@
+"""Vehicle kinds as data, copter scenarios (layers, separation) and the copter core cycle."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from swarm.check import layer_reasons, run_checks
+from swarm.config import AgentConfig, load_scenario, parse_scenario
+from swarm.errors import ConfigError, LinkError
+from swarm.onboard.core import OnboardCore
+from swarm.onboard.inputs import Action, Inputs, OwnState, Phase, Request
+from swarm.scenario import build
+from swarm.vehicle import flavours as fl
+from swarm.vehicle.mavlink_link import check_kind
+from tests.conftest import ROOT
+
+COPTERS = ROOT / "configs" / "paper-field-copters.toml"
+
+
+@pytest.mark.parametrize("autopilot, mav_type, kind", [
+    (12, 10, "px4-rover"), (12, 2, "px4-copter"), (12, 13, "px4-copter"),
+    (3, 10, "ardupilot-rover"), (3, 11, "ardupilot-rover"), (3, 2, "ardupilot-copter"),
+    (3, 14, "ardupilot-copter")])
+def test_kind_from_heartbeat_autopilot_and_type(autopilot, mav_type, kind):
+    assert fl.detect(autopilot, mav_type).kind == kind
+
+
+@pytest.mark.parametrize("autopilot, mav_type", [(0, 2), (8, 10), (12, 1), (3, 19)])
+def test_kinds_we_do_not_drive(autopilot, mav_type):
+    assert fl.detect(autopilot, mav_type) is None
+    with pytest.raises(LinkError, match="not a vehicle kind we drive"):
+        check_kind(None, (autopilot, mav_type), None, 1)
+
+
+def test_mode_tables_per_kind():
+    # the bug this fixes: a Rover table on a copter sent GUIDED as 15 (AUTOTUNE)
+    assert fl.ARDUPILOT_COPTER.set_mode_params("GUIDED", True)[1] == 4.0
+    assert fl.ARDUPILOT.set_mode_params("GUIDED", True)[1] == 15.0
+    assert fl.ARDUPILOT_COPTER.mode_name(15) == "AUTOTUNE"
+    assert fl.PX4_COPTER.modes["TAKEOFF"] == (2 << 24) | (4 << 16)
+    assert fl.PX4_COPTER.mode_class("TAKEOFF") == "takeoff"
+    assert fl.ARDUPILOT_COPTER.mode_class("LOITER") == "pilot"
+    assert fl.ARDUPILOT_COPTER.mode_class("RTL") == "failsafe"
+    assert fl.flavour("px4") is fl.PX4 and fl.flavour("px4-copter").is_copter
+    with pytest.raises(ValueError, match="unknown vehicle kind"):
+        fl.flavour("inav")
+
+
+@pytest.mark.parametrize("expect, ok", [(None, True), ("px4", True), ("copter", True),
+                                        ("px4-copter", True), ("ardupilot", False),
+                                        ("rover", False), ("px4-rover", False)])
+def test_kind_expectations(expect, ok):
+    if ok:
+        check_kind(fl.PX4_COPTER, (12, 2), expect, 3)
+    else:
+        with pytest.raises(LinkError, match="px4-copter"):
+            check_kind(fl.PX4_COPTER, (12, 2), expect, 3)
+
+
+def test_copter_config_layers_and_separation():
+    sc = load_scenario(COPTERS)
+    assert sc.copters and sc.layers_m == (4.0, 6.0, 8.0, 10.0, 12.0)
+    assert run_checks(build(sc), mode="deployed").go
+    assert layer_reasons((5.0, 5.0, 7.0), 2.0) == []  # one layer, or 2 m apart
+    r = layer_reasons((5.0, 6.0, 9.0), 2.0)
+    assert len(r) == 1 and "agents 1 and 2" in r[0]
+    close = dataclasses.replace(sc, agents=tuple(
+        dataclasses.replace(a, altitude_m=4.0 + 0.5 * k) for k, a in enumerate(sc.agents)))
+    rep = run_checks(build(close), mode="deployed")
+    assert not rep.go and any("vertical separation" in x for x in rep.reasons)
+
+
+def test_bad_vehicle_type_is_a_config_error():
+    import tomllib
+
+    data = tomllib.loads(COPTERS.read_text())
+    data["vehicle"]["type"] = "boat"
+    with pytest.raises(ConfigError, match="vehicle.type"):
+        parse_scenario(data)
+    data["vehicle"]["type"] = "copter"
+    data["agents"][0]["altitude"] = -3
+    with pytest.raises(ConfigError, match="agents"):
+        parse_scenario(data)
+
+
+def _own(t: float, z: float, landed: bool, armed: bool, guided: bool, mode: str = "",
+         who: str = "") -> OwnState:
+    return OwnState(t, 7.9, 1.3, math.radians(110), 0.0, 0.0, armed, guided, True, mode, who,
+                    z, 0.0, landed)
+
+
+def test_copter_core_takes_off_then_holds_its_layer_then_lands():
+    sc = load_scenario(COPTERS)
+    core = OnboardCore(build(sc), 1)  # layer 4 m
+    r = core.step(Inputs(0.0, _own(0.0, 0.0, True, False, False), action=Action.START))
+    assert r.setpoint.request == Request.TAKEOFF and not r.setpoint.stream
+    assert r.telemetry.phase == "taking_off"
+    r = core.step(Inputs(0.05, _own(0.05, 2.0, False, True, False, "TAKEOFF", "takeoff")))
+    assert r.telemetry.phase == "taking_off" and r.setpoint.request == Request.NONE
+    assert "taking off: 2.0 of 4.0 m" in r.telemetry.reason
+    r = core.step(Inputs(0.10, _own(0.10, 3.6, False, True, False, "HOLD", "failsafe")))
+    assert r.telemetry.phase == "starting" and r.setpoint.request == Request.ENGAGE
+    assert r.setpoint.stream and r.setpoint.vz_m_s == pytest.approx(0.4)  # 1/s x 0.4 m
+    r = core.step(Inputs(0.15, _own(0.15, 3.9, False, True, True, "OFFBOARD", "guided")))
+    assert r.telemetry.phase == "running" and r.setpoint.vz_m_s == pytest.approx(0.1)
+    r = core.step(Inputs(0.20, _own(0.20, 9.0, False, True, True, "OFFBOARD", "guided")))
+    assert r.setpoint.vz_m_s == -1.0  # limited by max_climb_rate
+    # stop in the air: held, never disarmed
+    r = core.step(Inputs(0.25, _own(0.25, 4.0, False, True, True), action=Action.STOP))
+    assert r.setpoint.request == Request.HOLD and r.telemetry.phase == "holding"
+    assert any("no command disarms a flying vehicle" in e for e in r.events)
+    r = core.step(Inputs(0.30, _own(0.30, 4.0, False, True, False), action=Action.LAND))
+    assert r.setpoint.request == Request.LAND and r.telemetry.phase == "landing"
+    r = core.step(Inputs(0.35, _own(0.35, 0.0, True, True, False, "LAND", "failsafe")))
+    assert r.telemetry.phase == "landing"  # landed, not yet disarmed by the autopilot
+    r = core.step(Inputs(0.40, _own(0.40, 0.0, True, False, False, "LAND", "failsafe")))
+    assert r.telemetry.phase == "stopped" and r.telemetry.reason == "on the ground, disarmed"
+
+
+def test_rover_scenario_vz_is_zero_and_deployed_copters_start_in_the_air():
+    from swarm.onboard.core import BatchCore, BatchInputs
+
+    sc = load_scenario(COPTERS)
+    m = build(sc)
+    core = BatchCore([(m, list(range(m.n)))])
+    p = np.array([a.position_m for a in sc.agents])
+    ones = np.ones(m.n, bool)
+    out = core.step(BatchInputs(0.0, p[:, 0], p[:, 1], np.zeros(m.n), ones, ones, ones,
+                                z=core.layer, landed=~core.copter,
+                                action=np.full(m.n, Action.START)))
+    assert np.all(out.phase == Phase.RUNNING) and np.all(out.vz == 0.0)
+    rover = build(dataclasses.replace(sc, vehicle=dataclasses.replace(sc.vehicle, type="rover"),
+                                      agents=tuple(AgentConfig(a.position_m, a.heading_rad)
+                                                   for a in sc.agents)))
+    assert rover.scenario.layers_m == (0.0,) * 5

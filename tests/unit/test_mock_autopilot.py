@@ -1,0 +1,175 @@
+"""The mock autopilot's copter and battery rules, each as PX4 or ArduPilot does it (pure: the
+state machine and the dynamics stepped together, no sockets; docs/vehicle.md cites each)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from mock_vehicle import dynamics
+from mock_vehicle.autopilot import (
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_FAILED,
+    MAV_RESULT_TEMPORARILY_REJECTED,
+    Autopilot,
+)
+from swarm.vehicle import flavours as fl
+
+HOME_AMSL = 488.0
+DT = 0.01
+
+
+class Sim:
+    """One vehicle: the autopilot and the dynamics stepped at 100 Hz."""
+
+    def __init__(self, kind: str, **params: float) -> None:
+        self.ap = Autopilot(fl.flavour(kind), dict(params), home_alt_m=HOME_AMSL)
+        self.s = dynamics.State(0.0, 0.0, 0.0, 0.0, 0.0)
+        self.t = 0.0
+
+    def run(self, seconds: float, setpoint: tuple[float, float, float] | None = None,
+            until=None) -> None:
+        for _ in range(int(round(seconds / DT))):
+            if setpoint is not None:
+                self.ap.setpoint(setpoint[0], setpoint[1], self.t, vz=setpoint[2])
+            c = self.ap.tick(self.t, self.s.theta_rad, self.s.x_m, self.s.y_m, self.s.z_m, DT)
+            self.s = dynamics.step(self.s, c.v, c.w, DT, dynamics.Limits(), c.vz)
+            self.t += DT
+            if until is not None and until(self):
+                return
+
+    def mode(self, name: str) -> int:
+        return self.ap.enter(name, self.t)
+
+    def arm(self) -> int:
+        return self.ap.arm(True, self.t, (self.s.x_m, self.s.y_m))
+
+
+def _flying(kind: str, alt: float = 5.0) -> Sim:
+    sim = Sim(kind)
+    sim.arm()
+    if kind == "px4-copter":
+        assert sim.ap.takeoff(HOME_AMSL + alt, sim.s.z_m, sim.t) == MAV_RESULT_ACCEPTED
+    else:
+        sim.mode("GUIDED")
+        assert sim.ap.takeoff(alt, sim.s.z_m, sim.t) == MAV_RESULT_ACCEPTED
+    sim.run(15.0, until=lambda s: s.ap.takeoff_alt_m is None)
+    assert not sim.ap.landed and sim.s.z_m == pytest.approx(alt, abs=0.15)
+    return sim
+
+
+def test_px4_takeoff_goes_to_the_amsl_altitude_then_holds():
+    sim = _flying("px4-copter", 6.0)
+    assert sim.ap.mode == "HOLD"  # navigator: takeoff done -> AUTO.LOITER
+    sim.run(3.0)
+    assert sim.s.z_m == pytest.approx(6.0, abs=0.15) and sim.ap.armed
+
+
+def test_ardupilot_takeoff_only_armed_in_guided_and_upwards():
+    sim = Sim("ardupilot-copter")
+    sim.mode("GUIDED")
+    assert sim.ap.takeoff(5.0, 0.0, sim.t) == MAV_RESULT_FAILED  # not armed
+    sim.mode("STABILIZE")
+    sim.arm()
+    assert sim.ap.takeoff(5.0, 0.0, sim.t) == MAV_RESULT_FAILED  # no user takeoff here
+    sim.mode("GUIDED")
+    assert sim.ap.takeoff(0.0, 0.0, sim.t) == MAV_RESULT_FAILED  # not downwards
+    assert sim.ap.takeoff(5.0, 0.0, sim.t) == MAV_RESULT_ACCEPTED
+    sim.run(10.0, until=lambda s: s.ap.takeoff_alt_m is None)
+    assert sim.ap.mode == "GUIDED" and sim.s.z_m == pytest.approx(5.0, abs=0.15)
+
+
+@pytest.mark.parametrize("kind, refusal", [("px4-copter", MAV_RESULT_TEMPORARILY_REJECTED),
+                                           ("ardupilot-copter", MAV_RESULT_FAILED)])
+def test_no_disarm_in_the_air_unless_forced(kind, refusal):
+    sim = _flying(kind)
+    assert sim.ap.arm(False, sim.t) == refusal and sim.ap.armed
+    if kind == "px4-copter":
+        assert "Disarming denied: not landed" in sim.ap.events
+    assert sim.ap.arm(False, sim.t, force=True) == MAV_RESULT_ACCEPTED and not sim.ap.armed
+
+
+def test_px4_offboard_on_the_ground_climbs_only_when_asked():
+    sim = Sim("px4-copter")
+    sim.arm()
+    sim.ap.setpoint(0.0, 0.0, sim.t)
+    assert sim.mode("OFFBOARD") == MAV_RESULT_ACCEPTED
+    sim.run(2.0, (1.0, 0.3, 0.0))  # forward and turning, no climb: zero thrust on the ground
+    assert sim.ap.landed and sim.s.z_m == 0.0 and math.hypot(sim.s.x_m, sim.s.y_m) < 0.01
+    sim.run(3.0, (0.0, 0.0, 1.0))
+    assert not sim.ap.landed and sim.s.z_m > 2.0
+
+
+def test_ardupilot_velocity_on_the_ground_needs_a_takeoff():
+    sim = Sim("ardupilot-copter")
+    sim.mode("GUIDED")
+    sim.arm()
+    sim.run(2.0, (1.0, 0.0, 1.0))  # is_disarmed_or_landed(): ground handling
+    assert sim.ap.landed and sim.s.z_m == 0.0
+
+
+@pytest.mark.parametrize("kind, param", [("px4-copter", "COM_DISARM_PRFLT"),
+                                         ("ardupilot-copter", "DISARM_DELAY")])
+def test_armed_on_the_ground_disarms_itself(kind, param):
+    sim = Sim(kind, **{param: 4.0})
+    sim.arm()
+    sim.run(3.5)
+    assert sim.ap.armed
+    sim.run(1.0)
+    assert not sim.ap.armed
+
+
+@pytest.mark.parametrize("kind", ["px4-copter", "ardupilot-copter"])
+def test_land_mode_lands_and_disarms(kind):
+    sim = _flying(kind, 6.0)
+    assert sim.mode("LAND") == MAV_RESULT_ACCEPTED
+    sim.run(30.0, until=lambda s: not s.ap.armed)
+    assert not sim.ap.armed and sim.ap.landed and sim.s.z_m < 0.1
+    # PX4 waits COM_DISARM_LAND (2 s) on the ground, ArduCopter disarms at land complete
+    assert sim.ap.landed_state == fl.LANDED_ON_GROUND
+
+
+@pytest.mark.parametrize("kind, params", [
+    ("px4-copter", {"COM_LOW_BAT_ACT": 3.0, "RTL_RETURN_ALT": 10.0}),
+    ("ardupilot-copter", {"BATT_FS_LOW_ACT": 2.0, "RTL_ALT": 1000.0})])
+def test_low_battery_returns_home_and_lands(kind, params):
+    sim = _flying(kind, 5.0)
+    sim.ap.params.update(params)
+    sim.ap.setpoint(0.0, 0.0, sim.t)
+    if kind == "px4-copter":
+        sim.mode("OFFBOARD")
+    sim.run(4.0, (2.0, 0.0, 0.0))  # fly 8 m away from home
+    away = math.hypot(sim.s.x_m, sim.s.y_m)
+    assert away > 5.0
+    sim.ap.battery_drain_per_s = 0.2
+    sim.run(60.0, (2.0, 0.0, 0.0), until=lambda s: not s.ap.armed)
+    assert sim.ap.battery_failsafe == "RTL"
+    assert not sim.ap.armed and sim.ap.landed
+    assert math.hypot(sim.s.x_m, sim.s.y_m) < 1.0  # at home
+
+
+def test_battery_failsafe_off_by_default_only_warns():
+    sim = _flying("px4-copter")
+    sim.ap.battery_drain_per_s = 0.5
+    sim.run(3.0)
+    assert sim.ap.battery_failsafe == "warn" and sim.ap.mode == "HOLD"
+    assert "Critical battery level!" in sim.ap.events
+
+
+def test_ardupilot_guided_timeout_only_after_a_velocity_target():
+    sim = _flying("ardupilot-copter")
+    sim.run(5.0)  # entering GUIDED holds position: no timeout without a target
+    assert not sim.ap.failsafe_active
+    sim.run(0.5, (1.0, 0.0, 0.0))
+    sim.run(3.2)
+    assert sim.ap.failsafe_active and sim.ap.mode == "GUIDED"  # stop, stay in GUIDED
+
+
+def test_px4_copter_offboard_loss_holds():
+    sim = _flying("px4-copter")
+    sim.ap.setpoint(0.0, 0.0, sim.t)
+    sim.mode("OFFBOARD")
+    sim.run(0.5, (1.0, 0.0, 0.0))
+    sim.run(1.2)
+    assert sim.ap.mode == "HOLD" and not sim.ap.landed
