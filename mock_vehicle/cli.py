@@ -2,8 +2,9 @@
 
 Example: ``mock-vehicle --sysid 3 --autopilot px4 --mavlink udpout:127.0.0.1:14540 --start 0,0,90``
 (``--start`` = x, y in ENU metres and heading in degrees counter-clockwise from east).
-SIGUSR1 is an RC takeover: the pilot switches to the flavour's manual mode (PX4 POSCTL,
-ArduPilot MANUAL) and centres the sticks.
+SIGUSR1 is an RC takeover: the pilot switches to the kind's manual mode (PX4 POSCTL, ArduPilot
+Rover MANUAL, ArduCopter LOITER) and centres the sticks. SIGUSR2 toggles a one-way link: the
+vehicle hears nothing (every received message is dropped) but goes on sending.
 """
 
 from __future__ import annotations
@@ -155,5 +156,10 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGUSR1, takeover)
+
+    def deafen(signum, frame) -> None:  # fault injection: a one-way link (toggles)
+        vehicle.deaf = not vehicle.deaf
+
+    signal.signal(signal.SIGUSR2, deafen)
     vehicle.run()
     return 0

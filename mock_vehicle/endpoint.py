@@ -131,8 +131,9 @@ class MockVehicle:
                                 "landed,battery\n")
         self.running = True
         self.takeover_requested = False
+        self.deaf = False  # fault injection: a one-way link, nothing received is handled
         self.counters = {"commands": 0, "setpoints": 0, "ignored_other_target": 0,
-                         "ignored_setpoints": 0}
+                         "ignored_setpoints": 0, "deaf_dropped": 0}
 
     # ------------------------------------------------------------------ helpers
     def _activate_signing(self, key: bytes | None) -> None:
@@ -449,6 +450,9 @@ class MockVehicle:
                             msg = None
                         if msg is None:
                             break
+                        if self.deaf:
+                            self.counters["deaf_dropped"] += 1
+                            continue
                         try:
                             self.handle(c, msg)
                         except Exception:  # a bad message must never kill the vehicle

@@ -121,7 +121,8 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
                                   external=_externals(args.vehicle), end=args.end,
                                   battery_drain=(int(args.battery_drain[0]),
                                                  args.battery_drain[1])
-                                  if args.battery_drain else None))
+                                  if args.battery_drain else None,
+                                  mock_params=args.mock_param, deafen=_fault(args.deafen)))
     for k in ("hard_constraints_ok", "min_hard_margin_m", "final_max_abs_distance_error_m",
               "final_max_velocity_error_mps", "all_stopped_within_s", "recorded_messages"):
         print(f"{k:32s} {json.dumps(s.get(k))}")
@@ -146,8 +147,8 @@ def _fault(values: list[float] | None) -> tuple[int, float, float] | None:
     if values is None:
         return None
     if values[0] != int(values[0]) or values[0] < 1 or min(values[1:]) < 0:
-        raise ConfigError("--stall/--sigstop", f"expected an agent number and two durations, "
-                                               f"got {values}")
+        raise ConfigError("--stall/--sigstop/--deafen",
+                          f"expected an agent number and two durations, got {values}")
     return int(values[0]), values[1], values[2]
 
 
@@ -337,6 +338,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="at the end: land (copters land, rovers stop and disarm), rtl, or hold")
     si.add_argument("--battery-drain", type=float, nargs=2, metavar=("I", "PCT_PER_MIN"),
                     help="fault injection: vehicle I's battery drains this fast")
+    si.add_argument("--mock-param", action="append", default=[], metavar="NAME=VALUE",
+                    help="an autopilot parameter of every mock (repeatable), e.g. "
+                         "COM_LOW_BAT_ACT=3")
+    si.add_argument("--deafen", type=float, nargs=3, metavar=("I", "AT_S", "FOR_S"),
+                    help="fault injection: a one-way link: mock I hears nothing from AT_S s "
+                         "for FOR_S s while it still sends (SIGUSR2 to it)")
     si.add_argument("--kill-agent", type=int, help="fault injection: SIGKILL this agent ...")
     si.add_argument("--kill-at", type=float, default=10.0, help="... this many seconds in")
     si.add_argument("--takeover", type=int, help="fault injection: the pilot of vehicle I "

@@ -79,6 +79,8 @@ class SitlOptions:
     end: str = "land"  # the end command: land, rtl or hold
     battery_drain: tuple[int, float] | None = None  # (vehicle, percent per armed minute)
     end_timeout_s: float = END_TIMEOUT_S
+    mock_params: list[str] = field(default_factory=list)  # NAME=VALUE for every mock
+    deafen: tuple[int, float, float] | None = None  # (vehicle, at s, for s): one-way link
 
 
 START_LEAD_S = 1.5  # arming and the 1 s prestream before scenario time 0
@@ -166,7 +168,8 @@ def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
             mocks.append(["--sysid", str(i), "--autopilot", aps[i - 1], "--mavlink",
                           f"udpout:127.0.0.1:{mav[i - 1]}",
                           *(["--battery-drain", str(drain[1])] if drain and drain[0] == i
-                            else [])])
+                            else []),
+                          *[x for p in opt.mock_params for x in ("--param", p)]])
             agents.append(["--vehicle", f"udpin:127.0.0.1:{mav[i - 1]}", "--kind", aps[i - 1],
                            "--zenoh", str(cfgs[f"agent_{i}"])])
         else:
@@ -281,6 +284,20 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
     return agents
 
 
+def _deafen(opt: SitlOptions, procs: list[Proc], epoch: float,
+            done: list[float]) -> list[float]:
+    """The one-way link: SIGUSR2 to mock i at its time (it stops hearing), again after its
+    duration (it hears again)."""
+    if not opt.deafen or len(done) == 2:
+        return done
+    i, at, duration = opt.deafen
+    if time.time() >= epoch + at + (duration if done else 0.0):
+        mock = next(p for p in procs if p.name == f"mock_{i}")
+        os.killpg(mock.popen.pid, signal.SIGUSR2)
+        done = [*done, time.time()]
+    return done
+
+
 def _sigstop(opt: SitlOptions, agents: list[Proc], epoch: float,
              done: list[float]) -> list[float]:
     """The freeze fault: SIGSTOP agent i at its time, SIGCONT after its duration."""
@@ -321,6 +338,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     record_path = out / "recording.jsonl"
     killed_at = taken_at = None
     frozen: list[float] = []  # SIGSTOP and SIGCONT times
+    deaf: list[float] = []  # one-way link start and end times
     try:
         with ZenohMesh(specs.recorder) as mesh, open(record_path, "w", encoding="utf-8") as fh:
             rec = _Recorder(mesh, fh)
@@ -341,6 +359,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                     os.killpg(agents[opt.kill_agent - 1].popen.pid, signal.SIGKILL)
                     killed_at = time.time()
                 frozen = _sigstop(opt, agents, epoch, frozen)
+                deaf = _deafen(opt, procs, epoch, deaf)
                 if opt.takeover and taken_at is None and \
                         time.time() >= epoch + opt.takeover_at_s:
                     mock = next(p for p in procs if p.name == f"mock_{opt.takeover}")
@@ -367,6 +386,9 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     if opt.kill_agent:
         summary["killed_agent"] = opt.kill_agent
         summary["killed_at_s"] = (killed_at - epoch) if killed_at else None
+    if opt.deafen:
+        summary["deafened_vehicle"] = opt.deafen[0]
+        summary["deafened_s"] = [t - epoch for t in deaf]
     if opt.sigstop:
         summary["sigstop_agent"] = opt.sigstop[0]
         summary["sigstop_s"] = [t - epoch for t in frozen]

@@ -365,7 +365,7 @@ class OnboardCore:
             if st == TrackState.NEVER_SEEN:
                 parts.append(f"no estimate of {what} yet")
             elif st == TrackState.LEFT:
-                parts.append(f"{what} left the mesh")
+                parts.append(f"{what} left (the mesh or the formation)")
             elif st == TrackState.STALE:
                 parts.append(f"{what} estimate stale")
         if int(out.hold[0]) == policy.HOLD_NONE:

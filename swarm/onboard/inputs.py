@@ -55,7 +55,7 @@ class TrackState(enum.IntEnum):
     FRESH = 0
     NEVER_SEEN = 1
     STALE = 2
-    LEFT = 3  # liveliness said the source left the mesh
+    LEFT = 3  # the source left the mesh (liveliness) or the formation (its published phase)
 
 
 @dataclass(frozen=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -243,7 +244,8 @@ def _truth(out: Path, i: int) -> list[dict]:
     for ln in lines[1:]:
         r = dict(zip(hdr, ln.split(",")))
         rows.append({"t": float(r["t_s"]), "v": float(r["v_m_s"]), "z": float(r["z_m"]),
-                     "mode": r["mode"], "armed": r["armed"] == "1"})
+                     "x": float(r["x_m"]), "y": float(r["y_m"]), "mode": r["mode"],
+                     "armed": r["armed"] == "1"})
     return rows
 
 
@@ -277,3 +279,80 @@ def test_a_stalled_and_a_frozen_agent_let_their_vehicles_failsafe(tmp_path):
         # and after the fault the agent found its vehicle in HOLD: hands off (PREEMPTED)
         assert steps[-1].own.mode == "HOLD" and steps[-1].own.mode_class == "failsafe"
     assert leftovers(str(out)) == []
+
+
+def test_a_low_battery_copter_returns_and_the_swarm_keeps_its_limits(tmp_path):
+    """PX4 copter 3 drains its battery (COM_LOW_BAT_ACT = 3: return at the critical level):
+    its own failsafe flies it home above every layer and lands it; its agent hands off
+    (failsafe, RTL), its neighbours count it as gone, and every edge without it keeps its
+    hard limits."""
+    from swarm.config import load_scenario
+    from swarm.scenario import build
+
+    out = tmp_path / "run"
+    s = sitl(out, COPTERS, 30, "--autopilot", "mixed", "--battery-drain", "3", "200",
+             "--mock-param", "COM_LOW_BAT_ACT=3", "--mock-param", "RTL_RETURN_ALT=16")
+    m = build(load_scenario(COPTERS))
+    rows = _truth(out, 3)
+    rtl = [r for r in rows if r["mode"] == "RTL"]
+    assert rtl, "no return"
+    t_rtl = rtl[0]["t"]
+    # it brakes (1 s), climbs, and flies home above every layer (12 m + the 2 m separation)
+    moving = [r for r in rtl if r["v"] > 0.5 and r["t"] > t_rtl + 1.0]
+    assert moving and min(r["z"] for r in moving) > 14.0
+    last = rows[-1]
+    assert not last["armed"] and last["z"] < 0.1
+    home = m.scenario.agents[2].position_m
+    assert math.hypot(last["x"] - home[0], last["y"] - home[1]) < 1.5
+    reasons = [json.loads(ln)["msg"].get("reason", "") for ln in
+               (out / "recording.jsonl").read_text().splitlines()
+               if '"agent": 3' in ln and "Telemetry" in ln]
+    assert any("autopilot took over (failsafe): mode RTL" in r for r in reasons)
+    assert _min_margins(out, exclude=tuple(n for n in m.names if "3" in n)) > 0.0
+    # the failsafe came during the enclosing, after the start
+    assert s["start_epoch_s"] < t_rtl < s["start_epoch_s"] + 30
+    assert s["end"]["all_disarmed_on_ground"], s["end"]
+    _check_clean_stop(s, out)
+
+
+def test_a_one_way_link_lets_the_vehicle_failsafe_and_its_agent_hand_off(tmp_path):
+    """From 4 s PX4 rover 2 hears nothing for 3 s while its telemetry still arrives: its
+    COM_OF_LOSS_T failsafe holds it 1.0-1.3 s after the last setpoint it heard; its agent sees
+    HOLD and hands off (stops streaming, failsafe); the other edges keep their limits."""
+    from swarm.field import recording
+
+    out = tmp_path / "run"
+    s = sitl(out, FIELD, 10, "--deafen", "2", "4", "3")
+    t_deaf = s["start_epoch_s"] + s["deafened_s"][0]
+    rows = _truth(out, 2)
+    t_hold = next(r["t"] for r in rows if r["t"] > t_deaf and r["mode"] == "HOLD")
+    # COM_OF_LOSS_T after the last setpoint heard (up to one 50 ms period before the signal)
+    assert 0.9 <= t_hold - t_deaf <= 1.4
+    _, steps = recording.read(out / "inputs" / "agent_2.inputs")
+    seen = [st for st in steps if st.own is not None and st.now > t_deaf
+            and st.own.mode == "HOLD"]
+    assert seen and seen[0].own.mode_class == "failsafe"
+    assert not any(st.stream for st in steps if st.now >= seen[0].now)
+    assert seen[0].now - t_hold < 0.5  # the heartbeat at once, one period
+    assert _min_margins(out, exclude=("2_0",)) > 0.0
+    _check_clean_stop(s, out)
+
+
+def test_an_external_vehicle_joins_a_sitl_run(tmp_path):
+    """`--vehicle 5=URL`: agent 5 flies a vehicle sitl did not start (here an ArduPilot rover
+    emulator started by the test, standing in for an autopilot's own SITL); the summary takes
+    vehicle 5 from its agent's published states and says so."""
+    from tests.integration.procs import free_udp_port, mock_vehicle
+
+    port = free_udp_port()
+    out = tmp_path / "run"
+    with mock_vehicle(5, "ardupilot", [f"udpout:127.0.0.1:{port}"], None, None,
+                      extra=["--config", str(FIELD), "--agent", "5"]):
+        s = sitl(out, FIELD, 20, "--vehicle", f"5=udpin:127.0.0.1:{port}")
+    assert s["truth_source"]["5"].startswith("agent telemetry")
+    assert s["truth_source"]["1"] == "mock ground truth"
+    assert "mock_5" not in s["processes"]
+    assert s["hard_constraints_ok"], s["first_violation"]
+    assert "running" in s["phases"]["5"]
+    assert s["end"]["vehicles"]["5"]["disarmed_on_ground_after_s"] is not None
+    _check_clean_stop(s, out)

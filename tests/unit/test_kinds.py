@@ -137,3 +137,22 @@ def test_rover_scenario_vz_is_zero_and_deployed_copters_start_in_the_air():
                                       agents=tuple(AgentConfig(a.position_m, a.heading_rad)
                                                    for a in sc.agents)))
     assert rover.scenario.layers_m == (0.0,) * 5
+
+
+def test_a_neighbour_that_left_the_formation_counts_as_left():
+    from swarm.field import inbox
+    from swarm.mesh import messages as msg
+    from swarm.onboard.inputs import Liveliness
+
+    def state(mode: str, seq: int) -> tuple[str, bytes]:
+        return ("k", msg.encode(msg.AgentState(msg.SCHEMA_VERSION, 3, seq, 1.0, 2.0, 3.0, 0.0,
+                                               0.0, 0.0, mode, 8.0)))
+
+    c = inbox.Counters()
+    d = inbox.decode([state("running", 1)], [], 2, {1, 3, 0}, c)
+    assert [o.source for o in d.observations] == [3] and d.liveliness == ()
+    for mode in ("preempted", "landing", "returning", "stopped"):
+        d = inbox.decode([state(mode, 2)], [], 2, {1, 3, 0}, c)
+        assert d.observations == () and d.liveliness == (Liveliness(3, False),), mode
+    d = inbox.decode([state("holding", 3)], [], 2, {1, 3, 0}, c)  # held in place: still there
+    assert [o.source for o in d.observations] == [3]

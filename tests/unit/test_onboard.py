@@ -271,7 +271,8 @@ def test_a_neighbour_that_leaves_is_kept_still_and_the_agent_keeps_enclosing(cor
     c.step(Inputs(0.05, own, (moving,) + _everyone(m, 0.05, skip=(3,))))
     r = c.step(Inputs(0.10, own, _everyone(m, 0.10, skip=(3,)),
                       liveliness=(Liveliness(3, False),)))
-    assert "neighbour 3 left the mesh, kept at its last position" in r.telemetry.reason
+    assert "neighbour 3 left (the mesh or the formation), kept at its last position" in \
+        r.telemetry.reason
     assert r.setpoint.v_m_s > 0.0
     t3 = next(t for t in r.telemetry.tracks if t.source == "3")
     assert t3.state == "left"
