@@ -112,7 +112,8 @@ class Agent:
         if self.opt.backend == "mavsdk":
             from swarm.vehicle.mavsdk_link import MavsdkLink
 
-            return MavsdkLink(self.opt.vehicle_url, sysid, self.opt.baud)
+            return MavsdkLink(self.opt.vehicle_url, sysid, self.opt.baud,
+                              watchdog_s=2.0 * self.dt)
         from swarm.vehicle.mavlink_link import MavlinkLink
 
         # the stream stops 2 control periods after the newest setpoint (the watchdog)

@@ -1,7 +1,8 @@
 """``swarm preflight BUNDLE``: go/no-go on a companion computer before anything moves.
 
-Checks, one table row each: the autopilot link and heartbeat; flavour and mode list; the
-failsafe parameters read back against what the agent expects; position validity; every graph
+Checks, one table row each: the autopilot link and heartbeat; the vehicle kind (HEARTBEAT
+autopilot + type against the fleet file) and mode list; the battery level; the failsafe
+parameters of that kind read back against what the agent expects; position validity; every graph
 neighbour and the target heard on the mesh with fresh data; the same scenario (sha256) on every
 neighbour; clock offsets and their jitter to every neighbour; chrony's tracking report when
 chrony is there; and ``swarm check`` at the actual positions. Exit 0 go, 1 no-go.
@@ -32,17 +33,27 @@ from swarm.scenario import build
 # vehicle out of offboard at once. ArduPilot: GUID_TIMEOUT (Rover/Parameters.cpp); the GCS
 # failsafe counts only heartbeats from SYSID_MYGCS, not the agent's, so FS_GCS_ENABLE must be 0
 # (GUID_TIMEOUT is what catches a lost agent).
+_PX4_OFFBOARD = [
+    ("COM_OF_LOSS_T", lambda v, p: 0.0 < v <= 1.0, "in (0, 1] s"),
+    ("COM_OBL_RC_ACT", lambda v, p: int(v) == 5, "5 (Hold)"),
+    ("COM_RCL_EXCEPT", lambda v, p: int(v) & 4 or int(p.get("COM_RC_IN_MODE", 0)) == 4,
+     "bit 2 (Offboard) set, or COM_RC_IN_MODE = 4"),
+    ("COM_RC_IN_MODE", lambda v, p: 0 <= int(v) <= 4, "0-4 (reported)")]
+_ARDUPILOT_GUIDED = [
+    ("GUID_TIMEOUT", lambda v, p: 0.0 < v <= 3.0, "in (0, 3] s"),
+    ("FS_GCS_ENABLE", lambda v, p: int(v) == 0, "0 (the agent is not SYSID_MYGCS)")]
+# a copter whose battery runs flat falls: its low-battery failsafe must act (both autopilots
+# default to a warning only); a rover with a flat battery stops where it is
 EXPECTED = {
-    "px4": [("COM_OF_LOSS_T", lambda v, p: 0.0 < v <= 1.0, "in (0, 1] s"),
-            ("COM_OBL_RC_ACT", lambda v, p: int(v) == 5, "5 (Hold)"),
-            ("COM_RCL_EXCEPT", lambda v, p: int(v) & 4 or int(p.get("COM_RC_IN_MODE", 0)) == 4,
-             "bit 2 (Offboard) set, or COM_RC_IN_MODE = 4"),
-            ("COM_RC_IN_MODE", lambda v, p: 0 <= int(v) <= 4, "0-4 (reported)"),
-            ("MAV_FWDEXTSP", lambda v, p: int(v) == 1, "1 (setpoints reach the rover modules)")],
-    "ardupilot": [("GUID_TIMEOUT", lambda v, p: 0.0 < v <= 3.0, "in (0, 3] s"),
-                  ("FS_GCS_ENABLE", lambda v, p: int(v) == 0,
-                   "0 (the agent is not SYSID_MYGCS)")],
+    "px4-rover": _PX4_OFFBOARD + [
+        ("MAV_FWDEXTSP", lambda v, p: int(v) == 1, "1 (setpoints reach the rover modules)")],
+    "px4-copter": _PX4_OFFBOARD + [
+        ("COM_LOW_BAT_ACT", lambda v, p: int(v) in (2, 3), "2 (land) or 3 (return)")],
+    "ardupilot-rover": _ARDUPILOT_GUIDED,
+    "ardupilot-copter": _ARDUPILOT_GUIDED + [
+        ("BATT_FS_LOW_ACT", lambda v, p: int(v) != 0, "an action (1 land, 2 RTL, ...), not 0")],
 }
+MIN_BATTERY_PCT = 50.0  # below this a vehicle does not start a mission
 
 
 @dataclass
@@ -68,22 +79,26 @@ def autopilot_rows(link, flavour: str) -> tuple[list[Row], tuple[float, float, f
     st = link.state()
     if st is None:
         return [Row("autopilot heartbeat", "no state", "heartbeat and position", False)], None
-    fl_name = link.flavour.name if link.flavour else flavour
-    rows.append(Row("autopilot heartbeat", f"age {st.heartbeat_age_s:.2f} s", "< 3 s",
-                    st.link_ok))
-    rows.append(Row("autopilot flavour", fl_name, flavour, fl_name == flavour))
     from swarm.vehicle.flavours import flavour as get_flavour
 
-    f = get_flavour(fl_name)
+    f = link.flavour or get_flavour(flavour)
+    rows.append(Row("autopilot heartbeat", f"age {st.heartbeat_age_s:.2f} s", "< 3 s",
+                    st.link_ok))
+    # the fleet file names an autopilot (px4) or a whole kind (px4-copter)
+    same = f.kind == flavour if "-" in flavour else f.name == flavour
+    rows.append(Row("vehicle kind", f.kind, flavour, bool(link.flavour) and same))
     rows.append(Row("mode list", ", ".join(f.modes), f"has {f.guided_mode} and {f.hold_mode}",
                     True))
-    names = [n for n, _, _ in EXPECTED[fl_name]]
+    bat = st.battery_pct
+    rows.append(Row("battery", "not reported" if not math.isfinite(bat) else f"{bat:.0f} %",
+                    f">= {MIN_BATTERY_PCT:g} %", math.isfinite(bat) and bat >= MIN_BATTERY_PCT))
+    names = [n for n, _, _ in EXPECTED[f.kind]]
     try:
         params = link.read_params(names)
     except (LinkError, AttributeError) as exc:
         params = {}
         rows.append(Row("parameters", f"not readable: {exc}", "read back", False))
-    for name, test, desc in EXPECTED[fl_name]:
+    for name, test, desc in EXPECTED[f.kind]:
         val = params.get(name)
         rows.append(Row(f"param {name}", "missing" if val is None else f"{val:g}", desc,
                         bool(val is not None and test(val, params))))

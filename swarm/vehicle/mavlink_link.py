@@ -124,6 +124,7 @@ class MavlinkLink:
         self._z = (0.0, 0.0)  # height, climb rate (m, m/s, up)
         self._landed_state: int | None = None
         self._home_amsl: float | None = None
+        self._battery = math.nan  # percent
         self._cv = threading.Condition()
         self._hb_t = -math.inf
         self._custom_mode: int | None = None
@@ -185,6 +186,9 @@ class MavlinkLink:
                 self._heading = frames.yaw_to_heading(msg.yaw)
             elif t == "EXTENDED_SYS_STATE":
                 self._landed_state = msg.landed_state
+            elif t == "SYS_STATUS":
+                self._battery = (float(msg.battery_remaining) if msg.battery_remaining >= 0
+                                 else math.nan)
             elif t == "GLOBAL_POSITION_INT":
                 self._home_amsl = (msg.alt - msg.relative_alt) / 1000.0
             elif t == "COMMAND_ACK":
@@ -324,7 +328,8 @@ class MavlinkLink:
             z, vz = self._z
             return VehicleState(self._tel_t, x, y, self._heading, vx, vy, self._armed, mode,
                                 now - self._hb_t <= HEARTBEAT_TIMEOUT_S, now - self._hb_t,
-                                mode == self.flavour.guided_mode, z, vz, self._on_ground(z))
+                                mode == self.flavour.guided_mode, z, vz, self._on_ground(z),
+                                self._battery)
 
     def _on_ground(self, z: float) -> bool:
         """EXTENDED_SYS_STATE's landed state; without one, a copter below 0.3 m."""

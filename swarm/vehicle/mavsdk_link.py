@@ -42,7 +42,8 @@ def mavsdk_url(url: str, baud: int = 57600) -> str:
 class MavsdkLink:
     """PX4 OFFBOARD with VelocityBodyYawspeed(v, 0, 0, yaw rate) through MAVSDK 4."""
 
-    def __init__(self, url: str, sysid: int = 1, baud: int = 57600) -> None:
+    def __init__(self, url: str, sysid: int = 1, baud: int = 57600,
+                 watchdog_s: float = math.inf) -> None:
         self.url = mavsdk_url(url, baud)
         self.sysid = sysid
         self.flavour = fl.PX4  # this backend drives PX4 offboard only
@@ -60,7 +61,16 @@ class MavsdkLink:
         self._t = -math.inf
         self._pending: Future | None = None
         self._rover = False
+        self._battery = math.nan
         self.setpoint_errors = 0
+        # the setpoint watchdog: MAVSDK repeats the last setpoint at 20 Hz by itself and cannot
+        # pause that in offboard, so the link does what PX4 does when a stream stops: zero
+        # after watchdog_s, HOLD after COM_OF_LOSS_T (``_watchdog``)
+        self.watchdog_s = watchdog_s
+        self.watchdog_trips = 0
+        self._fresh_until = -math.inf
+        self._active = False
+        self._zeroed = False
 
     def _run(self, coro, timeout_s: float):
         """Run a coroutine on the MAVSDK loop; every failure is a LinkError (a refused arm,
@@ -111,6 +121,8 @@ class MavsdkLink:
         self._loop.create_task(self._watch_heading())
         self._loop.create_task(self._watch_armed())
         self._loop.create_task(self._watch_mode())
+        self._loop.create_task(self._watch_battery())
+        self._loop.create_task(self._watchdog())
 
     async def _watch_position(self) -> None:
         async for pv in self.telemetry.subscribe_position_velocity_ned():
@@ -131,6 +143,38 @@ class MavsdkLink:
         async for a in self.telemetry.subscribe_armed():
             with self._lock:
                 self._armed = bool(a)
+
+    async def _watchdog(self) -> None:
+        """No setpoint for watchdog_s: a zero setpoint replaces the last one (the next
+        send_setpoint goes on as before); none for the autopilot's own setpoint timeout
+        (COM_OF_LOSS_T) either: leave offboard to HOLD, as PX4 would after it."""
+        while True:
+            await asyncio.sleep(0.02)
+            if not self._active or time.monotonic() <= self._fresh_until:
+                continue
+            gap = time.monotonic() - self._fresh_until + self.watchdog_s
+            if not self._zeroed:
+                self._zeroed = True
+                self.watchdog_trips += 1
+                log.warning("vehicle %d: no fresh setpoint for %.2f s: zero setpoint", self.sysid,
+                            gap)
+                try:
+                    await self._velocity(0.0, 0.0)
+                except Exception as exc:  # logged; the next stage still leaves offboard
+                    log.warning("vehicle %d: zero setpoint failed: %s", self.sysid, exc)
+            elif gap > self.flavour.setpoint_timeout_s:
+                self._active = False
+                log.warning("vehicle %d: no fresh setpoint for %.2f s: leaving offboard (HOLD)",
+                            self.sysid, gap)
+                try:
+                    await self.offboard.stop()
+                except Exception as exc:  # the vehicle's own COM_OF_LOSS_T failsafe remains
+                    log.warning("vehicle %d: offboard stop failed: %s", self.sysid, exc)
+
+    async def _watch_battery(self) -> None:
+        async for b in self.telemetry.subscribe_battery():  # percent, NaN if not reported
+            with self._lock:
+                self._battery = float(b.remaining_percent)
 
     async def _watch_mode(self) -> None:
         async for m in self.telemetry.subscribe_flight_mode():
@@ -153,7 +197,8 @@ class MavsdkLink:
             x, y, vx, vy = self._pos
             age = time.monotonic() - self._t
             return VehicleState(self._t, x, y, self._heading, vx, vy, self._armed, self._mode,
-                                age < 3.0, age, self._mode == "OFFBOARD")
+                                age < 3.0, age, self._mode == "OFFBOARD",
+                                battery_pct=self._battery)
 
     def arm(self, timeout_s: float = 3.0) -> None:
         self._run(self.action.arm(), timeout_s)
@@ -175,14 +220,18 @@ class MavsdkLink:
             VelocityBodyYawspeed(v, 0.0, 0.0, math.degrees(frames.turn_rate_to_yaw_rate(w))))
 
     def start_guided(self, timeout_s: float = 5.0) -> None:
+        self._fresh_until = time.monotonic() + 2 * timeout_s
         self._run(self._velocity(0.0, 0.0), timeout_s)
         self._run(self.offboard.start(), timeout_s)
+        self._active = True
 
     def send_setpoint(self, v_m_s: float, w_rad_s: float, vz_m_s: float = 0.0) -> None:
         """Hand (v, w) to MAVSDK without waiting (it repeats the last setpoint at 20 Hz): the
         control loop never blocks here; a setpoint still queued is replaced by the newer one."""
         if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s)):
             raise ValueError(f"setpoint must be finite, got ({v_m_s}, {w_rad_s})")
+        self._fresh_until = time.monotonic() + self.watchdog_s
+        self._zeroed = False
         if self._pending is not None and not self._pending.done():
             self._pending.cancel()
         self._pending = asyncio.run_coroutine_threadsafe(self._velocity(v_m_s, w_rad_s),
@@ -201,6 +250,7 @@ class MavsdkLink:
             self._run(self._velocity(0.0, 0.0), 2.0)
 
     def hold(self, timeout_s: float = 3.0) -> None:
+        self._active = False
         self._run(self._velocity(0.0, 0.0), timeout_s)
         self._run(self.offboard.stop(), timeout_s)  # MAVSDK sends DO_SET_MODE HOLD
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -26,6 +27,7 @@ class VehicleState:
     z_m: float = 0.0  # height above home, up
     vz_m_s: float = 0.0  # climb rate, up
     landed: bool = True  # on the ground (EXTENDED_SYS_STATE; rovers always)
+    battery_pct: float = math.nan  # SYS_STATUS battery_remaining (NaN: not reported)
 
 
 class VehicleLink(Protocol):

@@ -95,3 +95,28 @@ def test_ardupilot_copter_modes_are_copters_numbers(truth):
             assert link.state().mode == "BRAKE"
         finally:
             link.close()
+
+
+@pytest.mark.parametrize("kind, param, good", [("px4-copter", "COM_LOW_BAT_ACT", 3),
+                                               ("ardupilot-copter", "BATT_FS_LOW_ACT", 2)])
+def test_preflight_wants_a_copter_battery_failsafe_that_acts(truth, kind, param, good):
+    """Both autopilots default to a battery warning only: a no-go for a copter, naming the
+    parameter; set to an action it is a go. The battery level is read from SYS_STATUS."""
+    from swarm.field.preflight import autopilot_rows
+
+    for value, ok in ((0, False), (good, True)):
+        port = free_udp_port()
+        with mock_vehicle(6, kind, [f"udpout:127.0.0.1:{port}"], truth.port,
+                          extra=["--param", f"{param}={value}"]):
+            link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=6)
+            try:
+                link.connect(10.0)
+                with link._cv:  # SYS_STATUS comes at 1 Hz
+                    assert link._cv.wait_for(lambda lk=link: lk.state().battery_pct == 100.0, 5.0)
+                rows, _ = autopilot_rows(link, kind)
+            finally:
+                link.close()
+        by = {r.check: r for r in rows}
+        assert by[f"param {param}"].ok is ok, by[f"param {param}"]
+        assert by["battery"].ok and by["battery"].value == "100 %"
+        assert by["vehicle kind"].ok and by["vehicle kind"].value == kind

@@ -1,0 +1,99 @@
+"""The ``VehicleLink`` contract, the same tests for both backends (pymavlink and MAVSDK 4)
+against a PX4 rover mock over real MAVLink on 127.0.0.1."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from swarm.errors import LinkError
+from tests.integration.procs import Truth, free_udp_port, mock_vehicle
+
+pytestmark = pytest.mark.integration
+BACKENDS = ["pymavlink", "mavsdk"]
+
+
+@pytest.fixture
+def truth():
+    t = Truth()
+    yield t
+    t.close()
+
+
+def _link(backend: str, port: int, sysid: int, watchdog_s: float):
+    if backend == "mavsdk":
+        from swarm.vehicle.mavsdk_link import MavsdkLink
+
+        return MavsdkLink(f"udpin:127.0.0.1:{port}", sysid, watchdog_s=watchdog_s)
+    from swarm.vehicle.mavlink_link import MavlinkLink
+
+    return MavlinkLink(f"udpin:127.0.0.1:{port}", sysid, watchdog_s=watchdog_s)
+
+
+def _until(pred, timeout_s: float) -> bool:
+    """Poll the link's own state cache (both backends update it on their threads)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.02)  # polling a cache, bounded by the deadline
+    return pred()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_link_contract(truth, backend):
+    """connect -> ENU state -> typed parameters -> arm -> guided -> moves -> a refusal is a
+    LinkError -> the watchdog hands over when setpoints stop -> hold -> disarm."""
+    port = free_udp_port()
+    sysid = 11
+    with mock_vehicle(sysid, "px4", [f"udpout:127.0.0.1:{port}"], truth.port, "3,-2,90"):
+        link = _link(backend, port, sysid, watchdog_s=0.1)
+        try:
+            link.connect(15.0)
+            assert link.flavour.kind == "px4-rover"
+            st = link.state()
+            assert (st.x_m, st.y_m) == pytest.approx((3.0, -2.0), abs=0.05)
+            assert st.heading_rad == pytest.approx(math.pi / 2, abs=0.02)  # north, ENU
+            assert link.read_params(["COM_OBL_RC_ACT"])["COM_OBL_RC_ACT"] == 5.0  # an INT32
+            link.arm()
+            assert _until(lambda: link.state().armed, 3.0)
+            link.send_setpoint(1.0, 0.0)
+            link.start_guided()
+            assert _until(lambda: link.state().guided and link.state().mode == "OFFBOARD", 3.0)
+            t_end = time.monotonic() + 1.5
+            while time.monotonic() < t_end:  # the control loop
+                link.send_setpoint(1.0, 0.0)
+                t1 = time.monotonic()
+                truth.wait_for(lambda s, t1=t1: s[-1]["rx"] > t1 + 0.04, 1.0)
+            assert truth.of(sysid)[-1]["v"] > 0.8
+            with pytest.raises(LinkError):
+                link.takeoff(5.0)  # a rover: refused, as a LinkError
+            t_last = time.monotonic()  # the loop stalls: no more setpoints
+            assert truth.wait_for(lambda s: any(x["rx"] > t_last and x["mode"] == "HOLD"
+                                                for x in s), 3.0)
+            t_hold = next(x["rx"] for x in truth.of(sysid) if x["rx"] > t_last and
+                          x["mode"] == "HOLD")
+            # pymavlink stops streaming and PX4's COM_OF_LOSS_T acts; MAVSDK, which cannot
+            # pause its stream, leaves offboard itself: either way within 1 s + 0.3 s
+            assert t_hold - t_last <= 1.3
+            assert link.watchdog_trips >= 1
+            assert _until(lambda: link.state().mode == "HOLD" and not link.state().guided, 3.0)
+            link.hold()
+            link.disarm()
+            assert _until(lambda: not link.state().armed, 3.0)
+        finally:
+            link.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_no_autopilot_is_a_link_error(backend):
+    link = _link(backend, free_udp_port(), 12, watchdog_s=0.1)
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(LinkError, match="12|autopilot|heartbeat"):
+            link.connect(2.0)
+        assert time.monotonic() - t0 < 6.0
+    finally:
+        link.close()
