@@ -18,14 +18,16 @@ time is an argument. The rules are documented in docs/controller.md:
    predicted motion on target edges), checked along the arc it will drive;
 6. invalid input (NaN, inf, coincident points) -> stop (v = w = 0) with a reason; stale or lost
    estimates are the onboard core's policy (``swarm.onboard.policy``), which uses
-   ``stale_command``.
+   ``stale_command``;
+7. released edges (to a neighbour that left the formation): no law term, no funnel, no upper
+   limit; the lower limit (collision) is kept by the safety filter.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -203,6 +205,7 @@ class BatchController:
         self.recovering = np.zeros(k, dtype=bool)
         self.relaxed_s = np.zeros(k)
         self.reinit_count = np.zeros(k, dtype=int)
+        self._released = np.zeros(m, dtype=bool)  # this step's released edges (rule 7)
 
     def reset(self, agents: np.ndarray) -> None:
         """Forget the funnel memory of the agents in the boolean mask (K,): a fresh start."""
@@ -224,24 +227,31 @@ class BatchController:
                         int(o.reinit[k]), bool(o.saturated[k])) for k in range(o.v.size)]
 
     def step_arrays(self, P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray, a0: np.ndarray,
-                    active: np.ndarray | None = None) -> BatchOutput:
+                    active: np.ndarray | None = None,
+                    released: np.ndarray | None = None) -> BatchOutput:
         """Commands for all K agents from the stacked vertex positions P and velocities Pdot.
 
         P, Pdot (V, 2): each agent's own row holds its pose position (velocity row ignored), its
         neighbour rows the neighbours' estimates, its target row the target estimate. theta (K,),
         a0 (K, 2) the target acceleration estimate. Rows that are not finite make their agent
         fall back. Only agents in ``active`` (K,) bool, default all, update their funnel memory:
-        the others' commands are computed and discarded by the caller.
+        the others' commands are computed and discarded by the caller. ``released`` (M,) bool:
+        edges to a neighbour that left the formation (rule 7).
         """
         b = self.b
         K = b.self_idx.size
         act = np.ones(K, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        rel = (np.zeros(b.edges.d_star.size, dtype=bool) if released is None
+               else np.asarray(released, dtype=bool))
+        self._released = rel
         reason, Pc, Pdc, d = self._validate(P, Pdot, theta, a0)
         fallback = reason != Reason.NONE
         reinit, params = self._managed_funnel(d, ~fallback & act)
+        if np.any(rel):  # rule 7: no law term on a released edge
+            params = replace(params, k=np.where(rel, 0.0, params.k))
         st = law.edge_state(Pc, params, self.funnel.tau)
         # outside the (re-initialised) box only for hard-limit breaches: fall back
-        out = np.bincount(b.owner, ~st.in_domain, K) > 0
+        out = np.bincount(b.owner, ~st.in_domain & ~rel, K) > 0
         v0 = Pdc[b.target_idx]
         u_cmd, du_cmd, s_speed = self._feedforward(st, params, Pdc, d, theta, v0, a0)
         e, v_nom, w, rec, turn_sat, v_sat = self._heading(u_cmd, du_cmd, theta, act)
@@ -292,7 +302,7 @@ class BatchController:
             beta, _ = law.performance(fs.tau, ep.beta0, ep.beta_inf, ep.gamma)
             xi = (d * d - ep.d_star**2) / beta
             near = (xi >= FUNNEL_GUARD * fs.xi_over) | (xi <= -FUNNEL_GUARD * fs.xi_under)
-            near &= fs.initialised & ok[b.owner]
+            near &= fs.initialised & ok[b.owner] & ~self._released
         renew = first | near
         if np.any(renew):
             xu, xo = _bounds_from_errors(d, ep.d_star, b.d_min, b.d_max, b.mu, ep.beta0)
@@ -313,7 +323,7 @@ class BatchController:
         gn = np.hypot(g[:, 0], g[:, 1])
         s_speed = _max_scale(v0, g, SPEED_HEADROOM * self.vmax)
         e_max = np.zeros(K)
-        np.maximum.at(e_max, b.owner, np.abs(d - params.d_star))
+        np.maximum.at(e_max, b.owner, np.where(self._released, 0.0, np.abs(d - params.d_star)))
         with np.errstate(divide="ignore", invalid="ignore"):
             cap = min(STEP_FRACTION / dt, FEEDBACK_RATE) * e_max
             s_step = np.where(gn > 0, cap / gn, 1.0)
@@ -372,7 +382,7 @@ class BatchController:
         beta_next, _ = law.performance(fs.tau + dt, ep.beta0, ep.beta_inf, ep.gamma)
         xi_next = (d * d - ep.d_star**2) / beta_next
         tight = (xi_next >= FUNNEL_GUARD * fs.xi_over) | (xi_next <= -FUNNEL_GUARD * fs.xi_under)
-        pause = limited[b.owner] | tight
+        pause = limited[b.owner] | (tight & ~self._released)
         fs.tau = np.where(pause | ~act[b.owner], fs.tau, fs.tau + dt)
         paused = np.bincount(b.owner, pause, b.self_idx.size) > 0
         self.relaxed_s += np.where(paused & act, dt, 0.0)
@@ -432,7 +442,7 @@ class BatchController:
         # each end may use its share of the margin toward a limit (moving away is always
         # allowed): d_next >= d - share (m_lo - floor)^+ and d_next <= d + share (m_hi - floor)^+
         lo_ok = d - share * np.maximum(d - b.d_min - floor, 0.0)
-        hi_ok = d + share * np.maximum(b.d_max - d - floor, 0.0)
+        hi_ok = np.where(self._released, np.inf, d + share * np.maximum(b.d_max - d - floor, 0.0))
         ok_edge = (dn2.min(axis=2) >= (lo_ok**2)[:, None]) & \
             (dn2.max(axis=2) <= (hi_ok**2)[:, None])  # (M, C)
         ok_edge &= self._room_to_stop(r[:, -1, :], Ix[:, -1], Iy[:, -1], V[..., 0],
@@ -443,7 +453,8 @@ class BatchController:
         worst = np.full((K, cand.shape[1]), np.inf)
         if np.any(none_ok & ~skip):  # worst-case margins only where no candidate is safe
             dn = np.sqrt(np.maximum(dn2, 0.0))
-            wm = np.min(np.minimum(dn - b.d_min[:, None, None], b.d_max[:, None, None] - dn),
+            d_max = np.where(self._released, np.inf, b.d_max)
+            wm = np.min(np.minimum(dn - b.d_min[:, None, None], d_max[:, None, None] - dn),
                         axis=2)
             worst = np.minimum.reduceat(wm, starts, axis=0)
         dist = np.abs(cand - v_nom[:, None])

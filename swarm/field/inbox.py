@@ -21,8 +21,9 @@ log = logging.getLogger("swarm.inbox")
 ACTIONS = {"start": Action.START, "hold": Action.HOLD, "stop": Action.STOP,
            "land": Action.LAND, "rtl": Action.RTL}
 # a neighbour publishing one of these phases has left the formation (its autopilot took over,
-# or it is landing, returning or on the ground): it counts as LEFT, kept still at its last
-# position (docs/onboard.md), until it publishes a formation phase again
+# or it is landing, returning or on the ground): its states still count (where it is matters
+# for collisions) but its edges are released (docs/onboard.md) until it publishes a formation
+# phase again
 DEPARTED = frozenset({"preempted", "landing", "returning", "stopped"})
 
 
@@ -58,7 +59,6 @@ def decode(samples: list[tuple[str, bytes]], alive: list[tuple[str, bool]], agen
     ``sources`` are the agent numbers this agent tracks (0 = the target).
     """
     obs: list[Observation] = []
-    departed: list[Liveliness] = []
     action, epoch = Action.NONE, math.nan
     for key, data in samples:
         try:
@@ -70,10 +70,8 @@ def decode(samples: list[tuple[str, bytes]], alive: list[tuple[str, bool]], agen
             continue
         if isinstance(m, msg.AgentState) and m.agent in sources and m.agent != 0:
             counters.count(str(m.agent), m.seq)
-            if m.mode in DEPARTED:
-                departed.append(Liveliness(m.agent, False))
-            else:
-                obs.append(Observation(m.agent, m.t_s, m.x_m, m.y_m, m.vx_m_s, m.vy_m_s))
+            obs.append(Observation(m.agent, m.t_s, m.x_m, m.y_m, m.vx_m_s, m.vy_m_s,
+                                   m.mode not in DEPARTED))
         elif isinstance(m, msg.TargetObs) and 0 in sources:
             counters.count("target", m.seq)
             obs.append(Observation(0, m.t_s, m.x_m, m.y_m))
@@ -84,4 +82,4 @@ def decode(samples: list[tuple[str, bytes]], alive: list[tuple[str, bool]], agen
         src = keys.alive_source(key)
         if src is not None and src in sources:
             live.append(Liveliness(src, up))
-    return Decoded(tuple(obs), tuple(live + departed), action, epoch)
+    return Decoded(tuple(obs), tuple(live), action, epoch)

@@ -62,6 +62,7 @@ class BatchInputs:
     obs_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (J,) sender stamps
     obs_z: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))  # (J, axis, p/v)
     obs_has_vel: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    obs_formation: np.ndarray | None = None  # (J,) bool: the sender is in the formation
     left: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # tracks
     joined: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
     action: np.ndarray | None = None  # (K,) Action codes
@@ -127,6 +128,9 @@ class BatchCore:
         self.tracks = make_tracks(noise["q"], noise["r_pos"], noise["r_vel"],
                                   noise["init_vel_std"])
         self.left = np.zeros(T, dtype=bool)
+        self.departed = np.zeros(T, dtype=bool)  # the neighbour left the formation
+        b_edges = b.edges
+        self._edge_a, self._edge_b = b_edges.a, b_edges.b
         self.phase = np.full(self.K, Phase.IDLE, dtype=np.int8)
         self.layer = np.array(layer, dtype=float)  # (K,) m above home (rovers 0)
         self.copter = np.array(copter, dtype=bool)
@@ -159,8 +163,11 @@ class BatchCore:
         fresh = inp.link_ok if inp.own_age is None else inp.link_ok & (inp.own_age <= OWN_STALE_S)
         running = (self.phase == Phase.RUNNING) & fresh
         active = running & (hold == policy.HOLD_NONE)
+        rv = np.zeros(self.batch.n_vertices, dtype=bool)
+        rv[self.track_vertex] = self.departed
+        released = rv[self._edge_a] | rv[self._edge_b]
         with np.errstate(all="ignore"):
-            out = self.controller.step_arrays(P, Pd, inp.heading, self._a0, active)
+            out = self.controller.step_arrays(P, Pd, inp.heading, self._a0, active, released)
         held = running & ~active
         stale = ctl.stale_command()
         with np.errstate(invalid="ignore"):
@@ -189,9 +196,12 @@ class BatchCore:
             first = np.r_[0, np.flatnonzero(ks[1:] != ks[:-1]) + 1]
             rank = np.empty(k.size, dtype=np.intp)
             rank[order] = np.arange(k.size) - np.repeat(first, np.diff(np.r_[first, k.size]))
+            formation = (np.ones(k.size, dtype=bool) if inp.obs_formation is None
+                         else np.asarray(inp.obs_formation, dtype=bool))
             for r in range(int(rank.max()) + 1):
                 j = rank == r
                 self.tracks.add(k[j], t[j], inp.obs_z[j], inp.obs_has_vel[j])
+                self.departed[k[j]] = ~formation[j]  # the newest message says
         self.left[np.asarray(inp.joined, dtype=np.intp)] = False
         self.left[np.asarray(inp.left, dtype=np.intp)] = True
 
@@ -297,6 +307,7 @@ class OnboardCore:
             obs_t=np.array([o.t_s for o in obs], dtype=float), obs_z=z,
             obs_has_vel=np.array([math.isfinite(o.vx_m_s) and math.isfinite(o.vy_m_s)
                                   for o in obs], dtype=bool),
+            obs_formation=np.array([o.formation for o in obs], dtype=bool),
             left=np.array([self._track_of[lv.source] for lv in live if not lv.alive],
                           dtype=np.intp),
             joined=np.array([self._track_of[lv.source] for lv in live if lv.alive],
@@ -365,13 +376,15 @@ class OnboardCore:
             if st == TrackState.NEVER_SEEN:
                 parts.append(f"no estimate of {what} yet")
             elif st == TrackState.LEFT:
-                parts.append(f"{what} left (the mesh or the formation)")
+                parts.append(f"{what} left the mesh")
             elif st == TrackState.STALE:
                 parts.append(f"{what} estimate stale")
+        gone = [f"neighbour {s} left the formation (its edges released, collision kept)"
+                for s, dep in zip(bc.track_source, bc.departed) if dep]
         if int(out.hold[0]) == policy.HOLD_NONE:
             parts = [p + ", kept at its last position" for p in parts]
-            return "; ".join([ctl.Reason(int(out.reason[0])).name.lower()] + parts)
-        return "holding: " + "; ".join(parts)
+            return "; ".join([ctl.Reason(int(out.reason[0])).name.lower()] + parts + gone)
+        return "holding: " + "; ".join(parts + gone)
 
     def _events(self, prev: StepResult | None, tel: CoreTelemetry,
                 inp: Inputs) -> tuple[str, ...]:

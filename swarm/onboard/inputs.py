@@ -55,7 +55,7 @@ class TrackState(enum.IntEnum):
     FRESH = 0
     NEVER_SEEN = 1
     STALE = 2
-    LEFT = 3  # the source left the mesh (liveliness) or the formation (its published phase)
+    LEFT = 3  # liveliness said the source left the mesh
 
 
 @dataclass(frozen=True)
@@ -93,6 +93,7 @@ class Observation:
     y_m: float
     vx_m_s: float = math.nan
     vy_m_s: float = math.nan
+    formation: bool = True  # False: the neighbour left the formation (its edges are released)
 
 
 @dataclass(frozen=True)

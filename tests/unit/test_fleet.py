@@ -95,21 +95,29 @@ def test_unit_files_verify():
 
 
 @pytest.mark.parametrize("flavour, params, bad", [
-    ("px4", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
+    ("px4-rover", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
              "COM_RC_IN_MODE": 0, "MAV_FWDEXTSP": 1}, []),
-    ("px4", {"COM_OF_LOSS_T": 5.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
+    ("px4-rover", {"COM_OF_LOSS_T": 5.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
              "COM_RC_IN_MODE": 0, "MAV_FWDEXTSP": 1}, ["COM_OF_LOSS_T"]),
-    ("px4", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0, "COM_RCL_EXCEPT": 4,
+    ("px4-rover", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0, "COM_RCL_EXCEPT": 4,
              "COM_RC_IN_MODE": 0, "MAV_FWDEXTSP": 1}, ["COM_OBL_RC_ACT"]),
-    ("px4", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 0,
+    ("px4-rover", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 0,
              "COM_RC_IN_MODE": 0, "MAV_FWDEXTSP": 1}, ["COM_RCL_EXCEPT"]),
-    ("px4", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 0,
+    ("px4-rover", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 0,
              "COM_RC_IN_MODE": 4, "MAV_FWDEXTSP": 1}, []),
-    ("px4", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
+    ("px4-rover", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
              "COM_RC_IN_MODE": 0, "MAV_FWDEXTSP": 0}, ["MAV_FWDEXTSP"]),
-    ("ardupilot", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0}, []),
-    ("ardupilot", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 1}, ["FS_GCS_ENABLE"]),
-    ("ardupilot", {"GUID_TIMEOUT": 5.0, "FS_GCS_ENABLE": 0}, ["GUID_TIMEOUT"]),
+    ("ardupilot-rover", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0}, []),
+    ("ardupilot-rover", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 1}, ["FS_GCS_ENABLE"]),
+    ("ardupilot-rover", {"GUID_TIMEOUT": 5.0, "FS_GCS_ENABLE": 0}, ["GUID_TIMEOUT"]),
+    # copters: the battery failsafe must act (both default to a warning only)
+    ("px4-copter", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
+                    "COM_RC_IN_MODE": 0, "COM_LOW_BAT_ACT": 0}, ["COM_LOW_BAT_ACT"]),
+    ("px4-copter", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
+                    "COM_RC_IN_MODE": 0, "COM_LOW_BAT_ACT": 3}, []),
+    ("ardupilot-copter", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0, "BATT_FS_LOW_ACT": 0},
+     ["BATT_FS_LOW_ACT"]),
+    ("ardupilot-copter", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0, "BATT_FS_LOW_ACT": 2}, []),
 ])
 def test_each_wrong_failsafe_setting_is_a_no_go_naming_the_parameter(flavour, params, bad):
     from swarm.field.preflight import EXPECTED

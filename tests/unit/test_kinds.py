@@ -139,10 +139,9 @@ def test_rover_scenario_vz_is_zero_and_deployed_copters_start_in_the_air():
     assert rover.scenario.layers_m == (0.0,) * 5
 
 
-def test_a_neighbour_that_left_the_formation_counts_as_left():
+def test_a_neighbour_that_left_the_formation_is_tracked_with_its_edges_released():
     from swarm.field import inbox
     from swarm.mesh import messages as msg
-    from swarm.onboard.inputs import Liveliness
 
     def state(mode: str, seq: int) -> tuple[str, bytes]:
         return ("k", msg.encode(msg.AgentState(msg.SCHEMA_VERSION, 3, seq, 1.0, 2.0, 3.0, 0.0,
@@ -150,9 +149,9 @@ def test_a_neighbour_that_left_the_formation_counts_as_left():
 
     c = inbox.Counters()
     d = inbox.decode([state("running", 1)], [], 2, {1, 3, 0}, c)
-    assert [o.source for o in d.observations] == [3] and d.liveliness == ()
+    assert [(o.source, o.formation) for o in d.observations] == [(3, True)]
     for mode in ("preempted", "landing", "returning", "stopped"):
         d = inbox.decode([state(mode, 2)], [], 2, {1, 3, 0}, c)
-        assert d.observations == () and d.liveliness == (Liveliness(3, False),), mode
-    d = inbox.decode([state("holding", 3)], [], 2, {1, 3, 0}, c)  # held in place: still there
-    assert [o.source for o in d.observations] == [3]
+        assert [(o.source, o.formation) for o in d.observations] == [(3, False)], mode
+    d = inbox.decode([state("holding", 3)], [], 2, {1, 3, 0}, c)  # held in place: still in it
+    assert [(o.source, o.formation) for o in d.observations] == [(3, True)]

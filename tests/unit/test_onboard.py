@@ -271,8 +271,7 @@ def test_a_neighbour_that_leaves_is_kept_still_and_the_agent_keeps_enclosing(cor
     c.step(Inputs(0.05, own, (moving,) + _everyone(m, 0.05, skip=(3,))))
     r = c.step(Inputs(0.10, own, _everyone(m, 0.10, skip=(3,)),
                       liveliness=(Liveliness(3, False),)))
-    assert "neighbour 3 left (the mesh or the formation), kept at its last position" in \
-        r.telemetry.reason
+    assert "neighbour 3 left the mesh, kept at its last position" in r.telemetry.reason
     assert r.setpoint.v_m_s > 0.0
     t3 = next(t for t in r.telemetry.tracks if t.source == "3")
     assert t3.state == "left"
@@ -334,3 +333,57 @@ def test_a_stale_own_state_is_never_commanded_from(core):
     assert not r.setpoint.stream and "own state 3.0 s old" in r.telemetry.reason
     r = c.step(Inputs(3.05, dataclasses.replace(own, t_s=3.04), _everyone(m, 3.05)))
     assert r.setpoint.stream and r.telemetry.phase == "running"
+
+
+def _far_neighbour_3(m, t, formation, offset=(25.0, 0.0)):
+    """Everyone at their initial positions, neighbour 3 moved by offset (beyond d_max of 2_3)."""
+    p3 = m.p_init[2] + np.array(offset)
+    return (Observation(0, t, *m.target.position(0.0)),
+            Observation(1, t, *m.p_init[0], 0.0, 0.0),
+            Observation(3, t, *p3, 0.0, 0.0, formation))
+
+
+def test_edges_to_a_neighbour_that_left_the_formation_are_released(core):
+    """Neighbour 3 flies off beyond d_max of edge 2_3: while it says it is in the formation,
+    agent 2 stops and turns back toward it (the breached edge rules); once it says it left (a
+    failsafe return), agent 2 goes on enclosing with its other edges, and the reason says so."""
+    results = {}
+    for formation in (True, False):
+        c, m = core
+        c = OnboardCore(m, 2)
+        own = _own(*m.p_init[1], m.theta_init[1])
+        c.step(Inputs(0.0, own, _far_neighbour_3(m, 0.0, formation), action=Action.START))
+        results[formation] = c.step(Inputs(0.05, own, _far_neighbour_3(m, 0.05, formation)))
+    held, released = results[True], results[False]
+    assert held.setpoint.v_m_s == 0.0
+    assert held.telemetry.status in ("heading_recovery", "fallback")
+    assert released.telemetry.status not in ("heading_recovery", "fallback")
+    assert released.setpoint.v_m_s > 1.0
+    assert "neighbour 3 left the formation (its edges released, collision kept)" in \
+        released.telemetry.reason
+
+
+def test_a_released_edge_still_keeps_its_collision_limit():
+    """A departed neighbour right in front of the agent, 5 cm beyond d_min: the agent must not
+    drive into it (the lower limit of a released edge stays)."""
+    from swarm.core.geometry import arc_step
+
+    m = build(load_scenario(FIELD))
+    c = OnboardCore(m, 2)
+    k = list(m.names).index("2_3")
+    p2 = m.p_init[1]
+    heading = m.theta_init[1]
+    ahead = p2 + (m.d_min[k] + 0.05) * np.array([np.cos(heading), np.sin(heading)])
+    obs = (Observation(0, 0.0, *m.target.position(0.0)),
+           Observation(1, 0.0, *m.p_init[0], 0.0, 0.0),
+           Observation(3, 0.0, *ahead, 0.0, 0.0, False))
+    r = c.step(Inputs(0.0, _own(*p2, heading), obs, action=Action.START))
+    dt = 1.0 / m.scenario.vehicle.control_rate_hz
+    # the next period's arc keeps at least d_min from it
+    assert r.telemetry.phase == "running"
+    x, y, _ = arc_step(p2[0], p2[1], heading, r.setpoint.v_m_s, r.setpoint.w_rad_s, dt)
+    assert np.hypot(x - ahead[0], y - ahead[1]) >= m.d_min[k]
+    # without the neighbour there, the same agent would drive forward faster
+    far = obs[:2] + (Observation(3, 0.0, *m.p_init[2], 0.0, 0.0, False),)
+    r2 = OnboardCore(m, 2).step(Inputs(0.0, _own(*p2, heading), far, action=Action.START))
+    assert r2.setpoint.v_m_s > r.setpoint.v_m_s
