@@ -247,7 +247,7 @@ class _Recorder:
             if body["type"] == "Telemetry":
                 self.telemetry[body["agent"]] = body
             elif body["type"] == "AgentState":
-                self.states.setdefault(body["agent"], []).append(body)
+                self.states.setdefault(body["agent"], []).append({**body, "rx": now})
             self.fh.write(json.dumps({"rx": now, "key": key, "msg": body}) + "\n")
             self.lines += 1
         for key, alive in self.mesh.alive_events():
@@ -488,6 +488,30 @@ def _altitudes(sc: Scenario, tr: list[dict], start_s: float) -> dict[str, Any]:
     return out
 
 
+def _released(model, states: dict[int, list[dict]], t: np.ndarray,
+              epoch: float) -> tuple[np.ndarray, dict[str, float]]:
+    """(K, M) mask of edges released at each instant: one end's agent had published a phase
+    that left the formation (the agents release these edges too: no upper limit then, the
+    lower one still holds), and when each edge was first released (s from the epoch)."""
+    from swarm.field.inbox import DEPARTED
+
+    gone = np.zeros((t.size, model.n + 1), dtype=bool)  # column n: the target, never gone
+    for i in range(1, model.n + 1):
+        # by when the operator's side heard it (a state's own stamp is its telemetry's time,
+        # which may precede the command that changed the phase)
+        st = sorted(states.get(i, []), key=lambda x: x["rx"])
+        if not st:
+            continue
+        ts = np.array([x["rx"] for x in st]) - epoch
+        dep = np.array([x["mode"] in DEPARTED for x in st])
+        k = np.searchsorted(ts, t, side="right") - 1  # the newest state published by then
+        gone[:, i - 1] = np.where(k >= 0, dep[np.maximum(k, 0)], False)
+    rel = gone[:, model.edges[:, 0]] | gone[:, model.edges[:, 1]]
+    first = {model.names[e]: float(t[np.argmax(rel[:, e])]) for e in range(rel.shape[1])
+             if rel[:, e].any()}
+    return rel, first
+
+
 def _phase_times(states: list[dict], epoch: float) -> dict[str, float]:
     """When (s after the start) each agent first published each phase."""
     first: dict[str, float] = {}
@@ -515,8 +539,10 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
     v0 = model.target.velocity(t)
     P = np.concatenate([p, p0[:, None, :]], axis=1)
     d = edge_lengths(P, model.edges[:, 0], model.edges[:, 1])
+    released, released_at = _released(model, rec.states, t, epoch)
     checks = Checks()
-    checks.update(t, d, funnel_margin(model, t, d), model.d_min, model.d_max, model.names)
+    checks.update(t, d, funnel_margin(model, t, d), model.d_min,
+                  np.where(released, np.inf, model.d_max), model.names)
     # heading error in SITL: heading against the target's velocity direction (what the law's
     # theta_id tends to once the formation has converged); the agents' own e_theta is telemetry
     e_theta = np.mod(theta - np.arctan2(v0[:, 1], v0[:, 0])[:, None] + np.pi, 2 * np.pi) - np.pi
@@ -556,6 +582,7 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
     s["agents"] = per_agent
     s["network"] = {"delay_ms": sc.network.delay_ms, "jitter_ms": sc.network.jitter_ms,
                     "loss": sc.network.loss, "seed": sc.network.seed}
+    s["released_edges_s"] = released_at  # edge -> when it was released (an end departed)
     s["truth_samples"] = len(rows)
     s["truth_source"] = {str(i): ("agent telemetry: external vehicle, no ground truth"
                                   if i in opt.external else "mock ground truth")

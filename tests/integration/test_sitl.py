@@ -309,6 +309,9 @@ def test_a_low_battery_copter_returns_and_the_swarm_keeps_its_limits(tmp_path):
                if '"agent": 3' in ln and "Telemetry" in ln]
     assert any("autopilot took over (failsafe): mode RTL" in r for r in reasons)
     assert _min_margins(out, exclude=tuple(n for n in m.names if "3" in n)) > 0.0
+    # the summary judges every edge without it, and its edges from their release on
+    assert s["hard_constraints_ok"], s["first_violation"]
+    assert set(s["released_edges_s"]) == {"2_3", "3_4", "3_0"}, s["released_edges_s"]
     # the failsafe came during the enclosing, after the start
     assert s["start_epoch_s"] < t_rtl < s["start_epoch_s"] + 30
     assert s["end"]["all_disarmed_on_ground"], s["end"]
