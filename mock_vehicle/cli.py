@@ -54,8 +54,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="vehicle class (default: the kind's, else the config's, else rover)")
     ap.add_argument("--mavlink", action="append", required=True,
                     help="pymavlink URL, e.g. udpout:127.0.0.1:14540 (repeatable)")
-    ap.add_argument("--home", type=lambda s: _floats(s, 3, "--home"),
-                    default=(47.397742, 8.545594, 488.0), help="lat,lon,alt (deg, deg, m)")
+    ap.add_argument("--site", type=lambda s: _floats(s, 3, "--site"), default=None,
+                    help="the site datum lat,lon,alt (deg, deg, m AMSL) that --start is about "
+                         "(default: the config's [site], else the SITL default site)")
+    ap.add_argument("--home", type=lambda s: _floats(s, 3, "--home"), default=None,
+                    help="where it powers up: its home and EKF origin, lat,lon,alt (default: "
+                         "its start position)")
     ap.add_argument("--start", type=lambda s: _floats(s, 3, "--start"), default=None,
                     help="x,y,heading: ENU metres, degrees counter-clockwise from east")
     ap.add_argument("--config", help="scenario TOML to read the start pose from")
@@ -92,6 +96,9 @@ def options_from_args(a: argparse.Namespace):
         raise SystemExit("mock-vehicle: --physics-rate must be at least 100 Hz")
     max_speed, max_turn, max_accel = 3.0, 90.0, 3.0
     start = a.start
+    from swarm.config import SiteConfig
+
+    site = SiteConfig().datum
     kind = fl.flavour(a.autopilot)
     vtype = a.type or (kind.vehicle if "-" in a.autopilot else None)
     if a.config:
@@ -111,6 +118,7 @@ def options_from_args(a: argparse.Namespace):
         max_turn = math.degrees(sc.vehicle.max_turn_rate_rad_s)
         max_accel = sc.vehicle.max_accel_m_s2
         vtype = vtype or sc.vehicle.type
+        site = sc.site.datum
     start = start or (0.0, 0.0, 0.0)
     key = None
     if a.signing_key:
@@ -131,7 +139,8 @@ def options_from_args(a: argparse.Namespace):
     return Options(sysid=a.sysid, flavour=fl.flavour(f"{kind.name}-{vtype}"), endpoints=a.mavlink,
                    vehicle_type=fl.MAV_TYPE_GROUND_ROVER if vtype == "rover"
                    else fl.MAV_TYPE_QUADROTOR,
-                   home=a.home, start=(start[0], start[1], math.radians(start[2])), limits=lim,
+                   site=a.site or site, home=a.home,
+                   start=(start[0], start[1], math.radians(start[2])), limits=lim,
                    telemetry_rate_hz=a.telemetry_rate, physics_rate_hz=a.physics_rate,
                    gps_noise_m=a.gps_noise, signing_key=key, signing_store=a.signing_store,
                    truth=a.truth,

@@ -36,8 +36,9 @@ MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 MAV_CMD_GET_HOME_POSITION = 410
 MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT = 1, 30, 32, 33
 MSG_EXTENDED_SYS_STATE = 245
+MSG_GPS_GLOBAL_ORIGIN = 49
 STREAMED = (MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT,
-            MSG_EXTENDED_SYS_STATE)
+            MSG_EXTENDED_SYS_STATE, MSG_GPS_GLOBAL_ORIGIN)
 # REQUEST_DATA_STREAM groups, as ArduPilot's GCS_MAVLink streams them (of what the mock sends)
 STREAM_GROUPS = {2: (MSG_SYS_STATUS,), 6: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),
                  10: (MSG_ATTITUDE,)}
@@ -52,8 +53,10 @@ class Options:
     flavour: fl.Flavour
     endpoints: list[str]
     vehicle_type: int = fl.MAV_TYPE_GROUND_ROVER
-    home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
-    start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y (m, ENU), heading (rad)
+    site: tuple[float, float, float] = (47.397742, 8.545594, 488.0)  # the site datum
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y (m, ENU about the site), heading
+    # where it powers up: its home and EKF origin (None: its start position, at site altitude)
+    home: tuple[float, float, float] | None = None
     limits: dynamics.Limits = field(default_factory=dynamics.Limits)
     telemetry_rate_hz: float = 20.0
     physics_rate_hz: float = 200.0
@@ -105,9 +108,11 @@ class MockVehicle:
         params = {("SYSID_THISMAV" if opt.flavour.name == "ardupilot" else "MAV_SYS_ID"):
                   float(opt.sysid)}
         params.update(opt.params)
-        self.ap = Autopilot(opt.flavour, params, home_alt_m=opt.home[2],
-                            battery_drain_per_s=opt.battery_drain_per_min / 100.0 / 60.0)
         x, y, th = opt.start
+        # each autopilot sets its EKF origin and home where it first has a fix: at power-on
+        self.home = opt.home or frames.enu_to_geodetic(x, y, 0.0, opt.site)
+        self.ap = Autopilot(opt.flavour, params, home_alt_m=self.home[2],
+                            battery_drain_per_s=opt.battery_drain_per_min / 100.0 / 60.0)
         self.state = dynamics.State(x, y, th, 0.0, 0.0)
         self.t0 = time.monotonic()
         self.conns = [mavutil.mavlink_connection(url, source_system=opt.sysid,
@@ -190,21 +195,25 @@ class MockVehicle:
             self.opt.vehicle_type, ap.flavour.autopilot_id, ap.flavour.base_mode(ap.armed, ap.mode),
             ap.custom_mode, 4 if ap.armed else 3))
 
-    def _reported_position(self) -> tuple[float, float]:
-        """The position estimate of this instant (with the GNSS noise): one draw per physics
-        step, so LOCAL_POSITION_NED, GLOBAL_POSITION_INT and every port agree."""
+    def _reported_position(self) -> tuple[float, float, float, float, float, float]:
+        """The position estimate of this instant (with the GNSS noise) as WGS-84 (lat, lon,
+        alt AMSL) and NED about the EKF origin: one draw per physics step, so
+        LOCAL_POSITION_NED, GLOBAL_POSITION_INT and every port agree."""
         if self._reported is None or self._reported[0] is not self.state:
             s, sig = self.state, self.opt.gps_noise_m
-            self._reported = (s, s.x_m + (self.rng.gauss(0, sig) if sig else 0.0),
-                              s.y_m + (self.rng.gauss(0, sig) if sig else 0.0))
-        return self._reported[1], self._reported[2]
+            x = s.x_m + (self.rng.gauss(0, sig) if sig else 0.0)
+            y = s.y_m + (self.rng.gauss(0, sig) if sig else 0.0)
+            lat, lon, alt = frames.enu_to_geodetic(x, y, self.home[2] - self.opt.site[2] + s.z_m,
+                                                   self.opt.site)
+            self._reported = (s, (lat, lon, alt, *frames.geodetic_to_ned(lat, lon, alt,
+                                                                         self.home)))
+        return self._reported[1]
 
     def _message(self, msg_id: int, tb: int):
         """A sender for one streamed message (planar state converted at the MAVLink edge)."""
         s = self.state
         if msg_id in (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT):
-            x, y = self._reported_position()
-            n, e, d = frames.enu_to_ned(x, y, s.z_m)
+            lat, lon, alt, n, e, d = self._reported_position()
             vn, ve, vd = frames.enu_to_ned(s.v_m_s * math.cos(s.theta_rad),
                                            s.v_m_s * math.sin(s.theta_rad), s.vz_m_s)
         yaw = frames.heading_to_yaw(s.theta_rad)
@@ -214,8 +223,7 @@ class MockVehicle:
             rate = frames.turn_rate_to_yaw_rate(s.w_rad_s)
             return lambda m: m.attitude_send(tb, 0.0, 0.0, yaw, 0.0, 0.0, rate)
         if msg_id == MSG_GLOBAL_POSITION_INT:
-            lat, lon = frames.enu_to_latlon(x, y, self.opt.home[0], self.opt.home[1])
-            alt_mm = int(round((self.opt.home[2] + s.z_m) * 1000))
+            alt_mm = int(round(alt * 1000))
             return lambda m: m.global_position_int_send(
                 tb, frames.deg_to_e7(lat), frames.deg_to_e7(lon), alt_mm,
                 int(round(s.z_m * 1000)), frames.mps_to_cmps(vn),
@@ -225,6 +233,10 @@ class MockVehicle:
             pct = int(round(self.ap.battery * 100))
             return lambda m: m.sys_status_send(SENSORS, SENSORS, SENSORS, 200, mv, -1, pct, 0,
                                                0, 0, 0, 0, 0)
+        if msg_id == MSG_GPS_GLOBAL_ORIGIN:
+            o = self.home
+            return lambda m: m.gps_global_origin_send(
+                frames.deg_to_e7(o[0]), frames.deg_to_e7(o[1]), int(round(o[2] * 1000)), 0)
         landed = self.ap.landed_state
         return lambda m: m.extended_sys_state_send(0, landed)
 
@@ -351,8 +363,11 @@ class MockVehicle:
                                                 0, 0, b"\0" * 8,
                                                 b"\0" * 8, b"\0" * 8, 0, 0, self.opt.sysid)
                 return MAV_RESULT_ACCEPTED
+            if what == MSG_GPS_GLOBAL_ORIGIN:
+                self._message(MSG_GPS_GLOBAL_ORIGIN, self.boot_ms())(conn.mav)
+                return MAV_RESULT_ACCEPTED
             if what == MSG_HOME_POSITION:
-                h = self.opt.home
+                h = self.home
                 conn.mav.home_position_send(frames.deg_to_e7(h[0]), frames.deg_to_e7(h[1]),
                                             int(h[2] * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
                 return MAV_RESULT_ACCEPTED

@@ -211,6 +211,19 @@ class NetworkConfig:
 
 
 @dataclass(frozen=True)
+class SiteConfig:
+    """The site's geodetic datum: every scenario position is ENU metres about it (WGS-84)."""
+
+    latitude_deg: float = 47.397742  # the SITL default site; set your field's in [site]
+    longitude_deg: float = 8.545594
+    altitude_m: float = 488.0  # AMSL
+
+    @property
+    def datum(self) -> tuple[float, float, float]:
+        return (self.latitude_deg, self.longitude_deg, self.altitude_m)
+
+
+@dataclass(frozen=True)
 class SimConfig:
     duration_s: float = 50.0
     log_rate_hz: float = 100.0
@@ -231,6 +244,7 @@ class Scenario:
     sensing: SensingConfig = field(default_factory=SensingConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     source: str = ""
+    site: SiteConfig = field(default_factory=SiteConfig)
 
     @property
     def n_agents(self) -> int:
@@ -277,9 +291,21 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     s.done()
     sensing = _sensing(top.table("sensing", required=False))
     network = _network(top.table("network", required=False))
+    site = _site(top.table("site", required=False))
     top.done()
     return Scenario(name, formation, limits, control, target, agents, vehicle, sim, sensing,
-                    network, source)
+                    network, source, site)
+
+
+def _site(t: _Table) -> SiteConfig:
+    d = SiteConfig()
+    out = SiteConfig(t.number("latitude", d.latitude_deg), t.number("longitude", d.longitude_deg),
+                     t.number("altitude", d.altitude_m))
+    if not (-90.0 < out.latitude_deg < 90.0 and -180.0 <= out.longitude_deg <= 180.0):
+        raise ConfigError(t.key("latitude"), f"not a position on Earth: "
+                                             f"({out.latitude_deg}, {out.longitude_deg})")
+    t.done()
+    return out
 
 
 ANGLE_SUM_TOL_DEG = 1e-3  # separations written with a few decimals still close the circle

@@ -113,14 +113,15 @@ class Agent:
             from swarm.vehicle.mavsdk_link import MavsdkLink
 
             return MavsdkLink(self.opt.vehicle_url, sysid, self.opt.baud,
-                              watchdog_s=2.0 * self.dt)
+                              watchdog_s=2.0 * self.dt, datum=self.opt.scenario.site.datum)
         from swarm.vehicle.mavlink_link import MavlinkLink
 
         # the stream stops 2 control periods after the newest setpoint (the watchdog)
         return MavlinkLink(self.opt.vehicle_url, sysid, baud=self.opt.baud,
                            signing_key=self.opt.signing_key,
                            setpoint_rate_hz=max(10.0, self.opt.scenario.vehicle.control_rate_hz),
-                           watchdog_s=2.0 * self.dt, expect_kind=self.expected_kind())
+                           watchdog_s=2.0 * self.dt, expect_kind=self.expected_kind(),
+                           datum=self.opt.scenario.site.datum)
 
     def expected_kind(self) -> str:
         """The fleet file's kind, completed with the scenario's vehicle type."""

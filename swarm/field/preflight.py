@@ -191,7 +191,7 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
         flavour = env.get("SWARM_FLAVOUR", "px4")
     except (KeyError, ValueError) as exc:
         raise ConfigError(str(bundle / "agent.env"), f"incomplete bundle: {exc}") from None
-    rows, own_pos = _autopilot(env, sysid, flavour)
+    rows, own_pos = _autopilot(env, sysid, flavour, sc.site.datum)
     nbrs = [j + 1 for j in build(sc).local_view(i - 1).neighbours]
     heard = _listen(bundle / "zenoh.json5", sc.name, nbrs, wait_s)
     rows += _mesh_rows(heard, nbrs, sc.sensing.stale_after_s, scenario_sha256(str(sc_path)),
@@ -214,11 +214,12 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
     return all(r.ok for r in rows), rows
 
 
-def _autopilot(env: dict[str, str], sysid: int,
-               flavour: str) -> tuple[list[Row], tuple[float, float, float] | None]:
+def _autopilot(env: dict[str, str], sysid: int, flavour: str,
+               datum) -> tuple[list[Row], tuple[float, float, float] | None]:
     from swarm.vehicle.mavlink_link import MavlinkLink
 
-    link = MavlinkLink(env["SWARM_VEHICLE"], sysid, baud=int(env.get("SWARM_BAUD", "57600")))
+    link = MavlinkLink(env["SWARM_VEHICLE"], sysid, baud=int(env.get("SWARM_BAUD", "57600")),
+                       datum=datum)
     try:
         link.connect(timeout_s=10.0)
         return autopilot_rows(link, flavour)

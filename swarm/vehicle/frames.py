@@ -13,7 +13,7 @@ import struct
 
 from swarm.core.geometry import wrap_angle
 
-EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial radius, flat-earth approximation
+Datum = tuple[float, float, float]  # a site's geodetic origin: latitude, longitude (deg), AMSL m
 
 
 def heading_to_yaw(theta_rad: float) -> float:
@@ -69,22 +69,35 @@ def cmps_to_mps(v_cm_s: int) -> float:
     return v_cm_s / 100.0
 
 
-def enu_to_latlon(
-    x_east_m: float, y_north_m: float, lat0_deg: float, lon0_deg: float
-) -> tuple[float, float]:
-    """Flat-earth ENU offset from home -> (lat, lon) in degrees."""
-    lat = lat0_deg + math.degrees(y_north_m / EARTH_RADIUS_M)
-    lon = lon0_deg + math.degrees(x_east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))))
-    return lat, lon
+def enu_to_geodetic(x_east_m: float, y_north_m: float, z_up_m: float,
+                    datum: Datum) -> tuple[float, float, float]:
+    """ENU metres about the site datum -> WGS-84 (lat deg, lon deg, altitude m AMSL).
+
+    pymap3d: pure Python (no PROJ build on a companion computer), the exact WGS-84 local
+    tangent plane, the same call in both directions."""
+    import pymap3d
+
+    lat, lon, alt = pymap3d.enu2geodetic(x_east_m, y_north_m, z_up_m, *datum)
+    return float(lat), float(lon), float(alt)
 
 
-def latlon_to_enu(
-    lat_deg: float, lon_deg: float, lat0_deg: float, lon0_deg: float
-) -> tuple[float, float]:
-    """(lat, lon) in degrees -> flat-earth ENU offset (east, north) in metres from home."""
-    y = math.radians(lat_deg - lat0_deg) * EARTH_RADIUS_M
-    x = math.radians(lon_deg - lon0_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))
-    return x, y
+def geodetic_to_enu(lat_deg: float, lon_deg: float, alt_m: float,
+                    datum: Datum) -> tuple[float, float, float]:
+    """WGS-84 (lat deg, lon deg, altitude m AMSL) -> ENU metres (east, north, up) about the
+    site datum."""
+    import pymap3d
+
+    e, n, u = pymap3d.geodetic2enu(lat_deg, lon_deg, alt_m, *datum)
+    return float(e), float(n), float(u)
+
+
+def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float,
+                    origin: Datum) -> tuple[float, float, float]:
+    """WGS-84 -> NED metres about an autopilot's EKF origin (LOCAL_POSITION_NED's frame)."""
+    import pymap3d
+
+    n, e, d = pymap3d.geodetic2ned(lat_deg, lon_deg, alt_m, *origin)
+    return float(n), float(e), float(d)
 
 
 def deg_to_e7(deg: float) -> int:

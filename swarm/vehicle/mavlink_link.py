@@ -20,6 +20,7 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from swarm.config import SiteConfig  # noqa: E402
 from swarm.errors import LinkError  # noqa: E402
 from swarm.vehicle import flavours as fl  # noqa: E402
 from swarm.vehicle import frames  # noqa: E402
@@ -27,6 +28,7 @@ from swarm.vehicle.ports import VehicleState  # noqa: E402
 
 log = logging.getLogger("swarm.vehicle")
 
+DEFAULT_DATUM = SiteConfig().datum  # the SITL default site (the agent passes its scenario's)
 HEARTBEAT_TIMEOUT_S = 3.0  # MAVSDK's value: no autopilot heartbeat this long = link lost
 STREAM_RETRY_S = 1.0  # no telemetry this long while heartbeats arrive: request the streams
 CLOCK_DRIFT = 2e-4  # s/s: more than two crystal clocks drift apart (100 ppm each)
@@ -109,7 +111,8 @@ class MavlinkLink:
     def __init__(self, url: str | None = None, sysid: int = 1, *, hub: MavlinkHub | None = None,
                  baud: int = 57600, signing_key: bytes | None = None,
                  setpoint_rate_hz: float = 20.0, watchdog_s: float = 0.1,
-                 expect_kind: str | None = None) -> None:
+                 expect_kind: str | None = None,
+                 datum: frames.Datum = DEFAULT_DATUM) -> None:
         if hub is None and url is None:
             raise ValueError("give a connection url or a shared hub")
         self.sysid = sysid
@@ -120,6 +123,7 @@ class MavlinkLink:
         # what the fleet file and scenario say this vehicle is: "px4-copter", or "px4" / a
         # class alone ("copter") when only that is known; connect() refuses a contradiction
         self.expect_kind = expect_kind
+        self.datum = datum  # the site: state() is ENU metres about it
         self._seen: tuple[int, int] | None = None  # HEARTBEAT (autopilot, type)
         self._z = (0.0, 0.0)  # height, climb rate (m, m/s, up)
         self._landed_state: int | None = None
@@ -176,11 +180,18 @@ class MavlinkLink:
                         self.recovered_count += 1
                         log.warning("vehicle %d: link recovered", self.sysid)
                     self._was_ok = True
-            elif t == "LOCAL_POSITION_NED":
-                x, y, _ = frames.ned_to_enu(msg.x, msg.y, msg.z)
-                vx, vy, vz = frames.ned_to_enu(msg.vx, msg.vy, msg.vz)
+            elif t == "GLOBAL_POSITION_INT":
+                # the site frame from the global position: every autopilot's LOCAL_POSITION_NED
+                # is about its own EKF origin (where it first had a fix), never a shared one
+                x, y, _ = frames.geodetic_to_enu(frames.e7_to_deg(msg.lat),
+                                                 frames.e7_to_deg(msg.lon), msg.alt / 1000.0,
+                                                 self.datum)
+                vx, vy, vz = frames.ned_to_enu(frames.cmps_to_mps(msg.vx),
+                                               frames.cmps_to_mps(msg.vy),
+                                               frames.cmps_to_mps(msg.vz))
                 self._pos = (x, y, vx, vy)
-                self._z = (-float(msg.z), vz)
+                self._z = (msg.relative_alt / 1000.0, vz)
+                self._home_amsl = (msg.alt - msg.relative_alt) / 1000.0
                 self._tel_t = self._measured_at(now, msg.time_boot_ms)
             elif t == "ATTITUDE":
                 self._heading = frames.yaw_to_heading(msg.yaw)
@@ -189,8 +200,6 @@ class MavlinkLink:
             elif t == "SYS_STATUS":
                 self._battery = (float(msg.battery_remaining) if msg.battery_remaining >= 0
                                  else math.nan)
-            elif t == "GLOBAL_POSITION_INT":
-                self._home_amsl = (msg.alt - msg.relative_alt) / 1000.0
             elif t == "COMMAND_ACK":
                 for w in self._waiters:
                     if w.command == msg.command and msg.result != 5:  # 5 = IN_PROGRESS

@@ -15,12 +15,14 @@ import threading
 import time
 from concurrent.futures import Future
 
+from swarm.config import SiteConfig
 from swarm.errors import LinkError
 from swarm.vehicle import flavours as fl
 from swarm.vehicle import frames
 from swarm.vehicle.ports import VehicleState
 
 log = logging.getLogger("swarm.vehicle")
+DEFAULT_DATUM = SiteConfig().datum  # the SITL default site (the agent passes its scenario's)
 
 
 def mavsdk_url(url: str, baud: int = 57600) -> str:
@@ -43,8 +45,10 @@ class MavsdkLink:
     """PX4 OFFBOARD with VelocityBodyYawspeed(v, 0, 0, yaw rate) through MAVSDK 4."""
 
     def __init__(self, url: str, sysid: int = 1, baud: int = 57600,
-                 watchdog_s: float = math.inf) -> None:
+                 watchdog_s: float = math.inf,
+                 datum: frames.Datum = DEFAULT_DATUM) -> None:
         self.url = mavsdk_url(url, baud)
+        self.datum = datum
         self.sysid = sysid
         self.flavour = fl.PX4  # this backend drives PX4 offboard only
         self._loop = asyncio.new_event_loop()
@@ -54,7 +58,8 @@ class MavsdkLink:
         self._sdk = None
         self._system = None
         self._lock = threading.Lock()
-        self._pos: tuple[float, float, float, float] | None = None
+        self._xy: tuple[float, float] | None = None  # ENU about the site datum
+        self._vxy = (0.0, 0.0)
         self._heading: float | None = None
         self._armed = False
         self._mode = "UNKNOWN"
@@ -118,6 +123,7 @@ class MavsdkLink:
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
         self._loop.create_task(self._watch_position())
+        self._loop.create_task(self._watch_velocity())
         self._loop.create_task(self._watch_heading())
         self._loop.create_task(self._watch_armed())
         self._loop.create_task(self._watch_mode())
@@ -125,14 +131,20 @@ class MavsdkLink:
         self._loop.create_task(self._watchdog())
 
     async def _watch_position(self) -> None:
-        async for pv in self.telemetry.subscribe_position_velocity_ned():
-            x, y, _ = frames.ned_to_enu(pv.position.north_m, pv.position.east_m,
-                                        pv.position.down_m)
-            vx, vy, _ = frames.ned_to_enu(pv.velocity.north_m_s, pv.velocity.east_m_s,
-                                          pv.velocity.down_m_s)
+        """The site frame from the global position (GLOBAL_POSITION_INT): MAVSDK's
+        position_velocity_ned is about the autopilot's own EKF origin, not the site's."""
+        async for p in self.telemetry.subscribe_position():
+            x, y, _ = frames.geodetic_to_enu(p.latitude_deg, p.longitude_deg,
+                                             p.absolute_altitude_m, self.datum)
             with self._lock:
-                self._pos = (x, y, vx, vy)
+                self._xy = (x, y)
                 self._t = time.monotonic()
+
+    async def _watch_velocity(self) -> None:
+        async for v in self.telemetry.subscribe_velocity_ned():
+            vx, vy, _ = frames.ned_to_enu(v.north_m_s, v.east_m_s, v.down_m_s)
+            with self._lock:
+                self._vxy = (vx, vy)
 
     async def _watch_heading(self) -> None:
         async for h in self.telemetry.subscribe_heading():
@@ -192,9 +204,9 @@ class MavsdkLink:
 
     def state(self) -> VehicleState | None:
         with self._lock:
-            if self._pos is None or self._heading is None:
+            if self._xy is None or self._heading is None:
                 return None
-            x, y, vx, vy = self._pos
+            (x, y), (vx, vy) = self._xy, self._vxy
             age = time.monotonic() - self._t
             return VehicleState(self._t, x, y, self._heading, vx, vy, self._armed, self._mode,
                                 age < 3.0, age, self._mode == "OFFBOARD",

@@ -2,6 +2,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from swarm.vehicle import frames
 
@@ -55,13 +57,29 @@ def test_cm_s():
     assert frames.cmps_to_mps(-150) == -1.5
 
 
-def test_latlon_round_trip_and_known_value():
-    lat, lon = frames.enu_to_latlon(0.0, 111.319, 0.0, 0.0)
-    assert lat == pytest.approx(0.001, rel=1e-3)  # ~111 m per milli-degree of latitude
-    x, y = frames.latlon_to_enu(*frames.enu_to_latlon(120.0, -35.0, 47.4, 8.5), 47.4, 8.5)
-    assert (x, y) == pytest.approx((120.0, -35.0), abs=1e-6)
+def test_geodesy_known_values():
+    # one arc-minute of latitude at the equator is 1842.9 m of WGS-84 meridian
+    e, n, u = frames.geodetic_to_enu(1.0 / 60.0, 0.0, 0.0, (0.0, 0.0, 0.0))
+    assert n == pytest.approx(1842.9, abs=0.1) and abs(e) < 1e-6 and u < 0.0  # below the plane
+    # one arc-minute of longitude at 60 deg N: N(60) cos 60 pi / 10800 = 930.0 m (N the prime
+    # vertical radius of curvature, 6394209 m)
+    e, n, _ = frames.geodetic_to_enu(60.0, 1.0 / 60.0, 0.0, (60.0, 0.0, 0.0))
+    # (the parallel curves away from the tangent plane: 0.12 m north of it at 930 m)
+    assert e == pytest.approx(930.0, abs=0.1) and 0.0 < n < 0.2
+    # NED about an EKF origin is ENU with the axes swapped and up negated
+    n2, e2, d2 = frames.geodetic_to_ned(*frames.enu_to_geodetic(30.0, 40.0, 5.0, (47.4, 8.5, 500)),
+                                        (47.4, 8.5, 500))
+    assert (n2, e2, d2) == pytest.approx((40.0, 30.0, -5.0), abs=1e-6)
     assert frames.deg_to_e7(47.3977419) == 473977419
     assert frames.e7_to_deg(473977419) == pytest.approx(47.3977419)
+
+
+@given(st.floats(-2000, 2000), st.floats(-2000, 2000), st.floats(-50, 200),
+       st.floats(-80, 80), st.floats(-179, 179))
+def test_geodesy_round_trip(x, y, z, lat0, lon0):
+    datum = (lat0, lon0, 100.0)
+    assert frames.geodetic_to_enu(*frames.enu_to_geodetic(x, y, z, datum), datum) == \
+        pytest.approx((x, y, z), abs=1e-6)
 
 
 @pytest.mark.parametrize("value, ptype, wire_hex", [
