@@ -280,8 +280,9 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     n = formation.n_agents
     limits = _limits(top.table("limits"), n)
     control = _control(top.table("control"), n)
-    target = _target(top.table("target"))
-    agents = _agents(top.raw("agents"), n)
+    site = _site(top.table("site", required=False))
+    target = _target(top.table("target"), site)
+    agents = _agents(top.raw("agents"), n, site)
     vehicle = _vehicle(top.table("vehicle", required=False))
     s = top.table("sim", required=False)
     sim = SimConfig(s.number("duration", _S.duration_s, positive=True),
@@ -291,7 +292,6 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     s.done()
     sensing = _sensing(top.table("sensing", required=False))
     network = _network(top.table("network", required=False))
-    site = _site(top.table("site", required=False))
     top.done()
     return Scenario(name, formation, limits, control, target, agents, vehicle, sim, sensing,
                     network, source, site)
@@ -364,8 +364,25 @@ def _control(c: _Table, n: int) -> ControlConfig:
     return ControlConfig(gains, (hg[0], hg[1]), math.radians(ebar), mu, perf)
 
 
-def _target(t: _Table) -> TargetConfig:
-    tpos = t.vector("position", 2, scalar_ok=False)
+def _position(t: _Table, site: SiteConfig) -> tuple[float, float]:
+    """``position = [east, north]`` (m about the site) or ``latlon = [lat, lon]`` (deg, WGS-84,
+    converted about the site datum), exactly one of them."""
+    if t.has("latlon") == t.has("position"):
+        raise ConfigError(t.key("position"), "give exactly one of position = [east_m, north_m] "
+                                             "or latlon = [lat_deg, lon_deg]")
+    if t.has("position"):
+        return _pair(t.vector("position", 2, scalar_ok=False))
+    lat, lon = t.vector("latlon", 2, scalar_ok=False)
+    if not (-90.0 < lat < 90.0 and -180.0 <= lon <= 180.0):
+        raise ConfigError(t.key("latlon"), f"not a position on Earth: ({lat}, {lon})")
+    from swarm.geodesy import geodetic_to_enu
+
+    e, n, _ = geodetic_to_enu(lat, lon, site.altitude_m, site.datum)
+    return e, n
+
+
+def _target(t: _Table, site: SiteConfig) -> TargetConfig:
+    tpos = _position(t, site)
     tv = t.table("velocity", required=False)
     vel = TargetVelocityConfig(
         _pair(tv.vector("offset", 2, [0.0, 0.0], scalar_ok=False)),
@@ -375,10 +392,10 @@ def _target(t: _Table) -> TargetConfig:
     )
     tv.done()
     t.done()
-    return TargetConfig(_pair(tpos), vel)
+    return TargetConfig(tpos, vel)
 
 
-def _agents(agents_raw: Any, n: int) -> tuple[AgentConfig, ...]:
+def _agents(agents_raw: Any, n: int, site: SiteConfig) -> tuple[AgentConfig, ...]:
     if not isinstance(agents_raw, list):
         raise ConfigError("agents", "expected an array of [[agents]] tables")
     if len(agents_raw) != n:
@@ -387,11 +404,11 @@ def _agents(agents_raw: Any, n: int) -> tuple[AgentConfig, ...]:
     agents = []
     for i, a_raw in enumerate(agents_raw):
         a = _Table(a_raw, f"agents[{i}]")
-        pos = a.vector("position", 2, scalar_ok=False)
+        pos = _position(a, site)
         hdg = a.number("heading_deg")
         alt = a.number("altitude", positive=True) if a.has("altitude") else None
         a.done()
-        agents.append(AgentConfig(_pair(pos), math.radians(hdg), alt))
+        agents.append(AgentConfig(pos, math.radians(hdg), alt))
     return tuple(agents)
 
 

@@ -13,7 +13,8 @@ import struct
 
 from swarm.core.geometry import wrap_angle
 
-Datum = tuple[float, float, float]  # a site's geodetic origin: latitude, longitude (deg), AMSL m
+# WGS-84 <-> the site plane: one implementation (swarm.geodesy), re-exported for the boundary
+from swarm.geodesy import Datum, enu_to_geodetic, geodetic_to_enu, geodetic_to_ned  # noqa: F401
 
 
 def heading_to_yaw(theta_rad: float) -> float:
@@ -67,37 +68,6 @@ def mps_to_cmps(v_m_s: float) -> int:
 def cmps_to_mps(v_cm_s: int) -> float:
     """cm/s -> m/s."""
     return v_cm_s / 100.0
-
-
-def enu_to_geodetic(x_east_m: float, y_north_m: float, z_up_m: float,
-                    datum: Datum) -> tuple[float, float, float]:
-    """ENU metres about the site datum -> WGS-84 (lat deg, lon deg, altitude m AMSL).
-
-    pymap3d: pure Python (no PROJ build on a companion computer), the exact WGS-84 local
-    tangent plane, the same call in both directions."""
-    import pymap3d
-
-    lat, lon, alt = pymap3d.enu2geodetic(x_east_m, y_north_m, z_up_m, *datum)
-    return float(lat), float(lon), float(alt)
-
-
-def geodetic_to_enu(lat_deg: float, lon_deg: float, alt_m: float,
-                    datum: Datum) -> tuple[float, float, float]:
-    """WGS-84 (lat deg, lon deg, altitude m AMSL) -> ENU metres (east, north, up) about the
-    site datum."""
-    import pymap3d
-
-    e, n, u = pymap3d.geodetic2enu(lat_deg, lon_deg, alt_m, *datum)
-    return float(e), float(n), float(u)
-
-
-def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float,
-                    origin: Datum) -> tuple[float, float, float]:
-    """WGS-84 -> NED metres about an autopilot's EKF origin (LOCAL_POSITION_NED's frame)."""
-    import pymap3d
-
-    n, e, d = pymap3d.geodetic2ned(lat_deg, lon_deg, alt_m, *origin)
-    return float(n), float(e), float(d)
 
 
 def deg_to_e7(deg: float) -> int:

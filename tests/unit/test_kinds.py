@@ -155,3 +155,29 @@ def test_a_neighbour_that_left_the_formation_is_tracked_with_its_edges_released(
         assert [(o.source, o.formation) for o in d.observations] == [(3, False)], mode
     d = inbox.decode([state("holding", 3)], [], 2, {1, 3, 0}, c)  # held in place: still in it
     assert [(o.source, o.formation) for o in d.observations] == [(3, True)]
+
+
+def test_positions_as_latitude_and_longitude_about_the_site():
+    """[[agents]] and [target] take latlon = [lat, lon] instead of position (metres about the
+    site): the same point gives the same scenario to the millimetre; one of the two, never
+    both or neither."""
+    import tomllib
+
+    from swarm.geodesy import enu_to_geodetic
+
+    data = tomllib.loads(COPTERS.read_text())
+    site = (data["site"]["latitude"], data["site"]["longitude"], data["site"]["altitude"])
+    ref = parse_scenario(tomllib.loads(COPTERS.read_text()))
+    for t in [data["target"], *data["agents"]]:
+        x, y = t.pop("position")
+        t["latlon"] = list(enu_to_geodetic(x, y, 0.0, site)[:2])
+    got = parse_scenario(data)
+    assert got.target.position_m == pytest.approx(ref.target.position_m, abs=1e-3)
+    for a, b in zip(got.agents, ref.agents):
+        assert a.position_m == pytest.approx(b.position_m, abs=1e-3)
+    data["agents"][0]["position"] = [1.0, 2.0]
+    with pytest.raises(ConfigError, match="exactly one of position"):
+        parse_scenario(data)
+    del data["agents"][0]["position"], data["agents"][0]["latlon"]
+    with pytest.raises(ConfigError, match="exactly one of position"):
+        parse_scenario(data)
