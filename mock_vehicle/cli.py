@@ -96,9 +96,9 @@ def options_from_args(a: argparse.Namespace):
         raise SystemExit("mock-vehicle: --physics-rate must be at least 100 Hz")
     max_speed, max_turn, max_accel = 3.0, 90.0, 3.0
     start = a.start
-    from swarm.config import SiteConfig
+    from swarm.config import DEFAULT_DATUM
 
-    site = SiteConfig().datum
+    site = DEFAULT_DATUM
     kind = fl.flavour(a.autopilot)
     vtype = a.type or (kind.vehicle if "-" in a.autopilot else None)
     if a.config:

@@ -223,6 +223,9 @@ class SiteConfig:
         return (self.latitude_deg, self.longitude_deg, self.altitude_m)
 
 
+DEFAULT_DATUM = SiteConfig().datum  # the SITL default site (agents pass their scenario's)
+
+
 @dataclass(frozen=True)
 class SimConfig:
     duration_s: float = 50.0

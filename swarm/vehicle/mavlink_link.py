@@ -20,7 +20,7 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from swarm.config import SiteConfig  # noqa: E402
+from swarm.config import DEFAULT_DATUM  # noqa: E402
 from swarm.errors import LinkError  # noqa: E402
 from swarm.vehicle import flavours as fl  # noqa: E402
 from swarm.vehicle import frames  # noqa: E402
@@ -28,7 +28,6 @@ from swarm.vehicle.ports import VehicleState  # noqa: E402
 
 log = logging.getLogger("swarm.vehicle")
 
-DEFAULT_DATUM = SiteConfig().datum  # the SITL default site (the agent passes its scenario's)
 HEARTBEAT_TIMEOUT_S = 3.0  # MAVSDK's value: no autopilot heartbeat this long = link lost
 STREAM_RETRY_S = 1.0  # no telemetry this long while heartbeats arrive: request the streams
 CLOCK_DRIFT = 2e-4  # s/s: more than two crystal clocks drift apart (100 ppm each)

@@ -15,14 +15,13 @@ import threading
 import time
 from concurrent.futures import Future
 
-from swarm.config import SiteConfig
+from swarm.config import DEFAULT_DATUM
 from swarm.errors import LinkError
 from swarm.vehicle import flavours as fl
 from swarm.vehicle import frames
 from swarm.vehicle.ports import VehicleState
 
 log = logging.getLogger("swarm.vehicle")
-DEFAULT_DATUM = SiteConfig().datum  # the SITL default site (the agent passes its scenario's)
 
 
 def mavsdk_url(url: str, baud: int = 57600) -> str:
