@@ -54,6 +54,7 @@ EXPECTED = {
         ("BATT_FS_LOW_ACT", lambda v, p: int(v) != 0, "an action (1 land, 2 RTL, ...), not 0")],
 }
 MIN_BATTERY_PCT = 50.0  # below this a vehicle does not start a mission
+BATTERY_WAIT_S = 3.0  # for the first SYS_STATUS (1 Hz) after connecting
 
 
 @dataclass
@@ -89,6 +90,10 @@ def autopilot_rows(link, flavour: str) -> tuple[list[Row], tuple[float, float, f
     rows.append(Row("vehicle kind", f.kind, flavour, bool(link.flavour) and same))
     rows.append(Row("mode list", ", ".join(f.modes), f"has {f.guided_mode} and {f.hold_mode}",
                     True))
+    deadline = time.monotonic() + BATTERY_WAIT_S
+    while not math.isfinite(st.battery_pct) and time.monotonic() < deadline:
+        time.sleep(0.1)  # SYS_STATUS comes at 1 Hz: a bounded wait for the first one
+        st = link.state() or st
     bat = st.battery_pct
     rows.append(Row("battery", "not reported" if not math.isfinite(bat) else f"{bat:.0f} %",
                     f">= {MIN_BATTERY_PCT:g} %", math.isfinite(bat) and bat >= MIN_BATTERY_PCT))
