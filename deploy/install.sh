@@ -52,6 +52,7 @@ if [ -n "$bundle" ]; then
   done
 fi
 echo "== systemd units"
-install -m 0644 "$here/deploy/swarm-agent@.service" "$here/deploy/swarm-router.service" /etc/systemd/system/
+install -m 0644 "$here/deploy/swarm-agent@.service" "$here/deploy/swarm-router.service" \
+  "$here/deploy/swarm-target.service" /etc/systemd/system/
 systemctl daemon-reload
 echo "done: systemctl enable --now swarm-agent@${name:-<vehicle>}; then run swarm preflight"

@@ -22,6 +22,15 @@ LANDED_Z_M = 0.05  # at or below this height (m) with no climb commanded: on the
 HOME_REACHED_M = 1.0  # return: descend once this close to home (horizontally)
 BATTERY_CELLS = 3  # the mock's pack: 3S, 9.9 V empty .. 12.6 V full
 # ArduPilot BATT_FS_LOW_ACT (AP_BattMonitor_Params.cpp; Copter and Rover differ)
+# the geofence breach action by parameter value: PX4 GF_ACTION (navigator/geofence_params.c),
+# ArduPilot FENCE_ACTION (libraries/AC_Fence/AC_Fence.cpp, Copter and Rover values differ);
+# None = report only, "DISARM" = flight termination
+PX4_FENCE_ACTIONS = {0: None, 1: None, 2: "hold", 3: "rtl", 4: "DISARM", 5: "land"}
+ARDUPILOT_FENCE_ACTIONS = {"copter": {0: None, 1: "RTL", 2: "LAND", 3: "RTL", 4: "BRAKE",
+                                      5: "LAND"},
+                           "rover": {0: None, 1: "RTL", 2: "HOLD", 3: "RTL", 4: "HOLD",
+                                     5: "DISARM", 6: "LOITER"}}
+FENCE_POLYGON, FENCE_CIRCLE, FENCE_ALT_MAX = 4, 2, 1  # ArduPilot FENCE_TYPE bits
 ARDUPILOT_BATT_ACTIONS = {"copter": {1: "LAND", 2: "RTL", 3: "RTL", 4: "LAND", 7: "LAND"},
                           "rover": {1: "RTL", 2: "HOLD", 3: "RTL", 4: "HOLD"}}
 
@@ -62,6 +71,9 @@ class Autopilot:
     # ArduPilot's GUID_TIMEOUT guards velocity targets only: entering GUIDED holds position
     # until the first one (Rover and Copter mode_guided.cpp); PX4 needs the stream to enter
     guided_target: bool = False
+    fence_xy: tuple[tuple[float, float], ...] = ()  # the uploaded inclusion polygon, ENU m
+    fence_breach: str = ""  # what the vehicle breaches now ('' inside every fence)
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the newest x, y, z (m, for arming)
 
     def __post_init__(self) -> None:
         merged = dict(self.flavour.default_params)
@@ -112,6 +124,14 @@ class Autopilot:
             force: bool = False) -> int:
         if arm == self.armed:
             return MAV_RESULT_ACCEPTED
+        if arm and not force and (why := self.fence_violation(*self.pos)):
+            # PX4 geofenceCheck.cpp (arming check while GF_ACTION != none); ArduPilot
+            # AC_Fence::pre_arm_check (FENCE_ENABLE set)
+            if self.flavour.name == "px4":
+                self._say("Geofence: approaching or outside geofence")
+                return MAV_RESULT_DENIED
+            self._say(f"PreArm: vehicle outside fence ({why})")
+            return MAV_RESULT_FAILED
         if not arm and self.copter and not self.landed and not force:
             # PX4 Commander.cpp: "Disarming denied: not landed"; ArduCopter
             # AP_Arming_Copter::disarm refuses a GCS disarm unless land_complete
@@ -189,7 +209,9 @@ class Autopilot:
              z: float = 0.0, dt: float = 0.0) -> Command:
         """Failsafes, then what the vehicle should follow now (heading: ENU rad, for a rover
         steering toward a bearing; x, y, z: ENU m, for takeoff, land and return)."""
+        self.pos = (x, y, z)
         self._battery(dt)
+        self._fence(x, y, z)
         guided = self.mode == self.flavour.guided_mode and (
             self.guided_target or self.flavour.failsafe_changes_mode)
         if guided and now - self.last_setpoint_t > self.setpoint_timeout_s and \
@@ -338,6 +360,53 @@ class Autopilot:
             self.battery_failsafe = mode
             self._set_mode(mode)
             self._say(f"Failsafe: battery low, {mode}")
+
+    def fence_violation(self, x: float, y: float, z: float) -> str:
+        """Which enabled fence (x, y, z: ENU m, z above home) is breached, '' if none: PX4's
+        uploaded polygon (active while GF_ACTION is not 0), GF_MAX_HOR_DIST and
+        GF_MAX_VER_DIST from home; ArduPilot's with FENCE_ENABLE = 1, by FENCE_TYPE (polygon,
+        circle of FENCE_RADIUS about home, copters' FENCE_ALT_MAX)."""
+        from swarm.core.fence import inside
+
+        p = self.params
+        home = math.hypot(x - self.home_xy[0], y - self.home_xy[1])
+        poly_out = bool(self.fence_xy) and not bool(inside((x, y), self.fence_xy))
+        if self.flavour.name == "px4":
+            if int(p.get("GF_ACTION", 2)) == 0:
+                return ""
+            hor, ver = float(p.get("GF_MAX_HOR_DIST", 0)), float(p.get("GF_MAX_VER_DIST", 0))
+            return ("polygon" if poly_out else "max distance" if 0 < hor < home
+                    else "max altitude" if 0 < ver < z else "")
+        if int(p.get("FENCE_ENABLE", 0)) != 1:
+            return ""
+        kinds = int(p.get("FENCE_TYPE", 0))
+        if kinds & FENCE_POLYGON and poly_out:
+            return "polygon"
+        if kinds & FENCE_CIRCLE and home > float(p.get("FENCE_RADIUS", 300.0)):
+            return "circle"
+        if self.copter and kinds & FENCE_ALT_MAX and z > float(p.get("FENCE_ALT_MAX", 100.0)):
+            return "max altitude"
+        return ""
+
+    def _fence(self, x: float, y: float, z: float) -> None:
+        """While armed: on entering a breach, the configured action, once (again only after the
+        vehicle came back inside)."""
+        why = self.fence_violation(x, y, z) if self.armed else ""
+        if why and not self.fence_breach:
+            f, p = self.flavour, self.params
+            if f.name == "px4":
+                act = PX4_FENCE_ACTIONS.get(int(p.get("GF_ACTION", 2)))
+                mode = {"hold": f.hold_mode, "rtl": f.rtl_mode,
+                        "land": f.land_mode or f.hold_mode}.get(act, act)
+            else:
+                mode = ARDUPILOT_FENCE_ACTIONS[f.vehicle].get(int(p.get("FENCE_ACTION", 1)))
+            self._say(f"Geofence breached: {why}" + (f", {mode}" if mode else ""))
+            if mode == "DISARM":
+                self.armed = False
+                self.changed = True
+            elif mode:
+                self._set_mode(mode)
+        self.fence_breach = why
 
     def voltage(self) -> float:
         return BATTERY_CELLS * (3.3 + 0.9 * self.battery)

@@ -15,6 +15,7 @@ import math
 import signal
 import sys
 
+from swarm.gnss import PRESETS
 from swarm.vehicle import flavours as fl
 
 
@@ -45,6 +46,15 @@ def _param(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"--param: expected NAME=VALUE, got {text!r}") from None
 
 
+def _fault(text: str):
+    from swarm.gnss import parse_fault
+
+    try:
+        return parse_fault(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mock-vehicle", description=__doc__.splitlines()[0])
     ap.add_argument("--sysid", type=int, required=True, help="MAVLink system id (1-250)")
@@ -71,7 +81,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lag", type=float, default=0.1, help="response time constant, s")
     ap.add_argument("--telemetry-rate", type=float, default=20.0, help="Hz")
     ap.add_argument("--physics-rate", type=float, default=200.0, help="Hz (>= 100)")
-    ap.add_argument("--gps-noise", type=float, default=0.0, help="position noise std, m")
+    ap.add_argument("--gnss", choices=sorted(PRESETS), default=None,
+                    help="the receiver's error model (default: the config's [gnss] preset, "
+                         "else exact)")
+    ap.add_argument("--gnss-fault", type=_fault, action="append", default=[],
+                    help="KIND[:VALUES]@AT+FOR, seconds after the first arming: glitch:DX,DY "
+                         "(m), degrade:H_ACC (m), loss (repeatable)")
+    ap.add_argument("--role", choices=("vehicle", "target"), default="vehicle",
+                    help="target: drive the config's target motion (from MAV_CMD_MISSION_START) "
+                         "instead of taking setpoints")
     ap.add_argument("--battery-drain", type=float, default=0.0,
                     help="battery use, percent per armed minute (low-battery failsafe tests)")
     ap.add_argument("--signing-key", help="file with the 32-byte MAVLink 2 signing key (one "
@@ -99,6 +117,8 @@ def options_from_args(a: argparse.Namespace):
     from swarm.config import DEFAULT_DATUM
 
     site = DEFAULT_DATUM
+    gnss_name = "exact"
+    motion = None
     kind = fl.flavour(a.autopilot)
     vtype = a.type or (kind.vehicle if "-" in a.autopilot else None)
     if a.config:
@@ -109,16 +129,27 @@ def options_from_args(a: argparse.Namespace):
             sc = load_scenario(a.config)
         except ConfigError as exc:
             raise SystemExit(f"mock-vehicle: config error: {exc}") from None
-        if a.agent is None or not 1 <= a.agent <= sc.n_agents:
+        if a.role != "target" and (a.agent is None or not 1 <= a.agent <= sc.n_agents):
             raise SystemExit(f"mock-vehicle: --agent must be in 1..{sc.n_agents} with --config")
+        if a.role == "target":
+            from swarm.scenario import build
+
+            motion = build(sc).target
+            a.agent = a.agent or 1
         ag = sc.agents[a.agent - 1]
+        if a.role == "target":
+            start = (float(motion.p_init[0]), float(motion.p_init[1]),
+                     math.degrees(math.atan2(*motion.velocity(0.0)[::-1])))
         if start is None:
             start = (ag.position_m[0], ag.position_m[1], math.degrees(ag.heading_rad))
         max_speed = sc.vehicle.max_speed_m_s
         max_turn = math.degrees(sc.vehicle.max_turn_rate_rad_s)
         max_accel = sc.vehicle.max_accel_m_s2
-        vtype = vtype or sc.vehicle.type
+        vtype = vtype or (sc.vehicle.type if a.role == "vehicle" else "rover")
         site = sc.site.datum
+        gnss_name = sc.gnss.preset
+    if a.role == "target" and motion is None:
+        raise SystemExit("mock-vehicle: --role target needs --config (the target's motion)")
     start = start or (0.0, 0.0, 0.0)
     key = None
     if a.signing_key:
@@ -142,7 +173,8 @@ def options_from_args(a: argparse.Namespace):
                    site=a.site or site, home=a.home,
                    start=(start[0], start[1], math.radians(start[2])), limits=lim,
                    telemetry_rate_hz=a.telemetry_rate, physics_rate_hz=a.physics_rate,
-                   gps_noise_m=a.gps_noise, signing_key=key, signing_store=a.signing_store,
+                   gnss=a.gnss or gnss_name, gnss_faults=tuple(a.gnss_fault),
+                   target_motion=motion, signing_key=key, signing_store=a.signing_store,
                    truth=a.truth,
                    truth_file=a.truth_file,
                    params=dict(a.param), seed=a.sysid, battery_drain_per_min=a.battery_drain)

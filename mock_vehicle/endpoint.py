@@ -17,14 +17,16 @@ from dataclasses import dataclass, field
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from mock_vehicle import dynamics  # noqa: E402
+from mock_vehicle import dynamics, gnss  # noqa: E402
 from mock_vehicle.autopilot import (  # noqa: E402
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_UNSUPPORTED,
     Autopilot,
 )
+from swarm.gnss import Fault  # noqa: E402
+from swarm.gnss import preset as gnss_preset  # noqa: E402
+from swarm.vehicle import fence_items, frames  # noqa: E402
 from swarm.vehicle import flavours as fl  # noqa: E402
-from swarm.vehicle import frames  # noqa: E402
 
 log = logging.getLogger("mock_vehicle")
 
@@ -34,14 +36,18 @@ MAV_CMD_REQUEST_MESSAGE = 512
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 MAV_CMD_GET_HOME_POSITION = 410
+MAV_CMD_MISSION_START = 300
 MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT = 1, 30, 32, 33
 MSG_EXTENDED_SYS_STATE = 245
 MSG_GPS_GLOBAL_ORIGIN = 49
+MSG_GPS_RAW_INT = 24
 STREAMED = (MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT,
-            MSG_EXTENDED_SYS_STATE, MSG_GPS_GLOBAL_ORIGIN)
-# REQUEST_DATA_STREAM groups, as ArduPilot's GCS_MAVLink streams them (of what the mock sends)
-STREAM_GROUPS = {2: (MSG_SYS_STATUS,), 6: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),
-                 10: (MSG_ATTITUDE,)}
+            MSG_EXTENDED_SYS_STATE, MSG_GPS_GLOBAL_ORIGIN, MSG_GPS_RAW_INT)
+POSITION_MSGS = (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT)
+# REQUEST_DATA_STREAM groups, as ArduPilot's GCS_MAVLink streams them (of what the mock sends;
+# GPS_RAW_INT is in EXTENDED_STATUS, libraries/GCS_MAVLink/GCS_Common.cpp STREAM_EXTENDED_STATUS)
+STREAM_GROUPS = {2: (MSG_SYS_STATUS, MSG_GPS_RAW_INT),
+                 6: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED), 10: (MSG_ATTITUDE,)}
 MSG_AUTOPILOT_VERSION = 148
 MSG_HOME_POSITION = 242
 SENSORS = 0x1 | 0x2 | 0x4 | 0x20 | 0x10000000  # gyro, accel, mag, gps, prearm check
@@ -60,7 +66,11 @@ class Options:
     limits: dynamics.Limits = field(default_factory=dynamics.Limits)
     telemetry_rate_hz: float = 20.0
     physics_rate_hz: float = 200.0
-    gps_noise_m: float = 0.0
+    gnss: str = "exact"  # a swarm.gnss preset: the receiver's error model
+    gnss_faults: tuple[Fault, ...] = ()
+    # role target: a tracker on the target, moving along this swarm.core.motion.TargetMotion
+    # from MAV_CMD_MISSION_START on (before it, at its initial position); setpoints ignored
+    target_motion: object | None = None
     signing_key: bytes | None = None  # a key already in the autopilot's storage
     signing_store: str | None = None  # the autopilot's storage for a provisioned key
     truth: tuple[str, int] | None = None  # UDP (host, port) for ground truth
@@ -120,7 +130,13 @@ class MockVehicle:
                                                  autoreconnect=True)
                       for url in opt.endpoints]
         self.ports = [_Port(self._default_intervals()) for _ in self.conns]
-        self._reported = None  # (state, x, y): the noisy position of the current physics step
+        self._reported = None  # (state, position): the receiver's fix of this physics step
+        self.receiver = gnss.Receiver(gnss_preset(opt.gnss), self.rng, opt.gnss_faults)
+        self.fix: gnss.Fix | None = None
+        self.first_armed: float | None = None  # boot time s of the first arming (faults)
+        self.motion_t0: float | None = None  # role target: boot time s of MISSION_START
+        self.fence_items: list[fence_items.FenceItem] = []  # the stored MISSION_TYPE_FENCE
+        self._upload: dict | None = None  # a fence upload under way
         self.rejected_unsigned = 0
         key = opt.signing_key
         if key is None and opt.signing_store and os.path.exists(opt.signing_store):
@@ -196,14 +212,21 @@ class MockVehicle:
             ap.custom_mode, 4 if ap.armed else 3))
 
     def _reported_position(self) -> tuple[float, float, float, float, float, float]:
-        """The position estimate of this instant (with the GNSS noise) as WGS-84 (lat, lon,
-        alt AMSL) and NED about the EKF origin: one draw per physics step, so
-        LOCAL_POSITION_NED, GLOBAL_POSITION_INT and every port agree."""
+        """The position estimate of this instant (true position + the receiver's error) as
+        WGS-84 (lat, lon, alt AMSL) and NED about the EKF origin: one fix per physics step, so
+        LOCAL_POSITION_NED, GLOBAL_POSITION_INT, GPS_RAW_INT and every port agree. Without a
+        valid fix the estimate keeps the last fix's error (dead reckoning)."""
         if self._reported is None or self._reported[0] is not self.state:
-            s, sig = self.state, self.opt.gps_noise_m
-            x = s.x_m + (self.rng.gauss(0, sig) if sig else 0.0)
-            y = s.y_m + (self.rng.gauss(0, sig) if sig else 0.0)
-            lat, lon, alt = frames.enu_to_geodetic(x, y, self.home[2] - self.opt.site[2] + s.z_m,
+            s = self.state
+            now = self.now()
+            fix = self.receiver.sample(now, None if self.first_armed is None
+                                       else now - self.first_armed)
+            if not fix.valid and self.fix is not None:
+                fix = gnss.Fix(self.fix.dx_m, self.fix.dy_m, False, fix.fix_type, fix.h_acc_m,
+                               fix.satellites, fix.hdop)
+            self.fix = fix
+            lat, lon, alt = frames.enu_to_geodetic(s.x_m + fix.dx_m, s.y_m + fix.dy_m,
+                                                   self.home[2] - self.opt.site[2] + s.z_m,
                                                    self.opt.site)
             self._reported = (s, (lat, lon, alt, *frames.geodetic_to_ned(lat, lon, alt,
                                                                          self.home)))
@@ -212,7 +235,7 @@ class MockVehicle:
     def _message(self, msg_id: int, tb: int):
         """A sender for one streamed message (planar state converted at the MAVLink edge)."""
         s = self.state
-        if msg_id in (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT):
+        if msg_id in (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT, MSG_GPS_RAW_INT):
             lat, lon, alt, n, e, d = self._reported_position()
             vn, ve, vd = frames.enu_to_ned(s.v_m_s * math.cos(s.theta_rad),
                                            s.v_m_s * math.sin(s.theta_rad), s.vz_m_s)
@@ -233,6 +256,14 @@ class MockVehicle:
             pct = int(round(self.ap.battery * 100))
             return lambda m: m.sys_status_send(SENSORS, SENSORS, SENSORS, 200, mv, -1, pct, 0,
                                                0, 0, 0, 0, 0)
+        if msg_id == MSG_GPS_RAW_INT:
+            f = self.fix
+            course = yaw if s.v_m_s > 0.05 else 0.0
+            return lambda m: m.gps_raw_int_send(
+                self.boot_ms() * 1000, f.fix_type, frames.deg_to_e7(lat), frames.deg_to_e7(lon),
+                int(round(alt * 1000)), frames.dop_to_wire(f.hdop), frames.dop_to_wire(f.hdop),
+                frames.mps_to_cmps(abs(s.v_m_s)), frames.yaw_to_cdeg(course), f.satellites,
+                0, frames.m_to_mm(f.h_acc_m), frames.m_to_mm(2.0 * f.h_acc_m))
         if msg_id == MSG_GPS_GLOBAL_ORIGIN:
             o = self.home
             return lambda m: m.gps_global_origin_send(
@@ -250,10 +281,30 @@ class MockVehicle:
                     continue
                 nxt = port.due.get(msg_id, now_m) + interval
                 port.due[msg_id] = nxt if nxt > now_m else now_m + interval
+                if msg_id in POSITION_MSGS and self._position_invalid():
+                    continue
                 try:
                     self._message(msg_id, tb)(c.mav)
                 except OSError as exc:  # peer not there yet (udpout) or gone
                     log.debug("send failed: %s", exc)
+
+    def _target_state(self) -> dynamics.State:
+        """Role target: the scripted motion at the time since MISSION_START (ground truth)."""
+        t = 0.0 if self.motion_t0 is None else self.now() - self.motion_t0
+        p, v, a = self.opt.target_motion.state(t)
+        speed = math.hypot(v[0], v[1])
+        th = math.atan2(v[1], v[0]) if speed > 1e-6 else self.state.theta_rad
+        w = (v[0] * a[1] - v[1] * a[0]) / (speed * speed) if speed > 1e-6 else 0.0
+        return dynamics.State(float(p[0]), float(p[1]), th, speed if self.motion_t0 else 0.0,
+                              w if self.motion_t0 else 0.0)
+
+    def _position_invalid(self) -> bool:
+        """PX4 stops publishing the global and local position when the estimator loses its
+        position (no fix): the stream sends only on a new vehicle_global_position
+        (src/modules/mavlink/streams/GLOBAL_POSITION_INT.hpp), which EKF2 publishes only while
+        its global position is valid; ArduPilot goes on sending its dead-reckoned estimate."""
+        self._reported_position()
+        return self.opt.flavour.name == "px4" and self.fix is not None and not self.fix.valid
 
     def truth(self) -> None:
         s = self.state
@@ -320,15 +371,70 @@ class MockVehicle:
         elif t == "REQUEST_DATA_STREAM":
             self._port(conn).request_stream(msg.req_stream_id, msg.req_message_rate,
                                             msg.start_stop)
-        elif t == "MISSION_REQUEST_LIST":
-            conn.mav.mission_count_send(msg.get_srcSystem(), msg.get_srcComponent(), 0)
+        elif t.startswith("MISSION_"):
+            self._mission(conn, msg, t)
+
+    def _mission(self, conn, msg, t: str) -> None:
+        """The mission protocol for MISSION_TYPE_FENCE (one inclusion polygon, stored and
+        active at once: PX4 MavlinkMissionManager + navigator geofence, ArduPilot
+        AC_PolyFence_loader); the vehicles carry no missions or rally points (count 0)."""
+        mtype = getattr(msg, "mission_type", 0)
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        ft = fence_items.MAV_MISSION_TYPE_FENCE
+        if t == "MISSION_REQUEST_LIST":
+            n = len(self.fence_items) if mtype == ft else 0
+            conn.mav.mission_count_send(src, comp, n, mtype)
+        elif mtype != ft:
+            if t in ("MISSION_COUNT", "MISSION_CLEAR_ALL"):
+                conn.mav.mission_ack_send(src, comp, fence_items.MAV_MISSION_UNSUPPORTED, mtype)
+        elif t == "MISSION_CLEAR_ALL":
+            self.fence_items = []
+            self.ap.fence_xy = ()
+            conn.mav.mission_ack_send(src, comp, fence_items.MAV_MISSION_ACCEPTED, ft)
+        elif t == "MISSION_COUNT":
+            self._upload = {"count": msg.count, "items": {}}
+            if msg.count == 0:
+                self._finish_upload(conn, src, comp)
+            else:
+                conn.mav.mission_request_int_send(src, comp, 0, ft)
+        elif t == "MISSION_ITEM_INT" and self._upload is not None:
+            up = self._upload
+            up["items"][msg.seq] = fence_items.FenceItem(msg.seq, msg.frame, msg.command,
+                                                         msg.param1, msg.x, msg.y)
+            nxt = next((k for k in range(up["count"]) if k not in up["items"]), None)
+            if nxt is None:
+                self._finish_upload(conn, src, comp)
+            else:
+                conn.mav.mission_request_int_send(src, comp, nxt, ft)
+        elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and \
+                0 <= msg.seq < len(self.fence_items):
+            it = self.fence_items[msg.seq]
+            conn.mav.mission_item_int_send(src, comp, it.seq, it.frame, it.command, 0, 1,
+                                           it.param1, 0, 0, 0, it.x, it.y, 0.0, ft)
+
+    def _finish_upload(self, conn, src: int, comp: int) -> None:
+        up, self._upload = self._upload, None
+        items = [up["items"][k] for k in range(up["count"])]
+        ft = fence_items.MAV_MISSION_TYPE_FENCE
+        try:
+            verts = fence_items.from_items(items)
+        except ValueError as exc:
+            self._statustext(f"Fence upload rejected: {exc}")
+            conn.mav.mission_ack_send(src, comp, fence_items.MAV_MISSION_ERROR, ft)
+            return
+        self.fence_items = items
+        site = self.opt.site
+        self.ap.fence_xy = tuple(frames.geodetic_to_enu(la, lo, site[2], site)[:2]
+                                 for la, lo in verts)
+        conn.mav.mission_ack_send(src, comp, fence_items.MAV_MISSION_ACCEPTED, ft)
+        log.info("fence of %d vertices stored", len(verts))
 
     def _default_intervals(self) -> dict[int, float | None]:
         if not self.opt.flavour.streams_by_default:
             return {}
         tel = 1.0 / self.opt.telemetry_rate_hz
         return {MSG_LOCAL_POSITION_NED: tel, MSG_ATTITUDE: tel, MSG_GLOBAL_POSITION_INT: tel,
-                MSG_SYS_STATUS: 1.0, MSG_EXTENDED_SYS_STATE: 1.0}
+                MSG_SYS_STATUS: 1.0, MSG_EXTENDED_SYS_STATE: 1.0, MSG_GPS_RAW_INT: 1.0}
 
     def _port(self, conn) -> _Port:
         return self.ports[self.conns.index(conn)]
@@ -347,6 +453,13 @@ class MockVehicle:
                                force=msg.param2 == fl.FORCE_DISARM_MAGIC)  # NaN from MAVSDK
         if c == MAV_CMD_DO_SET_MODE:
             return self.ap.set_mode(msg.param2, msg.param3, now)
+        if c == MAV_CMD_MISSION_START:
+            if self.opt.target_motion is None:
+                return MAV_RESULT_UNSUPPORTED  # no missions on the vehicles
+            if self.motion_t0 is None:
+                self.motion_t0 = now
+                self._statustext("target: motion started")
+            return MAV_RESULT_ACCEPTED
         if c == fl.MAV_CMD_NAV_TAKEOFF:
             return self.ap.takeoff(float(msg.param7), self.state.z_m, now)
         if c == fl.MAV_CMD_NAV_LAND and self.opt.flavour.land_mode:
@@ -476,6 +589,8 @@ class MockVehicle:
                 if self.takeover_requested:
                     self.takeover_requested = False
                     self.ap.pilot_takeover()
+                if self.first_armed is None and self.ap.armed:
+                    self.first_armed = self.now()
                 s = self.state
                 cmd = self.ap.tick(self.now(), s.theta_rad, s.x_m, s.y_m, s.z_m,
                                    now_m - last_phys)
@@ -485,8 +600,11 @@ class MockVehicle:
                 if self.ap.changed:
                     self.ap.changed = False
                     self.heartbeat()
-                self.state = dynamics.step(self.state, cmd.v, cmd.w, now_m - last_phys,
-                                           self.opt.limits, cmd.vz)
+                if self.opt.target_motion is not None:
+                    self.state = self._target_state()
+                else:
+                    self.state = dynamics.step(self.state, cmd.v, cmd.w, now_m - last_phys,
+                                               self.opt.limits, cmd.vz)
                 last_phys = now_m
                 self.truth()
                 self.streams(now_m)

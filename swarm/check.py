@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from swarm import gnss
+from swarm.core import fence as fence_math
 from swarm.core import formation, law
 from swarm.core.geometry import turn_around_travel
 from swarm.scenario import ScenarioModel
@@ -57,6 +59,8 @@ class CheckReport:
     vehicle_max_speed: float
     reasons: list[str] = field(default_factory=list)
     layers_m: list[float] = field(default_factory=list)  # copters: each agent's layer
+    gnss_margin_m: float = 0.0  # the largest margin the controller keeps from a hard limit
+    fence_vertices: int = 0
 
     @property
     def go(self) -> bool:
@@ -85,7 +89,9 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
     """
     sc = model.scenario
     reasons: list[str] = []
-    reasons += formation.feasibility_problems(model.d_star, model.d_min, model.d_max,
+    # the controller works to the hard limits less the GNSS margin: check against those
+    lo, hi = model.d_lo, model.d_hi
+    reasons += formation.feasibility_problems(model.d_star, lo, hi,
                                               np.array(sc.formation.separation_deg), model.names)
     rig_star = formation.rigidity(model.p_star, model.edges)
     if not rig_star.isostatic or rig_star.smallest_nonzero_sv < MIN_SINGULAR_VALUE:
@@ -99,18 +105,16 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                        f"{rig0.rank} (need {rig0.expected_rank}), smallest singular value "
                        f"{rig0.smallest_nonzero_sv:.3g}")
     e0 = model.d_init - model.d_star
-    e_under, e_over = law.error_bounds(model.d_star, model.d_min, model.d_max, e0,
-                                       sc.control.mu_m)
+    e_under, e_over = law.error_bounds(model.d_star, lo, hi, e0, sc.control.mu_m)
     rows = []
     for k, nm in enumerate(model.names):
-        margin = float(min(model.d_init[k] - model.d_min[k], model.d_max[k] - model.d_init[k]))
-        rows.append(EdgeRow(nm, float(model.d_star[k]), float(model.d_min[k]),
-                            float(model.d_max[k]), float(model.d_init[k]), float(e0[k]),
+        margin = float(min(model.d_init[k] - lo[k], hi[k] - model.d_init[k]))
+        rows.append(EdgeRow(nm, float(model.d_star[k]), float(lo[k]),
+                            float(hi[k]), float(model.d_init[k]), float(e0[k]),
                             float(-e_under[k]), float(e_over[k]), margin))
         if not -e_under[k] < e0[k] < e_over[k]:
             reasons.append(f"edge {nm}: initial distance {model.d_init[k]:.3f} m is outside the "
-                           f"hard limits ({model.d_min[k]:g}, {model.d_max[k]:g}) m "
-                           f"(Assumption 2)")
+                           f"hard limits ({lo[k]:g}, {hi[k]:g}) m (Assumption 2)")
     psi_bar = float(np.sum(np.abs(e0) + sc.control.mu_m))
 
     # heading errors at t = 0 need the law's u_i(0); outside the limits it is undefined
@@ -145,7 +149,7 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
     room = LIMIT_PERIODS * 2.0 * veh.max_speed_m_s / veh.control_rate_hz
     turn_room = turn_around_travel(vt, veh.max_turn_rate_rad_s)
     for k, nm in enumerate(model.names):
-        slack = min(model.d_star[k] - model.d_min[k], model.d_max[k] - model.d_star[k])
+        slack = min(model.d_star[k] - lo[k], hi[k] - model.d_star[k])
         # on a target edge one end is the vehicle's, the other the target's (turn_room)
         if model.edges[k, 1] == model.n and slack < room / 2 + turn_room:
             reasons.append(f"edge {nm}: hard limits too tight for the vehicles: only {slack:.3f} m "
@@ -157,11 +161,62 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                            f"between d* and a limit, need {room:.3f} m (both ends at "
                            f"{veh.max_speed_m_s:g} m/s for {LIMIT_PERIODS:g} control periods of "
                            f"{1.0 / veh.control_rate_hz:.3f} s)")
+    if reasons and np.any(model.margin > 0):
+        reasons.insert(0, gnss_words(model))
     reasons += layer_reasons(sc.layers_m, veh.min_vertical_separation_m) if sc.copters else []
+    reasons += fence_reasons(model)
     return CheckReport(sc.name, rows, head_deg, math.degrees(ebar), t_max, rig_star.rank,
                        rig_star.smallest_nonzero_sv, rig0.rank, rig0.smallest_nonzero_sv,
                        psi_bar, vt, veh.max_speed_m_s, reasons,
-                       layers_m=list(sc.layers_m) if sc.copters else [])
+                       layers_m=list(sc.layers_m) if sc.copters else [],
+                       gnss_margin_m=float(np.max(model.margin)),
+                       fence_vertices=len(sc.fence.polygon_m))
+
+
+FENCE_PATH_SAMPLES = 2001
+FENCE_CEILING_ROOM_M = 1.0  # a copter layer at least this below the fence's ceiling
+
+
+def fence_reasons(model: ScenarioModel) -> list[str]:
+    """No-go when a start position, the target's planned path over the run or the enclosing
+    ring about it (the largest desired target distance, plus the funnel's final width and the
+    GNSS margin) leaves the fence, or a copter layer is above its ceiling."""
+    sc = model.scenario
+    f = sc.fence
+    if not f.present:
+        return []
+    poly = np.array(f.polygon_m)
+    out = []
+    acc = gnss.fence_margin(sc.gnss.accuracy_m)
+    c0 = fence_math.clearance(model.p_init, poly)
+    for i in np.flatnonzero(c0 < acc):
+        out.append(f"agent {i + 1} starts {'outside' if c0[i] < 0 else 'on'} the fence "
+                   f"(clearance {c0[i]:.2f} m, need {acc:.2f} m)")
+    ring = model.fence_ring_m
+    t = np.linspace(0.0, sc.sim.duration_s, FENCE_PATH_SAMPLES)
+    path = np.array([model.target.position(x) for x in t])
+    c = fence_math.clearance(path, poly)
+    if np.any(c < ring):
+        k = int(np.argmax(c < ring))  # the first instant
+        where = "leaves the fence" if c[k] < 0 else f"comes within {c[k]:.2f} m of the fence"
+        out.append(f"target's planned path {where} at t = {t[k]:.1f} s: the enclosing ring "
+                   f"needs {ring:.2f} m inside it (largest desired target distance + final "
+                   f"funnel + the fence margin)")
+    if sc.copters and f.max_altitude_m > 0:
+        for i, z in enumerate(sc.layers_m):
+            if z > f.max_altitude_m - FENCE_CEILING_ROOM_M:
+                out.append(f"agent {i + 1}: layer {z:g} m is not {FENCE_CEILING_ROOM_M:g} m "
+                           f"below the fence ceiling {f.max_altitude_m:g} m")
+    return out
+
+
+def gnss_words(model: ScenarioModel) -> str:
+    """The no-go line naming the GNSS accuracy behind the limits' margins."""
+    g = model.scenario.gnss
+    return (f"GNSS accuracy {g.accuracy_m:g} m per vehicle and {g.target_accuracy_m:g} m for the "
+            f"target (preset {g.preset}) leaves too little room between the hard limits: the "
+            f"controller keeps {float(np.max(model.margin)):.3g} m ({gnss.MARGIN_SIGMAS:g} sigma "
+            f"of both ends) from each limit; the edges below fail with those margins")
 
 
 def layer_reasons(layers: tuple[float, ...], min_sep: float) -> list[str]:
@@ -189,6 +244,12 @@ def render(rep: CheckReport) -> str:
                      f"{r.e0:8.4f} {r.lower:8.4f} {r.upper:8.4f} {r.margin:8.4f}")
     lines.append("(metres; the error bounds are -e*_under < e(0) < e*_over; margin = distance "
                  "of d(0) to the nearer hard limit)")
+    if rep.gnss_margin_m > 0:
+        lines.append(f"(d_min and d_max include the GNSS margin, up to {rep.gnss_margin_m:.3g} m: "
+                     f"the limits the controller works to)")
+    if rep.fence_vertices:
+        lines.append(f"geofence: {rep.fence_vertices}-vertex polygon checked against the start "
+                     f"positions and the target's planned path")
     lines.append("")
     if rep.heading_errors_deg:
         he = "  ".join(f"{i + 1}: {e:+.2f}" for i, e in enumerate(rep.heading_errors_deg))

@@ -18,7 +18,12 @@ def _cmd_check(args: argparse.Namespace) -> int:
     from swarm.config import load_scenario
     from swarm.scenario import build
 
-    model = build(load_scenario(args.config))
+    sc = load_scenario(args.config)
+    if args.gnss:
+        from swarm.config import with_gnss_preset
+
+        sc = with_gnss_preset(sc, args.gnss)
+    model = build(sc)
     rep = check.run_checks(model, mode=args.mode)
     print(check.render(rep))
     return EXIT_OK if rep.go else EXIT_NOGO
@@ -103,11 +108,31 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
 
 def _cmd_target(args: argparse.Namespace) -> int:
+    import logging
+
     from swarm.config import load_scenario
     from swarm.field import target_source
 
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s swarm-target %(message)s")
     return target_source.run(load_scenario(args.config), _zenoh_arg(args), args.rate,
-                             args.noise, args.dropout, args.seed)
+                             args.noise, args.dropout, args.seed, args.source, args.sysid,
+                             args.baud)
+
+
+def _gnss_faults(raw: list[list[str]]) -> list[tuple[int, str]]:
+    from swarm.gnss import parse_fault
+
+    out = []
+    for i, text in raw:
+        if not i.isdigit():
+            raise ConfigError("--gnss-fault", f"expected a vehicle number, got {i!r}")
+        try:
+            parse_fault(text)
+        except ValueError as exc:
+            raise ConfigError("--gnss-fault", str(exc)) from None
+        out.append((int(i), text))
+    return out
 
 
 def _cmd_sitl(args: argparse.Namespace) -> int:
@@ -122,7 +147,9 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
                                   battery_drain=(int(args.battery_drain[0]),
                                                  args.battery_drain[1])
                                   if args.battery_drain else None,
-                                  mock_params=args.mock_param, deafen=_fault(args.deafen)))
+                                  mock_params=args.mock_param, deafen=_fault(args.deafen),
+                                  target=args.target, target_config=args.target_config,
+                                  gnss=args.gnss, gnss_faults=_gnss_faults(args.gnss_fault)))
     for k in ("hard_constraints_ok", "min_hard_margin_m", "final_max_abs_distance_error_m",
               "final_max_velocity_error_mps", "all_stopped_within_s", "recorded_messages"):
         print(f"{k:32s} {json.dumps(s.get(k))}")
@@ -216,7 +243,7 @@ def _cmd_preflight(args: argparse.Namespace) -> int:
         go, rows = preflight.run_fleet(Path(args.fleet), args.zenoh)
     elif args.bundle:
         go, rows = preflight.run(Path(args.bundle), args.wait, args.max_offset,
-                                 args.max_jitter)
+                                 args.max_jitter, install_fence=args.install_fence)
     else:
         raise ConfigError("preflight", "give a BUNDLE folder or --fleet FLEET")
     print(preflight.render(go, rows))
@@ -271,6 +298,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("config")
     c.add_argument("--mode", choices=("exact", "deployed"), default="exact",
                    help="deployed: initial heading errors beyond the bound are recovered")
+    c.add_argument("--gnss", choices=("exact", "rtk", "gnss"),
+                   help="check for this receiver class instead of the config's [gnss]")
     c.set_defaults(func=_cmd_check)
 
     mc = sub.add_parser("montecarlo", help="write random feasible scenarios as TOML")
@@ -313,12 +342,20 @@ def build_parser() -> argparse.ArgumentParser:
     _add_zenoh(ag)
     ag.set_defaults(func=_cmd_agent)
 
-    tg = sub.add_parser("target", help="publish target observations from the configured motion")
+    tg = sub.add_parser("target", help="publish the target's position: a tracker over "
+                                       "MAVLink or NMEA, or the configured motion")
     tg.add_argument("config")
-    tg.add_argument("--rate", type=float, default=10.0, help="Hz")
-    tg.add_argument("--noise", type=float, default=0.0, help="position noise std, m")
-    tg.add_argument("--dropout", type=float, default=0.0, help="fraction of samples not sent")
+    tg.add_argument("--source", default="script",
+                    help="script (the configured motion), mavlink:URL (with --sysid) or "
+                         "nmea:udp:HOST:PORT | nmea:tcp:HOST:PORT | nmea:DEVICE")
+    tg.add_argument("--sysid", type=int, help="the tracker's MAVLink system id")
+    tg.add_argument("--baud", type=int, default=57600, help="serial MAVLink baud rate")
+    tg.add_argument("--rate", type=float, default=10.0, help="Hz (script; mavlink requests it)")
+    tg.add_argument("--noise", type=float, default=0.0, help="script: position noise std, m")
+    tg.add_argument("--dropout", type=float, default=0.0,
+                    help="script: fraction of samples not sent")
     tg.add_argument("--seed", type=int, default=0)
+    tg.add_argument("--log-level", default="INFO")
     _add_zenoh(tg)
     tg.set_defaults(func=_cmd_target)
 
@@ -344,6 +381,18 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--deafen", type=float, nargs=3, metavar=("I", "AT_S", "FOR_S"),
                     help="fault injection: a one-way link: mock I hears nothing from AT_S s "
                          "for FOR_S s while it still sends (SIGUSR2 to it)")
+    si.add_argument("--target", choices=("mock", "script"), default="mock",
+                    help="mock: a tracker mock vehicle drives the target's motion and the "
+                         "target source reads it over MAVLink (default); script: swarm target "
+                         "publishes the configured motion")
+    si.add_argument("--target-config", help="the tracker mock drives this scenario's target "
+                                            "motion instead (a target that leaves the plan)")
+    si.add_argument("--gnss", choices=("exact", "rtk", "gnss"),
+                    help="every mock's receiver (default: the scenario's [gnss] preset)")
+    si.add_argument("--gnss-fault", nargs=2, action="append", default=[],
+                    metavar=("I", "FAULT"),
+                    help="vehicle I's receiver fault, KIND[:VALUES]@AT+FOR in seconds after "
+                         "it armed: glitch:DX,DY | degrade:H_ACC | loss (repeatable)")
     si.add_argument("--kill-agent", type=int, help="fault injection: SIGKILL this agent ...")
     si.add_argument("--kill-at", type=float, default=10.0, help="... this many seconds in")
     si.add_argument("--takeover", type=int, help="fault injection: the pilot of vehicle I "
@@ -393,6 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
     pf.add_argument("--wait", type=float, default=3.0, help="seconds to listen on the mesh")
     pf.add_argument("--max-offset", type=float, default=0.05, help="clock offset bound, s")
     pf.add_argument("--max-jitter", type=float, default=0.02, help="clock jitter bound, s")
+    pf.add_argument("--install-fence", action="store_true",
+                    help="put the scenario's geofence on the autopilot first (what the agent "
+                         "does when it starts), then check it")
     pf.set_defaults(func=_cmd_preflight)
 
     rp = sub.add_parser("replay", help="feed an agent's recorded inputs through the onboard core "

@@ -227,6 +227,28 @@ DEFAULT_DATUM = SiteConfig().datum  # the SITL default site (agents pass their s
 
 
 @dataclass(frozen=True)
+class GnssConfig:
+    """The position accuracy the hard-limit margins, the filters and ``swarm check`` assume."""
+
+    preset: str = "exact"  # a swarm.gnss preset: what the mocks' receivers do in SITL
+    accuracy_m: float = 0.0  # per-axis 1-sigma of each vehicle's position (0: exact)
+    target_accuracy_m: float = 0.0  # the same for the target's tracker
+
+
+@dataclass(frozen=True)
+class FenceConfig:
+    """An inclusion polygon (and a ceiling for copters) every vehicle and the target stay in."""
+
+    polygon_deg: tuple[tuple[float, float], ...] = ()  # (lat, lon) vertices, WGS-84
+    polygon_m: tuple[tuple[float, float], ...] = ()  # the same in ENU metres about the site
+    max_altitude_m: float = 0.0  # above home; 0: none
+
+    @property
+    def present(self) -> bool:
+        return len(self.polygon_m) >= 3
+
+
+@dataclass(frozen=True)
 class SimConfig:
     duration_s: float = 50.0
     log_rate_hz: float = 100.0
@@ -248,6 +270,8 @@ class Scenario:
     network: NetworkConfig = field(default_factory=NetworkConfig)
     source: str = ""
     site: SiteConfig = field(default_factory=SiteConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    fence: FenceConfig = field(default_factory=FenceConfig)
 
     @property
     def n_agents(self) -> int:
@@ -295,9 +319,73 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     s.done()
     sensing = _sensing(top.table("sensing", required=False))
     network = _network(top.table("network", required=False))
+    gnss_cfg = _gnss(top.table("gnss", required=False))
+    fence = _fence(top.table("fence", required=False), site)
     top.done()
     return Scenario(name, formation, limits, control, target, agents, vehicle, sim, sensing,
-                    network, source, site)
+                    network, source, site, gnss_cfg, fence)
+
+
+def _gnss(t: _Table) -> GnssConfig:
+    """``preset`` names the receivers (swarm.gnss.PRESETS); ``accuracy`` (m, per-axis 1-sigma)
+    defaults to what the preset reports (0 for exact); ``target_accuracy`` to ``accuracy``."""
+    from swarm import gnss
+
+    name = t.string("preset", "exact")
+    try:
+        p = gnss.preset(name)
+    except ValueError as exc:
+        raise ConfigError(t.key("preset"), str(exc)) from None
+    acc = t.number("accuracy", 0.0 if name == "exact" else p.h_acc_m, nonneg=True)
+    out = GnssConfig(name, acc, t.number("target_accuracy", acc, nonneg=True))
+    t.done()
+    return out
+
+
+def with_gnss_preset(sc: Scenario, name: str) -> Scenario:
+    """The scenario for receivers of preset ``name`` (its reported accuracy for every vehicle
+    and the target; 0 for exact)."""
+    import dataclasses
+
+    from swarm import gnss
+
+    acc = 0.0 if name == "exact" else gnss.preset(name).h_acc_m
+    return dataclasses.replace(sc, gnss=GnssConfig(name, acc, acc))
+
+
+def _fence(t: _Table, site: SiteConfig) -> FenceConfig:
+    """``polygon = [[lat, lon], ...]`` (deg) or ``polygon_m = [[east, north], ...]`` (m about
+    the site), at least 3 vertices, not self-intersecting; ``max_altitude`` m above home."""
+    import numpy as np
+
+    from swarm.core import fence as fence_math
+    from swarm.geodesy import enu_to_geodetic, geodetic_to_enu
+
+    has_deg, has_m = t.has("polygon"), t.has("polygon_m")
+    if not (has_deg or has_m):
+        t.done()
+        return FenceConfig()
+    if has_deg and has_m:
+        raise ConfigError(t.key("polygon"), "give polygon (lat, lon) or polygon_m, not both")
+    key = "polygon" if has_deg else "polygon_m"
+    raw = t.raw(key)
+    if not isinstance(raw, list) or len(raw) < 3 or not all(
+            isinstance(v, list) and len(v) == 2 for v in raw):
+        raise ConfigError(t.key(key), "expected at least 3 vertices, each a pair of numbers")
+    pts = [(_number(v[0], t.key(key)), _number(v[1], t.key(key))) for v in raw]
+    if has_deg:
+        deg = tuple(pts)
+        met = tuple(tuple(geodetic_to_enu(la, lo, site.altitude_m, site.datum)[:2])
+                    for la, lo in deg)
+    else:
+        met = tuple(pts)
+        deg = tuple(tuple(enu_to_geodetic(e, n, 0.0, site.datum)[:2]) for e, n in met)
+    problem = fence_math.polygon_problem(np.array(met))
+    if problem:
+        raise ConfigError(t.key(key), problem)
+    out = FenceConfig(deg, met, t.number("max_altitude", 0.0, nonneg=True))
+    t.done()
+    return out
 
 
 def _site(t: _Table) -> SiteConfig:

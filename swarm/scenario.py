@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm import gnss
 from swarm.config import Scenario
 from swarm.core import formation, law
 from swarm.core.motion import TargetMotion
@@ -22,6 +23,7 @@ class ScenarioModel:
     d_star: np.ndarray  # (M,) m
     d_min: np.ndarray  # (M,) m
     d_max: np.ndarray  # (M,) m
+    margin: np.ndarray  # (M,) m the controller keeps from each hard limit (GNSS accuracy)
     p_star: np.ndarray  # (N+1, 2) desired framework (target at the origin)
     target: TargetMotion
     p_init: np.ndarray  # (N, 2) m
@@ -37,6 +39,25 @@ class ScenarioModel:
     def vertices(self, p: np.ndarray, p0: np.ndarray) -> np.ndarray:
         """Stack agents (N, 2) and target (2,) into the vertex array (N+1, 2)."""
         return np.vstack([p, np.reshape(p0, (1, 2))])
+
+    @property
+    def d_lo(self) -> np.ndarray:
+        """The lower limit the controller works to: d_min plus the uncertainty margin, m."""
+        return self.d_min + self.margin
+
+    @property
+    def d_hi(self) -> np.ndarray:
+        """The upper limit the controller works to: d_max minus the uncertainty margin, m."""
+        return self.d_max - self.margin
+
+    @property
+    def fence_ring_m(self) -> float:
+        """How far inside its fence the target must stay for the enclosure to fit: the largest
+        desired target distance, the funnel's final width and the fence margin, m."""
+        tgt = self.edges[:, 1] == self.n
+        sc = self.scenario
+        return (float(np.max(self.d_star[tgt])) + sc.control.performance.final
+                + gnss.fence_margin(sc.gnss.accuracy_m))
 
     def local_view(self, i: int) -> law.LocalView:
         return law.local_view(i, self.edge_params, self.heading_params, self.n)
@@ -59,13 +80,18 @@ def build(sc: Scenario) -> ScenarioModel:
     V = np.vstack([p_init, target.p_init[None, :]])
     d_init = formation.edge_lengths(V, edges)
     m = edges.shape[0]
+    # both ends' position errors add on an edge (swarm.gnss.edge_margin); the target is vertex n
+    acc = np.array([sc.gnss.accuracy_m] * n + [sc.gnss.target_accuracy_m])
+    margin = gnss.edge_margin(acc[edges[:, 0]], acc[edges[:, 1]])
     perf = sc.control.performance
-    ep = law.make_edge_params(edges[:, 0], edges[:, 1], d_star, d_min, d_max, d_init,
+    ep = law.make_edge_params(edges[:, 0], edges[:, 1], d_star, d_min + margin, d_max - margin,
+                              d_init,
                               sc.control.mu_m, np.array(sc.control.edge_gain),
                               np.full(m, perf.initial), np.full(m, perf.final),
                               np.full(m, perf.rate))
     kh1, kh2 = sc.control.heading_gains
     hp = law.HeadingParams(np.full(n, sc.control.heading_error_bound_rad), np.full(n, kh1),
                            np.full(n, kh2))
-    return ScenarioModel(sc, n, edges, formation.edge_names(n), d_star, d_min, d_max, p_star,
+    return ScenarioModel(sc, n, edges, formation.edge_names(n), d_star, d_min, d_max, margin,
+                         p_star,
                          target, p_init, theta_init, d_init, ep, hp)

@@ -16,9 +16,9 @@ IO_ALLOWED = {"swarm.sim.plot": {"matplotlib"}, "swarm.sim.montecarlo": {"time"}
 ALLOWED = {
     "swarm.core": {"swarm.core", "swarm.errors"},
     "swarm.onboard": {"swarm.core", "swarm.onboard", "swarm.errors", "swarm.config",
-                      "swarm.scenario"},
+                      "swarm.scenario", "swarm.gnss"},
     "swarm.sim": {"swarm.core", "swarm.onboard", "swarm.sim", "swarm.errors", "swarm.config",
-                  "swarm.scenario", "swarm.check"},
+                  "swarm.scenario", "swarm.check", "swarm.gnss"},
 }
 
 

@@ -20,7 +20,15 @@ time is an argument. The rules are documented in docs/controller.md:
    estimates are the onboard core's policy (``swarm.onboard.policy``), which uses
    ``stale_command``;
 7. released edges (to a neighbour that left the formation): no law term, no funnel, no upper
-   limit; the lower limit (collision) is kept by the safety filter.
+   limit; the lower limit (collision) is kept by the safety filter;
+8. geofence: a candidate speed is safe only if, after the period and a stop from it, the
+   vehicle is still its fence margin inside (or no closer than now); when no candidate is
+   safe the fallback (best worst-case margin to the limits) may use that margin to give way,
+   but crosses the fence line only if nothing inside it is left;
+9. a hold that must still give way (``hold_safely``): zero through the safety filter with the
+   target edges' upper limits released: the vehicle stands still unless something closes
+   within a lower limit (or a neighbour drifts toward an upper one), then it moves away as
+   best it can, inside its fence.
 """
 
 from __future__ import annotations
@@ -31,9 +39,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from swarm.core import law
+from swarm.core import fence, law
 from swarm.core.geometry import arc_integrals, edge_lengths, turn_around_travel, wrap_angle
 
+LINE_PENALTY_M = 1e6  # ranks fallback candidates beyond the fence line below every other
 FUNNEL_GUARD = 0.9  # re-initialise an edge when xi reaches this fraction of its bound
 SPEED_HEADROOM = 0.95  # fraction of max_speed the command may use
 STEP_FRACTION = 0.25  # one period's feedback motion <= this fraction of the largest edge error
@@ -206,6 +215,9 @@ class BatchController:
         self.relaxed_s = np.zeros(k)
         self.reinit_count = np.zeros(k, dtype=int)
         self._released = np.zeros(m, dtype=bool)  # this step's released edges (rule 7)
+        # rule 8: (inclusion polygon (V, 2), agent rows, margin m) per fenced group
+        self.fences: list[tuple[np.ndarray, np.ndarray, float]] = []
+        self.fence_limited = np.zeros(k, dtype=bool)  # the fence cut this step's speed
 
     def reset(self, agents: np.ndarray) -> None:
         """Forget the funnel memory of the agents in the boolean mask (K,): a fresh start."""
@@ -269,6 +281,22 @@ class BatchController:
         status[rec] = Status.HEADING_RECOVERY
         status[reason != Reason.NONE] = Status.FALLBACK
         return BatchOutput(v, w, status, reason, np.where(fb, np.nan, e), paused, reinit, limited)
+
+    def hold_safely(self, P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray,
+                    agents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rule 9: (v, w) (K,) for the ``agents`` that hold (zeros for the rest); their funnel
+        memory is untouched."""
+        K = self.b.self_idx.size
+        saved = self._released
+        self._released = saved | self.b.is_target_edge
+        try:
+            reason, Pc, Pdc, d = self._validate(P, Pdot, theta, np.zeros((K, 2)))
+            skip = ~np.asarray(agents, dtype=bool) | (reason != Reason.NONE)
+            zero = np.zeros(K)
+            v, w, _, _ = self._safe_command(Pc, Pdc, d, theta, zero, zero, skip)
+        finally:
+            self._released = saved
+        return np.where(skip, 0.0, v), np.where(skip, 0.0, w)
 
     def _validate(self, P, Pdot, theta, a0):
         """Rule 6's input checks: a bad row stops only the agents that use it."""
@@ -449,6 +477,11 @@ class BatchController:
                                       theta[own] + w[own] * dt, own, lo_ok, hi_ok)
         starts = self._owner_starts
         ok = np.logical_and.reduceat(ok_edge, starts, axis=0)  # (K, C); owners are contiguous
+        on_line = np.ones_like(ok)  # candidates that keep inside the fence line itself
+        if self.fences:
+            in_fence, on_line = self._fence_ok(P, theta, w, cand, ix[:, -1], iy[:, -1])
+            self.fence_limited = ok[:, 0] & ~in_fence[:, 0]
+            ok &= in_fence
         none_ok = ~np.any(ok, axis=1)
         worst = np.full((K, cand.shape[1]), np.inf)
         if np.any(none_ok & ~skip):  # worst-case margins only where no candidate is safe
@@ -460,10 +493,37 @@ class BatchController:
         dist = np.abs(cand - v_nom[:, None])
         score = np.where(ok, dist, np.inf)
         best = np.argmin(score, axis=1)
-        best = np.where(none_ok, np.argmax(worst, axis=1), best)
+        # nothing safe: the candidate with the best worst-case margin to the limits; it may use
+        # the fence margin to give way, but not cross the fence line while a candidate stays
+        # inside it (beyond it the autopilot's breach action takes over, and nothing gives way)
+        fallback = np.argmax(np.where(on_line, worst, worst - LINE_PENALTY_M), axis=1)
+        best = np.where(none_ok, fallback, best)
         v = cand[np.arange(K), best]
         v = np.where(skip, 0.0, v)
         return v, none_ok & ~skip, worst[np.arange(K), best]
+
+
+    def _fence_ok(self, P: np.ndarray, theta: np.ndarray, w: np.ndarray, cand: np.ndarray,
+                  ix_end: np.ndarray, iy_end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rule 8, (K, C) twice: where each candidate speed leaves the vehicle after the period
+        and a stop from it (along the heading it then has): its fence margin inside, and inside
+        the fence line at all (each: or no closer than now)."""
+        ok = np.ones(cand.shape, dtype=bool)
+        line = np.ones(cand.shape, dtype=bool)
+        th_end = theta + np.broadcast_to(w, theta.shape) * self.lim.dt_s
+        for poly, agents, margin in self.fences:
+            p0 = P[self.b.self_idx[agents]]
+            V = cand[agents]
+            stop = _stopping_distance(np.abs(V), self.amax[agents][:, None]) * np.sign(V)
+            ex = p0[:, 0, None] + V * ix_end[agents, None] + stop * np.cos(th_end[agents])[:, None]
+            ey = p0[:, 1, None] + V * iy_end[agents, None] + stop * np.sin(th_end[agents])[:, None]
+            with np.errstate(invalid="ignore"):
+                c_end = fence.clearance(np.stack([ex, ey], axis=-1), poly)
+                c_now = fence.clearance(p0, poly)[:, None]
+            # inside with the margin, or no closer than now (a vehicle starting near the fence)
+            ok[agents] = (c_end >= margin) | (c_end >= c_now)
+            line[agents] = (c_end >= 0.0) | (c_end >= c_now)
+        return ok, line
 
 
 def _stopping_distance(v: np.ndarray, amax: np.ndarray) -> np.ndarray:

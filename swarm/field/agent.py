@@ -26,7 +26,7 @@ from pathlib import Path
 
 from swarm.config import Scenario, scenario_sha256
 from swarm.errors import ConfigError, LinkError
-from swarm.field import inbox, recording
+from swarm.field import geofence, inbox, recording
 from swarm.mesh import keys
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import Impairment, ZenohMesh
@@ -65,7 +65,7 @@ def own_state(st, now: float, now_m: float, flavour) -> OwnState | None:
     who = flavour.mode_class(st.mode) if flavour is not None else "unknown"
     return OwnState(now - max(0.0, now_m - st.t_s), st.x_m, st.y_m, st.heading_rad, st.vx_m_s,
                     st.vy_m_s, st.armed, st.guided, st.link_ok, st.mode, who, st.z_m, st.vz_m_s,
-                    st.landed)
+                    st.landed, st.fix_type, st.h_acc_m)
 
 
 class Agent:
@@ -167,6 +167,12 @@ class Agent:
             except LinkError as exc:
                 log.error("agent %d: %s", self.i, exc)
                 return 1
+            try:
+                for line in geofence.install(self.link, self.opt.scenario):
+                    log.info("agent %d: %s", self.i, line)
+            except (LinkError, ValueError) as exc:  # preflight shows it as a no-go
+                log.error("agent %d: the autopilot's backstop geofence is not in place: %s",
+                          self.i, exc)
             mesh.declare_alive(keys.alive(self.name, self.i))
             mesh.serve_clock(keys.time(self.name, self.i), self.clock)
             self._preflight = mesh.serve_deferred(keys.preflight(self.name, self.i))
@@ -217,7 +223,7 @@ class Agent:
                 try:
                     body = preflight.agent_report(self.i, self.sha256, self.link,
                                                   self.core.snapshot(), self.offsets, self.nbrs,
-                                                  self.opt.scenario.sensing.stale_after_s)
+                                                  self.opt.scenario)
                 except Exception as exc:  # the report must answer, whatever fails inside it
                     body = {"agent": self.i, "sha256": self.sha256, "position": None,
                             "rows": [["agent report", f"failed: {exc}", "report", False]]}
@@ -285,11 +291,14 @@ class Agent:
         self.request_failed = self._carry_out(sp.request)
         if sp.stream:
             self.link.send_setpoint(sp.v_m_s, sp.w_rad_s, sp.vz_m_s)
-        if st is not None and st.link_ok:
+        if st is not None and st.link_ok and math.isfinite(sp.x_m):
+            # the position the core trusts (a rejected GNSS jump is not passed on), with the
+            # receiver's accuracy for the neighbours' filters
             self.seq += 1
+            acc = st.h_acc_m if math.isfinite(st.h_acc_m) else 0.0
             self.mesh.put(keys.state(self.name, self.i), msg.encode(msg.AgentState(
-                msg.SCHEMA_VERSION, self.i, self.seq, inp.own.t_s, st.x_m, st.y_m, st.vx_m_s,
-                st.vy_m_s, st.heading_rad, res.telemetry.phase, st.z_m)))
+                msg.SCHEMA_VERSION, self.i, self.seq, inp.own.t_s, sp.x_m, sp.y_m, st.vx_m_s,
+                st.vy_m_s, st.heading_rad, res.telemetry.phase, st.z_m, acc)))
         return res
 
     def _carry_out(self, request: Request) -> str:
@@ -321,7 +330,7 @@ class Agent:
         own = None if o is None else recording.Own(o.t_s, o.x_m, o.y_m, o.heading_rad,
                                                    o.vx_m_s, o.vy_m_s, o.armed, o.guided,
                                                    o.link_ok, o.mode, o.mode_class, o.z_m,
-                                                   o.vz_m_s, o.landed)
+                                                   o.vz_m_s, o.landed, o.fix_type, o.pos_std_m)
         sp = res.setpoint
         self.recorder.write(recording.Step(
             now, own, [recording.Sample(now, k, b) for k, b in samples],
@@ -344,5 +353,7 @@ class Agent:
             statistics.pstdev(per) if len(per) > 1 else 0.0, self.missed,
             bool(st is not None and st.link_ok), dict(c.received), dict(c.lost), c.invalid,
             st.x_m if st else 0.0, st.y_m if st else 0.0, self.sha256,
-            {k: v[0] for k, v in self.offsets.items()}, {k: v[1] for k, v in self.offsets.items()})
+            {k: v[0] for k, v in self.offsets.items()}, {k: v[1] for k, v in self.offsets.items()},
+            tel.own_fix, tel.own_rejected, st.fix_type if st else -1,
+            st.h_acc_m if st and math.isfinite(st.h_acc_m) else 0.0, st.satellites if st else -1)
         self.mesh.put(keys.telemetry(self.name, self.i), msg.encode(t))

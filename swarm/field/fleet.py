@@ -48,6 +48,10 @@ class Fleet:
     operator_address: str
     operator_port: int
     vehicles: tuple[Vehicle, ...]
+    # the target source (swarm target --source ...): script, mavlink:URL or nmea:SOURCE
+    target_source: str = "script"
+    target_sysid: int | None = None
+    target_baud: int = 57600
 
 
 def load_fleet(path: str | Path) -> Fleet:
@@ -69,6 +73,16 @@ def load_fleet(path: str | Path) -> Fleet:
     op_addr = op.string("address", "127.0.0.1")
     op_port = op.integer("port", 7447, minimum=1)
     op.done()
+    tg = top.table("target", required=False)
+    t_source = tg.string("source", "script")
+    if not (t_source == "script" or t_source.startswith(("mavlink:", "nmea:"))):
+        raise ConfigError(tg.key("source"), f"expected script, mavlink:URL or nmea:SOURCE, got "
+                                            f"{t_source!r}")
+    t_sysid = tg.integer("sysid", 0, minimum=0) or None
+    if t_source.startswith("mavlink:") and t_sysid is None:
+        raise ConfigError(tg.key("sysid"), "a mavlink target source needs the tracker's sysid")
+    t_baud = tg.integer("baud", 57600, minimum=1)
+    tg.done()
     raw = top.raw("vehicles")
     if not isinstance(raw, list) or not raw:
         raise ConfigError("vehicles", "expected one or more [[vehicles]] tables")
@@ -96,7 +110,8 @@ def load_fleet(path: str | Path) -> Fleet:
                                 tuple(peers)))
         t.done()
     top.done()
-    fleet = Fleet(p, sc_path, sc, secure, listen_all, op_addr, op_port, tuple(vehicles))
+    fleet = Fleet(p, sc_path, sc, secure, listen_all, op_addr, op_port, tuple(vehicles),
+                  t_source, t_sysid, t_baud)
     validate(fleet)
     return fleet
 
@@ -199,5 +214,13 @@ def render(f: Fleet, out: Path, keys_dir: Path | None = None,
             _merge(cfg, tls(b / "ca.pem", b / f"{who}.pem", b / f"{who}.key"))
             _merge(cfg, acl(f.scenario.name, {x.id: x.agent for x in f.vehicles}))
         (b / "zenoh.json5").write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
+        if who == "target":  # what swarm target runs with (deploy/swarm-target.service)
+            shutil.copyfile(f.scenario_path, b / "scenario.toml")
+            env = {"SWARM_CONFIG": str(b / "scenario.toml"), "SWARM_ZENOH": str(b / "zenoh.json5"),
+                   "SWARM_TARGET_SOURCE": f.target_source,
+                   "SWARM_TARGET_SYSID": str(f.target_sysid or 0),
+                   "SWARM_TARGET_BAUD": str(f.target_baud)}
+            (b / "target.env").write_text("".join(f"{k}={val}\n" for k, val in env.items()),
+                                          encoding="utf-8")
         bundles.append(b)
     return bundles

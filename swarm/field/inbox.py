@@ -71,10 +71,10 @@ def decode(samples: list[tuple[str, bytes]], alive: list[tuple[str, bool]], agen
         if isinstance(m, msg.AgentState) and m.agent in sources and m.agent != 0:
             counters.count(str(m.agent), m.seq)
             obs.append(Observation(m.agent, m.t_s, m.x_m, m.y_m, m.vx_m_s, m.vy_m_s,
-                                   m.mode not in DEPARTED))
+                                   m.mode not in DEPARTED, m.pos_std_m or math.nan))
         elif isinstance(m, msg.TargetObs) and 0 in sources:
             counters.count("target", m.seq)
-            obs.append(Observation(0, m.t_s, m.x_m, m.y_m))
+            obs.append(Observation(0, m.t_s, m.x_m, m.y_m, pos_std_m=m.pos_std_m or math.nan))
         elif isinstance(m, msg.Command) and m.agent in (0, agent):
             action, epoch = ACTIONS[m.action], m.start_epoch_s
     live = []

@@ -2,7 +2,9 @@
 
 Checks, one table row each: the autopilot link and heartbeat; the vehicle kind (HEARTBEAT
 autopilot + type against the fleet file) and mode list; the battery level; the failsafe
-parameters of that kind read back against what the agent expects; position validity; every graph
+parameters of that kind read back against what the agent expects; position validity; the GNSS
+fix type and accuracy against the scenario's margins; the EKF origin and its distance from the
+site datum; the geofence read back against the scenario's and its breach action; every graph
 neighbour and the target heard on the mesh with fresh data; the same scenario (sha256) on every
 neighbour; clock offsets and their jitter to every neighbour; chrony's tracking report when
 chrony is there; and ``swarm check`` at the actual positions. Exit 0 go, 1 no-go.
@@ -19,8 +21,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swarm import check
-from swarm.config import AgentConfig, load_scenario, scenario_sha256
+from swarm.config import AgentConfig, Scenario, load_scenario, scenario_sha256
 from swarm.errors import ConfigError, LinkError, MessageError
+from swarm.field import geofence
 from swarm.mesh import keys
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh
@@ -74,8 +77,13 @@ def read_env(path: Path) -> dict[str, str]:
     return env
 
 
-def autopilot_rows(link, flavour: str) -> tuple[list[Row], tuple[float, float, float] | None]:
-    """Rows for a connected vehicle link: heartbeat, flavour, modes, failsafes, position."""
+MAX_ORIGIN_DISTANCE_M = 2000.0  # an EKF origin farther from the datum: the wrong site
+
+
+def autopilot_rows(link, flavour: str,
+                   sc: Scenario) -> tuple[list[Row], tuple[float, float, float] | None]:
+    """Rows for a connected vehicle link: heartbeat, flavour, modes, failsafes, position,
+    GNSS fix and accuracy, EKF origin, geofence."""
     rows: list[Row] = []
     st = link.state()
     if st is None:
@@ -110,15 +118,49 @@ def autopilot_rows(link, flavour: str) -> tuple[list[Row], tuple[float, float, f
     valid = all(math.isfinite(x) for x in (st.x_m, st.y_m, st.heading_rad))
     rows.append(Row("position", f"({st.x_m:.2f}, {st.y_m:.2f}) m, heading "
                     f"{math.degrees(st.heading_rad):.1f} deg", "finite, fresh", valid))
+    rows += gnss_rows(link, st, sc)
+    rows += [Row(*r) for r in geofence.preflight_rows(link, sc)]
     return rows, (st.x_m, st.y_m, st.heading_rad)
 
 
+def gnss_rows(link, st, sc: Scenario) -> list[Row]:
+    """The receiver's fix type and accuracy against what the scenario's margins assume (the
+    agent holds beyond ``ownfix`` 's limit), and the EKF origin against the site datum."""
+    from swarm.gnss import FIX_3D, FIX_NAMES
+    from swarm.onboard.ownfix import ACCURACY_FACTOR, ACCURACY_FLOOR_M
+
+    deadline = time.monotonic() + BATTERY_WAIT_S
+    while st.fix_type < 0 and time.monotonic() < deadline:
+        time.sleep(0.1)  # GPS_RAW_INT may come at 1 Hz: a bounded wait for the first one
+        st = link.state() or st
+    rows = [Row("GNSS fix", FIX_NAMES.get(st.fix_type, "not reported") +
+                (f", {st.satellites} satellites" if st.satellites >= 0 else ""),
+                ">= 3D", st.fix_type >= FIX_3D)]
+    limit = max(ACCURACY_FACTOR * sc.gnss.accuracy_m, ACCURACY_FLOOR_M)
+    acc = st.h_acc_m
+    rows.append(Row("GNSS accuracy", "not reported" if not math.isfinite(acc) else f"{acc:.3f} m",
+                    f"<= {limit:.3g} m ([gnss] accuracy {sc.gnss.accuracy_m:g} m)",
+                    math.isfinite(acc) and acc <= limit))
+    origin = link.ekf_origin()
+    if origin is None:
+        rows.append(Row("EKF origin", "not set", "GPS_GLOBAL_ORIGIN set", False))
+    else:
+        from swarm.geodesy import geodetic_to_enu
+
+        e, n, _ = geodetic_to_enu(origin[0], origin[1], origin[2], sc.site.datum)
+        dist = math.hypot(e, n)
+        rows.append(Row("EKF origin", f"{dist:.1f} m from the site datum",
+                        f"set, within {MAX_ORIGIN_DISTANCE_M:g} m", dist <= MAX_ORIGIN_DISTANCE_M))
+    return rows
+
+
 def agent_report(agent: int, sha256: str, link, snapshot, offsets: dict[str, tuple[float, float]],
-                 neighbours: list[int], stale_after_s: float) -> dict:
+                 neighbours: list[int], sc: Scenario) -> dict:
     """What a running agent answers on its preflight queryable (plain JSON-able data), from its
     link and the onboard core's snapshot (``OnboardCore.snapshot``)."""
-    rows, pos = autopilot_rows(link, link.flavour.name if link.flavour else "px4")
+    rows, pos = autopilot_rows(link, link.flavour.name if link.flavour else "px4", sc)
     tracks = {t.source: t for t in snapshot.tracks} if snapshot else {}
+    stale_after_s = sc.sensing.stale_after_s
     for src in [str(j) for j in neighbours] + ["target"]:
         what = "target" if src == "target" else f"neighbour {src}"
         tr = tracks.get(src)
@@ -185,7 +227,7 @@ class _Heard:
 
 
 def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
-        max_jitter_s: float = 0.02) -> tuple[bool, list[Row]]:
+        max_jitter_s: float = 0.02, install_fence: bool = False) -> tuple[bool, list[Row]]:
     """Every check of one companion computer's bundle; (go, rows)."""
     env = read_env(bundle / "agent.env")
     try:
@@ -196,7 +238,7 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
         flavour = env.get("SWARM_FLAVOUR", "px4")
     except (KeyError, ValueError) as exc:
         raise ConfigError(str(bundle / "agent.env"), f"incomplete bundle: {exc}") from None
-    rows, own_pos = _autopilot(env, sysid, flavour, sc.site.datum)
+    rows, own_pos = _autopilot(env, sysid, flavour, sc, install_fence)
     nbrs = [j + 1 for j in build(sc).local_view(i - 1).neighbours]
     heard = _listen(bundle / "zenoh.json5", sc.name, nbrs, wait_s)
     rows += _mesh_rows(heard, nbrs, sc.sensing.stale_after_s, scenario_sha256(str(sc_path)),
@@ -219,15 +261,23 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
     return all(r.ok for r in rows), rows
 
 
-def _autopilot(env: dict[str, str], sysid: int, flavour: str,
-               datum) -> tuple[list[Row], tuple[float, float, float] | None]:
+def _autopilot(env: dict[str, str], sysid: int, flavour: str, sc: Scenario,
+               install_fence: bool = False) -> tuple[list[Row], tuple[float, float, float] | None]:
     from swarm.vehicle.mavlink_link import MavlinkLink
 
     link = MavlinkLink(env["SWARM_VEHICLE"], sysid, baud=int(env.get("SWARM_BAUD", "57600")),
-                       datum=datum)
+                       datum=sc.site.datum)
     try:
         link.connect(timeout_s=10.0)
-        return autopilot_rows(link, flavour)
+        done = []
+        if install_fence:
+            try:
+                done = [Row("geofence install", "; ".join(geofence.install(link, sc)) or
+                            "no fence configured", "uploaded, read back", True)]
+            except (LinkError, ValueError) as exc:
+                done = [Row("geofence install", str(exc), "uploaded, read back", False)]
+        rows, pos = autopilot_rows(link, flavour, sc)
+        return done + rows, pos
     except LinkError as exc:
         return [Row("autopilot heartbeat", str(exc), "heartbeat within 10 s", False)], None
     finally:

@@ -11,6 +11,7 @@ cut short (the process was killed mid-write) ends the recording. The file is flu
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Iterator
 from pathlib import Path
@@ -46,6 +47,8 @@ class Own(msgspec.Struct, array_like=True):
     z_m: float = 0.0
     vz_m_s: float = 0.0
     landed: bool = True
+    fix_type: int = -1
+    pos_std_m: float = math.nan
 
 
 class Sample(msgspec.Struct, array_like=True):

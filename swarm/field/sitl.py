@@ -81,9 +81,14 @@ class SitlOptions:
     end_timeout_s: float = END_TIMEOUT_S
     mock_params: list[str] = field(default_factory=list)  # NAME=VALUE for every mock
     deafen: tuple[int, float, float] | None = None  # (vehicle, at s, for s): one-way link
+    target: str = "mock"  # mock: a tracker mock over MAVLink; script: swarm target's motion
+    target_config: str | None = None  # the target mock drives this scenario's motion instead
+    gnss: str | None = None  # the mocks' receiver preset (default: the scenario's)
+    gnss_faults: list[tuple[int, str]] = field(default_factory=list)  # (vehicle, fault)
 
 
 START_LEAD_S = 1.5  # arming and the 1 s prestream before scenario time 0
+TARGET_SYSID = 200  # the target tracker mock's MAVLink system id
 TAKEOFF_RATE_M_S = 1.0  # the slowest climb we plan for (PX4 MPC_TKO_SPEED is 1.5)
 
 
@@ -144,6 +149,7 @@ class _Specs:
     agent_args: list[list[str]]
     target: Path | dict
     recorder: Path | dict
+    target_ports: tuple[int, int] = (0, 0)  # the tracker mock -> its source, -> the supervisor
 
 
 def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
@@ -169,13 +175,16 @@ def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
                           f"udpout:127.0.0.1:{mav[i - 1]}",
                           *(["--battery-drain", str(drain[1])] if drain and drain[0] == i
                             else []),
+                          *(["--gnss", opt.gnss] if opt.gnss else []),
+                          *[x for v, f in opt.gnss_faults if v == i for x in ("--gnss-fault", f)],
                           *[x for p in opt.mock_params for x in ("--param", p)]])
             agents.append(["--vehicle", f"udpin:127.0.0.1:{mav[i - 1]}", "--kind", aps[i - 1],
                            "--zenoh", str(cfgs[f"agent_{i}"])])
         else:
             mocks.append(None)
             agents.append(["--vehicle", url, "--zenoh", str(cfgs[f"agent_{i}"])])
-    return _Specs(opt.config, mocks, agents, cfgs["target"], cfgs["recorder"])
+    return _Specs(opt.config, mocks, agents, cfgs["target"], cfgs["recorder"],
+                  (_free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_DGRAM)))
 
 
 def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
@@ -206,7 +215,8 @@ def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
         agents.append(["--vehicle", url, "--sysid", e["SWARM_SYSID"], "--backend",
                        e["SWARM_BACKEND"], "--zenoh", str(b / "zenoh.json5"), *key])
     return _Specs(str(by_agent[1] / "scenario.toml"), mocks, agents,
-                  root / "target" / "zenoh.json5", root / "operator" / "zenoh.json5")
+                  root / "target" / "zenoh.json5", root / "operator" / "zenoh.json5",
+                  (_free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_DGRAM)))
 
 
 def run(opt: SitlOptions) -> dict[str, Any]:
@@ -235,6 +245,7 @@ class _Recorder:
         self.left_seen: dict[str, float] = {}
         self.telemetry: dict[int, dict] = {}
         self.states: dict[int, list[dict]] = {}  # each agent's published own states
+        self.own_fix: dict[int, dict[str, float]] = {}  # agent -> own-fix state -> first seen
 
     def drain(self) -> None:
         now = time.time()
@@ -246,6 +257,8 @@ class _Recorder:
                 body = {"type": "invalid", "error": str(exc)}
             if body["type"] == "Telemetry":
                 self.telemetry[body["agent"]] = body
+                self.own_fix.setdefault(body["agent"], {}).setdefault(
+                    body.get("own_fix", "ok"), now)
             elif body["type"] == "AgentState":
                 self.states.setdefault(body["agent"], []).append({**body, "rx": now})
             self.fh.write(json.dumps({"rx": now, "key": key, "msg": body}) + "\n")
@@ -270,8 +283,20 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
             str(out / "logs" / f"mock_{i}.truth.csv"), "--log-level", "INFO",
             *specs.mock_args[i - 1]],
             out / "logs"))
+    if opt.target == "mock":
+        src, ctl = specs.target_ports
+        procs.append(_spawn("mock_target", [
+            py, "-m", "mock_vehicle", "--sysid", str(TARGET_SYSID), "--role", "target",
+            "--config", opt.target_config or specs.config, "--autopilot", "px4",
+            "--mavlink", f"udpout:127.0.0.1:{src}", "--mavlink", f"udpout:127.0.0.1:{ctl}",
+            "--truth", f"udp:127.0.0.1:{truth_port}", "--truth-file",
+            str(out / "logs" / "mock_target.truth.csv"), "--log-level", "INFO",
+            *(["--gnss", opt.gnss] if opt.gnss else [])], out / "logs"))
+        source = ["--source", f"mavlink:udpin:127.0.0.1:{src}", "--sysid", str(TARGET_SYSID)]
+    else:
+        source = []
     procs.append(_spawn("target", [py, "-m", "swarm", "target", specs.config, "--zenoh",
-                                   str(specs.target)], out / "logs"))
+                                   str(specs.target), *source], out / "logs"))
     agents = []
     for i in range(1, n + 1):
         agents.append(_spawn(f"agent_{i}", [
@@ -311,6 +336,35 @@ def _sigstop(opt: SitlOptions, agents: list[Proc], epoch: float,
     return done
 
 
+class _Tracker:
+    """The supervisor's MAVLink port to the tracker mock: MAV_CMD_MISSION_START at scenario
+    time 0 (resent until acknowledged), as a mission would start the target moving."""
+
+    def __init__(self, port: int) -> None:
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil
+
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+                                               source_component=190)
+        self.started: float | None = None
+        self._next = 0.0
+
+    def start_at(self, epoch: float) -> None:
+        now = time.time()
+        while (m := self.conn.recv_match(type="COMMAND_ACK", blocking=False)) is not None:
+            if m.command == 300 and m.result == 0 and self.started is None:
+                self.started = now
+        if self.started is not None or now < epoch or now < self._next:
+            return
+        self._next = now + 0.2
+        with contextlib.suppress(OSError):
+            self.conn.mav.command_long_send(TARGET_SYSID, 1, 300, 0, 0, 0, 0, 0, 0, 0, 0)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.conn.close()
+
+
 def _wait_up(rec: _Recorder, procs: list[Proc], n: int, stop: threading.Event,
              out: Path) -> None:
     """Until every agent's and the target's liveliness token is seen (60 s at most)."""
@@ -337,6 +391,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     procs: list[Proc] = []
     record_path = out / "recording.jsonl"
     killed_at = taken_at = None
+    target_started = None
     frozen: list[float] = []  # SIGSTOP and SIGCONT times
     deaf: list[float] = []  # one-way link start and end times
     try:
@@ -352,8 +407,11 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
             if opt.start:
                 mesh.put(keys.command(sc.name, "all"), msg.encode(msg.Command(
                     msg.SCHEMA_VERSION, 1, time.time(), "start", 0, epoch, "sitl")))
+            tracker = _Tracker(specs.target_ports[1]) if opt.target == "mock" else None
             while time.time() < epoch + opt.duration_s and not stop_requested.is_set():
                 rec.drain()
+                if tracker is not None and opt.start:
+                    tracker.start_at(epoch)
                 if opt.kill_agent and killed_at is None and \
                         time.time() >= epoch + opt.kill_at_s:
                     os.killpg(agents[opt.kill_agent - 1].popen.pid, signal.SIGKILL)
@@ -367,6 +425,9 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                     taken_at = time.time()
                 time.sleep(0.02)
             t_end = time.time()
+            if tracker is not None:
+                target_started = tracker.started
+                tracker.close()
             rec.drain()
             ending = _end(opt, mesh, rec, truth, sc.name, agents) if opt.start else None
             _stop_all(agents)  # first: they hold their vehicles
@@ -376,6 +437,10 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
         truth.close()
     summary = summarize_sitl(model, sc, truth.samples, epoch, t_end, rec, opt, out)
     summary["end"] = ending
+    summary["target_source"] = ("tracker mock over MAVLink (GLOBAL_POSITION_INT)"
+                                if opt.target == "mock" else "scripted motion (swarm target)")
+    if opt.target == "mock":
+        summary["target_started_s"] = None if target_started is None else target_started - epoch
     summary.update({
         "processes": {p.name: {"stopped_in_s": p.stopped_in_s, "killed": p.killed,
                                "returncode": p.popen.returncode} for p in procs},
@@ -512,6 +577,33 @@ def _released(model, states: dict[int, list[dict]], t: np.ndarray,
     return rel, first
 
 
+def _fence_report(sc: Scenario, model, t: np.ndarray, p: np.ndarray, p0: np.ndarray,
+                  released: np.ndarray, released_at: dict[str, float]) -> dict[str, Any]:
+    """With a fence: when the target (ground truth) came closer to it than the enclosing ring
+    needs (the agents hold there, giving way: from then on the target edges' upper limits are
+    released, as the agents release them) and when it left; how close each vehicle came to the
+    fence (clearance on ground truth, negative = outside)."""
+    from swarm.core import fence
+
+    if not sc.fence.present:
+        return {}
+    poly = np.array(sc.fence.polygon_m)
+    c0 = fence.clearance(p0, poly)
+    ended = float(t[np.argmax(c0 < model.fence_ring_m)]) if np.any(c0 < model.fence_ring_m) \
+        else None
+    left = float(t[np.argmax(c0 < 0.0)]) if np.any(c0 < 0.0) else None
+    if ended is not None:
+        tgt = np.flatnonzero(model.edges[:, 1] == model.n)
+        released[:, tgt] |= (t >= ended)[:, None]
+        for e in tgt:
+            released_at.setdefault(model.names[e], ended)
+    clear = fence.clearance(p, poly)  # (T, N)
+    return {"ring_m": model.fence_ring_m, "enclosure_ended_s": ended,
+            "target_left_fence_s": left,
+            "min_clearance_m": {str(i + 1): float(clear[:, i].min()) for i in range(model.n)},
+            "vehicles_inside": bool(np.all(clear > 0.0))}
+
+
 def _phase_times(states: list[dict], epoch: float) -> dict[str, float]:
     """When (s after the start) each agent first published each phase."""
     first: dict[str, float] = {}
@@ -535,11 +627,22 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
     tr = [_interp_truth(rows, i, t, epoch) for i in range(1, n + 1)]
     p = np.stack([np.c_[x["x"], x["y"]] for x in tr], axis=1)
     theta = np.stack([x["theta"] for x in tr], axis=1)
-    p0 = model.target.position(t)
-    v0 = model.target.velocity(t)
+    target_truth = opt.target == "mock"
+
+    def target_at(tt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The target's true position and velocity at scenario times tt: the tracker mock's
+        ground truth, or the scripted motion."""
+        if not target_truth:
+            return model.target.position(tt), model.target.velocity(tt)
+        g = _interp_truth(rows, TARGET_SYSID, tt, epoch)
+        return (np.c_[g["x"], g["y"]],
+                np.c_[g["v"] * np.cos(g["theta"]), g["v"] * np.sin(g["theta"])])
+
+    p0, v0 = target_at(t)
     P = np.concatenate([p, p0[:, None, :]], axis=1)
     d = edge_lengths(P, model.edges[:, 0], model.edges[:, 1])
     released, released_at = _released(model, rec.states, t, epoch)
+    fence_report = _fence_report(sc, model, t, p, p0, released, released_at)
     checks = Checks()
     checks.update(t, d, funnel_margin(model, t, d), model.d_min,
                   np.where(released, np.inf, model.d_max), model.names)
@@ -563,7 +666,7 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
         err = []
         for trk in tm.get("tracks", []):
             if trk["source"] == "target":
-                truth_xy = model.target.position(trk["t_s"] - epoch)
+                truth_xy = target_at(np.array([trk["t_s"] - epoch]))[0][0]
             else:
                 j = int(trk["source"])
                 tj = _interp_truth(rows, j, np.array([trk["t_s"] - epoch]), epoch)
@@ -578,15 +681,25 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
             "message_loss": (lost / (recv + lost)) if recv + lost else None,
             "estimate_error_m": max(err) if err else None,
             "dropped_invalid": tm.get("dropped_invalid"),
+            "gnss": {"fix_type": tm.get("fix_type"), "h_acc_m": tm.get("h_acc_m"),
+                     "satellites": tm.get("satellites"),
+                     "own_reports_rejected": tm.get("own_rejected"),
+                     # what the own-fix gate did: rejected a jump and went on, or held
+                     "own_fix_states_s": {k: v - epoch
+                                          for k, v in rec.own_fix.get(i, {}).items()}},
         }
     s["agents"] = per_agent
     s["network"] = {"delay_ms": sc.network.delay_ms, "jitter_ms": sc.network.jitter_ms,
                     "loss": sc.network.loss, "seed": sc.network.seed}
     s["released_edges_s"] = released_at  # edge -> when it was released (an end departed)
+    if fence_report:
+        s["fence"] = fence_report
     s["truth_samples"] = len(rows)
     s["truth_source"] = {str(i): ("agent telemetry: external vehicle, no ground truth"
                                   if i in opt.external else "mock ground truth")
                          for i in range(1, n + 1)}
+    s["truth_source"]["target"] = ("tracker mock ground truth" if target_truth
+                                   else "scripted motion")
     if sc.copters:
         s["altitude"] = _altitudes(sc, tr, -(START_LEAD_S + takeoff_allowance_s(sc)))
     s["phases"] = {str(i): _phase_times(rec.states.get(i, []), epoch) for i in range(1, n + 1)}

@@ -31,6 +31,7 @@ class AgentState(msgspec.Struct, tag="state"):
     heading_rad: float
     mode: str  # the agent's phase: idle, starting, taking_off, running, holding, ...
     z_m: float = 0.0  # height above home, up (copters)
+    pos_std_m: float = 0.0  # the sender's GNSS accuracy (per-axis 1-sigma), m; 0 = not known
 
 
 class TargetObs(msgspec.Struct, tag="target"):
@@ -39,6 +40,7 @@ class TargetObs(msgspec.Struct, tag="target"):
     t_s: float
     x_m: float
     y_m: float
+    pos_std_m: float = 0.0  # the tracker's accuracy, m; 0 = not known
 
 
 class Command(msgspec.Struct, tag="cmd"):
@@ -89,6 +91,11 @@ class Telemetry(msgspec.Struct, tag="telemetry"):
     scenario_sha256: str = ""
     clock_offsets_s: dict[str, float] = {}  # neighbour -> its clock minus ours (s)
     clock_jitter_s: dict[str, float] = {}
+    own_fix: str = "ok"  # ok, rejecting, glitch, no_fix, degraded (swarm.onboard.ownfix)
+    own_rejected: int = 0  # own GNSS reports the gate rejected
+    fix_type: int = -1  # the own receiver's fix type, accuracy (m; 0 unknown), satellites
+    h_acc_m: float = 0.0
+    satellites: int = -1
 
 
 Message = AgentState | TargetObs | Command | Telemetry
@@ -109,13 +116,13 @@ def validate(msg: Message) -> Message:
         raise MessageError(f"schema version {msg.version}, expected {SCHEMA_VERSION}")
     if isinstance(msg, AgentState):
         if not _finite(msg.t_s, msg.x_m, msg.y_m, msg.vx_m_s, msg.vy_m_s, msg.heading_rad,
-                       msg.z_m):
+                       msg.z_m, msg.pos_std_m) or msg.pos_std_m < 0:
             raise MessageError(f"state of agent {msg.agent}: non-finite value")
         if max(abs(msg.x_m), abs(msg.y_m)) > MAX_ABS_POSITION_M or \
                 math.hypot(msg.vx_m_s, msg.vy_m_s) > MAX_SPEED_M_S:
             raise MessageError(f"state of agent {msg.agent}: implausible position or speed")
     elif isinstance(msg, TargetObs):
-        if not _finite(msg.t_s, msg.x_m, msg.y_m):
+        if not _finite(msg.t_s, msg.x_m, msg.y_m, msg.pos_std_m) or msg.pos_std_m < 0:
             raise MessageError("target observation: non-finite value")
         if max(abs(msg.x_m), abs(msg.y_m)) > MAX_ABS_POSITION_M:
             raise MessageError("target observation: implausible position")

@@ -25,18 +25,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm.core import controller as ctl
+from swarm.core import fence
 from swarm.core.estimation import make_tracks
+from swarm.gnss import FIX_NAMES, fence_margin
+from swarm.onboard import ownfix, policy
 from swarm.onboard import phase as ph
-from swarm.onboard import policy
 from swarm.onboard.inputs import Action, Inputs, Phase, Request, Setpoint, TrackState
+from swarm.onboard.ownfix import OwnFix
 from swarm.scenario import ScenarioModel
 
 # Track noise. Neighbours publish their autopilot's position and velocity; a unicycle at 3 m/s
 # turning at 90 deg/s accelerates 4.7 m/s^2 sideways, so the acceleration intensity is
 # q = 20 m^2/s^3 (with q = 1 the chi-square gate rejected 765 of a 41-scenario campaign's
 # neighbour states, with 20 it rejected 9; docs/onboard.md). The target tracker sends positions
-# only; q = 1 suits a target that accelerates gently. R is fixed here until the filters take
-# it from the reported GNSS accuracy.
+# only; q = 1 suits a target that accelerates gently. r_pos here is the floor of R (message
+# jitter, quantisation); the configured GNSS accuracy and each sender's reported one raise it.
 NEIGHBOUR_NOISE = dict(q=20.0, r_pos=0.05, r_vel=0.1, init_vel_std=3.0)
 OWN_STALE_S = 0.5  # s: an own state older than this is not commanded from (link lost)
 ALTITUDE_GAIN = 1.0  # 1/s: a copter's climb rate toward its layer (limited by max_climb_rate)
@@ -68,6 +71,11 @@ class BatchInputs:
     action: np.ndarray | None = None  # (K,) Action codes
     failed: np.ndarray | None = None  # (K,) bool: the last request could not be carried out
     offsets: np.ndarray | None = None  # (T,) s, source clock minus ours
+    own_vx: np.ndarray | None = None  # (K,) reported own velocity east, north, m/s (None: 0)
+    own_vy: np.ndarray | None = None
+    fix_type: np.ndarray | None = None  # (K,) own GNSS fix type (-1 / None: not reported)
+    own_acc: np.ndarray | None = None  # (K,) own reported accuracy, m (NaN / None: not reported)
+    obs_std: np.ndarray | None = None  # (J,) the sender's reported accuracy, m (NaN: none)
 
 
 @dataclass
@@ -84,6 +92,8 @@ class BatchOutputs:
     e_theta: np.ndarray  # (K,) rad
     track_state: np.ndarray  # (T,) TrackState
     P: np.ndarray  # (V, 2) what the controller saw: own positions and estimates
+    own_xy: np.ndarray  # (K, 2) the trusted own position (published to the neighbours)
+    own_fix: np.ndarray  # (K,) ownfix cause (OK, GLITCH, NO_FIX, DEGRADED)
 
 
 class BatchCore:
@@ -95,13 +105,26 @@ class BatchCore:
             raise ValueError(f"one batch needs one control rate, got {sorted(rates)}")
         self.dt = 1.0 / rates.pop()
         batches, self.views, sources, stale = [], [], [], []
-        vmax, wmax, amax, layer, copter, climb = [], [], [], [], [], []
+        vmax, wmax, amax, layer, copter, climb, acc = [], [], [], [], [], [], []
+        r_cfg = []
+        self.fences: list[tuple[np.ndarray, np.ndarray, float]] = []  # polygon, agents, margin
+        self.rings: list[float] = []  # per fence: how far inside the target must stay, m
+        k0 = 0
         for m, idx in groups:
+            g = m.scenario.gnss
+            if m.scenario.fence.present:
+                self.fences.append((np.array(m.scenario.fence.polygon_m),
+                                    np.arange(k0, k0 + len(idx)),
+                                    fence_margin(g.accuracy_m)))
+                self.rings.append(m.fence_ring_m)
+            k0 += len(idx)
+            acc += [g.accuracy_m] * len(idx)
             views = [m.local_view(i) for i in idx]
-            batches.append(ctl.make_batch(views, m.d_min, m.d_max, m.scenario.control.mu_m))
+            batches.append(ctl.make_batch(views, m.d_lo, m.d_hi, m.scenario.control.mu_m))
             for v in views:
                 self.views.append(v)
                 sources += [j + 1 for j in v.neighbours] + [0]
+                r_cfg += [g.accuracy_m] * len(v.neighbours) + [g.target_accuracy_m]
                 stale += [m.scenario.sensing.stale_after_s] * (len(v.neighbours) + 1)
             vmax += [m.scenario.vehicle.max_speed_m_s] * len(idx)
             wmax += [m.scenario.vehicle.max_turn_rate_rad_s] * len(idx)
@@ -114,6 +137,7 @@ class BatchCore:
         self.K = b.self_idx.size
         self.controller = ctl.BatchController(b, ctl.Limits(np.array(vmax), np.array(wmax),
                                                             self.dt, np.array(amax)))
+        self.controller.fences = self.fences  # rule 8: every candidate speed stays inside
         own = np.zeros(b.n_vertices, dtype=bool)
         own[b.self_idx] = True
         self.track_vertex = np.flatnonzero(~own)  # tracks are the non-self vertex rows
@@ -125,6 +149,11 @@ class BatchCore:
         T = self.track_vertex.size
         noise = {k: np.where(self.track_is_target, TARGET_NOISE[k], NEIGHBOUR_NOISE[k])
                  for k in NEIGHBOUR_NOISE}
+        # R: the configured accuracy, raised per message by what the sender reports; never
+        # below the floor (noise["r_pos"]) that message jitter and quantisation set
+        self.r_floor = noise["r_pos"].copy()
+        self.r_cfg = np.maximum(np.array(r_cfg, dtype=float), self.r_floor)
+        noise["r_pos"] = self.r_cfg.copy()
         self.tracks = make_tracks(noise["q"], noise["r_pos"], noise["r_vel"],
                                   noise["init_vel_std"])
         self.left = np.zeros(T, dtype=bool)
@@ -136,6 +165,10 @@ class BatchCore:
         self.copter = np.array(copter, dtype=bool)
         self.max_climb = np.array(climb, dtype=float)
         self._a0 = np.zeros((self.K, 2))  # the CV tracks estimate no target acceleration
+        self.own = OwnFix(np.array(acc, dtype=float))
+        self.target_track = np.array([int(np.flatnonzero(self.track_is_target
+                                                         & (self.track_owner == k))[0])
+                                      for k in range(self.K)], dtype=np.intp)
 
     # -------------------------------------------------------------- one step
     def step(self, inp: BatchInputs) -> BatchOutputs:
@@ -154,11 +187,15 @@ class BatchCore:
             just=request != Request.NONE)
         request = np.where(request != Request.NONE, request, vehicle_request).astype(np.int8)
         self._observe(inp)
+        own_fix = self._own_fix(inp)
         tr = self.tracks
         now_t = np.broadcast_to(np.asarray(inp.now, dtype=float), (K,))[self.track_owner]
         states = policy.track_states(tr.initialised, self.left, tr.age(now_t), self.stale_after)
         hold = policy.hold_causes(states, self.track_is_target, self.track_owner, K)
         P, Pd = self._vertices(inp, states, now_t)
+        hold = np.where((hold == policy.HOLD_NONE) & (own_fix != ownfix.OK),
+                        policy.HOLD_OWN_FIX, hold).astype(np.int8)
+        hold = self._fence_target(P, hold)
         # never command from a stale own state (after a freeze the link's cache is old)
         fresh = inp.link_ok if inp.own_age is None else inp.link_ok & (inp.own_age <= OWN_STALE_S)
         running = (self.phase == Phase.RUNNING) & fresh
@@ -169,18 +206,52 @@ class BatchCore:
         with np.errstate(all="ignore"):
             out = self.controller.step_arrays(P, Pd, inp.heading, self._a0, active, released)
         held = running & ~active
+        # the target too close to the fence: stand still inside it, but give way (rule 9)
+        give_way = held & (hold == policy.HOLD_FENCE_TARGET)
+        if np.any(give_way):
+            with np.errstate(all="ignore"):
+                hv, hw = self.controller.hold_safely(P, Pd, inp.heading, give_way)
+        else:
+            hv = hw = np.zeros(K)
         stale = ctl.stale_command()
         with np.errstate(invalid="ignore"):
             vz = np.where(self.copter, np.clip(ALTITUDE_GAIN * (self.layer - z), -self.max_climb,
                                                self.max_climb), 0.0)
         stream = ((self.phase == Phase.STARTING) | (self.phase == Phase.RUNNING)) & fresh
         return BatchOutputs(
-            v=np.where(active, out.v, 0.0), w=np.where(active, out.w, 0.0),
+            v=np.where(active, out.v, hv), w=np.where(active, out.w, hw),
             vz=np.where(stream & np.isfinite(vz), vz, 0.0), stream=stream,
             request=request, phase=self.phase.copy(),
             status=np.where(held, int(stale.status), out.status),
             reason=np.where(held, int(stale.reason), out.reason), hold=hold,
-            e_theta=np.where(active, out.e_theta, np.nan), track_state=states, P=P)
+            e_theta=np.where(active, out.e_theta, np.nan), track_state=states, P=P,
+            own_xy=self.own.xy.copy(), own_fix=own_fix)
+
+    def _own_fix(self, inp: BatchInputs) -> np.ndarray:
+        """The own-position gate (swarm.onboard.ownfix) on this period's reports."""
+        K = self.K
+        now = np.broadcast_to(np.asarray(inp.now, dtype=float), (K,))
+        t = now if inp.own_age is None else now - np.where(np.isfinite(inp.own_age),
+                                                           inp.own_age, 0.0)
+        zero = np.zeros(K)
+        return self.own.step(t, np.asarray(inp.x, float), np.asarray(inp.y, float),
+                             zero if inp.own_vx is None else inp.own_vx,
+                             zero if inp.own_vy is None else inp.own_vy,
+                             np.full(K, -1) if inp.fix_type is None else inp.fix_type,
+                             np.full(K, np.nan) if inp.own_acc is None else inp.own_acc)
+
+    def _fence_target(self, P: np.ndarray, hold: np.ndarray) -> np.ndarray:
+        """Hold the agents whose target estimate is closer to their fence than the enclosing
+        ring needs (or outside it): the enclosure no longer fits inside, and the agent ahead of
+        the target must have the time to give way before the fence pins it (evidence in
+        docs/onboard.md)."""
+        for (poly, agents, _), ring in zip(self.fences, self.rings):
+            tp = P[self.track_vertex[self.target_track[agents]]]
+            with np.errstate(invalid="ignore"):
+                out = np.isfinite(tp).all(axis=1) & (fence.clearance(tp, poly) < ring)
+            hold[agents] = np.where(out & (hold[agents] == policy.HOLD_NONE),
+                                    policy.HOLD_FENCE_TARGET, hold[agents])
+        return hold
 
     def _observe(self, inp: BatchInputs) -> None:
         """Observations into the tracks in arrival order (round r = each track's r-th message of
@@ -198,6 +269,10 @@ class BatchCore:
             rank[order] = np.arange(k.size) - np.repeat(first, np.diff(np.r_[first, k.size]))
             formation = (np.ones(k.size, dtype=bool) if inp.obs_formation is None
                          else np.asarray(inp.obs_formation, dtype=bool))
+            if inp.obs_std is not None:  # the newest reported accuracy sets each track's R
+                std = np.asarray(inp.obs_std, dtype=float)
+                ok = np.isfinite(std)
+                self.tracks.r_pos[k[ok]] = np.maximum(std[ok], self.r_floor[k[ok]])
             for r in range(int(rank.max()) + 1):
                 j = rank == r
                 self.tracks.add(k[j], t[j], inp.obs_z[j], inp.obs_has_vel[j])
@@ -216,8 +291,7 @@ class BatchCore:
         vel = np.where(still[:, None], 0.0, vel)
         P = np.empty((b.n_vertices, 2))
         Pd = np.zeros((b.n_vertices, 2))
-        P[b.self_idx, 0] = inp.x
-        P[b.self_idx, 1] = inp.y
+        P[b.self_idx] = self.own.xy  # the trusted own position (ownfix)
         P[self.track_vertex] = pos
         Pd[self.track_vertex] = vel
         return P, Pd
@@ -258,6 +332,11 @@ class CoreTelemetry:
     rejected: int
     replayed: int
     too_old: int
+    own_fix: str = "ok"  # ok, rejecting (dead reckoning), glitch, no_fix, degraded
+    own_rejected: int = 0  # own GNSS reports rejected by the gate so far
+    own_jump_m: float = 0.0  # the newest rejected report's distance from the estimate
+    hold: str = "none"  # why the core holds while running (policy.HOLD_NAMES)
+    fence_limited: bool = False  # rule 8 cut the speed this step
 
 
 @dataclass(frozen=True)
@@ -313,11 +392,17 @@ class OnboardCore:
             joined=np.array([self._track_of[lv.source] for lv in live if lv.alive],
                             dtype=np.intp),
             action=np.array([int(inp.action)]), failed=np.array([bool(inp.request_failed)]),
-            offsets=offsets)
+            offsets=offsets,
+            own_vx=np.array([own.vx_m_s if own else 0.0]),
+            own_vy=np.array([own.vy_m_s if own else 0.0]),
+            fix_type=np.array([own.fix_type if own else -1]),
+            own_acc=np.array([own.pos_std_m if own else nan]),
+            obs_std=np.array([o.pos_std_m for o in obs], dtype=float))
         prev = self.last
         out = bc.step(bi)
         sp = Setpoint(float(out.v[0]), float(out.w[0]), bool(out.stream[0]),
-                      Request(int(out.request[0])), float(out.vz[0]))
+                      Request(int(out.request[0])), float(out.vz[0]),
+                      float(out.own_xy[0, 0]), float(out.own_xy[0, 1]))
         tel = self._telemetry(inp, out)
         res = StepResult(sp, tel, self._events(prev, tel, inp))
         self.last = res
@@ -345,7 +430,16 @@ class OnboardCore:
                              self._reason(inp, out), float(out.e_theta[0]), tuple(edges), tracks,
                              float(bc.controller.relaxed_s[0]), int(tr.accepted.sum()),
                              int(tr.rejected.sum()), int(tr.replayed.sum()),
-                             int(tr.too_old.sum()))
+                             int(tr.too_old.sum()), self._own_fix_state(int(out.own_fix[0])),
+                             int(bc.own.rejected[0]), float(bc.own.jump_m[0]),
+                             policy.HOLD_NAMES[int(out.hold[0])],
+                             bool(bc.controller.fence_limited[0]))
+
+    def _own_fix_state(self, cause: int) -> str:
+        if cause != ownfix.OK:
+            return {ownfix.GLITCH: "glitch", ownfix.NO_FIX: "no_fix",
+                    ownfix.DEGRADED: "degraded"}[cause]
+        return "rejecting" if self.batch.own.dead_reckoning()[0] else "ok"
 
     def _reason(self, inp: Inputs, out: BatchOutputs) -> str:
         phase = Phase(int(out.phase[0]))
@@ -381,10 +475,33 @@ class OnboardCore:
                 parts.append(f"{what} estimate stale")
         gone = [f"neighbour {s} left the formation (its edges released, collision kept)"
                 for s, dep in zip(bc.track_source, bc.departed) if dep]
+        hold = int(out.hold[0])
+        if hold == policy.HOLD_OWN_FIX:
+            parts.append(self._own_fix_words(inp, int(out.own_fix[0])))
+        elif hold == policy.HOLD_FENCE_TARGET:
+            parts.append(f"target closer than {self.batch.rings[0]:.2f} m to the geofence "
+                         f"(the enclosure no longer fits): holding inside it")
+        elif bc.own.dead_reckoning()[0]:
+            parts.append(f"own GNSS report {bc.own.jump_m[0]:.1f} m off the estimate: rejected, "
+                         f"dead reckoning")
+        if int(out.hold[0]) == policy.HOLD_NONE and bc.controller.fence_limited[0]:
+            parts.append("at the geofence: speed limited to stay inside")
         if int(out.hold[0]) == policy.HOLD_NONE:
             parts = [p + ", kept at its last position" for p in parts]
             return "; ".join([ctl.Reason(int(out.reason[0])).name.lower()] + parts + gone)
         return "holding: " + "; ".join(parts + gone)
+
+    def _own_fix_words(self, inp: Inputs, cause: int) -> str:
+        own = self.batch.own
+        if cause == ownfix.GLITCH:
+            return (f"own GNSS report {own.jump_m[0]:.1f} m off the estimate for more than "
+                    f"{ownfix.DEAD_RECKON_S:g} s (a glitch): position not trusted")
+        if cause == ownfix.NO_FIX:
+            fix = inp.own.fix_type if inp.own else -1
+            return f"own GNSS has no 3D fix ({FIX_NAMES.get(fix, fix)})"
+        acc = inp.own.pos_std_m if inp.own else math.nan
+        return (f"own GNSS accuracy {acc:.2f} m beyond the {float(own.limit_m()[0]):.2f} m the "
+                f"limits allow")
 
     def _events(self, prev: StepResult | None, tel: CoreTelemetry,
                 inp: Inputs) -> tuple[str, ...]:
@@ -396,6 +513,23 @@ class OnboardCore:
                           "vehicle); send land or rtl")
         if prev is None or prev.telemetry.phase != tel.phase:
             ev.append(f"phase {prev.telemetry.phase if prev else 'none'} -> {tel.phase}")
+        was = prev.telemetry.own_fix if prev else "ok"
+        if was != tel.own_fix:
+            what = {"ok": "own GNSS agrees with the estimate again",
+                    "rejecting": f"own GNSS report {tel.own_jump_m:.2f} m off the estimate: "
+                                 f"rejected, dead reckoning",
+                    "glitch": f"own GNSS off the estimate for {ownfix.DEAD_RECKON_S:g} s: "
+                              f"holding",
+                    "no_fix": "own GNSS lost its 3D fix: holding",
+                    "degraded": "own GNSS accuracy beyond the limits' margin: holding"}
+            ev.append(f"own fix {was} -> {tel.own_fix}: {what[tel.own_fix]}")
+        if tel.phase == "running" and (prev.telemetry.hold if prev else "none") != tel.hold \
+                and "never_seen" not in (tel.hold, prev.telemetry.hold if prev else ""):
+            ev.append(f"hold {prev.telemetry.hold if prev else 'none'} -> {tel.hold}: "
+                      f"{tel.reason}")
+        if (prev is not None and prev.telemetry.fence_limited) != tel.fence_limited:
+            ev.append("at the geofence: speed limited to stay inside" if tel.fence_limited
+                      else "clear of the geofence again")
         before = {t.source: t.state for t in prev.telemetry.tracks} if prev else {}
         for t in tel.tracks:
             if before.get(t.source, "never_seen") != t.state:

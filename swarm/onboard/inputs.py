@@ -76,6 +76,8 @@ class OwnState:
     z_m: float = 0.0  # height above home, up
     vz_m_s: float = 0.0  # climb rate, up
     landed: bool = True  # on the ground (EXTENDED_SYS_STATE; rovers always)
+    fix_type: int = -1  # GNSS fix type (swarm.gnss.FIX_*; -1 not reported)
+    pos_std_m: float = math.nan  # the receiver's reported accuracy, m (NaN not reported)
 
 
 @dataclass(frozen=True)
@@ -94,6 +96,7 @@ class Observation:
     vx_m_s: float = math.nan
     vy_m_s: float = math.nan
     formation: bool = True  # False: the neighbour left the formation (its edges are released)
+    pos_std_m: float = math.nan  # the sender's reported position accuracy, m (NaN: none)
 
 
 @dataclass(frozen=True)
@@ -122,3 +125,5 @@ class Setpoint:
     stream: bool  # send it (and keep the autopilot's setpoint watchdog fed)
     request: Request = Request.NONE
     vz_m_s: float = 0.0  # climb rate, up (copters hold their layer with it)
+    x_m: float = math.nan  # the own position the core trusts (published to the neighbours)
+    y_m: float = math.nan

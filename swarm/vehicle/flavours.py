@@ -173,7 +173,7 @@ PX4_CAPABILITIES = (CAP_MISSION_INT | CAP_COMMAND_INT | CAP_PARAM_ENCODE_BYTEWIS
 # PX4 parameter definitions: the INT32 ones; src/modules/mavlink/mavlink_parameters.cpp
 # send_param() copies the value's bytes into the float field
 PX4_INT_PARAMS = ("COM_OBL_RC_ACT", "MAV_SYS_ID", "COM_RCL_EXCEPT", "COM_RC_IN_MODE",
-                  "MAV_FWDEXTSP", "COM_LOW_BAT_ACT")
+                  "MAV_FWDEXTSP", "COM_LOW_BAT_ACT", "GF_ACTION")
 
 PX4 = Flavour(
     name="px4",
@@ -189,7 +189,9 @@ PX4 = Flavour(
     default_params={"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0, "MAV_SYS_ID": 1.0,
                     "GND_SPEED_MAX": 3.0, "COM_RCL_EXCEPT": 4.0, "COM_RC_IN_MODE": 0.0,
                     "MAV_FWDEXTSP": 1.0, "RO_YAW_P": 2.0, "COM_LOW_BAT_ACT": 0.0,
-                    "BAT_LOW_THR": 0.15, "BAT_CRIT_THR": 0.07, "BAT_EMERGEN_THR": 0.05},
+                    "BAT_LOW_THR": 0.15, "BAT_CRIT_THR": 0.07, "BAT_EMERGEN_THR": 0.05,
+                    # navigator/geofence_params.c
+                    "GF_ACTION": 2.0, "GF_MAX_HOR_DIST": 0.0, "GF_MAX_VER_DIST": 0.0},
     param_types={k: PARAM_INT32 for k in PX4_INT_PARAMS},
     param_bytewise=True,
     pilot_modes=("MANUAL", "ALTCTL", "POSCTL", "STABILIZED", "ACRO"),
@@ -231,11 +233,16 @@ ARDUPILOT = Flavour(
     needs_prestream=False,
     default_params={"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0.0, "SYSID_THISMAV": 1.0,
                     "CRUISE_SPEED": 3.0, "WP_SPEED": 3.0, "BATT_LOW_VOLT": 10.5,
-                    "BATT_FS_LOW_ACT": 0.0},
+                    "BATT_FS_LOW_ACT": 0.0,
+                    # AC_Fence.cpp: off by default; Rover's FENCE_TYPE circle + polygon
+                    "FENCE_ENABLE": 0.0, "FENCE_TYPE": 6.0, "FENCE_ACTION": 1.0,
+                    "FENCE_RADIUS": 300.0, "FENCE_MARGIN": 2.0},
     # AP_Param types (Rover/Parameters.cpp: FS_GCS_ENABLE AP_Int8, SYSID_THISMAV AP_Int16;
-    # AP_BattMonitor_Params.cpp: BATT_FS_LOW_ACT AP_Int8); GCS_Param.cpp sends cast_to_float()
+    # AP_BattMonitor_Params.cpp: BATT_FS_LOW_ACT AP_Int8; AC_Fence.h: ENABLE, TYPE, ACTION
+    # AP_Int8); GCS_Param.cpp sends cast_to_float()
     param_types={"FS_GCS_ENABLE": PARAM_INT8, "SYSID_THISMAV": PARAM_INT16,
-                 "BATT_FS_LOW_ACT": PARAM_INT8},
+                 "BATT_FS_LOW_ACT": PARAM_INT8, "FENCE_ENABLE": PARAM_INT8,
+                 "FENCE_TYPE": PARAM_INT8, "FENCE_ACTION": PARAM_INT8},
     param_bytewise=False,
     pilot_modes=("MANUAL", "ACRO", "STEERING"),
     failsafe_modes=("HOLD", "RTL", "SMART_RTL"),
@@ -262,7 +269,9 @@ ARDUPILOT_COPTER = Flavour(
                              if k not in ("CRUISE_SPEED", "WP_SPEED")},
                           "DISARM_DELAY": 10.0, "WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0,
                           "LAND_SPEED": 50.0, "RTL_ALT": 1500.0, "PILOT_SPEED_UP": 250.0,
-                          "WPNAV_SPEED_DN": 150.0, "LAND_ALT_LOW": 1000.0},
+                          "WPNAV_SPEED_DN": 150.0, "LAND_ALT_LOW": 1000.0,
+                          # AC_Fence.cpp: Copter's FENCE_TYPE max altitude + circle + polygon
+                          "FENCE_TYPE": 7.0, "FENCE_ALT_MAX": 100.0},
        # ArduCopter/Parameters.cpp: DISARM_DELAY AP_Int8, RTL_ALT AP_Int32, LAND_SPEED AP_Int16
        "param_types": {**ARDUPILOT.param_types, "DISARM_DELAY": PARAM_INT8,
                        "RTL_ALT": PARAM_INT32, "LAND_SPEED": PARAM_INT16},

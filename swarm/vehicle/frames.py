@@ -117,3 +117,24 @@ def rover_velocity_ned(v_m_s: float, w_rad_s: float, heading_rad: float,
     bearing = heading_rad + w_rad_s / yaw_p
     n, e, _ = enu_to_ned(v_m_s * math.cos(bearing), v_m_s * math.sin(bearing))
     return n, e
+
+
+def m_to_mm(x_m: float) -> int:
+    """Metres -> the uint32 millimetres of GPS_RAW_INT.h_acc (saturated; 0 = unknown)."""
+    return int(max(1, min(0xFFFFFFFE, round(x_m * 1000.0))))
+
+
+def mm_to_m(x_mm: int) -> float:
+    """GPS_RAW_INT.h_acc (mm) -> metres; NaN for 0, the field's 'unknown' (or a MAVLink 1
+    message without the extension)."""
+    return math.nan if not x_mm else x_mm / 1000.0
+
+
+def dop_to_wire(dop: float) -> int:
+    """HDOP -> GPS_RAW_INT.eph (dimensionless x 100, UINT16_MAX = unknown)."""
+    return int(max(0, min(65534, round(dop * 100.0))))
+
+
+def dop_from_wire(eph: int) -> float:
+    """GPS_RAW_INT.eph -> HDOP; NaN for UINT16_MAX (unknown)."""
+    return math.nan if eph == 65535 else eph / 100.0

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import queue
 import threading
 import time
 from dataclasses import dataclass
@@ -22,8 +23,8 @@ from pymavlink import mavutil  # noqa: E402
 
 from swarm.config import DEFAULT_DATUM  # noqa: E402
 from swarm.errors import LinkError  # noqa: E402
+from swarm.vehicle import fence_items, frames  # noqa: E402
 from swarm.vehicle import flavours as fl  # noqa: E402
-from swarm.vehicle import frames  # noqa: E402
 from swarm.vehicle.ports import VehicleState  # noqa: E402
 
 log = logging.getLogger("swarm.vehicle")
@@ -128,6 +129,7 @@ class MavlinkLink:
         self._landed_state: int | None = None
         self._home_amsl: float | None = None
         self._battery = math.nan  # percent
+        self._gps = (-1, math.nan, -1)  # fix type, h_acc (m), satellites (GPS_RAW_INT)
         self._cv = threading.Condition()
         self._hb_t = -math.inf
         self._custom_mode: int | None = None
@@ -155,6 +157,8 @@ class MavlinkLink:
         self.recovered_count = 0
         self.statustexts: list[str] = []
         self.params: dict[str, float] = {}
+        self._mission: queue.Queue = queue.Queue()  # MISSION_* of the fence transfers
+        self._origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN
         self.hub.register(self)
         self._thread = threading.Thread(target=self._tx, name=f"mavlink-tx {sysid}", daemon=True)
         self._thread.start()
@@ -196,6 +200,10 @@ class MavlinkLink:
                 self._heading = frames.yaw_to_heading(msg.yaw)
             elif t == "EXTENDED_SYS_STATE":
                 self._landed_state = msg.landed_state
+            elif t == "GPS_RAW_INT":
+                sats = msg.satellites_visible
+                self._gps = (msg.fix_type, frames.mm_to_m(getattr(msg, "h_acc", 0)),
+                             -1 if sats == 255 else sats)
             elif t == "SYS_STATUS":
                 self._battery = (float(msg.battery_remaining) if msg.battery_remaining >= 0
                                  else math.nan)
@@ -208,6 +216,13 @@ class MavlinkLink:
                 text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
                 self.statustexts.append(text)
                 log.info("vehicle %d: %s", self.sysid, text)
+            elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_COUNT",
+                       "MISSION_ITEM_INT") and \
+                    getattr(msg, "mission_type", 0) == fence_items.MAV_MISSION_TYPE_FENCE:
+                self._mission.put(msg)
+            elif t == "GPS_GLOBAL_ORIGIN":
+                self._origin = (frames.e7_to_deg(msg.latitude), frames.e7_to_deg(msg.longitude),
+                                msg.altitude / 1000.0)
             elif t == "PARAM_VALUE":
                 pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
                 bytewise = self.flavour.param_bytewise if self.flavour else False
@@ -278,7 +293,7 @@ class MavlinkLink:
         the telemetry arriving is the acknowledgement (``_check_health`` repeats it)."""
         period_us = 1e6 / self.setpoint_rate_hz
         for msg_id, us in ((32, period_us), (30, period_us), (33, period_us), (1, 1e6),
-                           (245, 1e6)):
+                           (245, 1e6), (24, 2e5)):
             self.hub.send(self.sysid, lambda m, i=msg_id, u=us: m.command_long_send(
                 self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, 511, 0, float(i), float(u), 0, 0, 0, 0, 0))
         if self.flavour is not None and not self.flavour.streams_by_default:
@@ -337,7 +352,7 @@ class MavlinkLink:
             return VehicleState(self._tel_t, x, y, self._heading, vx, vy, self._armed, mode,
                                 now - self._hb_t <= HEARTBEAT_TIMEOUT_S, now - self._hb_t,
                                 mode == self.flavour.guided_mode, z, vz, self._on_ground(z),
-                                self._battery)
+                                self._battery, *self._gps)
 
     def _on_ground(self, z: float) -> bool:
         """EXTENDED_SYS_STATE's landed state; without one, a copter below 0.3 m."""
@@ -477,6 +492,117 @@ class MavlinkLink:
         with self._cv:
             self._cv.wait_for(lambda: all(n in self.params for n in names), timeout=timeout_s)
         return {n: self.params[n] for n in names if n in self.params}
+
+    def set_param(self, name: str, value: float, timeout_s: float = 3.0) -> None:
+        """PARAM_SET in the autopilot's encoding, confirmed by its PARAM_VALUE echo."""
+        if self.flavour is None:
+            raise LinkError(f"system {self.sysid}: not connected")
+        ptype = self.flavour.param_types.get(name, fl.PARAM_REAL32)
+        raw = frames.param_to_wire(value, ptype, self.flavour.param_bytewise)
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            self.params.pop(name, None)
+        while time.monotonic() < deadline:
+            self.hub.send(self.sysid, lambda m: m.param_set_send(
+                self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, name.encode(), raw, ptype))
+            with self._cv:
+                if self._cv.wait_for(lambda: name in self.params, timeout=COMMAND_TIMEOUT_S):
+                    if abs(self.params[name] - value) > 1e-6 * max(1.0, abs(value)):
+                        raise LinkError(f"system {self.sysid}: {name} stayed "
+                                        f"{self.params[name]:g}, not {value:g}")
+                    return
+        raise LinkError(f"system {self.sysid}: no PARAM_VALUE for {name} within {timeout_s:g} s")
+
+    def ekf_origin(self, timeout_s: float = 2.0) -> tuple[float, float, float] | None:
+        """The autopilot's EKF origin (GPS_GLOBAL_ORIGIN: lat, lon deg, alt m AMSL), asked for
+        with MAV_CMD_REQUEST_MESSAGE; None if it has none or does not answer."""
+        with self._cv:
+            self._origin = None
+        try:
+            self.command(512, 49.0)
+        except LinkError:
+            return None
+        with self._cv:
+            self._cv.wait_for(lambda: self._origin is not None, timeout=timeout_s)
+            return self._origin
+
+    def _mission_wait(self, types: tuple[str, ...], timeout_s: float):
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            try:
+                m = self._mission.get(timeout=left)
+            except queue.Empty:
+                return None
+            if m.get_type() in types:
+                return m
+
+    def upload_fence(self, vertices_deg, timeout_s: float = 10.0) -> None:
+        """One inclusion polygon by the mission protocol (MISSION_TYPE_FENCE): MISSION_COUNT,
+        the items the autopilot requests, its MISSION_ACK. Replaces the vehicle's fence."""
+        items = fence_items.to_items(vertices_deg)
+        ft = fence_items.MAV_MISSION_TYPE_FENCE
+        while not self._mission.empty():
+            self._mission.get_nowait()
+        deadline = time.monotonic() + timeout_s
+        sent_count = -math.inf
+        while time.monotonic() < deadline:
+            if time.monotonic() - sent_count > 1.0:  # a lost COUNT or first request: resend
+                self.hub.send(self.sysid, lambda m: m.mission_count_send(
+                    self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, len(items), ft))
+                sent_count = time.monotonic()
+            m = self._mission_wait(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"),
+                                   0.5)
+            if m is None:
+                continue
+            if m.get_type() == "MISSION_ACK":
+                if m.type != fence_items.MAV_MISSION_ACCEPTED:
+                    raise LinkError(f"system {self.sysid}: fence upload refused "
+                                    f"(MAV_MISSION_RESULT {m.type})")
+                log.info("vehicle %d: fence of %d vertices uploaded", self.sysid, len(items))
+                return
+            sent_count = math.inf  # the transfer is under way: no more COUNTs
+            if not 0 <= m.seq < len(items):
+                continue
+            it = items[m.seq]
+            self.hub.send(self.sysid, lambda mm, it=it: mm.mission_item_int_send(
+                self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, it.seq, it.frame, it.command, 0, 1,
+                it.param1, 0.0, 0.0, 0.0, it.x, it.y, 0.0, ft))
+        raise LinkError(f"system {self.sysid}: fence upload not acknowledged within "
+                        f"{timeout_s:g} s")
+
+    def download_fence(self, timeout_s: float = 10.0) -> list[tuple[float, float]]:
+        """The vehicle's fence read back (MISSION_REQUEST_LIST, then each item) as (lat, lon)
+        vertices; LinkError if it does not answer, ValueError if it is not one polygon."""
+        ft = fence_items.MAV_MISSION_TYPE_FENCE
+        while not self._mission.empty():
+            self._mission.get_nowait()
+        count = None
+        for _ in range(3):
+            self.hub.send(self.sysid, lambda m: m.mission_request_list_send(
+                self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, ft))
+            count = self._mission_wait(("MISSION_COUNT",), 1.0)
+            if count is not None:
+                break
+        if count is None:
+            raise LinkError(f"system {self.sysid}: no fence MISSION_COUNT")
+        items: dict[int, fence_items.FenceItem] = {}
+        deadline = time.monotonic() + timeout_s
+        for seq in range(count.count):
+            while seq not in items:
+                if time.monotonic() > deadline:
+                    raise LinkError(f"system {self.sysid}: fence item {seq} not received")
+                self.hub.send(self.sysid, lambda m, s=seq: m.mission_request_int_send(
+                    self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, s, ft))
+                m = self._mission_wait(("MISSION_ITEM_INT",), 0.5)
+                if m is not None and m.seq == seq:
+                    items[seq] = fence_items.FenceItem(m.seq, m.frame, m.command, m.param1,
+                                                       m.x, m.y)
+        self.hub.send(self.sysid, lambda m: m.mission_ack_send(
+            self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, fence_items.MAV_MISSION_ACCEPTED, ft))
+        return fence_items.from_items([items[k] for k in sorted(items)])
 
     def close(self) -> None:
         self._stop.set()

@@ -66,6 +66,8 @@ class MavsdkLink:
         self._pending: Future | None = None
         self._rover = False
         self._battery = math.nan
+        self._fix = (-1, -1)  # GPS_RAW_INT fix type, satellites (-1: not reported)
+        self._h_acc = math.nan  # m
         self.setpoint_errors = 0
         # the setpoint watchdog: MAVSDK repeats the last setpoint at 20 Hz by itself and cannot
         # pause that in offboard, so the link does what PX4 does when a stream stops: zero
@@ -127,6 +129,8 @@ class MavsdkLink:
         self._loop.create_task(self._watch_armed())
         self._loop.create_task(self._watch_mode())
         self._loop.create_task(self._watch_battery())
+        self._loop.create_task(self._watch_gps_info())
+        self._loop.create_task(self._watch_raw_gps())
         self._loop.create_task(self._watchdog())
 
     async def _watch_position(self) -> None:
@@ -187,6 +191,16 @@ class MavsdkLink:
             with self._lock:
                 self._battery = float(b.remaining_percent)
 
+    async def _watch_gps_info(self) -> None:
+        async for g in self.telemetry.subscribe_gps_info():  # GPS_RAW_INT fix type, satellites
+            with self._lock:
+                self._fix = (int(getattr(g.fix_type, "value", g.fix_type)), int(g.num_satellites))
+
+    async def _watch_raw_gps(self) -> None:
+        async for r in self.telemetry.subscribe_raw_gps():  # GPS_RAW_INT h_acc, m
+            with self._lock:
+                self._h_acc = float(r.horizontal_uncertainty_m) or math.nan
+
     async def _watch_mode(self) -> None:
         async for m in self.telemetry.subscribe_flight_mode():
             with self._lock:
@@ -209,7 +223,8 @@ class MavsdkLink:
             age = time.monotonic() - self._t
             return VehicleState(self._t, x, y, self._heading, vx, vy, self._armed, self._mode,
                                 age < 3.0, age, self._mode == "OFFBOARD",
-                                battery_pct=self._battery)
+                                battery_pct=self._battery, fix_type=self._fix[0],
+                                h_acc_m=self._h_acc, satellites=self._fix[1])
 
     def arm(self, timeout_s: float = 3.0) -> None:
         self._run(self.action.arm(), timeout_s)
@@ -291,6 +306,52 @@ class MavsdkLink:
             return out
 
         return self._run(read(), timeout_s * max(1, len(names)))
+
+    def set_param(self, name: str, value: float, timeout_s: float = 3.0) -> None:
+        """A parameter through the param plugin: an integer parameter as int, else float."""
+        from mavsdk.asyncio.plugins.param import ParamAsync
+
+        integer = self.flavour is not None and name in self.flavour.param_types
+
+        async def write() -> None:
+            p = ParamAsync(self._system)
+            if integer:
+                await p.set_param_int(name, int(value))
+            else:
+                await p.set_param_float(name, float(value))
+
+        self._run(write(), timeout_s)
+
+    def ekf_origin(self, timeout_s: float = 2.0) -> tuple[float, float, float] | None:
+        """GPS_GLOBAL_ORIGIN through the telemetry plugin; None without one."""
+        try:
+            o = self._run(self.telemetry.get_gps_global_origin(), timeout_s)
+        except LinkError:
+            return None
+        return (float(o.latitude_deg), float(o.longitude_deg), float(o.altitude_m))
+
+    def upload_fence(self, vertices_deg, timeout_s: float = 10.0) -> None:
+        """One inclusion polygon through the geofence plugin (MAVSDK's mission protocol)."""
+        from mavsdk.asyncio.plugins.geofence import (
+            FenceType,
+            GeofenceAsync,
+            GeofenceData,
+            Point,
+            Polygon,
+        )
+
+        poly = Polygon([Point(la, lo) for la, lo in vertices_deg], FenceType.INCLUSION)
+        self._run(GeofenceAsync(self._system).upload_geofence(GeofenceData([poly], [])),
+                  timeout_s)
+
+    def download_fence(self, timeout_s: float = 10.0) -> list[tuple[float, float]]:
+        from mavsdk.asyncio.plugins.geofence import GeofenceAsync
+
+        data = self._run(GeofenceAsync(self._system).download_geofence(), timeout_s)
+        polys = list(getattr(data, "polygons", []) or [])
+        if len(polys) > 1 or getattr(data, "circles", None):
+            raise ValueError("not one inclusion polygon")
+        return [(p.latitude_deg, p.longitude_deg) for p in polys[0].points] if polys else []
 
     def close(self) -> None:
         async def shutdown() -> None:

@@ -102,8 +102,10 @@ def test_ardupilot_copter_modes_are_copters_numbers(truth):
 def test_preflight_wants_a_copter_battery_failsafe_that_acts(truth, kind, param, good):
     """Both autopilots default to a battery warning only: a no-go for a copter, naming the
     parameter; set to an action it is a go. The battery level is read from SYS_STATUS."""
+    from swarm.config import load_scenario
     from swarm.field.preflight import autopilot_rows
 
+    sc = load_scenario("configs/paper-field-copters.toml")
     for value, ok in ((0, False), (good, True)):
         port = free_udp_port()
         with mock_vehicle(6, kind, [f"udpout:127.0.0.1:{port}"], truth.port,
@@ -113,7 +115,7 @@ def test_preflight_wants_a_copter_battery_failsafe_that_acts(truth, kind, param,
                 link.connect(10.0)
                 with link._cv:  # SYS_STATUS comes at 1 Hz
                     assert link._cv.wait_for(lambda lk=link: lk.state().battery_pct == 100.0, 5.0)
-                rows, _ = autopilot_rows(link, kind)
+                rows, _ = autopilot_rows(link, kind, sc)
             finally:
                 link.close()
         by = {r.check: r for r in rows}

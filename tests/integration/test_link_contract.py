@@ -97,3 +97,32 @@ def test_no_autopilot_is_a_link_error(backend):
         assert time.monotonic() - t0 < 6.0
     finally:
         link.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_gnss_origin_and_fence_through_either_backend(backend):
+    """GPS_RAW_INT's fix, accuracy and satellites; the EKF origin; a fence uploaded and read
+    back by the mission protocol (pymavlink by hand, MAVSDK by its geofence plugin)."""
+    port = free_udp_port()
+    fence = [(47.3975, 8.5453), (47.3975, 8.5466), (47.3981, 8.5466), (47.3981, 8.5453)]
+    with mock_vehicle(13, "px4", [f"udpout:127.0.0.1:{port}"], None, "3,-2,90",
+                      extra=["--gnss", "rtk"]):
+        link = _link(backend, port, 13, watchdog_s=0.1)
+        try:
+            link.connect(15.0)
+            assert _until(lambda: link.state().fix_type == 6, 5.0)
+            st = link.state()
+            assert st.h_acc_m == pytest.approx(0.02) and st.satellites == 22
+            origin = link.ekf_origin()
+            assert origin is not None
+            from swarm.config import DEFAULT_DATUM
+            from swarm.geodesy import geodetic_to_enu
+
+            e, n, _ = geodetic_to_enu(*origin, DEFAULT_DATUM)
+            assert (e, n) == pytest.approx((3.0, -2.0), abs=0.02)  # where it powered up
+            link.upload_fence(fence)
+            from swarm.vehicle.fence_items import same_polygon
+
+            assert same_polygon(link.download_fence(), fence)
+        finally:
+            link.close()

@@ -56,22 +56,28 @@ def setup(stack: ExitStack, bundles: Path, *, mock1_extra=(), agent2=True, agent
                                  str(bundles / "target" / "zenoh.json5")]))
 
 
-def preflight(bundles: Path) -> subprocess.CompletedProcess:
+def preflight(bundles: Path, *extra: str) -> subprocess.CompletedProcess:
     # no synchronisation by sleeping: preflight itself waits up to 10 s for the autopilot and
     # listens 4 s on the mesh
     return subprocess.run([sys.executable, "-m", "swarm", "preflight", str(bundles / "rover1"),
-                           "--wait", "4"], capture_output=True, text=True, timeout=90)
+                           "--wait", "4", *extra], capture_output=True, text=True, timeout=90)
 
 
 def test_good_setup_is_go(bundles):
+    """Before its agent runs a vehicle has no fence (a no-go naming it); --install-fence puts
+    it there as the agent would, and everything is a go."""
     with ExitStack() as st:
         setup(st, bundles)
-        r = preflight(bundles)
+        before = preflight(bundles)
+        r = preflight(bundles, "--install-fence")
+    assert before.returncode == 1 and "NO-GO: 1 check(s) failed" in before.stdout, before.stdout
+    assert "geofence on the vehicle: 0 vertices (differs)" in before.stdout
     assert r.returncode == 0, r.stdout + r.stderr
     assert "GO: every check passed" in r.stdout
     for row in ("autopilot heartbeat", "param COM_OF_LOSS_T", "neighbour 2",
                 "scenario hash of 2", "clock offset to 2", "target",
-                "swarm check at actual positions"):
+                "swarm check at actual positions", "GNSS fix", "GNSS accuracy", "EKF origin",
+                "geofence install", "geofence on the vehicle", "param GF_ACTION"):
         assert row in r.stdout
 
 
@@ -93,7 +99,7 @@ def test_bad_setups_are_no_go_with_their_cause(bundles, tmp_path, case, kwargs, 
         kwargs = {"scenario2": changed}
     with ExitStack() as st:
         setup(st, bundles, **kwargs)
-        r = preflight(bundles)
+        r = preflight(bundles, "--install-fence")
     assert r.returncode == 1, r.stdout + r.stderr
     nogo = r.stdout.split("NO-GO:", 1)[1]
     assert re.search(reason, nogo), r.stdout

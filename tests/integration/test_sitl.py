@@ -49,13 +49,22 @@ def _check_clean_stop(s: dict, out: Path) -> None:
 
 
 def test_paper_field_60s_converges(tmp_path):
-    """Mixed rovers (PX4 1, 3, 5 steering by velocity; ArduPilot 2, 4 by turn rate) enclose;
-    at the end each stops and disarms."""
+    """Mixed rovers (PX4 1, 3, 5 steering by velocity; ArduPilot 2, 4 by turn rate), each mock
+    booted at its start with its own EKF origin and an RTK receiver (the scenario's preset),
+    the target a tracker mock read over MAVLink: they enclose it within 0.2 m on ground truth,
+    inside the fence; at the end each stops and disarms."""
     out = tmp_path / "run"
     s = sitl(out, FIELD, 60, "--autopilot", "mixed")
     assert s["end"]["all_disarmed_on_ground"], s["end"]
     assert s["hard_constraints_ok"], s["first_violation"]
     assert s["final_max_abs_distance_error_m"] < 0.2
+    assert s["target_source"].startswith("tracker mock over MAVLink")
+    assert s["truth_source"]["target"] == "tracker mock ground truth"
+    assert s["target_started_s"] is not None and abs(s["target_started_s"]) < 0.5
+    for a in s["agents"].values():
+        assert (a["gnss"]["fix_type"], a["gnss"]["h_acc_m"]) == (6, 0.02), a["gnss"]
+        assert a["estimate_error_m"] < 0.2
+    assert s["fence"]["vehicles_inside"] and s["fence"]["target_left_fence_s"] is None
     _check_clean_stop(s, out)
     assert s["recorded_messages"] > 1000
     for a in s["agents"].values():
@@ -110,6 +119,62 @@ def test_mixed_copters_take_off_enclose_in_their_layers_and_land(tmp_path):
     assert ",TAKEOFF," in truth and ",LAND," in truth
     truth2 = (out / "logs" / "mock_2.truth.csv").read_text()
     assert ",TAKEOFF," not in truth2 and ",GUIDED," in truth2 and ",LAND," in truth2
+    _check_clean_stop(s, out)
+
+
+def test_a_gnss_glitch_is_rejected_then_held_and_the_run_says_which(tmp_path):
+    """Vehicle 2's receiver jumps 5 m east for 5 s (its autopilot accepts it): its agent's gate
+    rejects the jump and dead-reckons, holds after 2 s, and goes on when the fix is back; no
+    hard limit is violated on ground truth."""
+    out = tmp_path / "run"
+    s = sitl(out, FIELD, 30, "--gnss-fault", "2", "glitch:5,0@12+5")
+    assert s["hard_constraints_ok"], s["first_violation"]
+    g = s["agents"]["2"]["gnss"]
+    assert {"rejecting", "glitch"} <= set(g["own_fix_states_s"]), g
+    assert g["own_reports_rejected"] > 50
+    log = (out / "logs" / "agent_2.log").read_text()
+    assert "own fix ok -> rejecting: own GNSS report 5.0" in log
+    assert "own fix rejecting -> glitch" in log and "own fix glitch -> ok" in log
+    for i in ("1", "3", "4", "5"):  # the others never saw a jump
+        assert set(s["agents"][i]["gnss"]["own_fix_states_s"]) == {"ok"}
+    _check_clean_stop(s, out)
+
+
+def test_plain_gnss_with_limits_widened_for_it_keeps_every_limit(tmp_path):
+    """Receivers of 1-3 m (preset gnss, biases wandering over minutes) on every mock and the
+    tracker: paper-field is a no-go for them (swarm check), paper-field-gnss runs clean."""
+    out = tmp_path / "run"
+    s = sitl(out, ROOT / "configs" / "paper-field-gnss.toml", 40, "--autopilot", "mixed")
+    assert s["hard_constraints_ok"], s["first_violation"]
+    assert s["min_hard_margin_m"] > 0.0
+    for a in s["agents"].values():
+        assert (a["gnss"]["fix_type"], a["gnss"]["h_acc_m"]) == (3, 1.5), a["gnss"]
+    _check_clean_stop(s, out)
+
+
+def test_a_target_leaving_the_fence_holds_the_swarm_inside_it(tmp_path):
+    """The agents fly fence_exit.toml (its planned path stays inside); the tracker mock drives
+    the paper's faster target, which comes within the enclosing ring (6.15 m) of the fence at
+    about 22 s and leaves it at 28 s: every agent holds from 22 s, giving way to the target
+    inside the fence (controller rules 8, 9), every vehicle stays inside on ground truth, no
+    autopilot's breach action fires, and no limit is violated (the target edges' upper limits
+    released from 22 s, as the agents release them)."""
+    cfg = ROOT / "tests" / "configs"
+    out = tmp_path / "run"
+    s = sitl(out, cfg / "fence_exit.toml", 40, "--autopilot", "mixed", "--target-config",
+             str(cfg / "fence_exit_target.toml"))
+    f = s["fence"]
+    assert f["enclosure_ended_s"] == pytest.approx(22.0, abs=1.5), f  # 6.15 m from the fence
+    assert f["target_left_fence_s"] == pytest.approx(28.0, abs=1.5), f
+    assert f["vehicles_inside"], f
+    assert s["hard_constraints_ok"], s["first_violation"]
+    for i in range(1, 6):
+        log = (out / "logs" / f"agent_{i}.log").read_text()
+        assert "fence of 4 vertices uploaded and read back" in log
+        assert "hold none -> fence_target: holding: target closer than 6.15 m to the " \
+            "geofence (the enclosure no longer fits)" in log
+    modes = {i: {r["mode"] for r in _truth(out, i)} for i in range(1, 6)}
+    assert all(m <= {"HOLD", "OFFBOARD", "GUIDED"} for m in modes.values()), modes
     _check_clean_stop(s, out)
 
 
@@ -257,12 +322,16 @@ def test_a_stalled_and_a_frozen_agent_let_their_vehicles_failsafe(tmp_path):
     GUID_TIMEOUT stop under the same watchdog: tests/integration/test_vehicle.py.)"""
     autopilot = "px4"
     out = tmp_path / "run"
-    sitl(out, FIELD, 12, "--autopilot", autopilot, "--stall", "1", "5", "3", "--sigstop", "4",
-         "5", "3")
-    # a held vehicle cannot follow the target: its own target edge may open beyond its range
-    # (nobody controls both ends); every other edge, the ring edges to the held vehicles
-    # included, stays inside its limits
-    assert _min_margins(out, exclude=("1_0", "4_0")) > 0.0
+    s = sitl(out, FIELD, 12, "--autopilot", autopilot, "--stall", "1", "5", "3", "--sigstop",
+             "4", "5", "3")
+    # every edge keeps its limits until its held vehicle's agent publishes the hand-off
+    # (preempted, about 2.5 s after the fault); from then on that vehicle's edges are released
+    # (controller rule 7: nobody chases a vehicle the autopilot has; the lower limits stay),
+    # which the summary's check applies as the agents do (found: edge 4_5 opened to 12.17 m
+    # against 12 m at the end of a run, 4 s after agent 4 handed off)
+    assert s["hard_constraints_ok"], s["first_violation"]
+    assert {"1_2", "1_0", "3_4", "4_5", "4_0"} <= set(s["released_edges_s"])
+    assert min(s["released_edges_s"].values()) > 6.5
     # the last setpoint each vehicle got before the fault, from the agents' recordings
     from swarm.field import recording
 

@@ -67,6 +67,10 @@ BAD_FLEETS = [
     ('address = "127.0.0.1"\nport = 17601', 'address = "rover1.local"\nport = 17601',
      r"vehicles\[0\]\.address: 'rover1.local' is not an IP address"),
     ("port = 17602", "port = 17601", r"duplicate endpoint"),
+    ('[operator]', '[target]\nsource = "serial"\n\n[operator]',
+     r"target\.source: expected script, mavlink:URL or nmea:SOURCE, got 'serial'"),
+    ('[operator]', '[target]\nsource = "mavlink:/dev/ttyUSB0"\n\n[operator]',
+     r"target\.sysid: a mavlink target source needs the tracker's sysid"),
 ]
 
 
@@ -82,10 +86,24 @@ def test_cli_bad_fleet_exit_2(tmp_path, capsys):
     assert "duplicate sysid" in capsys.readouterr().err
 
 
+def test_the_target_bundle_names_its_source(tmp_path):
+    p = _fleet_variant(tmp_path, "[operator]", '[target]\nsource = "mavlink:/dev/ttyUSB0"\n'
+                       'sysid = 42\nbaud = 115200\n\n[operator]')
+    out = tmp_path / "b"
+    fleet.render(fleet.load_fleet(p), out)
+    env = dict(line.split("=", 1) for line in (out / "target" / "target.env").read_text()
+               .splitlines())
+    assert (env["SWARM_TARGET_SOURCE"], env["SWARM_TARGET_SYSID"], env["SWARM_TARGET_BAUD"]) == \
+        ("mavlink:/dev/ttyUSB0", "42", "115200")
+    assert (out / "target" / "scenario.toml").read_text() == \
+        (ROOT / "configs" / "paper-field.toml").read_text()
+
+
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze here")
 def test_unit_files_verify():
     r = subprocess.run(["systemd-analyze", "verify", str(ROOT / "deploy" / "swarm-agent@.service"),
-                        str(ROOT / "deploy" / "swarm-router.service")],
+                        str(ROOT / "deploy" / "swarm-router.service"),
+                        str(ROOT / "deploy" / "swarm-target.service")],
                        capture_output=True, text=True, timeout=60)
     # the one complaint allowed: the venv does not exist on this machine
     other = [ln for ln in (r.stdout + r.stderr).splitlines()

@@ -10,6 +10,7 @@ import pytest
 from mock_vehicle import dynamics
 from mock_vehicle.autopilot import (
     MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
     MAV_RESULT_FAILED,
     MAV_RESULT_TEMPORARILY_REJECTED,
     Autopilot,
@@ -173,3 +174,58 @@ def test_px4_copter_offboard_loss_holds():
     sim.run(0.5, (1.0, 0.0, 0.0))
     sim.run(1.2)
     assert sim.ap.mode == "HOLD" and not sim.ap.landed
+
+
+# ---------------------------------------------------------------- geofence
+
+SQUARE_FENCE = ((-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0))
+
+
+def _fenced(kind: str, **params: float) -> Sim:
+    s = Sim(kind, **params)
+    s.ap.fence_xy = SQUARE_FENCE
+    return s
+
+
+@pytest.mark.parametrize("kind, params, mode", [
+    ("px4-rover", {}, "HOLD"),  # GF_ACTION 2 (hold) by default
+    ("px4-rover", {"GF_ACTION": 3}, "RTL"),
+    ("ardupilot-rover", {"FENCE_ENABLE": 1}, "RTL"),  # FENCE_ACTION 1: RTL or hold
+    ("ardupilot-rover", {"FENCE_ENABLE": 1, "FENCE_ACTION": 2}, "HOLD")])
+def test_a_rover_driven_out_of_its_fence_gets_the_breach_action(kind, params, mode):
+    s = _fenced(kind, **params)
+    assert s.ap.arm(True, 0.0) == MAV_RESULT_ACCEPTED
+    s.ap.setpoint(0.0, 0.0, 0.0)
+    assert s.ap.enter(s.ap.flavour.guided_mode, 0.0) == MAV_RESULT_ACCEPTED
+    s.run(8.0, setpoint=(2.0, 0.0, 0.0), until=lambda x: x.ap.mode != x.ap.flavour.guided_mode)
+    assert s.ap.mode == mode and 9.9 < s.s.x_m < 10.5
+    assert any(e.startswith("Geofence breached: polygon") for e in s.ap.events)
+
+
+def test_ardupilot_ignores_its_fence_until_enabled_and_px4_when_gf_action_is_none():
+    for kind, params in (("ardupilot-rover", {}), ("px4-rover", {"GF_ACTION": 0})):
+        s = _fenced(kind, **params)
+        assert s.ap.fence_violation(20.0, 0.0, 0.0) == ""
+
+
+def test_arming_outside_the_fence_is_refused_each_autopilot_its_way():
+    px4 = _fenced("px4-rover")
+    px4.ap.pos = (15.0, 0.0, 0.0)
+    assert px4.ap.arm(True, 0.0) == MAV_RESULT_DENIED
+    assert "Geofence: approaching or outside geofence" in px4.ap.events
+    ap = _fenced("ardupilot-rover", FENCE_ENABLE=1)
+    ap.ap.pos = (15.0, 0.0, 0.0)
+    assert ap.ap.arm(True, 0.0) == MAV_RESULT_FAILED
+    assert ap.ap.events[-1].startswith("PreArm: vehicle outside fence")
+    ap.ap.pos = (0.0, 0.0, 0.0)
+    assert ap.ap.arm(True, 0.0) == MAV_RESULT_ACCEPTED
+
+
+def test_copter_ceilings_px4_gf_max_ver_dist_and_ardupilot_fence_alt_max():
+    px4 = Sim("px4-copter", GF_MAX_VER_DIST=8.0)
+    assert px4.ap.fence_violation(0.0, 0.0, 8.5) == "max altitude"
+    assert px4.ap.fence_violation(0.0, 0.0, 7.5) == ""
+    ap = Sim("ardupilot-copter", FENCE_ENABLE=1, FENCE_ALT_MAX=8.0)  # FENCE_TYPE 7 for Copter
+    assert ap.ap.fence_violation(0.0, 0.0, 8.5) == "max altitude"
+    # and Copter's circle fence of FENCE_RADIUS (300 m) about home
+    assert ap.ap.fence_violation(301.0, 0.0, 2.0) == "circle"

@@ -1,0 +1,128 @@
+"""A target's position from a GNSS receiver's NMEA 0183 stream (parsed with pynmea2).
+
+Sources: ``udp:HOST:PORT`` (datagrams sent to us; we bind HOST:PORT), ``tcp:HOST:PORT`` (a
+receiver or ntrip caster serving NMEA), or a path: a serial device already set to its baud rate
+(``stty -F /dev/ttyUSB0 115200 raw``) or a file. GGA gives the position, fix quality and HDOP;
+GST, when the receiver sends it, the position error's standard deviations. Without GST the
+accuracy follows the fix quality (``QUALITY_ACCURACY_M``). Latitude and longitude become site
+ENU metres here, once.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import threading
+import time
+
+import pynmea2
+
+from swarm.errors import LinkError
+from swarm.geodesy import Datum, geodetic_to_enu
+from swarm.vehicle.target_link import FixQueue, TargetFix
+
+log = logging.getLogger("swarm.target")
+
+# GGA fix quality -> per-axis accuracy (m) when no GST arrives: 1 GPS, 2 DGPS, 4 RTK fixed,
+# 5 RTK float; HDOP scales the plain fix (a 1.5 m user range error)
+QUALITY_ACCURACY_M = {2: 0.7, 4: 0.02, 5: 0.3}
+UERE_M = 1.5
+
+
+def accuracy(gga, gst_std_m: float) -> float:
+    """Per-axis accuracy (m) of a GGA fix: GST's if known, else from quality and HDOP."""
+    if math.isfinite(gst_std_m):
+        return gst_std_m
+    q = int(gga.gps_qual or 0)
+    if q in QUALITY_ACCURACY_M:
+        return QUALITY_ACCURACY_M[q]
+    try:
+        return UERE_M * float(gga.horizontal_dil)
+    except (TypeError, ValueError):
+        return 0.0
+
+
+class NmeaTarget(FixQueue):
+    """Fixes from an NMEA stream (see the module docstring for the source forms)."""
+
+    def __init__(self, source: str, datum: Datum) -> None:
+        super().__init__()
+        self.source, self.datum = source, datum
+        self._gst = math.nan
+        self.bad_lines = 0
+        self._lines = self._open(source)
+        self._thread = threading.Thread(target=self._read, name="nmea-rx", daemon=True)
+        self._thread.start()
+
+    def _open(self, source: str):
+        kind, _, rest = source.partition(":")
+        try:
+            if kind in ("udp", "tcp"):
+                host, _, port = rest.rpartition(":")
+                if kind == "udp":
+                    self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    self._sock.bind((host, int(port)))
+                else:
+                    self._sock = socket.create_connection((host, int(port)), timeout=5.0)
+                self._sock.settimeout(0.2)
+                return self._socket_lines()
+            self._fh = open(source, "rb")  # noqa: SIM115 - closed in close()
+            return self._file_lines()
+        except (OSError, ValueError) as exc:
+            raise LinkError(f"NMEA source {source!r}: {exc}") from None
+
+    def _socket_lines(self):
+        buf = b""
+        while not self._stop.is_set():
+            try:
+                data = self._sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError as exc:
+                log.warning("NMEA source: %s", exc)
+                return
+            if not data and self.source.startswith("tcp"):
+                return  # the server closed
+            buf += data if self.source.startswith("tcp") else data + b"\n"
+            *lines, buf = buf.split(b"\n")
+            yield from lines
+
+    def _file_lines(self):
+        while not self._stop.is_set():
+            line = self._fh.readline()
+            if not line:
+                time.sleep(0.05)  # a serial device or a growing file: wait for more
+                continue
+            yield line
+
+    def _read(self) -> None:
+        for raw in self._lines:
+            self.line(raw.decode("ascii", errors="replace").strip())
+
+    def line(self, text: str) -> None:
+        """Take one NMEA sentence (checksummed); anything unparsable is counted and dropped."""
+        if not text.startswith("$"):
+            return
+        try:
+            s = pynmea2.parse(text, check=True)
+        except (pynmea2.ParseError, ValueError, AttributeError):
+            self.bad_lines += 1
+            return
+        if isinstance(s, pynmea2.types.talker.GST):
+            try:
+                self._gst = max(float(s.std_dev_latitude), float(s.std_dev_longitude))
+            except (TypeError, ValueError):
+                self._gst = math.nan
+        elif isinstance(s, pynmea2.types.talker.GGA):
+            if not s.gps_qual or not s.lat:
+                return  # no fix
+            alt = float(s.altitude) if s.altitude not in (None, "") else self.datum[2]
+            x, y, _ = geodetic_to_enu(s.latitude, s.longitude, alt, self.datum)
+            self._push(TargetFix(time.time(), x, y, accuracy(s, self._gst)))
+
+    def close(self) -> None:
+        self._stop_reader(self._thread)
+        for h in (getattr(self, "_sock", None), getattr(self, "_fh", None)):
+            if h is not None:
+                h.close()

@@ -1,0 +1,136 @@
+"""A target's position over MAVLink: a tracker or target vehicle's GLOBAL_POSITION_INT (with
+GPS_RAW_INT's accuracy), or FOLLOW_TARGET from a ground station (pymavlink).
+
+Latitude and longitude become site-plane ENU metres here (``swarm.vehicle.frames``). Each fix
+is stamped with our wall clock at its arrival: on a local or 57600-baud link that is a few
+milliseconds after the measurement, well inside one control period.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from swarm.errors import LinkError  # noqa: E402
+from swarm.vehicle import frames  # noqa: E402
+
+log = logging.getLogger("swarm.target")
+
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MSG_GLOBAL_POSITION_INT, MSG_GPS_RAW_INT = 33, 24
+STREAM_RETRY_S = 1.0
+MAX_QUEUED = 256
+
+
+@dataclass(frozen=True)
+class TargetFix:
+    """One target position: ENU metres about the site, stamped on our wall clock (Unix s)."""
+
+    t_s: float
+    x_m: float
+    y_m: float
+    pos_std_m: float = 0.0  # per-axis accuracy, m; 0 = not known
+
+
+class FixQueue:
+    """The fixes a reader thread has queued (at most MAX_QUEUED, the oldest dropped first),
+    taken by ``poll``; the base of every target source with a reader."""
+
+    def __init__(self) -> None:
+        self._fixes: deque[TargetFix] = deque(maxlen=MAX_QUEUED)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.received = 0
+
+    def _push(self, fix: TargetFix) -> None:
+        with self._lock:
+            self._fixes.append(fix)
+            self.received += 1
+
+    def poll(self) -> list[TargetFix]:
+        with self._lock:
+            out = list(self._fixes)
+            self._fixes.clear()
+        return out
+
+    def _stop_reader(self, thread: threading.Thread) -> None:
+        self._stop.set()
+        thread.join(timeout=1.0)
+
+
+class MavlinkTarget(FixQueue):
+    """Fixes of system ``sysid`` on ``url`` (any pymavlink URL or serial device)."""
+
+    def __init__(self, url: str, sysid: int, datum: frames.Datum, rate_hz: float = 10.0,
+                 baud: int = 57600) -> None:
+        super().__init__()
+        self.url, self.sysid, self.datum, self.rate_hz = url, sysid, datum, rate_hz
+        try:
+            self.conn = mavutil.mavlink_connection(url, baud=baud, source_system=255,
+                                                   source_component=190, autoreconnect=True)
+        except OSError as exc:
+            raise LinkError(f"target source {url}: {exc}") from None
+        self._h_acc = math.nan
+        self._last_fix_m = -math.inf
+        self._next_req = -math.inf
+        self._thread = threading.Thread(target=self._read, name="target-rx", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            now_m = time.monotonic()
+            if now_m - self._last_fix_m > STREAM_RETRY_S and now_m >= self._next_req:
+                self._next_req = now_m + STREAM_RETRY_S
+                self._request_streams()
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.1)
+            except (OSError, ConnectionError) as exc:
+                log.debug("target source: %s", exc)
+                continue
+            if msg is None or msg.get_srcSystem() != self.sysid:
+                continue
+            t = msg.get_type()
+            if t == "GPS_RAW_INT":
+                self._h_acc = frames.mm_to_m(getattr(msg, "h_acc", 0))
+            elif t in ("GLOBAL_POSITION_INT", "FOLLOW_TARGET"):
+                self._fix(msg.lat, msg.lon, float(msg.alt) if t == "FOLLOW_TARGET"
+                          else msg.alt / 1000.0)
+
+    def _fix(self, lat_e7: int, lon_e7: int, alt_m: float) -> None:
+        if lat_e7 == 0 and lon_e7 == 0:
+            return  # no position yet (both messages' "unknown")
+        x, y, _ = frames.geodetic_to_enu(frames.e7_to_deg(lat_e7), frames.e7_to_deg(lon_e7),
+                                         alt_m, self.datum)
+        acc = self._h_acc if math.isfinite(self._h_acc) else 0.0
+        self._push(TargetFix(time.time(), x, y, acc))
+        self._last_fix_m = time.monotonic()
+
+    def _request_streams(self) -> None:
+        """SET_MESSAGE_INTERVAL (both autopilots) and ArduPilot's REQUEST_DATA_STREAM groups
+        POSITION and EXTENDED_STATUS; a tracker that streams by itself ignores them."""
+        try:
+            m = self.conn.mav
+            m.heartbeat_send(6, 8, 0, 0, 4)  # GCS, no autopilot: lets routers route to us
+            for msg_id, us in ((MSG_GLOBAL_POSITION_INT, 1e6 / self.rate_hz),
+                               (MSG_GPS_RAW_INT, 2e5)):
+                m.command_long_send(self.sysid, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                    float(msg_id), float(us), 0, 0, 0, 0, 0)
+            for stream, hz in ((6, int(round(self.rate_hz))), (2, 5)):
+                m.request_data_stream_send(self.sysid, 1, stream, hz, 1)
+        except OSError as exc:  # udpout peer not there yet
+            log.debug("target source: stream request failed: %s", exc)
+
+    def close(self) -> None:
+        self._stop_reader(self._thread)
+        try:
+            self.conn.close()
+        except OSError:
+            pass

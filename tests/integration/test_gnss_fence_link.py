@@ -1,0 +1,110 @@
+"""GNSS and the geofence over real MAVLink to mock_vehicle, both autopilots: GPS_RAW_INT in the
+link's state, a fix loss each autopilot's way, the fence round trip by the mission protocol,
+what arming and a breach do, and the preflight rows."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from swarm.config import load_scenario
+from swarm.errors import LinkError
+from swarm.field import geofence
+from swarm.field.preflight import autopilot_rows
+from swarm.vehicle.mavlink_link import MavlinkLink
+from tests.conftest import ROOT
+from tests.integration.procs import free_udp_port, mock_vehicle
+
+pytestmark = pytest.mark.integration
+FENCED = ROOT / "tests" / "configs" / "fence_exit.toml"  # x in [-20, 30], y in [-25, 30] m
+
+
+def _link(port: int, sysid: int) -> MavlinkLink:
+    link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=sysid)
+    link.connect(10.0)
+    return link
+
+
+def _wait(pred, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.02)  # polling the link's cache under a deadline
+    return False
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_gps_raw_int_reaches_the_link_and_a_fix_loss_is_each_autopilots(autopilot):
+    port = free_udp_port()
+    with mock_vehicle(7, autopilot, [f"udpout:127.0.0.1:{port}"], None, "0,0,0",
+                      extra=["--gnss", "rtk", "--gnss-fault", "loss@0.5+3"]):
+        link = _link(port, 7)
+        try:
+            assert _wait(lambda: link.state().fix_type == 6)
+            st = link.state()
+            assert (st.h_acc_m, st.satellites) == (0.02, 22)
+            link.arm()  # faults are timed from the first arming
+            assert _wait(lambda: link.state().fix_type == 1)
+            t_lost = link.state().t_s
+            time.sleep(1.0)  # the loss lasts 3 s: look at what comes meanwhile
+            st = link.state()
+            if autopilot == "px4":  # EKF2 stops publishing the global position
+                assert st.t_s == t_lost
+            else:  # ArduPilot goes on sending its dead-reckoned estimate
+                assert st.t_s > t_lost + 0.5
+            assert _wait(lambda: link.state().fix_type == 6, 5.0)
+            assert link.state().t_s > t_lost + 2.0
+        finally:
+            link.close()
+
+
+@pytest.mark.parametrize("autopilot, breach_mode", [("px4", "HOLD"), ("ardupilot", "RTL")])
+def test_the_fence_round_trips_and_a_breach_gets_the_autopilots_action(autopilot, breach_mode):
+    sc = load_scenario(FENCED)
+    port = free_udp_port()
+    with mock_vehicle(8, autopilot, [f"udpout:127.0.0.1:{port}"], None, "27,0,0",
+                      extra=["--config", str(FENCED), "--agent", "1"]):
+        link = _link(port, 8)
+        try:
+            rows = {r.check: r for r in autopilot_rows(link, autopilot, sc)[0]}
+            assert not rows["geofence on the vehicle"].ok  # nothing uploaded yet
+            assert rows["geofence on the vehicle"].value == "0 vertices (differs)"
+            done = geofence.install(link, sc)
+            assert done[0] == "fence of 4 vertices uploaded and read back"
+            rows = {r.check: r for r in autopilot_rows(link, autopilot, sc)[0]}
+            assert rows["geofence on the vehicle"].ok, rows["geofence on the vehicle"]
+            assert rows["EKF origin"].ok and rows["EKF origin"].value.startswith("27.0 m")
+            assert rows["GNSS fix"].ok and rows["GNSS accuracy"].ok
+            if autopilot == "ardupilot":  # install enabled the fence
+                assert rows["param FENCE_ENABLE"].ok and rows["param FENCE_TYPE"].ok
+                assert link.read_params(["FENCE_ENABLE"])["FENCE_ENABLE"] == 1.0
+            else:
+                assert rows["param GF_ACTION"].ok
+            # 3 m from the east side, driving east: the autopilot's breach action takes over
+            link.arm()
+            link.start_guided()
+            deadline = time.monotonic() + 10
+            while link.state().mode == link.flavour.guided_mode and time.monotonic() < deadline:
+                link.send_setpoint(1.5, 0.0)
+                time.sleep(0.05)  # the setpoint stream's own rate
+            assert link.state().mode == breach_mode
+            assert any(t.startswith("Geofence breached: polygon") for t in link.statustexts)
+        finally:
+            link.close()
+
+
+@pytest.mark.parametrize("autopilot, refusal", [("px4", "DENIED"), ("ardupilot", "FAILED")])
+def test_arming_outside_the_fence_is_refused(autopilot, refusal):
+    sc = load_scenario(FENCED)
+    port = free_udp_port()
+    with mock_vehicle(9, autopilot, [f"udpout:127.0.0.1:{port}"], None, "35,0,0",
+                      extra=["--config", str(FENCED), "--agent", "1"]):
+        link = _link(port, 9)
+        try:
+            geofence.install(link, sc)
+            with pytest.raises(LinkError, match=f"arm refused: {refusal}"):
+                link.arm()
+        finally:
+            link.close()

@@ -1,0 +1,157 @@
+"""Real target sources: a tracker mock over MAVLink (GLOBAL_POSITION_INT + GPS_RAW_INT), a GNSS
+receiver's NMEA over UDP, and ``swarm target --source mavlink:`` publishing on a real Zenoh
+session on 127.0.0.1."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import pynmea2
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from swarm.config import load_scenario  # noqa: E402
+from swarm.field.nmea_source import NmeaTarget, accuracy  # noqa: E402
+from swarm.geodesy import enu_to_geodetic  # noqa: E402
+from swarm.mesh import keys  # noqa: E402
+from swarm.mesh import messages as msg  # noqa: E402
+from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config  # noqa: E402
+from swarm.vehicle.target_link import MavlinkTarget  # noqa: E402
+from tests.conftest import ROOT  # noqa: E402
+from tests.integration.procs import free_tcp_port, free_udp_port, process  # noqa: E402
+
+pytestmark = pytest.mark.integration
+FIELD = ROOT / "configs" / "paper-field.toml"
+SITE = load_scenario(FIELD).site.datum
+
+
+def _tracker(ports: list[int]):
+    args = [sys.executable, "-m", "mock_vehicle", "--sysid", "200", "--role", "target",
+            "--config", str(FIELD)]
+    for p in ports:
+        args += ["--mavlink", f"udpout:127.0.0.1:{p}"]
+    return process(args)
+
+
+def _fixes(src, n: int, timeout_s: float = 10.0) -> list:
+    out, deadline = [], time.monotonic() + timeout_s
+    while len(out) < n and time.monotonic() < deadline:
+        out += src.poll()
+        time.sleep(0.02)  # the reader thread queues them: a bounded wait for n
+    return out
+
+
+def test_a_tracker_over_mavlink_sits_until_its_mission_starts_then_moves():
+    src_port, ctl_port = free_udp_port(), free_udp_port()
+    with _tracker([src_port, ctl_port]):
+        target = MavlinkTarget(f"udpin:127.0.0.1:{src_port}", 200, SITE, rate_hz=10.0)
+        ctl = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ctl_port}", source_system=255)
+        try:
+            before = _fixes(target, 5)
+            assert len(before) == 5
+            for f in before:  # the scenario's initial target position, with the rtk accuracy
+                assert (f.x_m, f.y_m) == pytest.approx((1.9, 1.9), abs=0.1)
+            assert before[-1].pos_std_m == pytest.approx(0.02)
+            ctl.wait_heartbeat(timeout=10)
+            ack = None
+            deadline = time.monotonic() + 5
+            while ack is None and time.monotonic() < deadline:
+                ctl.mav.command_long_send(200, 1, 300, 0, 0, 0, 0, 0, 0, 0, 0)
+                ack = ctl.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+            assert ack is not None and ack.command == 300 and ack.result == 0
+            target.poll()
+            t0 = time.time()
+            moving = _fixes(target, 20)
+            f = moving[-1]
+            # v0 = (1, 1.5) m/s at t = 0: about that far along after the elapsed time
+            dt = f.t_s - t0
+            assert f.x_m - 1.9 == pytest.approx(1.0 * dt, abs=0.3)
+            assert f.y_m - 1.9 == pytest.approx(1.5 * dt, abs=0.3)
+        finally:
+            target.close()
+            ctl.close()
+
+
+def _gga(lat: float, lon: float, quality: int) -> str:
+    def dm(v: float, width: int) -> str:
+        d = int(abs(v))
+        return f"{d:0{width}d}{(abs(v) - d) * 60:010.7f}"
+
+    return str(pynmea2.GGA("GP", "GGA", ("120000.00", dm(lat, 2), "N" if lat >= 0 else "S",
+                                         dm(lon, 3), "E" if lon >= 0 else "W", str(quality),
+                                         "20", "0.6", "488.0", "M", "47.0", "M", "", "")))
+
+
+def test_an_nmea_receiver_over_udp_gives_site_metres_and_its_accuracy():
+    import socket
+
+    port = free_udp_port()
+    src = NmeaTarget(f"udp:127.0.0.1:{port}", SITE)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        lat, lon, _ = enu_to_geodetic(12.0, -7.0, 0.0, SITE)
+        gst = str(pynmea2.GST("GP", "GST", ("120000.00", "0.01", "0.012", "0.010", "45.0",
+                                            "0.013", "0.011", "0.02")))
+        for line in (gst, _gga(lat, lon, 4), "$GPGGA,broken*00", _gga(lat, lon, 4)):
+            tx.sendto((line + "\r\n").encode(), ("127.0.0.1", port))
+        got = _fixes(src, 2)
+        assert len(got) == 2 and src.bad_lines == 1
+        assert (got[0].x_m, got[0].y_m) == pytest.approx((12.0, -7.0), abs=0.005)
+        assert got[0].pos_std_m == pytest.approx(0.013)  # GST's larger axis
+    finally:
+        tx.close()
+        src.close()
+
+
+def test_nmea_accuracy_without_gst_follows_the_fix_quality():
+    rtk = pynmea2.parse(_gga(47.0, 8.0, 4))
+    plain = pynmea2.parse(_gga(47.0, 8.0, 1))
+    assert accuracy(rtk, float("nan")) == 0.02
+    assert accuracy(plain, float("nan")) == pytest.approx(1.5 * 0.6)
+
+
+def test_swarm_target_publishes_the_trackers_position_on_the_mesh():
+    src_port = free_udp_port()
+    zport = free_tcp_port()
+    sc = load_scenario(FIELD)
+    with _tracker([src_port]), process([
+            sys.executable, "-m", "swarm", "target", str(FIELD), "--source",
+            f"mavlink:udpin:127.0.0.1:{src_port}", "--sysid", "200", "--listen",
+            f"tcp/127.0.0.1:{zport}"]):
+        with ZenohMesh(peer_config([], [f"tcp/127.0.0.1:{zport}"])) as mesh:
+            mesh.subscribe(keys.target_obs(sc.name), impaired=False)
+            seen: list[msg.TargetObs] = []
+            deadline = time.monotonic() + 20
+            while len(seen) < 5 and time.monotonic() < deadline:
+                seen += [m for m in (msg.decode(d) for _, d in mesh.poll())
+                         if isinstance(m, msg.TargetObs)]
+                time.sleep(0.02)  # the subscriber's queue: a bounded wait
+    assert len(seen) >= 5
+    assert (seen[-1].x_m, seen[-1].y_m) == pytest.approx((1.9, 1.9), abs=0.1)
+    assert seen[-1].pos_std_m == pytest.approx(0.02)
+    assert [m.seq for m in seen] == sorted(m.seq for m in seen)
+
+
+def test_follow_target_from_a_ground_station_is_a_fix():
+    """A GCS's FOLLOW_TARGET (its own GNSS: a phone or a handheld tracker) of system 42."""
+    port = free_udp_port()
+    target = MavlinkTarget(f"udpin:127.0.0.1:{port}", 42, SITE)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=42,
+                                     source_component=190)
+    try:
+        lat, lon, alt = enu_to_geodetic(-4.0, 9.0, 0.0, SITE)
+        got: list = []
+        deadline = time.monotonic() + 10
+        while not got and time.monotonic() < deadline:
+            gcs.mav.follow_target_send(int(time.time() * 1000), 1, int(round(lat * 1e7)),
+                                       int(round(lon * 1e7)), alt, [0, 0, 0], [0, 0, 0],
+                                       [1, 0, 0, 0], [0, 0, 0], [0, 0, 0], 0)
+            got = _fixes(target, 1, 0.5)
+        assert got and (got[0].x_m, got[0].y_m) == pytest.approx((-4.0, 9.0), abs=0.02)
+    finally:
+        target.close()
+        gcs.close()
