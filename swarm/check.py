@@ -201,7 +201,8 @@ def fence_reasons(model: ScenarioModel) -> list[str]:
         where = "leaves the fence" if c[k] < 0 else f"comes within {c[k]:.2f} m of the fence"
         out.append(f"target's planned path {where} at t = {t[k]:.1f} s: the enclosing ring "
                    f"needs {ring:.2f} m inside it (largest desired target distance + final "
-                   f"funnel + the fence margin)")
+                   f"funnel + the fence margin + the target's travel while a vehicle turns "
+                   f"around)")
     if sc.copters and f.max_altitude_m > 0:
         for i, z in enumerate(sc.layers_m):
             if z > f.max_altitude_m - FENCE_CEILING_ROOM_M:

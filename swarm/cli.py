@@ -103,7 +103,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                        args.backend, args.sysid, key, args.record, baud=args.baud,
                        clock_offset_s=args.inject_clock_offset,
                        stall=tuple(args.inject_stall) if args.inject_stall else None,
-                       kind=args.kind)
+                       kind=args.kind, tlog=args.tlog, gcs=args.gcs)
     return Agent(opt).run()
 
 
@@ -118,6 +118,19 @@ def _cmd_target(args: argparse.Namespace) -> int:
     return target_source.run(load_scenario(args.config), _zenoh_arg(args), args.rate,
                              args.noise, args.dropout, args.seed, args.source, args.sysid,
                              args.baud)
+
+
+def _cmd_command(args: argparse.Namespace) -> int:
+    from swarm.field import command
+
+    name, expected = command.expected_agents(args.config)
+    name = args.swarm or name
+    if not name:
+        raise ConfigError("--swarm", "give the swarm's name (--swarm) or its scenario (--config)")
+    ok, answers = command.send(name, _zenoh_arg(args), args.action, args.agent or 0, expected,
+                               args.timeout, args.lead)
+    print(command.render(args.action, ok, answers))
+    return EXIT_OK if ok else EXIT_NOGO
 
 
 def _gnss_faults(raw: list[list[str]]) -> list[tuple[int, str]]:
@@ -327,6 +340,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "ardupilot-rover, ...); a contradicting HEARTBEAT is refused (env "
                          "SWARM_FLAVOUR)")
     ag.add_argument("--sysid", type=int, help="MAVLink system id (default: the agent number)")
+    ag.add_argument("--tlog", help="write a telemetry log of the autopilot link (.tlog: "
+                                   "mavlogdump.py, MAVExplorer, QGroundControl read it)")
+    ag.add_argument("--gcs", help="forward the autopilot link to a ground station, e.g. "
+                                  "udpout:192.168.1.10:14550 (QGroundControl, MAVProxy)")
     ag.add_argument("--signing-key", default=os.environ.get("SWARM_SIGNING_KEY") or None,
                     help="MAVLink 2 signing key file (pymavlink backend; env SWARM_SIGNING_KEY)")
     ag.add_argument("--baud", type=int, default=int(os.environ.get("SWARM_BAUD", "57600")),
@@ -358,6 +375,19 @@ def build_parser() -> argparse.ArgumentParser:
     tg.add_argument("--log-level", default="INFO")
     _add_zenoh(tg)
     tg.set_defaults(func=_cmd_target)
+
+    cm = sub.add_parser("command", help="the operator's command to the swarm, with every "
+                                        "agent's acknowledgement")
+    cm.add_argument("action", choices=("start", "hold", "land", "rtl", "stop", "estop"))
+    cm.add_argument("--agent", type=int, help="only this agent (default: all)")
+    cm.add_argument("--config", help="the scenario: its name, and agents 1..N must all answer")
+    cm.add_argument("--swarm", help="the swarm's name (without --config: the agents alive on "
+                                    "the mesh must answer)")
+    cm.add_argument("--timeout", type=float, default=5.0, help="s to wait for the answers")
+    cm.add_argument("--lead", type=float, default=1.5,
+                    help="start: scenario time 0 this many s after sending")
+    _add_zenoh(cm)
+    cm.set_defaults(func=_cmd_command)
 
     si = sub.add_parser("sitl", help="the whole swarm locally against mock vehicles")
     si.add_argument("config")

@@ -9,6 +9,7 @@ import numpy as np
 from swarm import gnss
 from swarm.config import Scenario
 from swarm.core import formation, law
+from swarm.core.geometry import turn_around_travel
 from swarm.core.motion import TargetMotion
 
 
@@ -52,12 +53,15 @@ class ScenarioModel:
 
     @property
     def fence_ring_m(self) -> float:
-        """How far inside its fence the target must stay for the enclosure to fit: the largest
-        desired target distance, the funnel's final width and the fence margin, m."""
+        """How far inside its fence the target must stay for the enclosure to fit, m: the
+        largest desired target distance, the funnel's final width, the fence margin, and the
+        distance the target covers while a vehicle turns around (the agent ahead of the target
+        needs that to get out of its way before the fence pins it)."""
         tgt = self.edges[:, 1] == self.n
         sc = self.scenario
         return (float(np.max(self.d_star[tgt])) + sc.control.performance.final
-                + gnss.fence_margin(sc.gnss.accuracy_m))
+                + gnss.fence_margin(sc.gnss.accuracy_m)
+                + turn_around_travel(self.target.max_speed(), sc.vehicle.max_turn_rate_rad_s))
 
     def local_view(self, i: int) -> law.LocalView:
         return law.local_view(i, self.edge_params, self.heading_params, self.n)

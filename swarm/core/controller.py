@@ -42,6 +42,9 @@ import numpy as np
 from swarm.core import fence, law
 from swarm.core.geometry import arc_integrals, edge_lengths, turn_around_travel, wrap_angle
 
+GIVE_WAY_LANE_M = 2.5  # rule 9: within this of the target's line of motion, get off it
+GIVE_WAY_SPEED = 1.5  # ... at this multiple of the target's speed
+GIVE_WAY_MIN_SPEED = 0.2  # m/s: a target slower than this has no line of motion
 LINE_PENALTY_M = 1e6  # ranks fallback candidates beyond the fence line below every other
 FUNNEL_GUARD = 0.9  # re-initialise an edge when xi reaches this fraction of its bound
 SPEED_HEADROOM = 0.95  # fraction of max_speed the command may use
@@ -292,11 +295,36 @@ class BatchController:
         try:
             reason, Pc, Pdc, d = self._validate(P, Pdot, theta, np.zeros((K, 2)))
             skip = ~np.asarray(agents, dtype=bool) | (reason != Reason.NONE)
-            zero = np.zeros(K)
-            v, w, _, _ = self._safe_command(Pc, Pdc, d, theta, zero, zero, skip)
+            v_nom, w_nom = self._give_way(Pc, Pdc, theta)
+            v, w, _, _ = self._safe_command(Pc, Pdc, d, theta, v_nom, w_nom, skip)
         finally:
             self._released = saved
         return np.where(skip, 0.0, v), np.where(skip, 0.0, w)
+
+    def _give_way(self, P: np.ndarray, Pdot: np.ndarray,
+                  theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rule 9's nominal command: zero, unless the vehicle is in the target's way (ahead of
+        it, within GIVE_WAY_LANE_M of its line of motion): then off that line, sideways, at
+        GIVE_WAY_SPEED of the target's speed (turning on the spot first), so that it is clear
+        before the target arrives instead of dodging at the last moment (found: the agent ahead
+        of a target leaving the fence, standing still, was run into in 1 of 6 SITL runs)."""
+        b = self.b
+        p = P[b.self_idx]
+        p0, v0 = P[b.target_idx], Pdot[b.target_idx]
+        speed0 = np.hypot(v0[:, 0], v0[:, 1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = v0 / speed0[:, None]
+            rel = p - p0
+            ahead = rel[:, 0] * u[:, 0] + rel[:, 1] * u[:, 1]
+            side = u[:, 0] * rel[:, 1] - u[:, 1] * rel[:, 0]  # > 0: left of the target's line
+        in_way = (speed0 > GIVE_WAY_MIN_SPEED) & (ahead > 0.0) & (np.abs(side) < GIVE_WAY_LANE_M)
+        sgn = np.where(side >= 0.0, 1.0, -1.0)
+        escape = np.arctan2(u[:, 1], u[:, 0]) + sgn * np.pi / 2  # perpendicular, away
+        err = wrap_angle(escape - theta)
+        w = np.clip(2.0 * err, -self.wmax, self.wmax)
+        v = np.where(np.abs(err) < np.pi / 4, GIVE_WAY_SPEED * speed0, 0.0)
+        return (np.where(in_way, np.minimum(v, self.vmax), 0.0),
+                np.where(in_way, w, 0.0))
 
     def _validate(self, P, Pdot, theta, a0):
         """Rule 6's input checks: a bad row stops only the agents that use it."""
@@ -500,7 +528,12 @@ class BatchController:
         best = np.where(none_ok, fallback, best)
         v = cand[np.arange(K), best]
         v = np.where(skip, 0.0, v)
-        return v, none_ok & ~skip, worst[np.arange(K), best]
+        rows = np.arange(K)
+        # a fallback beyond the fence line ranks below every one inside it here too, so that
+        # the hard-turn escapes (_safe_command) compare like with like
+        worst_best = np.where(on_line[rows, best], worst[rows, best],
+                              worst[rows, best] - LINE_PENALTY_M)
+        return v, none_ok & ~skip, worst_best
 
 
     def _fence_ok(self, P: np.ndarray, theta: np.ndarray, w: np.ndarray, cand: np.ndarray,

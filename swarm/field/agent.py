@@ -56,6 +56,16 @@ class AgentOptions:
     stall: tuple[float, float] | None = None  # fault injection: (after S s running, for D s)
     # the control loop blocks while the process and the link's transmit thread live
     kind: str | None = None  # the fleet file's vehicle kind ("px4", "px4-copter", ...)
+    tlog: str | None = None  # a telemetry log of the autopilot link (pymavlink backend)
+    gcs: str | None = None  # forward the autopilot link to a ground station (pymavlink)
+
+
+STATUSTEXT_LINES = 3  # the autopilot's newest STATUSTEXT lines in each telemetry message
+
+
+def _or(x: float, missing: float) -> float:
+    """x if it is a number, else the wire's 'not reported' value."""
+    return x if math.isfinite(x) else missing
 
 
 def own_state(st, now: float, now_m: float, flavour) -> OwnState | None:
@@ -87,6 +97,7 @@ class Agent:
         self.sources = set(self.nbrs) | {0}
         self.dt = 1.0 / sc.vehicle.control_rate_hz
         self.counters = inbox.Counters()
+        self.gate = inbox.CommandGate()  # replay protection of the commands
         self.sha256 = scenario_sha256(sc.source)
         self.offsets: dict[str, tuple[float, float]] = {}  # neighbour -> (offset, jitter) s
         self.periods: deque[float] = deque(maxlen=200)
@@ -112,6 +123,9 @@ class Agent:
         if self.opt.backend == "mavsdk":
             from swarm.vehicle.mavsdk_link import MavsdkLink
 
+            if self.opt.tlog or self.opt.gcs:
+                log.warning("agent %d: --tlog and --gcs need the pymavlink backend: ignored",
+                            self.i)
             return MavsdkLink(self.opt.vehicle_url, sysid, self.opt.baud,
                               watchdog_s=2.0 * self.dt, datum=self.opt.scenario.site.datum)
         from swarm.vehicle.mavlink_link import MavlinkLink
@@ -121,7 +135,8 @@ class Agent:
                            signing_key=self.opt.signing_key,
                            setpoint_rate_hz=max(10.0, self.opt.scenario.vehicle.control_rate_hz),
                            watchdog_s=2.0 * self.dt, expect_kind=self.expected_kind(),
-                           datum=self.opt.scenario.site.datum)
+                           datum=self.opt.scenario.site.datum, tlog=self.opt.tlog,
+                           gcs=self.opt.gcs)
 
     def expected_kind(self) -> str:
         """The fleet file's kind, completed with the scenario's vehicle type."""
@@ -277,7 +292,7 @@ class Agent:
         st = self.link.state()
         samples = self.mesh.poll()
         alive = self.mesh.alive_events()
-        d = inbox.decode(samples, alive, self.i, self.sources, self.counters)
+        d = inbox.decode(samples, alive, self.i, self.sources, self.counters, now, self.gate)
         offsets = {int(k): v[0] for k, v in self.offsets.items()}
         inp = Inputs(now, own_state(st, now, now_m, self.link.flavour), d.observations,
                      d.liveliness, d.action,
@@ -285,6 +300,7 @@ class Agent:
         res = self.core.step(inp)
         for e in res.events:
             log.info("agent %d: %s", self.i, e)
+        self._ack(d.commands, now, res.telemetry.phase)
         sp = res.setpoint
         if self.recorder is not None:
             self._record(inp, samples, alive, now, res)
@@ -300,6 +316,18 @@ class Agent:
                 msg.SCHEMA_VERSION, self.i, self.seq, inp.own.t_s, sp.x_m, sp.y_m, st.vx_m_s,
                 st.vy_m_s, st.heading_rad, res.telemetry.phase, st.z_m, acc)))
         return res
+
+    def _ack(self, commands, now: float, phase: str) -> None:
+        """Answer every command addressed to us this period (accepted or refused, and why)."""
+        for cmd, ok, why in commands:
+            if cmd.action == "estop" and ok:
+                log.warning("agent %d: EMERGENCY STOP from %s", self.i, cmd.sender)
+            elif not ok:
+                log.warning("agent %d: command %s from %s refused: %s", self.i, cmd.action,
+                            cmd.sender, why)
+            self.mesh.put(keys.ack(self.name, self.i), msg.encode(msg.Ack(
+                msg.SCHEMA_VERSION, self.i, cmd.seq, now, cmd.action, cmd.sender, ok, why,
+                phase)))
 
     def _carry_out(self, request: Request) -> str:
         """The core's vehicle request; '' on success, else why it failed (next step's input)."""
@@ -355,5 +383,11 @@ class Agent:
             st.x_m if st else 0.0, st.y_m if st else 0.0, self.sha256,
             {k: v[0] for k, v in self.offsets.items()}, {k: v[1] for k, v in self.offsets.items()},
             tel.own_fix, tel.own_rejected, st.fix_type if st else -1,
-            st.h_acc_m if st and math.isfinite(st.h_acc_m) else 0.0, st.satellites if st else -1)
+            _or(st.h_acc_m if st else math.nan, 0.0), st.satellites if st else -1,
+            st.mode if st else "", bool(st and st.armed),
+            _or(st.battery_v if st else math.nan, 0.0),
+            _or(st.battery_pct if st else math.nan, -1.0),
+            st.heartbeat_age_s if st else -1.0,
+            _or(st.link_loss_pct if st else math.nan, -1.0),
+            list(getattr(self.link, "statustexts", ()))[-STATUSTEXT_LINES:])
         self.mesh.put(keys.telemetry(self.name, self.i), msg.encode(t))

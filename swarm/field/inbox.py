@@ -19,7 +19,11 @@ from swarm.onboard.inputs import Action, Liveliness, Observation
 log = logging.getLogger("swarm.inbox")
 
 ACTIONS = {"start": Action.START, "hold": Action.HOLD, "stop": Action.STOP,
-           "land": Action.LAND, "rtl": Action.RTL}
+           "land": Action.LAND, "rtl": Action.RTL,
+           # the fastest safe stop of each kind: a copter descends in its land mode where it is
+           # (its autopilot brakes first), a rover stops and disarms: exactly land's transitions
+           "estop": Action.LAND}
+COMMAND_WINDOW_S = 10.0  # a command stamped further from our clock than this is refused
 # a neighbour publishing one of these phases has left the formation (its autopilot took over,
 # or it is landing, returning or on the ground): its states still count (where it is matters
 # for collisions) but its edges are released (docs/onboard.md) until it publishes a formation
@@ -44,22 +48,50 @@ class Counters:
         self.received[src] = self.received.get(src, 0) + 1
 
 
+@dataclass
+class CommandGate:
+    """Replay protection per sender: a command whose sequence number is below the last one
+    accepted from its sender, or stamped more than COMMAND_WINDOW_S from our clock, is refused;
+    the same sequence number again (a sender repeating until acknowledged) is acknowledged
+    again without acting twice."""
+
+    last_seq: dict[str, int] = field(default_factory=dict)
+
+    def check(self, cmd: msg.Command, now: float) -> tuple[bool, bool, str]:
+        """(accepted, act, reason) for one command received at ``now`` (our clock, s)."""
+        last = self.last_seq.get(cmd.sender)
+        if last is not None and cmd.seq == last:
+            return True, False, "duplicate: already accepted"
+        if last is not None and cmd.seq < last:
+            return False, False, f"replayed: seq {cmd.seq} is older than {last} from {cmd.sender}"
+        if abs(now - cmd.t_s) > COMMAND_WINDOW_S:
+            return False, False, (f"stale: stamped {now - cmd.t_s:+.1f} s from our clock "
+                                  f"(window {COMMAND_WINDOW_S:g} s)")
+        self.last_seq[cmd.sender] = cmd.seq
+        return True, True, ""
+
+
 @dataclass(frozen=True)
 class Decoded:
     observations: tuple[Observation, ...]
     liveliness: tuple[Liveliness, ...]
     action: Action
     start_epoch_s: float
+    # every command addressed to us this period, with the gate's answer (for the acks)
+    commands: tuple[tuple[msg.Command, bool, str], ...] = ()
 
 
 def decode(samples: list[tuple[str, bytes]], alive: list[tuple[str, bool]], agent: int,
-           sources: set[int], counters: Counters) -> Decoded:
+           sources: set[int], counters: Counters, now: float | None = None,
+           gate: CommandGate | None = None) -> Decoded:
     """The core's view of one period's mesh samples (key, payload) and liveliness changes.
 
-    ``sources`` are the agent numbers this agent tracks (0 = the target).
+    ``sources`` are the agent numbers this agent tracks (0 = the target). With a ``gate`` (and
+    ``now``, our clock) commands pass its replay protection; without one every command acts.
     """
     obs: list[Observation] = []
     action, epoch = Action.NONE, math.nan
+    commands = []
     for key, data in samples:
         try:
             m = msg.decode(data)
@@ -76,10 +108,13 @@ def decode(samples: list[tuple[str, bytes]], alive: list[tuple[str, bool]], agen
             counters.count("target", m.seq)
             obs.append(Observation(0, m.t_s, m.x_m, m.y_m, pos_std_m=m.pos_std_m or math.nan))
         elif isinstance(m, msg.Command) and m.agent in (0, agent):
-            action, epoch = ACTIONS[m.action], m.start_epoch_s
+            ok, act, why = (True, True, "") if gate is None else gate.check(m, now)
+            commands.append((m, ok, why))
+            if act:
+                action, epoch = ACTIONS[m.action], m.start_epoch_s
     live = []
     for key, up in alive:
         src = keys.alive_source(key)
         if src is not None and src in sources:
             live.append(Liveliness(src, up))
-    return Decoded(tuple(obs), tuple(live), action, epoch)
+    return Decoded(tuple(obs), tuple(live), action, epoch, tuple(commands))

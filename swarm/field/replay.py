@@ -56,11 +56,12 @@ def replay(run: Path, agent: int, config: str | None = None) -> ReplayResult:
     core = OnboardCore(build(sc), agent)
     sources = set(core.neighbours) | {0}
     counters = inbox.Counters()
+    gate = inbox.CommandGate()  # the agent's replay protection, from the same start
     ts, rec, out = [], [], []
     mismatches, first = 0, None
     for s in steps:
         d = inbox.decode([(x.key, x.payload) for x in s.samples], [tuple(a) for a in s.alive],
-                         agent, sources, counters)
+                         agent, sources, counters, s.now, gate)
         own = None if s.own is None else OwnState(*(getattr(s.own, f)
                                                     for f in s.own.__struct_fields__))
         res = core.step(Inputs(s.now, own, d.observations, d.liveliness, d.action,

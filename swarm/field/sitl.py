@@ -44,10 +44,19 @@ LOG_RATE_HZ = 50.0
 END_TIMEOUT_S = 90.0  # land / stop: every vehicle disarmed on the ground within this
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _free_ports(kind: int, k: int) -> list[int]:
+    """k distinct free ports on 127.0.0.1, found by holding k sockets bound at once (ports
+    asked for one at a time can repeat: the kernel may hand a released port out again, and
+    two UDP sockets with SO_REUSEADDR on one port split its datagrams: found when agent 2 lost
+    its autopilot for 40 s to the tracker's control socket)."""
+    socks = [socket.socket(socket.AF_INET, kind) for _ in range(k)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
 @dataclass
@@ -149,13 +158,14 @@ class _Specs:
     agent_args: list[list[str]]
     target: Path | dict
     recorder: Path | dict
-    target_ports: tuple[int, int] = (0, 0)  # the tracker mock -> its source, -> the supervisor
+    target_port: int = 0  # the tracker mock -> its target source (UDP)
 
 
 def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
     """Unsecured loopback mesh: every process its own port, connected to all others."""
     names = [f"agent_{i}" for i in range(1, n + 1)] + ["target", "recorder"]
-    eps = {nm: f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}" for nm in names}
+    eps = {nm: f"tcp/127.0.0.1:{p}"
+           for nm, p in zip(names, _free_ports(socket.SOCK_STREAM, len(names)))}
     (out / "zenoh").mkdir(exist_ok=True)
     cfgs = {}
     for nm in names:
@@ -163,7 +173,7 @@ def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
         path = out / "zenoh" / f"{nm}.json5"
         path.write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
         cfgs[nm] = path
-    mav = [_free_port(socket.SOCK_DGRAM) for _ in range(n)]
+    *mav, target_src = _free_ports(socket.SOCK_DGRAM, n + 1)
     aps = autopilots(opt.autopilot, n)
     drain = opt.battery_drain
     mocks: list[list[str] | None] = []
@@ -183,8 +193,7 @@ def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
         else:
             mocks.append(None)
             agents.append(["--vehicle", url, "--zenoh", str(cfgs[f"agent_{i}"])])
-    return _Specs(opt.config, mocks, agents, cfgs["target"], cfgs["recorder"],
-                  (_free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_DGRAM)))
+    return _Specs(opt.config, mocks, agents, cfgs["target"], cfgs["recorder"], target_src)
 
 
 def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
@@ -214,9 +223,11 @@ def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
                       "--mavlink", f"udpout:127.0.0.1:{port}", *key])
         agents.append(["--vehicle", url, "--sysid", e["SWARM_SYSID"], "--backend",
                        e["SWARM_BACKEND"], "--zenoh", str(b / "zenoh.json5"), *key])
+    used = {int(read_env(by_agent[i] / "agent.env")["SWARM_VEHICLE"].rsplit(":", 1)[1])
+            for i in by_agent}
+    src = next(p for p in _free_ports(socket.SOCK_DGRAM, len(used) + 1) if p not in used)
     return _Specs(str(by_agent[1] / "scenario.toml"), mocks, agents,
-                  root / "target" / "zenoh.json5", root / "operator" / "zenoh.json5",
-                  (_free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_DGRAM)))
+                  root / "target" / "zenoh.json5", root / "operator" / "zenoh.json5", src)
 
 
 def run(opt: SitlOptions) -> dict[str, Any]:
@@ -270,7 +281,7 @@ class _Recorder:
 
 
 def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: Path,
-                 procs: list[Proc]) -> list[Proc]:
+                 procs: list[Proc], tracker_port: int = 0) -> list[Proc]:
     """The mocks, the target source and the agents, each appended to ``procs`` as soon as it
     runs (so that a failure half-way still stops what started); returns the agents."""
     py = sys.executable
@@ -284,7 +295,7 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
             *specs.mock_args[i - 1]],
             out / "logs"))
     if opt.target == "mock":
-        src, ctl = specs.target_ports
+        src, ctl = specs.target_port, tracker_port
         procs.append(_spawn("mock_target", [
             py, "-m", "mock_vehicle", "--sysid", str(TARGET_SYSID), "--role", "target",
             "--config", opt.target_config or specs.config, "--autopilot", "px4",
@@ -301,7 +312,8 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
     for i in range(1, n + 1):
         agents.append(_spawn(f"agent_{i}", [
             py, "-m", "swarm", "agent", specs.config, "--agent", str(i), "--record",
-            str(out / "inputs" / f"agent_{i}.inputs"), *specs.agent_args[i - 1],
+            str(out / "inputs" / f"agent_{i}.inputs"), "--tlog",
+            str(out / "logs" / f"agent_{i}.tlog"), *specs.agent_args[i - 1],
             *opt.extra_agent_args, *(["--inject-stall", str(opt.stall[1]), str(opt.stall[2])]
                                      if opt.stall and opt.stall[0] == i else [])],
             out / "logs"))
@@ -340,12 +352,14 @@ class _Tracker:
     """The supervisor's MAVLink port to the tracker mock: MAV_CMD_MISSION_START at scenario
     time 0 (resent until acknowledged), as a mission would start the target moving."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self) -> None:
         os.environ.setdefault("MAVLINK20", "1")
         from pymavlink import mavutil
 
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+        # bound to a port of its own choosing now, before the processes get theirs
+        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
                                                source_component=190)
+        self.port = self.conn.port.getsockname()[1]
         self.started: float | None = None
         self._next = 0.0
 
@@ -386,8 +400,10 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     out = opt.out
     for sub in ("", "logs", "inputs", "zenoh"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    specs = (_bundle_specs(opt, n) if opt.bundles else _local_specs(opt, n, out))
+    # the supervisor's own sockets are bound before any port is handed out to the processes
     truth = TruthReceiver()
+    tracker = _Tracker() if opt.target == "mock" else None
+    specs = (_bundle_specs(opt, n) if opt.bundles else _local_specs(opt, n, out))
     procs: list[Proc] = []
     record_path = out / "recording.jsonl"
     killed_at = taken_at = None
@@ -399,7 +415,8 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
             rec = _Recorder(mesh, fh)
             mesh.subscribe(keys.everything(sc.name), impaired=False)
             mesh.watch_alive(keys.alive(sc.name, "*"))
-            agents = _spawn_swarm(opt, specs, n, truth.port, out, procs)
+            agents = _spawn_swarm(opt, specs, n, truth.port, out, procs,
+                                  tracker.port if tracker else 0)
             _wait_up(rec, procs, n, stop_requested, out)
             # arming and the 1 s prestream come first; copters climb to their layers before
             # the target starts moving (scenario time 0)
@@ -407,7 +424,6 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
             if opt.start:
                 mesh.put(keys.command(sc.name, "all"), msg.encode(msg.Command(
                     msg.SCHEMA_VERSION, 1, time.time(), "start", 0, epoch, "sitl")))
-            tracker = _Tracker(specs.target_ports[1]) if opt.target == "mock" else None
             while time.time() < epoch + opt.duration_s and not stop_requested.is_set():
                 rec.drain()
                 if tracker is not None and opt.start:
@@ -427,7 +443,6 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
             t_end = time.time()
             if tracker is not None:
                 target_started = tracker.started
-                tracker.close()
             rec.drain()
             ending = _end(opt, mesh, rec, truth, sc.name, agents) if opt.start else None
             _stop_all(agents)  # first: they hold their vehicles
@@ -435,6 +450,8 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     finally:
         _stop_all(procs)
         truth.close()
+        if tracker is not None:
+            tracker.close()
     summary = summarize_sitl(model, sc, truth.samples, epoch, t_end, rec, opt, out)
     summary["end"] = ending
     summary["target_source"] = ("tracker mock over MAVLink (GLOBAL_POSITION_INT)"

@@ -4,6 +4,7 @@ swarm/<name>/agent/<i>/state       AgentState, each agent, at control rate
 swarm/<name>/agent/<i>/telemetry   Telemetry, each agent, at a lower rate
 swarm/<name>/target/obs            TargetObs, the target tracker
 swarm/<name>/cmd/<i>, .../cmd/all  Command, the operator
+swarm/<name>/agent/<i>/ack         Ack, agent i's answer to each command
 swarm/<name>/alive/<i>             liveliness token of agent i (target: alive/target)
 swarm/<name>/time/<i>              queryable: agent i's clock, for offset estimation
 swarm/<name>/preflight/<i>         queryable: agent i's own preflight report (JSON)
@@ -24,6 +25,10 @@ def state(name: str, i: int | str) -> str:
 
 def telemetry(name: str, i: int | str) -> str:
     return f"swarm/{_check(name)}/agent/{i}/telemetry"
+
+
+def ack(name: str, i: int | str) -> str:
+    return f"swarm/{_check(name)}/agent/{i}/ack"
 
 
 def target_obs(name: str) -> str:

@@ -16,7 +16,7 @@ from swarm.errors import MessageError
 SCHEMA_VERSION = 1
 MAX_ABS_POSITION_M = 1e6
 MAX_SPEED_M_S = 200.0
-COMMANDS = ("start", "hold", "stop", "land", "rtl")
+COMMANDS = ("start", "hold", "stop", "land", "rtl", "estop")
 
 
 class AgentState(msgspec.Struct, tag="state"):
@@ -47,10 +47,24 @@ class Command(msgspec.Struct, tag="cmd"):
     version: int
     seq: int
     t_s: float
-    action: str  # start | hold | stop | land | rtl
+    action: str  # start | hold | stop | land | rtl | estop
     agent: int = 0  # 0 = all
     start_epoch_s: float = 0.0  # scenario t = 0 on the senders' clock (start only)
     sender: str = "operator"
+
+
+class Ack(msgspec.Struct, tag="ack"):
+    """An agent's answer to a command: accepted, or refused with the reason."""
+
+    version: int
+    agent: int
+    seq: int  # the command's
+    t_s: float  # the agent's clock when it answered
+    action: str
+    sender: str
+    accepted: bool
+    reason: str = ""  # why refused, or what it did ("duplicate: already accepted", ...)
+    phase: str = ""  # the agent's phase after the command
 
 
 class EdgeTelemetry(msgspec.Struct):
@@ -96,9 +110,18 @@ class Telemetry(msgspec.Struct, tag="telemetry"):
     fix_type: int = -1  # the own receiver's fix type, accuracy (m; 0 unknown), satellites
     h_acc_m: float = 0.0
     satellites: int = -1
+    # what the operator needs of the autopilot (swarm monitor): its mode and arming, battery,
+    # link quality, its last STATUSTEXT lines
+    autopilot_mode: str = ""
+    armed: bool = False
+    battery_v: float = 0.0  # 0 = not reported
+    battery_pct: float = -1.0  # -1 = not reported
+    link_age_s: float = -1.0  # since the autopilot's last heartbeat
+    link_loss_pct: float = -1.0
+    statustext: list[str] = []
 
 
-Message = AgentState | TargetObs | Command | Telemetry
+Message = AgentState | TargetObs | Command | Telemetry | Ack
 _decoder = msgspec.msgpack.Decoder(Message)
 _encoder = msgspec.msgpack.Encoder()
 
@@ -129,6 +152,8 @@ def validate(msg: Message) -> Message:
     elif isinstance(msg, Command) and (msg.action not in COMMANDS
                                        or not _finite(msg.t_s, msg.start_epoch_s)):
         raise MessageError(f"command {msg.action!r} is not one of {COMMANDS}")
+    elif isinstance(msg, Ack) and (msg.action not in COMMANDS or not _finite(msg.t_s)):
+        raise MessageError(f"ack of {msg.action!r}: not a command, or a non-finite time")
     return msg
 
 

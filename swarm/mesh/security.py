@@ -2,8 +2,9 @@
 
 Every peer carries the ACL (Zenoh enforces it on the node that holds it, on its own links;
 zenoh#2137). Subjects are certificate common names, which mutual TLS authenticates. Ingress:
-vehicle V may put only its own state, telemetry and liveliness keys; only the operator may put
-commands; everyone may subscribe to the swarm's keys. Egress is open (the receiving peer decides).
+vehicle V may put only its own state, telemetry, command acks and liveliness keys; only the
+operator may put commands; everyone may subscribe to the swarm's keys. Egress is open (the
+receiving peer decides).
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ def acl(name: str, vehicles: dict[str, int], operator: str = "operator",
         rules.append({"id": rid, "permission": "allow", "flows": ["ingress"],
                       "messages": ["put", "liveliness_token"],
                       "key_exprs": [keys.state(name, i), keys.telemetry(name, i),
-                                    keys.alive(name, i)]})
+                                    keys.ack(name, i), keys.alive(name, i)]})
         subjects.append({"id": f"vehicle-{cn}", "cert_common_names": [cn]})
         policies.append({"rules": [rid], "subjects": [f"vehicle-{cn}"]})
     return {"access_control": {"enabled": True, "default_permission": "deny", "rules": rules,

@@ -10,12 +10,15 @@ detection (no autopilot heartbeat for 3 s) and automatic recovery when heartbeat
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import queue
+import struct
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -33,16 +36,26 @@ HEARTBEAT_TIMEOUT_S = 3.0  # MAVSDK's value: no autopilot heartbeat this long = 
 STREAM_RETRY_S = 1.0  # no telemetry this long while heartbeats arrive: request the streams
 CLOCK_DRIFT = 2e-4  # s/s: more than two crystal clocks drift apart (100 ppm each)
 COMMAND_TIMEOUT_S = 0.5
+STATUSTEXT_KEPT = 100
 COMMAND_RETRIES = 3
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                     4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 
 
 class MavlinkHub:
-    """One pymavlink connection shared by the links of several vehicles."""
+    """One pymavlink connection shared by the links of several vehicles.
+
+    ``tlog``: a telemetry log of the link (pymavlink's format: an 8-byte big-endian microsecond
+    stamp before each message, what mavlogdump.py, MAVExplorer and QGroundControl read), with
+    both directions in it. ``gcs``: a pymavlink URL (e.g. udpout:192.168.1.10:14550) to which
+    everything the autopilot sends is forwarded and from which everything a ground station
+    sends goes on to the autopilot, so QGroundControl or MAVProxy can watch the vehicle while
+    the agent drives it (a signing autopilot rejects an unsigned ground station's messages).
+    """
 
     def __init__(self, url: str, baud: int = 57600, source_system: int = 255,
-                 signing_key: bytes | None = None) -> None:
+                 signing_key: bytes | None = None, tlog: str | None = None,
+                 gcs: str | None = None) -> None:
         self.url = url
         self.conn = mavutil.mavlink_connection(url, baud=baud, source_system=source_system,
                                                source_component=fl.MAV_COMP_ID_ONBOARD_COMPUTER,
@@ -52,8 +65,45 @@ class MavlinkHub:
         self._links: dict[int, MavlinkLink] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._tlog_lock = threading.Lock()
+        # written here, both directions (pymavlink's own logfile misses what a UDP link
+        # receives); a restarted agent appends
+        self.tlog = open(tlog, "ab") if tlog else None  # noqa: SIM115 - closed in close()
+        if self.tlog is not None:
+            self.conn.mav.set_send_callback(self._log)
+        self.gcs = (mavutil.mavlink_connection(gcs, source_system=source_system,
+                                               source_component=fl.MAV_COMP_ID_ONBOARD_COMPUTER)
+                    if gcs else None)
+        self.forwarded = [0, 0]  # messages to the ground station, from it
         self._thread = threading.Thread(target=self._read, name=f"mavlink-rx {url}", daemon=True)
         self._thread.start()
+        self._gcs_thread = None
+        if self.gcs is not None:
+            self._gcs_thread = threading.Thread(target=self._from_gcs, name="mavlink-gcs",
+                                                daemon=True)
+            self._gcs_thread.start()
+
+    def _log(self, m) -> None:
+        """One message into the .tlog: an 8-byte big-endian microsecond stamp, its bytes."""
+        with self._tlog_lock:
+            if self.tlog is not None and not self.tlog.closed:
+                self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + m.get_msgbuf())
+
+    def _from_gcs(self) -> None:
+        """The ground station's messages, as they are, on to the autopilot."""
+        while not self._stop.is_set():
+            try:
+                m = self.gcs.recv_match(blocking=True, timeout=0.2)
+            except (OSError, ConnectionError):
+                continue
+            if m is None or m.get_type() == "BAD_DATA":
+                continue
+            with self._lock:
+                try:
+                    self.conn.write(m.get_msgbuf())
+                    self.forwarded[1] += 1
+                except OSError as exc:
+                    log.debug("forward to %s failed: %s", self.url, exc)
 
     def register(self, link: MavlinkLink) -> None:
         self._links[link.sysid] = link
@@ -81,6 +131,14 @@ class MavlinkHub:
                 continue
             if msg is None or msg.get_type() == "BAD_DATA":
                 continue
+            if self.tlog is not None:
+                self._log(msg)
+            if self.gcs is not None:
+                try:
+                    self.gcs.write(msg.get_msgbuf())
+                    self.forwarded[0] += 1
+                except OSError:  # no ground station there (udpout before anyone listens)
+                    pass
             link = self._links.get(msg.get_srcSystem())
             if link is not None:
                 try:
@@ -92,6 +150,13 @@ class MavlinkHub:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
+        if self._gcs_thread is not None:
+            self._gcs_thread.join(timeout=2.0)
+            with contextlib.suppress(OSError):
+                self.gcs.close()
+        with self._tlog_lock:  # flushed and closed on every exit path
+            if self.tlog is not None and not self.tlog.closed:
+                self.tlog.close()
         try:
             self.conn.close()
         except OSError:
@@ -112,12 +177,14 @@ class MavlinkLink:
                  baud: int = 57600, signing_key: bytes | None = None,
                  setpoint_rate_hz: float = 20.0, watchdog_s: float = 0.1,
                  expect_kind: str | None = None,
-                 datum: frames.Datum = DEFAULT_DATUM) -> None:
+                 datum: frames.Datum = DEFAULT_DATUM, tlog: str | None = None,
+                 gcs: str | None = None) -> None:
         if hub is None and url is None:
             raise ValueError("give a connection url or a shared hub")
         self.sysid = sysid
         self._own_hub = hub is None
-        self.hub = hub or MavlinkHub(url, baud, sysid, signing_key)  # type: ignore[arg-type]
+        self.hub = hub or MavlinkHub(url, baud, sysid, signing_key,  # type: ignore[arg-type]
+                                     tlog=tlog, gcs=gcs)
         self.setpoint_rate_hz = setpoint_rate_hz
         self.flavour: fl.Flavour | None = None
         # what the fleet file and scenario say this vehicle is: "px4-copter", or "px4" / a
@@ -130,6 +197,7 @@ class MavlinkLink:
         self._home_amsl: float | None = None
         self._battery = math.nan  # percent
         self._gps = (-1, math.nan, -1)  # fix type, h_acc (m), satellites (GPS_RAW_INT)
+        self._battery_v = math.nan
         self._cv = threading.Condition()
         self._hb_t = -math.inf
         self._custom_mode: int | None = None
@@ -155,7 +223,7 @@ class MavlinkLink:
         self._was_ok = False
         self.lost_count = 0
         self.recovered_count = 0
-        self.statustexts: list[str] = []
+        self.statustexts: deque[str] = deque(maxlen=STATUSTEXT_KEPT)  # the newest ones
         self.params: dict[str, float] = {}
         self._mission: queue.Queue = queue.Queue()  # MISSION_* of the fence transfers
         self._origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN
@@ -207,6 +275,8 @@ class MavlinkLink:
             elif t == "SYS_STATUS":
                 self._battery = (float(msg.battery_remaining) if msg.battery_remaining >= 0
                                  else math.nan)
+                self._battery_v = (msg.voltage_battery / 1000.0
+                                   if msg.voltage_battery != 65535 else math.nan)
             elif t == "COMMAND_ACK":
                 for w in self._waiters:
                     if w.command == msg.command and msg.result != 5:  # 5 = IN_PROGRESS
@@ -352,7 +422,8 @@ class MavlinkLink:
             return VehicleState(self._tel_t, x, y, self._heading, vx, vy, self._armed, mode,
                                 now - self._hb_t <= HEARTBEAT_TIMEOUT_S, now - self._hb_t,
                                 mode == self.flavour.guided_mode, z, vz, self._on_ground(z),
-                                self._battery, *self._gps)
+                                self._battery, *self._gps, self._battery_v,
+                                float(self.hub.conn.packet_loss()))
 
     def _on_ground(self, z: float) -> bool:
         """EXTENDED_SYS_STATE's landed state; without one, a copter below 0.3 m."""

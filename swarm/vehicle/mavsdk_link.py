@@ -66,6 +66,7 @@ class MavsdkLink:
         self._pending: Future | None = None
         self._rover = False
         self._battery = math.nan
+        self._battery_v = math.nan
         self._fix = (-1, -1)  # GPS_RAW_INT fix type, satellites (-1: not reported)
         self._h_acc = math.nan  # m
         self.setpoint_errors = 0
@@ -190,6 +191,7 @@ class MavsdkLink:
         async for b in self.telemetry.subscribe_battery():  # percent, NaN if not reported
             with self._lock:
                 self._battery = float(b.remaining_percent)
+                self._battery_v = float(b.voltage_v)
 
     async def _watch_gps_info(self) -> None:
         async for g in self.telemetry.subscribe_gps_info():  # GPS_RAW_INT fix type, satellites
@@ -224,7 +226,8 @@ class MavsdkLink:
             return VehicleState(self._t, x, y, self._heading, vx, vy, self._armed, self._mode,
                                 age < 3.0, age, self._mode == "OFFBOARD",
                                 battery_pct=self._battery, fix_type=self._fix[0],
-                                h_acc_m=self._h_acc, satellites=self._fix[1])
+                                h_acc_m=self._h_acc, satellites=self._fix[1],
+                                battery_v=self._battery_v)
 
     def arm(self, timeout_s: float = 3.0) -> None:
         self._run(self.action.arm(), timeout_s)

@@ -31,6 +31,8 @@ class VehicleState:
     fix_type: int = -1  # GPS_RAW_INT fix type (swarm.gnss.FIX_*; -1: not reported)
     h_acc_m: float = math.nan  # GPS_RAW_INT h_acc: the receiver's horizontal accuracy, m
     satellites: int = -1
+    battery_v: float = math.nan  # SYS_STATUS voltage_battery, V (NaN: not reported)
+    link_loss_pct: float = math.nan  # MAVLink sequence gaps on the autopilot link, percent
 
 
 class VehicleLink(Protocol):

@@ -18,6 +18,18 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def free_udp_ports(k: int) -> list[int]:
+    """k distinct free UDP ports (bound at once: ports asked for one by one can repeat)."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(k)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
 def free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))

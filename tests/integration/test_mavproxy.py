@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from swarm.vehicle.mavlink_link import MavlinkLink
-from tests.integration.procs import free_udp_port, mock_vehicle, process
+from tests.integration.procs import free_udp_ports, mock_vehicle, process
 
 pytestmark = pytest.mark.integration
 
@@ -38,7 +38,7 @@ class Lines:
 def test_mavproxy_sees_mode_and_arming(tmp_path):
     exe = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
     assert exe, "MAVProxy is a dev dependency (pyproject.toml)"
-    gcs, agent = free_udp_port(), free_udp_port()
+    gcs, agent = free_udp_ports(2)
     with mock_vehicle(1, "ardupilot", [f"udpout:127.0.0.1:{gcs}", f"udpout:127.0.0.1:{agent}"]):
         with process([sys.executable, exe, f"--master=udpin:127.0.0.1:{gcs}", "--daemon",
                       "--non-interactive", "--default-modules=arm,mode,param",

@@ -154,24 +154,24 @@ def test_plain_gnss_with_limits_widened_for_it_keeps_every_limit(tmp_path):
 
 def test_a_target_leaving_the_fence_holds_the_swarm_inside_it(tmp_path):
     """The agents fly fence_exit.toml (its planned path stays inside); the tracker mock drives
-    the paper's faster target, which comes within the enclosing ring (6.15 m) of the fence at
-    about 22 s and leaves it at 28 s: every agent holds from 22 s, giving way to the target
-    inside the fence (controller rules 8, 9), every vehicle stays inside on ground truth, no
-    autopilot's breach action fires, and no limit is violated (the target edges' upper limits
-    released from 22 s, as the agents release them)."""
+    the paper's faster target, which comes within the agents' enclosing ring (9.21 m) of the
+    fence at about 19 s and leaves it at 28 s: every agent holds from 19 s, the ones in the
+    target's way getting off its line (controller rules 8, 9), every vehicle stays inside on
+    ground truth, no autopilot's breach action fires, and no limit is violated (the target
+    edges' upper limits released from 19 s, as the agents release them)."""
     cfg = ROOT / "tests" / "configs"
     out = tmp_path / "run"
     s = sitl(out, cfg / "fence_exit.toml", 40, "--autopilot", "mixed", "--target-config",
              str(cfg / "fence_exit_target.toml"))
     f = s["fence"]
-    assert f["enclosure_ended_s"] == pytest.approx(22.0, abs=1.5), f  # 6.15 m from the fence
+    assert f["enclosure_ended_s"] == pytest.approx(19.0, abs=1.5), f  # 9.21 m from the fence
     assert f["target_left_fence_s"] == pytest.approx(28.0, abs=1.5), f
     assert f["vehicles_inside"], f
     assert s["hard_constraints_ok"], s["first_violation"]
     for i in range(1, 6):
         log = (out / "logs" / f"agent_{i}.log").read_text()
         assert "fence of 4 vertices uploaded and read back" in log
-        assert "hold none -> fence_target: holding: target closer than 6.15 m to the " \
+        assert "hold none -> fence_target: holding: target closer than 9.21 m to the " \
             "geofence (the enclosure no longer fits)" in log
     modes = {i: {r["mode"] for r in _truth(out, i)} for i in range(1, 6)}
     assert all(m <= {"HOLD", "OFFBOARD", "GUIDED"} for m in modes.values()), modes
@@ -252,10 +252,17 @@ def test_monitor_shows_every_agent(tmp_path):
             args += ["--connect", e]
         r = subprocess.run(args, capture_output=True, text=True, timeout=60)
         assert r.returncode == 0, r.stderr
+        wrong = subprocess.run(args[:5] + ["no-such-swarm"] + args[6:], capture_output=True,
+                               text=True, timeout=60)
     rows = [ln for ln in r.stdout.splitlines() if ln.strip().startswith("│")]
     shown = {ln.split("│")[1].strip() for ln in rows}
     assert {"1", "2", "3", "4", "5"} <= shown, r.stdout
     assert "running" in r.stdout
+    # what the operator needs of each autopilot, and of the swarm
+    assert "OFFBOARD armed" in r.stdout and "fix 6 0.02 m" in r.stdout, r.stdout
+    assert "smallest margin" in r.stdout and "100 %" in r.stdout
+    # a wrong swarm name is not an empty table
+    assert wrong.returncode == 1 and "nothing heard from swarm 'no-such-swarm'" in wrong.stderr
     assert leftovers(str(out)) == []
 
 

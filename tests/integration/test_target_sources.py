@@ -22,7 +22,12 @@ from swarm.mesh import messages as msg  # noqa: E402
 from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config  # noqa: E402
 from swarm.vehicle.target_link import MavlinkTarget  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
-from tests.integration.procs import free_tcp_port, free_udp_port, process  # noqa: E402
+from tests.integration.procs import (  # noqa: E402
+    free_tcp_port,
+    free_udp_port,
+    free_udp_ports,
+    process,
+)
 
 pytestmark = pytest.mark.integration
 FIELD = ROOT / "configs" / "paper-field.toml"
@@ -46,7 +51,7 @@ def _fixes(src, n: int, timeout_s: float = 10.0) -> list:
 
 
 def test_a_tracker_over_mavlink_sits_until_its_mission_starts_then_moves():
-    src_port, ctl_port = free_udp_port(), free_udp_port()
+    src_port, ctl_port = free_udp_ports(2)
     with _tracker([src_port, ctl_port]):
         target = MavlinkTarget(f"udpin:127.0.0.1:{src_port}", 200, SITE, rate_hz=10.0)
         ctl = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ctl_port}", source_system=255)

@@ -29,7 +29,7 @@ NOGO = [
     ("nogo_heading", r"agent 2: initial heading error 140\.7 deg is not inside the bound 50"),
     ("nogo_infeasible", r"edge 1_2: desired length 5\.3730 m is not inside the hard limits"),
     ("nogo_fast_target", r"target too fast: \|v0\| up to 3\.35 m/s"),
-    ("fence_exit_target", r"target's planned path comes within .* of the fence at t = 22\.0 s"),
+    ("fence_exit_target", r"target's planned path comes within .* of the fence at t = 18\.4 s"),
 ]
 
 

@@ -165,7 +165,7 @@ def test_the_target_outside_the_fence_holds_every_agent():
     for k in range(1, 6):  # the target track restarts there (a jump beyond the gate)
         r = c.step(Inputs(0.05 * k, _own(x, y, t=0.05 * k), _everyone(m, 0.05 * k, outside)))
     assert (r.setpoint.v_m_s, r.setpoint.w_rad_s) == (0.0, 0.0)
-    assert "target closer than 6.15 m to the geofence (the enclosure no longer fits): " \
+    assert "target closer than 9.21 m to the geofence (the enclosure no longer fits): " \
         "holding inside it" in r.telemetry.reason
     assert r.telemetry.hold == "fence_target"
 
