@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import time
@@ -133,7 +134,8 @@ def test_a_gnss_glitch_is_rejected_then_held_and_the_run_says_which(tmp_path):
     assert {"rejecting", "glitch"} <= set(g["own_fix_states_s"]), g
     assert g["own_reports_rejected"] > 50
     log = (out / "logs" / "agent_2.log").read_text()
-    assert "own fix ok -> rejecting: own GNSS report 5.0" in log
+    # the jump against the dead-reckoned estimate: 5 m, give or take the RTK noise
+    assert re.search(r"own fix ok -> rejecting: own GNSS report (4\.9\d|5\.0\d) m off", log)
     assert "own fix rejecting -> glitch" in log and "own fix glitch -> ok" in log
     for i in ("1", "3", "4", "5"):  # the others never saw a jump
         assert set(s["agents"][i]["gnss"]["own_fix_states_s"]) == {"ok"}

@@ -131,7 +131,9 @@ def test_swarm_target_publishes_the_trackers_position_on_the_mesh():
             mesh.subscribe(keys.target_obs(sc.name), impaired=False)
             seen: list[msg.TargetObs] = []
             deadline = time.monotonic() + 20
-            while len(seen) < 5 and time.monotonic() < deadline:
+            # the accuracy comes with the tracker's first GPS_RAW_INT (1 Hz until the source's
+            # 5 Hz request is served): fixes before it say 0, not known
+            while (len(seen) < 5 or seen[-1].pos_std_m == 0.0) and time.monotonic() < deadline:
                 seen += [m for m in (msg.decode(d) for _, d in mesh.poll())
                          if isinstance(m, msg.TargetObs)]
                 time.sleep(0.02)  # the subscriber's queue: a bounded wait
