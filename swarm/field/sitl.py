@@ -44,7 +44,7 @@ LOG_RATE_HZ = 50.0
 END_TIMEOUT_S = 90.0  # land / stop: every vehicle disarmed on the ground within this
 
 
-def _free_ports(kind: int, k: int) -> list[int]:
+def free_ports(kind: int, k: int) -> list[int]:
     """k distinct free ports on 127.0.0.1, found by holding k sockets bound at once (ports
     asked for one at a time can repeat: the kernel may hand a released port out again, and
     two UDP sockets with SO_REUSEADDR on one port split its datagrams: found when agent 2 lost
@@ -165,7 +165,7 @@ def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
     """Unsecured loopback mesh: every process its own port, connected to all others."""
     names = [f"agent_{i}" for i in range(1, n + 1)] + ["target", "recorder"]
     eps = {nm: f"tcp/127.0.0.1:{p}"
-           for nm, p in zip(names, _free_ports(socket.SOCK_STREAM, len(names)))}
+           for nm, p in zip(names, free_ports(socket.SOCK_STREAM, len(names)))}
     (out / "zenoh").mkdir(exist_ok=True)
     cfgs = {}
     for nm in names:
@@ -173,7 +173,7 @@ def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
         path = out / "zenoh" / f"{nm}.json5"
         path.write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
         cfgs[nm] = path
-    *mav, target_src = _free_ports(socket.SOCK_DGRAM, n + 1)
+    *mav, target_src = free_ports(socket.SOCK_DGRAM, n + 1)
     aps = autopilots(opt.autopilot, n)
     drain = opt.battery_drain
     mocks: list[list[str] | None] = []
@@ -225,7 +225,7 @@ def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
                        e["SWARM_BACKEND"], "--zenoh", str(b / "zenoh.json5"), *key])
     used = {int(read_env(by_agent[i] / "agent.env")["SWARM_VEHICLE"].rsplit(":", 1)[1])
             for i in by_agent}
-    src = next(p for p in _free_ports(socket.SOCK_DGRAM, len(used) + 1) if p not in used)
+    src = next(p for p in free_ports(socket.SOCK_DGRAM, len(used) + 1) if p not in used)
     return _Specs(str(by_agent[1] / "scenario.toml"), mocks, agents,
                   root / "target" / "zenoh.json5", root / "operator" / "zenoh.json5", src)
 

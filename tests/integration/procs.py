@@ -9,6 +9,7 @@ import subprocess
 import sys
 from contextlib import contextmanager
 
+from swarm.field.sitl import free_ports
 from swarm.field.truth import TruthReceiver
 
 
@@ -20,14 +21,7 @@ def free_udp_port() -> int:
 
 def free_udp_ports(k: int) -> list[int]:
     """k distinct free UDP ports (bound at once: ports asked for one by one can repeat)."""
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(k)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+    return free_ports(socket.SOCK_DGRAM, k)
 
 
 def free_tcp_port() -> int:
