@@ -1,23 +1,27 @@
 #!/usr/bin/env bash
 # Install the swarm stack on a companion computer (Raspberry Pi OS, Ubuntu, Jetson Linux).
 #
-#   sudo deploy/install.sh [--bundle DIR] [--prefix /opt/swarm] [--skip-system]
+#   sudo deploy/install.sh [--bundle DIR] [--prefix /opt/swarm] [--wheels DIR] [--skip-system]
 #
-# Creates a virtual environment with the package, and (unless --skip-system) a `swarm` service
-# user in the dialout group (serial port to the autopilot), /etc/swarm/<vehicle> from a bundle
-# (private keys owner-only), and the systemd units. --skip-system does only the virtual
-# environment (CI runs it that way).
+# Creates a virtual environment with the package (Python 3.11+: PYTHON=python3.11 to choose
+# the interpreter; --wheels DIR installs offline from wheels downloaded beforehand, see
+# docs/field-guide.md), and (unless --skip-system) /usr/local/bin/swarm, a `swarm` service user
+# in the dialout group (serial port to the autopilot), /etc/swarm/<vehicle> from a bundle
+# (private keys readable by the service group only), and the systemd units, not enabled.
+# --skip-system does only the virtual environment (CI runs it that way).
 set -euo pipefail
 here="$(cd "$(dirname "$0")/.." && pwd)"
 prefix=/opt/swarm
 bundle=""
+wheels=""
 skip_system=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --prefix) prefix="$2"; shift 2 ;;
     --bundle) bundle="$2"; shift 2 ;;
+    --wheels) wheels="$(cd "$2" && pwd)"; shift 2 ;;
     --skip-system) skip_system=1; shift ;;
-    -h|--help) sed -n '2,10p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
     *) echo "install.sh: unknown option $1" >&2; exit 2 ;;
   esac
 done
@@ -26,8 +30,12 @@ py="${PYTHON:-python3}"
 echo "== virtual environment in $prefix/venv"
 mkdir -p "$prefix"
 "$py" -m venv "$prefix/venv"
-"$prefix/venv/bin/pip" install -q --upgrade pip
-"$prefix/venv/bin/pip" install -q "$here[field]"
+if [ -n "$wheels" ]; then  # offline: everything from the wheel folder, nothing from PyPI
+  "$prefix/venv/bin/pip" install -q --no-index --find-links "$wheels" "$here[field]"
+else
+  "$prefix/venv/bin/pip" install -q --upgrade pip
+  "$prefix/venv/bin/pip" install -q "$here[field]"
+fi
 "$prefix/venv/bin/swarm" --help > /dev/null
 echo "   swarm installed: $prefix/venv/bin/swarm"
 if [ "$skip_system" = 1 ]; then
@@ -35,6 +43,8 @@ if [ "$skip_system" = 1 ]; then
   exit 0
 fi
 if [ "$(id -u)" != 0 ]; then echo "install.sh: the system steps need root (or --skip-system)" >&2; exit 1; fi
+ln -sf "$prefix/venv/bin/swarm" /usr/local/bin/swarm
+echo "== /usr/local/bin/swarm -> $prefix/venv/bin/swarm"
 echo "== service user 'swarm' (dialout: serial access to the autopilot)"
 id swarm > /dev/null 2>&1 || useradd --system --home /var/lib/swarm --shell /usr/sbin/nologin swarm
 usermod -aG dialout swarm
@@ -55,4 +65,5 @@ echo "== systemd units"
 install -m 0644 "$here/deploy/swarm-agent@.service" "$here/deploy/swarm-router.service" \
   "$here/deploy/swarm-target.service" /etc/systemd/system/
 systemctl daemon-reload
-echo "done: systemctl enable --now swarm-agent@${name:-<vehicle>}; then run swarm preflight"
+echo "done. Next (docs/field-guide.md): swarm preflight /etc/swarm/${name:-<vehicle>}, and only"
+echo "when it says go: systemctl enable --now swarm-agent@${name:-<vehicle>}"

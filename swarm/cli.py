@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
 
 from swarm.errors import ConfigError, SwarmError
 
-EXIT_OK, EXIT_NOGO, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_NOGO, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -52,14 +53,15 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         plot.write_figures(res, args.out)
     keys = ("mode", "completed", "hard_constraints_ok", "min_hard_margin_m", "funnel_ok",
             "final_max_abs_distance_error_m", "max_abs_heading_error_deg",
-            "heading_settle_time_s", "final_max_velocity_error_mps", "converged")
+            "heading_settle_time_s", "final_max_velocity_error_mps", "converged",
+            "min_vehicle_distance_m", "collision_free")
     extra = ("funnel_relaxed_s", "saturated_fraction", "fallback_count")
     for k in keys + tuple(x for x in extra if x in summary):
         print(f"{k:32s} {json.dumps(summary[k])}")
     if res.message:
         print(f"note: {res.message}")
     print(f"wrote {Path(args.out) / 'summary.json'}")
-    return EXIT_OK if summary["hard_constraints_ok"] else EXIT_NOGO
+    return EXIT_OK if summary["hard_constraints_ok"] and summary["collision_free"] else EXIT_NOGO
 
 
 def _cmd_montecarlo(args: argparse.Namespace) -> int:
@@ -81,9 +83,12 @@ def _cmd_batch(args: argparse.Namespace) -> int:
 
 
 def _zenoh_arg(args: argparse.Namespace):
+    from swarm.mesh.zenoh_mesh import FileConfig, peer_config
+
     if args.zenoh:
+        if args.listen or args.connect:
+            return FileConfig(args.zenoh, args.listen, args.connect)
         return args.zenoh
-    from swarm.mesh.zenoh_mesh import peer_config
 
     return peer_config(args.listen or ["tcp/127.0.0.1:0"], args.connect or [])
 
@@ -162,12 +167,51 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
                                   if args.battery_drain else None,
                                   mock_params=args.mock_param, deafen=_fault(args.deafen),
                                   target=args.target, target_config=args.target_config,
-                                  gnss=args.gnss, gnss_faults=_gnss_faults(args.gnss_fault)))
-    for k in ("hard_constraints_ok", "min_hard_margin_m", "final_max_abs_distance_error_m",
-              "final_max_velocity_error_mps", "all_stopped_within_s", "recorded_messages"):
-        print(f"{k:32s} {json.dumps(s.get(k))}")
+                                  gnss=args.gnss, gnss_faults=_gnss_faults(args.gnss_fault),
+                                  progress=lambda line: print(f"sitl: {line}", file=sys.stderr,
+                                                              flush=True)))
+    for k in ("hard_constraints_ok", "min_hard_margin_m", "min_vehicle_distance_m",
+              "collision_free", "final_max_abs_distance_error_m", "final_max_velocity_error_mps",
+              "all_stopped_within_s", "recorded_messages"):
+        if k in s:
+            print(f"{k:32s} {json.dumps(s.get(k))}")
     print(f"wrote {Path(args.out) / 'summary.json'}")
-    return EXIT_OK if s["hard_constraints_ok"] else EXIT_NOGO
+    print(sitl_verdict(s, args.no_start))
+    if s.get("interrupted"):
+        return EXIT_INTERRUPTED
+    return EXIT_OK if s["hard_constraints_ok"] and s.get("collision_free", True) else EXIT_NOGO
+
+
+def sitl_verdict(s: dict, idle: bool = False) -> str:
+    """One line: did the run keep its limits and converge, and if not, why."""
+    from swarm.sim.summary import CONVERGED_DISTANCE_M, CONVERGED_HEADING_RAD
+
+    CONVERGED_HEADING_DEG = math.degrees(CONVERGED_HEADING_RAD)
+    if s.get("hard_constraints_ok") is None:
+        return f"verdict: no result ({s.get('message', 'interrupted')})"
+    head = "INTERRUPTED, " if s.get("interrupted") else ""
+    if not s["hard_constraints_ok"]:
+        why = s.get("first_violation") or s.get("message") or "see summary.json"
+        return f"verdict: {head}FAILED: a hard limit was broken: {why}"
+    if s.get("collision_free") is False:
+        return (f"verdict: {head}FAILED: a collision: vehicles {s['closest_vehicles']} came "
+                f"within {s['min_vehicle_distance_m']:.2f} m at t = {s['closest_at_s']:.2f} s "
+                f"(collision distance {s['collision_distance_m']:g} m)")
+    if idle:
+        return f"verdict: {head}idle run (--no-start): every limit kept"
+    err = s.get("final_max_abs_distance_error_m")
+    if s.get("converged"):
+        return (f"verdict: {head}converged: every limit kept, final distance errors <= "
+                f"{_fmt(err, 3)} m")
+    head_deg = s.get("final_max_heading_vs_target_deg")
+    return (f"verdict: {head}limits kept but NOT converged (wants distance errors < "
+            f"{CONVERGED_DISTANCE_M:g} m and headings within {CONVERGED_HEADING_DEG:g} deg): "
+            f"final largest distance error {_fmt(err, 3)} m, heading against the target's "
+            f"direction {_fmt(head_deg, 1)} deg")
+
+
+def _fmt(x: float | None, nd: int) -> str:
+    return "unknown" if x is None else f"{x:.{nd}f}"
 
 
 def _externals(items: list[str]) -> dict[int, str]:
@@ -195,7 +239,26 @@ def _fault(values: list[float] | None) -> tuple[int, float, float] | None:
 def _cmd_monitor(args: argparse.Namespace) -> int:
     from swarm.field import monitor
 
-    return monitor.run(args.swarm, _zenoh_arg(args), args.once)
+    if args.write_layout:
+        if not args.config:
+            raise SwarmError("--write-layout needs --config")
+        import json as _json
+
+        from swarm.config import load_scenario
+        from swarm.field.foxglove_view import layout
+        from swarm.scenario import build
+
+        text = _json.dumps(_json.loads(layout(build(load_scenario(args.config)))), indent=1)
+        Path(args.write_layout).write_text(text + "\n", encoding="utf-8")
+        print(f"wrote {args.write_layout}")
+        return EXIT_OK
+    name = args.swarm
+    if args.config and not name:
+        from swarm.config import load_scenario
+
+        name = load_scenario(args.config).name
+    return monitor.run(name or "paper-field", _zenoh_arg(args), args.once, args.config,
+                       args.foxglove, args.foxglove_host, args.mcap)
 
 
 def _cmd_keys(args: argparse.Namespace) -> int:
@@ -297,18 +360,31 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 
 def _add_zenoh(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--zenoh", help="Zenoh JSON5 config file (configs/zenoh/)")
+    p.add_argument("--zenoh", help="Zenoh JSON5 config file (configs/zenoh/, or a bundle's)")
     p.add_argument("--listen", action="append",
-                   help="Zenoh listen endpoint, e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--connect", action="append", help="Zenoh peer endpoint (repeatable)")
+                   help="Zenoh listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable; with "
+                        "--zenoh: replaces the file's, e.g. tls/127.0.0.1:0 for a second "
+                        "process on the operator's bundle)")
+    p.add_argument("--connect", action="append",
+                   help="Zenoh peer endpoint (repeatable; with --zenoh: replaces the file's)")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("swarm-enclose")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="swarm", description="Target-enclosing swarm stack.")
+    ap.add_argument("--version", action="version", version=f"swarm {_version()}")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     c = sub.add_parser("check", help="go/no-go report for a scenario config")
-    c.add_argument("config")
+    c.add_argument("config", help="the scenario file (TOML, e.g. configs/paper-field.toml)")
     c.add_argument("--mode", choices=("exact", "deployed"), default="exact",
                    help="deployed: initial heading errors beyond the bound are recovered")
     c.add_argument("--gnss", choices=("exact", "rtk", "gnss"),
@@ -316,25 +392,27 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_check)
 
     mc = sub.add_parser("montecarlo", help="write random feasible scenarios as TOML")
-    mc.add_argument("--count", type=int, required=True)
-    mc.add_argument("--seed", type=int, default=0)
-    mc.add_argument("--out", required=True)
-    mc.add_argument("--duration", type=float, default=60.0)
+    mc.add_argument("--count", type=int, required=True, help="how many scenarios")
+    mc.add_argument("--seed", type=int, default=0, help="seed of the generator")
+    mc.add_argument("--out", required=True, help="folder for the scenario files")
+    mc.add_argument("--duration", type=float, default=60.0, help="each scenario's duration, s")
     mc.set_defaults(func=_cmd_montecarlo)
 
     bt = sub.add_parser("batch", help="run every scenario in a folder; results.jsonl + report")
-    bt.add_argument("folder")
-    bt.add_argument("--mode", choices=("exact", "deployed"), default="deployed")
-    bt.add_argument("--out", required=True)
+    bt.add_argument("folder", help="folder of scenario files (swarm montecarlo --out)")
+    bt.add_argument("--mode", choices=("exact", "deployed"), default="deployed",
+                    help="simulator: the paper's law, or every agent's onboard core")
+    bt.add_argument("--out", required=True, help="folder for results.jsonl and the report")
     bt.add_argument("--jobs", type=int, default=2, help="worker processes")
     bt.set_defaults(func=_cmd_batch)
 
     ag = sub.add_parser("agent", help="the onboard agent of one vehicle")
-    ag.add_argument("config")
+    ag.add_argument("config", help="the scenario file (TOML, e.g. configs/paper-field.toml)")
     ag.add_argument("--agent", type=int, required=True, help="agent number 1..N")
     ag.add_argument("--vehicle", required=True,
                     help="autopilot connection: udpin:127.0.0.1:14541, /dev/ttyACM0, ...")
-    ag.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
+    ag.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
+                    help="vehicle link: pymavlink (every kind) or MAVSDK 4 (PX4 rovers)")
     ag.add_argument("--kind", default=os.environ.get("SWARM_FLAVOUR") or None,
                     help="what the vehicle must be: px4, ardupilot or a whole kind (px4-copter, "
                          "ardupilot-rover, ...); a contradicting HEARTBEAT is refused (env "
@@ -342,8 +420,10 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--sysid", type=int, help="MAVLink system id (default: the agent number)")
     ag.add_argument("--tlog", help="write a telemetry log of the autopilot link (.tlog: "
                                    "mavlogdump.py, MAVExplorer, QGroundControl read it)")
-    ag.add_argument("--gcs", help="forward the autopilot link to a ground station, e.g. "
-                                  "udpout:192.168.1.10:14550 (QGroundControl, MAVProxy)")
+    ag.add_argument("--gcs", default=os.environ.get("SWARM_GCS") or None,
+                    help="forward the autopilot link to a ground station, e.g. "
+                         "udpout:10.42.0.1:14551 (QGroundControl, MAVProxy; env SWARM_GCS, "
+                         "e.g. in the bundle's agent.env)")
     ag.add_argument("--signing-key", default=os.environ.get("SWARM_SIGNING_KEY") or None,
                     help="MAVLink 2 signing key file (pymavlink backend; env SWARM_SIGNING_KEY)")
     ag.add_argument("--baud", type=int, default=int(os.environ.get("SWARM_BAUD", "57600")),
@@ -355,13 +435,13 @@ def build_parser() -> argparse.ArgumentParser:
                          "control loop blocks for FOR_S s (the process and its threads live)")
     ag.add_argument("--inject-clock-offset", type=float, default=0.0,
                     help="fault injection for tests: run this agent's clock ahead by S seconds")
-    ag.add_argument("--log-level", default="INFO")
+    ag.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING or ERROR")
     _add_zenoh(ag)
     ag.set_defaults(func=_cmd_agent)
 
     tg = sub.add_parser("target", help="publish the target's position: a tracker over "
                                        "MAVLink or NMEA, or the configured motion")
-    tg.add_argument("config")
+    tg.add_argument("config", help="the scenario file (TOML, e.g. configs/paper-field.toml)")
     tg.add_argument("--source", default="script",
                     help="script (the configured motion), mavlink:URL (with --sysid) or "
                          "nmea:udp:HOST:PORT | nmea:tcp:HOST:PORT | nmea:DEVICE")
@@ -371,14 +451,15 @@ def build_parser() -> argparse.ArgumentParser:
     tg.add_argument("--noise", type=float, default=0.0, help="script: position noise std, m")
     tg.add_argument("--dropout", type=float, default=0.0,
                     help="script: fraction of samples not sent")
-    tg.add_argument("--seed", type=int, default=0)
-    tg.add_argument("--log-level", default="INFO")
+    tg.add_argument("--seed", type=int, default=0, help="script: seed of the noise")
+    tg.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING or ERROR")
     _add_zenoh(tg)
     tg.set_defaults(func=_cmd_target)
 
     cm = sub.add_parser("command", help="the operator's command to the swarm, with every "
                                         "agent's acknowledgement")
-    cm.add_argument("action", choices=("start", "hold", "land", "rtl", "stop", "estop"))
+    cm.add_argument("action", choices=("start", "hold", "land", "rtl", "stop", "estop"),
+                    help="what the agents do (docs/field-guide.md, step 9)")
     cm.add_argument("--agent", type=int, help="only this agent (default: all)")
     cm.add_argument("--config", help="the scenario: its name, and agents 1..N must all answer")
     cm.add_argument("--swarm", help="the swarm's name (without --config: the agents alive on "
@@ -390,10 +471,10 @@ def build_parser() -> argparse.ArgumentParser:
     cm.set_defaults(func=_cmd_command)
 
     si = sub.add_parser("sitl", help="the whole swarm locally against mock vehicles")
-    si.add_argument("config")
+    si.add_argument("config", help="the scenario file (TOML, e.g. configs/paper-field.toml)")
     si.add_argument("--duration", type=float, default=60.0, help="seconds after the start")
-    si.add_argument("--out", required=True)
-    si.add_argument("--plots", action="store_true")
+    si.add_argument("--out", required=True, help="output folder (summary, recording, logs)")
+    si.add_argument("--plots", action="store_true", help="also write the figures as PNG")
     si.add_argument("--autopilot", default="px4",
                     help="the mocks' autopilot: px4, ardupilot, mixed (alternating, agent 1 "
                          "px4) or a comma-separated list, one per agent")
@@ -442,11 +523,11 @@ def build_parser() -> argparse.ArgumentParser:
     ky = sub.add_parser("keys", help="fleet certificate authority and per-vehicle keys")
     ksub = ky.add_subparsers(dest="keys_cmd", required=True)
     ki = ksub.add_parser("init", help="create the fleet CA")
-    ki.add_argument("--dir", required=True)
-    ki.add_argument("--fleet", default="swarm fleet")
+    ki.add_argument("--dir", required=True, help="folder for the fleet CA (keep it private)")
+    ki.add_argument("--fleet", default="swarm fleet", help="the CA's name")
     kis = ksub.add_parser("issue", help="certificate + MAVLink signing key per name")
     kis.add_argument("names", nargs="+", help="vehicle ids (the certificate common names)")
-    kis.add_argument("--dir", required=True)
+    kis.add_argument("--dir", required=True, help="the fleet CA's folder (swarm keys init)")
     kis.add_argument("--address", action="append", help="IP address for the certificate")
     kp = ksub.add_parser("provision", help="put a bundle's MAVLink signing key into its "
                                            "ArduPilot autopilot (SETUP_SIGNING, trusted link)")
@@ -458,8 +539,8 @@ def build_parser() -> argparse.ArgumentParser:
     dp = sub.add_parser("deploy", help="per-vehicle bundles from a fleet file")
     dsub = dp.add_subparsers(dest="deploy_cmd", required=True)
     dr = dsub.add_parser("render", help="write one bundle per vehicle")
-    dr.add_argument("fleet")
-    dr.add_argument("--out", required=True)
+    dr.add_argument("fleet", help="fleet file (TOML, e.g. configs/fleet-local.toml)")
+    dr.add_argument("--out", required=True, help="folder for one bundle per vehicle")
     dr.add_argument("--keys", help="fleet key folder (default: OUT/fleet-keys, created)")
     dr.add_argument("--install-prefix", default="/etc/swarm",
                     help="where bundles will live on the vehicles (paths inside the configs)")
@@ -489,16 +570,30 @@ def build_parser() -> argparse.ArgumentParser:
     _add_zenoh(ro)
     ro.set_defaults(func=_cmd_router)
 
-    mo = sub.add_parser("monitor", help="live terminal view of a running swarm")
-    mo.add_argument("--swarm", default="paper-field", help="swarm name (scenario name)")
+    mo = sub.add_parser("monitor", help="live terminal view of a running swarm (keys send "
+                                        "commands), Foxglove live view, MCAP recording")
+    mo.add_argument("--swarm", help="swarm name (default: the --config's, else paper-field)")
+    mo.add_argument("--config", help="the scenario (needed for --foxglove and --mcap: site "
+                                     "datum, edges and limits)")
     mo.add_argument("--once", type=float, default=None,
-                    help="collect this many seconds, print one snapshot and exit")
+                    help="collect this many seconds, print one snapshot and exit (1 if no "
+                         "agent was heard)")
+    mo.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                    help="serve a live Foxglove WebSocket on PORT (default 8765; 0 = any free)")
+    mo.add_argument("--foxglove-host", default="127.0.0.1",
+                    help="address the Foxglove WebSocket binds (default 127.0.0.1; 0.0.0.0 "
+                         "only on a trusted operator network)")
+    mo.add_argument("--mcap", help="also record the Foxglove channels to this MCAP file")
+    mo.add_argument("--write-layout", metavar="FILE",
+                    help="write the Foxglove layout for --config's swarm to FILE and exit "
+                         "(configs/foxglove-layout.json is paper-field's)")
     _add_zenoh(mo)
     mo.set_defaults(func=_cmd_monitor)
 
     s = sub.add_parser("sim", help="simulate a scenario (exact law or deployed controller)")
-    s.add_argument("config")
-    s.add_argument("--mode", choices=("exact", "deployed"), default="exact")
+    s.add_argument("config", help="the scenario file (TOML, e.g. configs/paper-field.toml)")
+    s.add_argument("--mode", choices=("exact", "deployed"), default="exact",
+                   help="exact: the paper's law (LSODA); deployed: every agent's onboard core")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--duration", type=float, default=None, help="seconds (default: sim.duration)")
     s.add_argument("--plots", action="store_true", help="also write the paper's figures as PNG")
@@ -523,4 +618,4 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("swarm: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED

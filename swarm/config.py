@@ -7,6 +7,7 @@ file (``*_deg`` keys) and stored in radians where the name says ``_rad``.
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import math
 import tomllib
@@ -27,24 +28,33 @@ class _Table:
             raise ConfigError(path, f"expected a table, got {type(data).__name__}")
         self._data = dict(data)
         self._path = path
+        self._asked: set[str] = set()  # every key this table was asked for (for suggestions)
 
     def key(self, name: str) -> str:
         return f"{self._path}.{name}" if self._path else name
 
     def has(self, name: str) -> bool:
+        self._asked.add(name)
         return name in self._data
 
+    def _misspelt(self, name: str) -> str:
+        """', found X: a misspelling?' when an unread key here looks like ``name``."""
+        close = difflib.get_close_matches(name, list(self._data), n=1, cutoff=0.75)
+        return f" (found {close[0]!r}: a misspelling of {name!r}?)" if close else ""
+
     def raw(self, name: str, default: Any = ...) -> Any:
+        self._asked.add(name)
         if name not in self._data:
             if default is ...:
-                raise ConfigError(self.key(name), "missing key")
+                raise ConfigError(self.key(name), "missing key" + self._misspelt(name))
             return default
         return self._data.pop(name)
 
     def table(self, name: str, required: bool = True) -> _Table:
+        self._asked.add(name)
         if name not in self._data:
             if required:
-                raise ConfigError(self.key(name), "missing table")
+                raise ConfigError(self.key(name), "missing table" + self._misspelt(name))
             return _Table({}, self.key(name))
         return _Table(self._data.pop(name), self.key(name))
 
@@ -90,8 +100,11 @@ class _Table:
 
     def done(self) -> None:
         if self._data:
-            names = ", ".join(sorted(self._data))
-            raise ConfigError(self._path or "<top>", f"unknown key(s): {names}")
+            names = []
+            for k in sorted(self._data):
+                close = difflib.get_close_matches(k, sorted(self._asked), n=1, cutoff=0.75)
+                names.append(f"{k} (did you mean {close[0]}?)" if close else k)
+            raise ConfigError(self._path or "<top>", f"unknown key(s): {', '.join(names)}")
 
 
 def _number(v: Any, key: str, *, positive: bool = False, nonneg: bool = False) -> float:

@@ -52,6 +52,25 @@ class ScenarioModel:
         return self.d_max - self.margin
 
     @property
+    def collision_distance_m(self) -> float:
+        """Two vehicles closer than this have collided, edges or not: the smallest d_min of the
+        edges between vehicles (the target's d_min is a distance to keep from the target)."""
+        inter = self.edges[:, 1] != self.n
+        return float(np.min(self.d_min[inter] if np.any(inter) else self.d_min))
+
+    @property
+    def collision_lo_m(self) -> float:
+        """What rule 10 keeps between vehicles that share no edge: the collision distance plus
+        the GNSS margin of two vehicles (as ``d_lo`` of an edge between them), m."""
+        acc = self.scenario.gnss.accuracy_m
+        return self.collision_distance_m + float(gnss.edge_margin(acc, acc))
+
+    def others(self, i: int) -> list[int]:
+        """The vehicles (0..N-1) that are not agent i's neighbours and not i (rule 10)."""
+        nbrs = set(self.local_view(i).neighbours)
+        return [j for j in range(self.n) if j != i and j not in nbrs]
+
+    @property
     def fence_ring_m(self) -> float:
         """How far inside its fence the target must stay for the enclosure to fit, m: the
         largest desired target distance, the funnel's final width, the fence margin, and the

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -54,6 +54,7 @@ FEEDBACK_RATE = 1.0  # 1/s: and the feedback speed <= this rate times the larges
 RECOVERY_EXIT = 0.8  # leave heading recovery once |e| < RECOVERY_EXIT * e_bar
 SAFETY_SHARE = 0.5  # each end of an inter-agent edge may use this share of its margin per period
 SAFETY_FLOOR_M = 0.02  # keep at least this much of every margin after a period
+ORIENT_FLOOR_M = 1.0  # rule 11: an agent approaches the line of its triangle down to this (m)
 N_SPEED_CANDIDATES = 24  # grid of forward speeds the safety filter considers
 N_ARC_POINTS = 4  # points along the period's arc at which the filter checks
 RESPONSE_S = 0.1  # s: a vehicle reaches a new speed command this much later (first-order lag)
@@ -155,27 +156,63 @@ class Batch:
     target_idx: np.ndarray  # (K,)
     n_vertices: int
     mu: np.ndarray  # (M,) m
+    # rule 10: every other vehicle that is not a neighbour, kept at least coll_dmin away by the
+    # safety filter only (no law term): vertex of self, of the other, owner, distance (m)
+    coll_a: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
+    coll_b: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
+    coll_owner: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
+    coll_dmin: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    # rule 11: per edge, the side (+1 / -1) of the line target-neighbour the agent is on in
+    # the desired framework (0: a target edge, or no framework given: no constraint)
+    orient: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def make_batch(views: list[law.LocalView], d_min: np.ndarray, d_max: np.ndarray,
-               mu: float) -> Batch:
-    """Stack local views (one per agent) into one batch; d_min/d_max are global per edge."""
+               mu: float, others: list[int] | None = None,
+               collision_m: float = 0.0, p_star: np.ndarray | None = None) -> Batch:
+    """Stack local views (one per agent) into one batch; d_min/d_max are global per edge.
+
+    Each agent's vertex block is [self, neighbours..., target, others...]: ``others[k]``
+    vehicles that are not agent k's neighbours (default none), each kept ``collision_m`` away
+    (rule 10). ``p_star`` (N+1, 2), the desired framework with the target last, gives each
+    inter-agent edge the side of its triangle with the target that rule 11 keeps."""
     rows, owner, tgt, self_idx, target_idx, offs = [], [], [], [], [], []
+    ca, cb, co, orient = [], [], [], []
     off = 0
     for k, v in enumerate(views):
-        nv = len(v.neighbours) + 2
+        n_other = others[k] if others else 0
+        t_local = len(v.neighbours) + 1
         offs.append(off)
         rows.append(v.edge_rows)
         owner.append(np.full(v.edge_rows.size, k))
-        tgt.append(v.edges.b == nv - 1)
+        tgt.append(v.edges.b == t_local)
         self_idx.append(off)
-        target_idx.append(off + nv - 1)
-        off += nv
+        target_idx.append(off + t_local)
+        ca += [off] * n_other
+        cb += range(off + t_local + 1, off + t_local + 1 + n_other)
+        co += [k] * n_other
+        off += t_local + 1 + n_other
+        glob = (v.agent, *v.neighbours)  # local vertex -> agent index (target: t_local)
+        for la, lb in zip(v.edges.a, v.edges.b):
+            if p_star is None or lb == t_local or la == t_local:
+                orient.append(0.0)
+                continue
+            other = glob[lb] if la == 0 else glob[la]
+            orient.append(side(p_star[-1], p_star[other], p_star[v.agent]))
     cat = np.concatenate
     edges, heading = law.stack([v.edges for v in views], [v.heading for v in views], offs)
     r = cat(rows)
     return Batch(edges, heading, d_min[r], d_max[r], cat(owner), cat(tgt),
-                 np.array(self_idx), np.array(target_idx), off, np.full(r.size, float(mu)))
+                 np.array(self_idx), np.array(target_idx), off, np.full(r.size, float(mu)),
+                 np.array(ca, dtype=np.intp), np.array(cb, dtype=np.intp),
+                 np.array(co, dtype=np.intp), np.full(len(ca), float(collision_m)),
+                 np.array(orient, dtype=float))
+
+
+def side(p0: np.ndarray, q: np.ndarray, p: np.ndarray) -> float:
+    """+1 if p is left of the directed line p0 -> q, -1 if right, 0 on it."""
+    u, r = q - p0, p - p0
+    return float(np.sign(u[0] * r[1] - u[1] * r[0]))
 
 
 def concat_batches(batches: list[Batch]) -> Batch:
@@ -190,7 +227,11 @@ def concat_batches(batches: list[Batch]) -> Batch:
                  cat([b.is_target_edge for b in batches]),
                  cat([b.self_idx + o for b, o in zip(batches, v_off)]),
                  cat([b.target_idx + o for b, o in zip(batches, v_off)]),
-                 int(sum(b.n_vertices for b in batches)), cat([b.mu for b in batches]))
+                 int(sum(b.n_vertices for b in batches)), cat([b.mu for b in batches]),
+                 cat([b.coll_a + o for b, o in zip(batches, v_off)]),
+                 cat([b.coll_b + o for b, o in zip(batches, v_off)]),
+                 cat([b.coll_owner + o for b, o in zip(batches, k_off)]),
+                 cat([b.coll_dmin for b in batches]), cat([b.orient for b in batches]))
 
 
 class BatchController:
@@ -218,6 +259,7 @@ class BatchController:
         self.relaxed_s = np.zeros(k)
         self.reinit_count = np.zeros(k, dtype=int)
         self._released = np.zeros(m, dtype=bool)  # this step's released edges (rule 7)
+        self._coll_known = np.ones(batch.coll_b.size, dtype=bool)  # rule 10's heard-of
         # rule 8: (inclusion polygon (V, 2), agent rows, margin m) per fenced group
         self.fences: list[tuple[np.ndarray, np.ndarray, float]] = []
         self.fence_limited = np.zeros(k, dtype=bool)  # the fence cut this step's speed
@@ -342,6 +384,8 @@ class BatchController:
         reason[bad_n & ~bad & ~bad_t] = Reason.INVALID_NEIGHBOUR
         Pc = np.where(finite_v[:, None], P, 0.0)
         Pdc = np.where(finite_v[:, None], Pdot, 0.0)
+        # rule 10: a vehicle never heard of (or with a bad row) is not avoided, nor in the way
+        self._coll_known = finite_v[b.coll_b]
         d = edge_lengths(Pc, ep.a, ep.b)
         coincident = np.bincount(b.owner, d < 1e-9, K) > 0
         reason[coincident & (reason == Reason.NONE)] = Reason.COINCIDENT
@@ -505,6 +549,10 @@ class BatchController:
                                       theta[own] + w[own] * dt, own, lo_ok, hi_ok)
         starts = self._owner_starts
         ok = np.logical_and.reduceat(ok_edge, starts, axis=0)  # (K, C); owners are contiguous
+        ok_c, worst_c = self._collision_ok(P, ix, iy, cand, theta, w)
+        ok &= ok_c
+        ok_o, worst_o = self._orientation_ok(P, Pdot, ix, iy, cand, theta, w, frac)
+        ok &= ok_o
         on_line = np.ones_like(ok)  # candidates that keep inside the fence line itself
         if self.fences:
             in_fence, on_line = self._fence_ok(P, theta, w, cand, ix[:, -1], iy[:, -1])
@@ -517,7 +565,8 @@ class BatchController:
             d_max = np.where(self._released, np.inf, b.d_max)
             wm = np.min(np.minimum(dn - b.d_min[:, None, None], d_max[:, None, None] - dn),
                         axis=2)
-            worst = np.minimum.reduceat(wm, starts, axis=0)
+            worst = np.minimum(np.minimum(np.minimum.reduceat(wm, starts, axis=0), worst_c),
+                               worst_o)
         dist = np.abs(cand - v_nom[:, None])
         score = np.where(ok, dist, np.inf)
         best = np.argmin(score, axis=1)
@@ -535,6 +584,90 @@ class BatchController:
                               worst[rows, best] - LINE_PENALTY_M)
         return v, none_ok & ~skip, worst_best
 
+
+    def _collision_ok(self, P: np.ndarray, ix: np.ndarray, iy: np.ndarray, cand: np.ndarray,
+                      theta: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rule 10: (K, C) candidates that keep every other vehicle (not a neighbour) at least
+        its collision distance away, as an inter-agent d_min (own share of the margin, room to
+        stop), and (K, C) the worst margin to those distances along the arc. The paper's limits
+        bind only the edges; a rigid but not globally rigid framework can converge flipped,
+        with two vehicles that share no edge on one spot (seen in SITL: 1-5 at 0.11 m)."""
+        b = self.b
+        K, C = theta.size, cand.shape[1]
+        ok = np.ones((K, C), dtype=bool)
+        worst = np.full((K, C), np.inf)
+        if b.coll_a.size == 0:
+            return ok, worst
+        own = b.coll_owner
+        r0 = P[b.coll_a] - P[b.coll_b]  # (Mc, 2): the other held where it is (own share)
+        Ix, Iy = ix[own], iy[own]  # (Mc, S)
+        c0 = r0[:, 0] ** 2 + r0[:, 1] ** 2
+        c1 = 2.0 * (r0[:, 0, None] * Ix + r0[:, 1, None] * Iy)
+        c2 = Ix * Ix + Iy * Iy
+        V = cand[own][:, :, None]  # (Mc, C, 1)
+        dn2 = c0[:, None, None] + V * (c1[:, None, :] + V * c2[:, None, :])  # (Mc, C, S)
+        d = np.sqrt(c0)
+        lo_ok = d - SAFETY_SHARE * np.maximum(d - b.coll_dmin - SAFETY_FLOOR_M, 0.0)
+        r_end = np.broadcast_to(r0, (r0.shape[0], 2))
+        safe = (dn2.min(axis=2) >= (lo_ok**2)[:, None]) & self._room_to_stop(
+            r_end, Ix[:, -1], Iy[:, -1], V[..., 0], theta[own] + w[own] * self.lim.dt_s, own,
+            lo_ok, np.full(lo_ok.shape, np.inf))
+        known = self._coll_known
+        safe |= ~known[:, None]
+        np.logical_and.at(ok, own, safe)
+        margin = np.sqrt(np.maximum(dn2.min(axis=2), 0.0)) - b.coll_dmin[:, None]
+        np.minimum.at(worst, own, np.where(known[:, None], margin, np.inf))
+        return ok, worst
+
+    def _orientation_ok(self, P: np.ndarray, Pdot: np.ndarray, ix: np.ndarray, iy: np.ndarray,
+                        cand: np.ndarray, theta: np.ndarray, w: np.ndarray,
+                        frac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rule 11: (K, C) candidates that keep the agent on the desired side of the line from
+        the target through each formation neighbour. Two distances place an agent, and so does
+        their mirror image across that line; a vehicle that crosses it converges flipped, onto
+        a spot where the rest of the framework may put another vehicle (seen in SITL: flipped
+        at 3.8-7 s in 3 of 4 PX4 runs, never in the simulators). The agent may use its share of
+        the distance to the line per period down to ORIENT_FLOOR_M, with room to stop; the
+        neighbour's motion is its own share, the target's is predicted. An agent already on
+        the wrong side is left free to come back. Also (K, C) the worst distance to the line
+        along the arc and a stop, which the fallback weighs like a margin to a hard limit
+        (without it the fallback, blind to the line, drove two SITL vehicles across it)."""
+        b = self.b
+        K, C = theta.size, cand.shape[1]
+        ok = np.ones((K, C), dtype=bool)
+        worst = np.full((K, C), np.inf)
+        rows = np.flatnonzero(b.orient != 0.0) if b.orient.size else np.zeros(0, np.intp)
+        if rows.size == 0:
+            return ok, worst
+        ep = b.edges
+        own = b.owner[rows]
+        me = b.self_idx[own]
+        other = np.where(ep.a[rows] == me, ep.b[rows], ep.a[rows])
+        tv = b.target_idx[own]
+        sgn = b.orient[rows]
+        p0 = P[tv][:, None, :] + Pdot[tv][:, None, :] * frac[None, :, None]  # (R, S, 2)
+        u = P[other][:, None, :] - p0  # the line's direction from the target
+        un = np.maximum(np.hypot(u[..., 0], u[..., 1]), 1e-9)
+        r = P[me][:, None, :] - p0
+        # signed distance from the line, positive on the desired side: h = h0 + V h1
+        h0 = sgn[:, None] * (u[..., 0] * r[..., 1] - u[..., 1] * r[..., 0]) / un  # (R, S)
+        h1 = sgn[:, None] * (u[..., 0] * iy[own] - u[..., 1] * ix[own]) / un
+        u0 = P[other] - P[tv]
+        now = sgn * (u0[:, 0] * (P[me] - P[tv])[:, 1] - u0[:, 1] * (P[me] - P[tv])[:, 0]) \
+            / np.maximum(np.hypot(u0[:, 0], u0[:, 1]), 1e-9)
+        lo = now - SAFETY_SHARE * np.maximum(now - ORIENT_FLOOR_M, 0.0)
+        V = cand[own]  # (R, C)
+        h = h0[:, None, :] + V[:, :, None] * h1[:, None, :]  # (R, C, S)
+        # while stopping from the candidate speed: the heading's component toward the line
+        th_end = theta[own] + w[own] * self.lim.dt_s
+        n_x, n_y = -u[:, -1, 1] / un[:, -1], u[:, -1, 0] / un[:, -1]  # left normal of the line
+        toward = -sgn * (np.cos(th_end) * n_x + np.sin(th_end) * n_y)  # > 0: closing on it
+        stop = _stopping_distance(V, self.amax[own][:, None])
+        h_low = np.minimum(h.min(axis=2), h[..., -1] - stop * np.maximum(toward, 0.0)[:, None])
+        free = ~(now > 0.0)  # on the wrong side (or unknown): free to come back
+        np.logical_and.at(ok, own, (h_low >= lo[:, None]) | free[:, None])
+        np.minimum.at(worst, own, np.where(free[:, None], np.inf, h_low))
+        return ok, worst
 
     def _fence_ok(self, P: np.ndarray, theta: np.ndarray, w: np.ndarray, cand: np.ndarray,
                   ix_end: np.ndarray, iy_end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -75,3 +75,16 @@ def arc_step(x: float, y: float, theta: float, v: float, w: float,
 def turn_around_travel(target_speed_m_s, max_turn_rate_rad_s):
     """Distance (m) the target covers while a forward-only unicycle turns through pi."""
     return target_speed_m_s * math.pi / max_turn_rate_rad_s
+
+
+def closest_pairs(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The closest two of N vehicles at each of T instants, edges or not: (distance (T,) m,
+    i (T,), j (T,)) with i < j vehicle indices 0..N-1; p is (T, N, 2) m."""
+    n = p.shape[1]
+    if n < 2:
+        inf = np.full(p.shape[0], np.inf)
+        return inf, np.zeros(p.shape[0], int), np.zeros(p.shape[0], int)
+    ii, jj = np.triu_indices(n, 1)
+    gap = np.linalg.norm(p[:, ii] - p[:, jj], axis=-1)  # (T, N(N-1)/2)
+    k = np.argmin(gap, axis=1)
+    return gap[np.arange(p.shape[0]), k], ii[k], jj[k]

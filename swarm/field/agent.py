@@ -56,7 +56,7 @@ class AgentOptions:
     stall: tuple[float, float] | None = None  # fault injection: (after S s running, for D s)
     # the control loop blocks while the process and the link's transmit thread live
     kind: str | None = None  # the fleet file's vehicle kind ("px4", "px4-copter", ...)
-    tlog: str | None = None  # a telemetry log of the autopilot link (pymavlink backend)
+    tlog: str | None = None  # a telemetry log of the autopilot link (MAVSDK: received only)
     gcs: str | None = None  # forward the autopilot link to a ground station (pymavlink)
 
 
@@ -94,7 +94,7 @@ class Agent:
         except ValueError as exc:
             raise ConfigError("--kind", str(exc)) from None
         self.nbrs = self.core.neighbours
-        self.sources = set(self.nbrs) | {0}
+        self.sources = set(self.nbrs) | {0} | set(self.core.others)
         self.dt = 1.0 / sc.vehicle.control_rate_hz
         self.counters = inbox.Counters()
         self.gate = inbox.CommandGate()  # replay protection of the commands
@@ -123,11 +123,11 @@ class Agent:
         if self.opt.backend == "mavsdk":
             from swarm.vehicle.mavsdk_link import MavsdkLink
 
-            if self.opt.tlog or self.opt.gcs:
-                log.warning("agent %d: --tlog and --gcs need the pymavlink backend: ignored",
-                            self.i)
+            if self.opt.gcs:
+                log.warning("agent %d: --gcs needs the pymavlink backend: ignored", self.i)
             return MavsdkLink(self.opt.vehicle_url, sysid, self.opt.baud,
-                              watchdog_s=2.0 * self.dt, datum=self.opt.scenario.site.datum)
+                              watchdog_s=2.0 * self.dt, datum=self.opt.scenario.site.datum,
+                              tlog=self.opt.tlog)
         from swarm.vehicle.mavlink_link import MavlinkLink
 
         # the stream stops 2 control periods after the newest setpoint (the watchdog)
@@ -169,6 +169,9 @@ class Agent:
             mesh = stack.enter_context(ZenohMesh(self.opt.zenoh, imp))
             self.mesh = mesh
             for j in self.nbrs:
+                mesh.subscribe(keys.state(self.name, j))
+                mesh.watch_alive(keys.alive(self.name, j))
+            for j in self.core.others:  # rule 10: every vehicle is avoided, neighbour or not
                 mesh.subscribe(keys.state(self.name, j))
                 mesh.watch_alive(keys.alive(self.name, j))
             mesh.subscribe(keys.target_obs(self.name))
@@ -374,7 +377,7 @@ class Agent:
         c = self.counters
         t = msg.Telemetry(
             msg.SCHEMA_VERSION, self.i, self.tel_seq, now, tel.phase, tel.status, tel.reason,
-            [msg.EdgeTelemetry(e.name, e.d_m, e.margin_m) for e in tel.edges],
+            [msg.EdgeTelemetry(e.name, e.d_m, e.margin_m, e.err_m) for e in tel.edges],
             [msg.TrackTelemetry(tr.source, tr.age_s, tr.pos_std_m, tr.x_m, tr.y_m, now)
              for tr in tel.tracks if tr.state != "never_seen"],
             tel.funnel_relaxed_s, statistics.fmean(per) if per else math.nan,
@@ -389,5 +392,5 @@ class Agent:
             _or(st.battery_pct if st else math.nan, -1.0),
             st.heartbeat_age_s if st else -1.0,
             _or(st.link_loss_pct if st else math.nan, -1.0),
-            list(getattr(self.link, "statustexts", ()))[-STATUSTEXT_LINES:])
+            list(getattr(self.link, "statustexts", ()))[-STATUSTEXT_LINES:], tel.e_theta_rad)
         self.mesh.put(keys.telemetry(self.name, self.i), msg.encode(t))

@@ -13,6 +13,7 @@ each kind: copters land where they are, rovers stop and disarm.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,42 +39,53 @@ def send(name: str, zenoh_cfg, action: str, agent: int = 0, expected: list[int] 
          timeout_s: float = 5.0, lead_s: float = 1.5,
          sender: str = "operator") -> tuple[bool, list[Answer]]:
     """Send ``action`` and collect the answers; (every addressed agent accepted, answers)."""
-    if action not in msg.COMMANDS:
-        raise SwarmError(f"unknown action {action!r}: one of {', '.join(msg.COMMANDS)}")
     with ZenohMesh(zenoh_cfg) as mesh:
         mesh.subscribe(keys.ack(name, "*"), impaired=False)
-        if agent:
-            addressed = [agent]
-        elif expected:
-            addressed = list(expected)
-        else:
-            addressed = _alive_agents(mesh, name)
-            if not addressed:
-                raise SwarmError(f"no agent of swarm {name!r} is alive on the mesh (wrong "
-                                 f"--swarm or Zenoh endpoints?)")
-        t0 = time.time()
-        seq = int(t0 * 1000)  # rises from one operator command to the next
-        cmd = msg.Command(msg.SCHEMA_VERSION, seq, t0, action, agent,
-                          t0 + lead_s if action == "start" else 0.0, sender)
-        key = keys.command(name, agent or "all")
-        got: dict[int, msg.Ack] = {}
-        when: dict[int, float] = {}
-        deadline = time.monotonic() + timeout_s
-        next_put = 0.0
-        while time.monotonic() < deadline and len(got) < len(addressed):
-            if time.monotonic() >= next_put:
-                mesh.put(key, msg.encode(cmd))
-                next_put = time.monotonic() + REPEAT_S
-            for _, data in mesh.poll():
-                try:
-                    m = msg.decode(data)
-                except MessageError:
-                    continue
-                if isinstance(m, msg.Ack) and m.seq == seq and m.sender == sender and \
-                        m.agent in addressed and m.agent not in got:
-                    got[m.agent] = m
-                    when[m.agent] = time.time() - t0
-            time.sleep(0.01)  # the answers queue in the subscriber: a bounded wait
+        return send_on(mesh, name, action, agent, expected, timeout_s, lead_s, sender)
+
+
+def send_on(mesh: ZenohMesh, name: str, action: str, agent: int = 0,
+            expected: list[int] | None = None, timeout_s: float = 5.0, lead_s: float = 1.5,
+            sender: str = "operator",
+            observe: Callable[[str, bytes], None] | None = None) -> tuple[bool, list[Answer]]:
+    """``send`` on an open session subscribed to the acks; ``observe`` sees every other
+    sample that arrives meanwhile (the monitor keeps its view)."""
+    if action not in msg.COMMANDS:
+        raise SwarmError(f"unknown action {action!r}: one of {', '.join(msg.COMMANDS)}")
+    if agent:
+        addressed = [agent]
+    elif expected:
+        addressed = list(expected)
+    else:
+        addressed = _alive_agents(mesh, name)
+        if not addressed:
+            raise SwarmError(f"no agent of swarm {name!r} is alive on the mesh (wrong "
+                             f"--swarm or Zenoh endpoints?)")
+    t0 = time.time()
+    seq = int(t0 * 1000)  # rises from one operator command to the next
+    cmd = msg.Command(msg.SCHEMA_VERSION, seq, t0, action, agent,
+                      t0 + lead_s if action == "start" else 0.0, sender)
+    key = keys.command(name, agent or "all")
+    got: dict[int, msg.Ack] = {}
+    when: dict[int, float] = {}
+    deadline = time.monotonic() + timeout_s
+    next_put = 0.0
+    while time.monotonic() < deadline and len(got) < len(addressed):
+        if time.monotonic() >= next_put:
+            mesh.put(key, msg.encode(cmd))
+            next_put = time.monotonic() + REPEAT_S
+        for k, data in mesh.poll():
+            if observe is not None:
+                observe(k, data)
+            try:
+                m = msg.decode(data)
+            except MessageError:
+                continue
+            if isinstance(m, msg.Ack) and m.seq == seq and m.sender == sender and \
+                    m.agent in addressed and m.agent not in got:
+                got[m.agent] = m
+                when[m.agent] = time.time() - t0
+        time.sleep(0.01)  # the answers queue in the subscriber: a bounded wait
     answers = []
     for i in addressed:
         a = got.get(i)

@@ -54,7 +54,7 @@ def replay(run: Path, agent: int, config: str | None = None) -> ReplayResult:
         raise RecordingError(f"the recording is of agent {header.agent}, not {agent}")
     sc = load_scenario(config) if config else _stored_scenario(header)
     core = OnboardCore(build(sc), agent)
-    sources = set(core.neighbours) | {0}
+    sources = set(core.neighbours) | {0} | set(core.others)
     counters = inbox.Counters()
     gate = inbox.CommandGate()  # the agent's replay protection, from the same start
     ts, rec, out = [], [], []

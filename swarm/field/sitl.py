@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -94,8 +95,10 @@ class SitlOptions:
     target_config: str | None = None  # the target mock drives this scenario's motion instead
     gnss: str | None = None  # the mocks' receiver preset (default: the scenario's)
     gnss_faults: list[tuple[int, str]] = field(default_factory=list)  # (vehicle, fault)
+    progress: Callable[[str], None] | None = None  # a line every PROGRESS_S while it runs
 
 
+PROGRESS_S = 10.0
 START_LEAD_S = 1.5  # arming and the 1 s prestream before scenario time 0
 TARGET_SYSID = 200  # the target tracker mock's MAVLink system id
 TAKEOFF_RATE_M_S = 1.0  # the slowest climb we plan for (PX4 MPC_TKO_SPEED is 1.5)
@@ -257,6 +260,7 @@ class _Recorder:
         self.telemetry: dict[int, dict] = {}
         self.states: dict[int, list[dict]] = {}  # each agent's published own states
         self.own_fix: dict[int, dict[str, float]] = {}  # agent -> own-fix state -> first seen
+        self.start_epoch: float | None = None  # of the newest start command seen on the mesh
 
     def drain(self) -> None:
         now = time.time()
@@ -272,6 +276,8 @@ class _Recorder:
                     body.get("own_fix", "ok"), now)
             elif body["type"] == "AgentState":
                 self.states.setdefault(body["agent"], []).append({**body, "rx": now})
+            elif body["type"] == "Command" and body["action"] == "start":
+                self.start_epoch = body["start_epoch_s"]
             self.fh.write(json.dumps({"rx": now, "key": key, "msg": body}) + "\n")
             self.lines += 1
         for key, alive in self.mesh.alive_events():
@@ -380,17 +386,47 @@ class _Tracker:
 
 
 def _wait_up(rec: _Recorder, procs: list[Proc], n: int, stop: threading.Event,
-             out: Path) -> None:
-    """Until every agent's and the target's liveliness token is seen (60 s at most)."""
+             out: Path) -> bool:
+    """Until every agent's and the target's liveliness token is seen (60 s at most); False
+    if the run was interrupted (SIGINT, SIGTERM) before."""
     deadline = time.monotonic() + 60.0
     want = {str(i) for i in range(1, n + 1)} | {"target"}
     while not want <= set(rec.first_seen):
         rec.drain()
+        if stop.is_set():
+            return False
         dead = [p.name for p in procs if p.popen.poll() is not None]
-        if dead or time.monotonic() > deadline or stop.is_set():
+        if dead or time.monotonic() > deadline:
             raise SwarmError(f"swarm did not come up (dead: {dead}, alive: "
                              f"{sorted(rec.first_seen)}); see {out / 'logs'}")
         time.sleep(0.05)  # the supervisor's own pacing
+    return True
+
+
+def monitor_command(config: str | Path, recorder: str | Path, secure: bool) -> str:
+    """The exact ``swarm monitor`` command that watches a run: the recorder's Zenoh config
+    (with bundles the operator's identity) with a listen port of its own."""
+    return (f"swarm monitor --config {config} --zenoh {recorder} "
+            f"--listen {'tls' if secure else 'tcp'}/127.0.0.1:0")
+
+
+def progress_line(t_s: float, rec: _Recorder) -> str:
+    """One line of how the run goes, from the agents' newest telemetry."""
+    tel = rec.telemetry
+    phases: dict[str, int] = {}
+    worst, err = None, 0.0
+    for body in tel.values():
+        phases[body["mode"]] = phases.get(body["mode"], 0) + 1
+        for e in body.get("edges", []):
+            if worst is None or e["margin_m"] < worst[1]:
+                worst = (e["name"], e["margin_m"])
+            err = max(err, abs(e.get("err_m", 0.0)))
+    ph = ", ".join(f"{v} {k}" for k, v in sorted(phases.items())) or "no telemetry"
+    line = f"t = {t_s:5.0f} s: {ph}"
+    if worst is not None:
+        line += (f"; smallest margin {worst[1]:.2f} m ({worst[0]}), largest distance error "
+                 f"{err:.2f} m")
+    return line
 
 
 def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
@@ -417,17 +453,30 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
             mesh.watch_alive(keys.alive(sc.name, "*"))
             agents = _spawn_swarm(opt, specs, n, truth.port, out, procs,
                                   tracker.port if tracker else 0)
-            _wait_up(rec, procs, n, stop_requested, out)
+            say = opt.progress or (lambda line: None)
+            say(f"starting {n} agents, {n} mock vehicles and the target; logs in {out / 'logs'}")
+            if not _wait_up(rec, procs, n, stop_requested, out):
+                say("interrupted before the swarm came up: stopping every process")
+                _stop_all(procs)
+                return _interrupted_summary(out, procs)
+            say(f"swarm up; watch it with: "
+                f"{monitor_command(specs.config, specs.recorder, bool(opt.bundles))}")
             # arming and the 1 s prestream come first; copters climb to their layers before
             # the target starts moving (scenario time 0)
             epoch = time.time() + START_LEAD_S + takeoff_allowance_s(sc)
             if opt.start:
                 mesh.put(keys.command(sc.name, "all"), msg.encode(msg.Command(
                     msg.SCHEMA_VERSION, 1, time.time(), "start", 0, epoch, "sitl")))
+            next_say = epoch + PROGRESS_S
             while time.time() < epoch + opt.duration_s and not stop_requested.is_set():
                 rec.drain()
+                if time.time() >= next_say:
+                    say(progress_line(time.time() - epoch, rec))
+                    next_say += PROGRESS_S
                 if tracker is not None and opt.start:
                     tracker.start_at(epoch)
+                elif tracker is not None and rec.start_epoch:  # idle: the operator's start
+                    tracker.start_at(rec.start_epoch)
                 if opt.kill_agent and killed_at is None and \
                         time.time() >= epoch + opt.kill_at_s:
                     os.killpg(agents[opt.kill_agent - 1].popen.pid, signal.SIGKILL)
@@ -441,6 +490,9 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                     taken_at = time.time()
                 time.sleep(0.02)
             t_end = time.time()
+            interrupted = stop_requested.is_set()
+            if interrupted:
+                say(f"interrupted at t = {t_end - epoch:.1f} s: ending the run ({opt.end})")
             if tracker is not None:
                 target_started = tracker.started
             rec.drain()
@@ -454,6 +506,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
             tracker.close()
     summary = summarize_sitl(model, sc, truth.samples, epoch, t_end, rec, opt, out)
     summary["end"] = ending
+    summary["interrupted"] = interrupted
     summary["target_source"] = ("tracker mock over MAVLink (GLOBAL_POSITION_INT)"
                                 if opt.target == "mock" else "scripted motion (swarm target)")
     if opt.target == "mock":
@@ -477,6 +530,23 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     if opt.takeover:
         summary["takeover_vehicle"] = opt.takeover
         summary["takeover_at_s"] = (taken_at - epoch) if taken_at else None
+    from swarm.field.foxglove_view import recording_to_mcap
+
+    summary["mcap"] = str(out / "run.mcap")  # the recording as Foxglove channels
+    summary["mcap_messages"] = recording_to_mcap(model, record_path, out / "run.mcap")
+    with open(out / "summary.json", "w", encoding="utf-8") as fh:
+        json.dump(summary, fh, indent=2, default=float)
+        fh.write("\n")
+    return summary
+
+
+def _interrupted_summary(out: Path, procs: list[Proc]) -> dict[str, Any]:
+    """What a run interrupted before the swarm came up leaves: no result, every process
+    stopped."""
+    summary = {"interrupted": True, "hard_constraints_ok": None, "converged": None,
+               "message": "interrupted before the swarm came up",
+               "processes": {p.name: {"stopped_in_s": p.stopped_in_s, "killed": p.killed,
+                                      "returncode": p.popen.returncode} for p in procs}}
     with open(out / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(summary, fh, indent=2, default=float)
         fh.write("\n")

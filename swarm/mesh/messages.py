@@ -70,7 +70,8 @@ class Ack(msgspec.Struct, tag="ack"):
 class EdgeTelemetry(msgspec.Struct):
     name: str
     d_m: float
-    margin_m: float
+    margin_m: float  # to the nearer hard limit, m
+    err_m: float = 0.0  # distance error d - d*, m
 
 
 class TrackTelemetry(msgspec.Struct):
@@ -119,6 +120,7 @@ class Telemetry(msgspec.Struct, tag="telemetry"):
     link_age_s: float = -1.0  # since the autopilot's last heartbeat
     link_loss_pct: float = -1.0
     statustext: list[str] = []
+    heading_err_rad: float = math.nan  # the controller's e_theta (NaN: no law step)
 
 
 Message = AgentState | TargetObs | Command | Telemetry | Ack

@@ -35,6 +35,16 @@ class Impairment:
     seed: int = 0
 
 
+@dataclass(frozen=True)
+class FileConfig:
+    """A JSON5 config file whose endpoints are replaced (e.g. a second operator process on a
+    bundle's config: its own listen port, the same certificate and ACL)."""
+
+    path: str | Path
+    listen: list[str] | None = None
+    connect: list[str] | None = None
+
+
 def peer_config(listen: list[str], connect: list[str], lease_ms: int = 1000,
                 multicast: bool = False, extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """A peer-mode config with explicit endpoints, multicast scouting off, a short lease."""
@@ -85,8 +95,13 @@ class DeferredQueries:
 class ZenohMesh:
     """One Zenoh session: publish bytes, subscribe into an inbox, liveliness in and out."""
 
-    def __init__(self, config: dict[str, Any] | str | Path,
+    def __init__(self, config: dict[str, Any] | str | Path | FileConfig,
                  impairment: Impairment | None = None) -> None:
+        self._override: dict[str, list[str]] = {}
+        if isinstance(config, FileConfig):
+            self._override = {k: v for k, v in (("listen", config.listen),
+                                                ("connect", config.connect)) if v}
+            config = config.path
         self.config = config
         self.imp = impairment or Impairment()
         self._rng = random.Random(self.imp.seed)
@@ -107,6 +122,8 @@ class ZenohMesh:
                 cfg = zenoh.Config.from_json5(json.dumps(self.config))
             else:  # a JSON5 file (configs/zenoh/*.json5 or a rendered bundle's)
                 cfg = zenoh.Config.from_file(str(self.config))
+            for section, endpoints in self._override.items():
+                cfg.insert_json5(f"{section}/endpoints", json.dumps(endpoints))
         except Exception as exc:  # zenoh raises ZError naming the offending key
             raise ConfigError(str(self.config) if not isinstance(self.config, dict) else "zenoh",
                               f"invalid Zenoh config: {exc}") from None

@@ -105,6 +105,8 @@ class BatchCore:
             raise ValueError(f"one batch needs one control rate, got {sorted(rates)}")
         self.dt = 1.0 / rates.pop()
         batches, self.views, sources, stale = [], [], [], []
+        self.others: list[list[int]] = []  # per agent: the vehicles (1..N) rule 10 avoids
+        coll_only: list[bool] = []  # per track: a vehicle tracked only to be avoided
         vmax, wmax, amax, layer, copter, climb, acc = [], [], [], [], [], [], []
         r_cfg = []
         self.fences: list[tuple[np.ndarray, np.ndarray, float]] = []  # polygon, agents, margin
@@ -120,12 +122,18 @@ class BatchCore:
             k0 += len(idx)
             acc += [g.accuracy_m] * len(idx)
             views = [m.local_view(i) for i in idx]
-            batches.append(ctl.make_batch(views, m.d_lo, m.d_hi, m.scenario.control.mu_m))
-            for v in views:
+            others = [m.others(i) for i in idx]  # rule 10: avoided, no edge
+            batches.append(ctl.make_batch(views, m.d_lo, m.d_hi, m.scenario.control.mu_m,
+                                          [len(o) for o in others], m.collision_lo_m,
+                                          m.p_star))
+            for v, oth in zip(views, others):
                 self.views.append(v)
-                sources += [j + 1 for j in v.neighbours] + [0]
-                r_cfg += [g.accuracy_m] * len(v.neighbours) + [g.target_accuracy_m]
-                stale += [m.scenario.sensing.stale_after_s] * (len(v.neighbours) + 1)
+                self.others.append([j + 1 for j in oth])
+                sources += [j + 1 for j in v.neighbours] + [0] + [j + 1 for j in oth]
+                coll_only += [False] * (len(v.neighbours) + 1) + [True] * len(oth)
+                r_cfg += ([g.accuracy_m] * len(v.neighbours) + [g.target_accuracy_m]
+                          + [g.accuracy_m] * len(oth))
+                stale += [m.scenario.sensing.stale_after_s] * (len(v.neighbours) + 1 + len(oth))
             vmax += [m.scenario.vehicle.max_speed_m_s] * len(idx)
             wmax += [m.scenario.vehicle.max_turn_rate_rad_s] * len(idx)
             amax += [m.scenario.vehicle.max_accel_m_s2] * len(idx)
@@ -145,6 +153,7 @@ class BatchCore:
         self.track_owner = vertex_owner[self.track_vertex]
         self.track_source = np.array(sources, dtype=np.intp)  # agent number, 0 = target
         self.track_is_target = self.track_source == 0
+        self.track_coll_only = np.array(coll_only, dtype=bool)
         self.stale_after = np.array(stale)
         T = self.track_vertex.size
         noise = {k: np.where(self.track_is_target, TARGET_NOISE[k], NEIGHBOUR_NOISE[k])
@@ -191,7 +200,10 @@ class BatchCore:
         tr = self.tracks
         now_t = np.broadcast_to(np.asarray(inp.now, dtype=float), (K,))[self.track_owner]
         states = policy.track_states(tr.initialised, self.left, tr.age(now_t), self.stale_after)
-        hold = policy.hold_causes(states, self.track_is_target, self.track_owner, K)
+        # a vehicle tracked only to be avoided (rule 10) never makes an agent hold: not heard
+        # of, it is not avoided (it may be out of radio range, or not started)
+        hold = policy.hold_causes(np.where(self.track_coll_only, TrackState.FRESH, states),
+                                  self.track_is_target, self.track_owner, K)
         P, Pd = self._vertices(inp, states, now_t)
         hold = np.where((hold == policy.HOLD_NONE) & (own_fix != ownfix.OK),
                         policy.HOLD_OWN_FIX, hold).astype(np.int8)
@@ -304,7 +316,8 @@ class BatchCore:
 class EdgeView:
     name: str
     d_m: float
-    margin_m: float
+    margin_m: float  # to the nearer hard limit, m
+    err_m: float = 0.0  # distance error d - d*, m
 
 
 @dataclass(frozen=True)
@@ -356,6 +369,7 @@ class OnboardCore:
         self.agent = agent
         self.batch = BatchCore([(model, [agent - 1])])
         self.neighbours = [j + 1 for j in self.batch.views[0].neighbours]
+        self.others = self.batch.others[0]  # tracked only to be avoided (rule 10)
         self._track_of = {int(s): k for k, s in enumerate(self.batch.track_source)}
         self.last: StepResult | None = None
 
@@ -424,7 +438,8 @@ class OnboardCore:
             d = float(np.hypot(*(out.P[a] - out.P[bb])))
             if math.isfinite(d):
                 edges.append(EdgeView(self.model.names[r], d, float(min(
-                    d - self.model.d_min[r], self.model.d_max[r] - d))))
+                    d - self.model.d_min[r], self.model.d_max[r] - d)),
+                    d - float(self.model.d_star[r])))
         return CoreTelemetry(Phase(int(out.phase[0])).name.lower(),
                              ctl.Status(int(out.status[0])).name.lower(),
                              self._reason(inp, out), float(out.e_theta[0]), tuple(edges), tracks,
@@ -464,7 +479,9 @@ class OnboardCore:
                     Phase.RETURNING: f"returning to launch: {z:.1f} m"}[phase]
         parts = []
         bc = self.batch
-        for s, st in zip(bc.track_source, out.track_state):
+        for s, st, coll in zip(bc.track_source, out.track_state, bc.track_coll_only):
+            if coll:  # avoided only (rule 10): its loss does not change what the agent does
+                continue
             what = "target" if s == 0 else f"neighbour {s}"
             st = TrackState(int(st))
             if st == TrackState.NEVER_SEEN:

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm.core.geometry import closest_pairs
 from swarm.sim.result import SimResult, Trajectory
 
 HEADING_SETTLE_RAD = math.radians(0.1)  # heading_settle_time_s threshold
@@ -69,6 +70,18 @@ def summarize(res: SimResult) -> dict[str, Any]:
         "converged": bool(res.completed and final_dist < CONVERGED_DISTANCE_M
                           and min(final_head, final_vs_target) < CONVERGED_HEADING_RAD),
     }
+    # every pair of vehicles, edges or not: the paper's limits bind only the edges, and a
+    # framework that is rigid but not globally rigid can converge flipped onto a vehicle
+    closest, ci, cj = closest_pairs(tr.p)
+    k = int(np.argmin(closest)) if closest.size else 0
+    coll = m.collision_distance_m
+    summary.update({
+        "min_vehicle_distance_m": _finite(float(closest[k])) if closest.size else None,
+        "closest_vehicles": f"{ci[k] + 1}-{cj[k] + 1}" if closest.size else None,
+        "closest_at_s": float(tr.t[k]) if closest.size else None,
+        "collision_distance_m": coll,
+        "collision_free": bool(closest.size == 0 or float(np.min(closest)) >= coll),
+    })
     summary.update(res.extras)
     return summary
 

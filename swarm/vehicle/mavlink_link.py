@@ -28,7 +28,7 @@ from swarm.config import DEFAULT_DATUM  # noqa: E402
 from swarm.errors import LinkError  # noqa: E402
 from swarm.vehicle import fence_items, frames  # noqa: E402
 from swarm.vehicle import flavours as fl  # noqa: E402
-from swarm.vehicle.ports import VehicleState  # noqa: E402
+from swarm.vehicle.ports import STATUSTEXT_KEPT, VehicleState  # noqa: E402
 
 log = logging.getLogger("swarm.vehicle")
 
@@ -36,7 +36,6 @@ HEARTBEAT_TIMEOUT_S = 3.0  # MAVSDK's value: no autopilot heartbeat this long = 
 STREAM_RETRY_S = 1.0  # no telemetry this long while heartbeats arrive: request the streams
 CLOCK_DRIFT = 2e-4  # s/s: more than two crystal clocks drift apart (100 ppm each)
 COMMAND_TIMEOUT_S = 0.5
-STATUSTEXT_KEPT = 100
 COMMAND_RETRIES = 3
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                     4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}

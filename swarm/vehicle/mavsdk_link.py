@@ -13,13 +13,14 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from concurrent.futures import Future
 
 from swarm.config import DEFAULT_DATUM
 from swarm.errors import LinkError
 from swarm.vehicle import flavours as fl
 from swarm.vehicle import frames
-from swarm.vehicle.ports import VehicleState
+from swarm.vehicle.ports import STATUSTEXT_KEPT, VehicleState
 
 log = logging.getLogger("swarm.vehicle")
 
@@ -45,7 +46,7 @@ class MavsdkLink:
 
     def __init__(self, url: str, sysid: int = 1, baud: int = 57600,
                  watchdog_s: float = math.inf,
-                 datum: frames.Datum = DEFAULT_DATUM) -> None:
+                 datum: frames.Datum = DEFAULT_DATUM, tlog: str | None = None) -> None:
         self.url = mavsdk_url(url, baud)
         self.datum = datum
         self.sysid = sysid
@@ -57,6 +58,8 @@ class MavsdkLink:
         self._sdk = None
         self._system = None
         self._lock = threading.Lock()
+        self.tlog = TlogWriter(tlog) if tlog else None
+        self.statustexts: deque[str] = deque(maxlen=STATUSTEXT_KEPT)  # the newest ones
         self._xy: tuple[float, float] | None = None  # ENU about the site datum
         self._vxy = (0.0, 0.0)
         self._heading: float | None = None
@@ -132,6 +135,12 @@ class MavsdkLink:
         self._loop.create_task(self._watch_battery())
         self._loop.create_task(self._watch_gps_info())
         self._loop.create_task(self._watch_raw_gps())
+        self._loop.create_task(self._watch_status_text())
+        if self.tlog is not None:
+            from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+
+            self._direct = MavlinkDirectAsync(system)
+            self._loop.create_task(self._record())
         self._loop.create_task(self._watchdog())
 
     async def _watch_position(self) -> None:
@@ -202,6 +211,17 @@ class MavsdkLink:
         async for r in self.telemetry.subscribe_raw_gps():  # GPS_RAW_INT h_acc, m
             with self._lock:
                 self._h_acc = float(r.horizontal_uncertainty_m) or math.nan
+
+    async def _record(self) -> None:
+        async for m in self._direct.subscribe_message(""):  # every message received
+            self.tlog.write(m.system_id, m.component_id, m.fields_json)
+
+    async def _watch_status_text(self) -> None:
+        async for st in self.telemetry.subscribe_status_text():  # the autopilot's STATUSTEXT
+            text = str(st.text)
+            with self._lock:
+                self.statustexts.append(text)
+            log.info("vehicle %d: %s", self.sysid, text)
 
     async def _watch_mode(self) -> None:
         async for m in self.telemetry.subscribe_flight_mode():
@@ -369,3 +389,48 @@ class MavsdkLink:
         finally:
             self._loop.call_soon_threadsafe(self._loop.stop)
             self._thread.join(timeout=5.0)
+            if self.tlog is not None:  # flushed and closed on every exit path
+                self.tlog.close()
+
+
+class TlogWriter:
+    """A .tlog (pymavlink's format: an 8-byte big-endian microsecond stamp before each
+    message) from MAVSDK's MavlinkDirect messages. MAVSDK hands over decoded fields, not bytes,
+    so each received message is re-encoded as MAVLink 2 with its sender's ids (its sequence
+    numbers and any signature are not the original ones), and what MAVSDK sends itself is not
+    in it; ``unencodable`` counts the messages pymavlink's dialect could not rebuild."""
+
+    def __init__(self, path: str) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as dialect
+
+        self._d = dialect
+        self._mav: dict[tuple[int, int], object] = {}
+        self._lock = threading.Lock()
+        self.fh = open(path, "ab")  # noqa: SIM115 - closed in close()
+        self.written = 0
+        self.unencodable = 0
+
+    def write(self, sysid: int, compid: int, fields_json: str) -> None:
+        import json
+        import struct
+
+        try:
+            f = json.loads(fields_json)
+            cls = self._d.mavlink_map[int(f["message_id"])]
+            args = [f.get(name, 0) for name in cls.fieldnames]
+            mav = self._mav.get((sysid, compid))
+            if mav is None:
+                mav = self._mav[(sysid, compid)] = self._d.MAVLink(None, sysid, compid)
+            buf = cls(*args).pack(mav)
+        except Exception:  # a message the dialect lacks, or a field it cannot pack
+            self.unencodable += 1
+            return
+        with self._lock:
+            if not self.fh.closed:
+                self.fh.write(struct.pack(">Q", int(time.time() * 1e6)) + buf)
+                self.written += 1
+
+    def close(self) -> None:
+        with self._lock:
+            if not self.fh.closed:
+                self.fh.close()

@@ -8,6 +8,8 @@ from typing import Protocol
 
 from swarm.vehicle.flavours import Flavour
 
+STATUSTEXT_KEPT = 100  # the autopilot STATUSTEXT lines a link keeps (the newest)
+
 
 @dataclass(frozen=True)
 class VehicleState:

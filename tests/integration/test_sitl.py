@@ -6,6 +6,7 @@ import json
 import math
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -239,8 +240,10 @@ def test_rc_takeover_hands_the_vehicle_over_at_once(tmp_path):
 
 
 def test_monitor_shows_every_agent(tmp_path):
+    """The monitor command sitl prints, as printed, shows every agent; a wrong swarm name says
+    nothing was heard; Ctrl-C (SIGINT) ends the run cleanly and says it was interrupted."""
     out = tmp_path / "run"
-    with process([sys.executable, "-m", "swarm", "sitl", str(FIELD), "--duration", "30",
+    with process([sys.executable, "-m", "swarm", "sitl", str(FIELD), "--duration", "60",
                   "--out", str(out)], stop_timeout_s=20) as p:
         rec = out / "recording.jsonl"
         deadline = time.monotonic() + 60
@@ -249,16 +252,21 @@ def test_monitor_shows_every_agent(tmp_path):
                 break
             assert p.poll() is None
             time.sleep(0.2)
-        eps = [json.loads((out / "zenoh" / f"agent_{i}.json5").read_text())["listen"]
-               ["endpoints"][0] for i in range(1, 6)]
-        args = [sys.executable, "-m", "swarm", "monitor", "--swarm", "paper-field", "--once",
-                "3", "--listen", "tcp/127.0.0.1:0"]
-        for e in eps:
-            args += ["--connect", e]
+        from swarm.field.sitl import monitor_command
+
+        printed = monitor_command(FIELD, out / "zenoh" / "recorder.json5", secure=False)
+        args = [sys.executable, "-m", *printed.split(), "--once", "3"]
         r = subprocess.run(args, capture_output=True, text=True, timeout=60)
         assert r.returncode == 0, r.stderr
-        wrong = subprocess.run(args[:5] + ["no-such-swarm"] + args[6:], capture_output=True,
-                               text=True, timeout=60)
+        wrong = subprocess.run(args[:4] + ["--swarm", "no-such-swarm"] + args[4:],
+                               capture_output=True, text=True, timeout=60)
+        os.killpg(p.pid, signal.SIGINT)
+        said = p.communicate(timeout=60)[0].decode()
+    assert p.returncode == 130, said
+    assert f"watch it with: {printed}" in said
+    assert "sitl: interrupted at t = " in said and "verdict: INTERRUPTED" in said, said
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and summary["end"]["all_disarmed_on_ground"]
     rows = [ln for ln in r.stdout.splitlines() if ln.strip().startswith("│")]
     shown = {ln.split("│")[1].strip() for ln in rows}
     assert {"1", "2", "3", "4", "5"} <= shown, r.stdout
@@ -267,7 +275,7 @@ def test_monitor_shows_every_agent(tmp_path):
     assert "OFFBOARD armed" in r.stdout and "fix 6 0.02 m" in r.stdout, r.stdout
     assert "smallest margin" in r.stdout and "100 %" in r.stdout
     # a wrong swarm name is not an empty table
-    assert wrong.returncode == 1 and "nothing heard from swarm 'no-such-swarm'" in wrong.stderr
+    assert wrong.returncode == 1 and "no agent heard from swarm 'no-such-swarm'" in wrong.stderr
     assert leftovers(str(out)) == []
 
 

@@ -22,7 +22,9 @@ def test_paper_deployed_converges_without_violation(paper_model):
     assert 0.0 < s["funnel_relaxed_s"] < 60.0
     assert 0.0 < s["saturated_fraction"] < 1.0
     assert s["fallback_count"] == 0
-    assert s["messages_sent"] == 1200 * 13 and s["messages_dropped"] == 0  # 13 tracks, 20 Hz
+    # 25 tracks: each of 5 agents tracks the 4 others (2 or 1 neighbours, the rest avoided
+    # only, rule 10) and the target, at 20 Hz
+    assert s["messages_sent"] == 1200 * 25 and s["messages_dropped"] == 0
 
 
 def test_deployed_with_noisy_delayed_lossy_sensing(paper_model, tmp_path):

@@ -18,6 +18,10 @@ BAD = [
     ("bad_negative", r"limits\.neighbor_min_distance\[1\]: must not be negative"),
     ("bad_missing", r"control\.mu: missing key"),
     ("bad_unknown_key", r"control: unknown key\(s\): mu_typo"),
+    ("bad_misspelt_key", r"formation\.radius: missing key \(found 'raduis': a misspelling of "
+                         r"'radius'\?\)"),
+    ("bad_misspelt_optional", r"vehicle: unknown key\(s\): max_speeed \(did you mean "
+                              r"max_speed\?\)"),
     ("bad_toml", r"not valid TOML"),
     ("bad_agents", r"agents: wrong length: .* 5 \[\[agents\]\] tables are needed, got 4"),
     ("bad_gnss_preset", r"gnss\.preset: unknown GNSS preset 'dgps'"),

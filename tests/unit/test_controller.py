@@ -112,3 +112,101 @@ def test_per_agent_equals_batch(paper_model):
         assert one.v_m_s == pytest.approx(cmds[i].v_m_s, abs=1e-12)
         assert one.w_rad_s == pytest.approx(cmds[i].w_rad_s, abs=1e-12)
         assert one.status == cmds[i].status
+
+
+def _one_with_others(m, i):
+    """Agent i's controller with the vehicles it shares no edge with (rule 10)."""
+    others = m.others(i)
+    b = ctl.BatchController(ctl.make_batch([m.local_view(i)], m.d_min, m.d_max,
+                                           m.scenario.control.mu_m, [len(others)],
+                                           m.collision_lo_m), LIMITS)
+    v = m.local_view(i)
+    P = np.full((b.b.n_vertices, 2), 100.0)  # the others far away unless placed
+    Pd = np.zeros_like(P)
+    P[0] = m.p_init[i]
+    for k, j in enumerate(v.neighbours, start=1):
+        P[k] = m.p_init[j]
+    t = len(v.neighbours) + 1
+    P[t], Pd[t] = m.target.p_init, m.target.velocity(0.0)
+    for k in range(len(others)):
+        P[t + 1 + k] += 10.0 * k  # distinct, far
+    return b, P, Pd, t + 1
+
+
+@pytest.mark.parametrize("gap", [0.02, 0.3, 1.0])
+def test_a_vehicle_without_an_edge_is_not_run_into(paper_model, gap):
+    """Rule 10: another vehicle just ahead on the own arc, sharing no edge with the agent:
+    the speed leaves it at least its share of the collision distance after the period and a
+    stop; far away, or never heard of (NaN), it changes nothing."""
+    m = paper_model
+    i = 0
+    theta = np.array([m.theta_init[i]])
+    b, P, Pd, first_other = _one_with_others(m, i)
+    free = b.step_arrays(P, Pd, theta, np.zeros((1, 2)))
+    assert free.v[0] > 0.5  # the law wants to move
+    b2, P2, Pd2, _ = _one_with_others(m, i)
+    # one period's arc from the own position at the free command, then the gap beyond
+    ahead = np.array([math.cos(theta[0]), math.sin(theta[0])])
+    d_lo = m.collision_lo_m
+    P2[first_other] = P2[0] + ahead * (d_lo + gap)
+    near = b2.step_arrays(P2, Pd2, theta, np.zeros((1, 2)))
+    assert near.v[0] < free.v[0]
+    # after the period and a stop at the deceleration limit, still outside its share
+    dt, amax = LIMITS.dt_s, 3.0
+    travel = near.v[0] * dt + near.v[0] ** 2 / (2 * amax)
+    keep = (d_lo + gap) - ctl.SAFETY_SHARE * max(gap - ctl.SAFETY_FLOOR_M, 0.0)
+    assert (d_lo + gap) - travel >= keep - 0.05  # the arc bends; the filter checks 4 points
+    b3, P3, Pd3, _ = _one_with_others(m, i)
+    P3[first_other] = np.nan  # never heard of: not avoided, and no fallback either
+    unknown = b3.step_arrays(P3, Pd3, theta, np.zeros((1, 2)))
+    assert unknown.v[0] == free.v[0] and unknown.status[0] == free.status[0]
+
+
+def test_every_vehicle_is_either_a_neighbour_or_avoided(paper_model):
+    m = paper_model
+    for i in range(m.n):
+        nbrs = set(m.local_view(i).neighbours)
+        assert nbrs | set(m.others(i)) == set(range(m.n)) - {i}
+        assert not nbrs & set(m.others(i))
+    assert m.collision_distance_m == pytest.approx(min(
+        m.d_min[k] for k, nm in enumerate(m.names) if not nm.endswith("_0")))
+
+
+def _orientation_case(paper_model, h: float, heading_to_line: bool, with_frame: bool = True):
+    """Agent 1 (index 0) h m from the line target -> neighbour (agent 2), on its desired side
+    if h > 0; the candidates' verdicts and worst distances to the line (rule 11)."""
+    from swarm.core.geometry import arc_integrals
+
+    m = paper_model
+    v = m.local_view(0)
+    b = ctl.BatchController(ctl.make_batch([v], m.d_min, m.d_max, m.scenario.control.mu_m,
+                                           p_star=m.p_star if with_frame else None), LIMITS)
+    sgn = ctl.side(m.p_star[-1], m.p_star[v.neighbours[0]], m.p_star[0])
+    P = np.zeros((b.b.n_vertices, 2))
+    P[1] = (5.0, 0.0)  # the neighbour; the target at the origin: the line is the x axis
+    P[0] = (2.5, sgn * h)
+    theta = np.array([-sgn * math.pi / 2 if heading_to_line else sgn * math.pi / 2])
+    frac = np.arange(1, ctl.N_ARC_POINTS + 1) / ctl.N_ARC_POINTS * LIMITS.dt_s
+    ix, iy = arc_integrals(theta, np.zeros(1), frac)
+    cand = np.linspace(0.0, 3.0, 13)[None, :]
+    ok, worst = b._orientation_ok(P, np.zeros_like(P), ix, iy, cand, theta, np.zeros(1), frac)
+    return cand[0], ok[0], worst[0]
+
+
+def test_an_agent_does_not_cross_the_line_of_its_triangle(paper_model):
+    """Rule 11: heading for the line 2 m away, only the speeds that can still stop before
+    half the way to ORIENT_FLOOR_M pass; heading away every speed does; on the wrong side,
+    or without a desired framework, nothing is constrained."""
+    h = ctl.ORIENT_FLOOR_M + 1.0
+    cand, ok, worst = _orientation_case(paper_model, h, heading_to_line=True)
+    allowed = h - ctl.SAFETY_SHARE * (h - ctl.ORIENT_FLOOR_M)
+    travel = cand * (LIMITS.dt_s + ctl.RESPONSE_S) + cand**2 / (2 * 3.0)  # period, lag, brake
+    assert ok[0] and ok[1] and not ok[-1]
+    assert np.all(ok == (h - travel >= allowed - 1e-9))
+    assert np.all(np.diff(worst) < 0)  # faster toward the line: less distance left
+    _, ok_away, _ = _orientation_case(paper_model, 1.0, heading_to_line=False)
+    assert ok_away.all()
+    _, ok_wrong, worst_wrong = _orientation_case(paper_model, -1.0, heading_to_line=True)
+    assert ok_wrong.all() and np.isinf(worst_wrong).all()
+    _, ok_none, _ = _orientation_case(paper_model, 1.0, True, with_frame=False)
+    assert ok_none.all()

@@ -162,13 +162,9 @@ def test_agents_cores_and_the_batched_core_give_identical_setpoints():
     rng = np.random.default_rng(5)
     singles = {(s, i): OnboardCore(m, i + 1) for s, m in enumerate(models) for i in range(m.n)}
     batch = BatchCore([(m, list(range(m.n))) for m in models])
-    track_of = {}  # (scenario, agent, source) -> batch track
-    k = 0
-    for s, m in enumerate(models):
-        for i in range(m.n):
-            for src in [j + 1 for j in m.local_view(i).neighbours] + [0]:
-                track_of[s, i, src] = k
-                k += 1
+    rows = [(s, i) for s, m in enumerate(models) for i in range(m.n)]
+    track_of = {(*rows[o], int(src)): k  # (scenario, agent, source) -> batch track
+                for k, (src, o) in enumerate(zip(batch.track_source, batch.track_owner))}
     p = [m.p_init.copy() for m in models]
     theta = [m.theta_init.copy() for m in models]
     v = [np.zeros(m.n) for m in models]

@@ -1,0 +1,56 @@
+"""The ``swarm`` command's surface: every argument explained, a version, one-line verdicts."""
+
+from __future__ import annotations
+
+import argparse
+
+from swarm.cli import build_parser, main, sitl_verdict
+
+
+def _parsers(p: argparse.ArgumentParser):
+    yield p
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sub in a.choices.values():
+                yield from _parsers(sub)
+
+
+def test_every_argument_of_every_command_has_help():
+    missing = [f"{p.prog} {a.dest}" for p in _parsers(build_parser()) for a in p._actions
+               if a.help is None and not isinstance(a, (argparse._HelpAction,
+                                                        argparse._SubParsersAction))]
+    assert missing == []
+
+
+def test_version(capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.startswith("swarm ")
+
+
+def test_sitl_verdicts_say_why():
+    ok = {"hard_constraints_ok": True, "collision_free": True, "converged": True,
+          "final_max_abs_distance_error_m": 0.05}
+    assert sitl_verdict(ok).startswith("verdict: converged")
+    slow = {**ok, "converged": False, "final_max_abs_distance_error_m": 0.4,
+            "final_max_heading_vs_target_deg": 12.0}
+    assert "NOT converged" in sitl_verdict(slow) and "0.400 m" in sitl_verdict(slow)
+    hit = {**ok, "collision_free": False, "closest_vehicles": "2-4",
+           "min_vehicle_distance_m": 0.07, "closest_at_s": 37.9, "collision_distance_m": 0.6}
+    assert "collision: vehicles 2-4 came within 0.07 m at t = 37.90 s" in sitl_verdict(hit)
+    broken = {**ok, "hard_constraints_ok": False, "first_violation": "edge 3_0 at t = 1 s"}
+    assert "FAILED: a hard limit was broken: edge 3_0" in sitl_verdict(broken)
+    assert sitl_verdict({"hard_constraints_ok": None, "message": "interrupted before the "
+                         "swarm came up"}).startswith("verdict: no result (interrupted")
+    assert sitl_verdict({**ok, "interrupted": True}).startswith("verdict: INTERRUPTED")
+
+
+def test_monitor_keys_confirm_start_and_land_but_not_estop():
+    from swarm.field.monitor import Keyboard
+
+    kb = Keyboard()
+    assert kb.action("e") == "estop" and kb.action("h") == "hold" and kb.action("x") == "stop"
+    assert kb.action("s") == "" and "y to confirm" in kb.prompt  # start waits for y
+    assert kb.action("y") == "start"
+    assert kb.action("l") == "" and kb.action("n") == "" and "cancelled" in kb.prompt
+    assert kb.action("l") == "" and kb.action("y") == "land"
+    assert kb.action("q") == "quit" and kb.action("z") == "" and kb.action("") == ""
