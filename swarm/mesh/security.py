@@ -2,9 +2,12 @@
 
 Every peer carries the ACL (Zenoh enforces it on the node that holds it, on its own links;
 zenoh#2137). Subjects are certificate common names, which mutual TLS authenticates. Ingress:
-vehicle V may put only its own state, telemetry, command acks and liveliness keys; only the
-operator may put commands; everyone may subscribe to the swarm's keys. Egress is open (the
-receiving peer decides).
+vehicle V may put only its own state, telemetry, command acks and liveliness keys, and may
+serve and answer only its own clock and preflight queryables (``time/V``, ``preflight/V``); every
+fleet member may ask them; only the operator may put commands; everyone may subscribe to the
+swarm's keys. Egress is open (the receiving peer decides). Without the per-vehicle queryable
+rule, rover2's certificate answered rover1's clock query for agent 3 with a clock 10 s ahead,
+and the answer was taken (issue 13).
 """
 
 from __future__ import annotations
@@ -36,8 +39,7 @@ def acl(name: str, vehicles: dict[str, int], operator: str = "operator",
         {"id": "subscribe", "permission": "allow", "flows": ["ingress"],
          "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
          "key_exprs": [keys.everything(name)]},
-        {"id": "clock", "permission": "allow", "flows": ["ingress"],
-         "messages": ["query", "reply", "declare_queryable"],
+        {"id": "ask", "permission": "allow", "flows": ["ingress"], "messages": ["query"],
          "key_exprs": [keys.time(name, "**"), keys.preflight(name, "**")]},
         {"id": "commands", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
          "key_exprs": [keys.command(name, "**")]},
@@ -51,7 +53,7 @@ def acl(name: str, vehicles: dict[str, int], operator: str = "operator",
         {"id": "target", "cert_common_names": [target]},
     ]
     policies: list[dict[str, Any]] = [
-        {"rules": ["egress", "subscribe", "clock"], "subjects": ["fleet"]},
+        {"rules": ["egress", "subscribe", "ask"], "subjects": ["fleet"]},
         {"rules": ["commands"], "subjects": ["operator"]},
         {"rules": ["target-obs"], "subjects": ["target"]},
     ]
@@ -61,7 +63,11 @@ def acl(name: str, vehicles: dict[str, int], operator: str = "operator",
                       "messages": ["put", "liveliness_token"],
                       "key_exprs": [keys.state(name, i), keys.telemetry(name, i),
                                     keys.ack(name, i), keys.alive(name, i)]})
+        serve = f"serve-{cn}"
+        rules.append({"id": serve, "permission": "allow", "flows": ["ingress"],
+                      "messages": ["declare_queryable", "reply"],
+                      "key_exprs": [keys.time(name, i), keys.preflight(name, i)]})
         subjects.append({"id": f"vehicle-{cn}", "cert_common_names": [cn]})
-        policies.append({"rules": [rid], "subjects": [f"vehicle-{cn}"]})
+        policies.append({"rules": [rid, serve], "subjects": [f"vehicle-{cn}"]})
     return {"access_control": {"enabled": True, "default_permission": "deny", "rules": rules,
                                "subjects": subjects, "policies": policies}}

@@ -142,3 +142,64 @@ def test_non_operator_command_refused(pkis):
             assert keys.command(NAME, "all") not in inbox.got  # ... the command does not pass
     finally:
         lst.close()
+
+
+def _answers(mesh: ZenohMesh, key: str, timeout_s: float = 1.0) -> list[bytes]:
+    """Every answer that reaches the asker, not consolidated (Zenoh's default keeps one reply
+    per key: either the forged or the real one, which is how the forged clock got in)."""
+    import zenoh
+
+    return [r.ok.payload.to_bytes() for r in mesh.session.get(
+        key, consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s) if r.ok is not None]
+
+
+@pytest.mark.parametrize("which", ["time", "preflight"])
+def test_a_vehicle_cannot_answer_for_another(pkis, which):
+    """Issue 13's attack: rover2's certificate, in a config without its own ACL, serves agent
+    3's clock (or preflight report); rover1 asks and hears only rover3's own answer."""
+    fleet, _ = pkis
+    key = getattr(keys, which)(NAME, 3)
+    port = free_tcp_port()
+    asker = ZenohMesh(node(fleet, "rover1", listen=port))
+    asker.__enter__()
+    try:
+        with ZenohMesh(node(fleet, "rover2", connect=port, with_acl=False)) as forger, \
+                ZenohMesh(node(fleet, "rover3", connect=port)) as owner:
+            forger.session.declare_queryable(key, lambda q: q.reply(q.key_expr, b"forged"))
+            forger.session.declare_queryable(getattr(keys, which)(NAME, 2),
+                                             lambda q: q.reply(q.key_expr, b"rover2's own"))
+            owner.session.declare_queryable(key, lambda q: q.reply(q.key_expr, b"own"))
+            got: list[bytes] = []
+            for _ in range(10):  # the queryables' declarations reach the asker first
+                got = _answers(asker, key)
+                if b"own" in got:
+                    break
+            assert b"own" in got and b"forged" not in got, got
+            # the forger's certificate still answers for itself: the link works
+            assert _answers(asker, getattr(keys, which)(NAME, 2)) == [b"rover2's own"]
+    finally:
+        asker.close()
+
+
+def test_a_vehicle_cannot_claim_another_vehicles_liveliness(pkis):
+    fleet, _ = pkis
+    port = free_tcp_port()
+    lst = ZenohMesh(node(fleet, "rover1", listen=port))
+    lst.__enter__()
+    try:
+        lst.watch_alive(keys.alive(NAME, "*"))  # as the agents watch: a subscriber
+        with ZenohMesh(node(fleet, "rover2", connect=port, with_acl=False)) as forger:
+            forger.session.liveliness().declare_token(keys.alive(NAME, 3))
+            forger.session.liveliness().declare_token(keys.alive(NAME, 2))
+            seen: set[str] = set()
+            ev = threading.Event()
+            for _ in range(60):  # until rover2's own token arrives (3 s at most)
+                seen |= {k for k, up in lst.alive_events() if up}
+                if keys.alive(NAME, 2) in seen:
+                    break
+                ev.wait(0.05)
+            ev.wait(0.3)  # a forged token would have come with it
+            seen |= {k for k, up in lst.alive_events() if up}
+            assert keys.alive(NAME, 2) in seen and keys.alive(NAME, 3) not in seen, seen
+    finally:
+        lst.close()
