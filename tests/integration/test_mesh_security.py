@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import stat
 import threading
+import time
 
 import pytest
 
@@ -153,6 +154,20 @@ def _answers(mesh: ZenohMesh, key: str, timeout_s: float = 1.0) -> list[bytes]:
         key, consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s) if r.ok is not None]
 
 
+def _answers_once_declared(mesh: ZenohMesh, key: str, want: bytes) -> list[bytes]:
+    """The answers on key once ``want`` is among them (5 s at most): before a queryable's
+    declaration arrives, a get returns at once, with nothing."""
+    got: list[bytes] = []
+    ev = threading.Event()
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        got = _answers(mesh, key)
+        if want in got:
+            break
+        ev.wait(0.05)
+    return got
+
+
 @pytest.mark.parametrize("which", ["time", "preflight"])
 def test_a_vehicle_cannot_answer_for_another(pkis, which):
     """Issue 13's attack: rover2's certificate, in a config without its own ACL, serves agent
@@ -169,14 +184,11 @@ def test_a_vehicle_cannot_answer_for_another(pkis, which):
             forger.session.declare_queryable(getattr(keys, which)(NAME, 2),
                                              lambda q: q.reply(q.key_expr, b"rover2's own"))
             owner.session.declare_queryable(key, lambda q: q.reply(q.key_expr, b"own"))
-            got: list[bytes] = []
-            for _ in range(10):  # the queryables' declarations reach the asker first
-                got = _answers(asker, key)
-                if b"own" in got:
-                    break
+            got = _answers_once_declared(asker, key, b"own")
             assert b"own" in got and b"forged" not in got, got
             # the forger's certificate still answers for itself: the link works
-            assert _answers(asker, getattr(keys, which)(NAME, 2)) == [b"rover2's own"]
+            own2 = _answers_once_declared(asker, getattr(keys, which)(NAME, 2), b"rover2's own")
+            assert own2 == [b"rover2's own"], own2
     finally:
         asker.close()
 
