@@ -242,13 +242,11 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     if args.write_layout:
         if not args.config:
             raise SwarmError("--write-layout needs --config")
-        import json as _json
-
         from swarm.config import load_scenario
         from swarm.field.foxglove_view import layout
         from swarm.scenario import build
 
-        text = _json.dumps(_json.loads(layout(build(load_scenario(args.config)))), indent=1)
+        text = json.dumps(json.loads(layout(build(load_scenario(args.config)))), indent=1)
         Path(args.write_layout).write_text(text + "\n", encoding="utf-8")
         print(f"wrote {args.write_layout}")
         return EXIT_OK

@@ -19,7 +19,12 @@ def test_presets_report_what_their_errors_are():
     assert rtk.fix_type == gnss.FIX_RTK_FIXED and plain.fix_type == gnss.FIX_3D
     # what a receiver reports is no smaller than its true per-axis error (conservative)
     assert rtk.h_acc_m >= rtk.sigma_m and plain.h_acc_m >= plain.sigma_m
-    assert 1.0 <= plain.sigma_m <= 3.0 and rtk.sigma_m <= 0.03  # the field figures
+    # the mock's receivers (independent seeds, one fix each) err as much as the preset says,
+    # and that is the field figures: 1-3 m plain, a few cm RTK
+    for p, lo, hi in ((plain, 1.0, 3.0), (rtk, 0.0, 0.03)):
+        errs = [Receiver(p, random.Random(seed)).sample(0.0, None).dx_m for seed in range(4000)]
+        measured = statistics.pstdev(errs)
+        assert measured == pytest.approx(p.sigma_m, rel=0.05) and lo <= measured <= hi
     with pytest.raises(ValueError, match="unknown GNSS preset 'dgps'"):
         gnss.preset("dgps")
 
