@@ -25,7 +25,8 @@ time is an argument. The rules are documented in docs/controller.md:
    vehicle is still its fence margin inside (or no closer than now); when no candidate is
    safe the fallback (best worst-case margin to the limits) may use that margin to give way,
    but crosses the fence line only if nothing inside it is left;
-9. a hold that must still give way (``hold_safely``): zero through the safety filter with the
+9. a hold that must still give way (``hold_safely``; the onboard core uses it for the fence
+   and GNSS-glitch holds): zero through the safety filter with the
    target edges' upper limits released: the vehicle stands still unless something closes
    within a lower limit (or a neighbour drifts toward an upper one), then it moves away as
    best it can, inside its fence.

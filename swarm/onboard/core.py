@@ -218,8 +218,12 @@ class BatchCore:
         with np.errstate(all="ignore"):
             out = self.controller.step_arrays(P, Pd, inp.heading, self._a0, active, released)
         held = running & ~active
-        # the target too close to the fence: stand still inside it, but give way (rule 9)
-        give_way = held & (hold == policy.HOLD_FENCE_TARGET)
+        # rule 9: a holding agent that still knows where it is gives way to the target: held
+        # for the fence, or dead-reckoning through a GNSS glitch (found: standing still for a
+        # glitch, vehicle 2 was run into by the target, 0.798 m against a 0.8 m limit). With no
+        # fix, a degraded one or a lost track there is nothing trustworthy to move by.
+        give_way = held & ((hold == policy.HOLD_FENCE_TARGET)
+                           | ((hold == policy.HOLD_OWN_FIX) & (own_fix == ownfix.GLITCH)))
         if np.any(give_way):
             with np.errstate(all="ignore"):
                 hv, hw = self.controller.hold_safely(P, Pd, inp.heading, give_way)

@@ -210,19 +210,23 @@ def test_killed_agent_neighbours_hold(tmp_path):
     # every edge keeps its limits but the dead vehicle's own target edge: its PX4 vehicle holds
     # where it is and nobody controls both ends (found: 3_0 at 15.02 m against 15 at 15.6 s,
     # 5.6 s after the kill, as the target moved on); its ring edges are the neighbours' to keep
-    assert _min_margins(out, exclude=("3_0",)) > 0.0
+    assert _min_margins(out, exclude={"3_0": s["killed_at_s"]}) > 0.0
     assert leftovers(str(out)) == []
 
 
 def test_rc_takeover_hands_the_vehicle_over_at_once(tmp_path):
     """The pilot of vehicle 2 switches to POSCTL at 8 s: from the first step its agent sees the
     mode, it stops streaming, says who took over, never re-enters OFFBOARD; the others keep
-    every hard limit."""
+    every hard limit and nothing collides."""
     from swarm.field import recording
 
     out = tmp_path / "run"
     s = sitl(out, FIELD, 14, "--takeover", "2", "--takeover-at", "8")
-    assert s["hard_constraints_ok"], s["first_violation"]
+    # vehicle 2's own target edge is the pilot's from 8 s: the mock in POSCTL holds where it is
+    # and nobody in the swarm controls either end (found: 2_0 at 0.794 m against 0.8 at 10.1 s,
+    # the target driving onto it); its ring edges are the neighbours' to keep
+    assert _min_margins(out, exclude={"2_0": s["takeover_at_s"]}) > 0.0
+    assert s["collision_free"], (s["closest_vehicles"], s["min_vehicle_distance_m"])
     taken = s["start_epoch_s"] + s["takeover_at_s"]
     _, steps = recording.read(out / "inputs" / "agent_2.inputs")
     steps = [st for st in steps if st.own is not None]
@@ -300,23 +304,22 @@ def test_secured_sitl_from_rendered_bundles(tmp_path):
     assert s["end"]["all_disarmed_on_ground"], s["end"]
 
 
-def _min_margins(out: Path, exclude: tuple[str, ...]) -> float:
-    """The smallest margin to a hard limit over the run (ground truth at 50 Hz), edges in
-    ``exclude`` left out."""
+def _min_margins(out: Path, exclude: dict[str, float], config: Path = FIELD) -> float:
+    """The smallest margin to a hard limit of ``config`` over the run (ground truth at 50 Hz),
+    each edge in ``exclude`` left out from that time (s from the start) on."""
     import numpy as np
 
     from swarm.config import load_scenario
     from swarm.scenario import build
 
-    m = build(load_scenario(FIELD))
+    m = build(load_scenario(config))
     rows = (out / "timeseries.csv").read_text().splitlines()
     hdr = rows[0].split(",")
     data = np.array([[float(x) for x in r.split(",")] for r in rows[1:]])
     worst = np.inf
+    t = data[:, hdr.index("t")]
     for k, name in enumerate(m.names):
-        if name in exclude:
-            continue
-        d = data[:, hdr.index(f"d_{name}")]
+        d = data[t < exclude.get(name, np.inf), hdr.index(f"d_{name}")]
         worst = min(worst, float(np.min(np.minimum(d - m.d_min[k], m.d_max[k] - d))))
     return worst
 
@@ -397,7 +400,8 @@ def test_a_low_battery_copter_returns_and_the_swarm_keeps_its_limits(tmp_path):
                (out / "recording.jsonl").read_text().splitlines()
                if '"agent": 3' in ln and "Telemetry" in ln]
     assert any("autopilot took over (failsafe): mode RTL" in r for r in reasons)
-    assert _min_margins(out, exclude=tuple(n for n in m.names if "3" in n)) > 0.0
+    assert _min_margins(out, exclude={n: t_rtl - s["start_epoch_s"] for n in m.names
+                                      if "3" in n}, config=COPTERS) > 0.0
     # the summary judges every edge without it, and its edges from their release on
     assert s["hard_constraints_ok"], s["first_violation"]
     assert set(s["released_edges_s"]) == {"2_3", "3_4", "3_0"}, s["released_edges_s"]
@@ -426,7 +430,7 @@ def test_a_one_way_link_lets_the_vehicle_failsafe_and_its_agent_hand_off(tmp_pat
     assert seen and seen[0].own.mode_class == "failsafe"
     assert not any(st.stream for st in steps if st.now >= seen[0].now)
     assert seen[0].now - t_hold < 0.5  # the heartbeat at once, one period
-    assert _min_margins(out, exclude=("2_0",)) > 0.0
+    assert _min_margins(out, exclude={"2_0": s["deafened_s"][0]}) > 0.0
     _check_clean_stop(s, out)
 
 

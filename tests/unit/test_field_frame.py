@@ -211,3 +211,28 @@ def test_accuracies_on_the_mesh_are_validated():
             msg.decode(msg.encode(msgspec.structs.replace(good, pos_std_m=bad)))
     with pytest.raises(MessageError):
         msg.decode(msg.encode(msg.TargetObs(1, 1, 0.0, 1.0, 2.0, -0.5)))
+
+
+@pytest.mark.parametrize("fault, moves", [("glitch", True), ("degraded", False)])
+def test_an_agent_held_for_a_glitch_gives_way_to_the_target_but_not_without_a_fix(fault, moves):
+    """Controller rule 9 for an own-fix hold: dead-reckoning through a glitch the agent still
+    knows where it is and gets off the line of a target coming at it; with a degraded fix it
+    has nothing to move by and stands still (found in SITL: held still for a glitch, vehicle 2
+    was run into by the target, 0.798 m against 0.8)."""
+    m = build(load_scenario(FIELD))
+    c = OnboardCore(m, 2)
+    x, y = m.p_init[1]
+    c.step(Inputs(0.0, _own(x, y, fix_type=6, pos_std_m=0.02), _everyone(m, 0.0),
+                  action=Action.START))
+    r = None
+    for k in range(1, 61):  # 3 s: a glitch holds after 2 s of rejected reports
+        t = 0.05 * k
+        p0 = np.array([x - 6.0 + 1.0 * t, y])  # the target drives east at 1 m/s, at agent 2
+        seen = (Observation(0, t, *p0, pos_std_m=0.02),) + _everyone(m, t)[1:]
+        own = (_own(x + 5.0, y, t=t, fix_type=6, pos_std_m=0.02) if fault == "glitch"
+               else _own(x, y, t=t, fix_type=3, pos_std_m=1.5))
+        r = c.step(Inputs(t, own, seen))
+    assert r.telemetry.hold == "own_fix" and r.setpoint.stream
+    assert r.telemetry.own_fix == fault
+    commanded = (r.setpoint.v_m_s, r.setpoint.w_rad_s) != (0.0, 0.0)
+    assert commanded == moves, (r.setpoint, r.telemetry.reason)
