@@ -108,7 +108,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                        args.backend, args.sysid, key, args.record, baud=args.baud,
                        clock_offset_s=args.inject_clock_offset,
                        stall=tuple(args.inject_stall) if args.inject_stall else None,
-                       kind=args.kind, tlog=args.tlog, gcs=args.gcs)
+                       kind=args.kind, tlog=args.tlog, gcs=args.gcs, faults=args.faults)
     return Agent(opt).run()
 
 
@@ -180,6 +180,23 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     if s.get("interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if s["hard_constraints_ok"] and s.get("collision_free", True) else EXIT_NOGO
+
+
+def _cmd_chaos(args: argparse.Namespace) -> int:
+    from swarm.field import chaos
+
+    report = chaos.run(args.config, args.plan, Path(args.out),
+                       progress=lambda line: print(f"chaos: {line}", file=sys.stderr,
+                                                   flush=True))
+    for r in report["invariants"]:
+        who = f"{r['fault']}: " if "fault" in r else ""
+        print(f"{'ok  ' if r['ok'] else 'FAIL'} {who}{r['invariant']} ({r['detail']})")
+    print(f"wrote {Path(args.out) / 'chaos.json'}")
+    if report.get("interrupted"):
+        return EXIT_INTERRUPTED
+    failed = [r for r in report["invariants"] if not r["ok"]]
+    print(f"verdict: {'every invariant held' if not failed else f'{len(failed)} FAILED'}")
+    return EXIT_OK if report["ok"] else EXIT_NOGO
 
 
 def sitl_verdict(s: dict, idle: bool = False) -> str:
@@ -433,6 +450,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "control loop blocks for FOR_S s (the process and its threads live)")
     ag.add_argument("--inject-clock-offset", type=float, default=0.0,
                     help="fault injection for tests: run this agent's clock ahead by S seconds")
+    ag.add_argument("--faults", metavar="FILE",
+                    help="fault injection for swarm chaos: a JSON file (mesh delay and loss, "
+                         "sources not heard, a clock jump) read again whenever it changes")
     ag.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING or ERROR")
     _add_zenoh(ag)
     ag.set_defaults(func=_cmd_agent)
@@ -517,6 +537,17 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--bundles", help="run the processes of rendered bundles (secured mesh); "
                                       "render with --install-prefix pointing at them")
     si.set_defaults(func=_cmd_sitl)
+
+    ch = sub.add_parser("chaos", help="one SITL run with a plan of faults (kill, freeze, "
+                                      "stall, one-way link, takeover, GNSS glitch, target "
+                                      "loss, flood, partition, mesh burst, clock jump, low "
+                                      "battery) and invariants checked per fault")
+    ch.add_argument("config", help="the scenario file (TOML, e.g. configs/paper-field.toml)")
+    ch.add_argument("--plan", default=str(Path(__file__).resolve().parent.parent / "configs" /
+                                          "chaos" / "default.toml"),
+                    help="the fault plan (TOML; default configs/chaos/default.toml)")
+    ch.add_argument("--out", required=True, help="output folder (the run's files, chaos.json)")
+    ch.set_defaults(func=_cmd_chaos)
 
     ky = sub.add_parser("keys", help="fleet certificate authority and per-vehicle keys")
     ksub = ky.add_subparsers(dest="keys_cmd", required=True)

@@ -30,6 +30,10 @@ time is an argument. The rules are documented in docs/controller.md:
    target edges' upper limits released: the vehicle stands still unless something closes
    within a lower limit (or a neighbour drifts toward an upper one), then it moves away as
    best it can, inside its fence.
+10-11. every vehicle avoided, and each agent on its side of its triangles (docs/controller.md);
+12. an agent with an edge beyond a hard limit (``_back_inside``): no law term (it is not
+   defined there), the target's velocity plus feedback along the breached edges, through the
+   safety filter, which lets no edge get worse.
 """
 
 from __future__ import annotations
@@ -81,6 +85,7 @@ class Reason(enum.IntEnum):
     COINCIDENT = 4
     NO_SAFE_SPEED = 5
     STALE = 6
+    BEYOND_LIMITS = 7  # rule 12: an edge beyond a hard limit, driven back inside
 
 
 @dataclass(frozen=True)
@@ -312,10 +317,17 @@ class BatchController:
         out = np.bincount(b.owner, ~st.in_domain & ~rel, K) > 0
         v0 = Pdc[b.target_idx]
         u_cmd, du_cmd, s_speed = self._feedforward(st, params, Pdc, d, theta, v0, a0)
+        back = out & ~fallback
+        if np.any(back):  # rule 12: no law beyond a hard limit; drive back inside instead
+            u_cmd = np.where(back[:, None], self._back_inside(Pc, d, v0, rel), u_cmd)
+            du_cmd = np.where(back[:, None], 0.0, du_cmd)
+            s_speed = np.where(back, 1.0, s_speed)
         e, v_nom, w, rec, turn_sat, v_sat = self._heading(u_cmd, du_cmd, theta, act)
-        v, w, unsafe, filtered = self._safe_command(Pc, Pdc, d, theta, v_nom, w, fallback | out)
+        v, w, unsafe, filtered = self._safe_command(Pc, Pdc, d, theta, v_nom, w, fallback)
         reason[unsafe & (reason == Reason.NONE)] = Reason.NO_SAFE_SPEED
-        fb = (reason != Reason.NONE) & (reason != Reason.NO_SAFE_SPEED)
+        reason[back & (reason == Reason.NONE)] = Reason.BEYOND_LIMITS
+        fb = (reason != Reason.NONE) & (reason != Reason.NO_SAFE_SPEED) & \
+            (reason != Reason.BEYOND_LIMITS)
         v = np.where(fb, 0.0, v)
         w = np.where(fb, 0.0, w)
         speed_sat = s_speed < 1.0
@@ -327,6 +339,28 @@ class BatchController:
         status[rec] = Status.HEADING_RECOVERY
         status[reason != Reason.NONE] = Status.FALLBACK
         return BatchOutput(v, w, status, reason, np.where(fb, np.nan, e), paused, reinit, limited)
+
+    def _back_inside(self, P: np.ndarray, d: np.ndarray, v0: np.ndarray,
+                     released: np.ndarray) -> np.ndarray:
+        """Rule 12: the velocity (K, 2) for agents with an edge beyond a hard limit (a vehicle
+        re-engaged far from the target, or left behind while it was not driven): the target's
+        velocity fed forward plus FEEDBACK_RATE times each breached edge's error along it,
+        within the command's speed; the safety filter then lets no edge get worse. Without
+        it such an agent stood still (the law is not defined there) while the target drove
+        away (seen in a chaos run: 1_0 from 18 m to 31 m after vehicle 1 was started again)."""
+        b = self.b
+        ep = b.edges
+        K = b.self_idx.size
+        own = b.owner
+        other = np.where(ep.a == b.self_idx[own], ep.b, ep.a)
+        unit = (P[other] - P[b.self_idx[own]]) / np.maximum(d, 1e-9)[:, None]
+        breach = ((d > b.d_max) & ~released) | (d < b.d_min)
+        g = np.where(breach[:, None], (d - ep.d_star)[:, None] * unit, 0.0)
+        u = v0 + FEEDBACK_RATE * np.stack([np.bincount(own, g[:, 0], K),
+                                           np.bincount(own, g[:, 1], K)], axis=1)
+        speed = np.hypot(u[:, 0], u[:, 1])
+        cap = SPEED_HEADROOM * self.vmax
+        return u * np.minimum(1.0, cap / np.maximum(speed, 1e-12))[:, None]
 
     def hold_safely(self, P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray,
                     agents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

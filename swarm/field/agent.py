@@ -16,6 +16,7 @@ import contextlib
 import json
 import logging
 import math
+import os
 import signal
 import statistics
 import threading
@@ -27,7 +28,7 @@ from pathlib import Path
 from swarm.config import Scenario, scenario_sha256
 from swarm.errors import ConfigError, LinkError
 from swarm.field import geofence, inbox, recording
-from swarm.mesh import keys
+from swarm.mesh import keys, limits
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import Impairment, ZenohMesh
 from swarm.onboard.core import OnboardCore, StepResult
@@ -36,7 +37,7 @@ from swarm.scenario import build
 
 log = logging.getLogger("swarm.agent")
 
-TELEMETRY_RATE_HZ = 5.0
+TELEMETRY_RATE_HZ = msg.TELEMETRY_RATE_HZ
 CLOCK_SYNC_PERIOD_S = 5.0
 
 
@@ -58,6 +59,7 @@ class AgentOptions:
     kind: str | None = None  # the fleet file's vehicle kind ("px4", "px4-copter", ...)
     tlog: str | None = None  # a telemetry log of the autopilot link (MAVSDK: received only)
     gcs: str | None = None  # forward the autopilot link to a ground station (pymavlink)
+    faults: str | None = None  # swarm chaos: a fault file read again whenever it changes
 
 
 STATUSTEXT_LINES = 3  # the autopilot's newest STATUSTEXT lines in each telemetry message
@@ -102,6 +104,8 @@ class Agent:
         self.offsets: dict[str, tuple[float, float]] = {}  # neighbour -> (offset, jitter) s
         self.periods: deque[float] = deque(maxlen=200)
         self.missed = 0
+        self._fault_clock_s = 0.0  # swarm chaos: a clock jump from the fault file
+        self._faults_mtime = -1
         self.running = True
         self.seq = 0
         self.tel_seq = 0
@@ -115,7 +119,7 @@ class Agent:
 
     def clock(self) -> float:
         """This agent's clock (Unix seconds), with the test-only injected offset."""
-        return time.time() + self.opt.clock_offset_s
+        return time.time() + self.opt.clock_offset_s + self._fault_clock_s
 
     # ------------------------------------------------------------------ wiring
     def _open_link(self):
@@ -166,7 +170,9 @@ class Agent:
                         recording.VERSION, self.i, self.name, self.sha256,
                         Path(self.opt.scenario.source).read_text(encoding="utf-8")
                         if self.opt.scenario.source else "")))
-            mesh = stack.enter_context(ZenohMesh(self.opt.zenoh, imp))
+            sc = self.opt.scenario
+            mesh = stack.enter_context(ZenohMesh(self.opt.zenoh, imp, limits.for_swarm(
+                self.name, len(sc.agents), sc.vehicle.control_rate_hz)))
             self.mesh = mesh
             for j in self.nbrs:
                 mesh.subscribe(keys.state(self.name, j))
@@ -220,6 +226,7 @@ class Agent:
         next_sync = 0.0
         while not self._sync_stop.wait(0.2):
             self._answer_preflight()
+            self._read_faults()
             if time.monotonic() < next_sync:
                 continue
             missing = len(self.offsets) < len(self.nbrs)  # retry soon until every one answered
@@ -232,6 +239,32 @@ class Agent:
                     continue
                 if r is not None:
                     self.offsets = {**self.offsets, str(j): (r[0], r[1])}
+
+    def _read_faults(self) -> None:
+        """swarm chaos: apply the fault file when it changed (mesh delay and loss, sources not
+        heard, a clock jump); a missing or half-written file changes nothing."""
+        if not self.opt.faults:
+            return
+        try:
+            mtime = os.stat(self.opt.faults).st_mtime_ns
+            if mtime == self._faults_mtime:
+                return
+            f = json.loads(Path(self.opt.faults).read_text(encoding="utf-8"))
+            imp = Impairment(float(f["delay_ms"]), 0.0, float(f["loss"]),
+                             self.opt.scenario.network.seed * 1000 + self.i)
+            blocked = {keys.target_obs(self.name) if j == 0 else keys.state(self.name, j)
+                       for j in f["blocked"]}
+            clock = float(f["clock_offset_s"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return
+        self._faults_mtime = mtime
+        self.mesh.impair(imp, blocked)
+        if clock != self._fault_clock_s:
+            log.warning("agent %d: fault injection: clock jumps by %+.3f s", self.i,
+                        clock - self._fault_clock_s)
+            self._fault_clock_s = clock
+        log.warning("agent %d: fault injection: mesh delay %.0f ms, loss %.2f, not hearing %s",
+                    self.i, imp.delay_ms, imp.loss, sorted(f["blocked"]) or "nobody")
 
     def _answer_preflight(self) -> None:
         from swarm.field import preflight
@@ -392,5 +425,6 @@ class Agent:
             _or(st.battery_pct if st else math.nan, -1.0),
             st.heartbeat_age_s if st else -1.0,
             _or(st.link_loss_pct if st else math.nan, -1.0),
-            list(getattr(self.link, "statustexts", ()))[-STATUSTEXT_LINES:], tel.e_theta_rad)
+            list(getattr(self.link, "statustexts", ()))[-STATUSTEXT_LINES:], tel.e_theta_rad,
+            *self.mesh.ingress())
         self.mesh.put(keys.telemetry(self.name, self.i), msg.encode(t))

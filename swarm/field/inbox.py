@@ -1,14 +1,17 @@
 """Raw mesh samples -> the onboard core's inputs: the one decoder the agent and replay share.
 
-A sample that does not decode or validate (``swarm.mesh.messages.decode``) is counted and
-dropped, never raised; a message about a source this agent does not track is ignored. Sequence
-gaps per source are counted as lost messages.
+A sample that does not decode or validate (``swarm.mesh.messages.decode``), or a state stamped
+more than STAMP_WINDOW_S from our clock, is counted and dropped, never raised, and warned about
+once per key and WARN_EVERY_S (a garbled flood must not become a log flood on the companion's
+disk); a message about a source this agent does not track is counted as ignored. Sequence gaps
+per source are counted as lost messages.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass, field
 
 from swarm.errors import MessageError
@@ -23,6 +26,8 @@ ACTIONS = {"start": Action.START, "hold": Action.HOLD, "stop": Action.STOP,
            # the fastest safe stop of each kind: a copter descends in its land mode where it is
            # (its autopilot brakes first), a rover stops and disarms: exactly land's transitions
            "estop": Action.LAND}
+WARN_EVERY_S = 5.0  # undecodable messages on one key: one warning, then one per this period
+STAMP_WINDOW_S = 60.0  # a state or observation stamped further from our clock is implausible
 COMMAND_WINDOW_S = 10.0  # a command stamped further from our clock than this is refused
 # a neighbour publishing one of these phases has left the formation (its autopilot took over,
 # or it is landing, returning or on the ground): its states still count (where it is matters
@@ -39,6 +44,20 @@ class Counters:
     lost: dict[str, int] = field(default_factory=dict)
     last_seq: dict[str, int] = field(default_factory=dict)
     invalid: int = 0
+    ignored: int = 0  # valid, but about nothing this agent tracks (or not a kind it reads)
+    invalid_by_key: dict[str, int] = field(default_factory=dict)
+    _warned: dict[str, tuple[float, int]] = field(default_factory=dict)  # key -> (when, count)
+
+    def bad(self, key: str, now: float) -> int | None:
+        """Count an undecodable message on ``key``; the number to report in a warning (the
+        first one on a key, then at most one summary per WARN_EVERY_S), else None."""
+        self.invalid += 1
+        n = self.invalid_by_key[key] = self.invalid_by_key.get(key, 0) + 1
+        when, at = self._warned.get(key, (-math.inf, 0))
+        if now - when < WARN_EVERY_S:
+            return None
+        self._warned[key] = (now, n)
+        return n - at
 
     def count(self, src: str, seq: int) -> None:
         last = self.last_seq.get(src, -1)
@@ -96,9 +115,20 @@ def decode(samples: list[tuple[str, bytes]], alive: list[tuple[str, bool]], agen
         try:
             m = msg.decode(data)
         except MessageError as exc:
-            counters.invalid += 1
-            log.warning("agent %d: dropped a message on %s: %s", agent, key, exc,
-                        extra={"agent": agent})
+            n = counters.bad(key, time.monotonic())
+            if n is not None:
+                log.warning("agent %d: dropped %d message(s) on %s, the last: %s", agent, n,
+                            key, exc, extra={"agent": agent})
+            continue
+        if now is not None and isinstance(m, (msg.AgentState, msg.TargetObs)) and \
+                abs(m.t_s - now) > STAMP_WINDOW_S:
+            # a clock (or a forger) decades off would blow the tracks' covariance up; clock
+            # offsets within the window are measured and corrected (docs/mesh.md, Time)
+            n = counters.bad(key, time.monotonic())
+            if n is not None:
+                log.warning("agent %d: dropped %d message(s) on %s, the last stamped %+.0f s "
+                            "from our clock", agent, n, key, m.t_s - now,
+                            extra={"agent": agent})
             continue
         if isinstance(m, msg.AgentState) and m.agent in sources and m.agent != 0:
             counters.count(str(m.agent), m.seq)
@@ -112,6 +142,8 @@ def decode(samples: list[tuple[str, bytes]], alive: list[tuple[str, bool]], agen
             commands.append((m, ok, why))
             if act:
                 action, epoch = ACTIONS[m.action], m.start_epoch_s
+        else:
+            counters.ignored += 1
     live = []
     for key, up in alive:
         src = keys.alive_source(key)

@@ -26,7 +26,7 @@ from rich.live import Live
 from rich.table import Table
 
 from swarm.errors import MessageError, SwarmError
-from swarm.mesh import keys
+from swarm.mesh import keys, limits
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh
 
@@ -105,6 +105,9 @@ class MonitorState:
             self.alert(f"agent {a}: heading recovery")
         if prev is not None and m.missed_periods > prev.missed_periods:
             self.alert(f"agent {a}: missed control periods ({m.missed_periods} so far)")
+        if m.mesh_flooded:
+            self.alert(f"agent {a}: flooded by {', '.join(m.mesh_flooded)} (rate limited, "
+                       f"{m.mesh_dropped} dropped)")
 
     def swarm_line(self) -> str:
         """The swarm's running time, smallest margin to a hard limit and its edge (running
@@ -204,6 +207,12 @@ def run(name: str, zenoh_cfg: dict | str | Path, once_after_s: float | None = No
 
         ctx = foxglove.Context()
         view = FoxgloveView(build(load_scenario(config)), ctx)
+    ingress = None  # the swarm's size and rates are known from its config only
+    if config is not None:
+        from swarm.config import load_scenario
+
+        sc = load_scenario(config)
+        ingress = limits.for_swarm(name, len(sc.agents), sc.vehicle.control_rate_hz)
     running = True
 
     def stop(signum, frame) -> None:
@@ -213,7 +222,7 @@ def run(name: str, zenoh_cfg: dict | str | Path, once_after_s: float | None = No
     signal.signal(signal.SIGTERM, stop)
     st = MonitorState(view)
     with contextlib.ExitStack() as stack:
-        mesh = stack.enter_context(ZenohMesh(zenoh_cfg))
+        mesh = stack.enter_context(ZenohMesh(zenoh_cfg, limits=ingress))
         if view is not None:
             if mcap is not None:
                 writer = foxglove.open_mcap(mcap, allow_overwrite=True, context=ctx)

@@ -33,8 +33,10 @@ import numpy as np
 from swarm.config import Scenario, load_scenario
 from swarm.core.geometry import edge_lengths
 from swarm.errors import MessageError, SwarmError
+from swarm.field import faults
+from swarm.field.faults import Fault
 from swarm.field.truth import TruthReceiver
-from swarm.mesh import keys
+from swarm.mesh import keys, limits
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config
 from swarm.scenario import build
@@ -67,6 +69,7 @@ class Proc:
     log_path: Path
     stopped_in_s: float | None = None
     killed: bool = False
+    args: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -96,6 +99,23 @@ class SitlOptions:
     gnss: str | None = None  # the mocks' receiver preset (default: the scenario's)
     gnss_faults: list[tuple[int, str]] = field(default_factory=list)  # (vehicle, fault)
     progress: Callable[[str], None] | None = None  # a line every PROGRESS_S while it runs
+    faults: list[Fault] = field(default_factory=list)  # a chaos plan's schedule (swarm chaos)
+
+    def schedule(self) -> list[Fault]:
+        """Every scheduled fault: the single-fault options' and the plan's."""
+        out = list(self.faults)
+        if self.kill_agent:
+            out.append(Fault("kill", self.kill_at_s, vehicle=self.kill_agent))
+        if self.takeover:
+            out.append(Fault("takeover", self.takeover_at_s, vehicle=self.takeover))
+        if self.stall:
+            out.append(Fault("stall", self.stall[1], self.stall[2], vehicle=self.stall[0]))
+        if self.sigstop:
+            out.append(Fault("freeze", self.sigstop[1], self.sigstop[2],
+                             vehicle=self.sigstop[0]))
+        if self.deafen:
+            out.append(Fault("one_way", self.deafen[1], self.deafen[2], vehicle=self.deafen[0]))
+        return out
 
 
 PROGRESS_S = 10.0
@@ -121,15 +141,15 @@ def autopilots(spec: str, n: int) -> list[str]:
     return names * n if len(names) == 1 else names
 
 
-def _spawn(name: str, args: list[str], logdir: Path) -> Proc:
-    lp = logdir / f"{name}.log"
+def _spawn(name: str, args: list[str], logdir: Path, suffix: str = "") -> Proc:
+    lp = logdir / f"{name}{suffix}.log"
     fh = open(lp, "wb")  # noqa: SIM115 - handed to the child, closed right after spawning
     try:
         p = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
                              env={**os.environ, "PYTHONUNBUFFERED": "1"})
     finally:
         fh.close()
-    return Proc(name, p, lp)
+    return Proc(name, p, lp, args=args)
 
 
 def _stop_all(procs: list[Proc]) -> None:
@@ -162,6 +182,7 @@ class _Specs:
     target: Path | dict
     recorder: Path | dict
     target_port: int = 0  # the tracker mock -> its target source (UDP)
+    agent_endpoints: list[str] = field(default_factory=list)  # local mesh only (the flooder)
 
 
 def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
@@ -190,13 +211,15 @@ def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
                             else []),
                           *(["--gnss", opt.gnss] if opt.gnss else []),
                           *[x for v, f in opt.gnss_faults if v == i for x in ("--gnss-fault", f)],
+                          *faults.mock_args(opt.schedule(), i),
                           *[x for p in opt.mock_params for x in ("--param", p)]])
             agents.append(["--vehicle", f"udpin:127.0.0.1:{mav[i - 1]}", "--kind", aps[i - 1],
                            "--zenoh", str(cfgs[f"agent_{i}"])])
         else:
             mocks.append(None)
             agents.append(["--vehicle", url, "--zenoh", str(cfgs[f"agent_{i}"])])
-    return _Specs(opt.config, mocks, agents, cfgs["target"], cfgs["recorder"], target_src)
+    return _Specs(opt.config, mocks, agents, cfgs["target"], cfgs["recorder"], target_src,
+                  [eps[f"agent_{i}"] for i in range(1, n + 1)])
 
 
 def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
@@ -257,10 +280,12 @@ class _Recorder:
         self.lines = 0
         self.first_seen: dict[str, float] = {}
         self.left_seen: dict[str, float] = {}
+        self.alive_log: dict[str, list[tuple[float, bool]]] = {}  # who -> (when, alive)
         self.telemetry: dict[int, dict] = {}
         self.states: dict[int, list[dict]] = {}  # each agent's published own states
         self.own_fix: dict[int, dict[str, float]] = {}  # agent -> own-fix state -> first seen
         self.start_epoch: float | None = None  # of the newest start command seen on the mesh
+        self.target_rx: list[float] = []  # when each target observation arrived
 
     def drain(self) -> None:
         now = time.time()
@@ -276,6 +301,8 @@ class _Recorder:
                     body.get("own_fix", "ok"), now)
             elif body["type"] == "AgentState":
                 self.states.setdefault(body["agent"], []).append({**body, "rx": now})
+            elif body["type"] == "TargetObs":
+                self.target_rx.append(now)
             elif body["type"] == "Command" and body["action"] == "start":
                 self.start_epoch = body["start_epoch_s"]
             self.fh.write(json.dumps({"rx": now, "key": key, "msg": body}) + "\n")
@@ -283,6 +310,7 @@ class _Recorder:
         for key, alive in self.mesh.alive_events():
             who = key.rsplit("/", 1)[-1]
             (self.first_seen if alive else self.left_seen).setdefault(who, now)
+            self.alive_log.setdefault(who, []).append((now, alive))
             self.fh.write(json.dumps({"rx": now, "key": key, "alive": alive}) + "\n")
 
 
@@ -320,38 +348,93 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
             py, "-m", "swarm", "agent", specs.config, "--agent", str(i), "--record",
             str(out / "inputs" / f"agent_{i}.inputs"), "--tlog",
             str(out / "logs" / f"agent_{i}.tlog"), *specs.agent_args[i - 1],
-            *opt.extra_agent_args, *(["--inject-stall", str(opt.stall[1]), str(opt.stall[2])]
-                                     if opt.stall and opt.stall[0] == i else [])],
+            *opt.extra_agent_args,
+            *faults.agent_args(opt.schedule(), i, out / "faults" / f"agent_{i}.json")],
             out / "logs"))
         procs.append(agents[-1])
     return agents
 
 
-def _deafen(opt: SitlOptions, procs: list[Proc], epoch: float,
-            done: list[float]) -> list[float]:
-    """The one-way link: SIGUSR2 to mock i at its time (it stops hearing), again after its
-    duration (it hears again)."""
-    if not opt.deafen or len(done) == 2:
-        return done
-    i, at, duration = opt.deafen
-    if time.time() >= epoch + at + (duration if done else 0.0):
-        mock = next(p for p in procs if p.name == f"mock_{i}")
-        os.killpg(mock.popen.pid, signal.SIGUSR2)
-        done = [*done, time.time()]
-    return done
+class _FaultRunner:
+    """Carries out the schedule during the run: signals to the agents, mocks and the target
+    source, a restarted agent, the flooder, the agents' fault files; ``events`` says what was
+    done when (Unix s)."""
 
+    def __init__(self, schedule: list[Fault], procs: list[Proc], agents: list[Proc],
+                 out: Path, epoch: float, n: int, name: str, endpoints: list[str],
+                 mesh: ZenohMesh) -> None:
+        self.procs, self.agents, self.out, self.epoch, self.n = procs, agents, out, epoch, n
+        self.name, self.endpoints, self.mesh = name, endpoints, mesh
+        self._seq = 10  # the operator's commands of the schedule (sender "chaos")
+        self.schedule = schedule
+        self.todo: list[tuple[float, int, str]] = sorted(
+            [(epoch + f.at_s, k, "start") for k, f in enumerate(schedule)]
+            + [(epoch + f.at_s + f.for_s, k, "end") for k, f in enumerate(schedule)
+               if f.for_s > 0 and f.kind != "clock_jump"])
+        self.events: list[dict[str, Any]] = []
+        if any(f.kind in faults.VIA_FILE for f in schedule):
+            self._write_files(0.0)
 
-def _sigstop(opt: SitlOptions, agents: list[Proc], epoch: float,
-             done: list[float]) -> list[float]:
-    """The freeze fault: SIGSTOP agent i at its time, SIGCONT after its duration."""
-    if not opt.sigstop or len(done) == 2:
-        return done
-    i, at, duration = opt.sigstop
-    due = epoch + at + (duration if done else 0.0)
-    if time.time() >= due:
-        os.killpg(agents[i - 1].popen.pid, signal.SIGCONT if done else signal.SIGSTOP)
-        done = [*done, time.time()]
-    return done
+    def _proc(self, name: str) -> Proc:
+        return next(p for p in reversed(self.procs) if p.name == name)
+
+    def _signal(self, name: str, sig: int) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self._proc(name).popen.pid, sig)
+
+    def _write_files(self, t: float) -> None:
+        (self.out / "faults").mkdir(exist_ok=True)
+        for i, st in faults.file_states(self.schedule, t, self.n).items():
+            path = self.out / "faults" / f"agent_{i}.json"
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(st.as_json()), encoding="utf-8")
+            tmp.replace(path)  # the agent never reads half a file
+
+    def _act(self, f: Fault, action: str) -> None:
+        i = f.vehicle
+        if f.kind in ("kill", "restart") and action == "start":
+            self._signal(f"agent_{i}", signal.SIGKILL)
+        elif f.kind == "restart":  # end: the same agent again, with files of its own
+            old = self._proc(f"agent_{i}")
+            args = [a.replace(f"agent_{i}.inputs", f"agent_{i}.restart.inputs")
+                    .replace(f"agent_{i}.tlog", f"agent_{i}.restart.tlog") for a in old.args]
+            again = _spawn(f"agent_{i}", args, self.out / "logs", suffix=".restart")
+            self.procs.append(again)
+            self.agents[i - 1] = again
+        elif f.kind == "freeze":
+            self._signal(f"agent_{i}", signal.SIGSTOP if action == "start" else signal.SIGCONT)
+        elif f.kind == "one_way":
+            self._signal(f"mock_{i}", signal.SIGUSR2)  # toggles: deaf, then hearing again
+        elif f.kind == "takeover":
+            self._signal(f"mock_{i}", signal.SIGUSR1)
+        elif f.kind == "target_loss":
+            self._signal("target", signal.SIGSTOP if action == "start" else signal.SIGCONT)
+        elif f.kind == "flood" and action == "start":
+            if not self.endpoints:
+                raise SwarmError("the flood fault needs the unsecured local mesh (no bundles)")
+            self.procs.append(_spawn("flood", [sys.executable, "-m", "swarm.field.flood",
+                                               self.name, f"{f.for_s:g}", "--rate",
+                                               f"{f.rate_hz:g}", *self.endpoints],
+                                     self.out / "logs"))
+        elif f.kind in faults.VIA_FILE:
+            self._write_files(time.time() - self.epoch + 1e-3)
+        elif f.kind == "start":
+            self._seq += 1
+            self.mesh.put(keys.command(self.name, i if i is not None else "all"),
+                          msg.encode(msg.Command(msg.SCHEMA_VERSION, self._seq, time.time(),
+                                                 "start", i or 0, self.epoch, "chaos")))
+
+    def step(self, now: float) -> None:
+        while self.todo and self.todo[0][0] <= now:
+            _, k, action = self.todo.pop(0)
+            f = self.schedule[k]
+            self._act(f, action)
+            self.events.append({"fault": f.name, "kind": f.kind, "vehicle": f.vehicle,
+                                "action": action, "t": time.time()})
+
+    def times(self, kind: str) -> list[float]:
+        """When (Unix s) the faults of a kind started and ended, in order."""
+        return [e["t"] for e in self.events if e["kind"] == kind]
 
 
 class _Tracker:
@@ -442,12 +525,15 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     specs = (_bundle_specs(opt, n) if opt.bundles else _local_specs(opt, n, out))
     procs: list[Proc] = []
     record_path = out / "recording.jsonl"
-    killed_at = taken_at = None
     target_started = None
-    frozen: list[float] = []  # SIGSTOP and SIGCONT times
-    deaf: list[float] = []  # one-way link start and end times
+    runner: _FaultRunner | None = None
+    schedule = opt.schedule()
+    for f in schedule:
+        faults.check(f, n, opt.duration_s)
     try:
-        with ZenohMesh(specs.recorder) as mesh, open(record_path, "w", encoding="utf-8") as fh:
+        ingress = limits.for_swarm(sc.name, n, sc.vehicle.control_rate_hz)
+        with ZenohMesh(specs.recorder, limits=ingress) as mesh, \
+                open(record_path, "w", encoding="utf-8") as fh:
             rec = _Recorder(mesh, fh)
             mesh.subscribe(keys.everything(sc.name), impaired=False)
             mesh.watch_alive(keys.alive(sc.name, "*"))
@@ -468,6 +554,8 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                 mesh.put(keys.command(sc.name, "all"), msg.encode(msg.Command(
                     msg.SCHEMA_VERSION, 1, time.time(), "start", 0, epoch, "sitl")))
             next_say = epoch + PROGRESS_S
+            runner = _FaultRunner(schedule, procs, agents, out, epoch, n, sc.name,
+                                  specs.agent_endpoints, mesh)
             while time.time() < epoch + opt.duration_s and not stop_requested.is_set():
                 rec.drain()
                 if time.time() >= next_say:
@@ -477,17 +565,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                     tracker.start_at(epoch)
                 elif tracker is not None and rec.start_epoch:  # idle: the operator's start
                     tracker.start_at(rec.start_epoch)
-                if opt.kill_agent and killed_at is None and \
-                        time.time() >= epoch + opt.kill_at_s:
-                    os.killpg(agents[opt.kill_agent - 1].popen.pid, signal.SIGKILL)
-                    killed_at = time.time()
-                frozen = _sigstop(opt, agents, epoch, frozen)
-                deaf = _deafen(opt, procs, epoch, deaf)
-                if opt.takeover and taken_at is None and \
-                        time.time() >= epoch + opt.takeover_at_s:
-                    mock = next(p for p in procs if p.name == f"mock_{opt.takeover}")
-                    os.killpg(mock.popen.pid, signal.SIGUSR1)
-                    taken_at = time.time()
+                runner.step(time.time())
                 time.sleep(0.02)
             t_end = time.time()
             interrupted = stop_requested.is_set()
@@ -518,18 +596,23 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
         "start_epoch_s": epoch, "recording": str(record_path), "recorded_messages": rec.lines,
         "inputs": str(out / "inputs"),
         "left_seen_s": {k: v - epoch for k, v in rec.left_seen.items()}})
+    def at(kind: str) -> list[float]:
+        return [t - epoch for t in runner.times(kind)] if runner else []
+
     if opt.kill_agent:
         summary["killed_agent"] = opt.kill_agent
-        summary["killed_at_s"] = (killed_at - epoch) if killed_at else None
+        summary["killed_at_s"] = (at("kill") or [None])[0]
     if opt.deafen:
         summary["deafened_vehicle"] = opt.deafen[0]
-        summary["deafened_s"] = [t - epoch for t in deaf]
+        summary["deafened_s"] = at("one_way")
     if opt.sigstop:
         summary["sigstop_agent"] = opt.sigstop[0]
-        summary["sigstop_s"] = [t - epoch for t in frozen]
+        summary["sigstop_s"] = at("freeze")
     if opt.takeover:
         summary["takeover_vehicle"] = opt.takeover
-        summary["takeover_at_s"] = (taken_at - epoch) if taken_at else None
+        summary["takeover_at_s"] = (at("takeover") or [None])[0]
+    if runner is not None and runner.events:
+        summary["faults"] = [{**e, "t_s": e["t"] - epoch} for e in runner.events]
     from swarm.field.foxglove_view import recording_to_mcap
 
     summary["mcap"] = str(out / "run.mcap")  # the recording as Foxglove channels
@@ -640,28 +723,75 @@ def _altitudes(sc: Scenario, tr: list[dict], start_s: float) -> dict[str, Any]:
     return out
 
 
-def _released(model, states: dict[int, list[dict]], t: np.ndarray,
-              epoch: float) -> tuple[np.ndarray, dict[str, float]]:
-    """(K, M) mask of edges released at each instant: one end's agent had published a phase
-    that left the formation (the agents release these edges too: no upper limit then, the
-    lower one still holds), and when each edge was first released (s from the epoch)."""
+DRIVING = frozenset({"starting", "running"})  # phases in which an agent drives its vehicle
+
+
+def _newest(ts: np.ndarray, flags: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The newest of ``flags`` stamped ``ts`` (sorted) at each instant t; False before any."""
+    k = np.searchsorted(ts, t, side="right") - 1
+    return np.where(k >= 0, flags[np.maximum(k, 0)], False)
+
+
+def _released(model, states: dict[int, list[dict]], t: np.ndarray, epoch: float,
+              alive_log: dict[str, list[tuple[float, bool]]] | None = None,
+              target_rx: list[float] | None = None
+              ) -> tuple[np.ndarray, dict[str, float], np.ndarray, dict[str, float]]:
+    """Which edges the swarm answers for at each instant, as (released, when first, nobody's,
+    when first): ``released`` (K, M): one end's agent had published a phase that left the
+    formation (the agents release these edges too: no upper limit then, the lower one still
+    holds); ``nobody`` (K, M): target edges whose agent had been running and no longer drives
+    its vehicle (handed off, holding, restarted idle) or had left the mesh (killed): the
+    target is nobody's to steer and that vehicle no agent's (its autopilot holds it where it
+    is), so neither limit is the swarm's (found: a target driving onto a vehicle its pilot had
+    taken over, 0.794 m against 0.8; a restarted agent, idle, whose vehicle the target left
+    behind); and every target edge while the target is not observed (no observation for the
+    scenario's stale_after_s: the agents hold, they cannot follow what they do not see; found:
+    3_0 at 15.01 m against 15 after a 3 s target blackout). Times in s from the epoch."""
     from swarm.field.inbox import DEPARTED
 
     gone = np.zeros((t.size, model.n + 1), dtype=bool)  # column n: the target, never gone
+    undriven = np.zeros_like(gone)  # it had run, and now does not drive its vehicle
+    dead = np.zeros_like(gone)
     for i in range(1, model.n + 1):
         # by when the operator's side heard it (a state's own stamp is its telemetry's time,
         # which may precede the command that changed the phase)
         st = sorted(states.get(i, []), key=lambda x: x["rx"])
-        if not st:
-            continue
-        ts = np.array([x["rx"] for x in st]) - epoch
-        dep = np.array([x["mode"] in DEPARTED for x in st])
-        k = np.searchsorted(ts, t, side="right") - 1  # the newest state published by then
-        gone[:, i - 1] = np.where(k >= 0, dep[np.maximum(k, 0)], False)
-    rel = gone[:, model.edges[:, 0]] | gone[:, model.edges[:, 1]]
-    first = {model.names[e]: float(t[np.argmax(rel[:, e])]) for e in range(rel.shape[1])
-             if rel[:, e].any()}
-    return rel, first
+        if st:
+            ts = np.array([x["rx"] for x in st]) - epoch
+            gone[:, i - 1] = _newest(ts, np.array([x["mode"] in DEPARTED for x in st]), t)
+            ran = np.maximum.accumulate([x["mode"] == "running" for x in st])
+            drives = np.array([x["mode"] in DRIVING for x in st])
+            undriven[:, i - 1] = _newest(ts, ran & ~drives, t)
+        ev = (alive_log or {}).get(str(i), [])
+        if ev:
+            dead[:, i - 1] = _newest(np.array([e[0] for e in ev]) - epoch,
+                                     np.array([not e[1] for e in ev]), t)
+    a, b = model.edges[:, 0], model.edges[:, 1]
+    rel = gone[:, a] | gone[:, b]
+    unseen = np.zeros(t.size, dtype=bool)
+    if target_rx:
+        rx = np.sort(np.asarray(target_rx)) - epoch
+        k = np.searchsorted(rx, t, side="right") - 1
+        age = np.where(k >= 0, t - rx[np.maximum(k, 0)], np.inf)
+        unseen = (age > model.scenario.sensing.stale_after_s) & (t > rx[0])
+    nobody = (undriven[:, a] | dead[:, a] | unseen[:, None]) & (b == model.n)[None, :]
+
+    def first(mask: np.ndarray) -> dict[str, float]:
+        return {model.names[e]: float(t[np.argmax(mask[:, e])]) for e in range(mask.shape[1])
+                if mask[:, e].any()}
+
+    return rel, first(rel), nobody, first(nobody)
+
+
+def _until_inside(mask: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    """``mask`` (K, M) with each run of True carried on until ``inside`` holds again."""
+    out = mask.copy()
+    for e in np.flatnonzero(mask.any(axis=0)):
+        carry = False
+        for k in range(mask.shape[0]):
+            carry = bool(mask[k, e]) or (carry and not inside[k, e])
+            out[k, e] = carry
+    return out
 
 
 def _fence_report(sc: Scenario, model, t: np.ndarray, p: np.ndarray, p0: np.ndarray,
@@ -728,11 +858,16 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
     p0, v0 = target_at(t)
     P = np.concatenate([p, p0[:, None, :]], axis=1)
     d = edge_lengths(P, model.edges[:, 0], model.edges[:, 1])
-    released, released_at = _released(model, rec.states, t, epoch)
+    released, released_at, nobody, nobody_at = _released(model, rec.states, t, epoch,
+                                                         rec.alive_log, rec.target_rx)
+    # an edge handed back to the swarm beyond its limit is the swarm's again once it is back
+    # inside (controller rule 12 drives it there): the agent cannot undo the gap at once
+    released = _until_inside(released, d < model.d_max)
+    nobody = _until_inside(nobody, (d > model.d_min) & (d < model.d_max))
     fence_report = _fence_report(sc, model, t, p, p0, released, released_at)
     checks = Checks()
-    checks.update(t, d, funnel_margin(model, t, d), model.d_min,
-                  np.where(released, np.inf, model.d_max), model.names)
+    checks.update(t, d, funnel_margin(model, t, d), np.where(nobody, -np.inf, model.d_min),
+                  np.where(released | nobody, np.inf, model.d_max), model.names)
     # heading error in SITL: heading against the target's velocity direction (what the law's
     # theta_id tends to once the formation has converged); the agents' own e_theta is telemetry
     e_theta = np.mod(theta - np.arctan2(v0[:, 1], v0[:, 0])[:, None] + np.pi, 2 * np.pi) - np.pi
@@ -779,6 +914,7 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
     s["network"] = {"delay_ms": sc.network.delay_ms, "jitter_ms": sc.network.jitter_ms,
                     "loss": sc.network.loss, "seed": sc.network.seed}
     s["released_edges_s"] = released_at  # edge -> when it was released (an end departed)
+    s["unowned_edges_s"] = nobody_at  # target edge -> when its vehicle left the swarm's hands
     if fence_report:
         s["fence"] = fence_report
     s["truth_samples"] = len(rows)

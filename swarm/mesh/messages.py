@@ -83,6 +83,9 @@ class TrackTelemetry(msgspec.Struct):
     t_s: float  # the instant the estimate is for
 
 
+TELEMETRY_RATE_HZ = 5.0  # every agent publishes its Telemetry at this rate
+
+
 class Telemetry(msgspec.Struct, tag="telemetry"):
     version: int
     agent: int
@@ -121,6 +124,9 @@ class Telemetry(msgspec.Struct, tag="telemetry"):
     link_loss_pct: float = -1.0
     statustext: list[str] = []
     heading_err_rad: float = math.nan  # the controller's e_theta (NaN: no law step)
+    # the mesh's ingress limits (swarm.mesh.limits): messages they dropped, sources at their cap
+    mesh_dropped: int = 0
+    mesh_flooded: list[str] = []
 
 
 Message = AgentState | TargetObs | Command | Telemetry | Ack

@@ -1,9 +1,12 @@
 """The mesh over eclipse-zenoh: explicit endpoints, liveliness, and a loss/delay knob.
 
-Zenoh callbacks only store what arrived (never call zenoh, never block: zenoh-notes 4.4, 4.7);
-the owner drains them with ``poll(now)`` on its own loop. The impairment knob drops and delays
-received samples with a seeded generator, so lossy software-in-the-loop runs are reproducible.
-The session is opened by ``__enter__`` and always closed by ``__exit__`` (zenoh-notes 4.1).
+Zenoh callbacks only store what arrived: they run on Zenoh's own threads, and a callback that
+calls back into the session or blocks can deadlock or stall every subscription of it; the owner
+drains them with ``poll(now)`` on its own loop. With ``limits`` (``swarm.mesh.limits``) every key
+is rate-capped inside Zenoh and again here, and the inbox is bounded. The impairment knob drops
+and delays received samples with a seeded generator, so lossy software-in-the-loop runs are
+reproducible. The session is opened by ``__enter__`` and always closed by ``__exit__`` (an
+unclosed session keeps its threads and sockets until the interpreter exits).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from typing import Any
 import zenoh
 
 from swarm.errors import ConfigError, MeshError
+from swarm.mesh.limits import IngressLimits, IngressMeter
 
 
 @dataclass(frozen=True)
@@ -96,7 +100,8 @@ class ZenohMesh:
     """One Zenoh session: publish bytes, subscribe into an inbox, liveliness in and out."""
 
     def __init__(self, config: dict[str, Any] | str | Path | FileConfig,
-                 impairment: Impairment | None = None) -> None:
+                 impairment: Impairment | None = None,
+                 limits: IngressLimits | None = None) -> None:
         self._override: dict[str, list[str]] = {}
         if isinstance(config, FileConfig):
             self._override = {k: v for k, v in (("listen", config.listen),
@@ -115,6 +120,9 @@ class ZenohMesh:
         self.session = None
         self.received = 0
         self.dropped_by_impairment = 0
+        self.limits = limits
+        self._blocked: frozenset[str] = frozenset()
+        self.meter = IngressMeter(limits) if limits is not None else None
 
     def __enter__(self) -> ZenohMesh:
         try:
@@ -124,6 +132,12 @@ class ZenohMesh:
                 cfg = zenoh.Config.from_file(str(self.config))
             for section, endpoints in self._override.items():
                 cfg.insert_json5(f"{section}/endpoints", json.dumps(endpoints))
+            if self.limits is not None:  # after the file's own downsampling items, if any
+                try:
+                    items = json.loads(cfg.get_json("downsampling")) or []
+                except Exception:  # not in the file
+                    items = []
+                cfg.insert_json5("downsampling", json.dumps([*items, self.limits.zenoh()]))
         except Exception as exc:  # zenoh raises ZError naming the offending key
             raise ConfigError(str(self.config) if not isinstance(self.config, dict) else "zenoh",
                               f"invalid Zenoh config: {exc}") from None
@@ -175,6 +189,11 @@ class ZenohMesh:
             data = sample.payload.to_bytes()
             with self._lock:
                 self.received += 1
+                if self.meter is not None and not self.meter.admit(key, now, len(self._inbox)):
+                    return
+                if key in self._blocked:  # an impaired (partitioned) source
+                    self.dropped_by_impairment += 1
+                    return
                 delay = 0.0
                 if impaired:
                     if self.imp.loss > 0 and self._rng.random() < self.imp.loss:
@@ -237,6 +256,23 @@ class ZenohMesh:
                 _, _, key, data = heapq.heappop(self._inbox)
                 out.append((key, data))
         return out
+
+    def impair(self, impairment: Impairment, blocked: set[str] | frozenset[str] = frozenset()
+               ) -> None:
+        """Change the impairment of impaired subscriptions, and drop every sample on the keys
+        ``blocked`` (fault injection: a burst, a partition)."""
+        with self._lock:
+            self.imp = impairment
+            self._rng = random.Random(impairment.seed)
+            self._blocked = frozenset(blocked)
+
+    def ingress(self, now: float | None = None) -> tuple[int, list[str]]:
+        """(messages dropped by the ingress limits so far, sources at their cap now)."""
+        if self.meter is None:
+            return 0, []
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            return self.meter.dropped(), self.meter.flooding(now)
 
     def alive_events(self) -> list[tuple[str, bool]]:
         with self._lock:

@@ -254,7 +254,7 @@ class BatchCore:
                              zero if inp.own_vx is None else inp.own_vx,
                              zero if inp.own_vy is None else inp.own_vy,
                              np.full(K, -1) if inp.fix_type is None else inp.fix_type,
-                             np.full(K, np.nan) if inp.own_acc is None else inp.own_acc)
+                             np.full(K, np.nan) if inp.own_acc is None else inp.own_acc, now)
 
     def _fence_target(self, P: np.ndarray, hold: np.ndarray) -> np.ndarray:
         """Hold the agents whose target estimate is closer to their fence than the enclosing

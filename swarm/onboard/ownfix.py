@@ -7,8 +7,9 @@ report further than ``gate_m`` from the prediction is **rejected**: the agent go
 prediction (dead reckoning) and publishes that, so neither its own controller nor its
 neighbours' filters see the jump. Dead reckoning for longer than ``DEAD_RECKON_S`` makes the
 agent **hold** (cause OWN_FIX) until a report agrees with the estimate again (the glitch ended)
-or the operator acts. A fix worse than 3D, or a reported accuracy beyond what the scenario's
-limits were sized for, holds it too.
+or the operator acts. After the agent's own loop stood still (FREEZE_S) the reports of the
+next SETTLE_S are taken as they are. A fix worse than 3D, or a reported accuracy beyond what
+the scenario's limits were sized for, holds it too.
 
 Arrays are (K,) per agent; no clock reads: times are arguments.
 """
@@ -25,6 +26,12 @@ GATE_FLOOR_M = 1.0  # never gate tighter: velocity lag and message jitter at 3 m
 GATE_SIGMAS = 6.0  # a report beyond 6 sigma of the reported accuracy from the prediction
 DEAD_RECKON_S = 2.0  # s of rejected reports before the agent holds
 REANCHOR_S = 2.0  # s without reports (link loss) after which the next report is taken as is
+# after our own loop did not run for FREEZE_S (a frozen process, an overloaded computer) the
+# reports that arrive for SETTLE_S are taken as they are: the link delivers its backlog at once,
+# and a prediction across the gap from a stale report's velocity is wrong (found in a chaos
+# run: after a 3 s freeze the gate held on to a position 3.1 m behind the vehicle for good)
+FREEZE_S = 0.5
+SETTLE_S = 1.0
 ACCURACY_FACTOR = 2.0  # hold when the reported accuracy exceeds this times the configured
 ACCURACY_FLOOR_M = 0.05  # ... or this, whichever is larger
 # a hold for the fix releases when the accuracy is back below this fraction of the threshold
@@ -47,17 +54,27 @@ class OwnFix:
         self.jump_m = np.zeros(K)  # the newest rejected report's distance from the estimate
         self.rejected = np.zeros(K, dtype=np.int64)
         self.cause = np.zeros(K, dtype=np.int8)
+        self.last_step = np.full(K, np.nan)  # our clock at the previous step
+        self.settle_until = np.full(K, -np.inf)
 
     def limit_m(self) -> np.ndarray:
         """The reported accuracy beyond which each agent holds, m."""
         return np.maximum(ACCURACY_FACTOR * self.configured_m, ACCURACY_FLOOR_M)
 
     def step(self, t: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,
-             vy: np.ndarray, fix_type: np.ndarray, acc_m: np.ndarray) -> np.ndarray:
+             vy: np.ndarray, fix_type: np.ndarray, acc_m: np.ndarray,
+             now: np.ndarray | None = None) -> np.ndarray:
         """Take this period's reports (stamped t, s); returns the hold cause (K,): OK,
         GLITCH (dead reckoning too long), NO_FIX or DEGRADED. ``fix_type`` < 0 and a NaN
         ``acc_m`` mean not reported (no gate on them); NaN positions (no telemetry) leave the
-        estimate as it was."""
+        estimate as it was. ``now`` (K,): our clock at this step (for the freeze rule)."""
+        if now is not None:
+            frozen = np.isfinite(self.last_step) & (now - self.last_step > FREEZE_S)
+            self.settle_until = np.where(frozen, now + SETTLE_S, self.settle_until)
+            self.last_step = np.asarray(now, dtype=float).copy()
+            settling = now < self.settle_until
+        else:
+            settling = np.zeros(np.shape(t), dtype=bool)
         z = np.stack([x, y], axis=-1)
         have = np.all(np.isfinite(z), axis=-1)
         dt = np.where(np.isfinite(self.t), t - self.t, np.inf)
@@ -67,7 +84,7 @@ class OwnFix:
         gate = np.maximum(GATE_FLOOR_M, GATE_SIGMAS * acc)
         with np.errstate(invalid="ignore"):
             d = np.hypot(*(z - pred).T)
-        fresh_anchor = ~np.all(np.isfinite(self.xy), axis=-1) | (dt > REANCHOR_S)
+        fresh_anchor = ~np.all(np.isfinite(self.xy), axis=-1) | (dt > REANCHOR_S) | settling
         accept = have & (fresh_anchor | (d <= gate))
         reject = have & ~accept
         self.xy = np.where(accept[:, None], z, np.where(reject[:, None], pred, self.xy))

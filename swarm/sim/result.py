@@ -41,7 +41,8 @@ class Checks:
     def update(self, t: np.ndarray, d: np.ndarray, xi_margin: np.ndarray | None,
                d_min: np.ndarray, d_max: np.ndarray, names: list[str]) -> None:
         """d (K, M) edge lengths at K instants t (K,); xi_margin (K, M) > 0 inside the funnel;
-        d_max (M,) or (K, M) (inf where an edge is released)."""
+        d_min, d_max (M,) or (K, M) (-inf, inf where an edge's limit is not checked)."""
+        d_min = np.broadcast_to(d_min, d.shape)
         d_max = np.broadcast_to(d_max, d.shape)
         bad_nan = ~np.isfinite(d)
         self.nan_count += int(bad_nan.sum())
@@ -54,7 +55,7 @@ class Checks:
         if n_viol and self.first_violation is None:
             k, e = np.argwhere(viol)[0]
             self.first_violation = (f"edge {names[e]} at t = {t[k]:.4f} s: d = {d[k, e]:.4f} m "
-                                    f"outside ({d_min[e]:g}, {d_max[k, e]:g})")
+                                    f"outside ({d_min[k, e]:g}, {d_max[k, e]:g})")
         self.hard_violations += n_viol
         if xi_margin is not None:
             self.funnel_violations += int((~(xi_margin > 0.0)).sum())

@@ -37,6 +37,7 @@ STREAM_RETRY_S = 1.0  # no telemetry this long while heartbeats arrive: request 
 CLOCK_DRIFT = 2e-4  # s/s: more than two crystal clocks drift apart (100 ppm each)
 COMMAND_TIMEOUT_S = 0.5
 COMMAND_RETRIES = 3
+ZERO_SETPOINTS = 2  # sent when the setpoint watchdog trips (one may be lost on the link)
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                     4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 
@@ -212,9 +213,11 @@ class MavlinkLink:
         self._waiters: list[_Waiter] = []
         self._setpoint = (0.0, 0.0, 0.0)
         self._streaming = False
-        # the setpoint watchdog: the stream stops when nobody called send_setpoint for this
-        # long, so that a stalled control loop trips the autopilot's own failsafe
+        # the setpoint watchdog: when nobody called send_setpoint for this long, a few zero
+        # setpoints (the vehicle stops at once), then the stream stops, so that a stalled
+        # control loop trips the autopilot's own failsafe
         self.watchdog_s = watchdog_s
+        self._zeros_left = ZERO_SETPOINTS
         self._fresh_until = -math.inf
         self.watchdog_trips = 0
         self._next_stream_req = -math.inf
@@ -329,12 +332,19 @@ class MavlinkLink:
                 self._check_health(now)
                 if self._streaming and now <= self._fresh_until:
                     self._send_setpoint_now(*self._setpoint)
+                elif self._streaming and self._zeros_left > 0:
+                    # the last setpoint was proven safe for one period, not for the autopilot's
+                    # setpoint timeout (PX4 1 s, ArduPilot 3 s at that velocity): stop it now
+                    if self._zeros_left == ZERO_SETPOINTS:
+                        self.watchdog_trips += 1
+                        log.warning("vehicle %d: no fresh setpoint for %.2f s: zero setpoint, "
+                                    "then the stream stops and the autopilot's own failsafe "
+                                    "takes over", self.sysid,
+                                    now - self._fresh_until + self.watchdog_s)
+                    self._zeros_left -= 1
+                    self._send_setpoint_now(0.0, 0.0, 0.0)
                 elif self._streaming:
                     self._streaming = False
-                    self.watchdog_trips += 1
-                    log.warning("vehicle %d: no fresh setpoint for %.2f s: streaming stopped, the "
-                                "autopilot's own failsafe takes over", self.sysid,
-                                now - self._fresh_until + self.watchdog_s)
                 next_sp += period
                 if next_sp < now:
                     next_sp = now + period
@@ -503,6 +513,7 @@ class MavlinkLink:
         self._setpoint = (v_m_s, w_rad_s, vz_m_s)
         self._fresh_until = time.monotonic() + self.watchdog_s
         self._streaming = True
+        self._zeros_left = ZERO_SETPOINTS
         self._send_setpoint_now(v_m_s, w_rad_s, vz_m_s)
 
     def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:

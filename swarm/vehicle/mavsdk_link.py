@@ -74,8 +74,9 @@ class MavsdkLink:
         self._h_acc = math.nan  # m
         self.setpoint_errors = 0
         # the setpoint watchdog: MAVSDK repeats the last setpoint at 20 Hz by itself and cannot
-        # pause that in offboard, so the link does what PX4 does when a stream stops: zero
-        # after watchdog_s, HOLD after COM_OF_LOSS_T (``_watchdog``)
+        # pause that in offboard, so the link zeroes it after watchdog_s (the filter proved it
+        # for one period only) and leaves offboard to HOLD after COM_OF_LOSS_T, as PX4 would
+        # once a stream stops (``_watchdog``)
         self.watchdog_s = watchdog_s
         self.watchdog_trips = 0
         self._fresh_until = -math.inf

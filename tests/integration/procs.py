@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
 import subprocess
 import sys
 from contextlib import contextmanager
+from pathlib import Path
 
 from swarm.field.sitl import free_ports
 from swarm.field.truth import TruthReceiver
@@ -31,12 +33,18 @@ def free_tcp_port() -> int:
 
 
 @contextmanager
-def process(args: list[str], env: dict[str, str] | None = None, stop_timeout_s: float = 5.0):
-    """Run args in its own process group; SIGTERM on exit, SIGKILL if it does not stop."""
+def process(args: list[str], env: dict[str, str] | None = None, stop_timeout_s: float = 5.0,
+            output: Path | None = None):
+    """Run args in its own process group; SIGTERM on exit, SIGKILL if it does not stop. Its
+    output goes to a pipe, or to the file ``output`` (a pipe nobody reads blocks a process
+    that logs much once it is full)."""
     e = dict(os.environ)
     e.update(env or {})
-    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=e,
-                         start_new_session=True)
+    with contextlib.ExitStack() as files:
+        sink = (files.enter_context(open(output, "wb")) if output is not None
+                else subprocess.PIPE)
+        p = subprocess.Popen(args, stdout=sink, stderr=subprocess.STDOUT, env=e,
+                             start_new_session=True)
     try:
         yield p
     finally:

@@ -75,9 +75,10 @@ def test_the_link_contract(truth, backend):
                                                 for x in s), 3.0)
             t_hold = next(x["rx"] for x in truth.of(sysid) if x["rx"] > t_last and
                           x["mode"] == "HOLD")
-            # pymavlink stops streaming and PX4's COM_OF_LOSS_T acts; MAVSDK, which cannot
-            # pause its stream, leaves offboard itself: either way within 1 s + 0.3 s
-            assert t_hold - t_last <= 1.3
+            # pymavlink sends two zero setpoints and stops streaming, and PX4's COM_OF_LOSS_T
+            # acts; MAVSDK, which cannot pause its stream, zeroes it and leaves offboard
+            # itself: either way within the watchdog + 2 periods + 1 s + 0.3 s
+            assert t_hold - t_last <= 0.1 + 0.1 + 1.3
             assert link.watchdog_trips >= 1
             assert _until(lambda: link.state().mode == "HOLD" and not link.state().guided, 3.0)
             link.hold()

@@ -211,6 +211,9 @@ def test_killed_agent_neighbours_hold(tmp_path):
     # where it is and nobody controls both ends (found: 3_0 at 15.02 m against 15 at 15.6 s,
     # 5.6 s after the kill, as the target moved on); its ring edges are the neighbours' to keep
     assert _min_margins(out, exclude={"3_0": s["killed_at_s"]}) > 0.0
+    # the summary judges so too, from when the mesh saw agent 3 leave
+    assert s["hard_constraints_ok"], s["first_violation"]
+    assert set(s["unowned_edges_s"]) == {"3_0"}, s["unowned_edges_s"]
     assert leftovers(str(out)) == []
 
 
@@ -224,7 +227,10 @@ def test_rc_takeover_hands_the_vehicle_over_at_once(tmp_path):
     s = sitl(out, FIELD, 14, "--takeover", "2", "--takeover-at", "8")
     # vehicle 2's own target edge is the pilot's from 8 s: the mock in POSCTL holds where it is
     # and nobody in the swarm controls either end (found: 2_0 at 0.794 m against 0.8 at 10.1 s,
-    # the target driving onto it); its ring edges are the neighbours' to keep
+    # the target driving onto it); its ring edges are the neighbours' to keep. The summary
+    # judges it so from the hand-off its agent published; checked here from the takeover on.
+    assert s["hard_constraints_ok"], s["first_violation"]
+    assert set(s["unowned_edges_s"]) == {"2_0"}, s["unowned_edges_s"]
     assert _min_margins(out, exclude={"2_0": s["takeover_at_s"]}) > 0.0
     assert s["collision_free"], (s["closest_vehicles"], s["min_vehicle_distance_m"])
     taken = s["start_epoch_s"] + s["takeover_at_s"]
@@ -339,8 +345,10 @@ def _truth(out: Path, i: int) -> list[dict]:
 
 def test_a_stalled_and_a_frozen_agent_let_their_vehicles_failsafe(tmp_path):
     """Agent 1's control loop blocks at 5 s for 3 s (its process and transmit thread live);
-    agent 4 is SIGSTOPped at 5 s for 3 s. Their setpoint streams stop and the PX4 vehicles' own
-    failsafe (HOLD) acts within COM_OF_LOSS_T + 0.3 s of the last setpoint; then each agent
+    agent 4 is SIGSTOPped at 5 s for 3 s. Agent 1's link zeroes its setpoint (the vehicle stops
+    at once) and stops the stream, agent 4's stream just stops (its transmit thread is frozen
+    too); the PX4 vehicles' own failsafe (HOLD) acts within COM_OF_LOSS_T + 0.5 s of the last
+    setpoint; then each agent
     finds its vehicle in HOLD and hands off; the swarm keeps every hard limit. (ArduPilot's
     GUID_TIMEOUT stop under the same watchdog: tests/integration/test_vehicle.py.)"""
     autopilot = "px4"
@@ -356,9 +364,12 @@ def test_a_stalled_and_a_frozen_agent_let_their_vehicles_failsafe(tmp_path):
     assert {"1_2", "1_0", "3_4", "4_5", "4_0"} <= set(s["released_edges_s"])
     assert min(s["released_edges_s"].values()) > 6.5
     # the last setpoint each vehicle got before the fault, from the agents' recordings
+    from swarm.config import load_scenario
     from swarm.field import recording
 
-    bound = {"px4": 1.0, "ardupilot": 3.0}[autopilot] + 0.3
+    # the autopilot's timeout after the watchdog's zeros (2 periods + 2 periods), + 0.3 s
+    bound = {"px4": 1.0, "ardupilot": 3.0}[autopilot] + 0.2 + 0.3
+    decel = load_scenario(FIELD).vehicle.max_accel_m_s2
     for agent in (1, 4):
         _, steps = recording.read(out / "inputs" / f"agent_{agent}.inputs")
         steps = list(steps)
@@ -368,6 +379,12 @@ def test_a_stalled_and_a_frozen_agent_let_their_vehicles_failsafe(tmp_path):
         rows = _truth(out, agent)
         t_fs = next((r["t"] for r in rows if r["t"] > last and r["mode"] == "HOLD"), None)
         assert t_fs is not None and t_fs - last <= bound, (agent, t_fs and t_fs - last)
+        if agent == 1:  # its transmit thread lived: the watchdog's zero setpoints stop it
+            # at once, where the autopilot would drive the last setpoint for COM_OF_LOSS_T
+            v0 = next(r["v"] for r in reversed(rows) if r["t"] <= last)
+            rest = next((r["t"] for r in rows if r["t"] > last and abs(r["v"]) < 0.05), None)
+            took = 2 * 0.05 + 0.1 + v0 / decel + 0.3  # watchdog, zeros, braking, lag's tail
+            assert v0 > 0.3 and rest is not None and rest - last < took, (v0, rest, last)
         # and after the fault the agent found its vehicle in HOLD: hands off (PREEMPTED)
         assert steps[-1].own.mode == "HOLD" and steps[-1].own.mode_class == "failsafe"
     assert leftovers(str(out)) == []

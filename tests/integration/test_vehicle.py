@@ -380,10 +380,13 @@ def test_typed_parameters_read_back_as_each_autopilot_encodes_them(autopilot, na
 
 
 @pytest.mark.parametrize("autopilot, timeout_s", [("px4", 1.0), ("ardupilot", 3.0)])
-def test_a_stalled_control_loop_trips_the_autopilot_failsafe(truth, autopilot, timeout_s):
-    """The caller stops producing setpoints while the link's transmit thread lives: the stream
-    stops after the watchdog (0.1 s) and the autopilot's own failsafe acts: PX4 HOLD after
-    COM_OF_LOSS_T, ArduPilot stops after GUID_TIMEOUT (still GUIDED)."""
+def test_a_stalled_control_loop_stops_the_vehicle_then_trips_the_failsafe(truth, autopilot,
+                                                                          timeout_s):
+    """The caller stops producing setpoints while the link's transmit thread lives: after the
+    watchdog (0.1 s) two zero setpoints stop the vehicle at once (either autopilot would drive
+    the last setpoint for its whole setpoint timeout, which the safety filter never proved),
+    then the stream stops and the autopilot's own failsafe acts: PX4 HOLD after COM_OF_LOSS_T,
+    ArduPilot "target not received" after GUID_TIMEOUT (still GUIDED)."""
     port = free_udp_port()
     with mock_vehicle(22, autopilot, [f"udpout:127.0.0.1:{port}"], truth.port,
                       extra=["--lag", "0.02", "--max-accel", "50"]):
@@ -394,24 +397,32 @@ def test_a_stalled_control_loop_trips_the_autopilot_failsafe(truth, autopilot, t
             link.start_guided()
             _every_period(truth, 1.0, lambda: link.send_setpoint(1.0, 0.0))  # a healthy loop
             t_last = time.monotonic()  # ... then the loop stalls
-
-            def acted(x) -> bool:
-                return x["sysid"] == 22 and x["rx"] > t_last and (
-                    x["mode"] == "HOLD" if autopilot == "px4" else x["v"] < 0.5)
-
-            assert truth.wait_for(lambda s: any(acted(x) for x in s), timeout_s + 3.0)
-            t_fs = next(x["rx"] for x in truth.of(22) if acted(x))
+            assert truth.wait_for(lambda s: any(x["sysid"] == 22 and x["rx"] > t_last and
+                                                x["v"] < 0.1 for x in s), 2.0)
+            stopped = next(x["rx"] for x in truth.of(22) if x["rx"] > t_last and x["v"] < 0.1)
             # the healthy loop kept it driving (a loaded machine may trip the 0.1 s watchdog
             # once in the healthy phase too; the next setpoint restarts the stream)
             assert all(x["v"] > 0.5 for x in truth.of(22) if t_last - 0.5 < x["rx"] < t_last)
             assert link.watchdog_trips >= 1
-            # the mode arrives by heartbeat on the link's own reader thread: bounded wait
+            if autopilot == "px4":
+                assert truth.wait_for(lambda s: any(x["sysid"] == 22 and x["rx"] > t_last and
+                                                    x["mode"] == "HOLD" for x in s), 3.0)
+                t_fs = next(x["rx"] for x in truth.of(22) if x["rx"] > t_last and
+                            x["mode"] == "HOLD")
+            else:
+                with link._cv:  # STATUSTEXT and mode arrive on the link's reader thread
+                    assert link._cv.wait_for(lambda: any("target not received" in m for m in
+                                                         link.statustexts), timeout_s + 2.0)
+                t_fs = time.monotonic()
             want = "HOLD" if autopilot == "px4" else "GUIDED"
             with link._cv:
                 assert link._cv.wait_for(lambda: link.state().mode == want, 1.0)
         finally:
             link.close()
-    assert timeout_s <= t_fs - t_last <= timeout_s + 0.3
+    # stopped within the watchdog, the zeros' period and the mock's braking and lag
+    assert stopped - t_last <= 0.1 + 0.05 + 0.15
+    # the failsafe after the autopilot's timeout from the last zero (watchdog + 2 periods)
+    assert timeout_s <= t_fs - t_last <= timeout_s + 0.1 + 0.1 + 0.3
 
 
 def test_mavsdk_takes_the_autopilot_with_its_own_system_id():

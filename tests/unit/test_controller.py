@@ -25,7 +25,8 @@ def _assert_valid(cmd):
     assert isinstance(cmd.status, ctl.Status) and isinstance(cmd.reason, ctl.Reason)
     if cmd.status == ctl.Status.FALLBACK:
         assert cmd.reason != ctl.Reason.NONE
-        if cmd.reason != ctl.Reason.NO_SAFE_SPEED:
+        # only these fallbacks still move: the best worst-case margin, or back inside (rule 12)
+        if cmd.reason not in (ctl.Reason.NO_SAFE_SPEED, ctl.Reason.BEYOND_LIMITS):
             assert cmd.v_m_s == 0.0 and cmd.w_rad_s == 0.0
 
 

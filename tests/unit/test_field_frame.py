@@ -236,3 +236,27 @@ def test_an_agent_held_for_a_glitch_gives_way_to_the_target_but_not_without_a_fi
     assert r.telemetry.own_fix == fault
     commanded = (r.setpoint.v_m_s, r.setpoint.w_rad_s) != (0.0, 0.0)
     assert commanded == moves, (r.setpoint, r.telemetry.reason)
+
+
+def test_after_our_own_freeze_the_backlog_is_taken_as_it_is():
+    """The agent's process stood still 3 s while its vehicle drove on and stopped: the link
+    delivers its backlog (a report 1.5 s old, then the newest, 3 m on, at rest); the gate takes
+    both as they are instead of holding on to a prediction from the stale one."""
+    g = _gate()
+
+    def step(now, t, x, vx):
+        return int(g.step(np.array([t]), np.array([x]), np.array([0.0]), np.array([vx]),
+                          np.array([0.0]), np.array([6]), np.array([0.02]),
+                          np.array([now]))[0])
+
+    for k in range(40):  # 2 m/s at 20 Hz
+        assert step(k * 0.05, k * 0.05, k * 0.1, 2.0) == ownfix.OK
+    t0, x0 = 39 * 0.05, 39 * 0.1
+    assert step(t0 + 3.0, t0 + 1.5, x0 + 3.0, 2.0) == ownfix.OK  # the backlog's first
+    assert step(t0 + 3.05, t0 + 3.0, x0 + 5.5, 0.0) == ownfix.OK  # the newest, at rest
+    assert not g.dead_reckoning()[0] and g.xy[0, 0] == pytest.approx(x0 + 5.5)
+    # a second later the gate is back: a jump is rejected again
+    for k in range(1, 22):
+        step(t0 + 3.05 + 0.05 * k, t0 + 3.0 + 0.05 * k, x0 + 5.5, 0.0)
+    assert step(t0 + 4.2, t0 + 4.15, x0 + 10.5, 0.0) == ownfix.OK
+    assert g.dead_reckoning()[0]

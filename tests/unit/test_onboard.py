@@ -341,8 +341,9 @@ def _far_neighbour_3(m, t, formation, offset=(25.0, 0.0)):
 
 def test_edges_to_a_neighbour_that_left_the_formation_are_released(core):
     """Neighbour 3 flies off beyond d_max of edge 2_3: while it says it is in the formation,
-    agent 2 stops and turns back toward it (the breached edge rules); once it says it left (a
-    failsafe return), agent 2 goes on enclosing with its other edges, and the reason says so."""
+    agent 2 drives back toward it, never increasing the breach (controller rule 12); once it
+    says it left (a failsafe return), agent 2 goes on enclosing with its other edges, and the
+    reason says so."""
     results = {}
     for formation in (True, False):
         c, m = core
@@ -351,8 +352,11 @@ def test_edges_to_a_neighbour_that_left_the_formation_are_released(core):
         c.step(Inputs(0.0, own, _far_neighbour_3(m, 0.0, formation), action=Action.START))
         results[formation] = c.step(Inputs(0.05, own, _far_neighbour_3(m, 0.05, formation)))
     held, released = results[True], results[False]
-    assert held.setpoint.v_m_s == 0.0
-    assert held.telemetry.status in ("heading_recovery", "fallback")
+    assert held.telemetry.status == "fallback" and "beyond_limits" in held.telemetry.reason
+    p, th = m.p_init[1], m.theta_init[1]
+    p3 = m.p_init[2] + np.array((25.0, 0.0))
+    step = held.setpoint.v_m_s * 0.05 * np.array([math.cos(th), math.sin(th)])
+    assert np.linalg.norm(p + step - p3) <= np.linalg.norm(p - p3)
     assert released.telemetry.status not in ("heading_recovery", "fallback")
     assert released.setpoint.v_m_s > 1.0
     assert "neighbour 3 left the formation (its edges released, collision kept)" in \
@@ -383,3 +387,37 @@ def test_a_released_edge_still_keeps_its_collision_limit():
     far = obs[:2] + (Observation(3, 0.0, *m.p_init[2], 0.0, 0.0, False),)
     r2 = OnboardCore(m, 2).step(Inputs(0.0, _own(*p2, heading), far, action=Action.START))
     assert r2.setpoint.v_m_s > r.setpoint.v_m_s
+
+
+def test_an_agent_started_beyond_a_hard_limit_drives_back_inside():
+    """Controller rule 12: vehicle 1 started again 18 m from the target (d_max 15 m), its
+    target driving away at 1.6 m/s: it drives back (the breached edge shrinks every second, no
+    other edge leaves its limits) and is inside within 4 s; it used to stand still, the law
+    not being defined there (chaos run: 1_0 from 18 m to 31 m)."""
+    m = build(load_scenario(FIELD))
+    c = OnboardCore(m, 1)
+    assert c.neighbours == [2]
+    x, y, th = 31.8, 10.8, -1.08
+
+    def seen(t):
+        return (Observation(0, t, 38.9 + t, -6.0 - 1.2 * t),
+                Observation(2, t, 35.0, 2.0, 0.0, 0.0),
+                *[Observation(j, t, *p, 0.0, 0.0) for j, p in ((3, (40.0, 0.0)),
+                                                              (4, (44.0, 3.0)),
+                                                              (5, (36.0, 14.0)))])
+
+    r = c.step(Inputs(0.0, _own(x, y, th), seen(0.0), action=Action.START))
+    d10 = [next(e.d_m for e in r.telemetry.edges if e.name == "1_0")]
+    k_1_0 = m.names.index("1_0")
+    assert d10[0] > m.d_max[k_1_0]
+    for k in range(1, 81):
+        t = 0.05 * k
+        v, w = r.setpoint.v_m_s, r.setpoint.w_rad_s
+        x, y, th = x + v * 0.05 * math.cos(th), y + v * 0.05 * math.sin(th), th + w * 0.05
+        r = c.step(Inputs(t, dataclasses.replace(_own(x, y, th), t_s=t), seen(t)))
+        edges = {e.name: e.d_m for e in r.telemetry.edges}
+        assert edges["1_2"] > m.d_min[m.names.index("1_2")]
+        if k % 20 == 0:
+            d10.append(edges["1_0"])
+    assert all(b < a for a, b in zip(d10, d10[1:])), d10
+    assert d10[-1] < m.d_max[k_1_0], d10
