@@ -410,8 +410,6 @@ class _FaultRunner:
         elif f.kind == "target_loss":
             self._signal("target", signal.SIGSTOP if action == "start" else signal.SIGCONT)
         elif f.kind == "flood" and action == "start":
-            if not self.endpoints:
-                raise SwarmError("the flood fault needs the unsecured local mesh (no bundles)")
             self.procs.append(_spawn("flood", [sys.executable, "-m", "swarm.field.flood",
                                                self.name, f"{f.for_s:g}", "--rate",
                                                f"{f.rate_hz:g}", *self.endpoints],
@@ -517,6 +515,12 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     model = build(sc)
     n = model.n
     out = opt.out
+    schedule = opt.schedule()
+    for f in schedule:  # a bad fault is a clear error before anything starts
+        faults.check(f, n, opt.duration_s)
+    if opt.bundles and any(f.kind == "flood" for f in schedule):
+        raise SwarmError("the flood fault needs the unsecured local mesh (the flooder has no "
+                         "certificate): run it without --bundles")
     for sub in ("", "logs", "inputs", "zenoh"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     # the supervisor's own sockets are bound before any port is handed out to the processes
@@ -527,9 +531,6 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     record_path = out / "recording.jsonl"
     target_started = None
     runner: _FaultRunner | None = None
-    schedule = opt.schedule()
-    for f in schedule:
-        faults.check(f, n, opt.duration_s)
     try:
         ingress = limits.for_swarm(sc.name, n, sc.vehicle.control_rate_hz)
         with ZenohMesh(specs.recorder, limits=ingress) as mesh, \

@@ -218,6 +218,7 @@ class MavlinkLink:
         # control loop trips the autopilot's own failsafe
         self.watchdog_s = watchdog_s
         self._zeros_left = ZERO_SETPOINTS
+        self.implausible = 0  # received messages with impossible values, ignored
         self._fresh_until = -math.inf
         self.watchdog_trips = 0
         self._next_stream_req = -math.inf
@@ -253,6 +254,11 @@ class MavlinkLink:
                         self.recovered_count += 1
                         log.warning("vehicle %d: link recovered", self.sysid)
                     self._was_ok = True
+            elif t == "GLOBAL_POSITION_INT" and not (abs(msg.lat) <= 900_000_000
+                                                      and abs(msg.lon) <= 1_800_000_000):
+                self.implausible += 1  # a corrupted frame that passed the CRC: ignored
+            elif t == "ATTITUDE" and not math.isfinite(msg.yaw):
+                self.implausible += 1
             elif t == "GLOBAL_POSITION_INT":
                 # the site frame from the global position: every autopilot's LOCAL_POSITION_NED
                 # is about its own EKF origin (where it first had a fix), never a shared one

@@ -5,6 +5,7 @@ the autopilot's own stream takes over again at once."""
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import socket
@@ -65,7 +66,8 @@ def _frames(rng: np.random.Generator, sysid: int) -> list[bytes]:
     return [m.pack(mav) for m in msgs]
 
 
-def test_a_hundred_thousand_bad_datagrams_on_the_autopilot_link():
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # no NaN arithmetic on what it reports
+def test_a_hundred_thousand_bad_datagrams_on_the_autopilot_link(caplog):
     rng = np.random.default_rng(7)
     port = free_udp_port()
     m = build(load_scenario(ROOT / "configs" / "paper-field.toml"))
@@ -115,8 +117,13 @@ def test_a_hundred_thousand_bad_datagrams_on_the_autopilot_link():
             assert ok, link.state()
             errors = link.hub.conn.mav.total_receive_errors
             print(f"sent {sent}; pymavlink receive errors {errors}, packets "
-                  f"{link.hub.conn.mav.total_packets_received}")
+                  f"{link.hub.conn.mav.total_packets_received}, implausible ignored "
+                  f"{link.implausible}")
             assert errors > 0 and sum(sent.values()) == N
+            assert link.implausible > 0  # NaN yaws and impossible positions, ignored
+            # no handler raised on the reader thread (it would log "error handling ...")
+            assert not [r for r in caplog.records if r.levelno >= logging.ERROR], \
+                [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR][:3]
         finally:
             tx.close()
             link.close()
