@@ -37,7 +37,8 @@ SEEN: dict[str, tuple[float, str]] = {
     "gnss_glitch": (1.0, "its telemetry's own-fix gate rejects the jump"),
     "low_battery": (math.inf, "the autopilot's battery warning in its telemetry"),
     "target_loss": (3.0, "the agents' telemetry says the target is stale or left"),
-    "flood": (3.0, "an agent's telemetry names a flooded source"),
+    # the flooder is a process of its own: about 1.5 s to start, then a second at the cap
+    "flood": (5.0, "an agent's telemetry names a flooded source or counts its garbage"),
     "partition": (2.5, "an agent sees the other side's tracks age"),
     "mesh_burst": (3.0, "an agent's tracks age by the added delay, or it counts losses"),
     "clock_jump": (10.0, "another agent's clock offset to it moves by the jump"),
@@ -147,7 +148,9 @@ def _seen(f: Fault, run: Run, plan: Plan) -> float | None:
         return tel(lambda m: "target" in m["reason"] and ("stale" in m["reason"]
                                                           or "left" in m["reason"]))
     if f.kind == "flood":
-        return tel(lambda m: bool(m.get("mesh_flooded")))
+        was = {m["agent"]: m.get("dropped_invalid", 0) for t, m in run.telemetry if t < t0}
+        return tel(lambda m: bool(m.get("mesh_flooded")) or
+                   m.get("dropped_invalid", 0) > was.get(m["agent"], 0) + 50)
     if f.kind == "partition":
         side = set(f.group)
         return tel(lambda m: any(tr["source"].isdigit() and

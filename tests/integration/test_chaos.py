@@ -26,7 +26,7 @@ def test_a_short_fault_campaign_keeps_every_invariant(tmp_path):
     assert r.returncode == 0 and not failed, (failed, r.stdout[-3000:])
     kinds = {x["fault"].split()[0] for x in rows if "fault" in x}
     assert kinds == {"mesh_burst", "gnss_glitch", "clock_jump", "flood", "target_loss", "stall",
-                     "restart", "start"}
+                     "restart"}
     # every fault was carried out at its time, and the terminal says so line by line
     done = {(e["fault"], e["action"]) for e in report["faults"]}
     assert ("restart 3 at 20 s", "end") in done and ("flood at 10 s", "start") in done
