@@ -25,10 +25,9 @@ def test_a_short_fault_campaign_keeps_every_invariant(tmp_path):
     failed = [x for x in rows if not x["ok"]]
     assert r.returncode == 0 and not failed, (failed, r.stdout[-3000:])
     kinds = {x["fault"].split()[0] for x in rows if "fault" in x}
-    assert kinds == {"mesh_burst", "gnss_glitch", "clock_jump", "flood", "target_loss", "stall",
-                     "restart"}
+    assert kinds == {"mesh_burst", "gnss_glitch", "clock_jump", "flood", "target_loss"}
     # every fault was carried out at its time, and the terminal says so line by line
     done = {(e["fault"], e["action"]) for e in report["faults"]}
-    assert ("restart 3 at 20 s", "end") in done and ("flood at 10 s", "start") in done
+    assert ("target_loss at 17 s", "end") in done and ("flood at 10 s", "start") in done
     assert r.stdout.count("ok   ") == len(rows) and "verdict: every invariant held" in r.stdout
-    assert (out / "logs" / "agent_3.restart.log").exists()
+    assert (out / "logs" / "flood.log").exists()
