@@ -1,4 +1,4 @@
-"""swarm chaos: a 30 s campaign of faults on paper-field (tests/configs/chaos_short.toml), every
+"""swarm chaos: a 25 s campaign of faults on paper-field (tests/configs/chaos_short.toml), every
 invariant checked on ground truth and on what the agents published."""
 
 from __future__ import annotations

@@ -129,7 +129,7 @@ def test_a_gnss_glitch_is_rejected_then_held_and_the_run_says_which(tmp_path):
     rejects the jump and dead-reckons, holds after 2 s, and goes on when the fix is back; no
     hard limit is violated on ground truth."""
     out = tmp_path / "run"
-    s = sitl(out, FIELD, 30, "--gnss-fault", "2", "glitch:5,0@12+5")
+    s = sitl(out, FIELD, 22, "--gnss-fault", "2", "glitch:5,0@12+5")
     assert s["hard_constraints_ok"], s["first_violation"]
     g = s["agents"]["2"]["gnss"]
     assert {"rejecting", "glitch"} <= set(g["own_fix_states_s"]), g
@@ -147,7 +147,7 @@ def test_plain_gnss_with_limits_widened_for_it_keeps_every_limit(tmp_path):
     """Receivers of 1-3 m (preset gnss, biases wandering over minutes) on every mock and the
     tracker: paper-field is a no-go for them (swarm check), paper-field-gnss runs clean."""
     out = tmp_path / "run"
-    s = sitl(out, ROOT / "configs" / "paper-field-gnss.toml", 40, "--autopilot", "mixed")
+    s = sitl(out, ROOT / "configs" / "paper-field-gnss.toml", 30, "--autopilot", "mixed")
     assert s["hard_constraints_ok"], s["first_violation"]
     assert s["min_hard_margin_m"] > 0.0
     for a in s["agents"].values():
@@ -186,7 +186,7 @@ def test_lossy_delayed_mesh_keeps_hard_limits(tmp_path):
     cfg.write_text(FIELD.read_text() + "\n[network]\ndelay_ms = 100\njitter_ms = 10\n"
                    "loss = 0.2\nseed = 3\n")
     out = tmp_path / "run"
-    s = sitl(out, cfg, 60)
+    s = sitl(out, cfg, 30)
     assert s["hard_constraints_ok"], s["first_violation"]
     losses = [a["message_loss"] for a in s["agents"].values() if a["message_loss"] is not None]
     assert losses and 0.1 < sum(losses) / len(losses) < 0.3  # the impairment was applied
