@@ -115,10 +115,15 @@ class Run:
                     None)
 
 
+def _from(f: Fault, run: Run) -> float:
+    """When (Unix s) a fault's bound starts: its start, or a restart's end."""
+    return run.epoch + f.at_s + (f.for_s if f.kind == "restart" else 0.0)
+
+
 def _seen(f: Fault, run: Run, plan: Plan) -> float | None:
     """When (Unix s) the fault showed where it should, within its bound; None if it did not."""
     bound, _ = SEEN[f.kind]
-    t0 = run.epoch + f.at_s + (f.for_s if f.kind == "restart" else 0.0)
+    t0 = _from(f, run)
     t1 = min(t0 + bound, run.epoch + plan.duration_s + 5.0)
     i = f.vehicle
 
@@ -193,19 +198,19 @@ def _safe_at_end(run: Run) -> tuple[bool, str]:
 def invariants(run: Run, plan: Plan, leftovers: list[str]) -> list[dict[str, Any]]:
     """Every invariant with its verdict and what was measured."""
     s = run.summary
+    safe, safe_detail = _safe_at_end(run)
     rows: list[dict[str, Any]] = [
         {"invariant": "no hard-limit violation", "ok": bool(s["hard_constraints_ok"]),
          "detail": s.get("first_violation") or f"smallest margin {s['min_hard_margin_m']:.3f} m"},
         {"invariant": "no collision", "ok": bool(s["collision_free"]),
          "detail": f"closest {s['closest_vehicles']} at {s['min_vehicle_distance_m']:.2f} m"},
-        {"invariant": "every vehicle ends in a safe state", "ok": _safe_at_end(run)[0],
-         "detail": _safe_at_end(run)[1]},
+        {"invariant": "every vehicle ends in a safe state", "ok": safe, "detail": safe_detail},
         {"invariant": "no process left", "ok": not leftovers,
          "detail": "; ".join(leftovers) or "none"},
     ]
     for f in plan.faults:
         t = _seen(f, run, plan)
-        start = run.epoch + f.at_s + (f.for_s if f.kind == "restart" else 0.0)
+        start = _from(f, run)
         bound, where = SEEN[f.kind]
         rows.append({"fault": f.name, "invariant": f"seen: {where}", "ok": t is not None,
                      "detail": (f"after {t - start:.2f} s" if t is not None else
