@@ -331,8 +331,7 @@ class Agent:
         d = inbox.decode(samples, alive, self.i, self.sources, self.counters, now, self.gate)
         offsets = {int(k): v[0] for k, v in self.offsets.items()}
         inp = Inputs(now, own_state(st, now, now_m, self.link.flavour), d.observations,
-                     d.liveliness, d.action,
-                     self.request_failed, offsets)
+                     d.liveliness, d.action, self.request_failed, offsets, d.start_epoch_s)
         res = self.core.step(inp)
         for e in res.events:
             log.info("agent %d: %s", self.i, e)

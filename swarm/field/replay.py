@@ -65,7 +65,8 @@ def replay(run: Path, agent: int, config: str | None = None) -> ReplayResult:
         own = None if s.own is None else OwnState(*(getattr(s.own, f)
                                                     for f in s.own.__struct_fields__))
         res = core.step(Inputs(s.now, own, d.observations, d.liveliness, d.action,
-                               s.request_failed, {int(k): v for k, v in s.offsets.items()}))
+                               s.request_failed, {int(k): v for k, v in s.offsets.items()},
+                               d.start_epoch_s))
         sp = res.setpoint
         same = (_bits(sp.v_m_s) == _bits(s.v_m_s) and _bits(sp.w_rad_s) == _bits(s.w_rad_s)
                 and _bits(sp.vz_m_s) == _bits(s.vz_m_s) and sp.stream == s.stream

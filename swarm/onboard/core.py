@@ -44,6 +44,8 @@ NEIGHBOUR_NOISE = dict(q=20.0, r_pos=0.05, r_vel=0.1, init_vel_std=3.0)
 OWN_STALE_S = 0.5  # s: an own state older than this is not commanded from (link lost)
 ALTITUDE_GAIN = 1.0  # 1/s: a copter's climb rate toward its layer (limited by max_climb_rate)
 TARGET_NOISE = dict(q=1.0, r_pos=0.1, r_vel=0.1, init_vel_std=3.0)
+# s: a start's common start time further ahead than this is not waited for (a wrong clock)
+MAX_START_WAIT_S = 10.0
 
 
 @dataclass
@@ -76,6 +78,7 @@ class BatchInputs:
     fix_type: np.ndarray | None = None  # (K,) own GNSS fix type (-1 / None: not reported)
     own_acc: np.ndarray | None = None  # (K,) own reported accuracy, m (NaN / None: not reported)
     obs_std: np.ndarray | None = None  # (J,) the sender's reported accuracy, m (NaN: none)
+    start_epoch: np.ndarray | None = None  # (K,) with a START: the common start time, s
 
 
 @dataclass
@@ -175,6 +178,7 @@ class BatchCore:
         self.max_climb = np.array(climb, dtype=float)
         self._a0 = np.zeros((self.K, 2))  # the CV tracks estimate no target acceleration
         self.own = OwnFix(np.array(acc, dtype=float))
+        self.go_at = np.full(self.K, -np.inf)  # the last start's common start time, s
         self.target_track = np.array([int(np.flatnonzero(self.track_is_target
                                                          & (self.track_owner == k))[0])
                                       for k in range(self.K)], dtype=np.intp)
@@ -188,8 +192,10 @@ class BatchCore:
         z = np.zeros(K) if inp.z is None else np.asarray(inp.z, dtype=float)
         landed = np.ones(K, dtype=bool) if inp.landed is None else np.asarray(inp.landed, bool)
         nxt, request, reset = ph.on_action(self.phase, action, self.copter, ~landed)
+        now_k = np.broadcast_to(np.asarray(inp.now, dtype=float), (K,))
         if np.any(reset):
             self.controller.reset(reset)
+            self._start_time(reset, now_k, inp.start_epoch)
         at_layer = z >= self.layer - ph.LAYER_TOLERANCE_M
         self.phase, vehicle_request = ph.on_vehicle(
             nxt, inp.armed, inp.guided, failed, landed, inp.pilot, at_layer,
@@ -208,6 +214,8 @@ class BatchCore:
         hold = np.where((hold == policy.HOLD_NONE) & (own_fix != ownfix.OK),
                         policy.HOLD_OWN_FIX, hold).astype(np.int8)
         hold = self._fence_target(P, hold)
+        hold = np.where((hold == policy.HOLD_NONE) & (now_k < self.go_at), policy.HOLD_START_TIME,
+                        hold).astype(np.int8)
         # never command from a stale own state (after a freeze the link's cache is old)
         fresh = inp.link_ok if inp.own_age is None else inp.link_ok & (inp.own_age <= OWN_STALE_S)
         running = (self.phase == Phase.RUNNING) & fresh
@@ -242,6 +250,19 @@ class BatchCore:
             reason=np.where(held, int(stale.reason), out.reason), hold=hold,
             e_theta=np.where(active, out.e_theta, np.nan), track_state=states, P=P,
             own_xy=self.own.xy.copy(), own_fix=own_fix)
+
+    def _start_time(self, started: np.ndarray, now: np.ndarray,
+                    epoch: np.ndarray | None) -> None:
+        """Rule 13: the agents started this step drive off together at the start command's
+        common start time (scenario t = 0, when the target's own clock starts), not each when
+        its autopilot is ready: PX4 enters OFFBOARD after a 1 s setpoint prestream, ArduPilot
+        and MAVSDK at once, and the vehicles that went first had closed 1.5 s on a target
+        standing still (then, seen in 2 of 5 secured SITL runs, one vehicle was squeezed
+        between its neighbours and circled for a minute). No start time, one in the past or one
+        more than MAX_START_WAIT_S ahead (a clock that is off): at once."""
+        at = np.full(self.K, -np.inf) if epoch is None else np.asarray(epoch, dtype=float)
+        ok = np.isfinite(at) & (at > now) & (at - now <= MAX_START_WAIT_S)
+        self.go_at = np.where(started, np.where(ok, at, -np.inf), self.go_at)
 
     def _own_fix(self, inp: BatchInputs) -> np.ndarray:
         """The own-position gate (swarm.onboard.ownfix) on this period's reports."""
@@ -415,7 +436,8 @@ class OnboardCore:
             own_vy=np.array([own.vy_m_s if own else 0.0]),
             fix_type=np.array([own.fix_type if own else -1]),
             own_acc=np.array([own.pos_std_m if own else nan]),
-            obs_std=np.array([o.pos_std_m for o in obs], dtype=float))
+            obs_std=np.array([o.pos_std_m for o in obs], dtype=float),
+            start_epoch=np.array([inp.start_epoch_s]))
         prev = self.last
         out = bc.step(bi)
         sp = Setpoint(float(out.v[0]), float(out.w[0]), bool(out.stream[0]),
@@ -499,6 +521,9 @@ class OnboardCore:
         hold = int(out.hold[0])
         if hold == policy.HOLD_OWN_FIX:
             parts.append(self._own_fix_words(inp, int(out.own_fix[0])))
+        elif hold == policy.HOLD_START_TIME:
+            parts.append(f"engaged; driving off with the others at the start time, in "
+                         f"{float(self.batch.go_at[0]) - inp.now:.1f} s")
         elif hold == policy.HOLD_FENCE_TARGET:
             parts.append(f"target closer than {self.batch.rings[0]:.2f} m to the geofence "
                          f"(the enclosure no longer fits): holding inside it")

@@ -116,6 +116,7 @@ class Inputs:
     action: Action = Action.NONE  # the operator's command, if one arrived
     request_failed: str = ""  # the shell could not carry out the last request: why
     clock_offsets_s: dict[int, float] = field(default_factory=dict)  # source -> its - ours
+    start_epoch_s: float = 0.0  # with a START: when the formation drives off (0: at once)
 
 
 @dataclass(frozen=True)

@@ -22,8 +22,10 @@ from swarm.onboard.inputs import TrackState
 HOLD_NONE, HOLD_NEVER_SEEN, HOLD_TARGET_LOST = 0, 1, 2
 HOLD_OWN_FIX = 3  # the own position is not trustworthy (swarm.onboard.ownfix)
 HOLD_FENCE_TARGET = 4  # the target's estimate is outside the geofence
+HOLD_START_TIME = 5  # engaged before the start command's common start time: waiting for it
 HOLD_NAMES = {HOLD_NONE: "none", HOLD_NEVER_SEEN: "never_seen", HOLD_TARGET_LOST: "target_lost",
-              HOLD_OWN_FIX: "own_fix", HOLD_FENCE_TARGET: "fence_target"}
+              HOLD_OWN_FIX: "own_fix", HOLD_FENCE_TARGET: "fence_target",
+              HOLD_START_TIME: "start_time"}
 
 
 def track_states(initialised: np.ndarray, left: np.ndarray, age_s: np.ndarray,

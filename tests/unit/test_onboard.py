@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from swarm.config import VehicleConfig, load_scenario
+from swarm.onboard import core as onboard_core
 from swarm.onboard import phase as ph
 from swarm.onboard import policy
 from swarm.onboard.core import BatchCore, BatchInputs, OnboardCore
@@ -244,6 +245,25 @@ def test_a_start_runs_the_controller_once_the_vehicle_is_guided(core):
     assert r.setpoint.request == Request.ENGAGE and r.telemetry.phase == "running"
     assert r.setpoint.stream and r.setpoint.v_m_s > 0.0
     assert "phase idle -> running" in r.events
+
+
+def test_an_agent_engaged_early_waits_for_the_common_start_time(core):
+    """Rule 13: guided at once (ArduPilot), it streams zero setpoints until the start command's
+    start time, then drives; a start time in the past or too far ahead is not waited for."""
+    c, m = core
+    own = _own(*m.p_init[1], m.theta_init[1])
+    r = c.step(Inputs(0.0, own, _everyone(m, 0.0), action=Action.START, start_epoch_s=1.5))
+    assert r.telemetry.phase == "running" and r.setpoint.stream
+    assert (r.setpoint.v_m_s, r.setpoint.w_rad_s) == (0.0, 0.0)
+    assert r.telemetry.hold == "start_time" and "at the start time, in 1.5 s" in r.telemetry.reason
+    r = c.step(Inputs(1.45, dataclasses.replace(own, t_s=1.45), _everyone(m, 1.45)))
+    assert (r.setpoint.v_m_s, r.setpoint.w_rad_s) == (0.0, 0.0)
+    r = c.step(Inputs(1.5, dataclasses.replace(own, t_s=1.5), _everyone(m, 1.5)))
+    assert r.telemetry.hold == "none" and r.setpoint.v_m_s > 0.0
+    for epoch in (-3.0, 2.0 + onboard_core.MAX_START_WAIT_S + 1.0):  # past; a clock far off
+        r = c.step(Inputs(2.0, dataclasses.replace(own, t_s=2.0), _everyone(m, 2.0),
+                          action=Action.START, start_epoch_s=epoch))
+        assert r.telemetry.hold == "none" and r.setpoint.v_m_s > 0.0
 
 
 def test_target_never_seen_or_stale_holds_with_a_zero_setpoint(core):
