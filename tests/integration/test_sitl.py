@@ -50,31 +50,6 @@ def _check_clean_stop(s: dict, out: Path) -> None:
     assert leftovers(str(out)) == []
 
 
-def test_paper_field_60s_converges(tmp_path):
-    """Mixed rovers (PX4 1, 3, 5 steering by velocity; ArduPilot 2, 4 by turn rate), each mock
-    booted at its start with its own EKF origin and an RTK receiver (the scenario's preset),
-    the target a tracker mock read over MAVLink: they enclose it within 0.2 m on ground truth,
-    inside the fence; at the end each stops and disarms."""
-    out = tmp_path / "run"
-    s = sitl(out, FIELD, 60, "--autopilot", "mixed")
-    assert s["end"]["all_disarmed_on_ground"], s["end"]
-    assert s["hard_constraints_ok"], s["first_violation"]
-    assert s["final_max_abs_distance_error_m"] < 0.2
-    assert s["target_source"].startswith("tracker mock over MAVLink")
-    assert s["truth_source"]["target"] == "tracker mock ground truth"
-    assert s["target_started_s"] is not None and abs(s["target_started_s"]) < 0.5
-    for a in s["agents"].values():
-        assert (a["gnss"]["fix_type"], a["gnss"]["h_acc_m"]) == (6, 0.02), a["gnss"]
-        assert a["estimate_error_m"] < 0.2
-    assert s["fence"]["vehicles_inside"] and s["fence"]["target_left_fence_s"] is None
-    _check_clean_stop(s, out)
-    assert s["recorded_messages"] > 1000
-    for a in s["agents"].values():
-        assert a["loop_jitter_s"] is not None and a["missed_periods"] is not None
-    assert (out / "timeseries.csv").exists()
-    _replays_exactly(out, tmp_path)
-
-
 def _replays_exactly(out: Path, tmp_path: Path) -> None:
     """Every agent's recorded inputs give its recorded setpoints again, bit for bit; another
     tuning on the same inputs gives other setpoints and the what-if files."""
@@ -289,9 +264,14 @@ def test_monitor_shows_every_agent(tmp_path):
     assert leftovers(str(out)) == []
 
 
-def test_secured_sitl_from_rendered_bundles(tmp_path):
-    """The bundles of configs/fleet-local.toml (mTLS + ACL mesh, signed MAVLink for the pymavlink
-    vehicles, MAVSDK for rover5, PX4 and ArduPilot mocks) converge as the unsecured run does."""
+def test_secured_mixed_fleet_60s_converges(tmp_path):
+    """The bundles of configs/fleet-local.toml: mTLS + ACL mesh, signed MAVLink for the pymavlink
+    vehicles, PX4 rovers 1, 2 and 5 (5 on MAVSDK) steering by velocity, ArduPilot 3 and 4 by
+    turn rate, each mock booted at its start with its own EKF origin and an RTK receiver (the
+    scenario's preset), the target a tracker mock read over MAVLink. They drive off together at
+    the start time and enclose it within 0.2 m on ground truth, inside the fence; at the end
+    each stops and disarms; every agent's recorded inputs replay to its setpoints bit for bit.
+    (One run for the secured and the mixed claims: each 60 s run costs CI 80 s.)"""
     b = tmp_path / "bundles"
     r = subprocess.run([sys.executable, "-m", "swarm", "deploy", "render",
                         str(ROOT / "configs" / "fleet-local.toml"), "--out", str(b),
@@ -301,13 +281,24 @@ def test_secured_sitl_from_rendered_bundles(tmp_path):
     s = sitl(out, FIELD, 60, "--bundles", str(b))
     assert s["hard_constraints_ok"], s["first_violation"]
     assert s["final_max_abs_distance_error_m"] < 0.2
+    assert s["target_source"].startswith("tracker mock over MAVLink")
+    assert s["truth_source"]["target"] == "tracker mock ground truth"
+    assert s["target_started_s"] is not None and abs(s["target_started_s"]) < 0.5
+    for a in s["agents"].values():
+        assert a["gnss"]["fix_type"] == 6 and a["gnss"]["h_acc_m"] == pytest.approx(0.02)
+        assert a["estimate_error_m"] < 0.2
+        assert a["loop_jitter_s"] is not None and a["missed_periods"] is not None
+    assert s["fence"]["vehicles_inside"] and s["fence"]["target_left_fence_s"] is None
     _check_clean_stop(s, out)
+    assert s["recorded_messages"] > 1000
+    assert (out / "timeseries.csv").exists()
     for i in (1, 2, 3, 4):  # signing vehicles: every setpoint the agent sent was signed
         last = (out / "logs" / f"mock_{i}.log").read_text().strip().splitlines()[-1]
         assert "rejected unsigned: 0;" in last and "'setpoints': 0" not in last, last
     # every agent ran until the end, then stopped and disarmed on the end command
     assert all("running" in ph and "stopped" in ph for ph in s["phases"].values()), s["phases"]
     assert s["end"]["all_disarmed_on_ground"], s["end"]
+    _replays_exactly(out, tmp_path)
 
 
 def _min_margins(out: Path, exclude: dict[str, float], config: Path = FIELD) -> float:
