@@ -148,14 +148,30 @@ def validate(f: Fleet) -> None:
                 raise ConfigError("vehicles", f"vehicle {v.id!r} (agent {v.agent}) and its graph "
                                               f"neighbour {other.id!r} (agent {j + 1}) are not "
                                               f"peers: list one in the other's peers")
+    for k, v in enumerate(f.vehicles):
+        for other in f.vehicles[k + 1:]:
+            # every vehicle avoids every other (controller rule 10), and with gossip scouting off
+            # (swarm.mesh.zenoh_mesh.peer_config) an unlisted pair never hears each other
+            if frozenset((v.id, other.id)) not in links:
+                raise ConfigError("vehicles", f"vehicles {v.id!r} (agent {v.agent}) and "
+                                              f"{other.id!r} (agent {other.agent}) are not peers: "
+                                              f"every pair must be (each vehicle avoids every "
+                                              f"other, and the mesh has no gossip to find them); "
+                                              f"list one in the other's peers")
 
 
 def zenoh_config(f: Fleet, v: Vehicle, keydir: str) -> dict[str, Any]:
     host = "0.0.0.0" if f.listen_all else v.address
     proto = "tls" if f.secure else "tcp"
     by_id = {x.id: x for x in f.vehicles}
+    order = {x.id: k for k, x in enumerate(f.vehicles)}
     peer_ids = set(v.peers) | {x.id for x in f.vehicles if v.id in x.peers}
-    connect = [f"{proto}/{by_id[p].address}:{by_id[p].port}" for p in sorted(peer_ids)]
+    # one dialer per pair, the vehicle earlier in the file: with both sides dialing, a lease
+    # that expires on one side only can leave a transport that carries data one way for good
+    # (eclipse-zenoh/zenoh#2806; what a chaos run looked like: agent 5 heard no target
+    # observation for the last 30 s after the target source was frozen for 3 s)
+    dial = sorted(p for p in peer_ids if order[p] > order[v.id])
+    connect = [f"{proto}/{by_id[p].address}:{by_id[p].port}" for p in dial]
     cfg = peer_config([f"{proto}/{host}:{v.port}"], connect)
     if f.secure:
         _merge(cfg, tls(f"{keydir}/ca.pem", f"{keydir}/{v.id}.pem", f"{keydir}/{v.id}.key"))
@@ -199,12 +215,16 @@ def render(f: Fleet, out: Path, keys_dir: Path | None = None,
                                      encoding="utf-8")
         bundles.append(b)
     # the operator's laptop and the target tracker get their own identity and mesh config
+    proto = "tls" if f.secure else "tcp"
+    target_ep = f"{proto}/{f.operator_address}:{f.operator_port + 1}"
     for who, port in (("operator", f.operator_port), ("target", f.operator_port + 1)):
         b = out / who
         b.mkdir(parents=True, exist_ok=True)
-        proto = "tls" if f.secure else "tcp"
+        # both dial every vehicle; the operator's tools dial the target too (no gossip, and
+        # peers do not relay: the monitor heard no target observation without it)
         cfg = peer_config([f"{proto}/{f.operator_address}:{port}"],
-                          [f"{proto}/{x.address}:{x.port}" for x in f.vehicles])
+                          [f"{proto}/{x.address}:{x.port}" for x in f.vehicles]
+                          + ([target_ep] if who == "operator" else []))
         if f.secure:
             issued = pki.issue(keys_dir, who, [f.operator_address], signing_key=False)
             shutil.copyfile(keys_dir / "ca.pem", b / "ca.pem")

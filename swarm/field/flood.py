@@ -1,11 +1,14 @@
 """A mesh peer that publishes as fast as it can: the flood fault of ``swarm chaos`` and the
 flood test's attacker, as a process (unsecured mesh only: it has no certificate):
 
-    python -m swarm.field.flood SWARM SECONDS [--rate HZ] ENDPOINT...
+    python -m swarm.field.flood SWARM SECONDS [--rate HZ] [--victim I] ENDPOINT...
 
-On agent 3's state key valid states, each one decoded and filtered by the receivers; garbage
-on the target's and the commands' keys; valid states of an agent that does not exist. It
-prints the number of messages it put, as JSON, when it is done.
+Garbage on the target's and the commands' keys; valid states of an agent that does not exist;
+and with ``--victim I`` (the flood test: 3) valid states on agent I's key, each one decoded
+and filtered by the receivers. Those are forged (a fixed position): on an unsecured mesh the
+receivers take them (agent I's neighbours saw it jump to them and fell back), on a secured
+one the ACL refuses them (tests/integration/test_mesh_security.py), so the fault campaign
+floods without a victim. It prints the number of messages it put, as JSON, when it is done.
 """
 
 from __future__ import annotations
@@ -23,15 +26,15 @@ from swarm.mesh.zenoh_mesh import peer_config
 JUNK = b"\xff\x00garbage" * 8
 
 
-def flood(name: str, seconds: float, endpoints: list[str], victim: int = 3,
+def flood(name: str, seconds: float, endpoints: list[str], victim: int = 0,
           rate_hz: float = 0.0) -> int:
     """Publish for ``seconds``, ``rate_hz`` rounds a second (0: as fast as put() goes);
-    returns the number of messages put."""
+    returns the number of messages put. ``victim`` 0: no forged states of a real agent."""
     cfg = zenoh.Config.from_json5(json.dumps(peer_config([], endpoints)))
     with zenoh.open(cfg) as s:
-        pubs = [s.declare_publisher(k) for k in (
-            keys.state(name, victim), keys.target_obs(name), keys.command(name, "all"),
-            keys.state(name, 999))]
+        junk = [s.declare_publisher(k) for k in (keys.target_obs(name),
+                                                  keys.command(name, "all"))]
+        states = [s.declare_publisher(keys.state(name, j)) for j in (999, victim) if j]
         n, seq = 0, 0
         t0 = time.monotonic()
         t_end = t0 + seconds
@@ -40,26 +43,25 @@ def flood(name: str, seconds: float, endpoints: list[str], victim: int = 3,
                 time.sleep(min(0.001, t_end - now))  # the flood's own pacing
                 continue
             seq += 1
-            state = msg.encode(msg.AgentState(msg.SCHEMA_VERSION, victim, seq, time.time(),
-                                              1.0, 2.0, 0.0, 0.0, 0.0, "idle"))
-            pubs[0].put(state)
-            pubs[1].put(JUNK)
-            pubs[2].put(JUNK)
-            pubs[3].put(state)
-            n += 4
+            for j, pub in zip((999, victim), states):
+                pub.put(msg.encode(msg.AgentState(msg.SCHEMA_VERSION, j, seq, time.time(),
+                                                  1.0, 2.0, 0.0, 0.0, 0.0, "idle")))
+            for pub in junk:
+                pub.put(JUNK)
+            n += len(junk) + len(states)
     return n
 
 
 def main(argv: list[str]) -> int:
-    rate = 0.0
-    if len(argv) > 3 and argv[2] == "--rate":
-        rate, argv = float(argv[3]), argv[:2] + argv[4:]
+    opts = {"--rate": 0.0, "--victim": 0.0}
+    while len(argv) > 3 and argv[2] in opts:
+        opts[argv[2]], argv = float(argv[3]), argv[:2] + argv[4:]
     if len(argv) < 3:
-        print("usage: python -m swarm.field.flood SWARM SECONDS [--rate HZ] ENDPOINT...",
-              file=sys.stderr)
+        print("usage: python -m swarm.field.flood SWARM SECONDS [--rate HZ] [--victim I] "
+              "ENDPOINT...", file=sys.stderr)
         return 2
     seconds = float(argv[1])
-    n = flood(argv[0], seconds, argv[2:], rate_hz=rate)
+    n = flood(argv[0], seconds, argv[2:], int(opts["--victim"]), opts["--rate"])
     print(json.dumps({"put": n, "seconds": seconds}), flush=True)
     return 0
 

@@ -33,7 +33,7 @@ import numpy as np
 from swarm.config import Scenario, load_scenario
 from swarm.core.geometry import edge_lengths
 from swarm.errors import MessageError, SwarmError
-from swarm.field import faults
+from swarm.field import command, faults
 from swarm.field.faults import Fault
 from swarm.field.truth import TruthReceiver
 from swarm.mesh import keys, limits
@@ -45,6 +45,7 @@ from swarm.sim.result import Checks, SimResult, Trajectory, funnel_margin
 STOP_TIMEOUT_S = 5.0
 LOG_RATE_HZ = 50.0
 END_TIMEOUT_S = 90.0  # land / stop: every vehicle disarmed on the ground within this
+START_REPEAT_S = 5.0  # a fault plan's operator start, put again for as long as `swarm command`
 
 
 def free_ports(kind: int, k: int) -> list[int]:
@@ -186,14 +187,16 @@ class _Specs:
 
 
 def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
-    """Unsecured loopback mesh: every process its own port, connected to all others."""
-    names = [f"agent_{i}" for i in range(1, n + 1)] + ["target", "recorder"]
+    """Unsecured loopback mesh: every process its own port, linked to all others, each pair
+    dialed from one side only (the recorder dials everyone, the target every agent, agent i
+    the agents after it; see ``swarm.field.fleet.zenoh_config`` for why)."""
+    names = ["recorder", "target"] + [f"agent_{i}" for i in range(1, n + 1)]
     eps = {nm: f"tcp/127.0.0.1:{p}"
            for nm, p in zip(names, free_ports(socket.SOCK_STREAM, len(names)))}
     (out / "zenoh").mkdir(exist_ok=True)
     cfgs = {}
-    for nm in names:
-        cfg = peer_config([eps[nm]], [eps[o] for o in names if o != nm])
+    for k, nm in enumerate(names):
+        cfg = peer_config([eps[nm]], [eps[o] for o in names[k + 1:]])
         path = out / "zenoh" / f"{nm}.json5"
         path.write_text(json.dumps(cfg, indent=2) + "\n", encoding="utf-8")
         cfgs[nm] = path
@@ -366,6 +369,9 @@ class _FaultRunner:
         self.procs, self.agents, self.out, self.epoch, self.n = procs, agents, out, epoch, n
         self.name, self.endpoints, self.mesh = name, endpoints, mesh
         self._seq = 10  # the operator's commands of the schedule (sender "chaos")
+        # (until, [next put], key, payload): a start put again until its bound (an agent
+        # restarted late came up after a single put and never ran again)
+        self._repeats: list[tuple[float, list[float], str, bytes]] = []
         self.schedule = schedule
         self.todo: list[tuple[float, int, str]] = sorted(
             [(epoch + f.at_s, k, "start") for k, f in enumerate(schedule)]
@@ -416,13 +422,21 @@ class _FaultRunner:
                                      self.out / "logs"))
         elif f.kind in faults.VIA_FILE:
             self._write_files(time.time() - self.epoch + 1e-3)
-        elif f.kind == "start":
+        elif f.kind == "start":  # repeated, as `swarm command` does (the agent acts once)
             self._seq += 1
-            self.mesh.put(keys.command(self.name, i if i is not None else "all"),
-                          msg.encode(msg.Command(msg.SCHEMA_VERSION, self._seq, time.time(),
-                                                 "start", i or 0, self.epoch, "chaos")))
+            now = time.monotonic()
+            self._repeats.append((now + START_REPEAT_S, [now], keys.command(
+                self.name, i if i is not None else "all"), msg.encode(msg.Command(
+                    msg.SCHEMA_VERSION, self._seq, time.time(), "start", i or 0, self.epoch,
+                    "chaos"))))
 
     def step(self, now: float) -> None:
+        mono = time.monotonic()
+        for until, nxt, key, payload in self._repeats:
+            if nxt[0] <= mono < until:
+                self.mesh.put(key, payload)
+                nxt[0] = mono + command.REPEAT_S
+        self._repeats = [r for r in self._repeats if mono < r[0]]
         while self.todo and self.todo[0][0] <= now:
             _, k, action = self.todo.pop(0)
             f = self.schedule[k]

@@ -19,12 +19,15 @@ from swarm.mesh import keys
 
 
 def tls(ca: Path | str, cert: Path | str, key: Path | str) -> dict[str, Any]:
-    """transport/link/tls with mTLS: the same certificate on the listen and the connect side."""
+    """transport/link/tls with mTLS: the same certificate on the listen and the connect side,
+    and the listener's certificate checked against the address connected to (its SANs carry
+    the vehicle's address: a fleet certificate cannot stand in for another vehicle's
+    listener)."""
     return {"transport": {"link": {"tls": {
         "root_ca_certificate": str(ca),
         "listen_certificate": str(cert), "listen_private_key": str(key),
         "connect_certificate": str(cert), "connect_private_key": str(key),
-        "enable_mtls": True, "verify_name_on_connect": False}}}}
+        "enable_mtls": True, "verify_name_on_connect": True}}}}
 
 
 def acl(name: str, vehicles: dict[str, int], operator: str = "operator",

@@ -51,12 +51,20 @@ class FileConfig:
 
 def peer_config(listen: list[str], connect: list[str], lease_ms: int = 1000,
                 multicast: bool = False, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """A peer-mode config with explicit endpoints, multicast scouting off, a short lease."""
+    """A peer-mode config with explicit endpoints, a short lease and scouting off: multicast
+    (unless asked) and gossip, whose autoconnect would otherwise link any peer that another
+    names (measured on eclipse-zenoh 1.10: with links A-B and B-C only, A got 20 of 20 of C's
+    puts with gossip on, 0 with it off). Every link a node needs is in ``connect``."""
     cfg: dict[str, Any] = {
         "mode": "peer",
         "listen": {"endpoints": listen},
-        "connect": {"endpoints": connect},
-        "scouting": {"multicast": {"enabled": multicast}},
+        # each pair is dialed from one side (swarm.field.fleet.zenoh_config): a restarted node
+        # waits for the others to dial it again, so their tries are at most 1 s apart (Zenoh's
+        # default backs off to 4 s)
+        "connect": {"endpoints": connect, "retry": {"period_init_ms": 250,
+                                                    "period_max_ms": 1000,
+                                                    "period_increase_factor": 2}},
+        "scouting": {"multicast": {"enabled": multicast}, "gossip": {"enabled": False}},
         "transport": {"link": {"tx": {"lease": lease_ms}}},
     }
     if extra:

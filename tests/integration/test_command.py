@@ -137,6 +137,9 @@ def test_operator_commands_on_a_secured_swarm(tmp_path):
     attacker = json.loads((b / "rover2" / "zenoh.json5").read_text())
     attacker.pop("access_control")
     attacker["listen"]["endpoints"] = ["tls/127.0.0.1:0"]
+    # ... dialing every vehicle, as an attacker would (its bundle dials only those after it)
+    attacker["connect"]["endpoints"] = json.loads(
+        (b / "operator" / "zenoh.json5").read_text())["connect"]["endpoints"]
     (tmp_path / "attacker.json5").write_text(json.dumps(attacker))
     out = tmp_path / "run"
     with process([sys.executable, "-m", "swarm", "sitl", field, "--duration", "90", "--out",

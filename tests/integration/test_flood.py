@@ -64,7 +64,7 @@ def test_a_flooding_peer_neither_stalls_the_loop_nor_grows_memory(tmp_path):
         rss0 = _rss_kb(agent.pid)
         flooder = st.enter_context(process(
             [sys.executable, "-m", "swarm.field.flood", "paper-field", str(FLOOD_S),
-             endpoint]))
+             "--victim", "3", endpoint]))
         # the 80 Hz keys (3's state, the target's) at their caps; the commands' 200 Hz cap is
         # not always reached by a flooder sharing two cores with the agent (counted below)
         at_cap = tel.wait(lambda m: {"3", "target"} <= set(m.mesh_flooded), 8.0)

@@ -30,40 +30,40 @@ pytestmark = pytest.mark.integration
 N = 100_000
 
 
-def _frames(rng: np.random.Generator, sysid: int) -> list[bytes]:
-    """Valid frames from the autopilot's system id with random, NaN and extreme fields."""
-    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+def _frame(rng: np.random.Generator, mav: mavlink2.MAVLink) -> bytes:
+    """One valid frame from the autopilot's system id (one of eight kinds, at random) with
+    random, NaN and extreme fields."""
     f32 = [math.nan, math.inf, -math.inf, 1e38, -1e38, 0.0]
 
     def pick(scale: float) -> float:
         return float(rng.choice(f32)) if rng.random() < 0.3 else float(rng.normal(0, scale))
 
     i32 = int(2**31 - 1)
-    msgs = [
-        mav.heartbeat_encode(int(rng.integers(0, 30)), int(rng.integers(0, 20)),
-                             int(rng.integers(0, 256)), int(rng.integers(0, 2**32)),
-                             int(rng.integers(0, 9))),
-        mav.global_position_int_encode(int(rng.integers(0, 2**32)),
-                                       int(rng.integers(-i32, i32)), int(rng.integers(-i32, i32)),
-                                       int(rng.integers(-i32, i32)), int(rng.integers(-i32, i32)),
-                                       *(int(v) for v in rng.integers(-32768, 32767, 3)),
-                                       int(rng.integers(0, 65536))),
-        mav.attitude_encode(int(rng.integers(0, 2**32)), *(pick(3.0) for _ in range(6))),
-        mav.local_position_ned_encode(int(rng.integers(0, 2**32)),
-                                      *(pick(50.0) for _ in range(6))),
-        mav.sys_status_encode(*(int(v) for v in rng.integers(0, 2**31, 3)),
-                              int(rng.integers(0, 1001)), int(rng.integers(0, 65536)),
-                              int(rng.integers(-32768, 32767)), int(rng.integers(-128, 127)),
-                              *(int(v) for v in rng.integers(0, 65536, 6))),
-        mav.gps_raw_int_encode(int(rng.integers(0, 2**63)), int(rng.integers(0, 9)),
-                               *(int(v) for v in rng.integers(-i32, i32, 3)),
-                               *(int(v) for v in rng.integers(0, 65536, 4)),
-                               int(rng.integers(0, 256))),
-        mav.statustext_encode(int(rng.integers(0, 8)), bytes(rng.integers(0, 256, 50,
-                                                                            dtype=np.uint8))),
-        mav.command_ack_encode(int(rng.integers(0, 65536)), int(rng.integers(0, 256))),
+    kinds = [
+        lambda: mav.heartbeat_encode(int(rng.integers(0, 30)), int(rng.integers(0, 20)),
+                                     int(rng.integers(0, 256)), int(rng.integers(0, 2**32)),
+                                     int(rng.integers(0, 9))),
+        lambda: mav.global_position_int_encode(int(rng.integers(0, 2**32)),
+                                               *(int(v) for v in rng.integers(-i32, i32, 4)),
+                                               *(int(v) for v in rng.integers(-32768, 32767, 3)),
+                                               int(rng.integers(0, 65536))),
+        lambda: mav.attitude_encode(int(rng.integers(0, 2**32)), *(pick(3.0) for _ in range(6))),
+        lambda: mav.local_position_ned_encode(int(rng.integers(0, 2**32)),
+                                              *(pick(50.0) for _ in range(6))),
+        lambda: mav.sys_status_encode(*(int(v) for v in rng.integers(0, 2**31, 3)),
+                                      int(rng.integers(0, 1001)), int(rng.integers(0, 65536)),
+                                      int(rng.integers(-32768, 32767)),
+                                      int(rng.integers(-128, 127)),
+                                      *(int(v) for v in rng.integers(0, 65536, 6))),
+        lambda: mav.gps_raw_int_encode(int(rng.integers(0, 2**63)), int(rng.integers(0, 9)),
+                                       *(int(v) for v in rng.integers(-i32, i32, 3)),
+                                       *(int(v) for v in rng.integers(0, 65536, 4)),
+                                       int(rng.integers(0, 256))),
+        lambda: mav.statustext_encode(int(rng.integers(0, 8)), bytes(rng.integers(0, 256, 50,
+                                                                                    dtype=np.uint8))),
+        lambda: mav.command_ack_encode(int(rng.integers(0, 65536)), int(rng.integers(0, 256))),
     ]
-    return [m.pack(mav) for m in msgs]
+    return kinds[int(rng.integers(0, len(kinds)))]().pack(mav)
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning")  # no NaN arithmetic on what it reports
@@ -78,6 +78,7 @@ def test_a_hundred_thousand_bad_datagrams_on_the_autopilot_link(caplog):
         try:
             link.connect(10.0)
             sent = {"random": 0, "mutated": 0, "valid": 0}
+            mav = mavlink2.MAVLink(None, srcSystem=2, srcComponent=1)
             nonfinite_setpoints = 0
             t0 = time.monotonic()
             for k in range(N):
@@ -86,7 +87,7 @@ def test_a_hundred_thousand_bad_datagrams_on_the_autopilot_link(caplog):
                                         dtype=np.uint8).tobytes()
                     sent["random"] += 1
                 else:
-                    frame = bytearray(_frames(rng, 2)[int(rng.integers(0, 8))])
+                    frame = bytearray(_frame(rng, mav))
                     if rng.random() < 0.5:  # a bit error on the radio (the CRC catches it)
                         frame[int(rng.integers(0, len(frame)))] ^= 1 << int(rng.integers(0, 8))
                         sent["mutated"] += 1

@@ -25,7 +25,7 @@ def pkis(tmp_path_factory):
     other = tmp_path_factory.mktemp("other")
     pki.init_ca(fleet)
     pki.init_ca(other, "rogue fleet")
-    for cn in [*VEHICLES, "operator"]:
+    for cn in [*VEHICLES, "operator", "rover9"]:  # rover9: issued, then left out of the fleet
         pki.issue(fleet, cn)
     pki.issue(other, "rover2")  # same name, wrong CA
     return fleet, other
@@ -127,6 +127,30 @@ def test_vehicle_publishes_only_its_own_state_and_only_operator_commands(pkis):
         lst.close()
 
 
+def test_a_certificate_left_out_of_the_fleet_is_refused(pkis):
+    """The field guide's revocation: a vehicle dropped from the fleet file keeps a certificate
+    of the fleet CA, but its name is in no ACL subject: it hears nothing of the swarm, where a
+    fleet member with the same kind of certificate hears everything."""
+    fleet, _ = pkis
+    port = free_tcp_port()
+    lst = _listener(fleet, port)
+    try:
+        with ZenohMesh(node(fleet, "rover9", connect=port)) as v9, \
+                ZenohMesh(node(fleet, "rover2", connect=port)) as v2:
+            for m in (v9, v2):
+                m.subscribe(f"swarm/{NAME}/**", impaired=False)
+            member, left_out = Inbox(v2), Inbox(v9)
+            for _ in range(8):
+                lst.put(keys.state(NAME, 1), b"rover1")
+                if member.wait_key(keys.state(NAME, 1), 0.25):
+                    break
+            assert keys.state(NAME, 1) in member.got
+            left_out.wait_key(keys.state(NAME, 1), 0.5)
+            assert left_out.got == []
+    finally:
+        lst.close()
+
+
 def test_non_operator_command_refused(pkis):
     fleet, _ = pkis
     port = free_tcp_port()
@@ -215,3 +239,38 @@ def test_a_vehicle_cannot_claim_another_vehicles_liveliness(pkis):
             assert keys.alive(NAME, 2) in seen and keys.alive(NAME, 3) not in seen, seen
     finally:
         lst.close()
+
+
+def test_a_certificate_cannot_stand_in_for_another_vehicles_address(tmp_path):
+    """Item 3 of issue 13: certificates carry their vehicle's address and names are verified on
+    connect. rover2's certificate listening on rover3's address (127.0.0.13 here) is refused by
+    rover1 dialing rover3; rover3's own certificate there is accepted."""
+    pki.init_ca(tmp_path)
+    pki.issue(tmp_path, "rover1", ["127.0.0.11"])
+    pki.issue(tmp_path, "rover2", ["127.0.0.12"])
+    pki.issue(tmp_path, "rover3", ["127.0.0.13"])
+
+    def at(cn, listen=None, connect=None):
+        cfg = peer_config([f"tls/127.0.0.13:{listen}"] if listen else [],
+                          [f"tls/127.0.0.13:{connect}"] if connect else [])
+        _merge(cfg, tls(tmp_path / "ca.pem", tmp_path / f"{cn}.pem", tmp_path / f"{cn}.key"))
+        _merge(cfg, acl(NAME, VEHICLES))
+        cfg["connect"]["timeout_ms"] = 2000
+        return cfg
+
+    for listener, accepted in (("rover2", False), ("rover3", True)):
+        port = free_tcp_port()
+        lst = ZenohMesh(at(listener, listen=port))
+        lst.__enter__()
+        lst.subscribe(f"swarm/{NAME}/**", impaired=False)
+        try:
+            with ZenohMesh(at("rover1", connect=port)) as r1:
+                inbox, heard = Inbox(lst), False
+                for _ in range(8):  # repeated: a first put may race the declarations
+                    r1.put(keys.state(NAME, 1), b"x")
+                    if heard := inbox.wait_key(keys.state(NAME, 1), 0.25):
+                        break
+                linked = bool(list(r1.session.info.peers_zid()))
+                assert (heard, linked) == (accepted, accepted), listener
+        finally:
+            lst.close()

@@ -33,8 +33,12 @@ def test_render_example_fleet(tmp_path, capsys):
         assert cfg["listen"]["endpoints"] == [f"tls/127.0.0.1:{17600 + i}"]
         assert all("0.0.0.0" not in e for e in cfg["listen"]["endpoints"] + cfg["connect"]
                    ["endpoints"])
-        assert len(cfg["connect"]["endpoints"]) == 4  # everyone peers with everyone here
+        # every pair linked, each dialed once: rover i dials the rovers after it
+        assert cfg["connect"]["endpoints"] == [f"tls/127.0.0.1:{17600 + j}"
+                                               for j in range(i + 1, 6)]
         assert cfg["scouting"]["multicast"]["enabled"] is False
+        assert cfg["scouting"]["gossip"]["enabled"] is False
+        assert cfg["transport"]["link"]["tls"]["verify_name_on_connect"] is True
         assert cfg["access_control"]["default_permission"] == "deny"
         assert cfg["transport"]["link"]["tls"]["enable_mtls"] is True
         env = dict(line.split("=", 1) for line in (b / "agent.env").read_text().splitlines()
@@ -63,6 +67,8 @@ BAD_FLEETS = [
      r"vehicle 'rover1': peer 'rover9' does not exist"),
     ('peers = ["rover2", "rover3", "rover4", "rover5"]', 'peers = ["rover3"]',
      r"vehicle 'rover1' \(agent 1\) and its graph neighbour 'rover2' \(agent 2\) are not peers"),
+    ('peers = ["rover4", "rover5"]', 'peers = ["rover4"]',  # 3 and 5 share no edge
+     r"vehicles 'rover3' \(agent 3\) and 'rover5' \(agent 5\) are not peers: every pair"),
     ('flavour = "px4"', 'flavour = "inav"', r"vehicles\[0\]\.flavour: 'inav' is not one of"),
     ('address = "127.0.0.1"\nport = 17601', 'address = "rover1.local"\nport = 17601',
      r"vehicles\[0\]\.address: 'rover1.local' is not an IP address"),
