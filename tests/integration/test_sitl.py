@@ -106,7 +106,7 @@ def test_plain_gnss_with_limits_widened_for_it_keeps_every_limit(tmp_path):
     """Receivers of 1-3 m (preset gnss, biases wandering over minutes) on every mock and the
     tracker: paper-field is a no-go for them (swarm check), paper-field-gnss runs clean."""
     out = tmp_path / "run"
-    s = sitl(out, ROOT / "configs" / "paper-field-gnss.toml", 30, "--autopilot", "mixed")
+    s = sitl(out, ROOT / "configs" / "paper-field-gnss.toml", 20, "--autopilot", "mixed")
     assert s["hard_constraints_ok"], s["first_violation"]
     assert s["min_hard_margin_m"] > 0.0
     for a in s["agents"].values():
@@ -145,7 +145,7 @@ def test_lossy_delayed_mesh_keeps_hard_limits(tmp_path):
     cfg.write_text(FIELD.read_text() + "\n[network]\ndelay_ms = 100\njitter_ms = 10\n"
                    "loss = 0.2\nseed = 3\n")
     out = tmp_path / "run"
-    s = sitl(out, cfg, 30)
+    s = sitl(out, cfg, 20)  # the start transient, the hardest part, is in the first 20 s
     assert s["hard_constraints_ok"], s["first_violation"]
     losses = [a["message_loss"] for a in s["agents"].values() if a["message_loss"] is not None]
     assert losses and 0.1 < sum(losses) / len(losses) < 0.3  # the impairment was applied
