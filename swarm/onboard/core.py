@@ -257,7 +257,7 @@ class BatchCore:
         common start time (scenario t = 0, when the target's own clock starts), not each when
         its autopilot is ready: PX4 enters OFFBOARD after a 1 s setpoint prestream, ArduPilot
         and MAVSDK at once, and the vehicles that went first had closed 1.5 s on a target
-        standing still (then, seen in 2 of 5 secured SITL runs, one vehicle was squeezed
+        standing still (then, in 5 of 14 SITL runs of such mixes, one vehicle was squeezed
         between its neighbours and circled for a minute). No start time, one in the past or one
         more than MAX_START_WAIT_S ahead (a clock that is off): at once."""
         at = np.full(self.K, -np.inf) if epoch is None else np.asarray(epoch, dtype=float)
