@@ -6,8 +6,9 @@ refused with its reason) or the timeout passes: an agent acts once on a sequence
 answers every repeat (``swarm.field.inbox.CommandGate``), so a lost datagram costs a repeat,
 never a second action. The addressed agents are ``--agent I``, or 1..N of the scenario, or
 (with ``--swarm`` alone) the agents alive on the mesh. ``start`` carries a start epoch
-``lead_s`` ahead (arming and the prestream come first). ``estop`` is the fastest safe stop of
-each kind: copters land where they are, rovers stop and disarm.
+``lead_s`` (``START_LEAD_S``, 2.5 s) ahead (arming and the prestream come first).
+``estop`` is the fastest safe stop of each kind: copters land where they are, rovers stop and
+disarm.
 """
 
 from __future__ import annotations
@@ -23,6 +24,11 @@ from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh
 
 REPEAT_S = 0.25
+# the start epoch's lead: arming and PX4's 1 s offboard prestream come first. Measured (SITL,
+# 2-core machine): a PX4 agent engages 1.1 s after the command when the machine is quiet, 2.1 s
+# when all 12 processes share one core; with 1.5 s the PX4 agents started late on a loaded
+# machine while ArduPilot and MAVSDK ones drove off at the start time
+START_LEAD_S = 2.5
 DISCOVER_S = 1.5  # with --swarm alone: how long to collect the liveliness tokens
 
 
@@ -36,7 +42,7 @@ class Answer:
 
 
 def send(name: str, zenoh_cfg, action: str, agent: int = 0, expected: list[int] | None = None,
-         timeout_s: float = 5.0, lead_s: float = 1.5,
+         timeout_s: float = 5.0, lead_s: float = START_LEAD_S,
          sender: str = "operator") -> tuple[bool, list[Answer]]:
     """Send ``action`` and collect the answers; (every addressed agent accepted, answers)."""
     with ZenohMesh(zenoh_cfg) as mesh:
@@ -45,7 +51,8 @@ def send(name: str, zenoh_cfg, action: str, agent: int = 0, expected: list[int] 
 
 
 def send_on(mesh: ZenohMesh, name: str, action: str, agent: int = 0,
-            expected: list[int] | None = None, timeout_s: float = 5.0, lead_s: float = 1.5,
+            expected: list[int] | None = None, timeout_s: float = 5.0,
+            lead_s: float = START_LEAD_S,
             sender: str = "operator",
             observe: Callable[[str, bytes], None] | None = None) -> tuple[bool, list[Answer]]:
     """``send`` on an open session subscribed to the acks; ``observe`` sees every other

@@ -120,7 +120,6 @@ class SitlOptions:
 
 
 PROGRESS_S = 10.0
-START_LEAD_S = 1.5  # arming and the 1 s prestream before scenario time 0
 TARGET_SYSID = 200  # the target tracker mock's MAVLink system id
 TAKEOFF_RATE_M_S = 1.0  # the slowest climb we plan for (PX4 MPC_TKO_SPEED is 1.5)
 
@@ -564,7 +563,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                 f"{monitor_command(specs.config, specs.recorder, bool(opt.bundles))}")
             # arming and the 1 s prestream come first; copters climb to their layers before
             # the target starts moving (scenario time 0)
-            epoch = time.time() + START_LEAD_S + takeoff_allowance_s(sc)
+            epoch = time.time() + command.START_LEAD_S + takeoff_allowance_s(sc)
             if opt.start:
                 mesh.put(keys.command(sc.name, "all"), msg.encode(msg.Command(
                     msg.SCHEMA_VERSION, 1, time.time(), "start", 0, epoch, "sitl")))
@@ -939,7 +938,7 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
     s["truth_source"]["target"] = ("tracker mock ground truth" if target_truth
                                    else "scripted motion")
     if sc.copters:
-        s["altitude"] = _altitudes(sc, tr, -(START_LEAD_S + takeoff_allowance_s(sc)))
+        s["altitude"] = _altitudes(sc, tr, -(command.START_LEAD_S + takeoff_allowance_s(sc)))
     s["phases"] = {str(i): _phase_times(rec.states.get(i, []), epoch) for i in range(1, n + 1)}
     if not math.isfinite(s.get("min_hard_margin_m") or math.nan):
         s["min_hard_margin_m"] = None

@@ -119,7 +119,7 @@ def simulate_exact(model: ScenarioModel, duration: float | None = None) -> SimRe
             if t_left is not None:
                 completed = False
                 message = f"the law left its domain at t = {t_left:.4f} s"
-                k_log = int(np.searchsorted(log_t, t_left, side="left"))
+                k_log = max(1, int(np.searchsorted(log_t, t_left, side="left")))
                 break
     if buf_t and completed:
         _check_states(model, checks, np.array(buf_t), np.array(buf_y))

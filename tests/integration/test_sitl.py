@@ -43,6 +43,16 @@ def sitl(out: Path, config: Path, duration: float, *extra: str) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+def _report(s: dict) -> str:
+    """What a failed convergence claim needs to be understood from CI's output alone."""
+    edges = {e: round(x, 2) for e, x in s["final_abs_distance_error_m"].items()}
+    agents = {i: (a["status"], a["missed_periods"], round(a["message_loss"] or 0.0, 3))
+              for i, a in s["agents"].items()}
+    running = {i: round(ph.get("running", float("nan")), 2) for i, ph in s["phases"].items()}
+    return (f"final edge errors {edges}; per agent (status, missed periods, loss) {agents}; "
+            f"RUNNING at (s from the start time) {running}")
+
+
 def _check_clean_stop(s: dict, out: Path) -> None:
     assert s["all_stopped_within_s"] < 5.0
     assert not any(p["killed"] for p in s["processes"].values())
@@ -80,25 +90,57 @@ def _replays_exactly(out: Path, tmp_path: Path) -> None:
 COPTERS = ROOT / "configs" / "paper-field-copters.toml"
 
 
-def test_mixed_copters_take_off_enclose_in_their_layers_and_land(tmp_path):
+def test_mixed_copters_enclose_in_their_layers_and_a_low_battery_one_returns(tmp_path):
     """Five copters, PX4 (1, 3, 5) and ArduCopter (2, 4) mocks: each takes off its own way to
-    its layer, encloses holding the layer, and on land every one lands and disarms."""
+    its layer. PX4 copter 3 drains its battery (COM_LOW_BAT_ACT = 3: return at the critical
+    level): its own failsafe flies it home above every layer and lands it; its agent hands
+    off (failsafe, RTL), its neighbours count it as gone, and every edge without it keeps its
+    hard limits. The other four enclose holding their layers, and on land each lands and
+    disarms. (One run for both claims: each copter run costs CI about 80 s.)"""
+    from swarm.config import load_scenario
+    from swarm.scenario import build
+
     out = tmp_path / "run"
-    s = sitl(out, COPTERS, 35, "--autopilot", "mixed")
+    s = sitl(out, COPTERS, 35, "--autopilot", "mixed", "--battery-drain", "3", "200",
+             "--mock-param", "COM_LOW_BAT_ACT=3", "--mock-param", "RTL_RETURN_ALT=16")
+    m = build(load_scenario(COPTERS))
+    # the summary judges every edge without 3, and 3's edges from their release on
     assert s["hard_constraints_ok"], s["first_violation"]
-    assert s["final_max_abs_distance_error_m"] < 0.2
+    assert set(s["released_edges_s"]) == {"2_3", "3_4", "3_0"}, s["released_edges_s"]
+    rest = {e: x for e, x in s["final_abs_distance_error_m"].items() if "3" not in e}
+    assert max(rest.values()) < 0.2, rest
     for i, alt in s["altitude"].items():
         assert alt["reached_layer_after_start_s"] is not None, (i, alt)
         assert alt["max_altitude_error_enclosing_m"] < 0.5, (i, alt)
     end = s["end"]
     assert end["command"] == "land" and end["all_disarmed_on_ground"], end
     for i, ph in s["phases"].items():
-        assert {"taking_off", "starting", "running", "landing"} <= set(ph), (i, ph)
+        assert {"taking_off", "starting", "running"} <= set(ph), (i, ph)
+        assert i == "3" or "landing" in ph, (i, ph)
     # each autopilot's own way: PX4 switched to TAKEOFF, ArduCopter took off in GUIDED
     truth = (out / "logs" / "mock_1.truth.csv").read_text()
     assert ",TAKEOFF," in truth and ",LAND," in truth
     truth2 = (out / "logs" / "mock_2.truth.csv").read_text()
     assert ",TAKEOFF," not in truth2 and ",GUIDED," in truth2 and ",LAND," in truth2
+    rows = _truth(out, 3)
+    rtl = [r for r in rows if r["mode"] == "RTL"]
+    assert rtl, "no return"
+    t_rtl = rtl[0]["t"]
+    # the failsafe came during the enclosing, after the start
+    assert s["start_epoch_s"] < t_rtl < s["start_epoch_s"] + 30
+    # it brakes (1 s), climbs, and flies home above every layer (12 m + the 2 m separation)
+    moving = [r for r in rtl if r["v"] > 0.5 and r["t"] > t_rtl + 1.0]
+    assert moving and min(r["z"] for r in moving) > 14.0
+    last = rows[-1]
+    assert not last["armed"] and last["z"] < 0.1
+    home = m.scenario.agents[2].position_m
+    assert math.hypot(last["x"] - home[0], last["y"] - home[1]) < 1.5
+    reasons = [json.loads(ln)["msg"].get("reason", "") for ln in
+               (out / "recording.jsonl").read_text().splitlines()
+               if '"agent": 3' in ln and "Telemetry" in ln]
+    assert any("autopilot took over (failsafe): mode RTL" in r for r in reasons)
+    assert _min_margins(out, exclude={n: t_rtl - s["start_epoch_s"] for n in m.names
+                                      if "3" in n}, config=COPTERS) > 0.0
     _check_clean_stop(s, out)
 
 
@@ -267,7 +309,9 @@ def test_secured_mixed_fleet_60s_converges(tmp_path):
     # from about 5 m at the start; measured 0.09-0.17 m when the agents missed under 10 periods
     # in the minute, 0.21-0.23 m when this machine was slower (45-110 missed, 4-7 % message
     # loss, the same tree): the tracking error follows the lateness, the claim is the enclosing
-    assert s["final_max_abs_distance_error_m"] < 0.3
+    assert s["final_max_abs_distance_error_m"] < 0.3, _report(s)
+    # they drove off together: every agent engaged before the start time (rule 13)
+    assert all(ph["running"] < 0.0 for ph in s["phases"].values()), _report(s)
     assert s["target_source"].startswith("tracker mock over MAVLink")
     assert s["truth_source"]["target"] == "tracker mock ground truth"
     assert s["target_started_s"] is not None and abs(s["target_started_s"]) < 0.5
@@ -366,44 +410,6 @@ def test_a_stalled_and_a_frozen_agent_let_their_vehicles_failsafe(tmp_path):
         # and after the fault the agent found its vehicle in HOLD: hands off (PREEMPTED)
         assert steps[-1].own.mode == "HOLD" and steps[-1].own.mode_class == "failsafe"
     assert leftovers(str(out)) == []
-
-
-def test_a_low_battery_copter_returns_and_the_swarm_keeps_its_limits(tmp_path):
-    """PX4 copter 3 drains its battery (COM_LOW_BAT_ACT = 3: return at the critical level):
-    its own failsafe flies it home above every layer and lands it; its agent hands off
-    (failsafe, RTL), its neighbours count it as gone, and every edge without it keeps its
-    hard limits."""
-    from swarm.config import load_scenario
-    from swarm.scenario import build
-
-    out = tmp_path / "run"
-    s = sitl(out, COPTERS, 30, "--autopilot", "mixed", "--battery-drain", "3", "200",
-             "--mock-param", "COM_LOW_BAT_ACT=3", "--mock-param", "RTL_RETURN_ALT=16")
-    m = build(load_scenario(COPTERS))
-    rows = _truth(out, 3)
-    rtl = [r for r in rows if r["mode"] == "RTL"]
-    assert rtl, "no return"
-    t_rtl = rtl[0]["t"]
-    # it brakes (1 s), climbs, and flies home above every layer (12 m + the 2 m separation)
-    moving = [r for r in rtl if r["v"] > 0.5 and r["t"] > t_rtl + 1.0]
-    assert moving and min(r["z"] for r in moving) > 14.0
-    last = rows[-1]
-    assert not last["armed"] and last["z"] < 0.1
-    home = m.scenario.agents[2].position_m
-    assert math.hypot(last["x"] - home[0], last["y"] - home[1]) < 1.5
-    reasons = [json.loads(ln)["msg"].get("reason", "") for ln in
-               (out / "recording.jsonl").read_text().splitlines()
-               if '"agent": 3' in ln and "Telemetry" in ln]
-    assert any("autopilot took over (failsafe): mode RTL" in r for r in reasons)
-    assert _min_margins(out, exclude={n: t_rtl - s["start_epoch_s"] for n in m.names
-                                      if "3" in n}, config=COPTERS) > 0.0
-    # the summary judges every edge without it, and its edges from their release on
-    assert s["hard_constraints_ok"], s["first_violation"]
-    assert set(s["released_edges_s"]) == {"2_3", "3_4", "3_0"}, s["released_edges_s"]
-    # the failsafe came during the enclosing, after the start
-    assert s["start_epoch_s"] < t_rtl < s["start_epoch_s"] + 30
-    assert s["end"]["all_disarmed_on_ground"], s["end"]
-    _check_clean_stop(s, out)
 
 
 def test_a_one_way_link_lets_the_vehicle_failsafe_and_its_agent_hand_off(tmp_path):
