@@ -108,6 +108,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                        args.backend, args.sysid, key, args.record, baud=args.baud,
                        clock_offset_s=args.inject_clock_offset,
                        stall=tuple(args.inject_stall) if args.inject_stall else None,
+                       overload=tuple(args.inject_overload) if args.inject_overload else None,
                        kind=args.kind, tlog=args.tlog, gcs=args.gcs, faults=args.faults)
     return Agent(opt).run()
 
@@ -446,8 +447,11 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--record", help="write every input and output of the onboard core to this "
                                      "file (for swarm replay)")
     ag.add_argument("--inject-stall", type=float, nargs=2, metavar=("AFTER_S", "FOR_S"),
-                    help="fault injection for tests: AFTER_S s after starting to run, the "
+                    help="fault injection for tests: AFTER_S s after driving off, the "
                          "control loop blocks for FOR_S s (the process and its threads live)")
+    ag.add_argument("--inject-overload", type=float, nargs=2, metavar=("AFTER_S", "FOR_S"),
+                    help="fault injection for tests: AFTER_S s after driving off, each "
+                         "control period is a random 0 to 1.5 periods late for FOR_S s")
     ag.add_argument("--inject-clock-offset", type=float, default=0.0,
                     help="fault injection for tests: run this agent's clock ahead by S seconds")
     ag.add_argument("--faults", metavar="FILE",

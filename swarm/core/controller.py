@@ -13,9 +13,10 @@ time is an argument. The rules are documented in docs/controller.md:
    |u_cmd| <= SPEED_HEADROOM * max_speed and s |g| dt <= STEP_FRACTION * max_j |e_ij|;
 4. heading: the paper's w (and v = |u_cmd| / cos e) while |e| < e_bar; outside, heading recovery:
    turn at the turn-rate limit toward theta_id and drive only the forward component of u_cmd;
-5. safety filter on v over the next period: each agent keeps, for every edge, its own share of
-   the motion within half the margin left to the hard limit (the whole margin minus the target's
-   predicted motion on target edges), checked along the arc it will drive;
+5. safety filter on v over the next HOLD_PERIODS periods (as long as a late loop leaves a
+   setpoint on the vehicle before the watchdog's zero): each agent keeps, for every edge, its
+   own share of the motion within half the margin left to the hard limit (the whole margin
+   minus the target's predicted motion on target edges), checked along the arc it will drive;
 6. invalid input (NaN, inf, coincident points) -> stop (v = w = 0) with a reason; stale or lost
    estimates are the onboard core's policy (``swarm.onboard.policy``), which uses
    ``stale_command``;
@@ -63,6 +64,10 @@ ORIENT_FLOOR_M = 1.0  # rule 11: an agent approaches the line of its triangle do
 N_SPEED_CANDIDATES = 24  # grid of forward speeds the safety filter considers
 N_ARC_POINTS = 4  # points along the period's arc at which the filter checks
 RESPONSE_S = 0.1  # s: a vehicle reaches a new speed command this much later (first-order lag)
+# a command may be held this many control periods: a late loop leaves the vehicle on its last
+# setpoint until the link's watchdog sends zero (swarm.field.agent uses the same number), so the
+# safety filter proves each command for that long, not for one period (issue 13, overload)
+HOLD_PERIODS = 2
 
 
 class Status(enum.IntEnum):
@@ -94,6 +99,11 @@ class Limits:
     max_turn_rate_rad_s: float
     dt_s: float  # control period
     max_accel_m_s2: float = 3.0  # the vehicle's braking: the safety filter keeps room to stop
+
+    @property
+    def horizon_s(self) -> float:
+        """How long the safety filter proves a command for: HOLD_PERIODS control periods (s)."""
+        return HOLD_PERIODS * self.dt_s
 
 
 @dataclass(frozen=True)
@@ -545,7 +555,7 @@ class BatchController:
         """
         b, lim = self.b, self.lim
         K = theta.size
-        dt = lim.dt_s
+        dt = lim.horizon_s  # the command may be held this long (a late loop), then a stop
         grid = np.linspace(0.0, 1.0, N_SPEED_CANDIDATES)[None, :] * self.vmax[:, None]
         cand = np.concatenate([v_nom[:, None], grid], axis=1)  # (K, C)
         frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * dt  # (S,)
@@ -645,8 +655,8 @@ class BatchController:
         lo_ok = d - SAFETY_SHARE * np.maximum(d - b.coll_dmin - SAFETY_FLOOR_M, 0.0)
         r_end = np.broadcast_to(r0, (r0.shape[0], 2))
         safe = (dn2.min(axis=2) >= (lo_ok**2)[:, None]) & self._room_to_stop(
-            r_end, Ix[:, -1], Iy[:, -1], V[..., 0], theta[own] + w[own] * self.lim.dt_s, own,
-            lo_ok, np.full(lo_ok.shape, np.inf))
+            r_end, Ix[:, -1], Iy[:, -1], V[..., 0], theta[own] + w[own] * self.lim.horizon_s,
+            own, lo_ok, np.full(lo_ok.shape, np.inf))
         known = self._coll_known
         safe |= ~known[:, None]
         np.logical_and.at(ok, own, safe)
@@ -694,7 +704,7 @@ class BatchController:
         V = cand[own]  # (R, C)
         h = h0[:, None, :] + V[:, :, None] * h1[:, None, :]  # (R, C, S)
         # while stopping from the candidate speed: the heading's component toward the line
-        th_end = theta[own] + w[own] * self.lim.dt_s
+        th_end = theta[own] + w[own] * self.lim.horizon_s
         n_x, n_y = -u[:, -1, 1] / un[:, -1], u[:, -1, 0] / un[:, -1]  # left normal of the line
         toward = -sgn * (np.cos(th_end) * n_x + np.sin(th_end) * n_y)  # > 0: closing on it
         stop = _stopping_distance(V, self.amax[own][:, None])
@@ -711,7 +721,7 @@ class BatchController:
         the fence line at all (each: or no closer than now)."""
         ok = np.ones(cand.shape, dtype=bool)
         line = np.ones(cand.shape, dtype=bool)
-        th_end = theta + np.broadcast_to(w, theta.shape) * self.lim.dt_s
+        th_end = theta + np.broadcast_to(w, theta.shape) * self.lim.horizon_s
         for poly, agents, margin in self.fences:
             p0 = P[self.b.self_idx[agents]]
             V = cand[agents]

@@ -17,6 +17,7 @@ import json
 import logging
 import math
 import os
+import random
 import signal
 import statistics
 import threading
@@ -26,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swarm.config import Scenario, scenario_sha256
+from swarm.core.controller import HOLD_PERIODS
 from swarm.errors import ConfigError, LinkError
 from swarm.field import geofence, inbox, recording
 from swarm.mesh import keys, limits
@@ -56,6 +58,8 @@ class AgentOptions:
     clock_offset_s: float = 0.0  # fault injection for tests: this agent's clock runs ahead
     stall: tuple[float, float] | None = None  # fault injection: (after S s running, for D s)
     # the control loop blocks while the process and the link's transmit thread live
+    overload: tuple[float, float] | None = None  # fault injection: (after S s running, for D s)
+    # each period a random 0 to OVERLOAD_EXTRA periods late
     kind: str | None = None  # the fleet file's vehicle kind ("px4", "px4-copter", ...)
     tlog: str | None = None  # a telemetry log of the autopilot link (MAVSDK: received only)
     gcs: str | None = None  # forward the autopilot link to a ground station (pymavlink)
@@ -63,6 +67,25 @@ class AgentOptions:
 
 
 STATUSTEXT_LINES = 3  # the autopilot's newest STATUSTEXT lines in each telemetry message
+OVERLOAD_WINDOW = 40  # control periods (2 s at 20 Hz) the overload budget is counted over
+OVERLOAD_BUDGET = 0.1  # overloaded: more than this fraction of them late (> 1.5 periods) ...
+OVERLOAD_EXTRA = 1.5  # the overload knob: each period up to this many periods late
+
+
+def overloaded(periods: list[float], dt: float) -> tuple[bool, str]:
+    """Overload as a fault (issue 13): (overloaded, why) from the newest control periods (s).
+
+    Overloaded when more than OVERLOAD_BUDGET of the last OVERLOAD_WINDOW periods were late
+    (> 1.5 dt). The vehicle stays safe either way: every setpoint is proven for HOLD_PERIODS
+    periods, and a period longer than that has the link's watchdog send zero (the vehicle
+    brakes); this says why it stutters. One long period is a glitch, not an overload."""
+    last = periods[-OVERLOAD_WINDOW:]
+    late = sum(p > 1.5 * dt for p in last)
+    if late > OVERLOAD_BUDGET * OVERLOAD_WINDOW:
+        beyond = sum(p > HOLD_PERIODS * dt for p in last)
+        return True, (f"{late} of the last {len(last)} control periods late, {beyond} beyond "
+                      f"the watchdog, longest {max(last):.2f} s (period {dt:.2f} s)")
+    return False, ""
 
 
 def _or(x: float, missing: float) -> float:
@@ -103,7 +126,11 @@ class Agent:
         self.sha256 = scenario_sha256(sc.source)
         self.offsets: dict[str, tuple[float, float]] = {}  # neighbour -> (offset, jitter) s
         self.periods: deque[float] = deque(maxlen=200)
+        self.driving_periods: deque[float] = deque(maxlen=OVERLOAD_WINDOW)
         self.missed = 0
+        self._overloaded = False
+        self._overload_on = False  # the overload knob acted (logged once)
+        self._rng = random.Random(self.i)  # the overload knob's lateness
         self._fault_clock_s = 0.0  # swarm chaos: a clock jump from the fault file
         self._faults_mtime = -1
         self.running = True
@@ -130,15 +157,16 @@ class Agent:
             if self.opt.gcs:
                 log.warning("agent %d: --gcs needs the pymavlink backend: ignored", self.i)
             return MavsdkLink(self.opt.vehicle_url, sysid, self.opt.baud,
-                              watchdog_s=2.0 * self.dt, datum=self.opt.scenario.site.datum,
+                              watchdog_s=HOLD_PERIODS * self.dt, datum=self.opt.scenario.site.datum,
                               tlog=self.opt.tlog)
         from swarm.vehicle.mavlink_link import MavlinkLink
 
-        # the stream stops 2 control periods after the newest setpoint (the watchdog)
+        # the stream stops HOLD_PERIODS control periods after the newest setpoint (the
+        # watchdog): the controller proved each setpoint for that long
         return MavlinkLink(self.opt.vehicle_url, sysid, baud=self.opt.baud,
                            signing_key=self.opt.signing_key,
                            setpoint_rate_hz=max(10.0, self.opt.scenario.vehicle.control_rate_hz),
-                           watchdog_s=2.0 * self.dt, expect_kind=self.expected_kind(),
+                           watchdog_s=HOLD_PERIODS * self.dt, expect_kind=self.expected_kind(),
                            datum=self.opt.scenario.site.datum, tlog=self.opt.tlog,
                            gcs=self.opt.gcs)
 
@@ -288,15 +316,25 @@ class Agent:
         next_t = time.monotonic()
         next_tel = next_t
         last = None
+        phase = before = ""
         while self.running:
             now_m = time.monotonic()
             if last is not None:
                 self.periods.append(now_m - last)
                 if now_m - last > 1.5 * self.dt:
                     self.missed += 1
+                # the overload budget: periods while driving only (engaging blocks by design)
+                if phase == before == "running":
+                    self.driving_periods.append(now_m - last)
+                else:
+                    self.driving_periods.clear()
             last = now_m
             res = self._period(self.clock(), now_m)
-            self._maybe_stall(res, now_m)
+            before, phase = phase, res.telemetry.phase
+            if (phase == "running" and self._running_since is None
+                    and self.clock() >= float(self.core.batch.go_at[0])):
+                self._running_since = now_m  # the fault knobs count from the drive-off
+            self._maybe_stall(now_m)
             if now_m >= next_tel:
                 self._telemetry(self.clock(), res)
                 next_tel += 1.0 / TELEMETRY_RATE_HZ
@@ -306,14 +344,31 @@ class Agent:
                 time.sleep(wait)  # the loop's own pacing
             else:
                 next_t = time.monotonic()
+            if self._maybe_overload(time.monotonic()):
+                next_t = time.monotonic()  # a starved loop does not catch up: the period slips
 
-    def _maybe_stall(self, res: StepResult, now_m: float) -> None:
-        """The stall knob: once RUNNING for stall[0] s, this loop blocks for stall[1] s while
-        the process and the link's transmit thread go on (the watchdog then stops the stream)."""
+    def _maybe_overload(self, now_m: float) -> bool:
+        """The overload knob: from overload[0] s after it drove off, for overload[1] s, each period
+        ends a random 0 to OVERLOAD_EXTRA periods late, as on a starved companion computer."""
+        if self.opt.overload is None or self._running_since is None:
+            return False
+        after, duration = self.opt.overload
+        t = now_m - self._running_since - after
+        if not 0.0 <= t < duration:
+            return False
+        if not self._overload_on:
+            self._overload_on = True
+            log.warning("agent %d: fault injection: control loop overloaded for %.1f s",
+                        self.i, duration)
+        time.sleep(self._rng.uniform(0.0, OVERLOAD_EXTRA * self.dt))
+        return True
+
+    def _maybe_stall(self, now_m: float) -> None:
+        """The stall knob: stall[0] s after it drove off (RUNNING, at the start time), this
+        loop blocks for stall[1] s while the process and the link's transmit thread go on (the
+        watchdog then stops the stream)."""
         if self.opt.stall is None:
             return
-        if res.telemetry.phase == "running" and self._running_since is None:
-            self._running_since = now_m
         if self._running_since is None or now_m - self._running_since < self.opt.stall[0]:
             return
         after, duration = self.opt.stall
@@ -401,6 +456,17 @@ class Agent:
             {str(k): v for k, v in inp.clock_offsets_s.items()}, sp.v_m_s, sp.w_rad_s,
             sp.stream, int(sp.request), sp.vz_m_s))
 
+    def _overload(self, per: list[float]) -> str:
+        """The overload state for telemetry; its changes go to the log."""
+        over, why = overloaded(per, self.dt)
+        if over != self._overloaded:
+            self._overloaded = over
+            if over:
+                log.warning("agent %d: overloaded: %s", self.i, why)
+            else:
+                log.info("agent %d: no longer overloaded", self.i)
+        return why
+
     def _telemetry(self, now: float, res: StepResult) -> None:
         st = self.link.state() if self.link else None
         tel = res.telemetry
@@ -425,5 +491,5 @@ class Agent:
             st.heartbeat_age_s if st else -1.0,
             _or(st.link_loss_pct if st else math.nan, -1.0),
             list(getattr(self.link, "statustexts", ()))[-STATUSTEXT_LINES:], tel.e_theta_rad,
-            *self.mesh.ingress())
+            *self.mesh.ingress(), overloaded=self._overload(list(self.driving_periods)))
         self.mesh.put(keys.telemetry(self.name, self.i), msg.encode(t))

@@ -32,6 +32,8 @@ SEEN: dict[str, tuple[float, str]] = {
     "restart": (15.0, "its liveliness token is back on the mesh after the restart"),
     "freeze": (2.5, "another agent's telemetry says it left (lease)"),
     "stall": (1.5, "its vehicle at rest (the watchdog's zero setpoints)"),
+    # the budget is counted over 2 s of periods, telemetry comes every 0.5 s
+    "overload": (3.0, "its telemetry says overloaded"),
     "one_way": (4.0, "its vehicle's setpoint-loss failsafe (PX4 HOLD, ArduPilot at rest)"),
     "takeover": (1.0, "its telemetry says the autopilot took over"),
     "gnss_glitch": (1.0, "its telemetry's own-fix gate rejects the jump"),
@@ -139,6 +141,8 @@ def _seen(f: Fault, run: Run, plan: Plan) -> float | None:
                      and k.endswith(f"/alive/{i}")), None)
     if f.kind == "stall":
         return run.first_truth(i, t0, t1, lambda r: abs(r["v"]) < AT_REST_M_S)
+    if f.kind == "overload":
+        return tel(lambda m: m["agent"] == i and bool(m.get("overloaded")))
     if f.kind == "one_way":
         return run.first_truth(i, t0, t1, lambda r: r["mode"] == "HOLD" or (
             r["mode"] == "GUIDED" and abs(r["v"]) < AT_REST_M_S))

@@ -10,6 +10,8 @@ restart       SIGKILL agent I, start it again ``for_s`` later (it comes back idl
               command is the operator's decision)
 freeze        SIGSTOP agent I, SIGCONT ``for_s`` later (a hung process, a radio gone silent)
 stall         agent I's control loop blocks ``for_s`` (its process and transmit thread live)
+overload      agent I's control loop is late for ``for_s``: each period a random 0 to 1.5
+              periods longer (a starved companion computer: a third beyond the watchdog)
 one_way       vehicle I's autopilot hears nothing for ``for_s`` (its telemetry still flows)
 takeover      vehicle I's pilot takes it over (mode change on the transmitter)
 gnss_glitch   vehicle I's receiver jumps ``offset_m`` (east, north) for ``for_s``
@@ -43,12 +45,13 @@ from typing import Any
 from swarm.errors import ConfigError
 
 # kinds that need a vehicle, a duration; kinds that act through the agents' fault files
-KINDS = ("kill", "restart", "freeze", "stall", "one_way", "takeover", "gnss_glitch",
+KINDS = ("kill", "restart", "freeze", "stall", "overload", "one_way", "takeover", "gnss_glitch",
          "low_battery", "target_loss", "flood", "partition", "mesh_burst", "clock_jump",
          "start")
-NEEDS_VEHICLE = frozenset({"kill", "restart", "freeze", "stall", "one_way", "takeover",
+NEEDS_VEHICLE = frozenset({"kill", "restart", "freeze", "stall", "overload", "one_way",
+                           "takeover",
                            "gnss_glitch", "low_battery", "clock_jump"})
-NEEDS_DURATION = frozenset({"restart", "freeze", "stall", "one_way", "gnss_glitch",
+NEEDS_DURATION = frozenset({"restart", "freeze", "stall", "overload", "one_way", "gnss_glitch",
                             "target_loss", "flood", "partition", "mesh_burst"})
 VIA_FILE = frozenset({"partition", "mesh_burst", "clock_jump"})
 
@@ -122,6 +125,8 @@ def agent_args(faults: list[Fault], i: int, fault_file: Path | None) -> list[str
     for f in faults:
         if f.kind == "stall" and f.vehicle == i:
             out += ["--inject-stall", f"{f.at_s:g}", f"{f.for_s:g}"]
+        if f.kind == "overload" and f.vehicle == i:
+            out += ["--inject-overload", f"{f.at_s:g}", f"{f.for_s:g}"]
     if fault_file is not None and any(f.kind in VIA_FILE for f in faults):
         out += ["--faults", str(fault_file)]
     return out

@@ -105,6 +105,8 @@ class MonitorState:
             self.alert(f"agent {a}: heading recovery")
         if prev is not None and m.missed_periods > prev.missed_periods:
             self.alert(f"agent {a}: missed control periods ({m.missed_periods} so far)")
+        if m.overloaded and (prev is None or not prev.overloaded):
+            self.alert(f"agent {a}: overloaded ({m.overloaded})")
         if m.mesh_flooded:
             self.alert(f"agent {a}: flooded by {', '.join(m.mesh_flooded)} (rate limited, "
                        f"{m.mesh_dropped} dropped)")

@@ -127,6 +127,7 @@ class Telemetry(msgspec.Struct, tag="telemetry"):
     # the mesh's ingress limits (swarm.mesh.limits): messages they dropped, sources at their cap
     mesh_dropped: int = 0
     mesh_flooded: list[str] = []
+    overloaded: str = ""  # why the agent's loop is over its budget of late periods ("": it is not)
 
 
 Message = AgentState | TargetObs | Command | Telemetry | Ack

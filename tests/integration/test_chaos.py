@@ -27,8 +27,12 @@ def test_a_short_fault_campaign_keeps_every_invariant(tmp_path):
     failed = [x for x in rows if not x["ok"]]
     assert r.returncode == 0 and not failed, (failed, r.stdout[-3000:])
     kinds = {x["fault"].split()[0] for x in rows if "fault" in x}
-    assert kinds == {"mesh_burst", "gnss_glitch", "clock_jump", "flood", "partition",
-                     "target_loss", "stall"}
+    assert kinds == {"overload", "mesh_burst", "gnss_glitch", "clock_jump", "flood",
+                     "partition", "target_loss", "stall"}
+    # agent 3's loop was late in the start transient (the hardest part): it said so, and its
+    # vehicle kept every hard limit (the invariants) on setpoints proven for two periods
+    log3 = (out / "logs" / "agent_3.log").read_text()
+    assert "agent 3: overloaded: " in log3 and "agent 3: no longer overloaded" in log3
     # every fault was carried out at its time, and the terminal says so line by line
     done = {(e["fault"], e["action"]) for e in report["faults"]}
     assert ("target_loss at 17 s", "end") in done and ("flood at 10 s", "start") in done

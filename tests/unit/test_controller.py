@@ -137,8 +137,9 @@ def _one_with_others(m, i):
 @pytest.mark.parametrize("gap", [0.02, 0.3, 1.0])
 def test_a_vehicle_without_an_edge_is_not_run_into(paper_model, gap):
     """Rule 10: another vehicle just ahead on the own arc, sharing no edge with the agent:
-    the speed leaves it at least its share of the collision distance after the period and a
-    stop; far away, or never heard of (NaN), it changes nothing."""
+    the speed leaves it at least its share of the collision distance after the command is held
+    for HOLD_PERIODS periods (a late loop) and a stop; far away, or never heard of (NaN), it
+    changes nothing."""
     m = paper_model
     i = 0
     theta = np.array([m.theta_init[i]])
@@ -152,8 +153,9 @@ def test_a_vehicle_without_an_edge_is_not_run_into(paper_model, gap):
     P2[first_other] = P2[0] + ahead * (d_lo + gap)
     near = b2.step_arrays(P2, Pd2, theta, np.zeros((1, 2)))
     assert near.v[0] < free.v[0]
-    # after the period and a stop at the deceleration limit, still outside its share
-    dt, amax = LIMITS.dt_s, 3.0
+    # held for the whole proof horizon, then a stop at the deceleration limit: outside its share
+    assert LIMITS.horizon_s == ctl.HOLD_PERIODS * LIMITS.dt_s == pytest.approx(0.1)
+    dt, amax = LIMITS.horizon_s, 3.0
     travel = near.v[0] * dt + near.v[0] ** 2 / (2 * amax)
     keep = (d_lo + gap) - ctl.SAFETY_SHARE * max(gap - ctl.SAFETY_FLOOR_M, 0.0)
     assert (d_lo + gap) - travel >= keep - 0.05  # the arc bends; the filter checks 4 points

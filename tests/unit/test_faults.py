@@ -26,8 +26,9 @@ def test_process_arguments_of_the_schedule():
     plan = [Fault("stall", 3.0, 2.0, vehicle=1), Fault("gnss_glitch", 4.0, 1.5, vehicle=2,
                                                       offset_m=(5.0, -1.0)),
             Fault("low_battery", 0.0, vehicle=2, drain_pct_min=50.0),
-            Fault("mesh_burst", 1.0, 1.0, loss=0.1)]
+            Fault("mesh_burst", 1.0, 1.0, loss=0.1), Fault("overload", 0.5, 2.0, vehicle=3)]
     assert faults.agent_args(plan, 1, None) == ["--inject-stall", "3", "2"]
+    assert faults.agent_args(plan, 3, None) == ["--inject-overload", "0.5", "2"]
     assert faults.agent_args(plan, 2, "f.json") == ["--faults", "f.json"]
     assert faults.mock_args(plan, 2) == ["--gnss-fault", "glitch:5,-1@4+1.5",
                                          "--battery-drain", "50"]
@@ -38,6 +39,7 @@ def test_process_arguments_of_the_schedule():
     ({"kind": "kill", "at_s": 1}, "needs vehicle = 1..5"),
     ({"kind": "kill", "at_s": 99, "vehicle": 1}, "at_s must be within the run"),
     ({"kind": "freeze", "at_s": 1, "vehicle": 1}, "needs for_s > 0"),
+    ({"kind": "overload", "at_s": 1, "for_s": 2}, "needs vehicle = 1..5"),
     ({"kind": "partition", "at_s": 1, "for_s": 1, "group": [1, 2, 3, 4, 5]},
      "a proper subset"),
     ({"kind": "mesh_burst", "at_s": 1, "for_s": 1, "loss": 1.5}, "0 <= loss < 1"),

@@ -441,3 +441,20 @@ def test_an_agent_started_beyond_a_hard_limit_drives_back_inside():
             d10.append(edges["1_0"])
     assert all(b < a for a, b in zip(d10, d10[1:])), d10
     assert d10[-1] < m.d_max[k_1_0], d10
+
+
+def test_overload_is_counted_against_its_budget():
+    """Overloaded: more than 10 % of the last 40 periods late (> 1.5 dt); on time, a few late,
+    or one long period (the watchdog's zero setpoint covers it) is not."""
+    from swarm.field.agent import overloaded
+
+    dt = 0.05
+    assert overloaded([dt] * 200, dt) == (False, "")
+    assert not overloaded([dt] * 36 + [0.08] * 4, dt)[0]  # 4 of 40: at the budget
+    over, why = overloaded([0.08] * 4 + [0.12] + [dt] * 35, dt)
+    assert over and why == ("5 of the last 40 control periods late, 1 beyond the watchdog, "
+                            "longest 0.12 s (period 0.05 s)")
+    # late long ago and on time since: the window has moved on
+    assert not overloaded([0.08] * 20 + [dt] * 40, dt)[0]
+    assert not overloaded([dt] * 39 + [1.0], dt)[0]
+    assert overloaded([], dt) == (False, "")
