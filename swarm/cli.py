@@ -40,6 +40,16 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0:
         raise ConfigError("--duration", f"must be positive, got {args.duration:g}")
     if args.mode == "exact":
+        from swarm import check
+
+        # the published law cannot start outside its assumptions (a heading error beyond the
+        # bound is a singular barrier: LSODA ground on it for minutes instead of failing)
+        cannot = [r for r in check.run_checks(model, "exact").reasons
+                  if "(Assumption" in r or "(Theorem 1)" in r]
+        if cannot:
+            raise ConfigError(args.config, "outside the published law's assumptions: "
+                              + "; ".join(cannot) + "; --mode deployed runs the deployed "
+                              "controller from here")
         res = sim.simulate_exact(model, args.duration)
     else:
         from swarm.sim import deployed as deployed_sim

@@ -35,3 +35,18 @@ def test_sim_exact_writes_outputs_and_plots(tmp_path, capsys):
 def test_sim_rejects_bad_duration(tmp_path, capsys):
     assert main(["sim", str(PAPER), "--out", str(tmp_path), "--duration", "-1"]) == 2
     assert "--duration" in capsys.readouterr().err
+
+
+def test_sim_exact_refuses_a_start_outside_the_laws_assumptions(tmp_path, capsys):
+    """A heading error beyond the bound is a singular barrier for the published law: a clear
+    error naming the agent (LSODA used to grind on it for minutes); deployed mode runs it."""
+    from tests.conftest import ROOT
+
+    cfg = str(ROOT / "tests" / "configs" / "nogo_heading.toml")
+    assert main(["sim", cfg, "--mode", "exact", "--out", str(tmp_path / "x"),
+                 "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "outside the published law's assumptions: agent 2: initial heading error" in err
+    assert "--mode deployed" in err and not (tmp_path / "x").exists()
+    assert main(["sim", cfg, "--mode", "deployed", "--out", str(tmp_path / "d"),
+                 "--duration", "1"]) == 0
