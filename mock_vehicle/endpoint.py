@@ -260,7 +260,7 @@ class MockVehicle:
             f = self.fix
             course = yaw if s.v_m_s > 0.05 else 0.0
             return lambda m: m.gps_raw_int_send(
-                self.boot_ms() * 1000, f.fix_type, frames.deg_to_e7(lat), frames.deg_to_e7(lon),
+                tb * 1000, f.fix_type, frames.deg_to_e7(lat), frames.deg_to_e7(lon),
                 int(round(alt * 1000)), frames.dop_to_wire(f.hdop), frames.dop_to_wire(f.hdop),
                 frames.mps_to_cmps(abs(s.v_m_s)), frames.yaw_to_cdeg(course), f.satellites,
                 0, frames.m_to_mm(f.h_acc_m), frames.m_to_mm(2.0 * f.h_acc_m))
@@ -273,8 +273,12 @@ class MockVehicle:
 
     def streams(self, now_m: float) -> None:
         """Every port's due messages: each port streams what it was asked for (PX4 starts with
-        its onboard-mode defaults, ArduPilot with nothing, its SRx rates being 0)."""
-        tb = self.boot_ms()
+        its onboard-mode defaults, ArduPilot with nothing, its SRx rates being 0). Stamped
+        with ``now_m``, the instant the state was integrated to, as an autopilot stamps a
+        sample with its estimator's time (found: the mock descheduled for 0.68 s between its
+        physics step and sending stamped a 0.7 s old position as new; the agent's gate took
+        the next, true one for a 1.2 m GNSS jump and held for good)."""
+        tb = int((now_m - self.t0) * 1000) & 0xFFFFFFFF
         for c, port in zip(self.conns, self.ports):
             for msg_id, interval in port.intervals.items():
                 if interval is None or now_m < port.due.get(msg_id, 0.0):
@@ -306,9 +310,13 @@ class MockVehicle:
         self._reported_position()
         return self.opt.flavour.name == "px4" and self.fix is not None and not self.fix.valid
 
-    def truth(self) -> None:
+    def truth(self, now_m: float | None = None) -> None:
+        """Ground truth of the state integrated to ``now_m`` (monotonic; default: now), stamped
+        with that instant on the wall clock: a process descheduled after the physics step must
+        not stamp an old state as new."""
         s = self.state
-        rec = {"sysid": self.opt.sysid, "t": time.time(), "x": s.x_m, "y": s.y_m,
+        t = time.time() + (0.0 if now_m is None else now_m - time.monotonic())
+        rec = {"sysid": self.opt.sysid, "t": t, "x": s.x_m, "y": s.y_m,
                "z": s.z_m, "theta": s.theta_rad, "v": s.v_m_s, "w": s.w_rad_s,
                "mode": self.ap.mode, "armed": self.ap.armed, "landed": self.ap.landed,
                "battery": self.ap.battery}
@@ -606,7 +614,7 @@ class MockVehicle:
                     self.state = dynamics.step(self.state, cmd.v, cmd.w, now_m - last_phys,
                                                self.opt.limits, cmd.vz)
                 last_phys = now_m
-                self.truth()
+                self.truth(now_m)
                 self.streams(now_m)
                 if now_m >= next_hb:
                     self.heartbeat()

@@ -553,9 +553,9 @@ def build_parser() -> argparse.ArgumentParser:
     si.set_defaults(func=_cmd_sitl)
 
     ch = sub.add_parser("chaos", help="one SITL run with a plan of faults (kill, freeze, "
-                                      "stall, one-way link, takeover, GNSS glitch, target "
-                                      "loss, flood, partition, mesh burst, clock jump, low "
-                                      "battery) and invariants checked per fault")
+                                      "stall, overload, one-way link, takeover, GNSS glitch, "
+                                      "target loss, flood, partition, mesh burst, clock jump, "
+                                      "low battery) and invariants checked per fault")
     ch.add_argument("config", help="the scenario file (TOML, e.g. configs/paper-field.toml)")
     ch.add_argument("--plan", default=str(Path(__file__).resolve().parent.parent / "configs" /
                                           "chaos" / "default.toml"),
