@@ -310,12 +310,12 @@ class MockVehicle:
         self._reported_position()
         return self.opt.flavour.name == "px4" and self.fix is not None and not self.fix.valid
 
-    def truth(self, now_m: float | None = None) -> None:
-        """Ground truth of the state integrated to ``now_m`` (monotonic; default: now), stamped
-        with that instant on the wall clock: a process descheduled after the physics step must
-        not stamp an old state as new."""
+    def truth(self, now_m: float) -> None:
+        """Ground truth of the state integrated to ``now_m`` (monotonic), stamped with that
+        instant on the wall clock: a process descheduled after the physics step must not
+        stamp an old state as new."""
         s = self.state
-        t = time.time() + (0.0 if now_m is None else now_m - time.monotonic())
+        t = time.time() + now_m - time.monotonic()
         rec = {"sysid": self.opt.sysid, "t": t, "x": s.x_m, "y": s.y_m,
                "z": s.z_m, "theta": s.theta_rad, "v": s.v_m_s, "w": s.w_rad_s,
                "mode": self.ap.mode, "armed": self.ap.armed, "landed": self.ap.landed,

@@ -56,10 +56,11 @@ class AgentOptions:
     impaired: bool = True  # apply [network] impairment to what this agent receives
     baud: int = 57600
     clock_offset_s: float = 0.0  # fault injection for tests: this agent's clock runs ahead
-    stall: tuple[float, float] | None = None  # fault injection: (after S s running, for D s)
-    # the control loop blocks while the process and the link's transmit thread live
-    overload: tuple[float, float] | None = None  # fault injection: (after S s running, for D s)
-    # each period a random 0 to OVERLOAD_EXTRA periods late
+    # fault injection, (S s after the drive-off, for D s): the control loop blocks while the
+    # process and the link's transmit thread live; each period a random 0 to OVERLOAD_EXTRA
+    # periods late
+    stall: tuple[float, float] | None = None
+    overload: tuple[float, float] | None = None
     kind: str | None = None  # the fleet file's vehicle kind ("px4", "px4-copter", ...)
     tlog: str | None = None  # a telemetry log of the autopilot link (MAVSDK: received only)
     gcs: str | None = None  # forward the autopilot link to a ground station (pymavlink)
