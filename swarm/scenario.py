@@ -65,6 +65,12 @@ class ScenarioModel:
         acc = self.scenario.gnss.accuracy_m
         return self.collision_distance_m + float(gnss.edge_margin(acc, acc))
 
+    @property
+    def degrees(self) -> np.ndarray:
+        """(N,) how many formation neighbours (edges to other agents) each agent has."""
+        inter = self.edges[self.edges[:, 1] != self.n]
+        return np.bincount(inter.ravel(), minlength=self.n)
+
     def others(self, i: int) -> list[int]:
         """The vehicles (0..N-1) that are not agent i's neighbours and not i (rule 10)."""
         nbrs = set(self.local_view(i).neighbours)

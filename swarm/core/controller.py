@@ -35,6 +35,9 @@ time is an argument. The rules are documented in docs/controller.md:
 12. an agent with an edge beyond a hard limit (``_back_inside``): no law term (it is not
    defined there), the target's velocity plus feedback along the breached edges, through the
    safety filter, which lets no edge get worse.
+13. an agent on the mirror side of a triangle target-neighbour-self that is its to restore
+   (``_mirrored``): no law term, the target's velocity plus feedback to its mirror image across
+   the line target-neighbour (``_cross_back``), through the heading law and safety filter.
 """
 
 from __future__ import annotations
@@ -91,6 +94,7 @@ class Reason(enum.IntEnum):
     NO_SAFE_SPEED = 5
     STALE = 6
     BEYOND_LIMITS = 7  # rule 12: an edge beyond a hard limit, driven back inside
+    MIRRORED = 8  # rule 13: on the mirror side of a triangle it restores, crossing back
 
 
 @dataclass(frozen=True)
@@ -181,19 +185,23 @@ class Batch:
     # rule 11: per edge, the side (+1 / -1) of the line target-neighbour the agent is on in
     # the desired framework (0: a target edge, or no framework given: no constraint)
     orient: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    # rule 13: per edge, whether the triangle is this agent's to restore (``restorer``)
+    restores: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
 def make_batch(views: list[law.LocalView], d_min: np.ndarray, d_max: np.ndarray,
                mu: float, others: list[int] | None = None,
-               collision_m: float = 0.0, p_star: np.ndarray | None = None) -> Batch:
+               collision_m: float = 0.0, p_star: np.ndarray | None = None,
+               degrees: np.ndarray | None = None) -> Batch:
     """Stack local views (one per agent) into one batch; d_min/d_max are global per edge.
 
     Each agent's vertex block is [self, neighbours..., target, others...]: ``others[k]``
     vehicles that are not agent k's neighbours (default none), each kept ``collision_m`` away
     (rule 10). ``p_star`` (N+1, 2), the desired framework with the target last, gives each
-    inter-agent edge the side of its triangle with the target that rule 11 keeps."""
+    inter-agent edge the side of its triangle with the target that rule 11 keeps; ``degrees``
+    (N,), each agent's number of formation neighbours, which end restores it (rule 13)."""
     rows, owner, tgt, self_idx, target_idx, offs = [], [], [], [], [], []
-    ca, cb, co, orient = [], [], [], []
+    ca, cb, co, orient, restores = [], [], [], [], []
     off = 0
     for k, v in enumerate(views):
         n_other = others[k] if others else 0
@@ -212,9 +220,11 @@ def make_batch(views: list[law.LocalView], d_min: np.ndarray, d_max: np.ndarray,
         for la, lb in zip(v.edges.a, v.edges.b):
             if p_star is None or lb == t_local or la == t_local:
                 orient.append(0.0)
+                restores.append(False)
                 continue
             other = glob[lb] if la == 0 else glob[la]
             orient.append(side(p_star[-1], p_star[other], p_star[v.agent]))
+            restores.append(restorer(v.agent, other, degrees) == v.agent)
     cat = np.concatenate
     edges, heading = law.stack([v.edges for v in views], [v.heading for v in views], offs)
     r = cat(rows)
@@ -222,7 +232,17 @@ def make_batch(views: list[law.LocalView], d_min: np.ndarray, d_max: np.ndarray,
                  np.array(self_idx), np.array(target_idx), off, np.full(r.size, float(mu)),
                  np.array(ca, dtype=np.intp), np.array(cb, dtype=np.intp),
                  np.array(co, dtype=np.intp), np.full(len(ca), float(collision_m)),
-                 np.array(orient, dtype=float))
+                 np.array(orient, dtype=float), np.array(restores, dtype=bool))
+
+
+def restorer(i: int, j: int, degrees: np.ndarray | None) -> int:
+    """Rule 13: which end of the edge i-j (agents, 0-based) crosses back when their triangle
+    with the target is flipped: the one with fewer formation neighbours (its neighbour is held
+    by its other edges and does not drive away from it as it comes), between equals (or
+    without ``degrees``) the later one in the formation's order."""
+    if degrees is not None and degrees[i] != degrees[j]:
+        return i if degrees[i] < degrees[j] else j
+    return max(i, j)
 
 
 def side(p0: np.ndarray, q: np.ndarray, p: np.ndarray) -> float:
@@ -247,7 +267,8 @@ def concat_batches(batches: list[Batch]) -> Batch:
                  cat([b.coll_a + o for b, o in zip(batches, v_off)]),
                  cat([b.coll_b + o for b, o in zip(batches, v_off)]),
                  cat([b.coll_owner + o for b, o in zip(batches, k_off)]),
-                 cat([b.coll_dmin for b in batches]), cat([b.orient for b in batches]))
+                 cat([b.coll_dmin for b in batches]), cat([b.orient for b in batches]),
+                 cat([b.restores for b in batches]))
 
 
 class BatchController:
@@ -272,6 +293,7 @@ class BatchController:
         self.amax = np.broadcast_to(np.asarray(limits.max_accel_m_s2, float), (k,)).copy()
         self.funnel = FunnelState(np.ones(m), np.ones(m), np.zeros(m), np.zeros(m, dtype=bool))
         self.recovering = np.zeros(k, dtype=bool)
+        self.mirrored = np.zeros(k, dtype=bool)  # rule 13: crossing back to its side
         self.relaxed_s = np.zeros(k)
         self.reinit_count = np.zeros(k, dtype=int)
         self._released = np.zeros(m, dtype=bool)  # this step's released edges (rule 7)
@@ -287,6 +309,7 @@ class BatchController:
         fs.initialised = fs.initialised & ~e
         fs.tau = np.where(e, 0.0, fs.tau)
         self.recovering = self.recovering & ~agents
+        self.mirrored = self.mirrored & ~agents
         self.relaxed_s = np.where(agents, 0.0, self.relaxed_s)
         self.reinit_count = np.where(agents, 0, self.reinit_count)
 
@@ -332,17 +355,23 @@ class BatchController:
             u_cmd = np.where(back[:, None], self._back_inside(Pc, d, v0, rel), u_cmd)
             du_cmd = np.where(back[:, None], 0.0, du_cmd)
             s_speed = np.where(back, 1.0, s_speed)
+        mirror, pick = self._mirrored(Pc, act, fallback | back)
+        if np.any(mirror):  # rule 13: no law on the mirror side; cross back to the own side
+            u_cmd = self._cross_back(Pc, Pdc, pick, u_cmd)
+            du_cmd = np.where(mirror[:, None], 0.0, du_cmd)
+            s_speed = np.where(mirror, 1.0, s_speed)
         e, v_nom, w, rec, turn_sat, v_sat = self._heading(u_cmd, du_cmd, theta, act)
         v, w, unsafe, filtered = self._safe_command(Pc, Pdc, d, theta, v_nom, w, fallback)
         reason[unsafe & (reason == Reason.NONE)] = Reason.NO_SAFE_SPEED
         reason[back & (reason == Reason.NONE)] = Reason.BEYOND_LIMITS
+        reason[mirror & (reason == Reason.NONE)] = Reason.MIRRORED
         fb = (reason != Reason.NONE) & (reason != Reason.NO_SAFE_SPEED) & \
-            (reason != Reason.BEYOND_LIMITS)
+            (reason != Reason.BEYOND_LIMITS) & (reason != Reason.MIRRORED)
         v = np.where(fb, 0.0, v)
         w = np.where(fb, 0.0, w)
         speed_sat = s_speed < 1.0
         limited = speed_sat | turn_sat | v_sat | filtered
-        paused = self._advance_clocks(d, limited | rec | fb, act)
+        paused = self._advance_clocks(d, limited | rec | fb | mirror, act)
         status = np.full(K, Status.NOMINAL, dtype=int)
         status[limited] = Status.SATURATED
         status[paused & (status < Status.FUNNEL_RELAXED)] = Status.FUNNEL_RELAXED
@@ -371,6 +400,59 @@ class BatchController:
         speed = np.hypot(u[:, 0], u[:, 1])
         cap = SPEED_HEADROOM * self.vmax
         return u * np.minimum(1.0, cap / np.maximum(speed, 1e-12))[:, None]
+
+    def _mirrored(self, P: np.ndarray, act: np.ndarray,
+                  skip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rule 13: (K,) the agents on the mirror side of a triangle they restore (below 0 m
+        from the line target-neighbour to enter, until ORIENT_FLOOR_M on their own side), and
+        (K,) the edge row of each one's worst such triangle (-1 for the others)."""
+        b = self.b
+        K = b.self_idx.size
+        pick = np.full(K, -1)
+        rows = np.flatnonzero(b.restores & ~self._released)
+        if rows.size == 0:
+            return np.zeros(K, dtype=bool), pick
+        own = b.owner[rows]
+        me = b.self_idx[own]
+        ep = b.edges
+        other = np.where(ep.a[rows] == me, ep.b[rows], ep.a[rows])
+        h, un = _height(P[me], P[other], P[b.target_idx[own]], b.orient[rows])
+        limit = np.where(self.mirrored[own], ORIENT_FLOOR_M, 0.0)
+        score = np.where((un > 1e-6) & (h < limit), h, np.inf)
+        order = np.lexsort((score, own))  # per agent, its worst row first
+        first = order[np.r_[True, own[order][1:] != own[order][:-1]]]
+        first = first[np.isfinite(score[first])]
+        pick[own[first]] = rows[first]
+        mirror = (pick >= 0) & ~skip
+        self.mirrored = np.where(act, mirror, self.mirrored)
+        return mirror, np.where(mirror, pick, -1)
+
+    def _cross_back(self, P: np.ndarray, Pdot: np.ndarray, pick: np.ndarray,
+                    u_cmd: np.ndarray) -> np.ndarray:
+        """Rule 13's velocity (K, 2) for the agents with a row in ``pick`` (the others keep
+        ``u_cmd``): the target's plus FEEDBACK_RATE times the way to the agent's mirror image
+        across the line target-neighbour (which keeps both of the triangle's distances), at
+        least 2 ORIENT_FLOOR_M beyond the line, within the command's speed."""
+        b = self.b
+        k = np.flatnonzero(pick >= 0)
+        out = u_cmd.copy()
+        if k.size == 0:
+            return out
+        r = pick[k]
+        ep = b.edges
+        me = b.self_idx[k]
+        other = np.where(ep.a[r] == me, ep.b[r], ep.a[r])
+        tv = b.target_idx[k]
+        h, un = _height(P[me], P[other], P[tv], b.orient[r])
+        uh = (P[other] - P[tv]) / np.maximum(un, 1e-9)[:, None]
+        n = b.orient[r][:, None] * np.stack([-uh[:, 1], uh[:, 0]], axis=1)  # to its side
+        along = ((P[me] - P[tv]) * uh).sum(axis=1)
+        goal = P[tv] + along[:, None] * uh + np.maximum(-h, 2.0 * ORIENT_FLOOR_M)[:, None] * n
+        v = Pdot[tv] + FEEDBACK_RATE * (goal - P[me])
+        speed = np.hypot(v[:, 0], v[:, 1])
+        cap = SPEED_HEADROOM * self.vmax[k]
+        out[k] = v * np.minimum(1.0, cap / np.maximum(speed, 1e-12))[:, None]
+        return out
 
     def hold_safely(self, P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray,
                     agents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -709,7 +791,8 @@ class BatchController:
         toward = -sgn * (np.cos(th_end) * n_x + np.sin(th_end) * n_y)  # > 0: closing on it
         stop = _stopping_distance(V, self.amax[own][:, None])
         h_low = np.minimum(h.min(axis=2), h[..., -1] - stop * np.maximum(toward, 0.0)[:, None])
-        free = ~(now > 0.0)  # on the wrong side (or unknown): free to come back
+        # on the wrong side (or unknown), or crossing back (rule 13): free to come back
+        free = ~(now > 0.0) | self.mirrored[own]
         np.logical_and.at(ok, own, (h_low >= lo[:, None]) | free[:, None])
         np.minimum.at(worst, own, np.where(free[:, None], np.inf, h_low))
         return ok, worst
@@ -735,6 +818,16 @@ class BatchController:
             ok[agents] = (c_end >= margin) | (c_end >= c_now)
             line[agents] = (c_end >= 0.0) | (c_end >= c_now)
         return ok, line
+
+
+def _height(p: np.ndarray, q: np.ndarray, p0: np.ndarray,
+            sgn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance (m) of points p (R, 2) from the lines p0 -> q, positive on the side
+    sgn (R,) (+1 left), and the lines' lengths |q - p0| (m)."""
+    u = q - p0
+    un = np.hypot(u[:, 0], u[:, 1])
+    r = p - p0
+    return sgn * (u[:, 0] * r[:, 1] - u[:, 1] * r[:, 0]) / np.maximum(un, 1e-9), un
 
 
 def _stopping_distance(v: np.ndarray, amax: np.ndarray) -> np.ndarray:

@@ -40,8 +40,8 @@ ESTOP_TIMEOUT_S = 3.0
 STATUS_LEGEND = ("status: nominal | saturated (a speed, turn or safety limit cut the command) | "
                  "funnel_relaxed (the error funnel's clock waits while the command is limited, "
                  "so the bound is not tightened beyond reach) | heading_recovery (turning back "
-                 "inside the heading bound) | fallback (no law command: stopped, or the speed "
-                 "with the best margin)")
+                 "inside the heading bound) | fallback (no law command: stopped, the speed with "
+                 "the best margin, back inside a hard limit, or back across a triangle's line)")
 
 
 class MonitorState:

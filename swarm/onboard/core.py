@@ -128,7 +128,7 @@ class BatchCore:
             others = [m.others(i) for i in idx]  # rule 10: avoided, no edge
             batches.append(ctl.make_batch(views, m.d_lo, m.d_hi, m.scenario.control.mu_m,
                                           [len(o) for o in others], m.collision_lo_m,
-                                          m.p_star))
+                                          m.p_star, m.degrees))
             for v, oth in zip(views, others):
                 self.views.append(v)
                 self.others.append([j + 1 for j in oth])

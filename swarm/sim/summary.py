@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm.core.controller import side
 from swarm.core.geometry import closest_pairs
 from swarm.sim.result import SimResult, Trajectory
 
@@ -82,8 +83,21 @@ def summarize(res: SimResult) -> dict[str, Any]:
         "collision_distance_m": coll,
         "collision_free": bool(closest.size == 0 or float(np.min(closest)) >= coll),
     })
+    summary["flipped_at_end"] = flipped_triangles(m, tr.p[-1], tr.p0[-1])
     summary.update(res.extras)
     return summary
+
+
+def flipped_triangles(m, p: np.ndarray, p0: np.ndarray) -> list[str]:
+    """The inter-agent edges i_j whose triangle with the target has the opposite orientation
+    to the desired framework's (the agents' positions p (N, 2), the target's p0 (2,), m)."""
+    out = []
+    for (a, b), nm in zip(m.edges, m.names):
+        if a == m.n or b == m.n:
+            continue
+        if side(m.p_star[-1], m.p_star[b], m.p_star[a]) * side(p0, p[b], p[a]) < 0.0:
+            out.append(nm)
+    return out
 
 
 def _finite(x: float) -> float | None:

@@ -50,7 +50,8 @@ def _report(s: dict) -> str:
               for i, a in s["agents"].items()}
     running = {i: round(ph.get("running", float("nan")), 2) for i, ph in s["phases"].items()}
     return (f"final edge errors {edges}; per agent (status, missed periods, loss) {agents}; "
-            f"RUNNING at (s from the start time) {running}")
+            f"RUNNING at (s from the start time) {running}; triangles flipped at the end "
+            f"{s.get('flipped_at_end')}")
 
 
 def _check_clean_stop(s: dict, out: Path) -> None:
@@ -310,7 +311,7 @@ def test_secured_mixed_fleet_60s_converges(tmp_path):
     # in the minute, 0.21-0.23 m when this machine was slower (45-110 missed, 4-7 % message
     # loss, the same tree): the tracking error follows the lateness, the claim is the enclosing
     assert s["final_max_abs_distance_error_m"] < 0.3, _report(s)
-    # they drove off together: every agent engaged before the start time (rule 13)
+    # they drove off together: every agent engaged before the start time (rule 14)
     assert all(ph["running"] < 0.0 for ph in s["phases"].values()), _report(s)
     assert s["target_source"].startswith("tracker mock over MAVLink")
     assert s["truth_source"]["target"] == "tracker mock ground truth"

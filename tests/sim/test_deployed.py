@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from swarm.cli import main
 from swarm.sim import deployed as deployed_sim
@@ -101,3 +102,31 @@ def test_batched_scenarios_equal_separate_runs(tmp_path):
         np.testing.assert_array_equal(r.traj.v, one.traj.v)
         assert r.checks.min_hard_margin_m == one.checks.min_hard_margin_m
         assert r.checks.hard_violations == one.checks.hard_violations == 0
+
+
+def test_an_agent_started_on_the_mirror_side_crosses_back_and_the_swarm_converges():
+    """Rule 13 on paper-field: agent 4 starts mirrored across the line target -> agent 3,
+    a metre beside agent 2 (the mirror image lands on 2's place: 3_4 and 2_3 are both
+    75 deg), every edge within its limits. The law alone keeps that realization (every
+    distance but 4_0 fits, and rule 10 keeps 4 off 2): measured stuck at 0.90 m, the
+    pattern of two CI failures. Crossing back, the swarm converges."""
+    import dataclasses
+
+    from swarm.config import load_scenario
+    from swarm.scenario import build
+
+    base = build(load_scenario(str(PAPER.parent / "paper-field.toml")))
+    p = base.p_star[:-1] - base.p_star[-1]
+    u = p[2] / np.linalg.norm(p[2])
+    m = 2 * (p[3] @ u) * u - p[3]
+    p[3] = m * (1 + 1.0 / np.linalg.norm(m))
+    assert np.linalg.norm(p[3] - p[1]) == pytest.approx(1.0)
+    model = dataclasses.replace(base, p_init=p + np.array([1.9, 1.9]),
+                                theta_init=np.full(5, np.arctan2(1.5, 1.0)))
+    res = deployed_sim.simulate_deployed(model, 50.0)
+    s = summarize(res)
+    assert s["hard_constraints_ok"] and s["collision_free"]
+    # it crossed back in fallback (reason MIRRORED): measured 0-3.6 s; 0.13 m over 40-45 s
+    assert np.any(res.traj.status[:, 3] == 4)
+    last = res.traj.t >= 40.0
+    assert np.abs(res.traj.d[last] - model.edge_params.d_star).max() < 0.15

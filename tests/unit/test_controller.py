@@ -25,8 +25,10 @@ def _assert_valid(cmd):
     assert isinstance(cmd.status, ctl.Status) and isinstance(cmd.reason, ctl.Reason)
     if cmd.status == ctl.Status.FALLBACK:
         assert cmd.reason != ctl.Reason.NONE
-        # only these fallbacks still move: the best worst-case margin, or back inside (rule 12)
-        if cmd.reason not in (ctl.Reason.NO_SAFE_SPEED, ctl.Reason.BEYOND_LIMITS):
+        # only these fallbacks still move: the best worst-case margin, back inside (rule 12),
+        # or back across a triangle's line (rule 13)
+        if cmd.reason not in (ctl.Reason.NO_SAFE_SPEED, ctl.Reason.BEYOND_LIMITS,
+                              ctl.Reason.MIRRORED):
             assert cmd.v_m_s == 0.0 and cmd.w_rad_s == 0.0
 
 
@@ -213,3 +215,54 @@ def test_an_agent_does_not_cross_the_line_of_its_triangle(paper_model):
     assert ok_wrong.all() and np.isinf(worst_wrong).all()
     _, ok_none, _ = _orientation_case(paper_model, 1.0, True, with_frame=False)
     assert ok_none.all()
+
+
+def _mirror_case(paper_model, agent: int, nbr: int, h: float, mirrored_before: bool = False):
+    """Agent ``agent`` (0-based) h m from the line target -> agent ``nbr``, on its desired
+    side if h > 0, its other neighbours where the desired framework puts them; one step of
+    rule 13's state and velocity."""
+    m = paper_model
+    v = m.local_view(agent)
+    b = ctl.BatchController(ctl.make_batch([v], m.d_min, m.d_max, m.scenario.control.mu_m,
+                                           p_star=m.p_star, degrees=m.degrees), LIMITS)
+    sgn = ctl.side(m.p_star[-1], m.p_star[nbr], m.p_star[agent])
+    P = np.zeros((b.b.n_vertices, 2))  # [agent, neighbours..., target at the origin]
+    for k, j in enumerate(v.neighbours):
+        P[1 + k] = m.p_star[j] - m.p_star[-1]
+    P[1 + v.neighbours.index(nbr)] = (5.0, 0.0)  # the line target -> nbr is the x axis
+    P[0] = (2.5, sgn * h)
+    b.mirrored[:] = mirrored_before
+    mirror, pick = b._mirrored(P, np.ones(1, bool), np.zeros(1, bool))
+    u = b._cross_back(P, np.zeros_like(P), pick, np.zeros((1, 2)))
+    return b, P, sgn, bool(mirror[0]), u[0]
+
+
+def test_an_agent_on_the_mirror_side_of_its_triangle_crosses_back(paper_model):
+    """Rule 13: agent 3, on the wrong side of the line target -> agent 2 (the triangle is
+    its to restore: both have two neighbours, and agent 2 comes first), drives straight back
+    across it at the command's speed, toward its mirror image, and keeps doing so until
+    ORIENT_FLOOR_M on its own side; a step says why (MIRRORED) and still moves. On its side
+    it is left to the law."""
+    b, P, sgn, mirror, u = _mirror_case(paper_model, 2, 1, -3.0)
+    assert mirror and b.mirrored[0]
+    assert sgn * u[1] == pytest.approx(ctl.SPEED_HEADROOM * LIMITS.max_speed_m_s)
+    assert u[0] == pytest.approx(0.0, abs=1e-12)  # straight at its mirror image (2.5, 3 sgn)
+    out = b.step_arrays(P, np.zeros_like(P), np.array([sgn * math.pi / 2]), np.zeros((1, 2)))
+    assert out.reason[0] == ctl.Reason.MIRRORED and out.status[0] == ctl.Status.FALLBACK
+    assert out.v[0] > 0.0 and out.paused[0]
+    # just across: still crossing while below the floor, then free
+    assert _mirror_case(paper_model, 2, 1, 0.5 * ctl.ORIENT_FLOOR_M, mirrored_before=True)[3]
+    assert not _mirror_case(paper_model, 2, 1, 1.2 * ctl.ORIENT_FLOOR_M, True)[3]
+    assert not _mirror_case(paper_model, 2, 1, 0.5 * ctl.ORIENT_FLOOR_M)[3]
+
+
+def test_one_end_of_a_flipped_triangle_crosses_back(paper_model):
+    """Rule 13 gives each triangle to one end, so that the two do not chase each other: the
+    one with fewer formation neighbours (agent 1, beside agent 2 which is held by agent 3 as
+    well), between equals the later one (agent 3, not agent 2)."""
+    assert paper_model.degrees.tolist() == [1, 2, 2, 2, 1]
+    assert _mirror_case(paper_model, 0, 1, -3.0)[3]  # agent 1 for target-1-2
+    assert not _mirror_case(paper_model, 1, 0, -3.0)[3]  # ... not agent 2
+    assert not _mirror_case(paper_model, 1, 2, -3.0)[3]  # agent 3 for target-2-3
+    assert _mirror_case(paper_model, 4, 3, -3.0)[3]  # agent 5 for target-4-5
+    assert ctl.restorer(1, 2, None) == 2 and ctl.restorer(0, 1, np.array([1, 2])) == 0

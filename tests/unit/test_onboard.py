@@ -248,7 +248,7 @@ def test_a_start_runs_the_controller_once_the_vehicle_is_guided(core):
 
 
 def test_an_agent_engaged_early_waits_for_the_common_start_time(core):
-    """Rule 13: guided at once (ArduPilot), it streams zero setpoints until the start command's
+    """Rule 14: guided at once (ArduPilot), it streams zero setpoints until the start command's
     start time, then drives; a start time in the past or too far ahead is not waited for."""
     c, m = core
     own = _own(*m.p_init[1], m.theta_init[1])
