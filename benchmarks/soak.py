@@ -3,7 +3,7 @@ sampled once a minute from /proc (Linux): resident memory, CPU over the minute, 
 the run folder's file sizes. Prints the first and last minute of each, the growth per hour of
 each file, and the run's verdict with each agent's lateness and message loss.
 
-    python benchmarks/soak.py [CONFIG] [--minutes 30] [--every 60] --out DIR
+    python benchmarks/soak.py [CONFIG] [--minutes 30] [--every 60] --out DIR [--sitl-arg=ARG ...]
 
 CONFIG defaults to configs/soak.toml (the paper-field formation about a target that circles
 inside the fence, so that the run can last). The samples are in DIR/soak.csv, the run in
@@ -90,13 +90,16 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--every", type=float, default=60.0, help="seconds between samples")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--sitl-arg", action="append", default=[], metavar="ARG",
+                    help="passed on to swarm sitl (repeatable), e.g. --sitl-arg=--autopilot=mixed")
     a = ap.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     run = out / "run"
     with open(out / "sitl.log", "w") as log:
         sitl = subprocess.Popen([sys.executable, "-m", "swarm", "sitl", a.config, "--duration",
-                                 str(a.minutes * 60.0), "--out", str(run)], cwd=ROOT,
+                                 str(a.minutes * 60.0), "--out", str(run), *a.sitl_arg],
+                                cwd=ROOT,
                                 stdout=log, stderr=subprocess.STDOUT)
         rows, interrupted = _watch(sitl, run, a.every)
     with open(out / "soak.csv", "w", newline="") as fh:
@@ -116,7 +119,8 @@ def _watch(sitl: subprocess.Popen, run: Path, every: float) -> tuple[list[dict],
     try:
         while sitl.poll() is None:
             now = time.monotonic()
-            for pid, argv in sorted(children(sitl.pid).items()):
+            procs = {sitl.pid: ["swarm", "sitl (recorder)"], **children(sitl.pid)}
+            for pid, argv in sorted(procs.items()):
                 s = sample(pid)
                 if s is None:
                     continue

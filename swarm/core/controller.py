@@ -779,9 +779,7 @@ class BatchController:
         # signed distance from the line, positive on the desired side: h = h0 + V h1
         h0 = sgn[:, None] * (u[..., 0] * r[..., 1] - u[..., 1] * r[..., 0]) / un  # (R, S)
         h1 = sgn[:, None] * (u[..., 0] * iy[own] - u[..., 1] * ix[own]) / un
-        u0 = P[other] - P[tv]
-        now = sgn * (u0[:, 0] * (P[me] - P[tv])[:, 1] - u0[:, 1] * (P[me] - P[tv])[:, 0]) \
-            / np.maximum(np.hypot(u0[:, 0], u0[:, 1]), 1e-9)
+        now, _ = _height(P[me], P[other], P[tv], sgn)
         lo = now - SAFETY_SHARE * np.maximum(now - ORIENT_FLOOR_M, 0.0)
         V = cand[own]  # (R, C)
         h = h0[:, None, :] + V[:, :, None] * h1[:, None, :]  # (R, C, S)

@@ -6,13 +6,16 @@ import csv
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from swarm.core.controller import side
 from swarm.core.geometry import closest_pairs
 from swarm.sim.result import SimResult, Trajectory
+
+if TYPE_CHECKING:
+    from swarm.scenario import ScenarioModel
 
 HEADING_SETTLE_RAD = math.radians(0.1)  # heading_settle_time_s threshold
 CONVERGED_DISTANCE_M = 0.1  # converged: final max |e_ij| below this ...
@@ -88,7 +91,7 @@ def summarize(res: SimResult) -> dict[str, Any]:
     return summary
 
 
-def flipped_triangles(m, p: np.ndarray, p0: np.ndarray) -> list[str]:
+def flipped_triangles(m: ScenarioModel, p: np.ndarray, p0: np.ndarray) -> list[str]:
     """The inter-agent edges i_j whose triangle with the target has the opposite orientation
     to the desired framework's (the agents' positions p (N, 2), the target's p0 (2,), m)."""
     out = []
