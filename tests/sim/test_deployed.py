@@ -8,7 +8,7 @@ import pytest
 from swarm.cli import main
 from swarm.sim import deployed as deployed_sim
 from swarm.sim import montecarlo
-from swarm.sim.summary import summarize
+from swarm.sim.summary import flipped_triangles, summarize
 from tests.conftest import PAPER
 
 
@@ -123,9 +123,12 @@ def test_an_agent_started_on_the_mirror_side_crosses_back_and_the_swarm_converge
     assert np.linalg.norm(p[3] - p[1]) == pytest.approx(1.0)
     model = dataclasses.replace(base, p_init=p + np.array([1.9, 1.9]),
                                 theta_init=np.full(5, np.arctan2(1.5, 1.0)))
+    # its triangles with 3 and with 5 start flipped (5 restores the second: one neighbour)
+    assert flipped_triangles(model, model.p_init, np.array([1.9, 1.9])) == ["3_4", "4_5"]
+    assert flipped_triangles(model, model.p_star[:-1], model.p_star[-1]) == []
     res = deployed_sim.simulate_deployed(model, 50.0)
     s = summarize(res)
-    assert s["hard_constraints_ok"] and s["collision_free"]
+    assert s["hard_constraints_ok"] and s["collision_free"] and s["flipped_at_end"] == []
     # it crossed back in fallback (reason MIRRORED): measured 0-3.6 s; 0.13 m over 40-45 s
     assert np.any(res.traj.status[:, 3] == 4)
     last = res.traj.t >= 40.0
