@@ -116,7 +116,12 @@ def test_mixed_copters_enclose_in_their_layers_and_a_low_battery_one_returns(tmp
     end = s["end"]
     assert end["command"] == "land" and end["all_disarmed_on_ground"], end
     for i, ph in s["phases"].items():
-        assert {"taking_off", "starting", "running"} <= set(ph), (i, ph)
+        assert ph["taking_off"] < ph["running"], (i, ph)
+        # PX4 holds STARTING while it streams setpoints before OFFBOARD; an ArduCopter, armed
+        # and GUIDED for its take-off, leaves it in the period it enters it, which the
+        # recording may miss (found in a CI run: ArduCopter 4's phases without it)
+        assert i not in ("1", "3", "5") or ph["taking_off"] < ph["starting"] < ph["running"], \
+            (i, ph)
         assert i == "3" or "landing" in ph, (i, ph)
     # each autopilot's own way: PX4 switched to TAKEOFF, ArduCopter took off in GUIDED
     truth = (out / "logs" / "mock_1.truth.csv").read_text()
