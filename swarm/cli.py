@@ -292,12 +292,20 @@ def _cmd_keys(args: argparse.Namespace) -> int:
 
     if args.keys_cmd == "provision":
         return _provision(args)
+    if args.keys_cmd == "renew":
+        for b in args.bundles:
+            r = pki.renew(Path(args.keys), Path(b), args.days or pki.CERT_VALID_DAYS)
+            print(f"renewed {r['name']} in {b}: valid until {r['not_after']:%Y-%m-%d %H:%M} UTC "
+                  f"(new TLS key; the MAVLink key is unchanged). Copy {r['cert'].name} and "
+                  f"{r['key'].name} to the vehicle and restart its agent.")
+        return EXIT_OK
     d = Path(args.dir)
     if args.keys_cmd == "init":
         print(f"wrote {pki.init_ca(d, args.fleet)} (the CA key stays in {d}, owner-only)")
     else:
         for name in args.names:
-            paths = pki.issue(d, name, args.address or [])
+            paths = pki.issue(d, name, args.address or [],
+                              valid_days=args.days or pki.CERT_VALID_DAYS)
             print(f"issued {name}: {paths['cert']} (+ private key and MAVLink signing key, "
                   f"owner-only)")
     return EXIT_OK
@@ -572,6 +580,12 @@ def build_parser() -> argparse.ArgumentParser:
     kis.add_argument("names", nargs="+", help="vehicle ids (the certificate common names)")
     kis.add_argument("--dir", required=True, help="the fleet CA's folder (swarm keys init)")
     kis.add_argument("--address", action="append", help="IP address for the certificate")
+    kis.add_argument("--days", type=float, help="validity (default: 30 days)")
+    kr = ksub.add_parser("renew", help="new certificate and TLS key for bundles (same names "
+                                       "and addresses; MAVLink keys unchanged)")
+    kr.add_argument("bundles", nargs="+", help="bundle folders (swarm deploy render)")
+    kr.add_argument("--keys", required=True, help="the fleet key folder the bundles came from")
+    kr.add_argument("--days", type=float, help="validity (default: 30 days)")
     kp = ksub.add_parser("provision", help="put a bundle's MAVLink signing key into its "
                                            "ArduPilot autopilot (SETUP_SIGNING, trusted link)")
     kp.add_argument("bundle", help="the vehicle's bundle folder")

@@ -61,6 +61,7 @@ STEP_FRACTION = 0.25  # one period's feedback motion <= this fraction of the lar
 FEEDBACK_RATE = 1.0  # 1/s: and the feedback speed <= this rate times the largest edge error,
 # so the formation loop stays slower than the heading loop the unicycle needs to follow it
 RECOVERY_EXIT = 0.8  # leave heading recovery once |e| < RECOVERY_EXIT * e_bar
+RATE_FILTER_S = 0.1  # s: time constant of the low-pass on the command's period-to-period rate
 SAFETY_SHARE = 0.5  # each end of an inter-agent edge may use this share of its margin per period
 SAFETY_FLOOR_M = 0.02  # keep at least this much of every margin after a period
 ORIENT_FLOOR_M = 1.0  # rule 11: an agent approaches the line of its triangle down to this (m)
@@ -294,6 +295,8 @@ class BatchController:
         self.funnel = FunnelState(np.ones(m), np.ones(m), np.zeros(m), np.zeros(m, dtype=bool))
         self.recovering = np.zeros(k, dtype=bool)
         self.mirrored = np.zeros(k, dtype=bool)  # rule 13: crossing back to its side
+        self.u_prev = np.full((k, 2), np.nan)  # rule 3: last period's u_cmd (NaN: none)
+        self.du_rate = np.zeros((k, 2))  # rule 3: its low-passed rate, m/s^2
         self.relaxed_s = np.zeros(k)
         self.reinit_count = np.zeros(k, dtype=int)
         self._released = np.zeros(m, dtype=bool)  # this step's released edges (rule 7)
@@ -310,6 +313,7 @@ class BatchController:
         fs.tau = np.where(e, 0.0, fs.tau)
         self.recovering = self.recovering & ~agents
         self.mirrored = self.mirrored & ~agents
+        self.u_prev = np.where(np.asarray(agents, dtype=bool)[:, None], np.nan, self.u_prev)
         self.relaxed_s = np.where(agents, 0.0, self.relaxed_s)
         self.reinit_count = np.where(agents, 0, self.reinit_count)
 
@@ -349,7 +353,8 @@ class BatchController:
         # outside the (re-initialised) box only for hard-limit breaches: fall back
         out = np.bincount(b.owner, ~st.in_domain & ~rel, K) > 0
         v0 = Pdc[b.target_idx]
-        u_cmd, du_cmd, s_speed = self._feedforward(st, params, Pdc, d, theta, v0, a0)
+        u_cmd, s_speed = self._feedforward(st, params, Pdc, d)
+        du_cmd = self._command_rate(u_cmd, act)
         back = out & ~fallback
         if np.any(back):  # rule 12: no law beyond a hard limit; drive back inside instead
             u_cmd = np.where(back[:, None], self._back_inside(Pc, d, v0, rel), u_cmd)
@@ -541,10 +546,11 @@ class BatchController:
         self.reinit_count += reinit
         return reinit, ep.with_bounds(fs.xi_under, fs.xi_over)
 
-    def _feedforward(self, st, params, Pdc, d, theta, v0, a0):
-        """Rule 3: u_cmd = v0 + s (u - v0) within the speed, step and rate caps, and its rate."""
+    def _feedforward(self, st, params, Pdc, d):
+        """Rule 3: u_cmd = v0 + s (u - v0) within the speed, step and rate caps."""
         b, dt = self.b, self.lim.dt_s
         K = b.self_idx.size
+        v0 = Pdc[b.target_idx]
         u = law.virtual_input(st, params, b.n_vertices, b.self_idx, v0)
         g = u - v0
         gn = np.hypot(g[:, 0], g[:, 1])
@@ -556,17 +562,21 @@ class BatchController:
             s_step = np.where(gn > 0, cap / gn, 1.0)
         s = np.clip(np.minimum(np.minimum(s_speed, s_step), 1.0), 0.0, 1.0)
         s = np.where(np.isfinite(s), s, 0.0)
-        u_cmd = v0 + s[:, None] * np.where(np.isfinite(g), g, 0.0)
-        # feed-forward rate of u_cmd: d/dt (v0 + s g) ~ a0 + s (du - a0) (s held over the period)
-        Pd_full = Pdc.copy()
-        own_heading = np.stack([np.cos(theta), np.sin(theta)], axis=1)
-        Pd_full[b.self_idx] = np.hypot(u_cmd[:, 0], u_cmd[:, 1])[:, None] * own_heading
-        du = law.virtual_input_rate(st, params, Pd_full, b.self_idx, a0)
-        # when the feedback is scaled, s (du - a0) is not the derivative of the command that is
-        # sent (s itself changes from period to period), and at the funnel's high gains it
-        # spikes theta_id_dot: then only the target's acceleration is fed forward
-        du_cmd = np.where((s >= 1.0)[:, None] & np.isfinite(du), du, a0)
-        return u_cmd, du_cmd, s_speed
+        return v0 + s[:, None] * np.where(np.isfinite(g), g, 0.0), s_speed
+
+    def _command_rate(self, u_cmd: np.ndarray, act: np.ndarray) -> np.ndarray:
+        """Rule 3's feed-forward rate (K, 2), m/s^2: the period-to-period rate of u_cmd itself,
+        low-passed over RATE_FILTER_S; zero on an agent's first active period. Only the active
+        agents' memory advances (the others' commands are discarded)."""
+        dt = self.lim.dt_s
+        raw = (u_cmd - self.u_prev) / dt
+        fresh = np.all(np.isfinite(raw), axis=1, keepdims=True)
+        a = dt / (RATE_FILTER_S + dt)
+        du = np.where(fresh, self.du_rate + a * (np.where(fresh, raw, 0.0) - self.du_rate), 0.0)
+        ok = act[:, None] & np.all(np.isfinite(u_cmd), axis=1, keepdims=True)
+        self.u_prev = np.where(ok, u_cmd, np.nan)
+        self.du_rate = np.where(ok, du, 0.0)
+        return du
 
     def _heading(self, u_cmd, du_cmd, theta, act):
         """Rule 4: the paper's heading law inside the bound, heading recovery outside it."""

@@ -11,7 +11,6 @@ process left. Every fault: seen where it should be, within its bound (``SEEN``).
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -21,9 +20,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from swarm.errors import ConfigError
 from swarm.field import faults
 from swarm.field.faults import Fault
+from swarm.field.truth import Track, read_track
 
 AT_REST_M_S = 0.1
 # how soon each fault must show, s after it started (after it ended for restart), and where
@@ -99,22 +101,23 @@ class Run:
                     self.telemetry.append((r["rx"], r["msg"]))
                 elif r.get("msg", {}).get("type") == "AgentState":
                     self.phases.append((r["rx"], r["msg"]["agent"], r["msg"]["mode"]))
-        self.truth: dict[int, list[dict]] = {}
-        for p in sorted((self.out / "logs").glob("mock_*.truth.csv")):
-            who = p.name.split(".")[0].removeprefix("mock_")
-            if who.isdigit():
-                with open(p, encoding="utf-8") as fh:
-                    self.truth[int(who)] = [
-                        {"t": float(r["t_s"]), "v": float(r["v_m_s"]), "mode": r["mode"],
-                         "armed": r["armed"] == "1"} for r in csv.DictReader(fh)]
+        self.truth: dict[int, Track] = {
+            int(p.name.split(".")[0].removeprefix("mock_")): read_track(p)
+            for p in sorted((self.out / "logs").glob("mock_*.truth.csv"))
+            if p.name.split(".")[0].removeprefix("mock_").isdigit()}
 
     def first_telemetry(self, t0: float, t1: float, pred: Callable[[dict], bool]) -> float | None:
         return next((t for t, m in self.telemetry if t0 <= t <= t1 and pred(m)), None)
 
     def first_truth(self, i: int, t0: float, t1: float,
-                    pred: Callable[[dict], bool]) -> float | None:
-        return next((r["t"] for r in self.truth.get(i, []) if t0 <= r["t"] <= t1 and pred(r)),
-                    None)
+                    pred: Callable[[Track], np.ndarray]) -> float | None:
+        """The first ground-truth stamp of vehicle i in [t0, t1] where ``pred`` (on the
+        columns) holds."""
+        r = self.truth.get(i)
+        if r is None:
+            return None
+        hit = np.flatnonzero((r.t >= t0) & (r.t <= t1) & pred(r))
+        return float(r.t[hit[0]]) if hit.size else None
 
 
 def _from(f: Fault, run: Run) -> float:
@@ -140,12 +143,12 @@ def _seen(f: Fault, run: Run, plan: Plan) -> float | None:
         return next((t for t, k, up in run.alive if t0 <= t <= t1 and up
                      and k.endswith(f"/alive/{i}")), None)
     if f.kind == "stall":
-        return run.first_truth(i, t0, t1, lambda r: abs(r["v"]) < AT_REST_M_S)
+        return run.first_truth(i, t0, t1, lambda r: np.abs(r.v) < AT_REST_M_S)
     if f.kind == "overload":
         return tel(lambda m: m["agent"] == i and bool(m.get("overloaded")))
     if f.kind == "one_way":
-        return run.first_truth(i, t0, t1, lambda r: r["mode"] == "HOLD" or (
-            r["mode"] == "GUIDED" and abs(r["v"]) < AT_REST_M_S))
+        return run.first_truth(i, t0, t1, lambda r: (r.mode == "HOLD") | (
+            (r.mode == "GUIDED") & (np.abs(r.v) < AT_REST_M_S)))
     if f.kind == "takeover":
         return tel(lambda m: m["agent"] == i and "autopilot took over" in m["reason"])
     if f.kind == "gnss_glitch":
@@ -189,13 +192,12 @@ def _seen(f: Fault, run: Run, plan: Plan) -> float | None:
 def _safe_at_end(run: Run) -> tuple[bool, str]:
     """Every vehicle disarmed, or at rest (hold, failsafe or pilot's mode), at the end."""
     bad = []
-    for i, rows in sorted(run.truth.items()):
-        if not rows:
+    for i, r in sorted(run.truth.items()):
+        if not len(r):
             bad.append(f"{i}: no ground truth")
             continue
-        last = rows[-1]
-        if last["armed"] and abs(last["v"]) >= AT_REST_M_S:
-            bad.append(f"{i}: armed and moving at {last['v']:.2f} m/s in {last['mode']}")
+        if r.armed[-1] and abs(r.v[-1]) >= AT_REST_M_S:
+            bad.append(f"{i}: armed and moving at {r.v[-1]:.2f} m/s in {r.mode[-1]}")
     return not bad, "; ".join(bad) or "every vehicle disarmed or at rest"
 
 

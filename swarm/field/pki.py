@@ -1,6 +1,11 @@
 """Fleet keys: a certificate authority, one certificate per vehicle (and the operator), and one
-MAVLink 2 signing key per vehicle (``swarm keys init`` / ``swarm keys issue``).
+MAVLink 2 signing key per vehicle (``swarm keys init`` / ``swarm keys issue`` / ``swarm keys
+renew``).
 
+The CA lives ten years on the operator's laptop, never on a vehicle; a vehicle's certificate
+lives ``CERT_VALID_DAYS`` (a campaign), and ``renew`` replaces a bundle's certificate and TLS key
+without touching its MAVLink key (which sits in the autopilot). A vehicle's MAVLink key is made
+once and kept by later issues: a new one would have to be provisioned into its autopilot again.
 Private keys and signing keys are written owner-only (0600) and never logged or printed.
 """
 
@@ -11,6 +16,7 @@ import ipaddress
 import os
 import secrets
 from pathlib import Path
+from typing import Any
 
 from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
@@ -20,7 +26,9 @@ from cryptography.x509.oid import NameOID
 from swarm.errors import ConfigError
 
 CA_CERT, CA_KEY = "ca.pem", "ca.key"
-VALID_DAYS = 3650
+VALID_DAYS = 3650  # the CA's
+CERT_VALID_DAYS = 30  # a vehicle's, the operator's and the target's
+RENEW_WITHIN_DAYS = 2.0  # preflight: a certificate that expires sooner is a no-go
 
 
 def _write_private(path: Path, data: bytes) -> None:
@@ -57,9 +65,12 @@ def init_ca(directory: Path, fleet: str = "swarm fleet") -> Path:
 
 
 def issue(directory: Path, name: str, addresses: list[str] | None = None,
-          signing_key: bool = True) -> dict[str, Path]:
-    """Certificate with CN = name (SANs: name, localhost, the given IPs), its key, and a 32-byte
-    MAVLink signing key; returns the written paths."""
+          signing_key: bool = True, valid_days: float = CERT_VALID_DAYS,
+          not_before: dt.datetime | None = None, new_signing_key: bool = False
+          ) -> dict[str, Path]:
+    """Certificate with CN = name (SANs: name, localhost, the given IPs) valid ``valid_days``
+    from ``not_before`` (default: five minutes ago), a new key, and a 32-byte MAVLink signing
+    key (kept if the name already has one, unless ``new_signing_key``); returns the paths."""
     if not name or "/" in name or name.startswith("."):
         raise ConfigError("name", f"{name!r} is not a usable identity")
     try:
@@ -67,8 +78,11 @@ def issue(directory: Path, name: str, addresses: list[str] | None = None,
         ca_cert = x509.load_pem_x509_certificate((directory / CA_CERT).read_bytes())
     except FileNotFoundError:
         raise ConfigError(str(directory), "no CA here: run `swarm keys init` first") from None
+    if not valid_days > 0:
+        raise ConfigError("valid_days", f"a certificate must be valid for some time, got "
+                                        f"{valid_days} days")
     key = ec.generate_private_key(ec.SECP256R1())
-    now = dt.datetime.now(dt.UTC)
+    start = not_before or dt.datetime.now(dt.UTC) - dt.timedelta(minutes=5)
     sans: list[x509.GeneralName] = [x509.DNSName(name), x509.DNSName("localhost")]
     for a in ["127.0.0.1", *(addresses or [])]:
         ip = ipaddress.ip_address(a)
@@ -78,8 +92,8 @@ def issue(directory: Path, name: str, addresses: list[str] | None = None,
             .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
             .issuer_name(ca_cert.subject).public_key(key.public_key())
             .serial_number(x509.random_serial_number())
-            .not_valid_before(now - dt.timedelta(minutes=5))
-            .not_valid_after(now + dt.timedelta(days=VALID_DAYS))
+            .not_valid_before(start)
+            .not_valid_after(start + dt.timedelta(days=valid_days))
             .add_extension(x509.SubjectAlternativeName(sans), critical=False)
             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
             .add_extension(x509.ExtendedKeyUsage([x509.oid.ExtendedKeyUsageOID.SERVER_AUTH,
@@ -91,8 +105,54 @@ def issue(directory: Path, name: str, addresses: list[str] | None = None,
     _write_private(out["key"], _key_pem(key))
     if signing_key:
         out["mavlink_key"] = directory / f"{name}.mavlink.key"
-        _write_private(out["mavlink_key"], secrets.token_hex(32).encode() + b"\n")
+        if new_signing_key or not out["mavlink_key"].exists():
+            _write_private(out["mavlink_key"], secrets.token_hex(32).encode() + b"\n")
     return out
+
+
+def bundle_certificate(bundle: Path) -> Path:
+    """The one identity certificate in a bundle folder (not ca.pem)."""
+    found = sorted(p for p in Path(bundle).glob("*.pem") if p.name != CA_CERT)
+    if len(found) != 1:
+        raise ConfigError(str(bundle), f"expected one certificate besides {CA_CERT}, found "
+                                       f"{[p.name for p in found] or 'none'}: not a secured "
+                                       f"bundle")
+    return found[0]
+
+
+def validity(cert_path: Path) -> tuple[dt.datetime, dt.datetime]:
+    """(not valid before, not valid after) of a PEM certificate, UTC."""
+    cert = x509.load_pem_x509_certificate(Path(cert_path).read_bytes())
+    return cert.not_valid_before_utc, cert.not_valid_after_utc
+
+
+def renew(directory: Path, bundle: Path, valid_days: float = CERT_VALID_DAYS) -> dict[str, Any]:
+    """A new certificate and TLS key for a bundle's identity (same name, same addresses), from
+    the fleet CA in ``directory``, written into the bundle; its MAVLink key is not touched.
+    Refuses a bundle of another CA. Returns the name, the new expiry and the written paths."""
+    bundle = Path(bundle)
+    old_path = bundle_certificate(bundle)
+    old = x509.load_pem_x509_certificate(old_path.read_bytes())
+    try:
+        ca = x509.load_pem_x509_certificate((directory / CA_CERT).read_bytes())
+    except FileNotFoundError:
+        raise ConfigError(str(directory), "no CA here: the fleet key folder is the one "
+                                          "`swarm deploy render --keys` used") from None
+    if (bundle / CA_CERT).read_bytes() != (directory / CA_CERT).read_bytes() \
+            or old.issuer != ca.subject:
+        raise ConfigError(str(bundle), f"this bundle's certificate is of another CA "
+                                       f"({old.issuer.rfc4514_string()}), not of {directory}")
+    cn = old.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+    try:
+        ips = [str(ip) for ip in old.extensions.get_extension_for_class(
+            x509.SubjectAlternativeName).value.get_values_for_type(x509.IPAddress)]
+    except x509.ExtensionNotFound:
+        ips = []
+    issued = issue(directory, str(cn), ips, signing_key=False, valid_days=valid_days)
+    (bundle / f"{cn}.pem").write_bytes(issued["cert"].read_bytes())
+    _write_private(bundle / f"{cn}.key", issued["key"].read_bytes())
+    return {"name": str(cn), "not_after": validity(issued["cert"])[1],
+            "cert": bundle / f"{cn}.pem", "key": bundle / f"{cn}.key"}
 
 
 def read_signing_key(path: str | Path) -> bytes:

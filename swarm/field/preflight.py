@@ -4,7 +4,8 @@ Checks, one table row each: the autopilot link and heartbeat; the vehicle kind (
 autopilot + type against the fleet file) and mode list; the battery level; the failsafe
 parameters of that kind read back against what the agent expects; position validity; the GNSS
 fix type and accuracy against the scenario's margins; the EKF origin and its distance from the
-site datum; the geofence read back against the scenario's and its breach action; every graph
+site datum; the geofence read back against the scenario's and its breach action; the mesh
+certificate's validity (more than two days left); every graph
 neighbour and the target heard on the mesh with fresh data; the same scenario (sha256) on every
 neighbour; clock offsets and their jitter to every neighbour; chrony's tracking report when
 chrony is there; and ``swarm check`` at the actual positions. Exit 0 go, 1 no-go.
@@ -13,6 +14,7 @@ chrony is there; and ``swarm check`` at the actual positions. Exit 0 go, 1 no-go
 from __future__ import annotations
 
 import dataclasses
+import datetime as dt
 import math
 import shutil
 import subprocess
@@ -239,6 +241,8 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
     except (KeyError, ValueError) as exc:
         raise ConfigError(str(bundle / "agent.env"), f"incomplete bundle: {exc}") from None
     rows, own_pos = _autopilot(env, sysid, flavour, sc, install_fence)
+    if (bundle / "ca.pem").exists():
+        rows.append(certificate_row(bundle))
     nbrs = [j + 1 for j in build(sc).local_view(i - 1).neighbours]
     heard = _listen(bundle / "zenoh.json5", sc.name, nbrs, wait_s)
     rows += _mesh_rows(heard, nbrs, sc.sensing.stale_after_s, scenario_sha256(str(sc_path)),
@@ -259,6 +263,23 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
     rows.append(Row("swarm check at actual positions", "go" if rep.go else "; ".join(rep.reasons),
                     "go", rep.go))
     return all(r.ok for r in rows), rows
+
+
+def certificate_row(bundle: Path, now: dt.datetime | None = None) -> Row:
+    """The bundle's mesh certificate: valid now and for RENEW_WITHIN_DAYS more (an expired
+    one is refused at every peer's TLS handshake: the vehicle would fly alone)."""
+    from swarm.field import pki
+
+    cert = pki.bundle_certificate(bundle)
+    start, end = pki.validity(cert)
+    now = now or dt.datetime.now(dt.UTC)
+    left = (end - now).total_seconds() / 86400.0
+    ok = start <= now and left > pki.RENEW_WITHIN_DAYS
+    value = (f"{cert.stem}: not valid before {start:%Y-%m-%d %H:%M} UTC" if start > now else
+             f"{cert.stem}: valid until {end:%Y-%m-%d %H:%M} UTC ({left:.1f} days)")
+    if not ok:
+        value += f"; renew: swarm keys renew {bundle} --keys FLEET-KEYS"
+    return Row("mesh certificate", value, f"valid, > {pki.RENEW_WITHIN_DAYS:g} days left", ok)
 
 
 def _autopilot(env: dict[str, str], sysid: int, flavour: str, sc: Scenario,

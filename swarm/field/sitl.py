@@ -22,7 +22,8 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from array import array
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ from swarm.core.geometry import edge_lengths
 from swarm.errors import MessageError, SwarmError
 from swarm.field import command, faults
 from swarm.field.faults import Fault
-from swarm.field.truth import TruthReceiver
+from swarm.field.truth import Track, TruthReceiver, read_tracks
 from swarm.mesh import keys, limits
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config
@@ -277,17 +278,21 @@ class _Recorder:
     """The operator-side recording: every mesh message and liveliness change, as JSON lines,
     and the newest telemetry of each agent."""
 
-    def __init__(self, mesh: ZenohMesh, fh) -> None:
+    def __init__(self, mesh: ZenohMesh, fh, external: frozenset[int] = frozenset()) -> None:
         self.mesh, self.fh = mesh, fh
+        self.external = external  # whose every state is kept: their published states are
+        # the summary's only track of them
         self.lines = 0
         self.first_seen: dict[str, float] = {}
         self.left_seen: dict[str, float] = {}
         self.alive_log: dict[str, list[tuple[float, bool]]] = {}  # who -> (when, alive)
         self.telemetry: dict[int, dict] = {}
-        self.states: dict[int, list[dict]] = {}  # each agent's published own states
+        # each agent's published own states: every one of an external vehicle's, the phase
+        # changes of the others (a 30-minute run kept 36000 dicts per agent otherwise)
+        self.states: dict[int, list[dict]] = {}
         self.own_fix: dict[int, dict[str, float]] = {}  # agent -> own-fix state -> first seen
         self.start_epoch: float | None = None  # of the newest start command seen on the mesh
-        self.target_rx: list[float] = []  # when each target observation arrived
+        self.target_rx = array("d")  # when each target observation arrived
 
     def drain(self) -> None:
         now = time.time()
@@ -302,7 +307,9 @@ class _Recorder:
                 self.own_fix.setdefault(body["agent"], {}).setdefault(
                     body.get("own_fix", "ok"), now)
             elif body["type"] == "AgentState":
-                self.states.setdefault(body["agent"], []).append({**body, "rx": now})
+                st = self.states.setdefault(body["agent"], [])
+                if body["agent"] in self.external or not st or st[-1]["mode"] != body["mode"]:
+                    st.append({**body, "rx": now})
             elif body["type"] == "TargetObs":
                 self.target_rx.append(now)
             elif body["type"] == "Command" and body["action"] == "start":
@@ -537,7 +544,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     for sub in ("", "logs", "inputs", "zenoh"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     # the supervisor's own sockets are bound before any port is handed out to the processes
-    truth = TruthReceiver()
+    truth = TruthReceiver(keep=False)  # the summary reads the mocks' truth files
     tracker = _Tracker() if opt.target == "mock" else None
     specs = (_bundle_specs(opt, n) if opt.bundles else _local_specs(opt, n, out))
     procs: list[Proc] = []
@@ -548,7 +555,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
         ingress = limits.for_swarm(sc.name, n, sc.vehicle.control_rate_hz)
         with ZenohMesh(specs.recorder, limits=ingress) as mesh, \
                 open(record_path, "w", encoding="utf-8") as fh:
-            rec = _Recorder(mesh, fh)
+            rec = _Recorder(mesh, fh, frozenset(opt.external))
             mesh.subscribe(keys.everything(sc.name), impaired=False)
             mesh.watch_alive(keys.alive(sc.name, "*"))
             agents = _spawn_swarm(opt, specs, n, truth.port, out, procs,
@@ -596,7 +603,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
         truth.close()
         if tracker is not None:
             tracker.close()
-    summary = summarize_sitl(model, sc, truth.samples, epoch, t_end, rec, opt, out)
+    summary = summarize_sitl(model, sc, read_tracks(out / "logs"), epoch, t_end, rec, opt, out)
     summary["end"] = ending
     summary["interrupted"] = interrupted
     summary["target_source"] = ("tracker mock over MAVLink (GLOBAL_POSITION_INT)"
@@ -688,31 +695,35 @@ def _end(opt: SitlOptions, mesh: ZenohMesh, rec: _Recorder, truth: TruthReceiver
     return res
 
 
-def _interp_truth(rows: list[dict], sysid: int, t: np.ndarray, epoch: float) -> dict[str, Any]:
-    r = [x for x in rows if x["sysid"] == sysid]
-    if len(r) < 2:
+def _interp_truth(tracks: dict[int, Track], sysid: int, t: np.ndarray,
+                  epoch: float) -> dict[str, Any]:
+    r = tracks.get(sysid)
+    if r is None or len(r) < 2:
         raise SwarmError(f"no ground truth from vehicle {sysid}")
-    ts = np.array([x["t"] for x in r]) - epoch
-    order = np.argsort(ts)
-    ts = ts[order]
-
-    def col(k: str, default: float = 0.0) -> np.ndarray:
-        return np.array([r[j].get(k, default) for j in order], dtype=float)
-
-    th = np.unwrap(col("theta"))
-    return {"x": np.interp(t, ts, col("x")), "y": np.interp(t, ts, col("y")),
-            "z": np.interp(t, ts, col("z")),
-            "theta": np.interp(t, ts, th), "v": np.interp(t, ts, col("v")),
-            "w": np.interp(t, ts, col("w")), "raw_t": ts, "raw_x": col("x"), "raw_y": col("y"),
-            "raw_z": col("z"), "raw_mode": [r[j].get("mode", "") for j in order]}
+    order = np.argsort(r.t, kind="stable")
+    ts = r.t[order] - epoch
+    th = np.unwrap(r.theta[order])
+    x, y, z = r.x[order], r.y[order], r.z[order]
+    return {"x": np.interp(t, ts, x), "y": np.interp(t, ts, y), "z": np.interp(t, ts, z),
+            "theta": np.interp(t, ts, th), "v": np.interp(t, ts, r.v[order]),
+            "w": np.interp(t, ts, r.w[order]), "raw_t": ts, "raw_x": x, "raw_y": y,
+            "raw_z": z, "raw_mode": r.mode[order]}
 
 
-def _telemetry_rows(states: list[dict], sysid: int) -> list[dict]:
+def _telemetry_track(states: list[dict]) -> Track:
     """An external vehicle's 'truth': its agent's published own states (the autopilot's own
     estimate, not ground truth; turn rate unknown)."""
-    return [{"sysid": sysid, "t": s["t_s"], "x": s["x_m"], "y": s["y_m"], "z": s.get("z_m", 0.0),
-             "theta": s["heading_rad"], "v": math.hypot(s["vx_m_s"], s["vy_m_s"]), "w": 0.0,
-             "mode": s["mode"]} for s in states]
+    def col(f) -> np.ndarray:
+        return np.array([f(s) for s in states], dtype=float)
+
+    k = len(states)
+    return Track(t=col(lambda s: s["t_s"]), x=col(lambda s: s["x_m"]),
+                 y=col(lambda s: s["y_m"]), z=col(lambda s: s.get("z_m", 0.0)),
+                 theta=col(lambda s: s["heading_rad"]),
+                 v=col(lambda s: math.hypot(s["vx_m_s"], s["vy_m_s"])), w=np.zeros(k),
+                 mode=np.array([s["mode"] for s in states], dtype=str),
+                 armed=np.zeros(k, dtype=bool), landed=np.zeros(k, dtype=bool),
+                 battery=np.full(k, np.nan))
 
 
 def _altitudes(sc: Scenario, tr: list[dict], start_s: float) -> dict[str, Any]:
@@ -748,7 +759,7 @@ def _newest(ts: np.ndarray, flags: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def _released(model, states: dict[int, list[dict]], t: np.ndarray, epoch: float,
               alive_log: dict[str, list[tuple[float, bool]]] | None = None,
-              target_rx: list[float] | None = None
+              target_rx: Sequence[float] | None = None
               ) -> tuple[np.ndarray, dict[str, float], np.ndarray, dict[str, float]]:
     """Which edges the swarm answers for at each instant, as (released, when first, nobody's,
     when first): ``released`` (K, M): one end's agent had published a phase that left the
@@ -843,7 +854,7 @@ def _phase_times(states: list[dict], epoch: float) -> dict[str, float]:
     return first
 
 
-def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: float,
+def summarize_sitl(model, sc: Scenario, tracks: dict[int, Track], epoch: float, t_end: float,
                    rec: _Recorder, opt: SitlOptions, out: Path) -> dict[str, Any]:
     """The sim summary keys from ground truth (external vehicles: their agents' published
     states), plus altitudes, loop timing, loss and estimate errors."""
@@ -851,9 +862,9 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
 
     n = model.n
     telemetry = rec.telemetry
-    rows = [r for r in rows if r.get("sysid") not in opt.external]
+    rows = {i: r for i, r in tracks.items() if i not in opt.external}
     for i in opt.external:
-        rows += _telemetry_rows(rec.states.get(i, []), i)
+        rows[i] = _telemetry_track(rec.states.get(i, []))
     t = np.arange(0.0, t_end - epoch, 1.0 / LOG_RATE_HZ)
     tr = [_interp_truth(rows, i, t, epoch) for i in range(1, n + 1)]
     p = np.stack([np.c_[x["x"], x["y"]] for x in tr], axis=1)
@@ -931,7 +942,7 @@ def summarize_sitl(model, sc: Scenario, rows: list[dict], epoch: float, t_end: f
     s["unowned_edges_s"] = nobody_at  # target edge -> when its vehicle left the swarm's hands
     if fence_report:
         s["fence"] = fence_report
-    s["truth_samples"] = len(rows)
+    s["truth_samples"] = sum(len(r) for r in rows.values())
     s["truth_source"] = {str(i): ("agent telemetry: external vehicle, no ground truth"
                                   if i in opt.external else "mock ground truth")
                          for i in range(1, n + 1)}

@@ -27,6 +27,7 @@ import numpy as np
 from swarm.core import controller as ctl
 from swarm.core import fence
 from swarm.core.estimation import make_tracks
+from swarm.core.geometry import wrap_angle
 from swarm.gnss import FIX_NAMES, fence_margin
 from swarm.onboard import ownfix, policy
 from swarm.onboard import phase as ph
@@ -42,6 +43,7 @@ from swarm.scenario import ScenarioModel
 # jitter, quantisation); the configured GNSS accuracy and each sender's reported one raise it.
 NEIGHBOUR_NOISE = dict(q=20.0, r_pos=0.05, r_vel=0.1, init_vel_std=3.0)
 OWN_STALE_S = 0.5  # s: an own state older than this is not commanded from (link lost)
+TURN_RATE_GAP_S = 0.5  # s: two own reports further apart give no turn rate
 ALTITUDE_GAIN = 1.0  # 1/s: a copter's climb rate toward its layer (limited by max_climb_rate)
 TARGET_NOISE = dict(q=1.0, r_pos=0.1, r_vel=0.1, init_vel_std=3.0)
 # s: a start's common start time further ahead than this is not waited for (a wrong clock)
@@ -179,6 +181,9 @@ class BatchCore:
         self._a0 = np.zeros((self.K, 2))  # the CV tracks estimate no target acceleration
         self.own = OwnFix(np.array(acc, dtype=float))
         self.go_at = np.full(self.K, -np.inf)  # the last start's common start time, s
+        self._head = np.full(self.K, np.nan)  # the newest own heading report, rad
+        self._head_t = np.full(self.K, -np.inf)  # ... its stamp, s
+        self._head_w = np.zeros(self.K)  # the turn rate of the last two reports, rad/s
         self.target_track = np.array([int(np.flatnonzero(self.track_is_target
                                                          & (self.track_owner == k))[0])
                                       for k in range(self.K)], dtype=np.intp)
@@ -210,7 +215,8 @@ class BatchCore:
         # of, it is not avoided (it may be out of radio range, or not started)
         hold = policy.hold_causes(np.where(self.track_coll_only, TrackState.FRESH, states),
                                   self.track_is_target, self.track_owner, K)
-        P, Pd = self._vertices(inp, states, now_t)
+        heading = self._own_now(inp, now_k)
+        P, Pd = self._vertices(inp, states, now_t, now_k)
         hold = np.where((hold == policy.HOLD_NONE) & (own_fix != ownfix.OK),
                         policy.HOLD_OWN_FIX, hold).astype(np.int8)
         hold = self._fence_target(P, hold)
@@ -224,7 +230,7 @@ class BatchCore:
         rv[self.track_vertex] = self.departed
         released = rv[self._edge_a] | rv[self._edge_b]
         with np.errstate(all="ignore"):
-            out = self.controller.step_arrays(P, Pd, inp.heading, self._a0, active, released)
+            out = self.controller.step_arrays(P, Pd, heading, self._a0, active, released)
         held = running & ~active
         # rule 9: a holding agent that still knows where it is gives way to the target: held
         # for the fence, or dead-reckoning through a GNSS glitch (found: standing still for a
@@ -234,7 +240,7 @@ class BatchCore:
                            | ((hold == policy.HOLD_OWN_FIX) & (own_fix == ownfix.GLITCH)))
         if np.any(give_way):
             with np.errstate(all="ignore"):
-                hv, hw = self.controller.hold_safely(P, Pd, inp.heading, give_way)
+                hv, hw = self.controller.hold_safely(P, Pd, heading, give_way)
         else:
             hv = hw = np.zeros(K)
         stale = ctl.stale_command()
@@ -317,9 +323,31 @@ class BatchCore:
         self.left[np.asarray(inp.joined, dtype=np.intp)] = False
         self.left[np.asarray(inp.left, dtype=np.intp)] = True
 
-    def _vertices(self, inp: BatchInputs, states: np.ndarray,
-                  now_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The controller's vertex arrays: own positions and the policy's estimates."""
+    def _own_now(self, inp: BatchInputs, now: np.ndarray) -> np.ndarray:
+        """The own heading (K,) carried from its report's stamp to ``now`` with the turn rate
+        of the last two reports (at most OWN_STALE_S ahead; reports TURN_RATE_GAP_S or more
+        apart give no rate). The report is as old as the telemetry (up to a stream period,
+        plus the link): acting on a 50 ms old own pose against neighbour and target estimates
+        predicted to now, the deployed simulator's agents 3 and 4 fell into the heading limit
+        cycle that SITL showed once a lap (0.89 m; carried to now: 0.11 m)."""
+        h = np.asarray(inp.heading, dtype=float)
+        if inp.own_age is None:
+            return h
+        with np.errstate(invalid="ignore"):
+            age = np.where(np.isfinite(inp.own_age), inp.own_age, 0.0)
+            t_rep = now - age
+            new = np.isfinite(h) & (t_rep > self._head_t + 1e-9)
+            gap = t_rep - self._head_t
+            w = np.where(gap < TURN_RATE_GAP_S, wrap_angle(h - self._head) / gap, 0.0)
+        self._head_w = np.where(new, np.where(np.isfinite(w), w, 0.0), self._head_w)
+        self._head = np.where(new, h, self._head)
+        self._head_t = np.where(new, t_rep, self._head_t)
+        return h + self._head_w * np.clip(age, 0.0, OWN_STALE_S)
+
+    def _vertices(self, inp: BatchInputs, states: np.ndarray, now_t: np.ndarray,
+                  now: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The controller's vertex arrays: own positions (carried to now) and the policy's
+        estimates."""
         b = self.batch
         pos, vel, _ = self.tracks.estimate(now_t)
         still = policy.kept_still(states, self.track_is_target)
@@ -328,7 +356,8 @@ class BatchCore:
         vel = np.where(still[:, None], 0.0, vel)
         P = np.empty((b.n_vertices, 2))
         Pd = np.zeros((b.n_vertices, 2))
-        P[b.self_idx] = self.own.xy  # the trusted own position (ownfix)
+        # the trusted own position (ownfix), carried to now like the estimates
+        P[b.self_idx] = self.own.at(now, OWN_STALE_S) if inp.own_age is not None else self.own.xy
         P[self.track_vertex] = pos
         Pd[self.track_vertex] = vel
         return P, Pd

@@ -49,6 +49,7 @@ class OwnFix:
     def __post_init__(self) -> None:
         K = self.configured_m.size
         self.xy = np.full((K, 2), np.nan)
+        self.v = np.zeros((K, 2))  # the newest reported velocity, m/s
         self.t = np.full(K, -np.inf)
         self.rejecting_since = np.full(K, np.nan)
         self.jump_m = np.zeros(K)  # the newest rejected report's distance from the estimate
@@ -89,6 +90,7 @@ class OwnFix:
         reject = have & ~accept
         self.xy = np.where(accept[:, None], z, np.where(reject[:, None], pred, self.xy))
         self.t = np.where(have, t, self.t)
+        self.v = np.where(have[:, None], v, self.v)
         self.rejecting_since = np.where(
             accept, np.nan, np.where(reject & np.isnan(self.rejecting_since), t,
                                      self.rejecting_since))
@@ -104,6 +106,14 @@ class OwnFix:
         cause = np.where(degraded, DEGRADED, cause)
         self.cause = np.where(no_fix, NO_FIX, cause).astype(np.int8)
         return self.cause
+
+    def at(self, now: np.ndarray, max_s: float) -> np.ndarray:
+        """The trusted positions (K, 2) carried from their stamps to ``now`` (s) with the
+        reported velocity, at most ``max_s`` ahead (the neighbours' and the target's estimates
+        are predicted to now: the own position must be of the same instant)."""
+        with np.errstate(invalid="ignore"):
+            dt = np.clip(np.where(np.isfinite(self.t), now - self.t, 0.0), 0.0, max_s)
+        return self.xy + self.v * dt[:, None]
 
     def dead_reckoning(self) -> np.ndarray:
         """Agents (K,) currently rejecting their reports."""

@@ -12,6 +12,7 @@ rate run as one batch; a single scenario is a batch of one.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,19 @@ from swarm.sim.result import Checks, SimResult, Trajectory
 from swarm.sim.sensing import DelayLine, LinkParams
 
 MAX_SUBSTEP_S = 0.005  # integration substep for the limit checks
+
+
+@dataclass(frozen=True)
+class Response:
+    """How the simulated vehicles follow a command and report back: the commanded (v, w) takes
+    effect ``delay_periods`` control periods late (the link's latency) and the vehicle's speed
+    and turn rate follow it with a first-order lag of ``lag_s`` (s), as the mock vehicle's do;
+    each agent gets its own pose ``own_age_periods`` periods old, stamped so (the telemetry's
+    age). The default is the paper's exact unicycle, known at once."""
+
+    lag_s: float = 0.0
+    delay_periods: int = 0
+    own_age_periods: int = 0
 
 
 @dataclass
@@ -130,9 +144,9 @@ class _Log:
 
 
 def simulate_deployed(model: ScenarioModel, duration: float | None = None,
-                      seed: int = 0) -> SimResult:
+                      seed: int = 0, response: Response = Response()) -> SimResult:
     """Run every agent's onboard core at vehicle.control_rate_hz on one scenario."""
-    return simulate_deployed_many([model], duration, seed)[0]
+    return simulate_deployed_many([model], duration, seed, response)[0]
 
 
 def _publish(lay: _Layout, p, theta, v, p0, noise_p, noise_v, rng) -> tuple:
@@ -147,8 +161,30 @@ def _publish(lay: _Layout, p, theta, v, p0, noise_p, noise_v, rng) -> tuple:
     return z, lay.track_src < A
 
 
+def _respond(p: np.ndarray, theta: np.ndarray, va: np.ndarray, wa: np.ndarray,
+             v: np.ndarray, w: np.ndarray, tau: np.ndarray,
+             lag_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Poses (S, K, 2), headings (S, K) at the substep times tau of a period commanded (v, w)
+    from actual speed and turn rate (va, wa), which follow with the first-order lag; returns
+    them with the actual (va, wa) at the period's end. Exact arcs when lag_s is 0."""
+    if lag_s <= 0.0:
+        ps, ths = arc(p, theta, v, w, tau)
+        return ps, ths, v, w
+    ps, ths = np.empty((tau.size, *p.shape)), np.empty((tau.size, theta.size))
+    prev = 0.0
+    for k, tk in enumerate(tau):
+        h = tk - prev
+        a = 1.0 - math.exp(-h / lag_s)
+        va, wa = va + a * (v - va), wa + a * (w - wa)
+        q, th = arc(p, theta, va, wa, np.array([h]))
+        p, theta = q[0], th[0]
+        ps[k], ths[k] = p, theta
+        prev = tk
+    return ps, ths, va, wa
+
+
 def simulate_deployed_many(models: list[ScenarioModel], duration: float | None = None,
-                           seed: int = 0) -> list[SimResult]:
+                           seed: int = 0, response: Response = Response()) -> list[SimResult]:
     """Run several scenarios with the same control rate as one vectorised batch."""
     core = BatchCore([(m, list(range(m.n))) for m in models])
     dt = core.dt
@@ -170,17 +206,28 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
     p = np.concatenate([m.p_init for m in models])
     theta = np.concatenate([m.theta_init for m in models])
     v = np.zeros(A)
+    va, wa = np.zeros(A), np.zeros(A)  # the vehicles' actual speed and turn rate
+    late = deque([(np.zeros(A), np.zeros(A))] * response.delay_periods)
+    seen = deque()  # the poses the agents are told, oldest first
     log = _Log(models, lay, n_steps, n_sub, log_every)
     n_sat = np.zeros(A, dtype=np.int64)
     n_fb = np.zeros(A, dtype=np.int64)
     ones = np.ones(A, dtype=bool)
     for k in range(n_steps):
         t = k * dt
-        z, hv = _publish(lay, p, theta, v, targets.position(t), noise_p, noise_v, rng)
+        z, hv = _publish(lay, p, theta, va, targets.position(t), noise_p, noise_v, rng)
         line.send(k, t, z, hv, rng)
         track, ts, zz, hvv = line.deliver(t)
+        seen.append((t, p, theta, va))
+        if len(seen) > response.own_age_periods + 1:
+            seen.popleft()
+        t_own, p_own, th_own, v_own = seen[0]
+        aged = response.own_age_periods > 0
         out = core.step(BatchInputs(
-            now=t, x=p[:, 0], y=p[:, 1], heading=theta, armed=ones, guided=ones, link_ok=ones,
+            now=t, x=p_own[:, 0], y=p_own[:, 1], heading=th_own, armed=ones, guided=ones,
+            link_ok=ones, own_age=np.full(A, t - t_own) if aged else None,
+            own_vx=v_own * np.cos(th_own) if aged else None,
+            own_vy=v_own * np.sin(th_own) if aged else None,
             z=core.layer, landed=~core.copter,  # planar: copters fly at their layers
             obs_track=track, obs_t=ts, obs_z=zz, obs_has_vel=hvv,
             action=np.full(A, Action.START if k == 0 else Action.NONE)))
@@ -190,7 +237,9 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
         n_fb += out.status == Status.FALLBACK
         if k == 0:
             log.sample(0.0, p, theta, v, w, out.e_theta, out.status)
-        ps, ths = arc(p, theta, v, w, tau)  # exact arcs; every substep is checked
+        late.append((v, w))
+        ps, ths, va, wa = _respond(p, theta, va, wa, *late.popleft(), tau, response.lag_s)
+        # every substep is checked
         sub_t = t + tau
         Vs = np.concatenate([ps, np.stack([targets.position(x) for x in sub_t])], axis=1)
         log.check(models, lay, sub_t, edge_lengths(Vs, lay.edge_a, lay.edge_b))

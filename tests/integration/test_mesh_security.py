@@ -274,3 +274,31 @@ def test_a_certificate_cannot_stand_in_for_another_vehicles_address(tmp_path):
                 assert (heard, linked) == (accepted, accepted), listener
         finally:
             lst.close()
+
+
+def test_an_expired_certificate_is_refused_at_the_handshake(tmp_path):
+    """Certificates live a campaign (``swarm keys renew``): one past its end, of the fleet CA
+    and with the fleet's name, gets no link; the same name renewed does."""
+    import datetime as dt
+
+    pki.init_ca(tmp_path)
+    pki.issue(tmp_path, "rover1")
+    port = free_tcp_port()
+    lst = _listener(tmp_path, port)
+    try:
+        pki.issue(tmp_path, "rover2", signing_key=False, valid_days=1.0,
+                  not_before=dt.datetime.now(dt.UTC) - dt.timedelta(days=2))
+        with ZenohMesh(node(tmp_path, "rover2", connect=port)) as old:
+            old.put(keys.state(NAME, 2), b"x")
+            assert not Inbox(lst).wait_key(keys.state(NAME, 2), 1.5)
+            assert list(old.session.info.peers_zid()) == []
+        pki.issue(tmp_path, "rover2", signing_key=False)
+        inbox = Inbox(lst)
+        with ZenohMesh(node(tmp_path, "rover2", connect=port)) as new:
+            for _ in range(8):
+                new.put(keys.state(NAME, 2), b"x")
+                if inbox.wait_key(keys.state(NAME, 2), 0.25):
+                    break
+            assert keys.state(NAME, 2) in inbox.got
+    finally:
+        lst.close()

@@ -133,3 +133,25 @@ def test_an_agent_started_on_the_mirror_side_crosses_back_and_the_swarm_converge
     assert np.any(res.traj.status[:, 3] == 4)
     last = res.traj.t >= 40.0
     assert np.abs(res.traj.d[last] - model.edge_params.d_star).max() < 0.15
+
+
+def test_vehicles_that_answer_late_track_a_circling_target_without_a_limit_cycle():
+    """Vehicles whose speed and turn rate lag 0.1 s behind a command that takes effect two
+    periods late, and whose agents learn their own pose a period late (the mock's response,
+    the telemetry's age), follow a target circling at 1 m/s for two laps. Without controller
+    rule 3's feed-forward (the rate of the sent command) or without the own pose carried to
+    now (the onboard core), agents 3 and 4 fell into a heading limit cycle once a lap, as they
+    did in SITL (0.79 m and 0.89 m)."""
+    from swarm.config import load_scenario
+    from swarm.core.controller import Status
+    from swarm.scenario import build
+
+    m = build(load_scenario("configs/soak.toml"))
+    res = deployed_sim.simulate_deployed(m, 150.0,
+                                         response=deployed_sim.Response(0.1, 2, 1))
+    tr = res.traj
+    late = tr.t >= 30.0
+    err = np.abs(tr.d[late] - m.d_star[None, :])
+    assert res.checks.hard_violations == 0
+    assert err.max() < 0.2, (err.max(), m.names[int(err.max(axis=0).argmax())])
+    assert not np.any(tr.status[late] == Status.HEADING_RECOVERY)

@@ -266,3 +266,34 @@ def test_one_end_of_a_flipped_triangle_crosses_back(paper_model):
     assert not _mirror_case(paper_model, 1, 2, -3.0)[3]  # agent 3 for target-2-3
     assert _mirror_case(paper_model, 4, 3, -3.0)[3]  # agent 5 for target-4-5
     assert ctl.restorer(1, 2, None) == 2 and ctl.restorer(0, 1, np.array([1, 2])) == 0
+
+
+def test_the_heading_feed_forward_is_the_rate_of_the_sent_command(paper_model):
+    """Rule 3: du_cmd is u_cmd's period-to-period rate, low-passed over RATE_FILTER_S: zero on
+    the first active period, the ramp's rate once settled, and it starts again from zero after
+    a period the agent was not active or a reset."""
+    m = paper_model
+    b = ctl.BatchController(ctl.make_batch([m.local_view(0), m.local_view(1)], m.d_min,
+                                           m.d_max, m.scenario.control.mu_m), LIMITS)
+    dt = LIMITS.dt_s
+    rate = np.array([[0.4, -0.2], [1.0, 0.5]])  # m/s^2
+    act = np.array([True, True])
+    first = b._command_rate(np.array([[1.0, 0.0], [0.0, 1.0]]), act)
+    assert np.all(first == 0.0)
+    u = np.array([[1.0, 0.0], [0.0, 1.0]])
+    for _ in range(int(10 * ctl.RATE_FILTER_S / dt)):  # ten time constants
+        u = u + rate * dt
+        du = b._command_rate(u, act)
+    np.testing.assert_allclose(du, rate, rtol=1e-3)
+    # agent 1 skips a period: its memory starts again; agent 0 goes on
+    b._command_rate(u + rate * dt, np.array([True, False]))
+    du = b._command_rate(u + 2 * rate * dt, act)
+    np.testing.assert_allclose(du[0], rate[0], rtol=1e-3)
+    assert np.all(du[1] == 0.0)
+    b.reset(np.array([True, False]))
+    du = b._command_rate(u + 3 * rate * dt, act)
+    assert np.all(du[0] == 0.0) and np.all(du[1] != 0.0)
+    # a non-finite command leaves no memory
+    du = b._command_rate(np.array([[np.nan, 0.0], [0.0, 1.0]]), act)
+    assert np.all(np.isfinite(du))
+    assert np.all(b._command_rate(u, act)[0] == 0.0)
