@@ -180,7 +180,8 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
                                   target=args.target, target_config=args.target_config,
                                   gnss=args.gnss, gnss_faults=_gnss_faults(args.gnss_fault),
                                   progress=lambda line: print(f"sitl: {line}", file=sys.stderr,
-                                                              flush=True)))
+                                                              flush=True),
+                                  netns=args.netns))
     for k in ("hard_constraints_ok", "min_hard_margin_m", "min_vehicle_distance_m",
               "collision_free", "final_max_abs_distance_error_m", "final_max_velocity_error_mps",
               "all_stopped_within_s", "recorded_messages"):
@@ -193,12 +194,16 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     return EXIT_OK if s["hard_constraints_ok"] and s.get("collision_free", True) else EXIT_NOGO
 
 
+NETNS_HELP = ("each vehicle (agent and mock) in a network namespace of its own, joined by veth "
+              "links (root): real partitions and packet loss")
+
+
 def _cmd_chaos(args: argparse.Namespace) -> int:
     from swarm.field import chaos
 
     report = chaos.run(args.config, args.plan, Path(args.out),
                        progress=lambda line: print(f"chaos: {line}", file=sys.stderr,
-                                                   flush=True))
+                                                   flush=True), netns=args.netns)
     for r in report["invariants"]:
         who = f"{r['fault']}: " if "fault" in r else ""
         print(f"{'ok  ' if r['ok'] else 'FAIL'} {who}{r['invariant']} ({r['detail']})")
@@ -303,9 +308,11 @@ def _cmd_keys(args: argparse.Namespace) -> int:
     if args.keys_cmd == "init":
         print(f"wrote {pki.init_ca(d, args.fleet)} (the CA key stays in {d}, owner-only)")
     else:
+        if args.agent is not None and len(args.names) != 1:
+            raise ConfigError("--agent", "one agent number names one vehicle: give one name")
         for name in args.names:
             paths = pki.issue(d, name, args.address or [],
-                              valid_days=args.days or pki.CERT_VALID_DAYS)
+                              valid_days=args.days or pki.CERT_VALID_DAYS, agent=args.agent)
             print(f"issued {name}: {paths['cert']} (+ private key and MAVLink signing key, "
                   f"owner-only)")
     return EXIT_OK
@@ -538,6 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "publishes the configured motion")
     si.add_argument("--target-config", help="the tracker mock drives this scenario's target "
                                             "motion instead (a target that leaves the plan)")
+    si.add_argument("--netns", action="store_true", help=NETNS_HELP)
     si.add_argument("--gnss", choices=("exact", "rtk", "gnss"),
                     help="every mock's receiver (default: the scenario's [gnss] preset)")
     si.add_argument("--gnss-fault", nargs=2, action="append", default=[],
@@ -569,6 +577,7 @@ def build_parser() -> argparse.ArgumentParser:
                                           "chaos" / "default.toml"),
                     help="the fault plan (TOML; default configs/chaos/default.toml)")
     ch.add_argument("--out", required=True, help="output folder (the run's files, chaos.json)")
+    ch.add_argument("--netns", action="store_true", help=NETNS_HELP)
     ch.set_defaults(func=_cmd_chaos)
 
     ky = sub.add_parser("keys", help="fleet certificate authority and per-vehicle keys")
@@ -581,6 +590,8 @@ def build_parser() -> argparse.ArgumentParser:
     kis.add_argument("--dir", required=True, help="the fleet CA's folder (swarm keys init)")
     kis.add_argument("--address", action="append", help="IP address for the certificate")
     kis.add_argument("--days", type=float, help="validity (default: 30 days)")
+    kis.add_argument("--agent", type=int, help="the vehicle's agent number (signed answers "
+                                               "are checked against it; one name)")
     kr = ksub.add_parser("renew", help="new certificate and TLS key for bundles (same names "
                                        "and addresses; MAVLink keys unchanged)")
     kr.add_argument("bundles", nargs="+", help="bundle folders (swarm deploy render)")

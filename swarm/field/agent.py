@@ -262,7 +262,7 @@ class Agent:
             next_sync = time.monotonic() + (0.5 if missing else CLOCK_SYNC_PERIOD_S)
             for j in self.nbrs:
                 try:
-                    r = self.mesh.clock_offset(keys.time(self.name, j), self.clock)
+                    r = self.mesh.clock_offset(keys.time(self.name, j), self.clock, agent=j)
                 except Exception as exc:  # a failed query only leaves the old estimate
                     log.debug("agent %d: clock query to %d failed: %s", self.i, j, exc)
                     continue
@@ -308,7 +308,8 @@ class Agent:
                     body = {"agent": self.i, "sha256": self.sha256, "position": None,
                             "rows": [["agent report", f"failed: {exc}", "report", False]]}
                 try:
-                    q.reply(keys.preflight(self.name, self.i), json.dumps(body).encode())
+                    self.mesh.reply(q, keys.preflight(self.name, self.i),
+                                    json.dumps(body).encode())
                 except Exception as exc:
                     log.warning("agent %d: preflight reply failed: %s", self.i, exc)
 

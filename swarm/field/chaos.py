@@ -255,7 +255,7 @@ def leftover_processes(marker: str) -> list[str]:
 
 
 def run(config: str | Path, plan_path: str | Path, out: Path,
-        progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+        progress: Callable[[str], None] | None = None, netns: bool = False) -> dict[str, Any]:
     """The run and its report (also written to ``out/chaos.json``)."""
     from swarm.config import load_scenario
     from swarm.field import sitl
@@ -263,14 +263,15 @@ def run(config: str | Path, plan_path: str | Path, out: Path,
     sc = load_scenario(config)
     plan = load_plan(plan_path, len(sc.agents))
     opt = sitl.SitlOptions(str(config), plan.duration_s, out, autopilot=plan.autopilot,
-                           faults=plan.faults, progress=progress)
+                           faults=plan.faults, progress=progress, netns=netns)
     summary = sitl.run(opt)
     if summary.get("start_epoch_s") is None:  # interrupted before it came up
         report = {"ok": False, "interrupted": True, "invariants": []}
     else:
         rows = invariants(Run(out, summary), plan, leftover_processes(str(out)))
         report = {"ok": all(r["ok"] for r in rows), "interrupted": summary["interrupted"],
-                  "config": str(config), "plan": str(plan_path), "invariants": rows,
+                  "config": str(config), "plan": str(plan_path), "netns": netns,
+                  "invariants": rows,
                   "faults": summary.get("faults", [])}
     with open(out / "chaos.json", "w", encoding="utf-8") as fh:
         json.dump(report, fh, indent=2)

@@ -31,8 +31,9 @@ start         not a fault: the operator's start command to agent I (all without 
 The last three act through each agent's fault file (``--faults FILE``, polled once a second
 by the agent: ``swarm.field.agent``); they are in-process impairments of what the agent's
 mesh receives: a partition drops the other side's states and observations, not liveliness or
-queries. Real partitions and netem delay need network namespaces and the kernel's netem qdisc,
-which this machine lacks (docs/mesh.md).
+queries. With ``--netns`` (root: ``swarm.field.netns``) partitions and burst loss are real
+instead, on the links between the vehicles' network namespaces; burst delay stays in-process
+(this machine's kernel has no netem).
 """
 
 from __future__ import annotations
@@ -160,22 +161,39 @@ class FileState:
                 "clock_offset_s": self.clock_offset_s}
 
 
-def file_states(faults: list[Fault], t: float, n_agents: int) -> dict[int, FileState]:
-    """Every agent's fault-file contents at ``t`` s after the start."""
+def _active(f: Fault, t: float) -> bool:
+    return t >= f.at_s and (f.kind == "clock_jump" or t < f.at_s + f.for_s)
+
+
+def kernel_state(faults: list[Fault], t: float) -> tuple[frozenset[int], float]:
+    """With vehicles in network namespaces: the group partitioned off at ``t`` (the union of
+    the active partitions) and the links' packet loss (the active bursts' combined)."""
+    group: set[int] = set()
+    keep = 1.0
+    for f in faults:
+        if f.kind == "partition" and _active(f, t):
+            group |= set(f.group)
+        elif f.kind == "mesh_burst" and _active(f, t):
+            keep *= 1.0 - f.loss
+    return frozenset(group), 1.0 - keep
+
+
+def file_states(faults: list[Fault], t: float, n_agents: int,
+                kernel: bool = False) -> dict[int, FileState]:
+    """Every agent's fault-file contents at ``t`` s after the start; ``kernel``: partitions
+    and burst loss are the namespaces' real links' (``kernel_state``), not the files'."""
     out = {i: FileState() for i in range(1, n_agents + 1)}
     for f in faults:
-        if f.kind not in VIA_FILE or t < f.at_s:
-            continue
-        active = f.kind == "clock_jump" or t < f.at_s + f.for_s
-        if not active:
+        if f.kind not in VIA_FILE or not _active(f, t):
             continue
         if f.kind == "clock_jump":
             out[f.vehicle].clock_offset_s += f.offset_s  # type: ignore[index]
         elif f.kind == "mesh_burst":
             for s in out.values():
                 s.delay_ms = max(s.delay_ms, f.delay_ms)
-                s.loss = 1.0 - (1.0 - s.loss) * (1.0 - f.loss)
-        else:  # partition
+                if not kernel:
+                    s.loss = 1.0 - (1.0 - s.loss) * (1.0 - f.loss)
+        elif not kernel:  # partition
             side = set(f.group)
             for i, s in out.items():
                 other = [j for j in range(1, n_agents + 1) if (j in side) != (i in side)]

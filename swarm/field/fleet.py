@@ -200,7 +200,7 @@ def render(f: Fleet, out: Path, keys_dir: Path | None = None,
                "SWARM_BAUD": str(v.baud), "SWARM_BACKEND": v.backend,
                "SWARM_FLAVOUR": v.flavour, "SWARM_ZENOH": f"{prefix}/zenoh.json5"}
         if f.secure:
-            issued = pki.issue(keys_dir, v.id, [v.address])
+            issued = pki.issue(keys_dir, v.id, [v.address], agent=v.agent)
             shutil.copyfile(keys_dir / "ca.pem", b / "ca.pem")
             shutil.copyfile(issued["cert"], b / f"{v.id}.pem")
             for src, dst in ((issued["key"], b / f"{v.id}.key"),

@@ -24,6 +24,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
 from swarm.errors import ConfigError
+from swarm.mesh import signed
 
 CA_CERT, CA_KEY = "ca.pem", "ca.key"
 VALID_DAYS = 3650  # the CA's
@@ -66,11 +67,13 @@ def init_ca(directory: Path, fleet: str = "swarm fleet") -> Path:
 
 def issue(directory: Path, name: str, addresses: list[str] | None = None,
           signing_key: bool = True, valid_days: float = CERT_VALID_DAYS,
-          not_before: dt.datetime | None = None, new_signing_key: bool = False
-          ) -> dict[str, Path]:
-    """Certificate with CN = name (SANs: name, localhost, the given IPs) valid ``valid_days``
-    from ``not_before`` (default: five minutes ago), a new key, and a 32-byte MAVLink signing
-    key (kept if the name already has one, unless ``new_signing_key``); returns the paths."""
+          not_before: dt.datetime | None = None, new_signing_key: bool = False,
+          agent: int | None = None) -> dict[str, Path]:
+    """Certificate with CN = name (SANs: name, localhost, the given IPs, and for a vehicle
+    ``urn:swarm:agent:<agent>``, which signed answers are checked against) valid
+    ``valid_days`` from ``not_before`` (default: five minutes ago), a new key, and a 32-byte
+    MAVLink signing key (kept if the name already has one, unless ``new_signing_key``);
+    returns the paths."""
     if not name or "/" in name or name.startswith("."):
         raise ConfigError("name", f"{name!r} is not a usable identity")
     try:
@@ -88,6 +91,8 @@ def issue(directory: Path, name: str, addresses: list[str] | None = None,
         ip = ipaddress.ip_address(a)
         if x509.IPAddress(ip) not in sans:
             sans.append(x509.IPAddress(ip))
+    if agent is not None:
+        sans.append(x509.UniformResourceIdentifier(signed.agent_uri(agent)))
     cert = (x509.CertificateBuilder()
             .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
             .issuer_name(ca_cert.subject).public_key(key.public_key())
@@ -127,9 +132,10 @@ def validity(cert_path: Path) -> tuple[dt.datetime, dt.datetime]:
 
 
 def renew(directory: Path, bundle: Path, valid_days: float = CERT_VALID_DAYS) -> dict[str, Any]:
-    """A new certificate and TLS key for a bundle's identity (same name, same addresses), from
-    the fleet CA in ``directory``, written into the bundle; its MAVLink key is not touched.
-    Refuses a bundle of another CA. Returns the name, the new expiry and the written paths."""
+    """A new certificate and TLS key for a bundle's identity (same name, same addresses, the
+    agent number of its agent.env), from the fleet CA in ``directory``, written into the
+    bundle; its MAVLink key is not touched. Refuses a bundle of another CA. Returns the name,
+    the new expiry and the written paths."""
     bundle = Path(bundle)
     old_path = bundle_certificate(bundle)
     old = x509.load_pem_x509_certificate(old_path.read_bytes())
@@ -148,7 +154,14 @@ def renew(directory: Path, bundle: Path, valid_days: float = CERT_VALID_DAYS) ->
             x509.SubjectAlternativeName).value.get_values_for_type(x509.IPAddress)]
     except x509.ExtensionNotFound:
         ips = []
-    issued = issue(directory, str(cn), ips, signing_key=False, valid_days=valid_days)
+    agent = signed.agent_of(old)
+    env = bundle / "agent.env"
+    if env.exists():  # a vehicle's bundle: its agent number (certificates of before had none)
+        for line in env.read_text(encoding="utf-8").splitlines():
+            if line.startswith("SWARM_AGENT=") and line[12:].strip().isdigit():
+                agent = int(line[12:].strip())
+    issued = issue(directory, str(cn), ips, signing_key=False, valid_days=valid_days,
+                   agent=agent)
     (bundle / f"{cn}.pem").write_bytes(issued["cert"].read_bytes())
     _write_private(bundle / f"{cn}.key", issued["key"].read_bytes())
     return {"name": str(cn), "not_after": validity(issued["cert"])[1],

@@ -194,10 +194,13 @@ def run_fleet(fleet_path: Path, zenoh_cfg, timeout_s: float = 15.0) -> tuple[boo
     reports: dict[int, dict] = {}
     with ZenohMesh(zenoh_cfg) as mesh:
         for v in f.vehicles:
-            for r in mesh.session.get(keys.preflight(sc.name, v.agent), timeout=timeout_s):
-                if r.ok is not None:
-                    reports[v.agent] = json.loads(r.ok.payload.to_bytes())
-                    break
+            # under mTLS only an answer signed by vehicle v's own certificate counts
+            got = mesh.ask(keys.preflight(sc.name, v.agent), v.agent, timeout_s)
+            if got is not None:
+                try:
+                    reports[v.agent] = json.loads(got[0])
+                except ValueError:
+                    pass
     agents = list(sc.agents)
     for v in f.vehicles:
         rep = reports.get(v.agent)
@@ -326,7 +329,7 @@ def _listen(zenoh_cfg: Path, name: str, nbrs: list[int], wait_s: float) -> _Hear
                     heard.target = m
             time.sleep(0.05)  # the collection window's own pacing
         for j in nbrs:
-            heard.offsets[j] = mesh.clock_offset(keys.time(name, j), time.time)
+            heard.offsets[j] = mesh.clock_offset(keys.time(name, j), time.time, agent=j)
     return heard
 
 

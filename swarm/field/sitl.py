@@ -34,7 +34,7 @@ import numpy as np
 from swarm.config import Scenario, load_scenario
 from swarm.core.geometry import edge_lengths
 from swarm.errors import MessageError, SwarmError
-from swarm.field import command, faults
+from swarm.field import command, faults, netns
 from swarm.field.faults import Fault
 from swarm.field.truth import Track, TruthReceiver, read_tracks
 from swarm.mesh import keys, limits
@@ -102,6 +102,7 @@ class SitlOptions:
     gnss_faults: list[tuple[int, str]] = field(default_factory=list)  # (vehicle, fault)
     progress: Callable[[str], None] | None = None  # a line every PROGRESS_S while it runs
     faults: list[Fault] = field(default_factory=list)  # a chaos plan's schedule (swarm chaos)
+    netns: bool = False  # each vehicle in a network namespace of its own (root; swarm.field.netns)
 
     def schedule(self) -> list[Fault]:
         """Every scheduled fault: the single-fault options' and the plan's."""
@@ -184,15 +185,23 @@ class _Specs:
     recorder: Path | dict
     target_port: int = 0  # the tracker mock -> its target source (UDP)
     agent_endpoints: list[str] = field(default_factory=list)  # local mesh only (the flooder)
+    prefix: list[list[str]] = field(default_factory=list)  # per vehicle: run it in its netns
+    truth_host: str = "127.0.0.1"  # where the mocks send ground truth
 
 
-def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
+def _local_specs(opt: SitlOptions, n: int, out: Path, tb: netns.Testbed | None = None
+                 ) -> _Specs:
     """Unsecured loopback mesh: every process its own port, linked to all others, each pair
     dialed from one side only (the recorder dials everyone, the target every agent, agent i
-    the agents after it; see ``swarm.field.fleet.zenoh_config`` for why)."""
+    the agents after it; see ``swarm.field.fleet.zenoh_config`` for why). With a testbed,
+    vehicle i's agent listens on its namespace's address and the recorder and the target on
+    the host's end of the testbed."""
     names = ["recorder", "target"] + [f"agent_{i}" for i in range(1, n + 1)]
-    eps = {nm: f"tcp/127.0.0.1:{p}"
-           for nm, p in zip(names, free_ports(socket.SOCK_STREAM, len(names)))}
+    host = tb.host_ip if tb else "127.0.0.1"
+    ports = free_ports(socket.SOCK_STREAM, len(names))
+    eps = {nm: f"tcp/{host}:{p}" for nm, p in zip(names, ports)}
+    if tb:
+        eps.update({f"agent_{i}": f"tcp/{tb.ip(i)}:7447" for i in range(1, n + 1)})
     (out / "zenoh").mkdir(exist_ok=True)
     cfgs = {}
     for k, nm in enumerate(names):
@@ -222,7 +231,8 @@ def _local_specs(opt: SitlOptions, n: int, out: Path) -> _Specs:
             mocks.append(None)
             agents.append(["--vehicle", url, "--zenoh", str(cfgs[f"agent_{i}"])])
     return _Specs(opt.config, mocks, agents, cfgs["target"], cfgs["recorder"], target_src,
-                  [eps[f"agent_{i}"] for i in range(1, n + 1)])
+                  [eps[f"agent_{i}"] for i in range(1, n + 1)],
+                  [tb.exec_prefix(i) if tb else [] for i in range(1, n + 1)], host)
 
 
 def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
@@ -331,9 +341,10 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
     for i in range(1, n + 1):
         if specs.mock_args[i - 1] is None:
             continue
+        pre = specs.prefix[i - 1] if specs.prefix else []
         procs.append(_spawn(f"mock_{i}", [
-            py, "-m", "mock_vehicle", "--config", specs.config, "--agent", str(i), "--truth",
-            f"udp:127.0.0.1:{truth_port}", "--truth-file",
+            *pre, py, "-m", "mock_vehicle", "--config", specs.config, "--agent", str(i),
+            "--truth", f"udp:{specs.truth_host}:{truth_port}", "--truth-file",
             str(out / "logs" / f"mock_{i}.truth.csv"), "--log-level", "INFO",
             *specs.mock_args[i - 1]],
             out / "logs"))
@@ -354,7 +365,8 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
     agents = []
     for i in range(1, n + 1):
         agents.append(_spawn(f"agent_{i}", [
-            py, "-m", "swarm", "agent", specs.config, "--agent", str(i), "--record",
+            *(specs.prefix[i - 1] if specs.prefix else []), py, "-m", "swarm", "agent",
+            specs.config, "--agent", str(i), "--record",
             str(out / "inputs" / f"agent_{i}.inputs"), "--tlog",
             str(out / "logs" / f"agent_{i}.tlog"), *specs.agent_args[i - 1],
             *opt.extra_agent_args,
@@ -371,9 +383,9 @@ class _FaultRunner:
 
     def __init__(self, schedule: list[Fault], procs: list[Proc], agents: list[Proc],
                  out: Path, epoch: float, n: int, name: str, endpoints: list[str],
-                 mesh: ZenohMesh) -> None:
+                 mesh: ZenohMesh, tb: netns.Testbed | None = None) -> None:
         self.procs, self.agents, self.out, self.epoch, self.n = procs, agents, out, epoch, n
-        self.name, self.endpoints, self.mesh = name, endpoints, mesh
+        self.name, self.endpoints, self.mesh, self.tb = name, endpoints, mesh, tb
         self._seq = 10  # the operator's commands of the schedule (sender "chaos")
         # (until, [next put], key, payload): a start put again until its bound (an agent
         # restarted late came up after a single put and never ran again)
@@ -396,7 +408,8 @@ class _FaultRunner:
 
     def _write_files(self, t: float) -> None:
         (self.out / "faults").mkdir(exist_ok=True)
-        for i, st in faults.file_states(self.schedule, t, self.n).items():
+        for i, st in faults.file_states(self.schedule, t, self.n,
+                                        kernel=self.tb is not None).items():
             path = self.out / "faults" / f"agent_{i}.json"
             tmp = path.with_suffix(".tmp")
             tmp.write_text(json.dumps(st.as_json()), encoding="utf-8")
@@ -427,7 +440,12 @@ class _FaultRunner:
                                                f"{f.rate_hz:g}", *self.endpoints],
                                      self.out / "logs"))
         elif f.kind in faults.VIA_FILE:
-            self._write_files(time.time() - self.epoch + 1e-3)
+            t = time.time() - self.epoch + 1e-3
+            self._write_files(t)
+            if self.tb is not None:  # partitions and loss on the namespaces' real links
+                group, loss = faults.kernel_state(self.schedule, t)
+                self.tb.partition(group)
+                self.tb.loss(loss)
         elif f.kind == "start":  # repeated, as `swarm command` does (the agent acts once)
             self._seq += 1
             now = time.monotonic()
@@ -543,15 +561,23 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                          "certificate): run it without --bundles")
     for sub in ("", "logs", "inputs", "zenoh"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    # the supervisor's own sockets are bound before any port is handed out to the processes
-    truth = TruthReceiver(keep=False)  # the summary reads the mocks' truth files
-    tracker = _Tracker() if opt.target == "mock" else None
-    specs = (_bundle_specs(opt, n) if opt.bundles else _local_specs(opt, n, out))
+    if opt.netns and (opt.bundles or opt.external):
+        raise SwarmError("--netns runs the local mesh's mocks in namespaces: not with "
+                         "--bundles or an external vehicle")
     procs: list[Proc] = []
     record_path = out / "recording.jsonl"
     target_started = None
     runner: _FaultRunner | None = None
+    tb: netns.Testbed | None = None
+    truth: TruthReceiver | None = None
+    tracker: _Tracker | None = None
     try:
+        tb = netns.Testbed(n).__enter__() if opt.netns else None
+        # the supervisor's own sockets are bound before any port is handed out to the
+        # processes; the summary reads the mocks' truth files (no samples kept here)
+        truth = TruthReceiver(tb.host_ip if tb else "127.0.0.1", keep=False)
+        tracker = _Tracker() if opt.target == "mock" else None
+        specs = (_bundle_specs(opt, n) if opt.bundles else _local_specs(opt, n, out, tb))
         ingress = limits.for_swarm(sc.name, n, sc.vehicle.control_rate_hz)
         with ZenohMesh(specs.recorder, limits=ingress) as mesh, \
                 open(record_path, "w", encoding="utf-8") as fh:
@@ -576,7 +602,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                     msg.SCHEMA_VERSION, 1, time.time(), "start", 0, epoch, "sitl")))
             next_say = epoch + PROGRESS_S
             runner = _FaultRunner(schedule, procs, agents, out, epoch, n, sc.name,
-                                  specs.agent_endpoints, mesh)
+                                  specs.agent_endpoints, mesh, tb)
             while time.time() < epoch + opt.duration_s and not stop_requested.is_set():
                 rec.drain()
                 if time.time() >= next_say:
@@ -600,9 +626,12 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
             _stop_all(procs)
     finally:
         _stop_all(procs)
-        truth.close()
+        if truth is not None:
+            truth.close()
         if tracker is not None:
             tracker.close()
+        if tb is not None:
+            tb.close()
     summary = summarize_sitl(model, sc, read_tracks(out / "logs"), epoch, t_end, rec, opt, out)
     summary["end"] = ending
     summary["interrupted"] = interrupted

@@ -14,6 +14,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import json
+import os
 import random
 import statistics
 import struct
@@ -25,8 +26,9 @@ from typing import Any
 
 import zenoh
 
-from swarm.errors import ConfigError, MeshError
+from swarm.errors import ConfigError, MeshError, MessageError
 from swarm.mesh.limits import IngressLimits, IngressMeter
+from swarm.mesh.signed import NONCE_BYTES, Signer, Verifier, unchecked_body
 
 
 @dataclass(frozen=True)
@@ -131,6 +133,12 @@ class ZenohMesh:
         self.limits = limits
         self._blocked: frozenset[str] = frozenset()
         self.meter = IngressMeter(limits) if limits is not None else None
+        # with mTLS: answers are signed with our certificate, and answers we get are checked
+        # (swarm.mesh.signed); refused ones are counted
+        self.signer: Signer | None = None
+        self.verifier: Verifier | None = None
+        self.refused_answers = 0
+        self.last_refusal = ""
 
     def __enter__(self) -> ZenohMesh:
         try:
@@ -149,6 +157,7 @@ class ZenohMesh:
         except Exception as exc:  # zenoh raises ZError naming the offending key
             raise ConfigError(str(self.config) if not isinstance(self.config, dict) else "zenoh",
                               f"invalid Zenoh config: {exc}") from None
+        self._identity(cfg)
         try:
             self.session = zenoh.open(cfg)
         except Exception as exc:  # zenoh.ZError: an endpoint that cannot be bound or reached
@@ -158,6 +167,17 @@ class ZenohMesh:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+    def _identity(self, cfg: zenoh.Config) -> None:
+        """Our signer and verifier from the config's TLS section (none without mTLS)."""
+        try:
+            t = json.loads(cfg.get_json("transport/link/tls")) or {}
+        except Exception:  # no TLS section
+            return
+        cert, key, ca = (t.get(k) for k in ("listen_certificate", "listen_private_key",
+                                            "root_ca_certificate"))
+        if cert and key and ca:
+            self.signer, self.verifier = Signer(cert, key), Verifier(ca)
 
     def close(self) -> None:
         if self.session is None:
@@ -222,35 +242,69 @@ class ZenohMesh:
         self._subs.append(self.session.liveliness().declare_subscriber(key_expr, on_token,
                                                                         history=True))
 
+    def reply(self, query: Any, key: str, body: bytes) -> None:
+        """Answer a query on key with body, sealed with our certificate under mTLS."""
+        nonce = query.payload.to_bytes() if query.payload is not None else b""
+        query.reply(key, self.signer.seal(key, nonce, body) if self.signer else body)
+
+    def _accepted(self, key: str, nonce: bytes, payload: bytes, agent: int | None
+                  ) -> bytes | None:
+        """An answer's body, or None (counted) when the verifier refuses it."""
+        if self.verifier is None:  # no identities on this mesh: nothing to check
+            return unchecked_body(payload)
+        try:
+            return self.verifier.open(key, nonce, payload, agent)
+        except MessageError as exc:
+            self.refused_answers += 1
+            self.last_refusal = str(exc)
+            return None
+
+    def ask(self, key: str, agent: int | None = None, timeout_s: float = 1.0
+            ) -> tuple[bytes, float] | None:
+        """Query key; the first answer that passes the check (signed by the certificate of
+        ``agent`` under mTLS) and its receive time (time.monotonic()), or None. Every answer is
+        looked at (no consolidation): a forged one must not hide the real one."""
+        nonce = os.urandom(NONCE_BYTES)
+        for r in self.session.get(key, payload=nonce, timeout=timeout_s,
+                                  consolidation=zenoh.ConsolidationMode.NONE):
+            if r.ok is None:
+                continue
+            body = self._accepted(key, nonce, r.ok.payload.to_bytes(), agent)
+            if body is not None:
+                return body, time.monotonic()
+        return None
+
     def serve_clock(self, key: str, clock) -> None:
-        """Answer queries on key with our clock reading (8-byte float, seconds)."""
+        """Answer queries on key with our clock reading (8-byte float, seconds; sealed under
+        mTLS)."""
         def on_query(query) -> None:
-            query.reply(query.key_expr, struct.pack("<d", clock()))
+            self.reply(query, key, struct.pack("<d", clock()))
 
         self._subs.append(self.session.declare_queryable(key, on_query))
 
     def serve_deferred(self, key: str) -> DeferredQueries:
         """Queries on key are queued and answered later by their owner from its own thread
-        (``DeferredQueries.take``, then ``query.reply(key, payload)``), never in the callback."""
+        (``DeferredQueries.take``, then ``mesh.reply(query, key, payload)``), never in the
+        callback."""
         pending = DeferredQueries()
         self._subs.append(self.session.declare_queryable(key, pending.put))
         return pending
 
-    def clock_offset(self, key: str, clock, samples: int = 5,
-                     timeout_s: float = 1.0) -> tuple[float, float, float] | None:
+    def clock_offset(self, key: str, clock, samples: int = 5, timeout_s: float = 1.0,
+                     agent: int | None = None) -> tuple[float, float, float] | None:
         """NTP-style offset of the clock served on key relative to ``clock``: (offset median,
-        offset jitter (std), round trip median), seconds; None if nobody answered."""
+        offset jitter (std), round trip median), seconds; None if nobody answered (under mTLS
+        only answers signed by ``agent``'s certificate count)."""
         offs, rtts = [], []
         for _ in range(samples):
             t0 = clock()
-            for r in self.session.get(key, timeout=timeout_s):
-                if r.ok is None:
-                    continue
-                t3 = clock()
-                (t1,) = struct.unpack("<d", r.ok.payload.to_bytes())
-                offs.append(t1 - (t0 + t3) / 2.0)
-                rtts.append(t3 - t0)
-                break
+            got = self.ask(key, agent, timeout_s)
+            if got is None or len(got[0]) != 8:
+                continue
+            t3 = clock()
+            (t1,) = struct.unpack("<d", got[0])
+            offs.append(t1 - (t0 + t3) / 2.0)
+            rtts.append(t3 - t0)
         if not offs:
             return None
         return statistics.median(offs), statistics.pstdev(offs), statistics.median(rtts)

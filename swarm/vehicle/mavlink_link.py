@@ -28,13 +28,13 @@ from swarm.config import DEFAULT_DATUM  # noqa: E402
 from swarm.errors import LinkError  # noqa: E402
 from swarm.vehicle import fence_items, frames  # noqa: E402
 from swarm.vehicle import flavours as fl  # noqa: E402
+from swarm.vehicle.boot_clock import BootClock  # noqa: E402
 from swarm.vehicle.ports import STATUSTEXT_KEPT, VehicleState  # noqa: E402
 
 log = logging.getLogger("swarm.vehicle")
 
 HEARTBEAT_TIMEOUT_S = 3.0  # MAVSDK's value: no autopilot heartbeat this long = link lost
 STREAM_RETRY_S = 1.0  # no telemetry this long while heartbeats arrive: request the streams
-CLOCK_DRIFT = 2e-4  # s/s: more than two crystal clocks drift apart (100 ppm each)
 COMMAND_TIMEOUT_S = 0.5
 COMMAND_RETRIES = 3
 ZERO_SETPOINTS = 2  # sent when the setpoint watchdog trips (one may be lost on the link)
@@ -205,9 +205,7 @@ class MavlinkLink:
         self._pos: tuple[float, float, float, float] | None = None  # x, y, vx, vy (ENU)
         self._heading: float | None = None
         self._mav_type = 0
-        self._boot_offset = math.inf  # our monotonic time minus the autopilot's boot time
-        self._last_boot_s = -math.inf
-        self._offset_rx = -math.inf
+        self._boot = BootClock()  # the autopilot's time_boot_ms on our monotonic clock
         self.rover_yaw_p = fl.PX4.rover_yaw_p  # read from the rover (RO_YAW_P) at connect
         self._tel_t = -math.inf
         self._waiters: list[_Waiter] = []
@@ -271,7 +269,7 @@ class MavlinkLink:
                 self._pos = (x, y, vx, vy)
                 self._z = (msg.relative_alt / 1000.0, vz)
                 self._home_amsl = (msg.alt - msg.relative_alt) / 1000.0
-                self._tel_t = self._measured_at(now, msg.time_boot_ms)
+                self._tel_t = self._boot.measured_at(now, msg.time_boot_ms)
             elif t == "ATTITUDE":
                 self._heading = frames.yaw_to_heading(msg.yaw)
             elif t == "EXTENDED_SYS_STATE":
@@ -307,21 +305,6 @@ class MavlinkLink:
                 self.params[pid.rstrip("\x00")] = frames.param_from_wire(
                     float(msg.param_value), msg.param_type, bytewise)
             self._cv.notify_all()
-
-    def _measured_at(self, rx: float, time_boot_ms: int) -> float:
-        """When the autopilot measured a sample, on our monotonic clock: its boot time plus the
-        smallest receive delay seen (a message read late, from a backlog after a freeze or a
-        congested link, keeps its old time instead of looking fresh). The estimate may rise by
-        CLOCK_DRIFT per second so that the two clocks' drift cannot make fresh data look old;
-        a reboot (time_boot_ms going back) restarts it."""
-        boot = time_boot_ms / 1000.0
-        if boot < self._last_boot_s:
-            self._boot_offset = math.inf
-        self._last_boot_s = boot
-        allowed = self._boot_offset + CLOCK_DRIFT * max(0.0, rx - self._offset_rx)
-        self._boot_offset = min(allowed, rx - boot)
-        self._offset_rx = rx
-        return self._boot_offset + boot
 
     # ------------------------------------------------------------------ transmit side
     def _tx(self) -> None:

@@ -2,8 +2,10 @@
 GPS_RAW_INT's accuracy), or FOLLOW_TARGET from a ground station (pymavlink).
 
 Latitude and longitude become site-plane ENU metres here (``swarm.vehicle.frames``). Each fix
-is stamped with our wall clock at its arrival: on a local or 57600-baud link that is a few
-milliseconds after the measurement, well inside one control period.
+is stamped with our wall clock at the instant it was measured: its ``time_boot_ms`` through
+``swarm.vehicle.boot_clock`` (the sender's boot clock plus the smallest delay seen), so that a
+backlog read after a freeze of this process keeps its old times; FOLLOW_TARGET's timestamp the
+same way.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from swarm.errors import LinkError  # noqa: E402
 from swarm.vehicle import frames  # noqa: E402
+from swarm.vehicle.boot_clock import BootClock  # noqa: E402
 
 log = logging.getLogger("swarm.target")
 
@@ -79,6 +82,7 @@ class MavlinkTarget(FixQueue):
         except OSError as exc:
             raise LinkError(f"target source {url}: {exc}") from None
         self._h_acc = math.nan
+        self._boot = BootClock()
         self._last_fix_m = -math.inf
         self._next_req = -math.inf
         self._thread = threading.Thread(target=self._read, name="target-rx", daemon=True)
@@ -101,16 +105,20 @@ class MavlinkTarget(FixQueue):
             if t == "GPS_RAW_INT":
                 self._h_acc = frames.mm_to_m(getattr(msg, "h_acc", 0))
             elif t in ("GLOBAL_POSITION_INT", "FOLLOW_TARGET"):
+                boot_ms = msg.timestamp if t == "FOLLOW_TARGET" else msg.time_boot_ms
                 self._fix(msg.lat, msg.lon, float(msg.alt) if t == "FOLLOW_TARGET"
-                          else msg.alt / 1000.0)
+                          else msg.alt / 1000.0, time.monotonic(), boot_ms)
 
-    def _fix(self, lat_e7: int, lon_e7: int, alt_m: float) -> None:
+    def _fix(self, lat_e7: int, lon_e7: int, alt_m: float, rx_m: float,
+             boot_ms: float) -> None:
         if lat_e7 == 0 and lon_e7 == 0:
             return  # no position yet (both messages' "unknown")
         x, y, _ = frames.geodetic_to_enu(frames.e7_to_deg(lat_e7), frames.e7_to_deg(lon_e7),
                                          alt_m, self.datum)
         acc = self._h_acc if math.isfinite(self._h_acc) else 0.0
-        self._push(TargetFix(time.time(), x, y, acc))
+        # a sender without a boot clock (0: a ground station's FOLLOW_TARGET may leave it)
+        measured_m = self._boot.measured_at(rx_m, boot_ms) if boot_ms > 0 else rx_m
+        self._push(TargetFix(time.time() - (time.monotonic() - measured_m), x, y, acc))
         self._last_fix_m = time.monotonic()
 
     def _request_streams(self) -> None:

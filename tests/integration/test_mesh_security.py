@@ -302,3 +302,43 @@ def test_an_expired_certificate_is_refused_at_the_handshake(tmp_path):
             assert keys.state(NAME, 2) in inbox.got
     finally:
         lst.close()
+
+
+def test_the_asker_refuses_a_signed_answer_from_another_vehicle(tmp_path):
+    """Issue 13, item 1, the asker's own check: with the ACL taken off the asker too (so that
+    nothing filters on the way), rover2 serving agent 3's clock 10 s ahead and agent 3's
+    preflight, signed with its own certificate, is refused by rover1's check of the signature
+    and the agent number in the certificate; rover3's own answers are taken."""
+    import json
+
+    pki.init_ca(tmp_path / "ca")
+    d = tmp_path / "ca"
+    for name, agent in (("rover1", 1), ("rover2", 2), ("rover3", 3)):
+        pki.issue(d, name, agent=agent, signing_key=False)
+    port = free_tcp_port()
+    t_key, p_key = keys.time(NAME, 3), keys.preflight(NAME, 3)
+    with ZenohMesh(node(d, "rover1", listen=port, with_acl=False)) as asker, \
+            ZenohMesh(node(d, "rover2", connect=port, with_acl=False)) as forger:
+        forger.serve_clock(t_key, lambda: time.time() + 10.0)
+        forger.session.declare_queryable(p_key, lambda q: forger.reply(q, p_key, b'"forged"'))
+        ev = threading.Event()
+        for _ in range(60):  # until the forger's queryables are declared at the asker
+            if asker.refused_answers:
+                break
+            asker.clock_offset(t_key, time.time, samples=1, timeout_s=0.2, agent=3)
+            ev.wait(0.05)
+        assert asker.refused_answers > 0 and "signed by CN=rover2" in asker.last_refusal
+        assert asker.clock_offset(t_key, time.time, samples=3, agent=3) is None  # alone: none
+        assert asker.ask(p_key, 3, 0.5) is None
+        with ZenohMesh(node(d, "rover3", connect=port, with_acl=False)) as owner:
+            owner.serve_clock(t_key, time.time)
+            owner.session.declare_queryable(p_key, lambda q: owner.reply(q, p_key, b'"own"'))
+            got = None
+            for _ in range(60):
+                got = asker.ask(p_key, 3, 0.5)
+                if got is not None:
+                    break
+                ev.wait(0.05)
+            assert got is not None and json.loads(got[0]) == "own"
+            off = asker.clock_offset(t_key, time.time, samples=5, agent=3)
+            assert off is not None and abs(off[0]) < 0.5, off  # rover3's clock, not +10 s

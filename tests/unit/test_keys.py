@@ -95,3 +95,21 @@ def test_preflight_says_no_go_for_a_certificate_about_to_expire_or_not_yet_valid
     put(not_before=dt.datetime.now(dt.UTC) + dt.timedelta(hours=3))
     row = certificate_row(b)
     assert not row.ok and "not valid before" in row.value
+
+
+def test_a_rendered_vehicle_certificate_names_its_agent_and_renew_keeps_it(tmp_path):
+    from swarm.mesh.signed import agent_of
+
+    f, keys, out = _bundles(tmp_path)
+    for v in f.vehicles:
+        cert = x509.load_pem_x509_certificate((out / v.id / f"{v.id}.pem").read_bytes())
+        assert agent_of(cert) == v.agent
+    v = f.vehicles[1]
+    b = out / v.id
+    # a certificate of before (no agent number): renew takes it from the bundle's agent.env
+    old = pki.issue(keys, v.id, [v.address], signing_key=False)
+    (b / f"{v.id}.pem").write_bytes(old["cert"].read_bytes())
+    pki.renew(keys, b)
+    assert agent_of(x509.load_pem_x509_certificate((b / f"{v.id}.pem").read_bytes())) == v.agent
+    op = x509.load_pem_x509_certificate((out / "operator" / "operator.pem").read_bytes())
+    assert agent_of(op) is None
