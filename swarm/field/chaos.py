@@ -32,7 +32,7 @@ AT_REST_M_S = 0.1
 SEEN: dict[str, tuple[float, str]] = {
     "kill": (2.0, "another agent's telemetry says it left"),
     "restart": (15.0, "its liveliness token is back on the mesh after the restart"),
-    "freeze": (2.5, "another agent's telemetry says it left (lease)"),
+    "freeze": (3.5, "another agent's telemetry says it left (lease)"),
     "stall": (1.5, "its vehicle at rest (the watchdog's zero setpoints)"),
     # the budget is counted over 2 s of periods, telemetry comes every 0.5 s
     "overload": (3.0, "its telemetry says overloaded"),

@@ -300,6 +300,7 @@ class _Recorder:
         # each agent's published own states: every one of an external vehicle's, the phase
         # changes of the others (a 30-minute run kept 36000 dicts per agent otherwise)
         self.states: dict[int, list[dict]] = {}
+        self.state_rx: dict[int, array] = {}  # when each agent's every state arrived
         self.own_fix: dict[int, dict[str, float]] = {}  # agent -> own-fix state -> first seen
         self.start_epoch: float | None = None  # of the newest start command seen on the mesh
         self.target_rx = array("d")  # when each target observation arrived
@@ -317,6 +318,7 @@ class _Recorder:
                 self.own_fix.setdefault(body["agent"], {}).setdefault(
                     body.get("own_fix", "ok"), now)
             elif body["type"] == "AgentState":
+                self.state_rx.setdefault(body["agent"], array("d")).append(now)
                 st = self.states.setdefault(body["agent"], [])
                 if body["agent"] in self.external or not st or st[-1]["mode"] != body["mode"]:
                     st.append({**body, "rx": now})
@@ -788,13 +790,16 @@ def _newest(ts: np.ndarray, flags: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def _released(model, states: dict[int, list[dict]], t: np.ndarray, epoch: float,
               alive_log: dict[str, list[tuple[float, bool]]] | None = None,
-              target_rx: Sequence[float] | None = None
+              target_rx: Sequence[float] | None = None,
+              state_rx: dict[int, Sequence[float]] | None = None
               ) -> tuple[np.ndarray, dict[str, float], np.ndarray, dict[str, float]]:
     """Which edges the swarm answers for at each instant, as (released, when first, nobody's,
     when first): ``released`` (K, M): one end's agent had published a phase that left the
     formation (the agents release these edges too: no upper limit then, the lower one still
     holds); ``nobody`` (K, M): target edges whose agent had been running and no longer drives
-    its vehicle (handed off, holding, restarted idle) or had left the mesh (killed): the
+    its vehicle (handed off, holding, restarted idle), had left the mesh (killed), or had
+    published no state for stale_after_s (frozen, its loop stalled: its neighbours see it so
+    at once, its liveliness only after the lease): the
     target is nobody's to steer and that vehicle no agent's (its autopilot holds it where it
     is), so neither limit is the swarm's (found: a target driving onto a vehicle its pilot had
     taken over, 0.794 m against 0.8; a restarted agent, idle, whose vehicle the target left
@@ -820,6 +825,12 @@ def _released(model, states: dict[int, list[dict]], t: np.ndarray, epoch: float,
         if ev:
             dead[:, i - 1] = _newest(np.array([e[0] for e in ev]) - epoch,
                                      np.array([not e[1] for e in ev]), t)
+        rx_i = np.sort(np.asarray((state_rx or {}).get(i, ()), dtype=float)) - epoch
+        runs = [x["rx"] - epoch for x in st if x["mode"] == "running"] if st else []
+        if rx_i.size and runs:
+            k = np.searchsorted(rx_i, t, side="right") - 1
+            age = np.where(k >= 0, t - rx_i[np.maximum(k, 0)], np.inf)
+            dead[:, i - 1] |= (age > model.scenario.sensing.stale_after_s) & (t > min(runs))
     a, b = model.edges[:, 0], model.edges[:, 1]
     rel = gone[:, a] | gone[:, b]
     unseen = np.zeros(t.size, dtype=bool)
@@ -913,7 +924,8 @@ def summarize_sitl(model, sc: Scenario, tracks: dict[int, Track], epoch: float, 
     P = np.concatenate([p, p0[:, None, :]], axis=1)
     d = edge_lengths(P, model.edges[:, 0], model.edges[:, 1])
     released, released_at, nobody, nobody_at = _released(model, rec.states, t, epoch,
-                                                         rec.alive_log, rec.target_rx)
+                                                         rec.alive_log, rec.target_rx,
+                                                         rec.state_rx)
     # an edge handed back to the swarm beyond its limit is the swarm's again once it is back
     # inside (controller rule 12 drives it there): the agent cannot undo the gap at once
     released = _until_inside(released, d < model.d_max)

@@ -51,9 +51,16 @@ class FileConfig:
     connect: list[str] | None = None
 
 
-def peer_config(listen: list[str], connect: list[str], lease_ms: int = 1000,
+LEASE_MS = 2000  # chosen by benchmarks/lease_loss.py on a link with real random packet loss:
+# at 1000 ms the lease expired at 40-50 % loss (2 flaps in 30 s at 50 %, each a transport torn
+# down and re-dialed through TCP's SYN backoff: 5-6 s without data); at 2000 ms none through
+# 50 % (longest gap 0.7 s). A silent peer still goes (liveliness DELETE) within about 2 s; the
+# agents' behaviour follows staleness (1 s), not liveliness.
+
+
+def peer_config(listen: list[str], connect: list[str], lease_ms: int = LEASE_MS,
                 multicast: bool = False, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """A peer-mode config with explicit endpoints, a short lease and scouting off: multicast
+    """A peer-mode config with explicit endpoints, a 2 s lease and scouting off: multicast
     (unless asked) and gossip, whose autoconnect would otherwise link any peer that another
     names (measured on eclipse-zenoh 1.10: with links A-B and B-C only, A got 20 of 20 of C's
     puts with gossip on, 0 with it off). Every link a node needs is in ``connect``."""
