@@ -52,8 +52,8 @@ def drop_program(loss: float) -> bytes:
     ])
 
 
-def pin_program(prog: bytes, path: str) -> None:
-    """Load an eBPF tc program with bpf(2) and pin it at ``path`` (on a bpffs)."""
+def _load(prog: bytes) -> int:
+    """An eBPF tc program loaded with bpf(2): its fd (SwarmError if refused)."""
     libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
     lic, code = ctypes.create_string_buffer(b"GPL"), ctypes.create_string_buffer(prog)
     log = ctypes.create_string_buffer(4096)
@@ -65,6 +65,13 @@ def pin_program(prog: bytes, path: str) -> None:
     if fd < 0:
         raise SwarmError(f"cannot load the packet-loss program: "
                          f"{os.strerror(ctypes.get_errno())} {log.value.decode()[:200]}")
+    return fd
+
+
+def pin_program(prog: bytes, path: str) -> None:
+    """Load an eBPF tc program with bpf(2) and pin it at ``path`` (on a bpffs)."""
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    fd = _load(prog)
     try:
         name = ctypes.create_string_buffer(path.encode())
         pattr = struct.pack("<QI", ctypes.addressof(name), fd).ljust(128, b"\0")
@@ -76,14 +83,34 @@ def pin_program(prog: bytes, path: str) -> None:
         os.close(fd)
 
 
+_PROBED: list[str | None] = []
+
+
 def unavailable() -> str | None:
-    """Why namespaces cannot be used here, or None."""
+    """Why the testbed cannot be built here, or None: tried once (a namespace with a bridge
+    and a veth, and the loss program loaded), then remembered."""
+    if _PROBED:
+        return _PROBED[0]
+    why = None
     if not hasattr(os, "geteuid") or os.geteuid() != 0:
-        return "network namespaces need root"
+        why = "network namespaces need root"
     for tool in ("ip", "tc", "mount", "umount"):
-        if shutil.which(tool) is None:
-            return f"network namespaces need {tool} (iproute2)"
-    return None
+        if why is None and shutil.which(tool) is None:
+            why = f"network namespaces need {tool} (iproute2)"
+    if why is None:
+        ns = f"swprobe{os.getpid()}"
+        try:
+            _run("ip", "netns", "add", ns)
+            _run("ip", "-n", ns, "link", "add", "b0", "type", "bridge")
+            _run("ip", "-n", ns, "link", "add", "e0", "type", "veth", "peer", "name", "e1")
+            _run("ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", "e0", "clsact")
+            os.close(_load(drop_program(0.5)))
+        except (SwarmError, OSError, subprocess.SubprocessError) as exc:
+            why = f"no namespace testbed on this machine: {exc}"
+        finally:
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=10)
+    _PROBED.append(why)
+    return why
 
 
 def _run(*cmd: str) -> None:
