@@ -55,6 +55,11 @@ GIVE_WAY_LANE_M = 2.5  # rule 9: within this of the target's line of motion, get
 GIVE_WAY_SPEED = 1.5  # ... at this multiple of the target's speed
 GIVE_WAY_MIN_SPEED = 0.2  # m/s: a target slower than this has no line of motion
 LINE_PENALTY_M = 1e6  # ranks fallback candidates beyond the fence line below every other
+# ranks fallback candidates that break a lower limit (collision, an edge's d_min) with room to
+# stop below every one that keeps them all, the fence line included: a collision is damage, a
+# stretched edge is not
+LOWER_PENALTY_M = 1e9
+TURN_TIE_M = 0.05  # m: a hard turn against the law's way must beat the other by this much
 FUNNEL_GUARD = 0.9  # re-initialise an edge when xi reaches this fraction of its bound
 SPEED_HEADROOM = 0.95  # fraction of max_speed the command may use
 STEP_FRACTION = 0.25  # one period's feedback motion <= this fraction of the largest edge error
@@ -300,6 +305,9 @@ class BatchController:
         self.relaxed_s = np.zeros(k)
         self.reinit_count = np.zeros(k, dtype=int)
         self._released = np.zeros(m, dtype=bool)  # this step's released edges (rule 7)
+        # this step's vertices that do not avoid us (unheard neighbours, coasted): their edges
+        # are kept like target edges, their predicted motion counted, the whole margin ours
+        self._lone = np.zeros(batch.n_vertices, dtype=bool)
         self._coll_known = np.ones(batch.coll_b.size, dtype=bool)  # rule 10's heard-of
         # rule 8: (inclusion polygon (V, 2), agent rows, margin m) per fenced group
         self.fences: list[tuple[np.ndarray, np.ndarray, float]] = []
@@ -328,7 +336,8 @@ class BatchController:
 
     def step_arrays(self, P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray, a0: np.ndarray,
                     active: np.ndarray | None = None,
-                    released: np.ndarray | None = None) -> BatchOutput:
+                    released: np.ndarray | None = None,
+                    lone: np.ndarray | None = None) -> BatchOutput:
         """Commands for all K agents from the stacked vertex positions P and velocities Pdot.
 
         P, Pdot (V, 2): each agent's own row holds its pose position (velocity row ignored), its
@@ -336,7 +345,9 @@ class BatchController:
         a0 (K, 2) the target acceleration estimate. Rows that are not finite make their agent
         fall back. Only agents in ``active`` (K,) bool, default all, update their funnel memory:
         the others' commands are computed and discarded by the caller. ``released`` (M,) bool:
-        edges to a neighbour that left the formation (rule 7).
+        edges to a neighbour that left the formation (rule 7). ``lone`` (V,) bool: vertices
+        that do not avoid anyone (unheard neighbours, coasted on their last setpoint): the
+        safety filter counts their motion and takes the whole margin (rule 5).
         """
         b = self.b
         K = b.self_idx.size
@@ -344,6 +355,8 @@ class BatchController:
         rel = (np.zeros(b.edges.d_star.size, dtype=bool) if released is None
                else np.asarray(released, dtype=bool))
         self._released = rel
+        self._lone = (np.zeros(b.n_vertices, dtype=bool) if lone is None
+                      else np.asarray(lone, dtype=bool))
         reason, Pc, Pdc, d = self._validate(P, Pdot, theta, a0)
         fallback = reason != Reason.NONE
         reinit, params = self._managed_funnel(d, ~fallback & act)
@@ -601,10 +614,15 @@ class BatchController:
         v, unsafe, worst = self._safety_filter(Pc, Pdc, d, theta, v_nom, w, skip)
         w_nominal = w.copy()
         if np.any(unsafe):
-            # no safe speed on this arc: try turning hard either way (escape a closing target)
-            for w_try in (self.wmax, -self.wmax):
+            # no safe speed on this arc: try turning hard either way (escape a closing target),
+            # the way the law turns first; the other way only if it is clearly better (found:
+            # standing 33 deg off the target's bearing, an agent turned the other way round on
+            # the spot for 2.5 s, its margins level either way, while its target edge broke)
+            first = np.where(w_nominal < 0.0, -1.0, 1.0)
+            for k, w_try in enumerate((first * self.wmax, -first * self.wmax)):
                 v2, unsafe2, worst2 = self._safety_filter(Pc, Pdc, d, theta, v_nom, w_try, skip)
-                better = unsafe & (~unsafe2 | (worst2 > worst))
+                margin = 0.0 if k == 0 else TURN_TIE_M
+                better = unsafe & (~unsafe2 | (worst2 > worst + margin))
                 v = np.where(better, v2, v)
                 w = np.where(better, w_try, w)
                 worst = np.where(better, worst2, worst)
@@ -658,8 +676,9 @@ class BatchController:
         sign = np.where(ep.a == b.self_idx[own], 1.0, -1.0)  # p_self enters rel with this sign
         other = np.where(sign > 0, ep.b, ep.a)
         rel0 = (P[ep.a] - P[ep.b]) * sign[:, None]  # p_self - p_other, (M, 2)
-        # target edges: the target's predicted motion is included; inter-agent: own share only
-        tgt = b.is_target_edge
+        # target edges and those to a vehicle that does not avoid us (unheard, coasted): its
+        # predicted motion is included, the whole margin ours; inter-agent: own share only
+        tgt = b.is_target_edge | self._lone[other]
         move_other = np.where(tgt[:, None, None], Pdot[other][:, None, :] * frac[None, :, None],
                               0.0)  # (M, S, 2)
         # |r + v I|^2 = c0 + v c1 + v^2 c2 per edge and arc point, with r the relative position
@@ -686,7 +705,7 @@ class BatchController:
                                       theta[own] + w[own] * dt, own, lo_ok, hi_ok)
         starts = self._owner_starts
         ok = np.logical_and.reduceat(ok_edge, starts, axis=0)  # (K, C); owners are contiguous
-        ok_c, worst_c = self._collision_ok(P, ix, iy, cand, theta, w)
+        ok_c, worst_c = self._collision_ok(P, Pdot, ix, iy, cand, theta, w)
         ok &= ok_c
         ok_o, worst_o = self._orientation_ok(P, Pdot, ix, iy, cand, theta, w, frac)
         ok &= ok_o
@@ -710,20 +729,33 @@ class BatchController:
         # nothing safe: the candidate with the best worst-case margin to the limits; it may use
         # the fence margin to give way, but not cross the fence line while a candidate stays
         # inside it (beyond it the autopilot's breach action takes over, and nothing gives way)
-        fallback = np.argmax(np.where(on_line, worst, worst - LINE_PENALTY_M), axis=1)
+        rank = np.where(on_line, worst, worst - LINE_PENALTY_M)
+        if np.any(none_ok & ~skip):
+            rank = np.where(self._lower_safe(ok_c, dn2, lo_ok, r, Ix, Iy, V, theta, w, own,
+                                             starts), rank, rank - LOWER_PENALTY_M)
+        fallback = np.argmax(rank, axis=1)
         best = np.where(none_ok, fallback, best)
         v = cand[np.arange(K), best]
         v = np.where(skip, 0.0, v)
-        rows = np.arange(K)
-        # a fallback beyond the fence line ranks below every one inside it here too, so that
-        # the hard-turn escapes (_safe_command) compare like with like
-        worst_best = np.where(on_line[rows, best], worst[rows, best],
-                              worst[rows, best] - LINE_PENALTY_M)
-        return v, none_ok & ~skip, worst_best
+        # the fallback's rank (penalties included) so that the hard-turn escapes
+        # (_safe_command) compare like with like
+        return v, none_ok & ~skip, rank[np.arange(K), best]
+
+    def _lower_safe(self, ok_c, dn2, lo_ok, r, Ix, Iy, V, theta, w, own, starts) -> np.ndarray:
+        """(K, C) candidates that keep every lower limit (each edge's d_min and rule 10's
+        collision distances) with room to stop: what the fallback must not trade away. Found:
+        with nothing safe, the best worst-case margin traded a collision margin for a
+        connectivity one and drove a vehicle at 3 m/s into one its pilot had stopped (2-3 at
+        0.04 m, the target edge 3_0 at 15.002 m)."""
+        lo = (dn2.min(axis=2) >= (lo_ok**2)[:, None]) & self._room_to_stop(
+            r[:, -1, :], Ix[:, -1], Iy[:, -1], V[..., 0], theta[own] + w[own] * self.lim.horizon_s,
+            own, lo_ok, np.full(lo_ok.shape, np.inf))
+        return np.logical_and.reduceat(lo, starts, axis=0) & ok_c
 
 
-    def _collision_ok(self, P: np.ndarray, ix: np.ndarray, iy: np.ndarray, cand: np.ndarray,
-                      theta: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _collision_ok(self, P: np.ndarray, Pdot: np.ndarray, ix: np.ndarray, iy: np.ndarray,
+                      cand: np.ndarray, theta: np.ndarray,
+                      w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rule 10: (K, C) candidates that keep every other vehicle (not a neighbour) at least
         its collision distance away, as an inter-agent d_min (own share of the margin, room to
         stop), and (K, C) the worst margin to those distances along the arc. The paper's limits
@@ -737,15 +769,22 @@ class BatchController:
             return ok, worst
         own = b.coll_owner
         r0 = P[b.coll_a] - P[b.coll_b]  # (Mc, 2): the other held where it is (own share)
+        # ... unless it does not avoid us (unheard, coasted): then its motion counts, and the
+        # whole margin is ours
+        lone = self._lone[b.coll_b]
+        frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * self.lim.horizon_s
+        r = r0[:, None, :] - np.where(lone[:, None, None],
+                                      Pdot[b.coll_b][:, None, :] * frac[None, :, None], 0.0)
         Ix, Iy = ix[own], iy[own]  # (Mc, S)
-        c0 = r0[:, 0] ** 2 + r0[:, 1] ** 2
-        c1 = 2.0 * (r0[:, 0, None] * Ix + r0[:, 1, None] * Iy)
+        c0 = r[..., 0] ** 2 + r[..., 1] ** 2  # (Mc, S)
+        c1 = 2.0 * (r[..., 0] * Ix + r[..., 1] * Iy)
         c2 = Ix * Ix + Iy * Iy
         V = cand[own][:, :, None]  # (Mc, C, 1)
-        dn2 = c0[:, None, None] + V * (c1[:, None, :] + V * c2[:, None, :])  # (Mc, C, S)
-        d = np.sqrt(c0)
-        lo_ok = d - SAFETY_SHARE * np.maximum(d - b.coll_dmin - SAFETY_FLOOR_M, 0.0)
-        r_end = np.broadcast_to(r0, (r0.shape[0], 2))
+        dn2 = c0[:, None, :] + V * (c1[:, None, :] + V * c2[:, None, :])  # (Mc, C, S)
+        d = np.sqrt(r0[:, 0] ** 2 + r0[:, 1] ** 2)
+        share = np.where(lone, 1.0, SAFETY_SHARE)
+        lo_ok = d - share * np.maximum(d - b.coll_dmin - SAFETY_FLOOR_M, 0.0)
+        r_end = r[:, -1, :]
         safe = (dn2.min(axis=2) >= (lo_ok**2)[:, None]) & self._room_to_stop(
             r_end, Ix[:, -1], Iy[:, -1], V[..., 0], theta[own] + w[own] * self.lim.horizon_s,
             own, lo_ok, np.full(lo_ok.shape, np.inf))
@@ -774,9 +813,18 @@ class BatchController:
         ok = np.ones((K, C), dtype=bool)
         worst = np.full((K, C), np.inf)
         rows = np.flatnonzero(b.orient != 0.0) if b.orient.size else np.zeros(0, np.intp)
+        # a neighbour that left the formation (rule 7) spans no triangle: held to a line swept
+        # by the target past a vehicle its pilot took over, an agent found no safe speed at all
+        # and stood while the target drove away (chaos run, 3_0 at 15.002 m)
+        ep = b.edges
+        # ... nor does one unheard (coasted): the line through a guess, swept by the target,
+        # held an agent 33 deg off the target's bearing to a crawl while its target edge broke
+        # (chaos run, 2_0 at 15.011 m, neighbour 3 killed)
+        me_all = b.self_idx[b.owner[rows]]
+        far = np.where(ep.a[rows] == me_all, ep.b[rows], ep.a[rows])
+        rows = rows[~self._released[rows] & ~self._lone[far]]
         if rows.size == 0:
             return ok, worst
-        ep = b.edges
         own = b.owner[rows]
         me = b.self_idx[own]
         other = np.where(ep.a[rows] == me, ep.b[rows], ep.a[rows])

@@ -139,6 +139,8 @@ class Agent:
         self.tel_seq = 0
         self.request_failed = ""
         self.link = None
+        self.coast_base_s = -1.0  # published as coast_s once the autopilot is read (-1: not)
+        self.turn_s = 0.0  # how long of a coast the vehicle keeps turning (_coast_base)
         self.mesh: ZenohMesh | None = None
         self.recorder: recording.Writer | None = None
         self._sync_stop = threading.Event()
@@ -213,13 +215,18 @@ class Agent:
             mesh.watch_alive(keys.alive(self.name, "target"))
             mesh.subscribe(keys.command(self.name, self.i), impaired=False)
             mesh.subscribe(keys.command(self.name, "all"), impaired=False)
-            self.link = self._open_link()
+            try:
+                self.link = self._open_link()
+            except LinkError as exc:
+                log.error("agent %d: %s", self.i, exc)
+                return 1
             stack.callback(self._shutdown_vehicle)
             try:
                 self.link.connect(timeout_s=20.0)
             except LinkError as exc:
                 log.error("agent %d: %s", self.i, exc)
                 return 1
+            self.coast_base_s = self._coast_base()
             try:
                 for line in geofence.install(self.link, self.opt.scenario):
                     log.info("agent %d: %s", self.i, line)
@@ -235,6 +242,41 @@ class Agent:
             stack.callback(self._sync_stop.set)
             self._loop()
         return 0
+
+    def _intent(self, sp, age_s: float) -> tuple[float, float, float, float]:
+        """What the vehicle does if this process stops now, for the neighbours to coast it
+        (swarm.onboard.policy.coasted): the setpoint its autopilot holds (forward m/s, turn
+        rad/s, turning for how long, s) and for how long after the state's stamp, s."""
+        if self.coast_base_s < 0.0:
+            return 0.0, 0.0, 0.0, -1.0
+        coast = self.coast_base_s + max(0.0, age_s)
+        v, w = (sp.v_m_s, sp.w_rad_s) if sp.stream else (0.0, 0.0)
+        return v, w, min(self.turn_s, coast), coast
+
+    def _coast_base(self) -> float:
+        """How long the vehicle drives its last setpoint if this process stops (the autopilot's
+        setpoint-loss timeout plus the link's watchdog), s: the neighbours coast it that long
+        (swarm.onboard.policy.coasted). Read from the autopilot; its default if unreadable.
+        Also sets ``turn_s``: how long of it the vehicle keeps turning (a PX4 rover steers to
+        the bearing it was sent, w / RO_YAW_P ahead: 1 / RO_YAW_P s of the turn rate; others
+        hold the turn rate)."""
+        fl = self.link.flavour
+        try:
+            got = self.link.read_params([fl.setpoint_timeout_param], timeout_s=2.0)
+        except (LinkError, ValueError) as exc:
+            got = {}
+            log.warning("agent %d: %s unreadable (%s)", self.i, fl.setpoint_timeout_param, exc)
+        t = got.get(fl.setpoint_timeout_param, math.nan)
+        if not (math.isfinite(t) and t > 0.0):
+            log.warning("agent %d: %s not read: taking its default %g s", self.i,
+                        fl.setpoint_timeout_param, fl.setpoint_timeout_s)
+            t = fl.setpoint_timeout_s
+        coast = float(t) + self.link.watchdog_s
+        self.turn_s = coast
+        if fl.rover_steers_by_velocity and self.opt.scenario.vehicle.type == "rover":
+            yaw_p = getattr(self.link, "rover_yaw_p", fl.rover_yaw_p)
+            self.turn_s = 1.0 / yaw_p if yaw_p > 0 else coast
+        return coast
 
     def _shutdown_vehicle(self) -> None:
         if self.link is None:
@@ -406,7 +448,8 @@ class Agent:
             acc = st.h_acc_m if math.isfinite(st.h_acc_m) else 0.0
             self.mesh.put(keys.state(self.name, self.i), msg.encode(msg.AgentState(
                 msg.SCHEMA_VERSION, self.i, self.seq, inp.own.t_s, sp.x_m, sp.y_m, st.vx_m_s,
-                st.vy_m_s, st.heading_rad, res.telemetry.phase, st.z_m, acc)))
+                st.vy_m_s, st.heading_rad, res.telemetry.phase, st.z_m, acc,
+                *self._intent(sp, now - inp.own.t_s))))
         return res
 
     def _ack(self, commands, now: float, phase: str) -> None:

@@ -24,10 +24,11 @@ from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh
 
 REPEAT_S = 0.25
-# the start epoch's lead: arming and PX4's 1 s offboard prestream come first. Measured (SITL,
-# 2-core machine): a PX4 agent engages 1.1 s after the command when the machine is quiet, 2.1 s
-# when all 12 processes share one core; with 1.5 s the PX4 agents started late on a loaded
-# machine while ArduPilot and MAVSDK ones drove off at the start time
+# the start epoch's lead: arming and PX4's offboard prestream come first. Measured (SITL,
+# 2-core machine, with the 1 s prestream of then): a PX4 agent engages 1.1 s after the command
+# when the machine is quiet, 2.1 s when all 12 processes share one core; with 1.5 s the PX4
+# agents started late on a loaded machine while ArduPilot and MAVSDK ones drove off at the
+# start time
 START_LEAD_S = 2.5
 DISCOVER_S = 1.5  # with --swarm alone: how long to collect the liveliness tokens
 

@@ -133,7 +133,8 @@ def decode(samples: list[tuple[str, bytes]], alive: list[tuple[str, bool]], agen
         if isinstance(m, msg.AgentState) and m.agent in sources and m.agent != 0:
             counters.count(str(m.agent), m.seq)
             obs.append(Observation(m.agent, m.t_s, m.x_m, m.y_m, m.vx_m_s, m.vy_m_s,
-                                   m.mode not in DEPARTED, m.pos_std_m or math.nan))
+                                   m.mode not in DEPARTED, m.pos_std_m or math.nan,
+                                   m.heading_rad, *_intent(m)))
         elif isinstance(m, msg.TargetObs) and 0 in sources:
             counters.count("target", m.seq)
             obs.append(Observation(0, m.t_s, m.x_m, m.y_m, pos_std_m=m.pos_std_m or math.nan))
@@ -150,3 +151,10 @@ def decode(samples: list[tuple[str, bytes]], alive: list[tuple[str, bool]], agen
         if src is not None and src in sources:
             live.append(Liveliness(src, up))
     return Decoded(tuple(obs), tuple(live), action, epoch, tuple(commands))
+
+
+def _intent(m: msg.AgentState) -> tuple[float, float, float, float]:
+    """(cmd_v, cmd_w, turn_s, coast_s) of a state; NaN for a sender that does not say."""
+    if m.coast_s < 0.0:
+        return (math.nan,) * 4
+    return m.cmd_v_m_s, m.cmd_w_rad_s, m.turn_s, m.coast_s

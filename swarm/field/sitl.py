@@ -32,7 +32,7 @@ import msgspec
 import numpy as np
 
 from swarm.config import Scenario, load_scenario
-from swarm.core.geometry import edge_lengths
+from swarm.core.geometry import edge_lengths, turn_around_travel
 from swarm.errors import MessageError, SwarmError
 from swarm.field import command, faults, netns
 from swarm.field.faults import Fault
@@ -49,15 +49,45 @@ END_TIMEOUT_S = 90.0  # land / stop: every vehicle disarmed on the ground within
 START_REPEAT_S = 5.0  # a fault plan's operator start, put again for as long as `swarm command`
 
 
+PORT_FLOOR = 20000  # free_ports draws from [PORT_FLOOR, the kernel's ephemeral range)
+
+
+def _ephemeral_low() -> int:
+    """The lowest port the kernel hands out by itself (ip_local_port_range; 32768 if unread)."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_ports(kind: int, k: int) -> list[int]:
     """k distinct free ports on 127.0.0.1, found by holding k sockets bound at once (ports
     asked for one at a time can repeat: the kernel may hand a released port out again, and
     two UDP sockets with SO_REUSEADDR on one port split its datagrams: found when agent 2 lost
-    its autopilot for 40 s to the tracker's control socket)."""
-    socks = [socket.socket(socket.AF_INET, kind) for _ in range(k)]
+    its autopilot for 40 s to the tracker's control socket). Drawn below the kernel's
+    ephemeral range, so that no socket bound to port 0 (every udpout link of a run) can take
+    one between here and its process binding it (found: an agent's udpin "address already in
+    use" in a full test run); from the kernel if that fails."""
+    import random
+
+    socks: list[socket.socket] = []
     try:
-        for s in socks:
+        low = _ephemeral_low()
+        pool = random.sample(range(PORT_FLOOR, low), min(max(low - PORT_FLOOR, 0), 64 * k))
+        for port in pool:
+            if len(socks) == k:
+                break
+            s = socket.socket(socket.AF_INET, kind)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                s.close()
+                continue
+            socks.append(s)
+        while len(socks) < k:  # the low range is full or too small: the kernel's choice
+            s = socket.socket(socket.AF_INET, kind)
             s.bind(("127.0.0.1", 0))
+            socks.append(s)
         return [s.getsockname()[1] for s in socks]
     finally:
         for s in socks:
@@ -596,7 +626,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                 return _interrupted_summary(out, procs)
             say(f"swarm up; watch it with: "
                 f"{monitor_command(specs.config, specs.recorder, bool(opt.bundles))}")
-            # arming and the 1 s prestream come first; copters climb to their layers before
+            # arming and the prestream come first; copters climb to their layers before
             # the target starts moving (scenario time 0)
             epoch = time.time() + command.START_LEAD_S + takeoff_allowance_s(sc)
             if opt.start:
@@ -779,7 +809,9 @@ def _altitudes(sc: Scenario, tr: list[dict], start_s: float) -> dict[str, Any]:
     return out
 
 
-DRIVING = frozenset({"starting", "running"})  # phases in which an agent drives its vehicle
+# the phase in which an agent steers its vehicle: while STARTING (again) it streams zero
+# setpoints and engages, the vehicle stands where it is
+DRIVING = frozenset({"running"})
 
 
 def _newest(ts: np.ndarray, flags: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -797,9 +829,9 @@ def _released(model, states: dict[int, list[dict]], t: np.ndarray, epoch: float,
     when first): ``released`` (K, M): one end's agent had published a phase that left the
     formation (the agents release these edges too: no upper limit then, the lower one still
     holds); ``nobody`` (K, M): target edges whose agent had been running and no longer drives
-    its vehicle (handed off, holding, restarted idle), had left the mesh (killed), or had
-    published no state for stale_after_s (frozen, its loop stalled: its neighbours see it so
-    at once, its liveliness only after the lease): the
+    its vehicle (handed off, holding, restarted idle, engaging again), had left the mesh
+    (killed), or had published no state for stale_after_s (frozen, its loop stalled: its
+    neighbours see it so at once, its liveliness only after the lease): the
     target is nobody's to steer and that vehicle no agent's (its autopilot holds it where it
     is), so neither limit is the swarm's (found: a target driving onto a vehicle its pilot had
     taken over, 0.794 m against 0.8; a restarted agent, idle, whose vehicle the target left
@@ -846,6 +878,19 @@ def _released(model, states: dict[int, list[dict]], t: np.ndarray, epoch: float,
                 if mask[:, e].any()}
 
     return rel, first(rel), nobody, first(nobody)
+
+
+def _handed_back(model, nobody: np.ndarray, d: np.ndarray, v0: np.ndarray,
+                 max_turn_rate_rad_s: float) -> np.ndarray:
+    """``nobody`` (K, M) carried on until each edge is back inside the room the safety filter
+    keeps on a target edge: the target's travel (v0 (K, 2), m/s) while a forward-only vehicle
+    turns around (controller rule 5). A target edge handed back to its agent (its vehicle
+    undriven, unheard or its target unseen, then driven again) nearer a limit than that cannot
+    be kept by a vehicle that stood facing away (found: vehicle 4 unfrozen at 14.0 m facing away
+    from a target leaving at 1.5 m/s, its ArduPilot having driven the last setpoint, a full
+    turn, for GUID_TIMEOUT: 4_0 at 15.015 m 0.8 s later)."""
+    room = turn_around_travel(np.hypot(v0[:, 0], v0[:, 1]), max_turn_rate_rad_s)[:, None]
+    return _until_inside(nobody, (d > model.d_min + room) & (d < model.d_max - room))
 
 
 def _until_inside(mask: np.ndarray, inside: np.ndarray) -> np.ndarray:
@@ -929,7 +974,7 @@ def summarize_sitl(model, sc: Scenario, tracks: dict[int, Track], epoch: float, 
     # an edge handed back to the swarm beyond its limit is the swarm's again once it is back
     # inside (controller rule 12 drives it there): the agent cannot undo the gap at once
     released = _until_inside(released, d < model.d_max)
-    nobody = _until_inside(nobody, (d > model.d_min) & (d < model.d_max))
+    nobody = _handed_back(model, nobody, d, v0, sc.vehicle.max_turn_rate_rad_s)
     fence_report = _fence_report(sc, model, t, p, p0, released, released_at)
     checks = Checks()
     checks.update(t, d, funnel_margin(model, t, d), np.where(nobody, -np.inf, model.d_min),

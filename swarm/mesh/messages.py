@@ -32,6 +32,14 @@ class AgentState(msgspec.Struct, tag="state"):
     mode: str  # the agent's phase: idle, starting, taking_off, running, holding, ...
     z_m: float = 0.0  # height above home, up (copters)
     pos_std_m: float = 0.0  # the sender's GNSS accuracy (per-axis 1-sigma), m; 0 = not known
+    # what this vehicle does if nothing more is heard from its agent: its autopilot drives the
+    # last setpoint (forward m/s, turn rad/s CCW, turning for turn_s of it) for coast_s after
+    # t_s (its setpoint timeout, the link's watchdog, the report's age), then stops;
+    # coast_s -1 = not said (a sender from before these fields)
+    cmd_v_m_s: float = 0.0
+    cmd_w_rad_s: float = 0.0
+    turn_s: float = 0.0
+    coast_s: float = -1.0
 
 
 class TargetObs(msgspec.Struct, tag="target"):
@@ -148,10 +156,11 @@ def validate(msg: Message) -> Message:
         raise MessageError(f"schema version {msg.version}, expected {SCHEMA_VERSION}")
     if isinstance(msg, AgentState):
         if not _finite(msg.t_s, msg.x_m, msg.y_m, msg.vx_m_s, msg.vy_m_s, msg.heading_rad,
-                       msg.z_m, msg.pos_std_m) or msg.pos_std_m < 0:
+                       msg.z_m, msg.pos_std_m, msg.cmd_v_m_s, msg.cmd_w_rad_s, msg.turn_s,
+                       msg.coast_s) or msg.pos_std_m < 0:
             raise MessageError(f"state of agent {msg.agent}: non-finite value")
         if max(abs(msg.x_m), abs(msg.y_m)) > MAX_ABS_POSITION_M or \
-                math.hypot(msg.vx_m_s, msg.vy_m_s) > MAX_SPEED_M_S:
+                max(math.hypot(msg.vx_m_s, msg.vy_m_s), abs(msg.cmd_v_m_s)) > MAX_SPEED_M_S:
             raise MessageError(f"state of agent {msg.agent}: implausible position or speed")
     elif isinstance(msg, TargetObs):
         if not _finite(msg.t_s, msg.x_m, msg.y_m, msg.pos_std_m) or msg.pos_std_m < 0:

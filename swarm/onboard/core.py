@@ -48,6 +48,11 @@ ALTITUDE_GAIN = 1.0  # 1/s: a copter's climb rate toward its layer (limited by m
 TARGET_NOISE = dict(q=1.0, r_pos=0.1, r_vel=0.1, init_vel_std=3.0)
 # s: a start's common start time further ahead than this is not waited for (a wrong clock)
 MAX_START_WAIT_S = 10.0
+# an unheard neighbour drives on (policy.coasted) for what its newest state says, before its
+# first state for the longest setpoint-loss timeout a preflight lets through (ArduPilot's
+# GUID_TIMEOUT <= 3 s), and never longer than MAX_COAST_S whatever a state says
+DEFAULT_COAST_S = 3.0
+MAX_COAST_S = 5.0
 
 
 @dataclass
@@ -80,6 +85,9 @@ class BatchInputs:
     fix_type: np.ndarray | None = None  # (K,) own GNSS fix type (-1 / None: not reported)
     own_acc: np.ndarray | None = None  # (K,) own reported accuracy, m (NaN / None: not reported)
     obs_std: np.ndarray | None = None  # (J,) the sender's reported accuracy, m (NaN: none)
+    # (J, 5) what the sender's vehicle does unheard (policy.coasted): heading rad, setpoint
+    # forward m/s, turn rad/s, turning s, coast s (NaN: not said)
+    obs_intent: np.ndarray | None = None
     start_epoch: np.ndarray | None = None  # (K,) with a START: the common start time, s
 
 
@@ -172,6 +180,13 @@ class BatchCore:
                                   noise["init_vel_std"])
         self.left = np.zeros(T, dtype=bool)
         self.departed = np.zeros(T, dtype=bool)  # the neighbour left the formation
+        # what each unheard vehicle does (policy.coasted), from its newest state: heading,
+        # setpoint forward speed, turn rate, turning time, coast time (the longest setpoint
+        # timeout a preflight lets through while a sender does not say)
+        self.intent = np.full((T, 5), np.nan)
+        self.intent[:, 4] = DEFAULT_COAST_S
+        self._intent_t = np.full(T, -np.inf)
+        self.track_amax = np.array(amax)[self.track_owner]
         b_edges = b.edges
         self._edge_a, self._edge_b = b_edges.a, b_edges.b
         self.phase = np.full(self.K, Phase.IDLE, dtype=np.int8)
@@ -216,7 +231,7 @@ class BatchCore:
         hold = policy.hold_causes(np.where(self.track_coll_only, TrackState.FRESH, states),
                                   self.track_is_target, self.track_owner, K)
         heading = self._own_now(inp, now_k)
-        P, Pd = self._vertices(inp, states, now_t, now_k)
+        P, Pd, lone = self._vertices(inp, states, now_t, now_k)
         hold = np.where((hold == policy.HOLD_NONE) & (own_fix != ownfix.OK),
                         policy.HOLD_OWN_FIX, hold).astype(np.int8)
         hold = self._fence_target(P, hold)
@@ -230,7 +245,7 @@ class BatchCore:
         rv[self.track_vertex] = self.departed
         released = rv[self._edge_a] | rv[self._edge_b]
         with np.errstate(all="ignore"):
-            out = self.controller.step_arrays(P, Pd, heading, self._a0, active, released)
+            out = self.controller.step_arrays(P, Pd, heading, self._a0, active, released, lone)
         held = running & ~active
         # rule 9: a holding agent that still knows where it is gives way to the target: held
         # for the fence, or dead-reckoning through a GNSS glitch (found: standing still for a
@@ -316,12 +331,27 @@ class BatchCore:
                 std = np.asarray(inp.obs_std, dtype=float)
                 ok = np.isfinite(std)
                 self.tracks.r_pos[k[ok]] = np.maximum(std[ok], self.r_floor[k[ok]])
+            if inp.obs_intent is not None:
+                self._take_intent(k, t, np.asarray(inp.obs_intent, dtype=float))
             for r in range(int(rank.max()) + 1):
                 j = rank == r
                 self.tracks.add(k[j], t[j], inp.obs_z[j], inp.obs_has_vel[j])
                 self.departed[k[j]] = ~formation[j]  # the newest message says
         self.left[np.asarray(inp.joined, dtype=np.intp)] = False
         self.left[np.asarray(inp.left, dtype=np.intp)] = True
+
+    def _take_intent(self, k: np.ndarray, t: np.ndarray, intent: np.ndarray) -> None:
+        """The newest state's word on what each track's vehicle does unheard (a late state
+        does not overwrite a newer one); coast times capped at MAX_COAST_S."""
+        for j in np.argsort(t, kind="stable"):  # in time order: the newest last
+            if t[j] >= self._intent_t[k[j]]:
+                row = intent[j].copy()
+                if not (np.isfinite(row[4]) and row[4] >= 0.0):
+                    row[1:4] = np.nan
+                    row[4] = DEFAULT_COAST_S
+                row[4] = min(row[4], MAX_COAST_S)
+                self.intent[k[j]] = row
+                self._intent_t[k[j]] = t[j]
 
     def _own_now(self, inp: BatchInputs, now: np.ndarray) -> np.ndarray:
         """The own heading (K,) carried from its report's stamp to ``now`` with the turn rate
@@ -345,22 +375,29 @@ class BatchCore:
         return h + self._head_w * np.clip(age, 0.0, OWN_STALE_S)
 
     def _vertices(self, inp: BatchInputs, states: np.ndarray, now_t: np.ndarray,
-                  now: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                  now: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The controller's vertex arrays: own positions (carried to now) and the policy's
-        estimates."""
+        estimates, and (V,) the vertices coasted (unheard: they avoid nobody)."""
         b = self.batch
-        pos, vel, _ = self.tracks.estimate(now_t)
-        still = policy.kept_still(states, self.track_is_target)
-        last, _ = self.tracks.last_seen()
-        pos = np.where(still[:, None], last, pos)
-        vel = np.where(still[:, None], 0.0, vel)
+        tr = self.tracks
+        pos, vel, _ = tr.estimate(now_t)
+        age = tr.age(now_t)
+        still = np.flatnonzero(policy.coasting(states, self.track_is_target, age))
+        if still.size:
+            it = self.intent[still]
+            with np.errstate(invalid="ignore"):
+                pos[still], vel[still] = policy.coasted(
+                    tr.x[still, :, 0], tr.x[still, :, 1], it[:, 0], it[:, 1], it[:, 2],
+                    it[:, 3], it[:, 4], self.track_amax[still], age[still])
         P = np.empty((b.n_vertices, 2))
         Pd = np.zeros((b.n_vertices, 2))
         # the trusted own position (ownfix), carried to now like the estimates
         P[b.self_idx] = self.own.at(now, OWN_STALE_S) if inp.own_age is not None else self.own.xy
         P[self.track_vertex] = pos
         Pd[self.track_vertex] = vel
-        return P, Pd
+        lone = np.zeros(b.n_vertices, dtype=bool)
+        lone[self.track_vertex[still]] = True
+        return P, Pd, lone
 
 
 # ---------------------------------------------------------------- one agent
@@ -466,6 +503,8 @@ class OnboardCore:
             fix_type=np.array([own.fix_type if own else -1]),
             own_acc=np.array([own.pos_std_m if own else nan]),
             obs_std=np.array([o.pos_std_m for o in obs], dtype=float),
+            obs_intent=np.array([(o.heading_rad, o.cmd_v_m_s, o.cmd_w_rad_s, o.turn_s,
+                                  o.coast_s) for o in obs], dtype=float).reshape(-1, 5),
             start_epoch=np.array([inp.start_epoch_s]))
         prev = self.last
         out = bc.step(bi)
@@ -562,7 +601,7 @@ class OnboardCore:
         if int(out.hold[0]) == policy.HOLD_NONE and bc.controller.fence_limited[0]:
             parts.append("at the geofence: speed limited to stay inside")
         if int(out.hold[0]) == policy.HOLD_NONE:
-            parts = [p + ", kept at its last position" for p in parts]
+            parts = [p + ", coasted on its last setpoint to a stop" for p in parts]
             return "; ".join([ctl.Reason(int(out.reason[0])).name.lower()] + parts + gone)
         return "holding: " + "; ".join(parts + gone)
 

@@ -97,6 +97,15 @@ class Observation:
     vy_m_s: float = math.nan
     formation: bool = True  # False: the neighbour left the formation (its edges are released)
     pos_std_m: float = math.nan  # the sender's reported position accuracy, m (NaN: none)
+    # what the sender's vehicle does if nothing more is heard from it (policy.coasted): its
+    # heading then, rad; the setpoint its autopilot holds (forward m/s, turn rad/s, for how
+    # long of the coast it keeps turning, s); how long after t_s it drives that (its
+    # autopilot's setpoint timeout and its link's), s. NaN: not said
+    heading_rad: float = math.nan
+    cmd_v_m_s: float = math.nan
+    cmd_w_rad_s: float = math.nan
+    turn_s: float = math.nan
+    coast_s: float = math.nan
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,11 @@ STREAM_RETRY_S = 1.0  # no telemetry this long while heartbeats arrive: request 
 COMMAND_TIMEOUT_S = 0.5
 COMMAND_RETRIES = 3
 ZERO_SETPOINTS = 2  # sent when the setpoint watchdog trips (one may be lost on the link)
+# PX4 takes OFFBOARD once a setpoint arrived within COM_OF_LOSS_T (commander's
+# HealthAndArmingChecks/checks/offboardCheck.cpp: offboard_control_mode recent); 0.3 s is six
+# setpoints at 20 Hz, room for lost ones. It was 1 s: a vehicle re-engaged 13 m from a target
+# driving away stood that long and the edge broke 15 m (chaos run, 1_0 at 15.0005 m)
+PRESTREAM_S = 0.3
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                     4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 
@@ -57,9 +62,13 @@ class MavlinkHub:
                  signing_key: bytes | None = None, tlog: str | None = None,
                  gcs: str | None = None) -> None:
         self.url = url
-        self.conn = mavutil.mavlink_connection(url, baud=baud, source_system=source_system,
-                                               source_component=fl.MAV_COMP_ID_ONBOARD_COMPUTER,
-                                               autoreconnect=True)
+        try:
+            self.conn = mavutil.mavlink_connection(
+                url, baud=baud, source_system=source_system,
+                source_component=fl.MAV_COMP_ID_ONBOARD_COMPUTER, autoreconnect=True)
+        except OSError as exc:  # a port in use, a serial device missing: say which
+            raise LinkError(f"cannot open the autopilot link {url}: {exc.strerror or exc}") \
+                from None
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self._links: dict[int, MavlinkLink] = {}
@@ -483,7 +492,7 @@ class MavlinkLink:
         target = self.flavour.modes[mode]
         self._expect(lambda: self._custom_mode == target, f"mode {mode}", timeout_s)
 
-    def start_guided(self, timeout_s: float = 5.0, prestream_s: float = 1.0) -> None:
+    def start_guided(self, timeout_s: float = 5.0, prestream_s: float = PRESTREAM_S) -> None:
         """Stream zero setpoints for prestream_s (PX4 needs it), then enter OFFBOARD/GUIDED."""
         if self.flavour is None:
             raise LinkError(f"system {self.sysid}: not connected")

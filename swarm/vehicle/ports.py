@@ -46,6 +46,7 @@ class VehicleLink(Protocol):
     """
 
     flavour: Flavour | None
+    watchdog_s: float  # the last setpoint is streamed this long without a new one, s
 
     def connect(self, timeout_s: float = 10.0) -> None: ...
     def state(self) -> VehicleState | None: ...

@@ -297,3 +297,85 @@ def test_the_heading_feed_forward_is_the_rate_of_the_sent_command(paper_model):
     du = b._command_rate(np.array([[np.nan, 0.0], [0.0, 1.0]]), act)
     assert np.all(np.isfinite(du))
     assert np.all(b._command_rate(u, act)[0] == 0.0)
+
+
+def _target_run_off_case(paper_model, gap: float):
+    """Agent 1 with its target edge at its limit and the target driving straight ahead, away
+    from it at 1.5 m/s, and another vehicle ``gap`` beyond the collision distance straight
+    ahead: nothing keeps every limit (the edge grows standing still, the other is in the way)."""
+    m = paper_model
+    b, P, Pd, first_other = _one_with_others(m, 0)
+    t = first_other - 1
+    theta = np.array([0.0])
+    P[0] = (0.0, 0.0)
+    for k in range(1, t):  # the neighbours to the side, well inside their limits
+        P[k] = (0.0, 3.0 * k)
+    P[t] = (b.b.d_max[b.b.is_target_edge][0] - 0.02, 0.0)
+    Pd[t] = (1.5, 0.0)
+    P[first_other] = (m.collision_lo_m + gap, 0.0)
+    return b, P, Pd, theta
+
+
+def test_with_nothing_safe_no_collision_is_traded_for_a_stretched_edge(paper_model, monkeypatch):
+    """Rule 5's fallback: the best worst-case margin among the speeds that keep every lower
+    limit with room to stop. Found in a chaos run: ranked with the edge's upper margin, the
+    fallback drove at 3 m/s into a vehicle its pilot had stopped (0.04 m)."""
+    gap = 0.6
+    b, P, Pd, theta = _target_run_off_case(paper_model, gap)
+    out = b.step_arrays(P, Pd, theta, np.zeros((1, 2)))
+    assert out.reason[0] in (ctl.Reason.NO_SAFE_SPEED, ctl.Reason.BEYOND_LIMITS)
+    v = out.v[0]
+    assert v * LIMITS.horizon_s + v**2 / (2 * 3.0) <= gap  # it can still stop short
+    monkeypatch.setattr(ctl, "LOWER_PENALTY_M", 0.0)  # without the rule: it drives on
+    b2, P2, Pd2, _ = _target_run_off_case(paper_model, gap)
+    v2 = b2.step_arrays(P2, Pd2, theta, np.zeros((1, 2))).v[0]
+    assert v2 * LIMITS.horizon_s + v2**2 / (2 * 3.0) > gap
+
+
+def test_an_unheard_vehicle_is_kept_off_with_its_own_motion(paper_model):
+    """A vehicle that does not avoid anyone (unheard, coasted on its last setpoint) is kept off
+    with its predicted motion over the proof horizon; a heard one is taken to do its share."""
+    m = paper_model
+    theta = np.array([m.theta_init[0]])
+    ahead = np.array([math.cos(theta[0]), math.sin(theta[0])])
+    gap, closing = 1.0, 7.0  # m beyond the collision distance; m/s toward the agent
+    b, P, Pd, first_other = _one_with_others(m, 0)
+    P[first_other] = P[0] + ahead * (m.collision_lo_m + gap)
+    Pd[first_other] = -closing * ahead
+    h, a = LIMITS.horizon_s, 3.0
+
+    def left(v: float) -> float:  # the gap after the horizon (both moving) and the own stop
+        return gap - closing * h - (v * h + v**2 / (2 * a))
+
+    heard = b.step_arrays(P, Pd, theta, np.zeros((1, 2)))
+    assert left(heard.v[0]) < ctl.SAFETY_FLOOR_M  # it counts on the other braking too
+    lone = np.zeros(b.b.n_vertices, dtype=bool)
+    lone[first_other] = True
+    b2, _, _, _ = _one_with_others(m, 0)
+    unheard = b2.step_arrays(P, Pd, theta, np.zeros((1, 2)), lone=lone)
+    assert left(unheard.v[0]) >= ctl.SAFETY_FLOOR_M - 0.05  # the arc bends: 4 points checked
+    assert unheard.v[0] < heard.v[0]
+
+
+def test_an_unheard_neighbour_spans_no_triangle(paper_model):
+    """Rule 11 does not bind to the line through a neighbour that is coasted (a guess)."""
+    from swarm.core.geometry import arc_integrals
+
+    m = paper_model
+    v = m.local_view(0)
+    b = ctl.BatchController(ctl.make_batch([v], m.d_min, m.d_max, m.scenario.control.mu_m,
+                                           p_star=m.p_star), LIMITS)
+    sgn = ctl.side(m.p_star[-1], m.p_star[v.neighbours[0]], m.p_star[0])
+    P = np.zeros((b.b.n_vertices, 2))
+    P[1] = (5.0, 0.0)
+    P[0] = (2.5, sgn * (ctl.ORIENT_FLOOR_M + 1.0))
+    theta = np.array([-sgn * math.pi / 2])  # heading for the line
+    frac = np.arange(1, ctl.N_ARC_POINTS + 1) / ctl.N_ARC_POINTS * LIMITS.dt_s
+    ix, iy = arc_integrals(theta, np.zeros(1), frac)
+    cand = np.linspace(0.0, 3.0, 13)[None, :]
+    ok, _ = b._orientation_ok(P, np.zeros_like(P), ix, iy, cand, theta, np.zeros(1), frac)
+    assert not ok[0].all()
+    b._lone = np.zeros(b.b.n_vertices, dtype=bool)
+    b._lone[1] = True
+    ok, worst = b._orientation_ok(P, np.zeros_like(P), ix, iy, cand, theta, np.zeros(1), frac)
+    assert ok[0].all() and np.isinf(worst[0]).all()

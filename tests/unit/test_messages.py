@@ -26,6 +26,9 @@ def test_round_trip():
     (m.encode(state(version=2)), "schema version 2"),
     (m.encode(state(x_m=math.nan)), "non-finite"),
     (m.encode(state(vx_m_s=1e4)), "implausible"),
+    (m.encode(state(coast_s=math.nan)), "non-finite"),
+    (m.encode(state(cmd_w_rad_s=math.inf)), "non-finite"),
+    (m.encode(state(cmd_v_m_s=1e4)), "implausible"),
     (m.encode(m.Command(1, 1, 2.0, "jump")), "not one of"),
     (m.encode(m.TargetObs(1, 1, math.inf, 0.0, 0.0)), "non-finite"),
 ])
@@ -41,3 +44,20 @@ def test_keys():
     assert keys.agent_of("swarm/s/agent/12/telemetry") == 12
     with pytest.raises(ValueError):
         keys.state("a/b", 1)
+
+
+def test_a_state_says_what_its_vehicle_does_unheard():
+    """The setpoint its autopilot holds and for how long reach the core's observation; a sender
+    that does not say (coast_s -1, an older agent) gives NaN, and the core its defaults."""
+    from swarm.field import inbox
+
+    said = state(cmd_v_m_s=1.2, cmd_w_rad_s=-0.5, turn_s=0.5, coast_s=1.15)
+    old = state()
+    got = []
+    for s in (said, old):
+        d = inbox.decode([(keys.state("s", 2), m.encode(s))], [], 1, {2}, inbox.Counters())
+        got.append(d.observations[0])
+    o = got[0]
+    assert (o.heading_rad, o.cmd_v_m_s, o.cmd_w_rad_s, o.turn_s, o.coast_s) == \
+        (0.3, 1.2, -0.5, 0.5, 1.15)
+    assert math.isnan(got[1].coast_s) and math.isnan(got[1].cmd_v_m_s)

@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as hs
 
 from swarm.config import VehicleConfig, load_scenario
 from swarm.onboard import core as onboard_core
@@ -121,7 +123,70 @@ def test_policy_known_values():
     owner = np.array([0, 0, 0, 1, 1])
     assert list(policy.hold_causes(st, is_t, owner, 2)) == [policy.HOLD_TARGET_LOST,
                                                             policy.HOLD_NEVER_SEEN]
-    assert list(policy.kept_still(st, is_t)) == [False, True, False, False, False]
+    age = np.array([0.1, 2.0, 0.1, np.inf, 0.5])
+    assert list(policy.coasting(st, is_t, age)) == [False, True, False, False, False]
+    # a neighbour without a state for COAST_AFTER_S is coasted before it is stale
+    age[0] = policy.COAST_AFTER_S + 0.01
+    assert list(policy.coasting(st, is_t, age)) == [True, True, False, False, False]
+
+
+def _coast(xy, v, age, coast, a=2.0, heading=np.nan, v_cmd=np.nan, w_cmd=np.nan, turn=np.nan):
+    n = len(xy)
+    f = lambda x: np.broadcast_to(np.asarray(x, dtype=float), (n,))  # noqa: E731
+    return policy.coasted(np.asarray(xy, float), np.asarray(v, float), f(heading), f(v_cmd),
+                          f(w_cmd), f(turn), f(coast), f(a), f(age))
+
+
+def test_coasted_known_values():
+    """Its setpoint for the coast time, then braking to a stop along its heading."""
+    # nothing said: on at its own speed along its velocity, then braking
+    p, w = _coast([[1.0, 2.0], [0.0, 0.0], [5.0, 5.0]], [[3.0, 4.0], [2.0, 0.0], [0.0, 0.0]],
+                  [0.5, 10.0, 7.0], [1.0, 1.0, 3.0])
+    np.testing.assert_allclose(p[0], [1.0 + 1.5, 2.0 + 2.0])  # 2.5 m along (0.6, 0.8)
+    np.testing.assert_allclose(w[0], [3.0, 4.0])
+    np.testing.assert_allclose(p[1], [2.0 + 1.0, 0.0])  # 1 s at 2 m/s + 2^2 / (2 * 2)
+    np.testing.assert_allclose(w[1], [0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(p[2], [5.0, 5.0])
+    # half-way through braking: 5 m/s for 1 s, then 1 s at 2 m/s^2 (5 - 1 = 4 m), at 3 m/s
+    p, w = _coast([[1.0, 2.0]], [[3.0, 4.0]], [2.0], [1.0])
+    np.testing.assert_allclose(p[0], np.array([1.0, 2.0]) + np.array([0.6, 0.8]) * 9.0)
+    np.testing.assert_allclose(w[0], [1.8, 2.4])
+    # its setpoint slower than it moves (it was braking when its agent froze): 2 m/s to 1 m/s
+    # at 2 m/s^2 takes 0.5 s (0.75 m), then 1 m/s for 1.5 s, then 0.25 m to a stop
+    p, _ = _coast([[0.0, 0.0]], [[2.0, 0.0]], [5.0], [2.0], v_cmd=1.0)
+    np.testing.assert_allclose(p[0], [0.75 + 1.5 + 0.25, 0.0], atol=1e-12)
+    # no coast time (NaN): braking at once; a garbled age is none
+    p, _ = _coast([[0.0, 0.0]], [[2.0, 0.0]], [np.nan], [np.nan])
+    np.testing.assert_allclose(p[0], [0.0, 0.0])
+
+
+def test_coasted_turning_follows_the_arc_it_was_sent():
+    """An ArduPilot rover holds its turn rate: a circle of radius v / w; a PX4 rover turns only
+    for the turning time, then drives straight."""
+    v, w = 1.0, np.pi / 2  # radius 2 / pi, a full circle in 4 s
+    p, vel = _coast([[0.0, 0.0]], [[1.0, 0.0]], [4.0], [4.0], a=1e6, heading=0.0,
+                    v_cmd=v, w_cmd=w, turn=4.0)
+    np.testing.assert_allclose(p[0], [0.0, 0.0], atol=2e-3)  # back where it started
+    np.testing.assert_allclose(vel[0], [1.0, 0.0], atol=1e-9)
+    p, _ = _coast([[0.0, 0.0]], [[1.0, 0.0]], [1.0], [4.0], a=1e6, heading=0.0,
+                  v_cmd=v, w_cmd=w, turn=4.0)
+    r = v / w
+    np.testing.assert_allclose(p[0], [r, r], atol=2e-3)  # a quarter circle
+    p, vel = _coast([[0.0, 0.0]], [[1.0, 0.0]], [3.0], [4.0], a=1e6, heading=0.0,
+                    v_cmd=v, w_cmd=w, turn=1.0)
+    np.testing.assert_allclose(p[0], [r, r + 2.0], atol=2e-3)  # a quarter, then 2 m north
+    np.testing.assert_allclose(vel[0], [0.0, 1.0], atol=1e-9)
+
+
+@given(hs.floats(0.0, 5.0), hs.floats(0.0, 3.0), hs.floats(-1.5, 1.5), hs.floats(0.0, 5.0),
+       hs.floats(0.0, 10.0), hs.floats(0.5, 5.0))
+def test_coasted_never_goes_further_than_its_speed_allows(speed, v_cmd, w, coast, age, a):
+    """Distance covered <= max speed * time, and it ends at rest after the coast and a stop."""
+    p, vel = _coast([[0.0, 0.0]], [[speed, 0.0]], [age], [coast], a=a, heading=0.0,
+                    v_cmd=v_cmd, w_cmd=w, turn=coast)
+    assert np.hypot(*p[0]) <= max(speed, v_cmd) * age + 1e-9
+    if age > coast + max(speed, v_cmd) / a + 1e-9:
+        assert np.hypot(*vel[0]) < 1e-9
 
 
 # ---------------------------------------------------------------- one agent == the batch
@@ -279,24 +344,35 @@ def test_target_never_seen_or_stale_holds_with_a_zero_setpoint(core):
     assert "target estimate stale" in r.telemetry.reason and r.telemetry.status == "fallback"
 
 
-def test_a_neighbour_that_leaves_is_kept_still_and_the_agent_keeps_enclosing(core):
+def test_a_neighbour_that_leaves_is_coasted_to_a_stop_and_the_agent_keeps_enclosing(core):
     c, m = core
     own = _own(*m.p_init[1], m.theta_init[1])
     c.step(Inputs(0.0, own, _everyone(m, 0.0), action=Action.START))
-    moving = Observation(3, 0.05, *m.p_init[2], 1.0, 0.5)
+    # its vehicle drives its last setpoint 0.2 s more (its autopilot's timeout), then brakes
+    moving = Observation(3, 0.05, *m.p_init[2], 1.0, 0.5, coast_s=0.2)  # setpoint: not said
     c.step(Inputs(0.05, own, (moving,) + _everyone(m, 0.05, skip=(3,))))
     r = c.step(Inputs(0.10, own, _everyone(m, 0.10, skip=(3,)),
                       liveliness=(Liveliness(3, False),)))
-    assert "neighbour 3 left the mesh, kept at its last position" in r.telemetry.reason
+    assert "neighbour 3 left the mesh, coasted on its last setpoint to a stop" in r.telemetry.reason
     assert r.setpoint.v_m_s > 0.0
     t3 = next(t for t in r.telemetry.tracks if t.source == "3")
     assert t3.state == "left"
-    # the controller saw agent 3 where it last was, not extrapolated by its 1 m/s
-    P = c.batch.step(BatchInputs(
-        now=0.5, x=np.array([own.x_m]), y=np.array([own.y_m]), heading=np.array([0.0]),
-        armed=np.array([True]), guided=np.array([True]), link_ok=np.array([True]))).P
     k3 = c._track_of[3]
-    np.testing.assert_array_equal(P[c.batch.track_vertex[k3]], c.batch.tracks.x[k3, :, 0])
+    x3, v3 = c.batch.tracks.x[k3, :, 0], c.batch.tracks.x[k3, :, 1]
+    speed, a = float(np.hypot(*v3)), m.scenario.vehicle.max_accel_m_s2
+
+    def seen(now: float) -> np.ndarray:
+        return c.batch.step(BatchInputs(
+            now=now, x=np.array([own.x_m]), y=np.array([own.y_m]), heading=np.array([0.0]),
+            armed=np.array([True]), guided=np.array([True]),
+            link_ok=np.array([True]))).P[c.batch.track_vertex[k3]]
+
+    # 0.45 s after its newest state: 0.2 s on at its speed, then 0.25 s braking
+    s = speed * 0.45 - 0.5 * a * 0.25**2
+    np.testing.assert_allclose(seen(0.5), x3 + v3 / speed * s, atol=1e-12)
+    # long after: where it stopped, 0.2 s of speed plus its braking distance
+    stop = speed * 0.2 + speed**2 / (2 * a)
+    np.testing.assert_allclose(seen(5.0), x3 + v3 / speed * stop, atol=1e-12)
 
 
 def test_a_failed_start_returns_to_idle_and_a_lost_link_stops_streaming(core):
