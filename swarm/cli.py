@@ -75,19 +75,39 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _cmd_montecarlo(args: argparse.Namespace) -> int:
+    from swarm import campaign
     from swarm.sim import montecarlo
 
     if args.count < 1:
         raise ConfigError("--count", f"must be at least 1, got {args.count}")
+    if args.seed < 0:
+        raise ConfigError("--seed", f"must be >= 0, got {args.seed}")
+    if args.lazy:
+        p = campaign.write_lazy(Path(args.out), args.seed, args.count, args.duration)
+        print(f"wrote {p}: {args.count} scenarios, drawn where they run (swarm batch "
+              f"{args.out})")
+        return EXIT_OK
     paths = montecarlo.generate(args.count, args.seed, Path(args.out), args.duration)
     print(f"wrote {len(paths)} scenarios to {args.out}")
     return EXIT_OK
 
 
 def _cmd_batch(args: argparse.Namespace) -> int:
-    from swarm.sim import montecarlo
+    from swarm import campaign
 
-    rows = montecarlo.run_batch(Path(args.folder), args.mode, Path(args.out), args.jobs)
+    if args.chunk is not None and args.chunk < 1:
+        raise ConfigError("--chunk", f"must be at least 1, got {args.chunk}")
+    out = Path(args.out)
+    before = len(campaign.read_results(out / campaign.RESULTS))
+    if before:
+        sys.stderr.write(f"resuming: {before} already done in {out / campaign.RESULTS}\n")
+    rows, interrupted = campaign.run(Path(args.folder), args.mode, out, args.jobs,
+                                     args.scheduler, args.chunk, campaign.progress_bar)
+    sys.stderr.write("\n")
+    if interrupted:
+        sys.stderr.write(f"interrupted: {len(rows)} scenarios in {out / campaign.RESULTS}; run "
+                         f"the same command again to go on from there\n")
+        return EXIT_INTERRUPTED
     bad = [r for r in rows if not r.get("hard_constraints_ok")]
     return EXIT_OK if not bad else EXIT_NOGO
 
@@ -437,14 +457,23 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--seed", type=int, default=0, help="seed of the generator")
     mc.add_argument("--out", required=True, help="folder for the scenario files")
     mc.add_argument("--duration", type=float, default=60.0, help="each scenario's duration, s")
+    mc.add_argument("--lazy", action="store_true",
+                    help="write only campaign.toml: the workers draw each scenario (a 1e6 "
+                         "campaign without a million files)")
     mc.set_defaults(func=_cmd_montecarlo)
 
     bt = sub.add_parser("batch", help="run every scenario in a folder; results.jsonl + report")
-    bt.add_argument("folder", help="folder of scenario files (swarm montecarlo --out)")
+    bt.add_argument("folder", help="a campaign: folder of scenario files or a campaign.toml "
+                                   "(swarm montecarlo --out)")
     bt.add_argument("--mode", choices=("exact", "deployed"), default="deployed",
                     help="simulator: the paper's law, or every agent's onboard core")
     bt.add_argument("--out", required=True, help="folder for results.jsonl and the report")
-    bt.add_argument("--jobs", type=int, default=2, help="worker processes")
+    bt.add_argument("--jobs", type=int, default=2, help="worker processes (without --scheduler)")
+    bt.add_argument("--scheduler", metavar="ADDRESS",
+                    help="a Dask distributed scheduler (tcp://host:8786) whose workers run the "
+                         "chunks; default: this machine's processes")
+    bt.add_argument("--chunk", type=int,
+                    help="scenarios per task (default: 1 exact, 100 deployed)")
     bt.set_defaults(func=_cmd_batch)
 
     ag = sub.add_parser("agent", help="the onboard agent of one vehicle")

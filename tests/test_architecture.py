@@ -10,8 +10,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 IO_LIBS = {"zenoh", "pymavlink", "mavsdk", "matplotlib", "msgspec", "rich", "socket", "time",
            "datetime", "threading", "subprocess", "filterpy"}
-# the pure layers' exceptions: the one plotting module, the campaign runner's wall clock
-IO_ALLOWED = {"swarm.sim.plot": {"matplotlib"}, "swarm.sim.montecarlo": {"time"}}
+# the pure layers' exception: the one plotting module
+IO_ALLOWED = {"swarm.sim.plot": {"matplotlib"}}
 # what each pure layer may import from the package besides itself
 ALLOWED = {
     "swarm.core": {"swarm.core", "swarm.errors"},

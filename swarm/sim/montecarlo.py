@@ -1,19 +1,17 @@
-"""Random feasible scenarios (``swarm montecarlo``) and batch runs (``swarm batch``)."""
+"""Random feasible scenarios (``swarm montecarlo``) and a campaign's report (``swarm batch``,
+``swarm.campaign``)."""
 
 from __future__ import annotations
 
 import json
 import math
-import sys
-import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from swarm import check
-from swarm.config import load_scenario, parse_scenario
+from swarm.config import parse_scenario
 from swarm.core import formation
 from swarm.core.geometry import turn_around_travel
 from swarm.errors import ConfigError
@@ -54,8 +52,10 @@ def to_toml(doc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def draw_scenario(rng: np.random.Generator, name: str, duration: float = 60.0) -> dict[str, Any]:
-    """One random scenario document (not yet checked)."""
+def draw_scenario(rng: np.random.Generator, name: str, duration: float = 60.0,
+                  rate_hz: int | None = None) -> dict[str, Any]:
+    """One random scenario document (not yet checked); its control rate drawn too unless
+    given."""
     n = int(rng.integers(3, 11))
     while True:
         w = rng.uniform(0.4, 1.0, n)
@@ -69,7 +69,7 @@ def draw_scenario(rng: np.random.Generator, name: str, duration: float = 60.0) -
     ring = d_star[: n - 1]
     vmax = float(rng.uniform(1.5, 5.0))
     wmax = float(rng.uniform(60.0, 180.0))
-    rate = int(rng.choice(CONTROL_RATES_HZ))
+    rate = int(rng.choice(CONTROL_RATES_HZ)) if rate_hz is None else int(rate_hz)
     nmin = ring * rng.uniform(0.15, 0.45, n - 1)
     nmax = ring * rng.uniform(1.7, 2.6, n - 1)
     tmin = r * float(rng.uniform(0.1, 0.4))
@@ -127,116 +127,45 @@ def is_deployable(doc: dict[str, Any]) -> bool:
     return bool(np.all(margin0[tgt] > turn_room))
 
 
+MAX_DRAWS = 1000  # draws per scenario before it is given up (none deployable)
+
+
+def scenario_name(seed: int, k: int) -> str:
+    """The name of scenario k of the campaign ``seed`` (its file: name + .toml)."""
+    return f"mc-{seed}-{k:07d}"
+
+
+def rate_of(k: int) -> int:
+    """Scenario k's control rate, Hz: the rates in turn (stratified), so that a campaign can be
+    cut into batches of one rate without drawing a scenario."""
+    return CONTROL_RATES_HZ[k % len(CONTROL_RATES_HZ)]
+
+
+def draw_indexed(seed: int, k: int, duration: float = 60.0) -> dict[str, Any]:
+    """Scenario k of the campaign ``seed``: drawn from its own stream (seed, k) until one is
+    deployable, so that any scenario can be drawn alone, on any machine, in any order (a lazy
+    campaign), and is the same scenario that ``generate`` writes."""
+    if seed < 0 or k < 0:
+        raise ValueError(f"seed and index must be >= 0, got {seed} and {k}")
+    rng = np.random.default_rng([seed, k])
+    for _ in range(MAX_DRAWS):
+        doc = draw_scenario(rng, scenario_name(seed, k), duration, rate_of(k))
+        if is_deployable(doc):
+            return doc
+    raise ValueError(f"{scenario_name(seed, k)}: no deployable scenario in {MAX_DRAWS} draws")
+
+
 def generate(count: int, seed: int, out: Path, duration: float = 60.0) -> list[Path]:
-    """Write ``count`` deployable random scenarios as TOML into out; returns their paths."""
+    """Write scenarios 0 .. count-1 of the campaign ``seed`` as TOML into out; their paths."""
     out.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
     paths: list[Path] = []
-    tries = 0
-    while len(paths) < count:
-        tries += 1
-        doc = draw_scenario(rng, f"mc-{seed}-{len(paths):05d}", duration)
-        if not is_deployable(doc):
-            continue
+    for k in range(count):
+        doc = draw_indexed(seed, k, duration)
         p = out / f"{doc['name']}.toml"
-        p.write_text(f"# swarm montecarlo --seed {seed}, scenario {len(paths)}, draw {tries}\n"
-                     + to_toml(doc), encoding="utf-8")
+        p.write_text(f"# swarm montecarlo --seed {seed}, scenario {k}\n" + to_toml(doc),
+                     encoding="utf-8")
         paths.append(p)
     return paths
-
-
-def _summary_row(s: dict[str, Any], path: str, wall: float) -> dict[str, Any]:
-    s.pop("final_abs_distance_error_m", None)
-    s["file"] = Path(path).name
-    s["wall_s"] = wall
-    return s
-
-
-def _run_exact(path: str) -> list[dict[str, Any]]:
-    from swarm.sim import exact as sim
-    from swarm.sim import summary as results
-
-    t0 = time.perf_counter()
-    try:
-        s = results.summarize(sim.simulate_exact(build(load_scenario(path))))
-    except Exception as exc:  # one bad scenario must not stop the batch; it is reported
-        s = {"error": f"{type(exc).__name__}: {exc}", "completed": False, "converged": False,
-             "hard_constraints_ok": False}
-    return [_summary_row(s, path, time.perf_counter() - t0)]
-
-
-def _run_deployed_chunk(paths: list[str]) -> list[dict[str, Any]]:
-    """Scenarios of one control rate as one vectorised batch (swarm.deployed_sim)."""
-    from swarm.sim import deployed as deployed_sim
-    from swarm.sim import summary as results
-
-    t0 = time.perf_counter()
-    try:
-        models = [build(load_scenario(p)) for p in paths]
-        res = deployed_sim.simulate_deployed_many(models)
-    except Exception as exc:  # reported per file, the batch goes on
-        err = {"error": f"{type(exc).__name__}: {exc}", "completed": False,
-               "converged": False, "hard_constraints_ok": False}
-        return [_summary_row(dict(err), p, 0.0) for p in paths]
-    wall = (time.perf_counter() - t0) / len(paths)
-    return [_summary_row(results.summarize(r), p, wall) for r, p in zip(res, paths)]
-
-
-def _chunks(files: list[str], size: int) -> list[list[str]]:
-    by_rate: dict[float, list[str]] = {}
-    for f in files:
-        by_rate.setdefault(load_scenario(f).vehicle.control_rate_hz, []).append(f)
-    out = []
-    for group in by_rate.values():
-        out += [group[i:i + size] for i in range(0, len(group), size)]
-    return out
-
-
-def run_batch(folder: Path, mode: str, out: Path, jobs: int = 2,
-              chunk: int = 100) -> list[dict[str, Any]]:
-    """Run every *.toml in folder; writes OUT/results.jsonl, report.txt and report.png.
-
-    Deployed mode runs scenarios of the same control rate in vectorised chunks of ``chunk``;
-    ``wall_s`` of a row is then its share of its chunk's wall time.
-    """
-    files = sorted(str(p) for p in folder.glob("*.toml"))
-    if not files:
-        raise ConfigError(str(folder), "no *.toml scenario files in this folder")
-    out.mkdir(parents=True, exist_ok=True)
-    tasks = [[f] for f in files] if mode == "exact" else _chunks(files, chunk)
-    rows: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
-    with open(out / "results.jsonl", "w", encoding="utf-8") as fh, \
-            ProcessPoolExecutor(max_workers=jobs) as pool:
-        work = _run_exact_task if mode == "exact" else _run_deployed_chunk
-        for part in pool.map(work, tasks):
-            for s in part:
-                rows.append(s)
-                fh.write(json.dumps(s) + "\n")
-            fh.flush()
-            _progress(len(rows), len(files), time.perf_counter() - t0)
-    sys.stderr.write("\n")
-    rows.sort(key=lambda r: r["file"])
-    text = report_text(rows) + f"\n\nbatch wall time {time.perf_counter() - t0:.1f} s"
-    (out / "report.txt").write_text(text + "\n", encoding="utf-8")
-    from swarm.sim import plot
-
-    plot.campaign(rows, out / "report.png")
-    print(text)
-    return rows
-
-
-def _run_exact_task(task: list[str]) -> list[dict[str, Any]]:
-    return _run_exact(task[0])
-
-
-def _progress(done: int, total: int, elapsed: float) -> None:
-    width = 30
-    filled = int(width * done / total)
-    eta = elapsed / done * (total - done)
-    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
-                     f"{elapsed:6.1f}s elapsed, ~{eta:5.0f}s left")
-    sys.stderr.flush()
 
 
 def report_text(rows: list[dict[str, Any]]) -> str:

@@ -1,0 +1,18 @@
+"""results.jsonl as the campaign runner reads it back (swarm.campaign)."""
+
+from __future__ import annotations
+
+import pytest
+
+from swarm import campaign
+from swarm.errors import ConfigError
+
+
+def test_a_torn_last_row_is_cut_and_a_bad_row_before_it_is_an_error(tmp_path):
+    path = tmp_path / "results.jsonl"
+    path.write_text('{"file": "a.toml", "x": 1}\n{"file": "b.toml", "x"', encoding="utf-8")
+    assert [r["file"] for r in campaign.read_results(path)] == ["a.toml"]
+    assert path.read_text() == '{"file": "a.toml", "x": 1}\n'  # cut back to the whole row
+    path.write_text('{"file": "a.toml"}\ngarbage\n{"file": "c.toml"}\n', encoding="utf-8")
+    with pytest.raises(ConfigError, match="line 2 is not a result row"):
+        campaign.read_results(path)
