@@ -273,7 +273,7 @@ def _dask(mode: str, chunks: list[Chunk], address: str) -> Iterator[tuple[Chunk,
                                          "'swarm-enclose[cluster]'") from None
     try:
         client = Client(address, timeout=10)
-    except (OSError, TimeoutError) as exc:
+    except (OSError, TimeoutError, ValueError) as exc:
         raise ConfigError("--scheduler", f"no Dask scheduler at {address}: {exc}") from None
     try:
         futures = {client.submit(run_chunk, mode, c, pure=False): c for c in chunks}
