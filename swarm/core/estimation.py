@@ -156,10 +156,6 @@ class Tracks:
         std = np.where(ok[:, 0], np.sqrt(Pp[:, 0, 0] + Pp[:, 1, 0]), np.inf)
         return pos, vel, std
 
-    def last_seen(self) -> tuple[np.ndarray, np.ndarray]:
-        """Position (K, 2) of each track's newest posterior and its time (K,)."""
-        return np.where((self.n > 0)[:, None], self.x[..., 0], np.nan), self.t
-
     # -------------------------------------------------------------- measurements
     def add(self, idx: np.ndarray, t: np.ndarray, z: np.ndarray, has_vel: np.ndarray) -> None:
         """Apply one measurement to each track in ``idx`` (unique indices), stamped t (s).
