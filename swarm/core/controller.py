@@ -705,7 +705,7 @@ class BatchController:
                                       theta[own] + w[own] * dt, own, lo_ok, hi_ok)
         starts = self._owner_starts
         ok = np.logical_and.reduceat(ok_edge, starts, axis=0)  # (K, C); owners are contiguous
-        ok_c, worst_c = self._collision_ok(P, Pdot, ix, iy, cand, theta, w)
+        ok_c, worst_c = self._collision_ok(P, Pdot, ix, iy, cand, theta, w, frac)
         ok &= ok_c
         ok_o, worst_o = self._orientation_ok(P, Pdot, ix, iy, cand, theta, w, frac)
         ok &= ok_o
@@ -754,8 +754,8 @@ class BatchController:
 
 
     def _collision_ok(self, P: np.ndarray, Pdot: np.ndarray, ix: np.ndarray, iy: np.ndarray,
-                      cand: np.ndarray, theta: np.ndarray,
-                      w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                      cand: np.ndarray, theta: np.ndarray, w: np.ndarray,
+                      frac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rule 10: (K, C) candidates that keep every other vehicle (not a neighbour) at least
         its collision distance away, as an inter-agent d_min (own share of the margin, room to
         stop), and (K, C) the worst margin to those distances along the arc. The paper's limits
@@ -772,7 +772,6 @@ class BatchController:
         # ... unless it does not avoid us (unheard, coasted): then its motion counts, and the
         # whole margin is ours
         lone = self._lone[b.coll_b]
-        frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * self.lim.horizon_s
         r = r0[:, None, :] - np.where(lone[:, None, None],
                                       Pdot[b.coll_b][:, None, :] * frac[None, :, None], 0.0)
         Ix, Iy = ix[own], iy[own]  # (Mc, S)
