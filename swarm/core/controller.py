@@ -49,6 +49,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from swarm.core import fence, law
+from swarm.core.folds import finite_rows, max_last, min_last
 from swarm.core.geometry import arc_integrals, edge_lengths, turn_around_travel, wrap_angle
 
 GIVE_WAY_LANE_M = 2.5  # rule 9: within this of the target's line of motion, get off it
@@ -77,6 +78,9 @@ RESPONSE_S = 0.1  # s: a vehicle reaches a new speed command this much later (fi
 # setpoint until the link's watchdog sends zero (swarm.field.agent uses the same number), so the
 # safety filter proves each command for that long, not for one period (issue 13, overload)
 HOLD_PERIODS = 2
+# m: a limit row whose distance cannot come this close to its bounds at the fastest candidate
+# is safe for every candidate and not evaluated (far beyond the rounding of the arc's quadratic)
+CLEAR_M = 1e-4
 
 
 class Status(enum.IntEnum):
@@ -519,10 +523,10 @@ class BatchController:
         K = b.self_idx.size
         ep = b.edges
         reason = np.full(K, Reason.NONE, dtype=int)
-        finite_v = np.all(np.isfinite(P), axis=1) & np.all(np.isfinite(Pdot), axis=1)
+        finite_v = finite_rows(P) & finite_rows(Pdot)
         bad = ~np.isfinite(theta) | ~finite_v[b.self_idx]
         reason[bad] = Reason.INVALID_OWN_STATE
-        bad_t = ~finite_v[b.target_idx] | ~np.all(np.isfinite(a0), axis=1)
+        bad_t = ~finite_v[b.target_idx] | ~finite_rows(a0)
         reason[bad_t & ~bad] = Reason.INVALID_TARGET
         bad_edge = ~(finite_v[ep.a] & finite_v[ep.b])
         bad_n = np.bincount(b.owner, bad_edge, K) > 0
@@ -583,10 +587,10 @@ class BatchController:
         agents' memory advances (the others' commands are discarded)."""
         dt = self.lim.dt_s
         raw = (u_cmd - self.u_prev) / dt
-        fresh = np.all(np.isfinite(raw), axis=1, keepdims=True)
+        fresh = finite_rows(raw)[:, None]
         a = dt / (RATE_FILTER_S + dt)
         du = np.where(fresh, self.du_rate + a * (np.where(fresh, raw, 0.0) - self.du_rate), 0.0)
-        ok = act[:, None] & np.all(np.isfinite(u_cmd), axis=1, keepdims=True)
+        ok = act[:, None] & finite_rows(u_cmd)[:, None]
         self.u_prev = np.where(ok, u_cmd, np.nan)
         self.du_rate = np.where(ok, du, 0.0)
         return du
@@ -611,16 +615,20 @@ class BatchController:
 
     def _safe_command(self, Pc, Pdc, d, theta, v_nom, w, skip):
         """Rule 5: the safety filter on the nominal arc, then hard turns if nothing is safe."""
-        v, unsafe, worst = self._safety_filter(Pc, Pdc, d, theta, v_nom, w, skip)
+        frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * self.lim.horizon_s  # (S,)
+        rows = self._limit_rows(Pc, Pdc, d, frac)
+        v, unsafe, worst = self._safety_filter(Pc, Pdc, rows, frac, theta, v_nom, w, skip)
         w_nominal = w.copy()
         if np.any(unsafe):
             # no safe speed on this arc: try turning hard either way (escape a closing target),
             # the way the law turns first; the other way only if it is clearly better (found:
             # standing 33 deg off the target's bearing, an agent turned the other way round on
-            # the spot for 2.5 s, its margins level either way, while its target edge broke)
+            # the spot for 2.5 s, its margins level either way, while its target edge broke).
+            # Only the agents without a safe speed are evaluated again.
             first = np.where(w_nominal < 0.0, -1.0, 1.0)
             for k, w_try in enumerate((first * self.wmax, -first * self.wmax)):
-                v2, unsafe2, worst2 = self._safety_filter(Pc, Pdc, d, theta, v_nom, w_try, skip)
+                v2, unsafe2, worst2 = self._safety_filter(Pc, Pdc, rows, frac, theta, v_nom,
+                                                          w_try, skip | ~unsafe, nominal=False)
                 margin = 0.0 if k == 0 else TURN_TIE_M
                 better = unsafe & (~unsafe2 | (worst2 > worst + margin))
                 v = np.where(better, v2, v)
@@ -656,21 +664,13 @@ class BatchController:
         return (d_end + stop * np.maximum(along, 0.0) <= hi_ok[:, None]) & \
             (d_end - stop * np.maximum(-along, 0.0) >= lo_ok[:, None])
 
-    def _safety_filter(self, P: np.ndarray, Pdot: np.ndarray, d: np.ndarray,
-                       theta: np.ndarray, v_nom: np.ndarray, w: np.ndarray,
-                       skip: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Forward speed closest to v_nom that keeps every own edge inside its share of margin.
-
-        Returns (v, no_safe_candidate, worst margin along the chosen arc), each (K,).
-        """
-        b, lim = self.b, self.lim
-        K = theta.size
-        dt = lim.horizon_s  # the command may be held this long (a late loop), then a stop
-        grid = np.linspace(0.0, 1.0, N_SPEED_CANDIDATES)[None, :] * self.vmax[:, None]
-        cand = np.concatenate([v_nom[:, None], grid], axis=1)  # (K, C)
-        frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * dt  # (S,)
-        # own displacement along the arc for each candidate speed: v * integral of heading
-        ix, iy = arc_integrals(theta, np.broadcast_to(w, theta.shape), frac)  # (K, S)
+    def _limit_rows(self, P: np.ndarray, Pdot: np.ndarray, d: np.ndarray,
+                    frac: np.ndarray) -> _Rows:
+        """Every distance the safety filter keeps, as rows: each own edge (d_min, d_max) and
+        each known other vehicle (rule 10: its collision distance as a lower limit, no upper),
+        with the share of the margin each end may use and the other end's predicted motion
+        where it does not avoid us (the target, an unheard vehicle)."""
+        b = self.b
         ep = b.edges
         own = b.owner
         sign = np.where(ep.a == b.self_idx[own], 1.0, -1.0)  # p_self enters rel with this sign
@@ -679,124 +679,126 @@ class BatchController:
         # target edges and those to a vehicle that does not avoid us (unheard, coasted): its
         # predicted motion is included, the whole margin ours; inter-agent: own share only
         tgt = b.is_target_edge | self._lone[other]
-        move_other = np.where(tgt[:, None, None], Pdot[other][:, None, :] * frac[None, :, None],
-                              0.0)  # (M, S, 2)
-        # |r + v I|^2 = c0 + v c1 + v^2 c2 per edge and arc point, with r the relative position
-        # without the own motion and I the own unit-speed displacement: no (M, C, S) vectors
-        r = rel0[:, None, :] - move_other
-        Ix, Iy = ix[own], iy[own]  # (M, S)
-        c0 = r[..., 0] ** 2 + r[..., 1] ** 2
-        c1 = 2.0 * (r[..., 0] * Ix + r[..., 1] * Iy)
-        c2 = Ix * Ix + Iy * Iy
-        V = cand[own][:, :, None]  # (M, C, 1)
-        dn2 = c0[:, None, :] + V * (c1[:, None, :] + V * c2[:, None, :])  # (M, C, S)
+        v_other = np.hypot(Pdot[other][:, 0], Pdot[other][:, 1])
         share = np.where(tgt, 1.0, SAFETY_SHARE)
         # a target edge keeps, beyond the floor, the distance the target covers while the
         # unicycle turns around (pi / max_turn_rate): a forward-only vehicle needs that to escape
-        v_other = np.hypot(Pdot[other][:, 0], Pdot[other][:, 1])
         floor = SAFETY_FLOOR_M + np.where(tgt, turn_around_travel(v_other, self.wmax[own]), 0.0)
         # each end may use its share of the margin toward a limit (moving away is always
         # allowed): d_next >= d - share (m_lo - floor)^+ and d_next <= d + share (m_hi - floor)^+
         lo_ok = d - share * np.maximum(d - b.d_min - floor, 0.0)
         hi_ok = np.where(self._released, np.inf, d + share * np.maximum(b.d_max - d - floor, 0.0))
-        ok_edge = (dn2.min(axis=2) >= (lo_ok**2)[:, None]) & \
-            (dn2.max(axis=2) <= (hi_ok**2)[:, None])  # (M, C)
-        ok_edge &= self._room_to_stop(r[:, -1, :], Ix[:, -1], Iy[:, -1], V[..., 0],
-                                      theta[own] + w[own] * dt, own, lo_ok, hi_ok)
-        starts = self._owner_starts
-        ok = np.logical_and.reduceat(ok_edge, starts, axis=0)  # (K, C); owners are contiguous
-        ok_c, worst_c = self._collision_ok(P, Pdot, ix, iy, cand, theta, w, frac)
-        ok &= ok_c
-        ok_o, worst_o = self._orientation_ok(P, Pdot, ix, iy, cand, theta, w, frac)
+        d_max = np.where(self._released, np.inf, b.d_max)
+        # rule 10: every other vehicle ever heard of; the other held where it is (own share)
+        # unless it does not avoid us (unheard, coasted): then its motion counts, the whole
+        # margin ours
+        c = np.flatnonzero(self._coll_known)
+        ca, cb = b.coll_a[c], b.coll_b[c]
+        r0 = P[ca] - P[cb]
+        dc = np.sqrt(r0[:, 0] ** 2 + r0[:, 1] ** 2)
+        lone = self._lone[cb]
+        share_c = np.where(lone, 1.0, SAFETY_SHARE)
+        lo_c = dc - share_c * np.maximum(dc - b.coll_dmin[c] - SAFETY_FLOOR_M, 0.0)
+        cat = np.concatenate
+        moves = cat([tgt, lone])
+        vel = np.where(moves[:, None], cat([Pdot[other], Pdot[cb]]), 0.0)
+        return _Rows(cat([own, b.coll_owner[c]]), cat([rel0, r0]), vel, frac,
+                     cat([d, dc]), cat([lo_ok, lo_c]),
+                     cat([hi_ok, np.full(c.size, np.inf)]), cat([b.d_min, b.coll_dmin[c]]),
+                     cat([d_max, np.full(c.size, np.inf)]),
+                     np.hypot(vel[:, 0], vel[:, 1]) * frac[-1], own.size)
+
+    def _row_check(self, rows: _Rows, sel: np.ndarray, ix: np.ndarray, iy: np.ndarray,
+                   cand: np.ndarray, th_end: np.ndarray, upper: bool = True):
+        """For the rows ``sel``: (R', C) which candidate speeds keep each row's limits along
+        the arc (|r + v I|^2 = c0 + v c1 + v^2 c2 at each arc point, I the own unit-speed
+        displacement) and with room to stop after it (only the lower limits unless ``upper``),
+        and (R', C, S) the squared distances."""
+        own = rows.own[sel]
+        r = rows.r(sel)
+        Ix, Iy = ix[own], iy[own]  # (R', S)
+        c0 = r[..., 0] ** 2 + r[..., 1] ** 2
+        c1 = 2.0 * (r[..., 0] * Ix + r[..., 1] * Iy)
+        c2 = Ix * Ix + Iy * Iy
+        V = cand[own][:, :, None]  # (R', C, 1)
+        dn2 = c0[:, None, :] + V * (c1[:, None, :] + V * c2[:, None, :])  # (R', C, S)
+        lo, hi = rows.lo[sel], rows.hi[sel] if upper else np.full(sel.size, np.inf)
+        ok = (min_last(dn2) >= (lo**2)[:, None]) & self._room_to_stop(
+            r[:, -1, :], Ix[:, -1], Iy[:, -1], V[..., 0], th_end[own], own, lo, hi)
+        if upper:
+            ok &= max_last(dn2) <= (hi**2)[:, None]
+        return ok, dn2
+
+    def _safety_filter(self, P: np.ndarray, Pdot: np.ndarray, rows: _Rows, frac: np.ndarray,
+                       theta: np.ndarray, v_nom: np.ndarray, w: np.ndarray, skip: np.ndarray,
+                       nominal: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Forward speed closest to v_nom that keeps every limit row inside its share of margin.
+
+        Returns (v, no_safe_candidate, worst margin along the chosen arc), each (K,); the
+        agents in ``skip`` get v = 0 and are not evaluated. ``nominal``: the law's own arc
+        (its fence verdict is the step's).
+        """
+        K = theta.size
+        dt = self.lim.horizon_s  # the command may be held this long (a late loop), then a stop
+        C = N_SPEED_CANDIDATES + 1
+        grid = np.linspace(0.0, 1.0, N_SPEED_CANDIDATES)[None, :] * self.vmax[:, None]
+        cand = np.concatenate([v_nom[:, None], grid], axis=1)  # (K, C)
+        # own displacement along the arc for each candidate speed: v * integral of heading
+        ix, iy = arc_integrals(theta, np.broadcast_to(w, theta.shape), frac)  # (K, S)
+        th_end = theta + w * dt
+        live = ~skip
+        # a row no candidate can bring near its limits (its distance moves at most the own
+        # travel and stop at the fastest candidate, plus the other end's predicted motion) is
+        # safe for all of them: only the others are evaluated (most of rule 10's pairs)
+        v_top = np.maximum(v_nom, grid[:, -1])  # the fastest candidate
+        reach = (v_top * dt + _stopping_distance(v_top, self.amax))[rows.own] + rows.travel
+        clear = (rows.d - reach >= rows.lo + CLEAR_M) & (rows.d + reach <= rows.hi - CLEAR_M)
+        near = np.flatnonzero(live[rows.own] & ~clear)
+        ok_row, _ = self._row_check(rows, near, ix, iy, cand, th_end)
+        ok = _all_by_owner(ok_row, rows.own[near], K)
+        ok_o, _ = self._orientation_ok(P, Pdot, ix, iy, cand, theta, w, frac, live,
+                                       margins=False)
         ok &= ok_o
         on_line = np.ones_like(ok)  # candidates that keep inside the fence line itself
         if self.fences:
             in_fence, on_line = self._fence_ok(P, theta, w, cand, ix[:, -1], iy[:, -1])
-            self.fence_limited = ok[:, 0] & ~in_fence[:, 0]
+            if nominal:
+                self.fence_limited = ok[:, 0] & ~in_fence[:, 0]
             ok &= in_fence
         none_ok = ~np.any(ok, axis=1)
-        worst = np.full((K, cand.shape[1]), np.inf)
-        if np.any(none_ok & ~skip):  # worst-case margins only where no candidate is safe
+        need = none_ok & live
+        rank = np.full((K, C), np.inf)
+        if np.any(need):
+            # nothing safe: the candidate with the best worst-case margin to the limits; it may
+            # use the fence margin to give way, but not cross the fence line while a candidate
+            # stays inside it (beyond it the autopilot's breach action takes over, and nothing
+            # gives way); and never one that breaks a lower limit while another keeps them all
+            # (found: with nothing safe, the best worst-case margin traded a collision margin
+            # for a connectivity one and drove a vehicle at 3 m/s into one its pilot had
+            # stopped: 2-3 at 0.04 m, the target edge 3_0 at 15.002 m)
+            sel = np.flatnonzero(need[rows.own])
+            lower, dn2 = self._row_check(rows, sel, ix, iy, cand, th_end, upper=False)
             dn = np.sqrt(np.maximum(dn2, 0.0))
-            d_max = np.where(self._released, np.inf, b.d_max)
-            wm = np.min(np.minimum(dn - b.d_min[:, None, None], d_max[:, None, None] - dn),
-                        axis=2)
-            worst = np.minimum(np.minimum(np.minimum.reduceat(wm, starts, axis=0), worst_c),
-                               worst_o)
+            wm = min_last(np.minimum(dn - rows.d_min[sel][:, None, None],
+                                     rows.d_max[sel][:, None, None] - dn))
+            worst = np.full((K, C), np.inf)
+            np.minimum.at(worst, rows.own[sel], wm)
+            worst = np.minimum(worst, self._orientation_ok(P, Pdot, ix, iy, cand, theta, w,
+                                                           frac, need)[1])
+            rank = np.where(on_line, worst, worst - LINE_PENALTY_M)
+            rank = np.where(_all_by_owner(lower, rows.own[sel], K), rank, rank - LOWER_PENALTY_M)
         dist = np.abs(cand - v_nom[:, None])
-        score = np.where(ok, dist, np.inf)
-        best = np.argmin(score, axis=1)
-        # nothing safe: the candidate with the best worst-case margin to the limits; it may use
-        # the fence margin to give way, but not cross the fence line while a candidate stays
-        # inside it (beyond it the autopilot's breach action takes over, and nothing gives way)
-        rank = np.where(on_line, worst, worst - LINE_PENALTY_M)
-        if np.any(none_ok & ~skip):
-            rank = np.where(self._lower_safe(ok_c, dn2, lo_ok, r, Ix, Iy, V, theta, w, own,
-                                             starts), rank, rank - LOWER_PENALTY_M)
-        fallback = np.argmax(rank, axis=1)
-        best = np.where(none_ok, fallback, best)
-        v = cand[np.arange(K), best]
-        v = np.where(skip, 0.0, v)
+        best = np.where(none_ok, np.argmax(rank, axis=1),
+                        np.argmin(np.where(ok, dist, np.inf), axis=1))
+        v = np.where(skip, 0.0, cand[np.arange(K), best])
         # the fallback's rank (penalties included) so that the hard-turn escapes
         # (_safe_command) compare like with like
-        return v, none_ok & ~skip, rank[np.arange(K), best]
-
-    def _lower_safe(self, ok_c, dn2, lo_ok, r, Ix, Iy, V, theta, w, own, starts) -> np.ndarray:
-        """(K, C) candidates that keep every lower limit (each edge's d_min and rule 10's
-        collision distances) with room to stop: what the fallback must not trade away. Found:
-        with nothing safe, the best worst-case margin traded a collision margin for a
-        connectivity one and drove a vehicle at 3 m/s into one its pilot had stopped (2-3 at
-        0.04 m, the target edge 3_0 at 15.002 m)."""
-        lo = (dn2.min(axis=2) >= (lo_ok**2)[:, None]) & self._room_to_stop(
-            r[:, -1, :], Ix[:, -1], Iy[:, -1], V[..., 0], theta[own] + w[own] * self.lim.horizon_s,
-            own, lo_ok, np.full(lo_ok.shape, np.inf))
-        return np.logical_and.reduceat(lo, starts, axis=0) & ok_c
-
-
-    def _collision_ok(self, P: np.ndarray, Pdot: np.ndarray, ix: np.ndarray, iy: np.ndarray,
-                      cand: np.ndarray, theta: np.ndarray, w: np.ndarray,
-                      frac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rule 10: (K, C) candidates that keep every other vehicle (not a neighbour) at least
-        its collision distance away, as an inter-agent d_min (own share of the margin, room to
-        stop), and (K, C) the worst margin to those distances along the arc. The paper's limits
-        bind only the edges; a rigid but not globally rigid framework can converge flipped,
-        with two vehicles that share no edge on one spot (seen in SITL: 1-5 at 0.11 m)."""
-        b = self.b
-        K, C = theta.size, cand.shape[1]
-        ok = np.ones((K, C), dtype=bool)
-        worst = np.full((K, C), np.inf)
-        if b.coll_a.size == 0:
-            return ok, worst
-        own = b.coll_owner
-        r0 = P[b.coll_a] - P[b.coll_b]  # (Mc, 2): the other held where it is (own share)
-        # ... unless it does not avoid us (unheard, coasted): then its motion counts, and the
-        # whole margin is ours
-        lone = self._lone[b.coll_b]
-        r = r0[:, None, :] - np.where(lone[:, None, None],
-                                      Pdot[b.coll_b][:, None, :] * frac[None, :, None], 0.0)
-        Ix, Iy = ix[own], iy[own]  # (Mc, S)
-        c0 = r[..., 0] ** 2 + r[..., 1] ** 2  # (Mc, S)
-        c1 = 2.0 * (r[..., 0] * Ix + r[..., 1] * Iy)
-        c2 = Ix * Ix + Iy * Iy
-        V = cand[own][:, :, None]  # (Mc, C, 1)
-        dn2 = c0[:, None, :] + V * (c1[:, None, :] + V * c2[:, None, :])  # (Mc, C, S)
-        d = np.sqrt(r0[:, 0] ** 2 + r0[:, 1] ** 2)
-        share = np.where(lone, 1.0, SAFETY_SHARE)
-        lo_ok = d - share * np.maximum(d - b.coll_dmin - SAFETY_FLOOR_M, 0.0)
-        r_end = r[:, -1, :]
-        safe = (dn2.min(axis=2) >= (lo_ok**2)[:, None]) & self._room_to_stop(
-            r_end, Ix[:, -1], Iy[:, -1], V[..., 0], theta[own] + w[own] * self.lim.horizon_s,
-            own, lo_ok, np.full(lo_ok.shape, np.inf))
-        known = self._coll_known
-        safe |= ~known[:, None]
-        np.logical_and.at(ok, own, safe)
-        margin = np.sqrt(np.maximum(dn2.min(axis=2), 0.0)) - b.coll_dmin[:, None]
-        np.minimum.at(worst, own, np.where(known[:, None], margin, np.inf))
-        return ok, worst
+        return v, need, rank[np.arange(K), best]
 
     def _orientation_ok(self, P: np.ndarray, Pdot: np.ndarray, ix: np.ndarray, iy: np.ndarray,
                         cand: np.ndarray, theta: np.ndarray, w: np.ndarray,
-                        frac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                        frac: np.ndarray, agents: np.ndarray | None = None,
+                        margins: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Rule 11: (K, C) candidates that keep the agent on the desired side of the line from
         the target through each formation neighbour. Two distances place an agent, and so does
         their mirror image across that line; a vehicle that crosses it converges flipped, onto
@@ -806,7 +808,10 @@ class BatchController:
         neighbour's motion is its own share, the target's is predicted. An agent already on
         the wrong side is left free to come back. Also (K, C) the worst distance to the line
         along the arc and a stop, which the fallback weighs like a margin to a hard limit
-        (without it the fallback, blind to the line, drove two SITL vehicles across it)."""
+        (without it the fallback, blind to the line, drove two SITL vehicles across it).
+        Only the rows of ``agents`` (K,) bool (default all) are evaluated; without ``margins``
+        the worst distances are not wanted, and a row no candidate can bring near its floor
+        is not evaluated either."""
         b = self.b
         K, C = theta.size, cand.shape[1]
         ok = np.ones((K, C), dtype=bool)
@@ -821,7 +826,10 @@ class BatchController:
         # (chaos run, 2_0 at 15.011 m, neighbour 3 killed)
         me_all = b.self_idx[b.owner[rows]]
         far = np.where(ep.a[rows] == me_all, ep.b[rows], ep.a[rows])
-        rows = rows[~self._released[rows] & ~self._lone[far]]
+        keep = ~self._released[rows] & ~self._lone[far]
+        if agents is not None:
+            keep &= agents[b.owner[rows]]
+        rows = rows[keep]
         if rows.size == 0:
             return ok, worst
         own = b.owner[rows]
@@ -838,18 +846,27 @@ class BatchController:
         h1 = sgn[:, None] * (u[..., 0] * iy[own] - u[..., 1] * ix[own]) / un
         now, _ = _height(P[me], P[other], P[tv], sgn)
         lo = now - SAFETY_SHARE * np.maximum(now - ORIENT_FLOOR_M, 0.0)
-        V = cand[own]  # (R, C)
-        h = h0[:, None, :] + V[:, :, None] * h1[:, None, :]  # (R, C, S)
         # while stopping from the candidate speed: the heading's component toward the line
         th_end = theta[own] + w[own] * self.lim.horizon_s
         n_x, n_y = -u[:, -1, 1] / un[:, -1], u[:, -1, 0] / un[:, -1]  # left normal of the line
         toward = -sgn * (np.cos(th_end) * n_x + np.sin(th_end) * n_y)  # > 0: closing on it
-        stop = _stopping_distance(V, self.amax[own][:, None])
-        h_low = np.minimum(h.min(axis=2), h[..., -1] - stop * np.maximum(toward, 0.0)[:, None])
         # on the wrong side (or unknown), or crossing back (rule 13): free to come back
         free = ~(now > 0.0) | self.mirrored[own]
-        np.logical_and.at(ok, own, (h_low >= lo[:, None]) | free[:, None])
-        np.minimum.at(worst, own, np.where(free[:, None], np.inf, h_low))
+        if not margins:  # h >= h0 + v_top min(h1, 0) for every candidate speed v in [0, v_top]
+            v_top = max_last(cand[own])[:, None]
+            h_lb = h0 + v_top * np.minimum(h1, 0.0)
+            reach = _stopping_distance(v_top[:, 0], self.amax[own]) * np.maximum(toward, 0.0)
+            clear = np.minimum(min_last(h_lb), h_lb[:, -1] - reach) >= lo + CLEAR_M
+            pick = np.flatnonzero(~free & ~clear)
+            own, h0, h1, lo, toward = own[pick], h0[pick], h1[pick], lo[pick], toward[pick]
+            free = free[pick]
+        V = cand[own]  # (R, C)
+        h = h0[:, None, :] + V[:, :, None] * h1[:, None, :]  # (R, C, S)
+        stop = _stopping_distance(V, self.amax[own][:, None])
+        h_low = np.minimum(min_last(h), h[..., -1] - stop * np.maximum(toward, 0.0)[:, None])
+        ok = _all_by_owner((h_low >= lo[:, None]) | free[:, None], own, K)
+        if margins:
+            np.minimum.at(worst, own, np.where(free[:, None], np.inf, h_low))
         return ok, worst
 
     def _fence_ok(self, P: np.ndarray, theta: np.ndarray, w: np.ndarray, cand: np.ndarray,
@@ -873,6 +890,35 @@ class BatchController:
             ok[agents] = (c_end >= margin) | (c_end >= c_now)
             line[agents] = (c_end >= 0.0) | (c_end >= c_now)
         return ok, line
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """The distances the safety filter keeps (R rows: own edges first, then rule 10's pairs)."""
+
+    own: np.ndarray  # (R,) agent
+    rel: np.ndarray  # (R, 2) m: p_self - p_other now
+    vel: np.ndarray  # (R, 2) m/s: the other's velocity where its motion counts, else 0
+    frac: np.ndarray  # (S,) s: the arc points' times
+    d: np.ndarray  # (R,) m: the distance now
+    lo: np.ndarray  # (R,) m: the least distance this period may leave (its share of margin)
+    hi: np.ndarray  # (R,) m: the greatest (inf: no upper limit)
+    d_min: np.ndarray  # (R,) m: the hard limits, for the fallback's margins
+    d_max: np.ndarray  # (R,)
+    travel: np.ndarray  # (R,) m: the other end's predicted travel over the horizon
+    n_edges: int
+
+    def r(self, sel: np.ndarray) -> np.ndarray:
+        """(R', S, 2) m: p_self - p_other of the rows ``sel`` at each arc point."""
+        return self.rel[sel][:, None, :] - self.vel[sel][:, None, :] * self.frac[None, :, None]
+
+
+def _all_by_owner(ok_row: np.ndarray, own: np.ndarray, K: int) -> np.ndarray:
+    """(K, C): True where every row of the agent (rows ``own`` (R,)) is True (no row: True)."""
+    C = ok_row.shape[1]
+    bad = np.zeros(K * C, dtype=bool)
+    bad[(own[:, None] * C + np.arange(C))[~ok_row]] = True
+    return ~bad.reshape(K, C)
 
 
 def _height(p: np.ndarray, q: np.ndarray, p0: np.ndarray,
