@@ -67,6 +67,9 @@ class AgentOptions:
     faults: str | None = None  # swarm chaos: a fault file read again whenever it changes
 
 
+# the control period starts on a fresh vehicle position up to this many periods before or
+# after its tick (the state-to-neighbour latency: issue 14)
+ALIGN_PERIODS = 0.25
 STATUSTEXT_LINES = 3  # the autopilot's newest STATUSTEXT lines in each telemetry message
 OVERLOAD_WINDOW = 40  # control periods (2 s at 20 Hz) the overload budget is counted over
 OVERLOAD_BUDGET = 0.1  # overloaded: more than this fraction of them late (> 1.5 periods) ...
@@ -127,6 +130,7 @@ class Agent:
         self.sha256 = scenario_sha256(sc.source)
         self.offsets: dict[str, tuple[float, float]] = {}  # neighbour -> (offset, jitter) s
         self.periods: deque[float] = deque(maxlen=200)
+        self._positions = 0  # vehicle positions seen (the loop steps on a fresh one)
         self.driving_periods: deque[float] = deque(maxlen=OVERLOAD_WINDOW)
         self.missed = 0
         self._overloaded = False
@@ -382,14 +386,25 @@ class Agent:
             if now_m >= next_tel:
                 self._telemetry(self.clock(), res)
                 next_tel += 1.0 / TELEMETRY_RATE_HZ
-            next_t += self.dt
-            wait = next_t - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)  # the loop's own pacing
-            else:
-                next_t = time.monotonic()
+            next_t = self._pace(next_t + self.dt)
             if self._maybe_overload(time.monotonic()):
                 next_t = time.monotonic()  # a starved loop does not catch up: the period slips
+
+    def _pace(self, tick: float) -> float:
+        """Wait for the period due at ``tick`` (monotonic s); its start. It starts on the
+        vehicle's next position from ALIGN_PERIODS before the tick to ALIGN_PERIODS after it
+        (the loop locks to the autopilot's stream: the state the agent acts on and publishes is
+        a step's compute old, not up to a period), or at the window's end without one. A late
+        loop does not catch up: the period slips."""
+        now = time.monotonic()
+        if tick <= now:
+            return now
+        align = ALIGN_PERIODS * self.dt
+        if tick - align > now:
+            time.sleep(tick - align - now)  # the loop's own pacing
+        self._positions = self.link.wait_state(self._positions,
+                                               tick + align - time.monotonic())
+        return time.monotonic()
 
     def _maybe_overload(self, now_m: float) -> bool:
         """The overload knob: from overload[0] s after it drove off, for overload[1] s, each period
@@ -432,15 +447,20 @@ class Agent:
         inp = Inputs(now, own_state(st, now, now_m, self.link.flavour), d.observations,
                      d.liveliness, d.action, self.request_failed, offsets, d.start_epoch_s)
         res = self.core.step(inp)
-        for e in res.events:
-            log.info("agent %d: %s", self.i, e)
-        self._ack(d.commands, now, res.telemetry.phase)
         sp = res.setpoint
-        if self.recorder is not None:
-            self._record(inp, samples, alive, now, res)
         self.request_failed = self._carry_out(sp.request)
         if sp.stream:
             self.link.send_setpoint(sp.v_m_s, sp.w_rad_s, sp.vz_m_s)
+        self._publish_state(st, inp, sp, res, now)  # first: the neighbours' latency
+        for e in res.events:
+            log.info("agent %d: %s", self.i, e)
+        self._ack(d.commands, now, res.telemetry.phase)
+        if self.recorder is not None:
+            self._record(inp, samples, alive, now, res)
+        return res
+
+    def _publish_state(self, st, inp: Inputs, sp, res: StepResult, now: float) -> None:
+        """The own AgentState on the mesh, stamped with the vehicle state's time."""
         if st is not None and st.link_ok and math.isfinite(sp.x_m):
             # the position the core trusts (a rejected GNSS jump is not passed on), with the
             # receiver's accuracy for the neighbours' filters
@@ -450,7 +470,6 @@ class Agent:
                 msg.SCHEMA_VERSION, self.i, self.seq, inp.own.t_s, sp.x_m, sp.y_m, st.vx_m_s,
                 st.vy_m_s, st.heading_rad, res.telemetry.phase, st.z_m, acc,
                 *self._intent(sp, now - inp.own.t_s))))
-        return res
 
     def _ack(self, commands, now: float, phase: str) -> None:
         """Answer every command addressed to us this period (accepted or refused, and why)."""

@@ -217,6 +217,7 @@ class MavlinkLink:
         self._boot = BootClock()  # the autopilot's time_boot_ms on our monotonic clock
         self.rover_yaw_p = fl.PX4.rover_yaw_p  # read from the rover (RO_YAW_P) at connect
         self._tel_t = -math.inf
+        self._positions = 0  # GLOBAL_POSITION_INT messages taken (wait_state)
         self._waiters: list[_Waiter] = []
         self._setpoint = (0.0, 0.0, 0.0)
         self._streaming = False
@@ -279,6 +280,7 @@ class MavlinkLink:
                 self._z = (msg.relative_alt / 1000.0, vz)
                 self._home_amsl = (msg.alt - msg.relative_alt) / 1000.0
                 self._tel_t = self._boot.measured_at(now, msg.time_boot_ms)
+                self._positions += 1
             elif t == "ATTITUDE":
                 self._heading = frames.yaw_to_heading(msg.yaw)
             elif t == "EXTENDED_SYS_STATE":
@@ -431,6 +433,13 @@ class MavlinkLink:
                                 mode == self.flavour.guided_mode, z, vz, self._on_ground(z),
                                 self._battery, *self._gps, self._battery_v,
                                 float(self.hub.conn.packet_loss()))
+
+    def wait_state(self, seen: int, timeout_s: float) -> int:
+        """Block until the vehicle's position count exceeds ``seen`` or timeout_s passes;
+        the count (the agent steps on a fresh position, aligned with the autopilot's stream)."""
+        with self._cv:
+            self._cv.wait_for(lambda: self._positions > seen, timeout=max(0.0, timeout_s))
+            return self._positions
 
     def _on_ground(self, z: float) -> bool:
         """EXTENDED_SYS_STATE's landed state; without one, a copter below 0.3 m."""

@@ -58,6 +58,8 @@ class MavsdkLink:
         self._sdk = None
         self._system = None
         self._lock = threading.Lock()
+        self._fresh = threading.Condition(self._lock)  # a new position (wait_state)
+        self._positions = 0
         self.tlog = TlogWriter(tlog) if tlog else None
         self.statustexts: deque[str] = deque(maxlen=STATUSTEXT_KEPT)  # the newest ones
         self._xy: tuple[float, float] | None = None  # ENU about the site datum
@@ -153,6 +155,8 @@ class MavsdkLink:
             with self._lock:
                 self._xy = (x, y)
                 self._t = time.monotonic()
+                self._positions += 1
+                self._fresh.notify_all()
 
     async def _watch_velocity(self) -> None:
         async for v in self.telemetry.subscribe_velocity_ned():
@@ -249,6 +253,12 @@ class MavsdkLink:
                                 battery_pct=self._battery, fix_type=self._fix[0],
                                 h_acc_m=self._h_acc, satellites=self._fix[1],
                                 battery_v=self._battery_v)
+
+    def wait_state(self, seen: int, timeout_s: float) -> int:
+        """Block until the position count exceeds ``seen`` or timeout_s passes; the count."""
+        with self._fresh:
+            self._fresh.wait_for(lambda: self._positions > seen, timeout=max(0.0, timeout_s))
+            return self._positions
 
     def arm(self, timeout_s: float = 3.0) -> None:
         self._run(self.action.arm(), timeout_s)

@@ -56,6 +56,11 @@ def test_the_link_contract(truth, backend):
             st = link.state()
             assert (st.x_m, st.y_m) == pytest.approx((3.0, -2.0), abs=0.05)
             assert st.heading_rad == pytest.approx(math.pi / 2, abs=0.02)  # north, ENU
+            # the loop steps on a fresh position: wait_state counts them, and times out
+            seen = link.wait_state(0, 2.0)
+            assert seen >= 1 and link.wait_state(seen, 2.0) > seen
+            t0 = time.monotonic()
+            assert link.wait_state(10**9, 0.05) < 10**9 and time.monotonic() - t0 < 1.0
             assert link.read_params(["COM_OBL_RC_ACT"])["COM_OBL_RC_ACT"] == 5.0  # an INT32
             link.arm()
             assert _until(lambda: link.state().armed, 3.0)
