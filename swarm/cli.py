@@ -201,7 +201,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
                                   gnss=args.gnss, gnss_faults=_gnss_faults(args.gnss_fault),
                                   progress=lambda line: print(f"sitl: {line}", file=sys.stderr,
                                                               flush=True),
-                                  netns=args.netns))
+                                  netns=args.netns, allow_late=args.allow_late))
     for k in ("hard_constraints_ok", "min_hard_margin_m", "min_vehicle_distance_m",
               "collision_free", "final_max_abs_distance_error_m", "final_max_velocity_error_mps",
               "all_stopped_within_s", "recorded_messages"):
@@ -575,6 +575,9 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--target-config", help="the tracker mock drives this scenario's target "
                                             "motion instead (a target that leaves the plan)")
     si.add_argument("--netns", action="store_true", help=NETNS_HELP)
+    si.add_argument("--allow-late", action="store_true",
+                    help="run even when this machine cannot hold the swarm in real time (the "
+                         "check at start: swarm.field.capacity)")
     si.add_argument("--gnss", choices=("exact", "rtk", "gnss"),
                     help="every mock's receiver (default: the scenario's [gnss] preset)")
     si.add_argument("--gnss-fault", nargs=2, action="append", default=[],

@@ -34,7 +34,7 @@ import numpy as np
 from swarm.config import Scenario, load_scenario
 from swarm.core.geometry import edge_lengths, turn_around_travel
 from swarm.errors import MessageError, SwarmError
-from swarm.field import command, faults, netns
+from swarm.field import capacity, command, faults, netns
 from swarm.field.faults import Fault
 from swarm.field.truth import Track, TruthReceiver, read_tracks
 from swarm.mesh import keys, limits
@@ -133,6 +133,7 @@ class SitlOptions:
     progress: Callable[[str], None] | None = None  # a line every PROGRESS_S while it runs
     faults: list[Fault] = field(default_factory=list)  # a chaos plan's schedule (swarm chaos)
     netns: bool = False  # each vehicle in a network namespace of its own (root; swarm.field.netns)
+    allow_late: bool = False  # run even if this machine cannot hold the swarm in real time
 
     def schedule(self) -> list[Fault]:
         """Every scheduled fault: the single-fault options' and the plan's."""
@@ -591,6 +592,11 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     if opt.bundles and any(f.kind == "flood" for f in schedule):
         raise SwarmError("the flood fault needs the unsecured local mesh (the flooder has no "
                          "certificate): run it without --bundles")
+    verdict, why = capacity.check(model, n)
+    if verdict == "over" and not opt.allow_late:
+        raise SwarmError(why)
+    if verdict != "ok":
+        (opt.progress or (lambda line: print(f"sitl: {line}", file=sys.stderr)))(why)
     for sub in ("", "logs", "inputs", "zenoh"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     if opt.netns and (opt.bundles or opt.external):

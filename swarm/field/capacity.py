@@ -1,0 +1,77 @@
+"""How many vehicles this machine runs in real time under ``swarm sitl`` (issue 14).
+
+Each simulated vehicle is two processes: its agent (the control loop, the mesh, the MAVLink
+link, telemetry) and its mock autopilot. Their cost was measured with
+``benchmarks/bench_sitl.py`` on the project's 2-core CI machine (2026-12-18, 40 s runs, circle
+scenarios at 20 Hz): an agent 0.13-0.18 of a core (N = 5 and N = 10 alike: the fixed cost of
+a period dominates), a mock 0.055-0.065. At N = 5 every period held; at N = 10 the two cores
+were saturated (1005 missed periods). Another machine, or a heavier scenario, is measured
+against that by timing this scenario's own control step (``calibrate``) and scaling.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+
+from swarm.core import controller as ctl
+from swarm.scenario import ScenarioModel
+
+AGENT_CORES = 0.16  # of a core per agent at REF_RATE_HZ on the reference machine
+MOCK_CORES = 0.06  # per mock vehicle (its cost does not follow the control step)
+REF_RATE_HZ = 20.0
+# the calibration step (``calibrate``) of benchmarks/bench_sitl.py's 5-vehicle circle on the
+# reference machine, the same day (s; 0.90-0.96 ms in 5 runs)
+REF_STEP_S = 0.00096
+USABLE = 0.75  # of the cores: the supervisor, the recorder, the target and the kernel need the rest
+CALIBRATION_STEPS = 20
+CALIBRATION_BATCHES = 5
+
+
+def calibrate(model: ScenarioModel) -> float:
+    """Wall time (s) of one control step of agent 1, alone, from the initial poses: the least
+    of CALIBRATION_BATCHES batches' medians (a shared machine's bursts of other load, seen at
+    twice the time here, would otherwise refuse a swarm it holds)."""
+    view = model.local_view(0)
+    sc = model.scenario
+    lim = ctl.Limits(sc.vehicle.max_speed_m_s, sc.vehicle.max_turn_rate_rad_s,
+                     1.0 / sc.vehicle.control_rate_hz, sc.vehicle.max_accel_m_s2)
+    c = ctl.Controller(view, model.d_min, model.d_max, sc.control.mu_m, lim)
+    p = model.p_init
+    nb = p[list(view.neighbours)]
+    p0, v0 = model.target.position(0.0), model.target.velocity(0.0)
+    times = np.empty((CALIBRATION_BATCHES, CALIBRATION_STEPS))
+    for k in range(times.size):
+        t0 = time.perf_counter()
+        c.step(p[0], float(model.theta_init[0]), nb, np.zeros_like(nb), p0, v0)
+        times.flat[k] = time.perf_counter() - t0
+    return float(np.median(times, axis=1).min())
+
+
+def cores_per_vehicle(model: ScenarioModel, step_s: float | None = None) -> float:
+    """Estimated cores one vehicle (agent and mock) of this scenario takes on this machine."""
+    step_s = calibrate(model) if step_s is None else step_s
+    rate = model.scenario.vehicle.control_rate_hz / REF_RATE_HZ
+    return AGENT_CORES * rate * step_s / REF_STEP_S + MOCK_CORES
+
+
+def check(model: ScenarioModel, n: int, cores: int | None = None,
+          step_s: float | None = None) -> tuple[str, str]:
+    """(verdict, why) for ``n`` vehicles on this machine: "ok"; "tight" (beyond USABLE of the
+    cores: it may run late); "over" (beyond all of them: it will)."""
+    cores = cores or os.cpu_count() or 1
+    per = cores_per_vehicle(model, step_s)
+    held = max(0, math.floor(USABLE * cores / per))
+    need = n * per
+    if n <= held:
+        return "ok", ""
+    why = (f"{n} vehicles need about {need:.1f} cores of this machine ({per:.2f} each, agent "
+           f"and mock, measured at start); it has {cores} and holds about {held} in real time")
+    if need <= cores:
+        return "tight", why + ": periods may run late"
+    return "over", (why + f". Beyond that periods run late (the safety filter proves each "
+                    f"setpoint for {ctl.HOLD_PERIODS} periods only). Run fewer vehicles, or "
+                    f"on more machines (docs/field-guide.md), or pass --allow-late")

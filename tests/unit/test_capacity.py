@@ -1,0 +1,55 @@
+"""The start check of swarm sitl: how many vehicles this machine holds in real time."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from hypothesis import given
+from hypothesis import strategies as st
+
+from swarm.config import load_scenario
+from swarm.field import capacity
+from swarm.scenario import build
+from tests.conftest import ROOT
+
+MODEL = build(load_scenario(ROOT / "configs" / "paper-field.toml"))
+
+
+def test_the_reference_machine_holds_five_and_not_ten():
+    ref = capacity.REF_STEP_S  # the machine the costs were measured on
+    assert capacity.check(MODEL, 5, cores=2, step_s=ref) == ("ok", "")
+    verdict, why = capacity.check(MODEL, 10, cores=2, step_s=ref)
+    assert verdict == "over" and "holds about 6" in why and "--allow-late" in why
+    assert capacity.check(MODEL, 7, cores=2, step_s=ref)[0] == "tight"
+
+
+@given(st.integers(1, 64), st.integers(1, 64), st.floats(1e-4, 1e-2))
+def test_more_vehicles_or_a_slower_step_never_fit_better(n, cores, step):
+    order = ["ok", "tight", "over"]
+    v = order.index(capacity.check(MODEL, n, cores, step)[0])
+    assert order.index(capacity.check(MODEL, n + 1, cores, step)[0]) >= v
+    assert order.index(capacity.check(MODEL, n, cores, 2 * step)[0]) >= v
+    assert order.index(capacity.check(MODEL, n, cores + 1, step)[0]) <= v
+
+
+def test_the_calibration_times_this_scenario_step():
+    assert 1e-5 < capacity.calibrate(MODEL) < 0.05
+
+
+def test_sitl_refuses_at_start_a_swarm_this_machine_cannot_hold(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from bench_sitl import circle_config
+    finally:
+        sys.path.pop(0)
+    n = 6 * (os.cpu_count() or 1) + 6  # > all cores at any per-vehicle cost above 1/6 core
+    cfg = tmp_path / "big.toml"
+    cfg.write_text(circle_config(n))
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "swarm", "sitl", str(cfg), "--duration", "5",
+                        "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert f"{n} vehicles need about" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()  # nothing started, nothing written
