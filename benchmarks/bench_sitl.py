@@ -2,17 +2,24 @@
 
 Runs `swarm sitl` on generated circle scenarios of N agents and prints, from the agents' input
 recordings and telemetry: the latency from a vehicle's state (its stamp) to the neighbour's
-next control step that used it, which sends the setpoint at once (p50, p99); the control-period
-jitter; missed periods (a period longer than 1.5 x nominal). Everything on 127.0.0.1.
+next control step that used it, which sends the setpoint at once (p50, p99: of the newest state
+of each neighbour in each step while running, and of every state received); each agent's CPU
+(share of a core, from /proc, over the middle of the run) and memory; the control-period
+jitter; missed periods (a period longer than 1.5 x nominal). Each against issue 14's goal.
+Everything on 127.0.0.1.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
+import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -60,35 +67,102 @@ control_rate_hz = 20
 """ + "\n".join(agents)
 
 
-def run(n: int, duration: float, tmp: Path) -> None:
-    cfg = tmp / f"bench-{n}.toml"
-    cfg.write_text(circle_config(n))
-    out = tmp / f"run-{n}"
-    subprocess.run([sys.executable, "-m", "swarm", "sitl", str(cfg), "--duration", str(duration),
-                    "--out", str(out)], check=False, capture_output=True, timeout=duration + 180)
-    s = json.loads((out / "summary.json").read_text())
-    lat = []
+def _agents(tag: str) -> list[int]:
+    """The pids of this run's agent processes (their command line names its config)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"agent" in cmd and any(tag.encode() in c for c in cmd):
+                out.append(int(d.name))
+    return out
+
+
+def _cpu_s(pid: int) -> float:
+    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return math.nan
+
+
+def _latencies(out: Path, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(every received state, the newest of each sender per step while running): ms from
+    the vehicle state's stamp to the receiving agent's control step."""
+    every, used = [], []
     for i in range(1, n + 1):
         _, steps = recording.read(out / "inputs" / f"agent_{i}.inputs")
         for st in steps:
+            newest: dict[int, float] = {}
             for smp in st.samples:
                 m = messages.decode(smp.payload)
                 if isinstance(m, messages.AgentState):
-                    lat.append(st.now - m.t_s)
-    lat_ms = np.array(lat) * 1000
+                    every.append(st.now - m.t_s)
+                    if m.mode == "running":
+                        newest[m.agent] = max(newest.get(m.agent, -math.inf), m.t_s)
+            used += [st.now - t for t in newest.values()]
+    return np.array(every) * 1000, np.array(used) * 1000
+
+
+def run(n: int, duration: float, tmp: Path, allow_late: bool) -> None:
+    cfg = tmp / f"bench-{n}.toml"
+    cfg.write_text(circle_config(n))
+    out = tmp / f"run-{n}"
+    proc = subprocess.Popen([sys.executable, "-m", "swarm", "sitl", str(cfg), "--duration",
+                             str(duration), "--out", str(out),
+                             *(["--allow-late"] if allow_late else [])],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # the agents' CPU over the middle of the run (after the start, before the end)
+    window = max(2.0, duration - 15.0)
+    cpu, rss = [], []
+    try:
+        proc.wait(10.0)
+    except subprocess.TimeoutExpired:
+        pids = _agents(str(cfg))
+        t0, c0 = time.monotonic(), {p: _cpu_s(p) for p in pids}
+        try:
+            proc.wait(window)
+        except subprocess.TimeoutExpired:
+            dt = time.monotonic() - t0
+            for p in pids:
+                with contextlib.suppress(OSError):
+                    cpu.append((_cpu_s(p) - c0[p]) / dt * 100)
+                    rss.append(_rss_mb(p))
+    err = proc.communicate(timeout=duration + 180)[1]
+    if proc.returncode == 2 and not (out / "summary.json").exists():
+        print(f"N = {n:2d}: refused at start: {err.strip().splitlines()[-1]}")
+        return
+    s = json.loads((out / "summary.json").read_text())
+    every, used = _latencies(out, n)
     jit = [a["loop_jitter_s"] * 1000 for a in s["agents"].values() if a["loop_jitter_s"]]
     missed = sum(a["missed_periods"] or 0 for a in s["agents"].values())
-    print(f"N = {n:2d}: state -> neighbour's next setpoint p50 {np.percentile(lat_ms, 50):6.1f} ms"
-          f", p99 {np.percentile(lat_ms, 99):6.1f} ms; loop jitter (std) median "
-          f"{np.median(jit):.2f} ms, max {max(jit):.2f} ms; missed periods {missed} "
-          f"(in {duration:g} s at 20 Hz); hard limits ok: {s['hard_constraints_ok']}")
+    periods = duration * 20 * n
+    print(f"N = {n:2d}: state -> neighbour's next step: newest used p50 "
+          f"{np.percentile(used, 50):5.1f} ms, p99 {np.percentile(used, 99):5.1f} ms (goal "
+          f"< 60 at N = 5); every state received p50 {np.percentile(every, 50):5.1f}, p99 "
+          f"{np.percentile(every, 99):5.1f} ms")
+    if cpu:
+        print(f"        agent CPU {np.median(cpu):.1f} % of a core median, {max(cpu):.1f} % max "
+              f"(goal < 3 %); RSS {np.median(rss):.0f} MB")
+    print(f"        loop jitter (std) median {np.median(jit):.2f} ms, max {max(jit):.2f} ms; "
+          f"missed periods {missed} of ~{periods:.0f} ({missed / periods * 100:.2f} %, goal "
+          f"< 0.1 %); hard limits ok: {s['hard_constraints_ok']}")
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="5,10,20")
-    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--allow-late", action="store_true",
+                    help="run sizes beyond what swarm sitl's start check allows")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in a.sizes.split(",")):
-            run(n, a.duration, Path(tmp))
+            run(n, a.duration, Path(tmp), a.allow_late)
