@@ -70,6 +70,7 @@ class AgentOptions:
 # the control period starts on a fresh vehicle position up to this many periods before or
 # after its tick (the state-to-neighbour latency: issue 14)
 ALIGN_PERIODS = 0.25
+FAST_STREAM = 2  # positions per period (median): a faster stream is not locked to
 STATUSTEXT_LINES = 3  # the autopilot's newest STATUSTEXT lines in each telemetry message
 OVERLOAD_WINDOW = 40  # control periods (2 s at 20 Hz) the overload budget is counted over
 OVERLOAD_BUDGET = 0.1  # overloaded: more than this fraction of them late (> 1.5 periods) ...
@@ -107,6 +108,45 @@ def own_state(st, now: float, now_m: float, flavour) -> OwnState | None:
                     st.landed, st.fix_type, st.h_acc_m)
 
 
+class Pacer:
+    """The control loop's clock: each period's start, on the vehicle's position stream."""
+
+    def __init__(self, dt: float, link) -> None:
+        self.dt = dt
+        self.link = link  # a VehicleLink: wait_state
+        self.positions = 0  # vehicle positions seen
+        self.counts: deque[int] = deque([1] * 8, maxlen=8)  # positions per period
+
+    def wait(self, tick: float) -> float:
+        """Wait for the period due at ``tick`` (monotonic s); the tick the next one counts
+        from. With the autopilot streaming positions at the loop's rate (the link asks for
+        that), the period starts on the next one from ALIGN_PERIODS before the tick to
+        ALIGN_PERIODS after it and the schedule moves there: the loop locks to the stream, so
+        the state the agent acts on and publishes is a step's compute old, not up to a period.
+        Without one in that window, at its end: re-centred there while the stream runs (it
+        drifted out of the window), the schedule kept when it has stopped (no stream does not
+        slow the loop down). A stream of FAST_STREAM or more positions per period is
+        not waited for (its newest is fresh enough; locking to it would speed the loop up). A
+        late loop does not catch up: the period slips."""
+        now = time.monotonic()
+        if tick <= now:
+            return now
+        align = ALIGN_PERIODS * self.dt
+        # the stream's positions per period: the median of the last few (a blocked period's
+        # pile-up is not a fast stream)
+        fast = statistics.median(self.counts) >= FAST_STREAM
+        wake = tick if fast else tick - align
+        if wake > now:
+            time.sleep(wake - now)  # the loop's own pacing
+        seen = self.positions
+        self.positions = self.link.wait_state(seen, 0.0 if fast else
+                                               tick + align - time.monotonic())
+        self.counts.append(self.positions - seen)
+        if fast or (self.positions == seen and not any(list(self.counts)[-3:])):
+            return tick
+        return time.monotonic()  # on the position, or re-centred on a stream that drifted
+
+
 class Agent:
     def __init__(self, opt: AgentOptions) -> None:
         self.opt = opt
@@ -130,7 +170,6 @@ class Agent:
         self.sha256 = scenario_sha256(sc.source)
         self.offsets: dict[str, tuple[float, float]] = {}  # neighbour -> (offset, jitter) s
         self.periods: deque[float] = deque(maxlen=200)
-        self._positions = 0  # vehicle positions seen (the loop steps on a fresh one)
         self.driving_periods: deque[float] = deque(maxlen=OVERLOAD_WINDOW)
         self.missed = 0
         self._overloaded = False
@@ -165,7 +204,8 @@ class Agent:
                 log.warning("agent %d: --gcs needs the pymavlink backend: ignored", self.i)
             return MavsdkLink(self.opt.vehicle_url, sysid, self.opt.baud,
                               watchdog_s=HOLD_PERIODS * self.dt, datum=self.opt.scenario.site.datum,
-                              tlog=self.opt.tlog)
+                              tlog=self.opt.tlog,
+                              position_rate_hz=max(10.0, self.opt.scenario.vehicle.control_rate_hz))
         from swarm.vehicle.mavlink_link import MavlinkLink
 
         # the stream stops HOLD_PERIODS control periods after the newest setpoint (the
@@ -231,6 +271,7 @@ class Agent:
                 log.error("agent %d: %s", self.i, exc)
                 return 1
             self.coast_base_s = self._coast_base()
+            self.pacer = Pacer(self.dt, self.link)
             try:
                 for line in geofence.install(self.link, self.opt.scenario):
                     log.info("agent %d: %s", self.i, line)
@@ -386,25 +427,9 @@ class Agent:
             if now_m >= next_tel:
                 self._telemetry(self.clock(), res)
                 next_tel += 1.0 / TELEMETRY_RATE_HZ
-            next_t = self._pace(next_t + self.dt)
+            next_t = self.pacer.wait(next_t + self.dt)
             if self._maybe_overload(time.monotonic()):
                 next_t = time.monotonic()  # a starved loop does not catch up: the period slips
-
-    def _pace(self, tick: float) -> float:
-        """Wait for the period due at ``tick`` (monotonic s); its start. It starts on the
-        vehicle's next position from ALIGN_PERIODS before the tick to ALIGN_PERIODS after it
-        (the loop locks to the autopilot's stream: the state the agent acts on and publishes is
-        a step's compute old, not up to a period), or at the window's end without one. A late
-        loop does not catch up: the period slips."""
-        now = time.monotonic()
-        if tick <= now:
-            return now
-        align = ALIGN_PERIODS * self.dt
-        if tick - align > now:
-            time.sleep(tick - align - now)  # the loop's own pacing
-        self._positions = self.link.wait_state(self._positions,
-                                               tick + align - time.monotonic())
-        return time.monotonic()
 
     def _maybe_overload(self, now_m: float) -> bool:
         """The overload knob: from overload[0] s after it drove off, for overload[1] s, each period

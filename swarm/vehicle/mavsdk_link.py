@@ -46,8 +46,10 @@ class MavsdkLink:
 
     def __init__(self, url: str, sysid: int = 1, baud: int = 57600,
                  watchdog_s: float = math.inf,
-                 datum: frames.Datum = DEFAULT_DATUM, tlog: str | None = None) -> None:
+                 datum: frames.Datum = DEFAULT_DATUM, tlog: str | None = None,
+                 position_rate_hz: float = 20.0) -> None:
         self.url = mavsdk_url(url, baud)
+        self.position_rate_hz = position_rate_hz  # asked of the autopilot (the agent's rate)
         self.datum = datum
         self.sysid = sysid
         self.flavour = fl.PX4  # this backend drives PX4 offboard only
@@ -128,6 +130,11 @@ class MavsdkLink:
 
         self._rover = (await system.vehicle_type()) == Vehicle.ROVER
         self.telemetry = TelemetryAsync(system)
+        try:  # the position at the control rate: the agent's loop steps on each (wait_state)
+            await asyncio.wait_for(self.telemetry.set_rate_position(self.position_rate_hz), 3.0)
+        except Exception as exc:  # the autopilot's own rate then; the loop copes with either
+            log.warning("vehicle %d: position rate %g Hz not set: %s", self.sysid,
+                        self.position_rate_hz, exc)
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
         self._loop.create_task(self._watch_position())

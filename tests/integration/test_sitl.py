@@ -65,6 +65,9 @@ def _replays_exactly(out: Path, tmp_path: Path) -> None:
     its recorded setpoints again, bit for bit; another tuning on agent 3's inputs gives other
     setpoints and the what-if files. (Each replay costs about 7 s here.)"""
     import csv
+    import statistics
+
+    from swarm.field import recording
 
     for i in (1, 3, 5):
         r = subprocess.run([sys.executable, "-m", "swarm", "replay", str(out), "--agent",
@@ -72,6 +75,11 @@ def _replays_exactly(out: Path, tmp_path: Path) -> None:
         assert r.returncode == 0, r.stdout + r.stderr
         steps = int(r.stdout.split(":")[1].split()[0])
         assert steps > 1000 and " 0 setpoint mismatches" in r.stdout, r.stdout
+        # each period starts on the vehicle's fresh position (through either backend): the
+        # own state a step acts on is a few ms old, not up to a 50 ms stream period
+        _, recorded = recording.read(out / "inputs" / f"agent_{i}.inputs")
+        ages = [s.now - s.own.t_s for s in recorded if s.own is not None]
+        assert statistics.median(ages) < 0.01, (i, statistics.median(ages))
     other = tmp_path / "other.toml"
     other.write_text(FIELD.read_text().replace("max_speed = 3.0 ", "max_speed = 2.0 "))
     r = subprocess.run([sys.executable, "-m", "swarm", "replay", str(out), "--agent", "3",
