@@ -44,11 +44,19 @@ def process(args: list[str], env: dict[str, str] | None = None, stop_timeout_s: 
         sink = (files.enter_context(open(output, "wb")) if output is not None
                 else subprocess.PIPE)
         p = subprocess.Popen(args, stdout=sink, stderr=subprocess.STDOUT, env=e,
-                             start_new_session=True)
+                             start_new_session=True, preexec_fn=_terminal_signals)
     try:
         yield p
     finally:
         stop(p, stop_timeout_s)
+
+
+def _terminal_signals() -> None:
+    """In the child before exec: SIGINT and SIGQUIT as a terminal's foreground process has
+    them. A suite started as a background job (``make test &``) has them ignored, which its
+    children would inherit, and then an operator's Ctrl-C sent by a test would do nothing."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGQUIT, signal.SIG_DFL)
 
 
 def stop(p: subprocess.Popen, timeout_s: float = 5.0) -> None:
