@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -12,6 +14,9 @@ from swarm.sim.exact import simulate_exact
 from swarm.sim.summary import summarize
 
 ROOT = Path(__file__).resolve().parents[1]
+WHOLE = ("import sys; from swarm.config import load_scenario; from swarm.scenario import build; "
+         "from swarm.sim.exact import simulate_exact; "
+         "simulate_exact(build(load_scenario(sys.argv[1])))")
 
 
 def main(repeats: int = 5) -> None:
@@ -24,8 +29,16 @@ def main(repeats: int = 5) -> None:
         walls.append(time.perf_counter() - t0)
     s = summarize(res)
     print(f"exact Section VI run, {s['duration_s']:.0f} s simulated, {repeats} repeats")
-    print(f"  wall time: median {statistics.median(walls):.3f} s, min {min(walls):.3f} s, "
-          f"max {max(walls):.3f} s (target < 2 s)")
+    print(f"  in process: median {statistics.median(walls):.3f} s, min {min(walls):.3f} s, "
+          f"max {max(walls):.3f} s")
+    whole = []
+    for _ in range(3):  # the whole process, imports counted (issue 14's figure)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", WHOLE, str(ROOT / "configs" / "paper.toml")],
+                       check=True)
+        whole.append(time.perf_counter() - t0)
+    print(f"  whole process (python -c: import, build, integrate): median "
+          f"{statistics.median(whole):.3f} s against the goal of 1 s")
     print(f"  integrator steps {s['integrator_steps']}, rhs evaluations {s['rhs_evaluations']}")
     print(f"  final max |e| {s['final_max_abs_distance_error_m']:.3e} m, heading settled at "
           f"{s['heading_settle_time_s']} s")
