@@ -669,7 +669,10 @@ class BatchController:
         """Every distance the safety filter keeps, as rows: each own edge (d_min, d_max) and
         each known other vehicle (rule 10: its collision distance as a lower limit, no upper),
         with the share of the margin each end may use and the other end's predicted motion
-        where it does not avoid us (the target, an unheard vehicle)."""
+        where it does not avoid us (the target, an unheard vehicle). Rule 10 because the
+        paper's limits bind only the edges: a rigid but not globally rigid framework can
+        converge flipped, with two vehicles that share no edge on one spot (seen in SITL: 1-5
+        at 0.11 m). A vehicle never heard of (or with a bad row) is not avoided."""
         b = self.b
         ep = b.edges
         own = b.owner
@@ -706,7 +709,7 @@ class BatchController:
                      cat([d, dc]), cat([lo_ok, lo_c]),
                      cat([hi_ok, np.full(c.size, np.inf)]), cat([b.d_min, b.coll_dmin[c]]),
                      cat([d_max, np.full(c.size, np.inf)]),
-                     np.hypot(vel[:, 0], vel[:, 1]) * frac[-1], own.size)
+                     np.hypot(vel[:, 0], vel[:, 1]) * frac[-1])
 
     def _row_check(self, rows: _Rows, sel: np.ndarray, ix: np.ndarray, iy: np.ndarray,
                    cand: np.ndarray, th_end: np.ndarray, upper: bool = True):
@@ -906,7 +909,6 @@ class _Rows:
     d_min: np.ndarray  # (R,) m: the hard limits, for the fallback's margins
     d_max: np.ndarray  # (R,)
     travel: np.ndarray  # (R,) m: the other end's predicted travel over the horizon
-    n_edges: int
 
     def r(self, sel: np.ndarray) -> np.ndarray:
         """(R', S, 2) m: p_self - p_other of the rows ``sel`` at each arc point."""
