@@ -27,14 +27,18 @@ REF_RATE_HZ = 20.0
 # reference machine, the same day (s; 0.90-0.96 ms in 5 runs)
 REF_STEP_S = 0.00096
 USABLE = 0.75  # of the cores: the supervisor, the recorder, the target and the kernel need the rest
+# refused beyond this many times the cores: the estimate moves by up to 2x with a shared
+# machine's momentary speed (a CI run timed the step at 2.0 ms, twice its usual), and a
+# swarm that only may run late is warned about, not refused
+OVER = 1.5
 CALIBRATION_STEPS = 20
 CALIBRATION_BATCHES = 5
 
 
 def calibrate(model: ScenarioModel) -> float:
-    """Wall time (s) of one control step of agent 1, alone, from the initial poses: the least
-    of CALIBRATION_BATCHES batches' medians (a shared machine's bursts of other load, seen at
-    twice the time here, would otherwise refuse a swarm it holds)."""
+    """CPU time (s) of one control step of agent 1, alone, from the initial poses: the least
+    of CALIBRATION_BATCHES batches' medians, in this thread's CPU time (other processes' time
+    slices are not this machine's speed)."""
     view = model.local_view(0)
     sc = model.scenario
     lim = ctl.Limits(sc.vehicle.max_speed_m_s, sc.vehicle.max_turn_rate_rad_s,
@@ -45,9 +49,9 @@ def calibrate(model: ScenarioModel) -> float:
     p0, v0 = model.target.position(0.0), model.target.velocity(0.0)
     times = np.empty((CALIBRATION_BATCHES, CALIBRATION_STEPS))
     for k in range(times.size):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         c.step(p[0], float(model.theta_init[0]), nb, np.zeros_like(nb), p0, v0)
-        times.flat[k] = time.perf_counter() - t0
+        times.flat[k] = time.thread_time() - t0
     return float(np.median(times, axis=1).min())
 
 
@@ -61,7 +65,7 @@ def cores_per_vehicle(model: ScenarioModel, step_s: float | None = None) -> floa
 def check(model: ScenarioModel, n: int, cores: int | None = None,
           step_s: float | None = None) -> tuple[str, str]:
     """(verdict, why) for ``n`` vehicles on this machine: "ok"; "tight" (beyond USABLE of the
-    cores: it may run late); "over" (beyond all of them: it will)."""
+    cores: it will likely run late); "over" (beyond OVER times them: it will)."""
     cores = cores or os.cpu_count() or 1
     per = cores_per_vehicle(model, step_s)
     held = max(0, math.floor(USABLE * cores / per))
@@ -70,8 +74,8 @@ def check(model: ScenarioModel, n: int, cores: int | None = None,
         return "ok", ""
     why = (f"{n} vehicles need about {need:.1f} cores of this machine ({per:.2f} each, agent "
            f"and mock, measured at start); it has {cores} and holds about {held} in real time")
-    if need <= cores:
-        return "tight", why + ": periods may run late"
+    if need <= OVER * cores:
+        return "tight", why + ": periods will likely run late (missed periods, then stutter)"
     return "over", (why + f". Beyond that periods run late (the safety filter proves each "
                     f"setpoint for {ctl.HOLD_PERIODS} periods only). Run fewer vehicles, or "
                     f"on more machines (docs/field-guide.md), or pass --allow-late")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -17,12 +18,15 @@ from tests.conftest import ROOT
 MODEL = build(load_scenario(ROOT / "configs" / "paper-field.toml"))
 
 
-def test_the_reference_machine_holds_five_and_not_ten():
+def test_the_reference_machine_holds_five_warns_of_ten_and_refuses_fourteen():
     ref = capacity.REF_STEP_S  # the machine the costs were measured on
     assert capacity.check(MODEL, 5, cores=2, step_s=ref) == ("ok", "")
     verdict, why = capacity.check(MODEL, 10, cores=2, step_s=ref)
-    assert verdict == "over" and "holds about 6" in why and "--allow-late" in why
-    assert capacity.check(MODEL, 7, cores=2, step_s=ref)[0] == "tight"
+    assert verdict == "tight" and "holds about 6" in why and "run late" in why
+    verdict, why = capacity.check(MODEL, 14, cores=2, step_s=ref)
+    assert verdict == "over" and "--allow-late" in why
+    # a machine twice as slow for the moment (seen in CI) still runs the five
+    assert capacity.check(MODEL, 5, cores=2, step_s=2 * ref)[0] != "over"
 
 
 @given(st.integers(1, 64), st.integers(1, 64), st.floats(1e-4, 1e-2))
@@ -44,7 +48,8 @@ def test_sitl_refuses_at_start_a_swarm_this_machine_cannot_hold(tmp_path):
         from bench_sitl import circle_config
     finally:
         sys.path.pop(0)
-    n = 6 * (os.cpu_count() or 1) + 6  # > all cores at any per-vehicle cost above 1/6 core
+    # beyond OVER x the cores even at a mock's cost alone, however fast the control step
+    n = math.ceil(capacity.OVER * (os.cpu_count() or 1) / capacity.MOCK_CORES) + 1
     cfg = tmp_path / "big.toml"
     cfg.write_text(circle_config(n))
     out = tmp_path / "run"
