@@ -298,7 +298,6 @@ class BatchController:
         own = batch.owner
         if np.any(np.diff(own) < 0) or np.unique(own).size != k:
             raise ValueError("batch edges must be grouped by owner, every agent owning one")
-        self._owner_starts = np.flatnonzero(np.r_[True, own[1:] != own[:-1]])
         self.wmax = np.broadcast_to(np.asarray(limits.max_turn_rate_rad_s, float), (k,)).copy()
         self.amax = np.broadcast_to(np.asarray(limits.max_accel_m_s2, float), (k,)).copy()
         self.funnel = FunnelState(np.ones(m), np.ones(m), np.zeros(m), np.zeros(m, dtype=bool))
@@ -856,7 +855,7 @@ class BatchController:
         # on the wrong side (or unknown), or crossing back (rule 13): free to come back
         free = ~(now > 0.0) | self.mirrored[own]
         if not margins:  # h >= h0 + v_top min(h1, 0) for every candidate speed v in [0, v_top]
-            v_top = max_last(cand[own])[:, None]
+            v_top = cand[own].max(axis=1)[:, None]
             h_lb = h0 + v_top * np.minimum(h1, 0.0)
             reach = _stopping_distance(v_top[:, 0], self.amax[own]) * np.maximum(toward, 0.0)
             clear = np.minimum(min_last(h_lb), h_lb[:, -1] - reach) >= lo + CLEAR_M

@@ -60,9 +60,6 @@ def on_vehicle(phase: np.ndarray, armed: np.ndarray, guided: np.ndarray,
     """(next phase, vehicle request) after the autopilot's report. ``just``: the phase was set
     by an operator command this step (its request not carried out yet: no verdict on it)."""
     K = np.shape(phase)
-    if np.all(phase == Phase.RUNNING):  # the steady state: only a lost mode or arming matters
-        return (np.where(np.asarray(armed, dtype=bool) & np.asarray(guided, dtype=bool),
-                         Phase.RUNNING, Phase.PREEMPTED).astype(np.int8), np.zeros(K, np.int8))
     landed = np.ones(K, dtype=bool) if landed is None else np.asarray(landed, dtype=bool)
     pilot = np.zeros(K, dtype=bool) if pilot is None else np.asarray(pilot, dtype=bool)
     at_layer = np.zeros(K, dtype=bool) if at_layer is None else np.asarray(at_layer, dtype=bool)
