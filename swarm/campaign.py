@@ -101,7 +101,10 @@ def default_chunk(mode: str, size: int) -> int:
 
 
 def open_source(folder: Path) -> Source:
-    """The campaign in ``folder``: its campaign.toml (a seed range), else its *.toml files."""
+    """The campaign in ``folder``: its campaign.toml (a seed range), else its *.toml files.
+    ``folder`` may also be the campaign.toml itself."""
+    if folder.is_file() and folder.name == CAMPAIGN_FILE:
+        folder = folder.parent
     spec = folder / CAMPAIGN_FILE
     if spec.is_file():
         try:

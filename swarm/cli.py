@@ -63,7 +63,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         plot.write_figures(res, args.out)
     keys = ("mode", "completed", "hard_constraints_ok", "min_hard_margin_m", "funnel_ok",
             "final_max_abs_distance_error_m", "max_abs_heading_error_deg",
-            "heading_settle_time_s", "final_max_velocity_error_mps", "converged",
+            "heading_settle_time_s", "final_max_velocity_error_mps",
+            "window_max_rms_distance_error_m", "window_max_rms_heading_error_deg", "converged",
             "min_vehicle_distance_m", "collision_free")
     extra = ("funnel_relaxed_s", "saturated_fraction", "fallback_count")
     for k in keys + tuple(x for x in extra if x in summary):
@@ -252,15 +253,16 @@ def sitl_verdict(s: dict, idle: bool = False) -> str:
                 f"(collision distance {s['collision_distance_m']:g} m)")
     if idle:
         return f"verdict: {head}idle run (--no-start): every limit kept"
-    err = s.get("final_max_abs_distance_error_m")
+    err = s.get("window_max_rms_distance_error_m")
+    head_deg = s.get("window_max_rms_heading_error_deg")
+    over = f"over the last {s.get('window_s', 0.0):g} s"
     if s.get("converged"):
-        return (f"verdict: {head}converged: every limit kept, final distance errors <= "
-                f"{_fmt(err, 3)} m")
-    head_deg = s.get("final_max_heading_vs_target_deg")
-    return (f"verdict: {head}limits kept but NOT converged (wants distance errors < "
-            f"{CONVERGED_DISTANCE_M:g} m and headings within {CONVERGED_HEADING_DEG:g} deg): "
-            f"final largest distance error {_fmt(err, 3)} m, heading against the target's "
-            f"direction {_fmt(head_deg, 1)} deg")
+        return (f"verdict: {head}converged: every limit kept; {over}, RMS distance errors <= "
+                f"{_fmt(err, 3)} m, RMS headings <= {_fmt(head_deg, 1)} deg")
+    return (f"verdict: {head}limits kept but NOT converged (wants RMS distance errors < "
+            f"{CONVERGED_DISTANCE_M:g} m and RMS headings < {CONVERGED_HEADING_DEG:g} deg "
+            f"{over}): largest RMS distance error {_fmt(err, 3)} m, largest RMS heading error "
+            f"{_fmt(head_deg, 1)} deg")
 
 
 def _fmt(x: float | None, nd: int) -> str:

@@ -18,8 +18,14 @@ if TYPE_CHECKING:
     from swarm.scenario import ScenarioModel
 
 HEADING_SETTLE_RAD = math.radians(0.1)  # heading_settle_time_s threshold
-CONVERGED_DISTANCE_M = 0.1  # converged: final max |e_ij| below this ...
-CONVERGED_HEADING_RAD = math.radians(2.0)  # ... and final max |e_theta| below this
+# converged: over the run's last CONVERGED_WINDOW_S, every edge's RMS distance error is below
+# CONVERGED_DISTANCE_M and every agent's RMS heading error below CONVERGED_HEADING_RAD. RMS over
+# a window, not the last sample: in SITL the headings carry ~1-1.5 deg of noise (GNSS, timing)
+# about a zero mean, so the largest of five at one instant crosses 2 deg in about half the runs
+# of a formation that has converged.
+CONVERGED_WINDOW_S = 5.0
+CONVERGED_DISTANCE_M = 0.1
+CONVERGED_HEADING_RAD = math.radians(2.0)
 
 
 def settle_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
@@ -46,6 +52,11 @@ def summarize(res: SimResult) -> dict[str, Any]:
     v0_dir = np.arctan2(tr.v0[-1, 1], tr.v0[-1, 0])
     final_vs_target = float(np.max(np.abs(np.mod(tr.theta[-1] - v0_dir + np.pi, 2 * np.pi)
                                           - np.pi)))
+    w = tr.t >= tr.t[-1] - CONVERGED_WINDOW_S
+    vs_target = np.mod(tr.theta[w] - np.arctan2(tr.v0[w, 1], tr.v0[w, 0])[:, None] + np.pi,
+                       2 * np.pi) - np.pi
+    rms_dist = float(np.max(_rms(e[w])))
+    rms_head = min(float(np.max(_rms(tr.e_theta[w]))), float(np.max(_rms(vs_target))))
     c = res.checks
     summary: dict[str, Any] = {
         "scenario": m.scenario.name,
@@ -71,8 +82,11 @@ def summarize(res: SimResult) -> dict[str, Any]:
         "max_speed_mps": _finite(float(np.max(np.abs(tr.v)))),
         "max_turn_rate_dps": _finite(math.degrees(float(np.max(np.abs(tr.w))))),
         "final_max_heading_vs_target_deg": _finite(math.degrees(final_vs_target)),
-        "converged": bool(res.completed and final_dist < CONVERGED_DISTANCE_M
-                          and min(final_head, final_vs_target) < CONVERGED_HEADING_RAD),
+        "window_s": CONVERGED_WINDOW_S,
+        "window_max_rms_distance_error_m": _finite(rms_dist),
+        "window_max_rms_heading_error_deg": _finite(math.degrees(rms_head)),
+        "converged": bool(res.completed and rms_dist < CONVERGED_DISTANCE_M
+                          and rms_head < CONVERGED_HEADING_RAD),
     }
     # every pair of vehicles, edges or not: the paper's limits bind only the edges, and a
     # framework that is rigid but not globally rigid can converge flipped onto a vehicle
@@ -101,6 +115,11 @@ def flipped_triangles(m: ScenarioModel, p: np.ndarray, p0: np.ndarray) -> list[s
         if side(m.p_star[-1], m.p_star[b], m.p_star[a]) * side(p0, p[b], p[a]) < 0.0:
             out.append(nm)
     return out
+
+
+def _rms(x: np.ndarray) -> np.ndarray:
+    """Root mean square over axis 0 (the samples); NaN where any sample is not finite."""
+    return np.sqrt(np.mean(x * x, axis=0))
 
 
 def _finite(x: float) -> float | None:

@@ -16,3 +16,13 @@ def test_a_torn_last_row_is_cut_and_a_bad_row_before_it_is_an_error(tmp_path):
     path.write_text('{"file": "a.toml"}\ngarbage\n{"file": "c.toml"}\n', encoding="utf-8")
     with pytest.raises(ConfigError, match="line 2 is not a result row"):
         campaign.read_results(path)
+
+
+def test_a_lazy_campaign_opens_by_its_folder_or_its_campaign_file(tmp_path):
+    spec = campaign.write_lazy(tmp_path, seed=7, count=12, duration_s=30.0)
+    assert spec.name == campaign.CAMPAIGN_FILE
+    for path in (tmp_path, spec):
+        src = campaign.open_source(path)
+        assert (src.seed, src.count, src.duration_s) == (7, 12, 30.0)
+    with pytest.raises(ConfigError, match="no \\*.toml scenario files"):
+        campaign.open_source(tmp_path / "elsewhere")

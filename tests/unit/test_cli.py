@@ -29,11 +29,14 @@ def test_version(capsys):
 
 def test_sitl_verdicts_say_why():
     ok = {"hard_constraints_ok": True, "collision_free": True, "converged": True,
-          "final_max_abs_distance_error_m": 0.05}
+          "window_s": 5.0, "window_max_rms_distance_error_m": 0.05,
+          "window_max_rms_heading_error_deg": 1.2}
     assert sitl_verdict(ok).startswith("verdict: converged")
-    slow = {**ok, "converged": False, "final_max_abs_distance_error_m": 0.4,
-            "final_max_heading_vs_target_deg": 12.0}
+    assert "last 5 s" in sitl_verdict(ok) and "1.2 deg" in sitl_verdict(ok)
+    slow = {**ok, "converged": False, "window_max_rms_distance_error_m": 0.4,
+            "window_max_rms_heading_error_deg": 12.0}
     assert "NOT converged" in sitl_verdict(slow) and "0.400 m" in sitl_verdict(slow)
+    assert "12.0 deg" in sitl_verdict(slow)
     hit = {**ok, "collision_free": False, "closest_vehicles": "2-4",
            "min_vehicle_distance_m": 0.07, "closest_at_s": 37.9, "collision_distance_m": 0.6}
     assert "collision: vehicles 2-4 came within 0.07 m at t = 37.90 s" in sitl_verdict(hit)
