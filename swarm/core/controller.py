@@ -885,9 +885,10 @@ class BatchController:
             stop = _stopping_distance(np.abs(V), self.amax[agents][:, None]) * np.sign(V)
             ex = p0[:, 0, None] + V * ix_end[agents, None] + stop * np.cos(th_end[agents])[:, None]
             ey = p0[:, 1, None] + V * iy_end[agents, None] + stop * np.sin(th_end[agents])[:, None]
-            with np.errstate(invalid="ignore"):
-                c_end = fence.clearance(np.stack([ex, ey], axis=-1), poly)
-                c_now = fence.clearance(p0, poly)[:, None]
+            with np.errstate(invalid="ignore"):  # now and the candidates' ends in one call
+                c = fence.clearance(np.concatenate([np.stack([ex, ey], axis=-1),
+                                                    p0[:, None, :]], axis=1), poly)
+            c_end, c_now = c[:, :-1], c[:, -1:]
             # inside with the margin, or no closer than now (a vehicle starting near the fence)
             ok[agents] = (c_end >= margin) | (c_end >= c_now)
             line[agents] = (c_end >= 0.0) | (c_end >= c_now)
