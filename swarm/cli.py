@@ -718,6 +718,10 @@ def main(argv: list[str] | None = None) -> int:
     except SwarmError as exc:
         print(f"swarm: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as exc:  # a folder or file this machine will not let us write or read
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"swarm: cannot use{where}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print("swarm: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from swarm.cli import build_parser, main, sitl_verdict
 
@@ -57,3 +58,15 @@ def test_monitor_keys_confirm_start_and_land_but_not_estop():
     assert kb.action("l") == "" and kb.action("n") == "" and "cancelled" in kb.prompt
     assert kb.action("l") == "" and kb.action("y") == "land"
     assert kb.action("q") == "quit" and kb.action("z") == "" and kb.action("") == ""
+
+
+def test_an_output_folder_that_cannot_be_made_is_a_clear_error(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    paper = str(Path(__file__).resolve().parents[2] / "configs" / "paper.toml")
+    for argv in (["montecarlo", "--count", "2", "--out", str(blocker)],
+                 ["sim", paper, "--duration", "1", "--out", str(blocker / "sub")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("swarm: cannot use ") and str(blocker) in err
+        assert "Traceback" not in err
