@@ -21,7 +21,7 @@ HEADING_SETTLE_RAD = math.radians(0.1)  # heading_settle_time_s threshold
 # converged: over the run's last CONVERGED_WINDOW_S, every edge's RMS distance error is below
 # CONVERGED_DISTANCE_M and every agent's RMS heading error below CONVERGED_HEADING_RAD. RMS over
 # a window, not the last sample: in SITL the headings carry ~1-1.5 deg of noise (GNSS, timing)
-# about a zero mean, so the largest of five at one instant crosses 2 deg in about half the runs
+# about a zero mean, so the largest of five at one instant crossed 2 deg in 4 of 6 `make run`s
 # of a formation that has converged.
 CONVERGED_WINDOW_S = 5.0
 CONVERGED_DISTANCE_M = 0.1
