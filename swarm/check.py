@@ -115,6 +115,7 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
         if not -e_under[k] < e0[k] < e_over[k]:
             reasons.append(f"edge {nm}: initial distance {model.d_init[k]:.3f} m is outside the "
                            f"hard limits ({lo[k]:g}, {hi[k]:g}) m (Assumption 2)")
+    reasons += start_too_close(model)
     psi_bar = float(np.sum(np.abs(e0) + sc.control.mu_m))
 
     # heading errors at t = 0 need the law's u_i(0); outside the limits it is undefined
@@ -171,6 +172,23 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                        layers_m=list(sc.layers_m) if sc.copters else [],
                        gnss_margin_m=float(np.max(model.margin)),
                        fence_vertices=len(sc.fence.polygon_m))
+
+
+def start_too_close(model: ScenarioModel) -> list[str]:
+    """Vehicles that share no edge but start closer than rule 10 keeps them (the collision
+    distance plus the GNSS margin): the run would begin as a collision (every pair is judged
+    by that distance, edges or not); the edges are Assumption 2's."""
+    n = model.n
+    linked = {(int(min(a, b)), int(max(a, b))) for a, b in model.edges if a < n and b < n}
+    lo = model.collision_lo_m
+    out = []
+    for i, j in zip(*np.triu_indices(n, 1)):
+        gap = float(np.hypot(*(model.p_init[i] - model.p_init[j])))
+        if (int(i), int(j)) not in linked and not gap > lo:
+            out.append(f"vehicles {i + 1} and {j + 1} start {gap:.3f} m apart, within the "
+                       f"collision distance {lo:.3f} m (the least d_min between vehicles plus "
+                       f"the GNSS margin): place them further apart")
+    return out
 
 
 FENCE_PATH_SAMPLES = 2001

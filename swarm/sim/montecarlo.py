@@ -18,6 +18,7 @@ from swarm.errors import ConfigError
 from swarm.scenario import build
 
 CONTROL_RATES_HZ = (10, 20, 25, 50)
+REPORT_LIST = 50  # scenarios listed by name per kind of failure in the report
 
 
 def _fmt(x: Any) -> str:
@@ -169,10 +170,13 @@ def generate(count: int, seed: int, out: Path, duration: float = 60.0) -> list[P
 
 
 def report_text(rows: list[dict[str, Any]]) -> str:
+    """The campaign's report: counts, percentiles, and every scenario that broke a hard limit,
+    collided or failed to run, by name (the safety evidence is in those lines)."""
     n = len(rows)
+    ran = [r for r in rows if "error" not in r]
 
-    def count(pred) -> int:
-        return sum(1 for r in rows if pred(r))
+    def count(pred, among=rows) -> int:
+        return sum(1 for r in among if pred(r))
 
     def pct(key: str) -> str:
         vals = np.array([r[key] for r in rows if isinstance(r.get(key), (int, float))])
@@ -181,10 +185,14 @@ def report_text(rows: list[dict[str, Any]]) -> str:
         q = np.percentile(vals, [0, 50, 95, 99, 100])
         return "  ".join(f"{x:.4g}" for x in q)
 
+    broke = [r for r in ran if not r.get("hard_constraints_ok")]
+    collided = [r for r in ran if r.get("collision_free") is False]
+    errors = [r for r in rows if "error" in r]
     lines = [f"scenarios                      {n}",
-             f"hard-limit violations          {count(lambda r: not r.get('hard_constraints_ok'))}",
-             f"runs with NaN                  {count(lambda r: r.get('nan_count', 0) > 0)}",
-             f"errors                         {count(lambda r: 'error' in r)}",
+             f"hard-limit violations          {len(broke)}",
+             f"collisions                     {len(collided)}",
+             f"runs with NaN                  {count(lambda r: r.get('nan_count', 0) > 0, ran)}",
+             f"errors                         {len(errors)}",
              f"converged                      {count(lambda r: r.get('converged'))} "
              f"({100.0 * count(lambda r: r.get('converged')) / max(n, 1):.1f} %)",
              f"runs with a fallback           {count(lambda r: r.get('fallback_count', 0) > 0)}",
@@ -196,6 +204,18 @@ def report_text(rows: list[dict[str, Any]]) -> str:
              f"  funnel relaxed (s)             {pct('funnel_relaxed_s')}",
              f"  saturated fraction             {pct('saturated_fraction')}",
              f"  wall time per run (s)          {pct('wall_s')}"]
+    listed = [("hard limit broken", broke, lambda r: r.get("first_violation")
+               or r.get("message") or ""),
+              ("collision", collided, lambda r: f"vehicles {r.get('closest_vehicles')} at "
+               f"{r.get('min_vehicle_distance_m', math.nan):.3f} m, t = "
+               f"{r.get('closest_at_s', math.nan):.2f} s"),
+              ("error", errors, lambda r: r["error"])]
+    for what, these, why in listed:
+        if these:
+            lines += ["", f"{what} ({len(these)}):"]
+            lines += [f"  {r['file']}: {why(r)}" for r in these[:REPORT_LIST]]
+            if len(these) > REPORT_LIST:
+                lines.append(f"  ... and {len(these) - REPORT_LIST} more in results.jsonl")
     failed = [r["file"] for r in rows if not r.get("converged")][:20]
     if failed:
         lines += ["", "not converged: " + ", ".join(failed)]

@@ -26,3 +26,23 @@ def test_a_lazy_campaign_opens_by_its_folder_or_its_campaign_file(tmp_path):
         assert (src.seed, src.count, src.duration_s) == (7, 12, 30.0)
     with pytest.raises(ConfigError, match="no \\*.toml scenario files"):
         campaign.open_source(tmp_path / "elsewhere")
+
+
+def test_the_report_names_every_broken_limit_collision_and_error():
+    from swarm.sim.montecarlo import report_text
+
+    ok = {"hard_constraints_ok": True, "collision_free": True, "converged": True,
+          "nan_count": 0}
+    rows = [{**ok, "file": f"ok-{k}.toml"} for k in range(3)]
+    rows.append({**ok, "file": "broke.toml", "hard_constraints_ok": False, "converged": False,
+                 "first_violation": "edge 8_0 at t = 12.0850 s"})
+    rows.append({**ok, "file": "hit.toml", "collision_free": False, "closest_vehicles": "1-5",
+                 "min_vehicle_distance_m": 0.2, "closest_at_s": 3.5})
+    rows.append({"file": "bad.toml", "error": "config error: x", "completed": False,
+                 "converged": False})
+    text = report_text(rows)
+    assert "hard-limit violations          1" in text  # the error is not counted as one
+    assert "collisions                     1" in text and "errors                         1" in text
+    assert "broke.toml: edge 8_0 at t = 12.0850 s" in text
+    assert "hit.toml: vehicles 1-5 at 0.200 m, t = 3.50 s" in text
+    assert "bad.toml: config error: x" in text

@@ -94,3 +94,18 @@ def test_angles_with_six_decimals_are_accepted(tmp_path):
     assert "65.000001" in text
     (tmp_path / "six.toml").write_text(text)
     assert abs(sum(load_scenario(tmp_path / "six.toml").formation.separation_deg) - 360) < 1e-5
+
+
+def test_vehicles_sharing_no_edge_must_not_start_within_the_collision_distance(tmp_path):
+    """Agents 1 and 3 share no edge: rule 10 keeps them apart, but not from inside its
+    distance, and every pair is judged by it (a generated campaign had three such starts)."""
+    model = build(load_scenario(PAPER))
+    assert check.start_too_close(model) == []
+    lo = model.collision_lo_m
+    text = PAPER.read_text().replace("position = [-6.5, 4.3]", "position = [7.9, 1.6]")
+    assert "[7.9, 1.6]" in text
+    (tmp_path / "close.toml").write_text(text)
+    rep = check.run_checks(build(load_scenario(tmp_path / "close.toml")))
+    assert not rep.go
+    assert (f"vehicles 1 and 3 start 0.300 m apart, within the collision distance {lo:.3f} m"
+            in " ".join(rep.reasons)), rep.reasons
