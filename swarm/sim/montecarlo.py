@@ -169,6 +169,11 @@ def generate(count: int, seed: int, out: Path, duration: float = 60.0) -> list[P
     return paths
 
 
+def _num(x: Any) -> float:
+    """A results.jsonl number (null where it was not finite) as a float."""
+    return float(x) if isinstance(x, (int, float)) else math.nan
+
+
 def report_text(rows: list[dict[str, Any]]) -> str:
     """The campaign's report: counts, percentiles, and every scenario that broke a hard limit,
     collided or failed to run, by name (the safety evidence is in those lines)."""
@@ -207,8 +212,8 @@ def report_text(rows: list[dict[str, Any]]) -> str:
     listed = [("hard limit broken", broke, lambda r: r.get("first_violation")
                or r.get("message") or ""),
               ("collision", collided, lambda r: f"vehicles {r.get('closest_vehicles')} at "
-               f"{r.get('min_vehicle_distance_m', math.nan):.3f} m, t = "
-               f"{r.get('closest_at_s', math.nan):.2f} s"),
+               f"{_num(r.get('min_vehicle_distance_m')):.3f} m, t = "
+               f"{_num(r.get('closest_at_s')):.2f} s"),
               ("error", errors, lambda r: r["error"])]
     for what, these, why in listed:
         if these:
