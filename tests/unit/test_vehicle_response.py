@@ -1,0 +1,43 @@
+"""The deployed simulator's vehicle response: exact arcs by default, lag and braking limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from swarm.core.geometry import arc
+from swarm.sim.deployed import _respond
+
+TAU = np.arange(1, 201) * 0.005  # one second in 5 ms substeps
+
+
+def _go(v0: float, v_cmd: float, lag_s: float, amax: float | None):
+    return _respond(np.zeros((1, 2)), np.zeros(1), np.array([v0]), np.zeros(1),
+                    np.array([v_cmd]), np.zeros(1), TAU, lag_s,
+                    None if amax is None else np.array([amax]))
+
+
+def test_the_default_is_the_exact_unicycle():
+    ps, ths, va, _ = _go(3.0, 1.0, 0.0, None)
+    ref, _ = arc(np.zeros((1, 2)), np.zeros(1), np.array([1.0]), np.zeros(1), TAU)
+    np.testing.assert_array_equal(ps, ref)
+    assert va[0] == 1.0  # the speed changes at once
+
+
+def test_a_braking_limit_stops_no_sooner_than_the_vehicle_can():
+    ps, _, va, _ = _go(3.0, 0.0, 0.0, 3.0)
+    assert va[0] == 0.0
+    # 3 m/s at 3 m/s^2: 1 s and 1.5 m (explicit substeps: 1.4925 m)
+    assert ps[-1, 0, 0] == pytest.approx(1.5, abs=0.01)
+    speeds = np.diff(ps[:, 0, 0]) / 0.005
+    assert np.all(np.diff(speeds) >= -3.0 * 0.005 - 1e-9)  # never faster than 3 m/s^2
+
+
+def test_lag_and_limit_together_follow_the_slower_of_the_two():
+    _, _, fast, _ = _go(3.0, 0.0, 0.1, None)
+    _, _, capped, _ = _go(3.0, 0.0, 0.1, 3.0)
+    assert fast[0] < 1e-3  # ten time constants: stopped
+    assert 0.05 < capped[0] < 0.3  # braked at 3 m/s^2, then the lag's own tail
+    _, _, half, _ = _respond(np.zeros((1, 2)), np.zeros(1), np.array([3.0]), np.zeros(1),
+                             np.zeros(1), np.zeros(1), TAU[:100], 0.1, np.array([3.0]))
+    assert half[0] == pytest.approx(1.5, abs=1e-9)  # half a second at the limit
