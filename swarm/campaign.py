@@ -167,9 +167,10 @@ def _load(chunk: Chunk) -> list[tuple[str, Any]]:
     return out
 
 
-def run_chunk(mode: str, chunk: Chunk) -> list[Row]:
-    """Every scenario of one chunk through the exact or the deployed simulator: one row each.
-    Runs on a worker (a local process or a Dask worker with this package installed)."""
+def run_chunk(mode: str, chunk: Chunk, vehicle: str = "exact") -> list[Row]:
+    """Every scenario of one chunk through the exact or the deployed simulator (its vehicles
+    responding as ``vehicle``: a key of ``deployed.VEHICLES``): one row each. Runs on a worker
+    (a local process or a Dask worker with this package installed)."""
     from swarm.sim import deployed, exact
     from swarm.sim import summary as results
 
@@ -191,12 +192,13 @@ def run_chunk(mode: str, chunk: Chunk) -> list[Row]:
         for group in by_rate.values():
             t0 = time.perf_counter()
             try:
-                res = deployed.simulate_deployed_many([m for _, m in group])
+                res = deployed.simulate_deployed_many([m for _, m in group],
+                                                      response=deployed.VEHICLES[vehicle])
             except Exception as exc:
                 rows.update({n: _error_row(n, exc) for n, _ in group})
                 continue
             wall = (time.perf_counter() - t0) / len(group)
-            rows.update({n: _row(results.summarize(r), n, wall)
+            rows.update({n: {**_row(results.summarize(r), n, wall), "vehicle": vehicle}
                          for (n, _), r in zip(group, res)})
     return [rows[n] for n, _ in loaded]
 
@@ -246,11 +248,13 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _local(mode: str, chunks: list[Chunk], jobs: int) -> Iterator[tuple[Chunk, Any]]:
+def _local(mode: str, chunks: list[Chunk], jobs: int,
+           vehicle: str) -> Iterator[tuple[Chunk, Any]]:
     """(chunk, rows or the exception) as each finishes, in this machine's processes."""
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_sigint)
     try:
-        pending: dict[Future, Chunk] = {pool.submit(run_chunk, mode, c): c for c in chunks}
+        pending: dict[Future, Chunk] = {pool.submit(run_chunk, mode, c, vehicle): c
+                                        for c in chunks}
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:
@@ -267,7 +271,8 @@ def _local(mode: str, chunks: list[Chunk], jobs: int) -> Iterator[tuple[Chunk, A
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _dask(mode: str, chunks: list[Chunk], address: str) -> Iterator[tuple[Chunk, Any]]:
+def _dask(mode: str, chunks: list[Chunk], address: str,
+          vehicle: str) -> Iterator[tuple[Chunk, Any]]:
     """(chunk, rows or the exception) as each finishes, on a Dask distributed cluster."""
     try:
         from distributed import Client, as_completed
@@ -279,7 +284,7 @@ def _dask(mode: str, chunks: list[Chunk], address: str) -> Iterator[tuple[Chunk,
     except (OSError, TimeoutError, ValueError) as exc:
         raise ConfigError("--scheduler", f"no Dask scheduler at {address}: {exc}") from None
     try:
-        futures = {client.submit(run_chunk, mode, c, pure=False): c for c in chunks}
+        futures = {client.submit(run_chunk, mode, c, vehicle, pure=False): c for c in chunks}
         try:
             for f in as_completed(futures):
                 exc = f.exception()
@@ -292,15 +297,25 @@ def _dask(mode: str, chunks: list[Chunk], address: str) -> Iterator[tuple[Chunk,
 
 def run(folder: Path, mode: str, out: Path, jobs: int = 2, scheduler: str | None = None,
         chunk: int | None = None,
-        progress: Callable[[int, int, int, float], None] | None = None
-        ) -> tuple[list[Row], bool]:
+        progress: Callable[[int, int, int, float], None] | None = None,
+        vehicle: str = "exact") -> tuple[list[Row], bool]:
     """Run the campaign in folder into out (results.jsonl, then report.txt and report.png);
-    (every row, whether it was interrupted)."""
+    (every row, whether it was interrupted). ``vehicle``: how the deployed simulator's
+    vehicles respond (``deployed.VEHICLES``); a resumed campaign keeps the one it ran with."""
+    from swarm.sim.deployed import VEHICLES
+
+    if vehicle not in VEHICLES:
+        raise ConfigError("--vehicle", f"one of {', '.join(VEHICLES)}, got {vehicle!r}")
     src = open_source(folder)
     size = chunk or default_chunk(mode, src.size)
     out.mkdir(parents=True, exist_ok=True)
     path = out / RESULTS
-    done = {r.get("file") for r in read_results(path)}
+    before = read_results(path)
+    ran = {r.get("vehicle", "exact") for r in before if "error" not in r and mode == "deployed"}
+    if ran - {vehicle}:
+        raise ConfigError("--vehicle", f"{path} was run with --vehicle {', '.join(sorted(ran))}: "
+                                       f"resume it with that, or use another --out")
+    done = {r.get("file") for r in before}
     todo = [(c, names) for c, names in src.chunks(size, mode == "deployed")
             if not all(n in done for n in names)]
     names_of = {c: names for c, names in todo}
@@ -309,7 +324,8 @@ def run(folder: Path, mode: str, out: Path, jobs: int = 2, scheduler: str | None
     try:
         with open(path, "a", encoding="utf-8") as fh:
             chunks = [c for c, _ in todo]
-            work = _dask(mode, chunks, scheduler) if scheduler else _local(mode, chunks, jobs)
+            work = (_dask(mode, chunks, scheduler, vehicle) if scheduler
+                    else _local(mode, chunks, jobs, vehicle))
             for c, got in work:
                 rows = got if isinstance(got, list) else [
                     _error_row(n, f"chunk failed: {type(got).__name__}: {got}")

@@ -98,12 +98,16 @@ def _cmd_batch(args: argparse.Namespace) -> int:
 
     if args.chunk is not None and args.chunk < 1:
         raise ConfigError("--chunk", f"must be at least 1, got {args.chunk}")
+    if args.vehicle != "exact" and args.mode != "deployed":
+        raise ConfigError("--vehicle", "a vehicle response is for --mode deployed (the exact "
+                                       "simulator integrates the paper's unicycles)")
     out = Path(args.out)
     before = len(campaign.read_results(out / campaign.RESULTS))
     if before:
         sys.stderr.write(f"resuming: {before} already done in {out / campaign.RESULTS}\n")
     rows, interrupted = campaign.run(Path(args.folder), args.mode, out, args.jobs,
-                                     args.scheduler, args.chunk, campaign.progress_bar)
+                                     args.scheduler, args.chunk, campaign.progress_bar,
+                                     args.vehicle)
     sys.stderr.write("\n")
     if interrupted:
         sys.stderr.write(f"interrupted: {len(rows)} scenarios in {out / campaign.RESULTS}; run "
@@ -476,6 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "chunks; default: this machine's processes")
     bt.add_argument("--chunk", type=int,
                     help="scenarios per task (default: 1 exact, 100 deployed)")
+    bt.add_argument("--vehicle", choices=("exact", "mock"), default="exact",
+                    help="deployed mode: how the simulated vehicles respond: the paper's exact "
+                         "unicycle, or as mock_vehicle (0.1 s lag, braking at max_accel)")
     bt.set_defaults(func=_cmd_batch)
 
     ag = sub.add_parser("agent", help="the onboard agent of one vehicle")

@@ -45,6 +45,11 @@ class Response:
     accel_limited: bool = False
 
 
+# the vehicle responses a campaign can run with: the paper's exact unicycle, or the mock
+# vehicle's (mock_vehicle --lag default 0.1 s, braking at the scenario's max_accel)
+VEHICLES = {"exact": Response(), "mock": Response(lag_s=0.1, accel_limited=True)}
+
+
 @dataclass
 class _Layout:
     """Index arrays of a batch of scenarios (A agents, B targets, E edges, T tracks)."""

@@ -193,7 +193,9 @@ def report_text(rows: list[dict[str, Any]]) -> str:
     broke = [r for r in ran if not r.get("hard_constraints_ok")]
     collided = [r for r in ran if r.get("collision_free") is False]
     errors = [r for r in rows if "error" in r]
-    lines = [f"scenarios                      {n}",
+    vehicles = sorted({str(r["vehicle"]) for r in ran if "vehicle" in r})
+    lines = [f"scenarios                      {n}"
+             + (f" (vehicles: {', '.join(vehicles)})" if vehicles else ""),
              f"hard-limit violations          {len(broke)}",
              f"collisions                     {len(collided)}",
              f"runs with NaN                  {count(lambda r: r.get('nan_count', 0) > 0, ran)}",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from swarm import campaign
@@ -46,3 +48,23 @@ def test_the_report_names_every_broken_limit_collision_and_error():
     assert "broke.toml: edge 8_0 at t = 12.0850 s" in text
     assert "hit.toml: vehicles 1-5 at 0.200 m, t = 3.50 s" in text
     assert "bad.toml: config error: x" in text
+
+
+def test_a_campaign_runs_with_the_mock_vehicles_response_and_keeps_it_on_resume(tmp_path):
+    chunk = ("seeds", (5, 4.0, (1, 5)))  # two scenarios at 20 Hz, 4 s each
+    exact = campaign.run_chunk("deployed", chunk)
+    mock = campaign.run_chunk("deployed", chunk, "mock")
+    assert [r["vehicle"] for r in exact + mock] == ["exact"] * 2 + ["mock"] * 2
+    assert [r["file"] for r in exact] == [r["file"] for r in mock]
+    # a lagged, braking-limited vehicle does not follow the law's commands at once
+    assert all(a["final_max_abs_distance_error_m"] != b["final_max_abs_distance_error_m"]
+               for a, b in zip(exact, mock))
+    folder = tmp_path / "camp"
+    campaign.write_lazy(folder, seed=5, count=2, duration_s=4.0)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / campaign.RESULTS).write_text("".join(json.dumps(r) + "\n" for r in exact))
+    with pytest.raises(ConfigError, match="was run with --vehicle exact"):
+        campaign.run(folder, "deployed", out, jobs=1, vehicle="mock")
+    with pytest.raises(ConfigError, match="one of exact, mock"):
+        campaign.run(folder, "deployed", out, jobs=1, vehicle="truck")
