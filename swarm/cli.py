@@ -113,7 +113,8 @@ def _cmd_batch(args: argparse.Namespace) -> int:
         sys.stderr.write(f"interrupted: {len(rows)} scenarios in {out / campaign.RESULTS}; run "
                          f"the same command again to go on from there\n")
         return EXIT_INTERRUPTED
-    bad = [r for r in rows if not r.get("hard_constraints_ok")]
+    # a broken limit, a collision or a scenario that did not run: not a passing campaign
+    bad = [r for r in rows if not r.get("hard_constraints_ok") or r.get("collision_free") is False]
     return EXIT_OK if not bad else EXIT_NOGO
 
 
