@@ -68,3 +68,22 @@ def test_a_campaign_runs_with_the_mock_vehicles_response_and_keeps_it_on_resume(
         campaign.run(folder, "deployed", out, jobs=1, vehicle="mock")
     with pytest.raises(ConfigError, match="one of exact, mock"):
         campaign.run(folder, "deployed", out, jobs=1, vehicle="truck")
+
+
+def test_a_campaign_with_a_collision_does_not_pass(tmp_path, capsys):
+    from swarm.cli import main
+    from swarm.sim import montecarlo
+
+    folder = tmp_path / "camp"
+    campaign.write_lazy(folder, seed=5, count=1, duration_s=4.0)
+    out = tmp_path / "out"
+    out.mkdir()
+    row = {"file": montecarlo.scenario_name(5, 0) + ".toml", "hard_constraints_ok": True,
+           "collision_free": False, "converged": True, "closest_vehicles": "1-2",
+           "min_vehicle_distance_m": 0.1, "closest_at_s": 2.0}
+    (out / campaign.RESULTS).write_text(json.dumps(row) + "\n")
+    assert main(["batch", str(folder), "--out", str(out), "--jobs", "1"]) == 1  # all done
+    assert "collisions                     1" in capsys.readouterr().out
+    row["collision_free"] = True
+    (out / campaign.RESULTS).write_text(json.dumps(row) + "\n")
+    assert main(["batch", str(folder), "--out", str(out), "--jobs", "1"]) == 0
