@@ -41,3 +41,13 @@ def test_lag_and_limit_together_follow_the_slower_of_the_two():
     _, _, half, _ = _respond(np.zeros((1, 2)), np.zeros(1), np.array([3.0]), np.zeros(1),
                              np.zeros(1), np.zeros(1), TAU[:100], 0.1, np.array([3.0]))
     assert half[0] == pytest.approx(1.5, abs=1e-9)  # half a second at the limit
+
+
+def test_the_mock_response_is_the_mock_vehicles():
+    from mock_vehicle.cli import build_parser as mock_parser
+    from mock_vehicle.dynamics import Limits
+    from swarm.sim.deployed import VEHICLES
+
+    mock = VEHICLES["mock"]
+    assert mock.accel_limited and mock.delay_periods == 0
+    assert mock.lag_s == Limits().lag_s == mock_parser().get_default("lag")
