@@ -311,8 +311,8 @@ def run(folder: Path, mode: str, out: Path, jobs: int = 2, scheduler: str | None
     out.mkdir(parents=True, exist_ok=True)
     path = out / RESULTS
     before = read_results(path)
-    ran = {r.get("vehicle", "exact") for r in before if "error" not in r and mode == "deployed"}
-    if ran - {vehicle}:
+    ran = {r.get("vehicle", "exact") for r in before if "error" not in r}
+    if mode == "deployed" and ran - {vehicle}:
         raise ConfigError("--vehicle", f"{path} was run with --vehicle {', '.join(sorted(ran))}: "
                                        f"resume it with that, or use another --out")
     done = {r.get("file") for r in before}

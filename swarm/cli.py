@@ -481,9 +481,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "chunks; default: this machine's processes")
     bt.add_argument("--chunk", type=int,
                     help="scenarios per task (default: 1 exact, 100 deployed)")
-    bt.add_argument("--vehicle", choices=("exact", "mock"), default="exact",
-                    help="deployed mode: how the simulated vehicles respond: the paper's exact "
-                         "unicycle, or as mock_vehicle (0.1 s lag, braking at max_accel)")
+    bt.add_argument("--vehicle", default="exact",
+                    help="deployed mode: how the simulated vehicles respond: exact (the paper's "
+                         "unicycle) or mock (as mock_vehicle: 0.1 s lag, braking at max_accel)")
     bt.set_defaults(func=_cmd_batch)
 
     ag = sub.add_parser("agent", help="the onboard agent of one vehicle")

@@ -46,7 +46,10 @@ def test_noisy_headings_about_zero_converge_even_if_the_last_sample_is_off(model
     s = summarize(_translating(model, dev))
     assert s["final_max_heading_vs_target_deg"] == pytest.approx(3.0, abs=1e-9)
     assert s["window_s"] == CONVERGED_WINDOW_S
-    assert 1.0 < s["window_max_rms_heading_error_deg"] < 1.6
+    last = dev[-int(round(CONVERGED_WINDOW_S / 0.02)) - 1:]  # 55.00 to 60.00 s: 251 samples
+    rms = np.sqrt(np.mean(last * last, axis=0)).max()
+    assert s["window_max_rms_heading_error_deg"] == pytest.approx(math.degrees(rms), rel=1e-12)
+    assert 1.0 < s["window_max_rms_heading_error_deg"] < 1.6  # about the noise's 1.2 deg
     assert s["converged"]
 
 
