@@ -7,8 +7,10 @@ Checks, each with its source:
 * Assumption 2: -e*_under < e(0) < e*_over, i.e. d_min < d(0) < d_max on every edge;
 * Theorem 1: |e_theta(0)| < e_bar < 90 deg for every agent; T_max reported;
 * deployability (the sampled, rate-limited controller; docs/controller.md): the target must be
-  slower than the vehicles with margin, and every hard limit must leave room for the motion of
-  both ends during one control period.
+  slower than the vehicles with margin, every hard limit must leave room for the motion of
+  both ends during one control period, and the desired formation must let a vehicle follow
+  another along any of its edges (and pairs without one) at the target's top speed within the
+  safety filter's share of the margin (``controller.follow_speed``).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 from swarm import gnss
 from swarm.core import fence as fence_math
 from swarm.core import formation, law
+from swarm.core.controller import follow_room, follow_speed
 from swarm.core.geometry import turn_around_travel
 from swarm.scenario import ScenarioModel
 
@@ -61,6 +64,8 @@ class CheckReport:
     layers_m: list[float] = field(default_factory=list)  # copters: each agent's layer
     gnss_margin_m: float = 0.0  # the largest margin the controller keeps from a hard limit
     fence_vertices: int = 0
+    follow_speed: float = math.inf  # m/s: fastest a vehicle can follow another (tightest pair)
+    follow_tightest: str = ""  # which pair that is
 
     @property
     def go(self) -> bool:
@@ -162,6 +167,16 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                            f"between d* and a limit, need {room:.3f} m (both ends at "
                            f"{veh.max_speed_m_s:g} m/s for {LIMIT_PERIODS:g} control periods of "
                            f"{1.0 / veh.control_rate_hz:.3f} s)")
+    v_follow, tightest, room = follow_limit(model)
+    if vt > v_follow:
+        need = follow_room(vt, veh.max_accel_m_s2, 1.0 / veh.control_rate_hz)
+        reasons.append(f"formation too tight to follow the target: its tightest pair, "
+                       f"{tightest}, has {room:.3f} m of room at d*; a vehicle following another "
+                       f"along it keeps room to stop (max_accel {veh.max_accel_m_s2:g} m/s^2) "
+                       f"within its share, which allows at most {v_follow:.2f} m/s, and the "
+                       f"target moves at up to {vt:.2f} m/s (needs {need:.3f} m): widen the "
+                       f"limits, slow the "
+                       f"target, or raise vehicle.max_accel if the vehicles brake harder")
     if reasons and np.any(model.margin > 0):
         reasons.insert(0, gnss_words(model))
     reasons += layer_reasons(sc.layers_m, veh.min_vertical_separation_m) if sc.copters else []
@@ -171,7 +186,30 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                        psi_bar, vt, veh.max_speed_m_s, reasons,
                        layers_m=list(sc.layers_m) if sc.copters else [],
                        gnss_margin_m=float(np.max(model.margin)),
-                       fence_vertices=len(sc.fence.polygon_m))
+                       fence_vertices=len(sc.fence.polygon_m),
+                       follow_speed=v_follow, follow_tightest=tightest)
+
+
+def follow_limit(model: ScenarioModel) -> tuple[float, str, float]:
+    """The fastest (m/s) the safety filter lets a vehicle follow (or lead) another straight
+    along the tightest distance of the desired formation: an inter-agent edge (the room
+    between d* and its nearer limit) or a pair without one (rule 10: the room beyond the
+    collision distance); returns (speed, which, room m). The target may move any way, so any
+    of them may end up along its motion."""
+    veh = model.scenario.vehicle
+    dt = 1.0 / veh.control_rate_hz
+    inter = model.edges[:, 1] != model.n
+    rooms = [(float(min(model.d_star[k] - model.d_lo[k], model.d_hi[k] - model.d_star[k])),
+              f"edge {model.names[k]}") for k in np.flatnonzero(inter)]
+    linked = {tuple(sorted(e)) for e in model.edges[inter].tolist()}
+    p = model.p_star[:model.n]
+    lo = model.collision_lo_m
+    rooms += [(float(np.hypot(*(p[i] - p[j]))) - lo, f"vehicles {i + 1} and {j + 1} (no edge)")
+              for i in range(model.n) for j in range(i + 1, model.n) if (i, j) not in linked]
+    if not rooms:
+        return math.inf, "", math.inf
+    room, which = min(rooms)
+    return follow_speed(room, veh.max_accel_m_s2, dt), which, room
 
 
 def start_too_close(model: ScenarioModel) -> list[str]:
@@ -282,6 +320,9 @@ def render(rep: CheckReport) -> str:
                  f"{rep.sv_init:.4f}; Psi_bar = {rep.psi_bar:.3f} m")
     lines.append(f"target top speed {rep.target_max_speed:.3f} m/s, vehicle top speed "
                  f"{rep.vehicle_max_speed:g} m/s")
+    if rep.follow_tightest:
+        lines.append(f"the formation can follow a target at up to {rep.follow_speed:.3f} m/s "
+                     f"(tightest: {rep.follow_tightest})")
     if rep.layers_m:
         lines.append("copter layers (m above home): " + ", ".join(f"{z:g}" for z in rep.layers_m))
     lines.append("")

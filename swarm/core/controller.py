@@ -939,6 +939,24 @@ def _stopping_distance(v: np.ndarray, amax: np.ndarray) -> np.ndarray:
     return v * RESPONSE_S + v * v / (2.0 * amax)
 
 
+def follow_room(v: float, amax: float, dt_s: float) -> float:
+    """m: the room between an inter-agent distance and its hard limit that the safety filter
+    (rule 5, or rule 10 for a pair without an edge) needs to let one end drive toward the
+    limit at v m/s, e.g. follow the other, or lead it, along the edge: its share of that room
+    must hold the horizon's travel and a stop at amax m/s^2, the other end held where it is."""
+    return (v * HOLD_PERIODS * dt_s + float(_stopping_distance(v, amax))) / SAFETY_SHARE \
+        + SAFETY_FLOOR_M
+
+
+def follow_speed(room: float, amax: float, dt_s: float) -> float:
+    """m/s: the fastest v with ``follow_room(v, amax, dt_s) <= room`` (0 if none)."""
+    c = (room - SAFETY_FLOOR_M) * SAFETY_SHARE
+    if c <= 0.0:
+        return 0.0
+    b = HOLD_PERIODS * dt_s + RESPONSE_S  # s: v b + v^2 / (2 amax) = c
+    return amax * (math.sqrt(b * b + 2.0 * c / amax) - b)
+
+
 def _max_scale(v0: np.ndarray, g: np.ndarray, vmax: np.ndarray) -> np.ndarray:
     """Largest s >= 0 with |v0 + s g| <= vmax (inf if g = 0; 0 if |v0| > vmax already)."""
     A = g[:, 0] * g[:, 0] + g[:, 1] * g[:, 1]

@@ -33,6 +33,9 @@ NOGO = [
     ("nogo_heading", r"agent 2: initial heading error 140\.7 deg is not inside the bound 50"),
     ("nogo_infeasible", r"edge 1_2: desired length 5\.3730 m is not inside the hard limits"),
     ("nogo_fast_target", r"target too fast: \|v0\| up to 3\.35 m/s"),
+    ("nogo_follow", r"formation too tight to follow the target: its tightest pair, edge 1_2, has "
+                    r"1\.173 m of room at d\*"
+                    r".* at most 1\.35 m/s, and the target moves at up to 1\.80 m/s"),
     ("fence_exit_target", r"target's planned path comes within .* of the fence at t = 18\.4 s"),
 ]
 
@@ -72,6 +75,7 @@ def test_paper_is_go(capsys):
     for name, dstar in [("1_2", "5.3730"), ("4_5", "6.4279"), ("5_0", "5.0000")]:
         assert any(line.split()[:2] == [name, dstar] for line in out.splitlines())
     assert "T_max = 5.257 s" in out
+    assert "follow a target at up to 3.223 m/s (tightest: edge 1_2)" in out
 
 
 def test_missing_file_is_config_error():

@@ -167,6 +167,33 @@ def test_a_vehicle_without_an_edge_is_not_run_into(paper_model, gap):
     assert unknown.v[0] == free.v[0] and unknown.status[0] == free.status[0]
 
 
+@pytest.mark.parametrize("gap", [0.3, 0.6, 1.0, 1.5, 2.0])
+def test_follow_speed_is_what_the_filter_allows_behind_a_vehicle(paper_model, gap):
+    """``follow_speed`` (what ``swarm check`` judges a formation by) is the filter's own
+    limit: behind another vehicle ``gap`` beyond the collision distance, straight ahead, the
+    filter picks the fastest candidate of its grid at or below it."""
+    m = paper_model
+    theta = np.array([m.theta_init[0]])
+    b, P, Pd, first_other = _one_with_others(m, 0)
+    ahead = np.array([math.cos(theta[0]), math.sin(theta[0])])
+    P[first_other] = P[0] + ahead * (m.collision_lo_m + gap)
+    near = b.step_arrays(P, Pd, theta, np.zeros((1, 2)))
+    top = ctl.follow_speed(gap, LIMITS.max_accel_m_s2, LIMITS.dt_s)
+    step = LIMITS.max_speed_m_s / (ctl.N_SPEED_CANDIDATES - 1)  # the candidates' spacing
+    assert top - step < near.v[0] <= top
+
+
+def test_follow_room_known_value_and_inverse():
+    # 1.8 m/s, 3 m/s^2, 20 Hz: (0.1 s of horizon + 0.1 s of lag) * 1.8 + 1.8^2 / 6, doubled
+    assert ctl.follow_room(1.8, 3.0, 0.05) == pytest.approx((0.36 + 0.54) / 0.5 + 0.02)
+    assert ctl.follow_speed(ctl.SAFETY_FLOOR_M, 3.0, 0.05) == 0.0
+
+
+@given(st.floats(0.0, 20.0), st.floats(0.5, 10.0), st.sampled_from([0.02, 0.04, 0.05, 0.1]))
+def test_follow_speed_inverts_follow_room(v, amax, dt):
+    assert ctl.follow_speed(ctl.follow_room(v, amax, dt), amax, dt) == pytest.approx(v, abs=1e-9)
+
+
 def test_every_vehicle_is_either_a_neighbour_or_avoided(paper_model):
     m = paper_model
     for i in range(m.n):
