@@ -159,11 +159,12 @@ def options_from_args(a: argparse.Namespace):
             key = bytes.fromhex(key.decode())
         if len(key) != 32:
             raise SystemExit("mock-vehicle: --signing-key must hold 32 bytes (or 64 hex digits)")
-    lim = dynamics.Limits(a.max_speed if a.max_speed is not None else max_speed,
-                          math.radians(a.max_turn_rate if a.max_turn_rate is not None
-                                       else max_turn),
-                          a.max_accel if a.max_accel is not None else max_accel,
-                          math.radians(360.0), a.lag)
+    lim = dynamics.Limits(
+        max_speed_m_s=a.max_speed if a.max_speed is not None else max_speed,
+        max_turn_rate_rad_s=math.radians(a.max_turn_rate if a.max_turn_rate is not None
+                                         else max_turn),
+        max_accel_m_s2=a.max_accel if a.max_accel is not None else max_accel,
+        max_turn_accel_rad_s2=math.radians(360.0), lag_s=a.lag)
     vtype = vtype or "rover"
     if "-" in a.autopilot and vtype != kind.vehicle:
         raise SystemExit(f"mock-vehicle: --autopilot {a.autopilot} is not a {vtype}")

@@ -18,6 +18,7 @@ class Limits:
     lag_s: float = 0.1  # first-order time constant of speed and turn rate
     max_climb_m_s: float = 3.0  # up and down
     max_vert_accel_m_s2: float = 4.0
+    max_decel_m_s2: float | None = None  # slowing down (None: max_accel_m_s2)
 
 
 @dataclass(frozen=True)
@@ -31,8 +32,13 @@ class State:
     vz_m_s: float = 0.0  # climb rate, up
 
 
-def _approach(x: float, target: float, dt: float, lag: float, rate_limit: float) -> float:
+def _approach(x: float, target: float, dt: float, lag: float, rate_limit: float,
+             slowing_limit: float | None = None) -> float:
+    """x after dt toward target: the lag, then at most rate_limit per second (slowing_limit
+    while the magnitude drops, where given)."""
     desired = (target - x) * (1.0 - math.exp(-dt / lag)) if lag > 0 else target - x
+    if slowing_limit is not None and abs(target) < abs(x):
+        rate_limit = slowing_limit
     return x + max(-rate_limit * dt, min(rate_limit * dt, desired))
 
 
@@ -43,7 +49,7 @@ def step(s: State, v_cmd: float, w_cmd: float, dt: float, lim: Limits,
     v_c = max(-lim.max_speed_m_s, min(lim.max_speed_m_s, v_cmd))
     w_c = max(-lim.max_turn_rate_rad_s, min(lim.max_turn_rate_rad_s, w_cmd))
     vz_c = max(-lim.max_climb_m_s, min(lim.max_climb_m_s, vz_cmd))
-    v = _approach(s.v_m_s, v_c, dt, lim.lag_s, lim.max_accel_m_s2)
+    v = _approach(s.v_m_s, v_c, dt, lim.lag_s, lim.max_accel_m_s2, lim.max_decel_m_s2)
     w = _approach(s.w_rad_s, w_c, dt, lim.lag_s, lim.max_turn_accel_rad_s2)
     vz = _approach(s.vz_m_s, vz_c, dt, lim.lag_s, lim.max_vert_accel_m_s2)
     x, y, th = arc_step(s.x_m, s.y_m, s.theta_rad, v, w, dt)

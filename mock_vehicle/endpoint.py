@@ -12,7 +12,7 @@ import math
 import os
 import socket
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
@@ -124,6 +124,8 @@ class MockVehicle:
         self.ap = Autopilot(opt.flavour, params, home_alt_m=self.home[2],
                             battery_drain_per_s=opt.battery_drain_per_min / 100.0 / 60.0)
         self.state = dynamics.State(x, y, th, 0.0, 0.0)
+        self._limits_key: tuple | None = None  # the speed-change parameters _limits read
+        self._limits_cached = opt.limits
         self.t0 = time.monotonic()
         self.conns = [mavutil.mavlink_connection(url, source_system=opt.sysid,
                                                  source_component=fl.MAV_COMP_ID_AUTOPILOT1,
@@ -291,6 +293,20 @@ class MockVehicle:
                     self._message(msg_id, tb)(c.mav)
                 except OSError as exc:  # peer not there yet (udpout) or gone
                     log.debug("send failed: %s", exc)
+
+    def _limits(self) -> dynamics.Limits:
+        """The vehicle's own limits, its speed changed no faster than its autopilot's
+        parameters let the velocity setpoint change (Flavour.speed_change_limits: a default
+        ArduPilot rover brakes at 1 m/s^2 whatever its motors could do)."""
+        names = self.opt.flavour.speed_change_params
+        key = tuple(self.ap.params.get(n) for n in names)
+        if key != self._limits_key:
+            acc, dec = self.opt.flavour.speed_change_limits(self.ap.params)
+            base = self.opt.limits
+            self._limits_cached = replace(base, max_accel_m_s2=min(base.max_accel_m_s2, acc),
+                                          max_decel_m_s2=min(base.max_accel_m_s2, dec))
+            self._limits_key = key
+        return self._limits_cached
 
     def _target_state(self) -> dynamics.State:
         """Role target: the scripted motion at the time since MISSION_START (ground truth)."""
@@ -612,7 +628,7 @@ class MockVehicle:
                     self.state = self._target_state()
                 else:
                     self.state = dynamics.step(self.state, cmd.v, cmd.w, now_m - last_phys,
-                                               self.opt.limits, cmd.vz)
+                                               self._limits(), cmd.vz)
                 last_phys = now_m
                 self.truth(now_m)
                 self.streams(now_m)

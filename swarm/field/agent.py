@@ -271,6 +271,7 @@ class Agent:
                 log.error("agent %d: %s", self.i, exc)
                 return 1
             self.coast_base_s = self._coast_base()
+            self._check_braking()
             self.pacer = Pacer(self.dt, self.link)
             try:
                 for line in geofence.install(self.link, self.opt.scenario):
@@ -322,6 +323,27 @@ class Agent:
             yaw_p = getattr(self.link, "rover_yaw_p", fl.rover_yaw_p)
             self.turn_s = 1.0 / yaw_p if yaw_p > 0 else coast
         return coast
+
+    def _check_braking(self) -> None:
+        """The autopilot's own limit on slowing its setpoint (Flavour.speed_change_limits)
+        against the scenario's vehicle.max_accel, which the safety filter plans every stop
+        with: below it, the filter plans with the autopilot's (longer stops, slower
+        formation) and says so; preflight shows it as a no-go."""
+        fl = self.link.flavour
+        want = self.opt.scenario.vehicle.max_accel_m_s2
+        try:
+            got = self.link.read_params(list(fl.speed_change_params), timeout_s=2.0)
+        except (LinkError, ValueError) as exc:
+            log.warning("agent %d: braking parameters unreadable (%s): planning with "
+                        "vehicle.max_accel %g m/s^2", self.i, exc, want)
+            return
+        decel = fl.speed_change_limits(got)[1]
+        if decel < want:
+            log.error("agent %d: the autopilot slows its setpoint at %g m/s^2 (%s), less than "
+                      "vehicle.max_accel %g m/s^2: planning every stop at %g m/s^2; set the "
+                      "autopilot's limit or the scenario's max_accel", self.i, decel,
+                      ", ".join(f"{k} {v:g}" for k, v in sorted(got.items())), want, decel)
+            self.core.limit_braking(decel)
 
     def _shutdown_vehicle(self) -> None:
         if self.link is None:

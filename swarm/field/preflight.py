@@ -2,7 +2,8 @@
 
 Checks, one table row each: the autopilot link and heartbeat; the vehicle kind (HEARTBEAT
 autopilot + type against the fleet file) and mode list; the battery level; the failsafe
-parameters of that kind read back against what the agent expects; position validity; the GNSS
+parameters of that kind read back against what the agent expects; the autopilot's braking of
+its setpoint against vehicle.max_accel; position validity; the GNSS
 fix type and accuracy against the scenario's margins; the EKF origin and its distance from the
 site datum; the geofence read back against the scenario's and its breach action; the mesh
 certificate's validity (more than two days left); every graph
@@ -117,12 +118,28 @@ def autopilot_rows(link, flavour: str,
         val = params.get(name)
         rows.append(Row(f"param {name}", "missing" if val is None else f"{val:g}", desc,
                         bool(val is not None and test(val, params))))
+    rows.append(braking_row(link, f, sc))
     valid = all(math.isfinite(x) for x in (st.x_m, st.y_m, st.heading_rad))
     rows.append(Row("position", f"({st.x_m:.2f}, {st.y_m:.2f}) m, heading "
                     f"{math.degrees(st.heading_rad):.1f} deg", "finite, fresh", valid))
     rows += gnss_rows(link, st, sc)
     rows += [Row(*r) for r in geofence.preflight_rows(link, sc)]
     return rows, (st.x_m, st.y_m, st.heading_rad)
+
+
+def braking_row(link, f, sc: Scenario) -> Row:
+    """How fast the autopilot lets its velocity setpoint slow down (Flavour.speed_change_limits)
+    against vehicle.max_accel, the braking every stop of the safety filter is planned with."""
+    want = sc.vehicle.max_accel_m_s2
+    expected = f">= vehicle.max_accel {want:g} m/s^2"
+    try:
+        got = link.read_params(list(f.speed_change_params))
+    except (LinkError, AttributeError) as exc:
+        return Row("braking", f"not readable: {exc}", expected, False)
+    decel = f.speed_change_limits(got)[1]
+    params = ", ".join(f"{k} {v:g}" for k, v in sorted(got.items())) or "none read: defaults"
+    value = "no limit" if math.isinf(decel) else f"{decel:g} m/s^2"
+    return Row("braking", f"{value} ({params})", expected, decel >= want)
 
 
 def gnss_rows(link, st, sc: Scenario) -> list[Row]:

@@ -42,6 +42,7 @@ from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config
 from swarm.scenario import build
 from swarm.sim.result import Checks, SimResult, Trajectory, funnel_margin
+from swarm.vehicle import flavours as fl
 
 STOP_TIMEOUT_S = 5.0
 LOG_RATE_HZ = 50.0
@@ -174,6 +175,15 @@ def autopilots(spec: str, n: int) -> list[str]:
     return names * n if len(names) == 1 else names
 
 
+def tuned_params(autopilot: str, sc: Scenario) -> list[str]:
+    """``--param`` arguments that tune a mock's autopilot to the scenario's braking, as a
+    vehicle set up for the swarm carries (docs/vehicle.md: a default ArduPilot rover brakes
+    its setpoint at 1 m/s^2 and the agent would fly it as if at vehicle.max_accel)."""
+    kind = fl.flavour(autopilot if "-" in autopilot else f"{autopilot}-{sc.vehicle.type}")
+    return [x for k, v in kind.speed_change_settings(sc.vehicle.max_accel_m_s2).items()
+            for x in ("--param", f"{k}={v:g}")]
+
+
 def _spawn(name: str, args: list[str], logdir: Path, suffix: str = "") -> Proc:
     lp = logdir / f"{name}{suffix}.log"
     fh = open(lp, "wb")  # noqa: SIM115 - handed to the child, closed right after spawning
@@ -242,6 +252,7 @@ def _local_specs(opt: SitlOptions, n: int, out: Path, tb: netns.Testbed | None =
         cfgs[nm] = path
     *mav, target_src = free_ports(socket.SOCK_DGRAM, n + 1)
     aps = autopilots(opt.autopilot, n)
+    sc = load_scenario(opt.config)
     drain = opt.battery_drain
     mocks: list[list[str] | None] = []
     agents = []
@@ -255,6 +266,7 @@ def _local_specs(opt: SitlOptions, n: int, out: Path, tb: netns.Testbed | None =
                           *(["--gnss", opt.gnss] if opt.gnss else []),
                           *[x for v, f in opt.gnss_faults if v == i for x in ("--gnss-fault", f)],
                           *faults.mock_args(opt.schedule(), i),
+                          *tuned_params(aps[i - 1], sc),
                           *[x for p in opt.mock_params for x in ("--param", p)]])
             agents.append(["--vehicle", f"udpin:127.0.0.1:{mav[i - 1]}", "--kind", aps[i - 1],
                            "--zenoh", str(cfgs[f"agent_{i}"])])
@@ -290,7 +302,9 @@ def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
         signed = "SWARM_SIGNING_KEY" in e
         key = ["--signing-key", str(b / "mavlink.key")] if signed else []
         mocks.append(["--sysid", e["SWARM_SYSID"], "--autopilot", e["SWARM_FLAVOUR"],
-                      "--mavlink", f"udpout:127.0.0.1:{port}", *key])
+                      "--mavlink", f"udpout:127.0.0.1:{port}", *key,
+                      *tuned_params(e["SWARM_FLAVOUR"],
+                                    load_scenario(b / "scenario.toml"))])
         agents.append(["--vehicle", url, "--sysid", e["SWARM_SYSID"], "--backend",
                        e["SWARM_BACKEND"], "--zenoh", str(b / "zenoh.json5"), *key])
     used = {int(read_env(by_agent[i] / "agent.env")["SWARM_VEHICLE"].rsplit(":", 1)[1])

@@ -464,6 +464,18 @@ class OnboardCore:
         self._track_of = {int(s): k for k, s in enumerate(self.batch.track_source)}
         self.last: StepResult | None = None
 
+    @property
+    def braking_m_s2(self) -> float:
+        """The deceleration (m/s^2) the safety filter's room to stop assumes for this vehicle."""
+        return float(self.batch.controller.amax[0])
+
+    def limit_braking(self, decel_m_s2: float) -> None:
+        """Plan every stop at no more than decel_m_s2 (what the autopilot lets its setpoint
+        slow down at, when that is less than the scenario's vehicle.max_accel)."""
+        if decel_m_s2 > 0.0:
+            c = self.batch.controller
+            c.amax[0] = min(c.amax[0], float(decel_m_s2))
+
     def _names(self, source: int) -> str:
         return "target" if source == 0 else str(source)
 

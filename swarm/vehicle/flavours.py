@@ -9,7 +9,15 @@ mock vehicle and the vehicle link both read these tables; nothing else branches 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+
+GRAVITY_M_S2 = 9.80665
+# the parameters Flavour.speed_change_limits reads, per kind
+SPEED_CHANGE_PARAMS = {"ardupilot-rover": ("ATC_ACCEL_MAX", "ATC_DECEL_MAX"),
+                       "ardupilot-copter": ("WPNAV_ACCEL",),
+                       "px4-rover": ("RO_ACCEL_LIM", "RO_DECEL_LIM"),
+                       "px4-copter": ("MPC_TILTMAX_AIR",)}
 
 # MAVLink enums used here (common.xml)
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -108,6 +116,47 @@ class Flavour:
         return f"{self.name}-{self.vehicle}"
 
     @property
+    def speed_change_params(self) -> tuple[str, ...]:
+        """The parameters that limit how fast the autopilot changes the speed it is sent in
+        the guided/offboard velocity control (``speed_change_limits``)."""
+        return SPEED_CHANGE_PARAMS[self.kind]
+
+    def speed_change_limits(self, params: dict[str, float]) -> tuple[float, float]:
+        """(acceleration, deceleration) m/s^2 that the autopilot allows its velocity setpoint
+        from these parameters (inf: no limit), the kind's default for a missing one:
+        ArduPilot Rover ATC_ACCEL_MAX, and ATC_DECEL_MAX when positive for slowing down (0
+        ATC_ACCEL_MAX: no limit; AR_AttitudeControl::get_desired_speed_accel_limited, used
+        by every mode's Mode::calc_throttle); ArduCopter GUIDED WPNAV_ACCEL cm/s^2
+        (ModeGuided::pva_control_start); PX4 rover RO_ACCEL_LIM / RO_DECEL_LIM (-1: none,
+        rovercontrol_params.yaml); PX4 multicopter offboard: no setpoint limit, the tilt
+        limit MPC_TILTMAX_AIR bounds the horizontal acceleration at g tan(tilt)
+        (PositionControl::_accelerationControl)."""
+        p = {**self.default_params, **params}
+        if self.kind == "ardupilot-rover":
+            acc, dec = p["ATC_ACCEL_MAX"], p["ATC_DECEL_MAX"]
+            if acc <= 0.0:
+                return math.inf, math.inf
+            return acc, dec if dec > 0.0 else acc
+        if self.kind == "ardupilot-copter":
+            a = p["WPNAV_ACCEL"] / 100.0
+            return (a, a) if a > 0.0 else (math.inf, math.inf)
+        if self.kind == "px4-rover":
+            acc, dec = p["RO_ACCEL_LIM"], p["RO_DECEL_LIM"]
+            return acc if acc > 0.0 else math.inf, dec if dec > 0.0 else math.inf
+        tilt = math.radians(min(max(p["MPC_TILTMAX_AIR"], 0.0), 89.0))
+        a = GRAVITY_M_S2 * math.tan(tilt)
+        return a, a
+
+    def speed_change_settings(self, accel_m_s2: float) -> dict[str, float]:
+        """The parameters that make the autopilot accelerate and brake its setpoint at
+        accel_m_s2 (what a vehicle tuned for a scenario's vehicle.max_accel carries); PX4
+        multicopters: none (no setpoint limit)."""
+        a = float(accel_m_s2)
+        return {"ardupilot-rover": {"ATC_ACCEL_MAX": a, "ATC_DECEL_MAX": a},
+                "ardupilot-copter": {"WPNAV_ACCEL": 100.0 * a},
+                "px4-rover": {"RO_ACCEL_LIM": a, "RO_DECEL_LIM": a}}.get(self.kind, {})
+
+    @property
     def is_copter(self) -> bool:
         return self.vehicle == "copter"
 
@@ -189,6 +238,8 @@ PX4 = Flavour(
     default_params={"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0, "MAV_SYS_ID": 1.0,
                     "GND_SPEED_MAX": 3.0, "COM_RCL_EXCEPT": 4.0, "COM_RC_IN_MODE": 0.0,
                     "MAV_FWDEXTSP": 1.0, "RO_YAW_P": 2.0, "COM_LOW_BAT_ACT": 0.0,
+                    # lib/rover_control/rovercontrol_params.yaml: -1, no limit
+                    "RO_ACCEL_LIM": -1.0, "RO_DECEL_LIM": -1.0,
                     "BAT_LOW_THR": 0.15, "BAT_CRIT_THR": 0.07, "BAT_EMERGEN_THR": 0.05,
                     # navigator/geofence_params.c
                     "GF_ACTION": 2.0, "GF_MAX_HOR_DIST": 0.0, "GF_MAX_VER_DIST": 0.0},
@@ -211,7 +262,9 @@ PX4_COPTER = Flavour(
        "land_mode": "LAND", "takeoff_mode": "TAKEOFF", "takeoff_amsl": True,
        "auto_disarm_param": "COM_DISARM_PRFLT", "auto_disarm_s": 10.0,
        "default_params": {**{k: v for k, v in PX4.default_params.items()
-                             if k not in ("GND_SPEED_MAX", "RO_YAW_P", "MAV_FWDEXTSP")},
+                             if k not in ("GND_SPEED_MAX", "RO_YAW_P", "MAV_FWDEXTSP",
+                                          "RO_ACCEL_LIM", "RO_DECEL_LIM")},
+                          "MPC_TILTMAX_AIR": 45.0,  # mc_pos_control_params.c
                           "COM_DISARM_PRFLT": 10.0, "COM_DISARM_LAND": 2.0,
                           "MIS_TAKEOFF_ALT": 2.5, "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7,
                           "MPC_Z_V_AUTO_DN": 1.5, "MPC_LAND_ALT2": 5.0,
@@ -236,7 +289,10 @@ ARDUPILOT = Flavour(
                     "BATT_FS_LOW_ACT": 0.0,
                     # AC_Fence.cpp: off by default; Rover's FENCE_TYPE circle + polygon
                     "FENCE_ENABLE": 0.0, "FENCE_TYPE": 6.0, "FENCE_ACTION": 1.0,
-                    "FENCE_RADIUS": 300.0, "FENCE_MARGIN": 2.0},
+                    "FENCE_RADIUS": 300.0, "FENCE_MARGIN": 2.0,
+                    # AR_AttitudeControl.cpp: AR_ATTCONTROL_THR_ACCEL_MAX 1 m/s^2; 0 decel:
+                    # the accel limit
+                    "ATC_ACCEL_MAX": 1.0, "ATC_DECEL_MAX": 0.0},
     # AP_Param types (Rover/Parameters.cpp: FS_GCS_ENABLE AP_Int8, SYSID_THISMAV AP_Int16;
     # AP_BattMonitor_Params.cpp: BATT_FS_LOW_ACT AP_Int8; AC_Fence.h: ENABLE, TYPE, ACTION
     # AP_Int8); GCS_Param.cpp sends cast_to_float()
@@ -266,7 +322,9 @@ ARDUPILOT_COPTER = Flavour(
        "takeoff_needs_guided": True, "auto_disarm_param": "DISARM_DELAY",
        "auto_disarm_s": 10.0,
        "default_params": {**{k: v for k, v in ARDUPILOT.default_params.items()
-                             if k not in ("CRUISE_SPEED", "WP_SPEED")},
+                             if k not in ("CRUISE_SPEED", "WP_SPEED", "ATC_ACCEL_MAX",
+                                          "ATC_DECEL_MAX")},
+                          "WPNAV_ACCEL": 250.0,  # AC_WPNav.cpp: WPNAV_ACCELERATION_MS 2.5
                           "DISARM_DELAY": 10.0, "WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0,
                           "LAND_SPEED": 50.0, "RTL_ALT": 1500.0, "PILOT_SPEED_UP": 250.0,
                           "WPNAV_SPEED_DN": 150.0, "LAND_ALT_LOW": 1000.0,

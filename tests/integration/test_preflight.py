@@ -79,6 +79,9 @@ def test_good_setup_is_go(bundles):
                 "swarm check at actual positions", "GNSS fix", "GNSS accuracy", "EKF origin",
                 "geofence install", "geofence on the vehicle", "param GF_ACTION"):
         assert row in r.stdout
+    # a PX4 rover by default: no setpoint deceleration limit (RO_DECEL_LIM -1)
+    assert re.search(r"braking +no limit \(RO_ACCEL_LIM -1, RO_DECEL_LIM -1\) +>= "
+                     r"vehicle\.max_accel 3 m/s\^2 +ok", r.stdout), r.stdout
 
 
 @pytest.mark.parametrize("case, kwargs, reason", [
@@ -86,6 +89,9 @@ def test_good_setup_is_go(bundles):
      r"param COM_OF_LOSS_T: 5 \(expected in \(0, 1\] s\)"),
     ("wrong RC-loss exception", {"mock1_extra": ["--param", "COM_RCL_EXCEPT=0"]},
      r"param COM_RCL_EXCEPT: 0 \(expected bit 2 \(Offboard\) set"),
+    ("slow braking", {"mock1_extra": ["--param", "RO_DECEL_LIM=1"]},
+     r"braking: 1 m/s\^2 \(RO_ACCEL_LIM -1, RO_DECEL_LIM 1\) \(expected >= "
+     r"vehicle\.max_accel 3 m/s\^2\)"),
     ("dead neighbour", {"agent2": False}, r"neighbour 2: not heard"),
     ("clock offset", {"agent2_extra": ["--inject-clock-offset", "0.5"]},
      r"clock offset to 2: \+(49\d|50\d)\.\d ms"),  # 0.5 s, measured

@@ -207,6 +207,43 @@ def test_ardupilot_failsafe_stop_after_3s_stays_guided(truth):
     assert stopped - t_last == pytest.approx(3.0, abs=0.2)
 
 
+def _braking(truth, link, sysid: int, v: float) -> float:
+    """Drive at v m/s, then command 0: the deceleration (m/s^2) over the middle of the stop,
+    from the ground truth."""
+    _every_period(truth, 0.1, lambda: link.send_setpoint(v, 0.0))
+    assert truth.wait_for(lambda s: s[-1]["v"] > 0.98 * v, 10.0)
+    t_stop = time.monotonic()
+    _every_period(truth, 0.1, lambda: link.send_setpoint(0.0, 0.0))
+    assert truth.wait_for(lambda s: s[-1]["v"] < 0.02 * v, 10.0)
+    fall = [(x["rx"], x["v"]) for x in truth.of(sysid)
+            if x["rx"] > t_stop and 0.2 * v < x["v"] < 0.8 * v]
+    (t0, v0), (t1, v1) = fall[0], fall[-1]
+    return (v0 - v1) / (t1 - t0)
+
+
+@pytest.mark.parametrize("params, decel", [([], 1.0), (["ATC_DECEL_MAX=3"], 3.0),
+                                           (["ATC_ACCEL_MAX=2.5"], 2.5)])
+def test_ardupilot_rover_slows_its_setpoint_at_atc_decel_max(truth, params, decel):
+    """ArduPilot Rover ramps the speed it is sent at ATC_ACCEL_MAX (1 m/s^2 by default), and
+    slows down at ATC_DECEL_MAX where that is set, whatever the motors could do (here 50
+    m/s^2): what the agent's safety filter must be told (vehicle.max_accel)."""
+    port = free_udp_port()
+    with mock_vehicle(26, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
+                      extra=["--lag", "0.02", "--max-accel", "50",
+                             *[x for p in params for x in ("--param", p)]]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=26, watchdog_s=HELD)
+        try:
+            link.connect(10.0)
+            link.arm()
+            link.start_guided()
+            got = _braking(truth, link, 26, 2.0)
+            link.hold()
+        finally:
+            link.close()
+    # 20 Hz ground truth, UDP arrival times: a few percent
+    assert got == pytest.approx(decel, rel=0.1)
+
+
 def test_px4_refuses_offboard_without_stream():
     port = free_udp_port()
     with mock_vehicle(5, "px4", [f"udpout:127.0.0.1:{port}"]):
@@ -314,7 +351,8 @@ def test_ardupilot_setpoint_rules_raw_mavlink(truth):
     """Accel not masked -> ignored with a STATUSTEXT; SET_ATTITUDE_TARGET = thrust x speed."""
     port = free_udp_port()
     with mock_vehicle(9, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
-                      extra=["--lag", "0.02", "--max-accel", "50", "--param", "CRUISE_SPEED=2"]):
+                      extra=["--lag", "0.02", "--max-accel", "50", "--param", "CRUISE_SPEED=2",
+                             "--param", "ATC_ACCEL_MAX=0"]):  # no setpoint ramp: at once
         link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=9, watchdog_s=HELD)
         try:
             link.connect(10.0)
@@ -388,8 +426,10 @@ def test_a_stalled_control_loop_stops_the_vehicle_then_trips_the_failsafe(truth,
     then the stream stops and the autopilot's own failsafe acts: PX4 HOLD after COM_OF_LOSS_T,
     ArduPilot "target not received" after GUID_TIMEOUT (still GUIDED)."""
     port = free_udp_port()
+    # ArduPilot's setpoint ramp off (ATC_ACCEL_MAX 0): the vehicle brakes at once, as PX4's
+    ramp = ["--param", "ATC_ACCEL_MAX=0"] if autopilot == "ardupilot" else []
     with mock_vehicle(22, autopilot, [f"udpout:127.0.0.1:{port}"], truth.port,
-                      extra=["--lag", "0.02", "--max-accel", "50"]):
+                      extra=["--lag", "0.02", "--max-accel", "50", *ramp]):
         link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=22, watchdog_s=0.1)
         try:
             link.connect(10.0)

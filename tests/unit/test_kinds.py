@@ -181,3 +181,36 @@ def test_positions_as_latitude_and_longitude_about_the_site():
     del data["agents"][0]["position"], data["agents"][0]["latlon"]
     with pytest.raises(ConfigError, match="exactly one of position"):
         parse_scenario(data)
+
+
+@pytest.mark.parametrize("kind, params, limits", [
+    ("ardupilot-rover", {}, (1.0, 1.0)),  # AR_ATTCONTROL_THR_ACCEL_MAX, decel 0: the same
+    ("ardupilot-rover", {"ATC_DECEL_MAX": 3.0}, (1.0, 3.0)),
+    ("ardupilot-rover", {"ATC_ACCEL_MAX": 0.0, "ATC_DECEL_MAX": 3.0}, (math.inf, math.inf)),
+    ("ardupilot-copter", {}, (2.5, 2.5)),  # WPNAV_ACCEL 250 cm/s^2
+    ("ardupilot-copter", {"WPNAV_ACCEL": 400.0}, (4.0, 4.0)),
+    ("px4-rover", {}, (math.inf, math.inf)),  # RO_ACCEL_LIM / RO_DECEL_LIM -1
+    ("px4-rover", {"RO_DECEL_LIM": 2.0}, (math.inf, 2.0)),
+    ("px4-copter", {}, (pytest.approx(9.80665), pytest.approx(9.80665))),  # g tan 45 deg
+    ("px4-copter", {"MPC_TILTMAX_AIR": 20.0},
+     (pytest.approx(9.80665 * math.tan(math.radians(20))),) * 2),
+])
+def test_speed_change_limits_per_kind(kind, params, limits):
+    assert fl.flavour(kind).speed_change_limits(params) == limits
+
+
+@pytest.mark.parametrize("kind", sorted(fl.KINDS))
+def test_speed_change_settings_give_the_asked_braking(kind):
+    f = fl.flavour(kind)
+    acc, dec = f.speed_change_limits(f.speed_change_settings(2.0))
+    assert dec >= 2.0 - 1e-12 and acc >= 2.0 - 1e-12
+    assert set(f.speed_change_settings(2.0)) <= set(f.speed_change_params)
+
+
+def test_the_core_plans_its_stops_with_the_autopilot_braking_when_it_is_lower():
+    core = OnboardCore(build(load_scenario(ROOT / "configs" / "paper.toml")), 1)
+    assert core.braking_m_s2 == 3.0
+    core.limit_braking(5.0)  # an autopilot that brakes harder changes nothing
+    assert core.braking_m_s2 == 3.0
+    core.limit_braking(1.0)
+    assert core.braking_m_s2 == 1.0

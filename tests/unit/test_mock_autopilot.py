@@ -229,3 +229,14 @@ def test_copter_ceilings_px4_gf_max_ver_dist_and_ardupilot_fence_alt_max():
     assert ap.ap.fence_violation(0.0, 0.0, 8.5) == "max altitude"
     # and Copter's circle fence of FENCE_RADIUS (300 m) about home
     assert ap.ap.fence_violation(301.0, 0.0, 2.0) == "circle"
+
+
+def test_dynamics_slow_down_at_the_deceleration_limit():
+    lim = dynamics.Limits(lag_s=0.0, max_accel_m_s2=1.0, max_decel_m_s2=3.0)
+    s = dynamics.State(0.0, 0.0, 0.0, 0.0, 0.0)
+    for _ in range(100):  # 1 s toward 2 m/s at 1 m/s^2
+        s = dynamics.step(s, 2.0, 0.0, DT, lim)
+    assert s.v_m_s == pytest.approx(1.0)
+    for _ in range(20):  # 0.2 s toward 0 at 3 m/s^2
+        s = dynamics.step(s, 0.0, 0.0, DT, lim)
+    assert s.v_m_s == pytest.approx(0.4)
