@@ -627,8 +627,10 @@ class MockVehicle:
                 if self.opt.target_motion is not None:
                     self.state = self._target_state()
                 else:
-                    self.state = dynamics.step(self.state, cmd.v, cmd.w, now_m - last_phys,
-                                               self._limits(), cmd.vz)
+                    # the autopilot's own turn-rate limits at this speed (ArduPilot Rover)
+                    cap = self.opt.flavour.turn_rate_limit(self.ap.params, self.state.v_m_s)
+                    self.state = dynamics.step(self.state, cmd.v, max(-cap, min(cap, cmd.w)),
+                                               now_m - last_phys, self._limits(), cmd.vz)
                 last_phys = now_m
                 self.truth(now_m)
                 self.streams(now_m)

@@ -337,6 +337,7 @@ class Agent:
             log.warning("agent %d: braking parameters unreadable (%s): planning with "
                         "vehicle.max_accel %g m/s^2", self.i, exc, want)
             return
+        self._check_turning()
         decel = fl.speed_change_limits(got)[1]
         if decel < want:
             log.error("agent %d: the autopilot slows its setpoint at %g m/s^2 (%s), less than "
@@ -344,6 +345,28 @@ class Agent:
                       "autopilot's limit or the scenario's max_accel", self.i, decel,
                       ", ".join(f"{k} {v:g}" for k, v in sorted(got.items())), want, decel)
             self.core.limit_braking(decel)
+
+    def _check_turning(self) -> None:
+        """The autopilot's turn-rate limit at the top speed (Flavour.turn_rate_limit) against
+        vehicle.max_turn_rate: below it the controller turns and plans with the autopilot's
+        and says so; preflight shows it as a no-go."""
+        fl, veh = self.link.flavour, self.opt.scenario.vehicle
+        if not fl.turn_rate_params:
+            return
+        try:
+            got = self.link.read_params(list(fl.turn_rate_params), timeout_s=2.0)
+        except (LinkError, ValueError) as exc:
+            log.warning("agent %d: turn-rate parameters unreadable (%s)", self.i, exc)
+            return
+        cap = fl.turn_rate_limit(got, veh.max_speed_m_s)
+        if cap < veh.max_turn_rate_rad_s * (1.0 - 1e-6):
+            log.error("agent %d: the autopilot turns at most %.1f deg/s at %g m/s (%s), less "
+                      "than vehicle.max_turn_rate %g deg/s: turning at most that; set the "
+                      "autopilot's limits or the scenario's max_turn_rate", self.i,
+                      math.degrees(cap), veh.max_speed_m_s,
+                      ", ".join(f"{k} {v:g}" for k, v in sorted(got.items())),
+                      math.degrees(veh.max_turn_rate_rad_s))
+            self.core.limit_turn_rate(cap)
 
     def _shutdown_vehicle(self) -> None:
         if self.link is None:

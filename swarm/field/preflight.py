@@ -3,7 +3,8 @@
 Checks, one table row each: the autopilot link and heartbeat; the vehicle kind (HEARTBEAT
 autopilot + type against the fleet file) and mode list; the battery level; the failsafe
 parameters of that kind read back against what the agent expects; the autopilot's braking of
-its setpoint against vehicle.max_accel; position validity; the GNSS
+its setpoint against vehicle.max_accel and its turn-rate cap against vehicle.max_turn_rate;
+position validity; the GNSS
 fix type and accuracy against the scenario's margins; the EKF origin and its distance from the
 site datum; the geofence read back against the scenario's and its breach action; the mesh
 certificate's validity (more than two days left); every graph
@@ -119,6 +120,8 @@ def autopilot_rows(link, flavour: str,
         rows.append(Row(f"param {name}", "missing" if val is None else f"{val:g}", desc,
                         bool(val is not None and test(val, params))))
     rows.append(braking_row(link, f, sc))
+    if f.turn_rate_params:
+        rows.append(turning_row(link, f, sc))
     valid = all(math.isfinite(x) for x in (st.x_m, st.y_m, st.heading_rad))
     rows.append(Row("position", f"({st.x_m:.2f}, {st.y_m:.2f}) m, heading "
                     f"{math.degrees(st.heading_rad):.1f} deg", "finite, fresh", valid))
@@ -140,6 +143,23 @@ def braking_row(link, f, sc: Scenario) -> Row:
     params = ", ".join(f"{k} {v:g}" for k, v in sorted(got.items())) or "none read: defaults"
     value = "no limit" if math.isinf(decel) else f"{decel:g} m/s^2"
     return Row("braking", f"{value} ({params})", expected, decel >= want)
+
+
+def turning_row(link, f, sc: Scenario) -> Row:
+    """The autopilot's own turn-rate limit at the top speed (Flavour.turn_rate_limit) against
+    vehicle.max_turn_rate, which the controller commands and plans its arcs with."""
+    veh = sc.vehicle
+    want = veh.max_turn_rate_rad_s
+    expected = (f">= vehicle.max_turn_rate {math.degrees(want):g} deg/s at max_speed "
+                f"{veh.max_speed_m_s:g} m/s")
+    try:
+        got = link.read_params(list(f.turn_rate_params))
+    except (LinkError, AttributeError) as exc:
+        return Row("turning", f"not readable: {exc}", expected, False)
+    cap = f.turn_rate_limit(got, veh.max_speed_m_s)
+    params = ", ".join(f"{k} {v:g}" for k, v in sorted(got.items())) or "none read: defaults"
+    return Row("turning", f"{math.degrees(cap):.1f} deg/s ({params})", expected,
+               cap >= want * (1.0 - 1e-6))
 
 
 def gnss_rows(link, st, sc: Scenario) -> list[Row]:

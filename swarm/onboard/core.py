@@ -476,6 +476,18 @@ class OnboardCore:
             c = self.batch.controller
             c.amax[0] = min(c.amax[0], float(decel_m_s2))
 
+    @property
+    def turn_rate_rad_s(self) -> float:
+        """The turn-rate limit (rad/s) the controller commands and plans with."""
+        return float(self.batch.controller.wmax[0])
+
+    def limit_turn_rate(self, w_rad_s: float) -> None:
+        """Turn at no more than w_rad_s (the autopilot's own limit, when below the scenario's
+        vehicle.max_turn_rate)."""
+        if w_rad_s > 0.0:
+            c = self.batch.controller
+            c.wmax[0] = min(c.wmax[0], float(w_rad_s))
+
     def _names(self, source: int) -> str:
         return "target" if source == 0 else str(source)
 

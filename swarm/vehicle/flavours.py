@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 GRAVITY_M_S2 = 9.80665
 # the parameters Flavour.speed_change_limits reads, per kind
+# and turn_rate_limit (ArduPilot Rover only)
+TURN_RATE_PARAMS = {"ardupilot-rover": ("ATC_STR_RAT_MAX", "ATC_TURN_MAX_G")}
 SPEED_CHANGE_PARAMS = {"ardupilot-rover": ("ATC_ACCEL_MAX", "ATC_DECEL_MAX"),
                        "ardupilot-copter": ("WPNAV_ACCEL",),
                        "px4-rover": ("RO_ACCEL_LIM", "RO_DECEL_LIM"),
@@ -121,6 +123,11 @@ class Flavour:
         the guided/offboard velocity control (``speed_change_limits``)."""
         return SPEED_CHANGE_PARAMS[self.kind]
 
+    @property
+    def turn_rate_params(self) -> tuple[str, ...]:
+        """The parameters ``turn_rate_limit`` reads (none: no limit modelled)."""
+        return TURN_RATE_PARAMS.get(self.kind, ())
+
     def speed_change_limits(self, params: dict[str, float]) -> tuple[float, float]:
         """(acceleration, deceleration) m/s^2 that the autopilot allows its velocity setpoint
         from these parameters (inf: no limit), the kind's default for a missing one:
@@ -147,14 +154,37 @@ class Flavour:
         a = GRAVITY_M_S2 * math.tan(tilt)
         return a, a
 
-    def speed_change_settings(self, accel_m_s2: float) -> dict[str, float]:
-        """The parameters that make the autopilot accelerate and brake its setpoint at
-        accel_m_s2 (what a vehicle tuned for a scenario's vehicle.max_accel carries); PX4
-        multicopters: none (no setpoint limit)."""
+    def turn_rate_limit(self, params: dict[str, float], speed_m_s: float) -> float:
+        """rad/s: the fastest turn the autopilot lets its setpoint ask for at this forward
+        speed (inf: none modelled): ArduPilot Rover ATC_STR_RAT_MAX deg/s (0: none) and
+        ATC_TURN_MAX_G, the lateral acceleration at most that many g (at least 0.1), the
+        speed taken as at least 1 m/s (AR_AttitudeControl::get_steering_out_rate,
+        get_turn_rate_from_lat_accel, used by Mode::calc_steering_from_turn_rate in
+        GUIDED)."""
+        if self.kind != "ardupilot-rover":
+            return math.inf
+        p = {**self.default_params, **params}
+        rate = math.radians(p["ATC_STR_RAT_MAX"]) if p["ATC_STR_RAT_MAX"] > 0.0 else math.inf
+        lat = max(p["ATC_TURN_MAX_G"], 0.1) * GRAVITY_M_S2
+        return min(rate, lat / max(abs(speed_m_s), 1.0))
+
+    def tuned_params(self, accel_m_s2: float, speed_m_s: float,
+                     turn_rate_rad_s: float) -> dict[str, float]:
+        """The parameters that let the autopilot accelerate and brake its setpoint at
+        accel_m_s2 and turn at turn_rate_rad_s up to speed_m_s: what a vehicle set up for a
+        scenario's [vehicle] carries (PX4 multicopters: nothing to set)."""
         a = float(accel_m_s2)
-        return {"ardupilot-rover": {"ATC_ACCEL_MAX": a, "ATC_DECEL_MAX": a},
-                "ardupilot-copter": {"WPNAV_ACCEL": 100.0 * a},
-                "px4-rover": {"RO_ACCEL_LIM": a, "RO_DECEL_LIM": a}}.get(self.kind, {})
+        if self.kind == "ardupilot-rover":
+            lat_g = speed_m_s * turn_rate_rad_s / GRAVITY_M_S2  # rounded up to 0.01 g
+            return {"ATC_ACCEL_MAX": a, "ATC_DECEL_MAX": a,
+                    "ATC_STR_RAT_MAX": math.degrees(turn_rate_rad_s),
+                    "ATC_TURN_MAX_G": max(self.default_params["ATC_TURN_MAX_G"],
+                                          math.ceil(lat_g * 100.0) / 100.0)}
+        if self.kind == "ardupilot-copter":
+            return {"WPNAV_ACCEL": 100.0 * a}
+        if self.kind == "px4-rover":
+            return {"RO_ACCEL_LIM": a, "RO_DECEL_LIM": a}
+        return {}
 
     @property
     def is_copter(self) -> bool:
@@ -292,7 +322,9 @@ ARDUPILOT = Flavour(
                     "FENCE_RADIUS": 300.0, "FENCE_MARGIN": 2.0,
                     # AR_AttitudeControl.cpp: AR_ATTCONTROL_THR_ACCEL_MAX 1 m/s^2; 0 decel:
                     # the accel limit
-                    "ATC_ACCEL_MAX": 1.0, "ATC_DECEL_MAX": 0.0},
+                    "ATC_ACCEL_MAX": 1.0, "ATC_DECEL_MAX": 0.0,
+                    # ... AR_ATTCONTROL_STEER_RATE_MAX 120 deg/s, _TURN_MAX_G 0.6
+                    "ATC_STR_RAT_MAX": 120.0, "ATC_TURN_MAX_G": 0.6},
     # AP_Param types (Rover/Parameters.cpp: FS_GCS_ENABLE AP_Int8, SYSID_THISMAV AP_Int16;
     # AP_BattMonitor_Params.cpp: BATT_FS_LOW_ACT AP_Int8; AC_Fence.h: ENABLE, TYPE, ACTION
     # AP_Int8); GCS_Param.cpp sends cast_to_float()
@@ -322,8 +354,8 @@ ARDUPILOT_COPTER = Flavour(
        "takeoff_needs_guided": True, "auto_disarm_param": "DISARM_DELAY",
        "auto_disarm_s": 10.0,
        "default_params": {**{k: v for k, v in ARDUPILOT.default_params.items()
-                             if k not in ("CRUISE_SPEED", "WP_SPEED", "ATC_ACCEL_MAX",
-                                          "ATC_DECEL_MAX")},
+                             if k not in ("CRUISE_SPEED", "WP_SPEED") and
+                             not k.startswith("ATC_")},
                           "WPNAV_ACCEL": 250.0,  # AC_WPNav.cpp: WPNAV_ACCELERATION_MS 2.5
                           "DISARM_DELAY": 10.0, "WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0,
                           "LAND_SPEED": 50.0, "RTL_ALT": 1500.0, "PILOT_SPEED_UP": 250.0,

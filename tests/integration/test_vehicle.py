@@ -244,6 +244,32 @@ def test_ardupilot_rover_slows_its_setpoint_at_atc_decel_max(truth, params, dece
     assert got == pytest.approx(decel, rel=0.1)
 
 
+@pytest.mark.parametrize("params, w", [([], 0.6 * 9.80665 / 3.0),
+                                       (["ATC_TURN_MAX_G=2", "ATC_STR_RAT_MAX=60"],
+                                        math.radians(60.0))])
+def test_ardupilot_rover_turn_rate_is_capped_by_its_parameters(truth, params, w):
+    """ArduPilot Rover caps the turn rate it is sent at ATC_STR_RAT_MAX and at the lateral
+    acceleration ATC_TURN_MAX_G g (0.6 by default: 1.96 rad/s at 3 m/s), whatever is asked
+    (here 3 rad/s): the agent's arcs must be planned with what it turns."""
+    port = free_udp_port()
+    with mock_vehicle(27, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
+                      extra=["--lag", "0.02", "--max-accel", "50", "--max-turn-rate", "360",
+                             "--param", "ATC_ACCEL_MAX=0",
+                             *[x for p in params for x in ("--param", p)]]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=27, watchdog_s=HELD)
+        try:
+            link.connect(10.0)
+            link.arm()
+            link.start_guided()
+            _every_period(truth, 1.0, lambda: link.send_setpoint(3.0, 3.0))
+            last = truth.of(27)[-1]
+            link.hold()
+        finally:
+            link.close()
+    assert last["v"] == pytest.approx(3.0, abs=0.05)
+    assert last["w"] == pytest.approx(w, rel=0.03)
+
+
 def test_px4_refuses_offboard_without_stream():
     port = free_udp_port()
     with mock_vehicle(5, "px4", [f"udpout:127.0.0.1:{port}"]):

@@ -200,11 +200,21 @@ def test_speed_change_limits_per_kind(kind, params, limits):
 
 
 @pytest.mark.parametrize("kind", sorted(fl.KINDS))
-def test_speed_change_settings_give_the_asked_braking(kind):
+def test_tuned_params_give_the_asked_braking_and_turning(kind):
     f = fl.flavour(kind)
-    acc, dec = f.speed_change_limits(f.speed_change_settings(2.0))
+    tuned = f.tuned_params(2.0, 4.0, math.radians(150.0))
+    acc, dec = f.speed_change_limits(tuned)
     assert dec >= 2.0 - 1e-12 and acc >= 2.0 - 1e-12
-    assert set(f.speed_change_settings(2.0)) <= set(f.speed_change_params)
+    assert all(f.turn_rate_limit(tuned, v) >= math.radians(150.0) - 1e-9 for v in (0, 2, 4))
+    assert set(tuned) <= set(f.speed_change_params) | set(f.turn_rate_params)
+
+
+def test_ardupilot_rover_turn_rate_limits():
+    f = fl.flavour("ardupilot-rover")
+    assert f.turn_rate_limit({}, 0.5) == pytest.approx(math.radians(120))  # ATC_STR_RAT_MAX
+    assert f.turn_rate_limit({}, 3.0) == pytest.approx(0.6 * 9.80665 / 3.0)  # ATC_TURN_MAX_G
+    assert f.turn_rate_limit({"ATC_STR_RAT_MAX": 0.0}, 0.2) == pytest.approx(0.6 * 9.80665)
+    assert fl.flavour("px4-rover").turn_rate_limit({}, 3.0) == math.inf
 
 
 def test_the_core_plans_its_stops_with_the_autopilot_braking_when_it_is_lower():
@@ -214,3 +224,8 @@ def test_the_core_plans_its_stops_with_the_autopilot_braking_when_it_is_lower():
     assert core.braking_m_s2 == 3.0
     core.limit_braking(1.0)
     assert core.braking_m_s2 == 1.0
+    w = core.turn_rate_rad_s
+    core.limit_turn_rate(2 * w)
+    assert core.turn_rate_rad_s == w
+    core.limit_turn_rate(0.5 * w)
+    assert core.turn_rate_rad_s == 0.5 * w
