@@ -175,8 +175,8 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                        f"along it keeps room to stop (max_accel {veh.max_accel_m_s2:g} m/s^2) "
                        f"within its share, which allows at most {v_follow:.2f} m/s, and the "
                        f"target moves at up to {vt:.2f} m/s (needs {need:.3f} m): widen the "
-                       f"limits, slow the "
-                       f"target, or raise vehicle.max_accel if the vehicles brake harder")
+                       f"limits, slow the target, or raise vehicle.max_accel if the vehicles "
+                       f"brake harder")
     if reasons and np.any(model.margin > 0):
         reasons.insert(0, gnss_words(model))
     reasons += layer_reasons(sc.layers_m, veh.min_vertical_separation_m) if sc.copters else []

@@ -272,6 +272,7 @@ class Agent:
                 return 1
             self.coast_base_s = self._coast_base()
             self._check_braking()
+            self._check_turning()
             self.pacer = Pacer(self.dt, self.link)
             try:
                 for line in geofence.install(self.link, self.opt.scenario):
@@ -337,7 +338,6 @@ class Agent:
             log.warning("agent %d: braking parameters unreadable (%s): planning with "
                         "vehicle.max_accel %g m/s^2", self.i, exc, want)
             return
-        self._check_turning()
         decel = fl.speed_change_limits(got)[1]
         if decel < want:
             log.error("agent %d: the autopilot slows its setpoint at %g m/s^2 (%s), less than "

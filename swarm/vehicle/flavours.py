@@ -14,12 +14,12 @@ from dataclasses import dataclass, field
 
 GRAVITY_M_S2 = 9.80665
 # the parameters Flavour.speed_change_limits reads, per kind
-# and turn_rate_limit (ArduPilot Rover only)
-TURN_RATE_PARAMS = {"ardupilot-rover": ("ATC_STR_RAT_MAX", "ATC_TURN_MAX_G")}
 SPEED_CHANGE_PARAMS = {"ardupilot-rover": ("ATC_ACCEL_MAX", "ATC_DECEL_MAX"),
                        "ardupilot-copter": ("WPNAV_ACCEL",),
                        "px4-rover": ("RO_ACCEL_LIM", "RO_DECEL_LIM"),
                        "px4-copter": ("MPC_TILTMAX_AIR",)}
+# ... and Flavour.turn_rate_limit (ArduPilot Rover only)
+TURN_RATE_PARAMS = {"ardupilot-rover": ("ATC_STR_RAT_MAX", "ATC_TURN_MAX_G")}
 
 # MAVLink enums used here (common.xml)
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
