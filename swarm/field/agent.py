@@ -36,6 +36,7 @@ from swarm.mesh.zenoh_mesh import Impairment, ZenohMesh
 from swarm.onboard.core import OnboardCore, StepResult
 from swarm.onboard.inputs import Inputs, OwnState, Request
 from swarm.scenario import build
+from swarm.vehicle.flavours import param_text
 
 log = logging.getLogger("swarm.agent")
 
@@ -343,7 +344,7 @@ class Agent:
             log.error("agent %d: the autopilot slows its setpoint at %g m/s^2 (%s), less than "
                       "vehicle.max_accel %g m/s^2: planning every stop at %g m/s^2; set the "
                       "autopilot's limit or the scenario's max_accel", self.i, decel,
-                      ", ".join(f"{k} {v:g}" for k, v in sorted(got.items())), want, decel)
+                      param_text(got), want, decel)
             self.core.limit_braking(decel)
 
     def _check_turning(self) -> None:
@@ -364,7 +365,7 @@ class Agent:
                       "than vehicle.max_turn_rate %g deg/s: turning at most that; set the "
                       "autopilot's limits or the scenario's max_turn_rate", self.i,
                       math.degrees(cap), veh.max_speed_m_s,
-                      ", ".join(f"{k} {v:g}" for k, v in sorted(got.items())),
+                      param_text(got),
                       math.degrees(veh.max_turn_rate_rad_s))
             self.core.limit_turn_rate(cap)
 

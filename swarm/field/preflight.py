@@ -32,6 +32,7 @@ from swarm.mesh import keys
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh
 from swarm.scenario import build
+from swarm.vehicle.flavours import param_text
 
 # what the agent expects of the autopilot's failsafes: (parameter, test, description)
 # PX4: COM_OF_LOSS_T and COM_OBL_RC_ACT from commander_params.c (the offboard-loss failsafe);
@@ -140,7 +141,7 @@ def braking_row(link, f, sc: Scenario) -> Row:
     except (LinkError, AttributeError) as exc:
         return Row("braking", f"not readable: {exc}", expected, False)
     decel = f.speed_change_limits(got)[1]
-    params = ", ".join(f"{k} {v:g}" for k, v in sorted(got.items())) or "none read: defaults"
+    params = param_text(got) or "none read: defaults"
     value = "no limit" if math.isinf(decel) else f"{decel:g} m/s^2"
     return Row("braking", f"{value} ({params})", expected, decel >= want)
 
@@ -157,7 +158,7 @@ def turning_row(link, f, sc: Scenario) -> Row:
     except (LinkError, AttributeError) as exc:
         return Row("turning", f"not readable: {exc}", expected, False)
     cap = f.turn_rate_limit(got, veh.max_speed_m_s)
-    params = ", ".join(f"{k} {v:g}" for k, v in sorted(got.items())) or "none read: defaults"
+    params = param_text(got) or "none read: defaults"
     return Row("turning", f"{math.degrees(cap):.1f} deg/s ({params})", expected,
                cap >= want * (1.0 - 1e-6))
 

@@ -233,8 +233,8 @@ class _Specs:
     truth_host: str = "127.0.0.1"  # where the mocks send ground truth
 
 
-def _local_specs(opt: SitlOptions, n: int, out: Path, tb: netns.Testbed | None = None
-                 ) -> _Specs:
+def _local_specs(opt: SitlOptions, n: int, out: Path, sc: Scenario,
+                 tb: netns.Testbed | None = None) -> _Specs:
     """Unsecured loopback mesh: every process its own port, linked to all others, each pair
     dialed from one side only (the recorder dials everyone, the target every agent, agent i
     the agents after it; see ``swarm.field.fleet.zenoh_config`` for why). With a testbed,
@@ -255,7 +255,6 @@ def _local_specs(opt: SitlOptions, n: int, out: Path, tb: netns.Testbed | None =
         cfgs[nm] = path
     *mav, target_src = free_ports(socket.SOCK_DGRAM, n + 1)
     aps = autopilots(opt.autopilot, n)
-    sc = load_scenario(opt.config)
     drain = opt.battery_drain
     mocks: list[list[str] | None] = []
     agents = []
@@ -281,7 +280,7 @@ def _local_specs(opt: SitlOptions, n: int, out: Path, tb: netns.Testbed | None =
                   [tb.exec_prefix(i) if tb else [] for i in range(1, n + 1)], host)
 
 
-def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
+def _bundle_specs(opt: SitlOptions, n: int, sc: Scenario) -> _Specs:
     """The processes of rendered bundles (``swarm deploy render --install-prefix DIR``): each
     agent with its own bundle's mesh config, certificate and MAVLink signing key; the recorder
     runs as the operator, the target source as the target identity."""
@@ -306,8 +305,7 @@ def _bundle_specs(opt: SitlOptions, n: int) -> _Specs:
         key = ["--signing-key", str(b / "mavlink.key")] if signed else []
         mocks.append(["--sysid", e["SWARM_SYSID"], "--autopilot", e["SWARM_FLAVOUR"],
                       "--mavlink", f"udpout:127.0.0.1:{port}", *key,
-                      *tuned_params(e["SWARM_FLAVOUR"],
-                                    load_scenario(b / "scenario.toml"))])
+                      *tuned_params(e["SWARM_FLAVOUR"], sc)])
         agents.append(["--vehicle", url, "--sysid", e["SWARM_SYSID"], "--backend",
                        e["SWARM_BACKEND"], "--zenoh", str(b / "zenoh.json5"), *key])
     used = {int(read_env(by_agent[i] / "agent.env")["SWARM_VEHICLE"].rsplit(":", 1)[1])
@@ -632,7 +630,8 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
         # processes; the summary reads the mocks' truth files (no samples kept here)
         truth = TruthReceiver(tb.host_ip if tb else "127.0.0.1", keep=False)
         tracker = _Tracker() if opt.target == "mock" else None
-        specs = (_bundle_specs(opt, n) if opt.bundles else _local_specs(opt, n, out, tb))
+        specs = (_bundle_specs(opt, n, sc) if opt.bundles
+                 else _local_specs(opt, n, out, sc, tb))
         ingress = limits.for_swarm(sc.name, n, sc.vehicle.control_rate_hz)
         with ZenohMesh(specs.recorder, limits=ingress) as mesh, \
                 open(record_path, "w", encoding="utf-8") as fh:

@@ -375,6 +375,11 @@ FLAVOURS = {**KINDS, "px4": PX4, "ardupilot": ARDUPILOT}
 BY_AUTOPILOT_ID = {PX4.autopilot_id: PX4, ARDUPILOT.autopilot_id: ARDUPILOT}
 
 
+def param_text(params: dict[str, float]) -> str:
+    """Parameters as read back, for a log line or a preflight row: "NAME value, ..."."""
+    return ", ".join(f"{k} {v:g}" for k, v in sorted(params.items()))
+
+
 def vehicle_class(mav_type: int) -> str | None:
     """rover or copter for a HEARTBEAT.type we drive, None for any other airframe."""
     if mav_type in ROVER_TYPES:
