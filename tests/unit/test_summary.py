@@ -49,7 +49,9 @@ def test_noisy_headings_about_zero_converge_even_if_the_last_sample_is_off(model
     last = dev[-int(round(CONVERGED_WINDOW_S / 0.02)) - 1:]  # 55.00 to 60.00 s: 251 samples
     rms = np.sqrt(np.mean(last * last, axis=0)).max()
     assert s["window_max_rms_heading_error_deg"] == pytest.approx(math.degrees(rms), rel=1e-12)
-    assert 1.0 < s["window_max_rms_heading_error_deg"] < 1.6  # about the noise's 1.2 deg
+    # the case this test is about: inside the 2-deg criterion over the window, outside it at
+    # the last sample
+    assert s["window_max_rms_heading_error_deg"] < 2.0 < s["final_max_heading_vs_target_deg"]
     assert s["converged"]
 
 
