@@ -78,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--max-turn-rate", type=float, default=None, help="deg/s (default 90)")
     ap.add_argument("--max-accel", type=float, default=None,
                     help="m/s^2 (default: config or 3)")
+    ap.add_argument("--max-turn-accel", type=float, default=None,
+                    help="how fast the turn rate can change, deg/s^2 (default: config or 360)")
     ap.add_argument("--lag", type=float, default=0.1, help="response time constant, s")
     ap.add_argument("--telemetry-rate", type=float, default=20.0, help="Hz")
     ap.add_argument("--physics-rate", type=float, default=200.0, help="Hz (>= 100)")
@@ -112,7 +114,7 @@ def options_from_args(a: argparse.Namespace):
         raise SystemExit(f"mock-vehicle: --sysid must be in 1..250, got {a.sysid}")
     if a.physics_rate < 100:
         raise SystemExit("mock-vehicle: --physics-rate must be at least 100 Hz")
-    max_speed, max_turn, max_accel = 3.0, 90.0, 3.0
+    max_speed, max_turn, max_accel, max_turn_accel = 3.0, 90.0, 3.0, 360.0
     start = a.start
     from swarm.config import DEFAULT_DATUM
 
@@ -145,6 +147,7 @@ def options_from_args(a: argparse.Namespace):
         max_speed = sc.vehicle.max_speed_m_s
         max_turn = math.degrees(sc.vehicle.max_turn_rate_rad_s)
         max_accel = sc.vehicle.max_accel_m_s2
+        max_turn_accel = math.degrees(sc.vehicle.max_turn_accel_rad_s2)
         vtype = vtype or (sc.vehicle.type if a.role == "vehicle" else "rover")
         site = sc.site.datum
         gnss_name = sc.gnss.preset
@@ -164,7 +167,8 @@ def options_from_args(a: argparse.Namespace):
         max_turn_rate_rad_s=math.radians(a.max_turn_rate if a.max_turn_rate is not None
                                          else max_turn),
         max_accel_m_s2=a.max_accel if a.max_accel is not None else max_accel,
-        max_turn_accel_rad_s2=math.radians(360.0), lag_s=a.lag)
+        max_turn_accel_rad_s2=math.radians(a.max_turn_accel if a.max_turn_accel is not None
+                                           else max_turn_accel), lag_s=a.lag)
     vtype = vtype or "rover"
     if "-" in a.autopilot and vtype != kind.vehicle:
         raise SystemExit(f"mock-vehicle: --autopilot {a.autopilot} is not a {vtype}")

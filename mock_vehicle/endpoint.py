@@ -295,16 +295,21 @@ class MockVehicle:
                     log.debug("send failed: %s", exc)
 
     def _limits(self) -> dynamics.Limits:
-        """The vehicle's own limits, its speed changed no faster than its autopilot's
-        parameters let the velocity setpoint change (Flavour.speed_change_limits: a default
-        ArduPilot rover brakes at 1 m/s^2 whatever its motors could do)."""
-        names = self.opt.flavour.speed_change_params
+        """The vehicle's own limits, its speed and turn rate changed no faster than its
+        autopilot's parameters let the setpoint change (Flavour.speed_change_limits,
+        turn_accel_limit: a default ArduPilot rover brakes at 1 m/s^2 and ramps its turn
+        rate at 120 deg/s^2 whatever its motors could do)."""
+        fl = self.opt.flavour
+        names = fl.speed_change_params + fl.turn_accel_params
         key = tuple(self.ap.params.get(n) for n in names)
         if key != self._limits_key:
-            acc, dec = self.opt.flavour.speed_change_limits(self.ap.params)
+            acc, dec = fl.speed_change_limits(self.ap.params)
             base = self.opt.limits
-            self._limits_cached = replace(base, max_accel_m_s2=min(base.max_accel_m_s2, acc),
-                                          max_decel_m_s2=min(base.max_accel_m_s2, dec))
+            self._limits_cached = replace(
+                base, max_accel_m_s2=min(base.max_accel_m_s2, acc),
+                max_decel_m_s2=min(base.max_accel_m_s2, dec),
+                max_turn_accel_rad_s2=min(base.max_turn_accel_rad_s2,
+                                          fl.turn_accel_limit(self.ap.params)))
             self._limits_key = key
         return self._limits_cached
 

@@ -200,6 +200,8 @@ class VehicleConfig:
     altitude_m: float = 5.0  # copters: the default layer, m above home
     min_vertical_separation_m: float = 2.0  # copters in different layers: at least this apart
     max_climb_rate_m_s: float = 1.0  # copters: the altitude hold's climb/descent limit
+    # how fast a turn-rate command may change: the controller ramps its turn rate no faster
+    max_turn_accel_rad_s2: float = math.radians(360.0)
 
 
 @dataclass(frozen=True)
@@ -527,6 +529,8 @@ def _vehicle(v: _Table) -> VehicleConfig:
         v.number("altitude", _V.altitude_m, positive=True),
         v.number("min_vertical_separation", _V.min_vertical_separation_m, nonneg=True),
         v.number("max_climb_rate", _V.max_climb_rate_m_s, positive=True),
+        math.radians(v.number("max_turn_accel_deg", math.degrees(_V.max_turn_accel_rad_s2),
+                              positive=True)),
     )
     if out.type not in ("rover", "copter"):
         raise ConfigError(v.key("type"), f"expected \"rover\" or \"copter\", got {out.type!r}")

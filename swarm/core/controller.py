@@ -113,6 +113,9 @@ class Limits:
     max_turn_rate_rad_s: float
     dt_s: float  # control period
     max_accel_m_s2: float = 3.0  # the vehicle's braking: the safety filter keeps room to stop
+    # how fast the vehicle's turn rate can change (rad/s^2; inf: at once): the heading law
+    # turns towards its desired heading no faster than it can stop on it at this
+    max_turn_accel_rad_s2: float = math.inf
 
     @property
     def horizon_s(self) -> float:
@@ -300,6 +303,7 @@ class BatchController:
             raise ValueError("batch edges must be grouped by owner, every agent owning one")
         self.wmax = np.broadcast_to(np.asarray(limits.max_turn_rate_rad_s, float), (k,)).copy()
         self.amax = np.broadcast_to(np.asarray(limits.max_accel_m_s2, float), (k,)).copy()
+        self.wacc = np.broadcast_to(np.asarray(limits.max_turn_accel_rad_s2, float), (k,)).copy()
         self.funnel = FunnelState(np.ones(m), np.ones(m), np.zeros(m), np.zeros(m, dtype=bool))
         self.recovering = np.zeros(k, dtype=bool)
         self.mirrored = np.zeros(k, dtype=bool)  # rule 13: crossing back to its side
@@ -602,8 +606,16 @@ class BatchController:
                        np.abs(e) >= h.e_bar)
         self.recovering = np.where(act, rec, self.recovering)
         e_in = np.where(rec, 0.0, e)
-        w_nom = law.angular_velocity(e_in, law.desired_heading_rate(u_cmd, du_cmd), h)
+        rate_d = law.desired_heading_rate(u_cmd, du_cmd)
+        w_nom = law.angular_velocity(e_in, rate_d, h)
         w = np.where(rec, -np.sign(e) * self.wmax, w_nom)
+        # a turn-rate ramp (wacc) must be able to bring the heading to rest on the desired one:
+        # turning towards it at most sqrt(2 wacc |e|) (ArduPilot's heading controller's rule;
+        # found: recovery turns at a 120 deg/s^2 ramp overshot past -e_bar and back for
+        # the whole run)
+        ramp = np.isfinite(self.wacc)
+        cap = np.sqrt(2.0 * np.where(ramp, self.wacc, 0.0) * np.abs(e))
+        w = np.where(ramp & np.isfinite(cap), rate_d + np.clip(w - rate_d, -cap, cap), w)
         ucn = np.hypot(u_cmd[:, 0], u_cmd[:, 1])
         v_nom = np.where(rec, np.maximum(ucn * np.cos(e), 0.0), ucn / np.cos(e_in))
         turn_sat = np.abs(w) > self.wmax

@@ -274,6 +274,7 @@ class Agent:
             self.coast_base_s = self._coast_base()
             self._check_braking()
             self._check_turning()
+            self._check_turn_accel()
             self.pacer = Pacer(self.dt, self.link)
             try:
                 for line in geofence.install(self.link, self.opt.scenario):
@@ -368,6 +369,28 @@ class Agent:
                       param_text(got),
                       math.degrees(veh.max_turn_rate_rad_s))
             self.core.limit_turn_rate(cap)
+
+    def _check_turn_accel(self) -> None:
+        """The autopilot's ramp on its turn-rate setpoint (Flavour.turn_accel_limit) against
+        vehicle.max_turn_accel_deg: below it the heading law plans its approach with the
+        autopilot's and says so; preflight shows it as a no-go (docs/controller.md rule 4:
+        a slower ramp is more than the controller can make up for)."""
+        fl, veh = self.link.flavour, self.opt.scenario.vehicle
+        if not fl.turn_accel_params:
+            return
+        try:
+            got = self.link.read_params(list(fl.turn_accel_params), timeout_s=2.0)
+        except (LinkError, ValueError) as exc:
+            log.warning("agent %d: turn-ramp parameters unreadable (%s)", self.i, exc)
+            return
+        ramp = fl.turn_accel_limit(got)
+        if ramp < veh.max_turn_accel_rad_s2 * (1.0 - 1e-6):
+            log.error("agent %d: the autopilot changes its turn rate at most at %.0f deg/s^2 "
+                      "(%s), less than vehicle.max_turn_accel_deg %g deg/s^2: planning turns "
+                      "with that; set the autopilot's limit or the scenario's "
+                      "max_turn_accel_deg", self.i, math.degrees(ramp), param_text(got),
+                      math.degrees(veh.max_turn_accel_rad_s2))
+            self.core.limit_turn_accel(ramp)
 
     def _shutdown_vehicle(self) -> None:
         if self.link is None:

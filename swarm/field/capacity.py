@@ -42,7 +42,8 @@ def calibrate(model: ScenarioModel) -> float:
     view = model.local_view(0)
     sc = model.scenario
     lim = ctl.Limits(sc.vehicle.max_speed_m_s, sc.vehicle.max_turn_rate_rad_s,
-                     1.0 / sc.vehicle.control_rate_hz, sc.vehicle.max_accel_m_s2)
+                     1.0 / sc.vehicle.control_rate_hz, sc.vehicle.max_accel_m_s2,
+                     sc.vehicle.max_turn_accel_rad_s2)
     c = ctl.Controller(view, model.d_min, model.d_max, sc.control.mu_m, lim)
     p = model.p_init
     nb = p[list(view.neighbours)]

@@ -3,8 +3,8 @@
 Checks, one table row each: the autopilot link and heartbeat; the vehicle kind (HEARTBEAT
 autopilot + type against the fleet file) and mode list; the battery level; the failsafe
 parameters of that kind read back against what the agent expects; the autopilot's braking of
-its setpoint against vehicle.max_accel and its turn-rate cap against vehicle.max_turn_rate;
-position validity; the GNSS
+its setpoint against vehicle.max_accel, its turn-rate cap against vehicle.max_turn_rate and
+its turn-rate ramp against vehicle.max_turn_accel_deg; position validity; the GNSS
 fix type and accuracy against the scenario's margins; the EKF origin and its distance from the
 site datum; the geofence read back against the scenario's and its breach action; the mesh
 certificate's validity (more than two days left); every graph
@@ -123,6 +123,8 @@ def autopilot_rows(link, flavour: str,
     rows.append(braking_row(link, f, sc))
     if f.turn_rate_params:
         rows.append(turning_row(link, f, sc))
+    if f.turn_accel_params:
+        rows.append(turn_ramp_row(link, f, sc))
     valid = all(math.isfinite(x) for x in (st.x_m, st.y_m, st.heading_rad))
     rows.append(Row("position", f"({st.x_m:.2f}, {st.y_m:.2f}) m, heading "
                     f"{math.degrees(st.heading_rad):.1f} deg", "finite, fresh", valid))
@@ -161,6 +163,21 @@ def turning_row(link, f, sc: Scenario) -> Row:
     params = param_text(got) or "none read: defaults"
     return Row("turning", f"{math.degrees(cap):.1f} deg/s ({params})", expected,
                cap >= want * (1.0 - 1e-6))
+
+
+def turn_ramp_row(link, f, sc: Scenario) -> Row:
+    """How fast the autopilot lets its turn-rate setpoint change (Flavour.turn_accel_limit)
+    against vehicle.max_turn_accel_deg, what the formation was simulated and planned with."""
+    want = sc.vehicle.max_turn_accel_rad_s2
+    expected = f">= vehicle.max_turn_accel_deg {math.degrees(want):g} deg/s^2"
+    try:
+        got = link.read_params(list(f.turn_accel_params))
+    except (LinkError, AttributeError) as exc:
+        return Row("turn ramp", f"not readable: {exc}", expected, False)
+    ramp = f.turn_accel_limit(got)
+    params = param_text(got) or "none read: defaults"
+    value = "no limit" if math.isinf(ramp) else f"{math.degrees(ramp):.0f} deg/s^2"
+    return Row("turn ramp", f"{value} ({params})", expected, ramp >= want * (1.0 - 1e-6))
 
 
 def gnss_rows(link, st, sc: Scenario) -> list[Row]:

@@ -176,14 +176,15 @@ def autopilots(spec: str, n: int) -> list[str]:
 
 
 def tuned_params(autopilot: str, sc: Scenario) -> list[str]:
-    """``--param`` arguments that tune a mock's autopilot to the scenario's [vehicle] braking
-    and turning, as a vehicle set up for the swarm carries (docs/vehicle.md: a default
+    """``--param`` arguments that tune a mock's autopilot to the scenario's [vehicle] braking,
+    turning and turn ramp, as a vehicle set up for the swarm carries (docs/vehicle.md: a default
     ArduPilot rover brakes its setpoint at 1 m/s^2 and the agent would fly it as if at
     vehicle.max_accel)."""
     kind = fl.flavour(autopilot if "-" in autopilot else f"{autopilot}-{sc.vehicle.type}")
     veh = sc.vehicle
     return [x for k, v in kind.tuned_params(veh.max_accel_m_s2, veh.max_speed_m_s,
-                                             veh.max_turn_rate_rad_s).items()
+                                             veh.max_turn_rate_rad_s,
+                                             veh.max_turn_accel_rad_s2).items()
             for x in ("--param", f"{k}={v:.10g}")]
 
 

@@ -120,7 +120,7 @@ class BatchCore:
         batches, self.views, sources, stale = [], [], [], []
         self.others: list[list[int]] = []  # per agent: the vehicles (1..N) rule 10 avoids
         coll_only: list[bool] = []  # per track: a vehicle tracked only to be avoided
-        vmax, wmax, amax, layer, copter, climb, acc = [], [], [], [], [], [], []
+        vmax, wmax, amax, wacc, layer, copter, climb, acc = [], [], [], [], [], [], [], []
         r_cfg = []
         self.fences: list[tuple[np.ndarray, np.ndarray, float]] = []  # polygon, agents, margin
         self.rings: list[float] = []  # per fence: how far inside the target must stay, m
@@ -150,6 +150,7 @@ class BatchCore:
             vmax += [m.scenario.vehicle.max_speed_m_s] * len(idx)
             wmax += [m.scenario.vehicle.max_turn_rate_rad_s] * len(idx)
             amax += [m.scenario.vehicle.max_accel_m_s2] * len(idx)
+            wacc += [m.scenario.vehicle.max_turn_accel_rad_s2] * len(idx)
             layer += [m.scenario.layers_m[i] for i in idx]
             copter += [m.scenario.copters] * len(idx)
             climb += [m.scenario.vehicle.max_climb_rate_m_s] * len(idx)
@@ -157,7 +158,8 @@ class BatchCore:
         self.batch = b
         self.K = b.self_idx.size
         self.controller = ctl.BatchController(b, ctl.Limits(np.array(vmax), np.array(wmax),
-                                                            self.dt, np.array(amax)))
+                                                            self.dt, np.array(amax),
+                                                            np.array(wacc)))
         self.controller.fences = self.fences  # rule 8: every candidate speed stays inside
         own = np.zeros(b.n_vertices, dtype=bool)
         own[b.self_idx] = True
@@ -487,6 +489,18 @@ class OnboardCore:
         if w_rad_s > 0.0:
             c = self.batch.controller
             c.wmax[0] = min(c.wmax[0], float(w_rad_s))
+
+    @property
+    def turn_accel_rad_s2(self) -> float:
+        """The turn acceleration (rad/s^2) the heading law's approach is planned with."""
+        return float(self.batch.controller.wacc[0])
+
+    def limit_turn_accel(self, a_rad_s2: float) -> None:
+        """Plan the heading law's approach with no more than a_rad_s2 (the autopilot's own
+        turn-rate ramp, when below the scenario's vehicle.max_turn_accel_deg)."""
+        if a_rad_s2 > 0.0:
+            c = self.batch.controller
+            c.wacc[0] = min(c.wacc[0], float(a_rad_s2))
 
     def _names(self, source: int) -> str:
         return "target" if source == 0 else str(source)

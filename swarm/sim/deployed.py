@@ -34,8 +34,9 @@ class Response:
     """How the simulated vehicles follow a command and report back: the commanded (v, w) takes
     effect ``delay_periods`` control periods late (the link's latency) and the vehicle's speed
     and turn rate follow it with a first-order lag of ``lag_s`` (s), as the mock vehicle's do,
-    the speed changing at most at the scenario's ``vehicle.max_accel`` where
-    ``accel_limited`` (the mock's rule too: no vehicle stops at once); each agent gets its own
+    the speed changing at most at the scenario's ``vehicle.max_accel`` and the turn rate at
+    its ``vehicle.max_turn_accel_deg`` where ``accel_limited`` (the mock's rule too: no
+    vehicle stops or swings round at once); each agent gets its own
     pose ``own_age_periods`` periods old, stamped so (the telemetry's age). The default is the
     paper's exact unicycle, known at once."""
 
@@ -46,7 +47,8 @@ class Response:
 
 
 # the vehicle responses a campaign can run with: the paper's exact unicycle, or the mock
-# vehicle's (mock_vehicle --lag default 0.1 s, braking at the scenario's max_accel)
+# vehicle's (mock_vehicle --lag default 0.1 s, braking at the scenario's max_accel, turning
+# up to its max_turn_accel_deg)
 VEHICLES = {"exact": Response(), "mock": Response(lag_s=0.1, accel_limited=True)}
 
 
@@ -171,13 +173,15 @@ def _publish(lay: _Layout, p, theta, v, p0, noise_p, noise_v, rng) -> tuple:
 
 def _respond(p: np.ndarray, theta: np.ndarray, va: np.ndarray, wa: np.ndarray,
              v: np.ndarray, w: np.ndarray, tau: np.ndarray, lag_s: float,
-             amax: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+             amax: np.ndarray | None = None,
+             wacc: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                       np.ndarray]:
     """Poses (S, K, 2), headings (S, K) at the substep times tau of a period commanded (v, w)
     from actual speed and turn rate (va, wa), which follow with the first-order lag (the speed
-    by at most amax (K,) m/s^2 where given); returns them with the actual (va, wa) at the
-    period's end. Exact arcs when lag_s is 0 and amax is None."""
-    if lag_s <= 0.0 and amax is None:
+    by at most amax (K,) m/s^2, the turn rate by at most wacc (K,) rad/s^2, where given);
+    returns them with the actual (va, wa) at the period's end. Exact arcs when lag_s is 0 and
+    amax and wacc are None."""
+    if lag_s <= 0.0 and amax is None and wacc is None:
         ps, ths = arc(p, theta, v, w, tau)
         return ps, ths, v, w
     ps, ths = np.empty((tau.size, *p.shape)), np.empty((tau.size, theta.size))
@@ -188,7 +192,10 @@ def _respond(p: np.ndarray, theta: np.ndarray, va: np.ndarray, wa: np.ndarray,
         dv = a * (v - va)
         if amax is not None:
             dv = np.clip(dv, -amax * h, amax * h)
-        va, wa = va + dv, wa + a * (w - wa)
+        dw = a * (w - wa)
+        if wacc is not None:
+            dw = np.clip(dw, -wacc * h, wacc * h)
+        va, wa = va + dv, wa + dw
         q, th = arc(p, theta, va, wa, np.array([h]))
         p, theta = q[0], th[0]
         ps[k], ths[k] = p, theta
@@ -216,6 +223,7 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
     noise_v = np.array([m.scenario.sensing.velocity_noise_m_s for m in models])[src_scn]
     targets = _stack_targets(models)
     amax = np.array([m.scenario.vehicle.max_accel_m_s2 for m in models])[lay.agent_scn]
+    wacc = np.array([m.scenario.vehicle.max_turn_accel_rad_s2 for m in models])[lay.agent_scn]
     rng = np.random.default_rng(seed)
     p = np.concatenate([m.p_init for m in models])
     theta = np.concatenate([m.theta_init for m in models])
@@ -253,7 +261,7 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
             log.sample(0.0, p, theta, v, w, out.e_theta, out.status)
         late.append((v, w))
         ps, ths, va, wa = _respond(p, theta, va, wa, *late.popleft(), tau, response.lag_s,
-                                   amax if response.accel_limited else None)
+                                   *((amax, wacc) if response.accel_limited else (None, None)))
         # every substep is checked
         sub_t = t + tau
         Vs = np.concatenate([ps, np.stack([targets.position(x) for x in sub_t])], axis=1)

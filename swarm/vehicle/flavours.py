@@ -18,8 +18,9 @@ SPEED_CHANGE_PARAMS = {"ardupilot-rover": ("ATC_ACCEL_MAX", "ATC_DECEL_MAX"),
                        "ardupilot-copter": ("WPNAV_ACCEL",),
                        "px4-rover": ("RO_ACCEL_LIM", "RO_DECEL_LIM"),
                        "px4-copter": ("MPC_TILTMAX_AIR",)}
-# ... and Flavour.turn_rate_limit (ArduPilot Rover only)
+# ... Flavour.turn_rate_limit and Flavour.turn_accel_limit (ArduPilot Rover only)
 TURN_RATE_PARAMS = {"ardupilot-rover": ("ATC_STR_RAT_MAX", "ATC_TURN_MAX_G")}
+TURN_ACCEL_PARAMS = {"ardupilot-rover": ("ATC_STR_ACC_MAX",)}
 
 # MAVLink enums used here (common.xml)
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -128,6 +129,11 @@ class Flavour:
         """The parameters ``turn_rate_limit`` reads (none: no limit modelled)."""
         return TURN_RATE_PARAMS.get(self.kind, ())
 
+    @property
+    def turn_accel_params(self) -> tuple[str, ...]:
+        """The parameters ``turn_accel_limit`` reads (none: no limit modelled)."""
+        return TURN_ACCEL_PARAMS.get(self.kind, ())
+
     def speed_change_limits(self, params: dict[str, float]) -> tuple[float, float]:
         """(acceleration, deceleration) m/s^2 that the autopilot allows its velocity setpoint
         from these parameters (inf: no limit), the kind's default for a missing one:
@@ -168,15 +174,27 @@ class Flavour:
         lat = max(p["ATC_TURN_MAX_G"], 0.1) * GRAVITY_M_S2
         return min(rate, lat / max(abs(speed_m_s), 1.0))
 
-    def tuned_params(self, accel_m_s2: float, speed_m_s: float,
-                     turn_rate_rad_s: float) -> dict[str, float]:
+    def turn_accel_limit(self, params: dict[str, float]) -> float:
+        """rad/s^2: how fast the autopilot lets its turn-rate setpoint change (inf: none
+        modelled): ArduPilot Rover ATC_STR_ACC_MAX deg/s^2, 120 by default, 0 none, as fast
+        up as down (AR_AttitudeControl::get_steering_out_rate, every GUIDED turn-rate and
+        heading command)."""
+        if self.kind != "ardupilot-rover":
+            return math.inf
+        a = {**self.default_params, **params}["ATC_STR_ACC_MAX"]
+        return math.radians(a) if a > 0.0 else math.inf
+
+    def tuned_params(self, accel_m_s2: float, speed_m_s: float, turn_rate_rad_s: float,
+                     turn_accel_rad_s2: float) -> dict[str, float]:
         """The parameters that let the autopilot accelerate and brake its setpoint at
-        accel_m_s2 and turn at turn_rate_rad_s up to speed_m_s: what a vehicle set up for a
-        scenario's [vehicle] carries (PX4 multicopters: nothing to set)."""
+        accel_m_s2, turn at turn_rate_rad_s up to speed_m_s and change its turn rate at
+        turn_accel_rad_s2: what a vehicle set up for a scenario's [vehicle] carries (PX4
+        multicopters: nothing to set)."""
         a = float(accel_m_s2)
         if self.kind == "ardupilot-rover":
             lat_g = speed_m_s * turn_rate_rad_s / GRAVITY_M_S2  # rounded up to 0.01 g
             return {"ATC_ACCEL_MAX": a, "ATC_DECEL_MAX": a,
+                    "ATC_STR_ACC_MAX": math.degrees(turn_accel_rad_s2),
                     "ATC_STR_RAT_MAX": math.degrees(turn_rate_rad_s),
                     "ATC_TURN_MAX_G": max(self.default_params["ATC_TURN_MAX_G"],
                                           math.ceil(lat_g * 100.0) / 100.0)}
@@ -323,8 +341,9 @@ ARDUPILOT = Flavour(
                     # AR_AttitudeControl.cpp: AR_ATTCONTROL_THR_ACCEL_MAX 1 m/s^2; 0 decel:
                     # the accel limit
                     "ATC_ACCEL_MAX": 1.0, "ATC_DECEL_MAX": 0.0,
-                    # ... AR_ATTCONTROL_STEER_RATE_MAX 120 deg/s, _TURN_MAX_G 0.6
-                    "ATC_STR_RAT_MAX": 120.0, "ATC_TURN_MAX_G": 0.6},
+                    # ... AR_ATTCONTROL_STEER_RATE_MAX 120 deg/s, _TURN_MAX_G 0.6,
+                    # AR_ATTCONTROL_STEER_ACCEL_MAX 120 deg/s^2
+                    "ATC_STR_RAT_MAX": 120.0, "ATC_TURN_MAX_G": 0.6, "ATC_STR_ACC_MAX": 120.0},
     # AP_Param types (Rover/Parameters.cpp: FS_GCS_ENABLE AP_Int8, SYSID_THISMAV AP_Int16;
     # AP_BattMonitor_Params.cpp: BATT_FS_LOW_ACT AP_Int8; AC_Fence.h: ENABLE, TYPE, ACTION
     # AP_Int8); GCS_Param.cpp sends cast_to_float()

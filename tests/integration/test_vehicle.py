@@ -270,6 +270,35 @@ def test_ardupilot_rover_turn_rate_is_capped_by_its_parameters(truth, params, w)
     assert last["w"] == pytest.approx(w, rel=0.03)
 
 
+@pytest.mark.parametrize("params, accel_deg", [([], 120.0), (["ATC_STR_ACC_MAX=360"], 360.0)])
+def test_ardupilot_rover_ramps_its_turn_rate_at_atc_str_acc_max(truth, params, accel_deg):
+    """ArduPilot Rover changes the turn rate it is sent at most at ATC_STR_ACC_MAX deg/s^2
+    (120 by default), whatever the steering could do (here 5000): what the agent's heading
+    law must be planned with (vehicle.max_turn_accel_deg)."""
+    port = free_udp_port()
+    w = 3.0
+    with mock_vehicle(28, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
+                      extra=["--lag", "0.02", "--max-turn-rate", "360", "--max-turn-accel",
+                             "5000", "--param", "ATC_ACCEL_MAX=0", "--param",
+                             "ATC_STR_RAT_MAX=0", *[x for p in params for x in ("--param", p)]]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=28, watchdog_s=HELD)
+        try:
+            link.connect(10.0)
+            link.arm()
+            link.start_guided()
+            t_turn = time.monotonic()
+            _every_period(truth, 0.1, lambda: link.send_setpoint(0.5, w))
+            assert truth.wait_for(lambda s: s[-1]["w"] > 0.98 * w, 10.0)
+            link.hold()
+        finally:
+            link.close()
+    rise = [(x["rx"], x["w"]) for x in truth.of(28)
+            if x["rx"] > t_turn and 0.2 * w < x["w"] < 0.8 * w]
+    (t0, w0), (t1, w1) = rise[0], rise[-1]
+    # 20 Hz ground truth, UDP arrival times
+    assert (w1 - w0) / (t1 - t0) == pytest.approx(math.radians(accel_deg), rel=0.15)
+
+
 def test_px4_refuses_offboard_without_stream():
     port = free_udp_port()
     with mock_vehicle(5, "px4", [f"udpout:127.0.0.1:{port}"]):

@@ -1,3 +1,5 @@
+import math
+
 import pytest
 
 from swarm import check
@@ -113,3 +115,15 @@ def test_vehicles_sharing_no_edge_must_not_start_within_the_collision_distance(t
     assert not rep.go
     assert (f"vehicles 1 and 3 start 0.300 m apart, within the collision distance {lo:.3f} m"
             in " ".join(rep.reasons)), rep.reasons
+
+
+def test_the_turn_ramp_is_read_in_degrees_and_must_be_positive(tmp_path):
+    assert load_scenario(PAPER).vehicle.max_turn_accel_rad_s2 == pytest.approx(
+        math.radians(360.0))  # the default: the mock vehicle's own
+    text = PAPER.read_text().replace("[vehicle]", "[vehicle]\nmax_turn_accel_deg = 120")
+    (tmp_path / "ramp.toml").write_text(text)
+    assert load_scenario(tmp_path / "ramp.toml").vehicle.max_turn_accel_rad_s2 == \
+        pytest.approx(math.radians(120.0))
+    (tmp_path / "bad.toml").write_text(text.replace("= 120", "= -5"))
+    with pytest.raises(ConfigError, match=r"vehicle\.max_turn_accel_deg: .*positive"):
+        load_scenario(tmp_path / "bad.toml")

@@ -406,3 +406,24 @@ def test_an_unheard_neighbour_spans_no_triangle(paper_model):
     b._lone[1] = True
     ok, worst = b._orientation_ok(P, np.zeros_like(P), ix, iy, cand, theta, np.zeros(1), frac)
     assert ok[0].all() and np.isinf(worst[0]).all()
+
+
+@settings(max_examples=200, deadline=None)
+@given(e=st.floats(-3.1, 3.1), accel=st.floats(0.05, 50.0))
+def test_a_turn_ramp_caps_the_heading_approach_so_it_can_stop_on_it(paper_model, e, accel):
+    """Rule 4 with vehicle.max_turn_accel_deg: the heading law (or its recovery turn) turns
+    towards the desired heading at most at sqrt(2 a |e|), the rate a ramp of a rad/s^2 can
+    still bring to rest there (ArduPilot's own heading controller's rule); otherwise the
+    command is the unramped one. Here the desired heading is still (du = 0)."""
+    m = paper_model
+    ramped = ctl.Controller(m.local_view(0), m.d_min, m.d_max, m.scenario.control.mu_m,
+                            ctl.Limits(3.0, math.radians(90), 0.05,
+                                       max_turn_accel_rad_s2=accel))._c
+    free = _controller(m, 0)._c
+    u = np.array([[1.0, 0.0]])  # desired heading 0
+    act = np.ones(1, dtype=bool)
+    w_free = free._heading(u, np.zeros((1, 2)), np.array([e]), act)[2][0]
+    w = ramped._heading(u, np.zeros((1, 2)), np.array([e]), act)[2][0]
+    cap = math.sqrt(2.0 * accel * abs(e))
+    assert w == pytest.approx(math.copysign(min(abs(w_free), cap), w_free), abs=1e-12)
+    assert abs(w) <= cap + 1e-12

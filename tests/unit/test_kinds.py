@@ -202,11 +202,23 @@ def test_speed_change_limits_per_kind(kind, params, limits):
 @pytest.mark.parametrize("kind", sorted(fl.KINDS))
 def test_tuned_params_give_the_asked_braking_and_turning(kind):
     f = fl.flavour(kind)
-    tuned = f.tuned_params(2.0, 4.0, math.radians(150.0))
+    tuned = f.tuned_params(2.0, 4.0, math.radians(150.0), math.radians(400.0))
     acc, dec = f.speed_change_limits(tuned)
     assert dec >= 2.0 - 1e-12 and acc >= 2.0 - 1e-12
     assert all(f.turn_rate_limit(tuned, v) >= math.radians(150.0) - 1e-9 for v in (0, 2, 4))
-    assert set(tuned) <= set(f.speed_change_params) | set(f.turn_rate_params)
+    assert f.turn_accel_limit(tuned) >= math.radians(400.0) - 1e-9
+    assert set(tuned) <= (set(f.speed_change_params) | set(f.turn_rate_params)
+                          | set(f.turn_accel_params))
+
+
+@pytest.mark.parametrize("kind, params, limit", [
+    ("ardupilot-rover", {}, math.radians(120.0)),  # AR_ATTCONTROL_STEER_ACCEL_MAX
+    ("ardupilot-rover", {"ATC_STR_ACC_MAX": 360.0}, math.radians(360.0)),
+    ("ardupilot-rover", {"ATC_STR_ACC_MAX": 0.0}, math.inf),  # 0: no ramp
+    ("px4-rover", {}, math.inf), ("ardupilot-copter", {}, math.inf),
+])
+def test_turn_accel_limit_per_kind(kind, params, limit):
+    assert fl.flavour(kind).turn_accel_limit(params) == pytest.approx(limit)
 
 
 def test_ardupilot_rover_turn_rate_limits():
@@ -229,3 +241,8 @@ def test_the_core_plans_its_stops_with_the_autopilot_braking_when_it_is_lower():
     assert core.turn_rate_rad_s == w
     core.limit_turn_rate(0.5 * w)
     assert core.turn_rate_rad_s == 0.5 * w
+    assert core.turn_accel_rad_s2 == pytest.approx(math.radians(360.0))  # the scenario's
+    core.limit_turn_accel(math.inf)  # an autopilot without a ramp (ATC_STR_ACC_MAX 0)
+    assert core.turn_accel_rad_s2 == pytest.approx(math.radians(360.0))
+    core.limit_turn_accel(fl.flavour("ardupilot-rover").turn_accel_limit({}))
+    assert core.turn_accel_rad_s2 == pytest.approx(math.radians(120.0))

@@ -43,6 +43,17 @@ def test_lag_and_limit_together_follow_the_slower_of_the_two():
     assert half[0] == pytest.approx(1.5, abs=1e-9)  # half a second at the limit
 
 
+def test_a_turn_ramp_changes_the_turn_rate_no_faster_than_it():
+    # from no turn, 2 rad/s asked at once, 1 rad/s^2: 1 rad/s after a second, then 2 rad/s
+    _, ths, _, wa = _respond(np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.zeros(1),
+                             np.zeros(1), np.array([2.0]), TAU, 0.0, None, np.array([1.0]))
+    assert wa[0] == pytest.approx(1.0, abs=1e-9)
+    assert ths[-1, 0] == pytest.approx(0.5, abs=0.01)  # the heading: the ramp's integral
+    _, _, _, wa = _respond(np.zeros((1, 2)), np.zeros(1), np.zeros(1), wa, np.zeros(1),
+                           np.array([2.0]), TAU, 0.0, None, np.array([1.0]))
+    assert wa[0] == pytest.approx(2.0, abs=1e-9)
+
+
 def test_the_mock_response_is_the_mock_vehicles():
     from mock_vehicle.cli import build_parser as mock_parser
     from mock_vehicle.dynamics import Limits
@@ -51,3 +62,5 @@ def test_the_mock_response_is_the_mock_vehicles():
     mock = VEHICLES["mock"]
     assert mock.accel_limited and mock.delay_periods == 0
     assert mock.lag_s == Limits().lag_s == mock_parser().get_default("lag")
+    from swarm.config import VehicleConfig  # the mock's own turn ramp is the scenario default
+    assert Limits().max_turn_accel_rad_s2 == VehicleConfig().max_turn_accel_rad_s2
