@@ -466,4 +466,9 @@ def test_an_external_vehicle_joins_a_sitl_run(tmp_path):
     assert s["hard_constraints_ok"], s["first_violation"]
     assert "running" in s["phases"]["5"]
     assert s["end"]["vehicles"]["5"]["disarmed_on_ground_after_s"] is not None
+    # an autopilot out of the box, not tuned by sitl: its agent says what it plans with
+    log5 = (out / "logs" / "agent_5.log").read_text()
+    assert "slows its setpoint at 1 m/s^2" in log5
+    assert ("changes its turn rate at most at 120 deg/s^2 (ATC_STR_ACC_MAX 120), less than "
+            "vehicle.max_turn_accel_deg 360 deg/s^2") in log5
     _check_clean_stop(s, out)
