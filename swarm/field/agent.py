@@ -327,6 +327,18 @@ class Agent:
             self.turn_s = 1.0 / yaw_p if yaw_p > 0 else coast
         return coast
 
+    def _autopilot_params(self, names: tuple[str, ...], what: str) -> dict[str, float] | None:
+        """The autopilot's values of names (missing ones left out), or None (logged) when
+        they cannot be read: the limit checks below then keep the scenario's figures."""
+        if not names:
+            return None
+        try:
+            return self.link.read_params(list(names), timeout_s=2.0)
+        except (LinkError, ValueError) as exc:
+            log.warning("agent %d: %s parameters unreadable (%s): planning with the "
+                        "scenario's vehicle limits", self.i, what, exc)
+            return None
+
     def _check_braking(self) -> None:
         """The autopilot's own limit on slowing its setpoint (Flavour.speed_change_limits)
         against the scenario's vehicle.max_accel, which the safety filter plans every stop
@@ -334,11 +346,8 @@ class Agent:
         formation) and says so; preflight shows it as a no-go."""
         fl = self.link.flavour
         want = self.opt.scenario.vehicle.max_accel_m_s2
-        try:
-            got = self.link.read_params(list(fl.speed_change_params), timeout_s=2.0)
-        except (LinkError, ValueError) as exc:
-            log.warning("agent %d: braking parameters unreadable (%s): planning with "
-                        "vehicle.max_accel %g m/s^2", self.i, exc, want)
+        got = self._autopilot_params(fl.speed_change_params, "braking")
+        if got is None:
             return
         decel = fl.speed_change_limits(got)[1]
         if decel < want:
@@ -353,12 +362,8 @@ class Agent:
         vehicle.max_turn_rate: below it the controller turns and plans with the autopilot's
         and says so; preflight shows it as a no-go."""
         fl, veh = self.link.flavour, self.opt.scenario.vehicle
-        if not fl.turn_rate_params:
-            return
-        try:
-            got = self.link.read_params(list(fl.turn_rate_params), timeout_s=2.0)
-        except (LinkError, ValueError) as exc:
-            log.warning("agent %d: turn-rate parameters unreadable (%s)", self.i, exc)
+        got = self._autopilot_params(fl.turn_rate_params, "turn-rate")
+        if got is None:
             return
         cap = fl.turn_rate_limit(got, veh.max_speed_m_s)
         if cap < veh.max_turn_rate_rad_s * (1.0 - 1e-6):
@@ -376,12 +381,8 @@ class Agent:
         autopilot's and says so; preflight shows it as a no-go (docs/controller.md rule 4:
         a slower ramp is more than the controller can make up for)."""
         fl, veh = self.link.flavour, self.opt.scenario.vehicle
-        if not fl.turn_accel_params:
-            return
-        try:
-            got = self.link.read_params(list(fl.turn_accel_params), timeout_s=2.0)
-        except (LinkError, ValueError) as exc:
-            log.warning("agent %d: turn-ramp parameters unreadable (%s)", self.i, exc)
+        got = self._autopilot_params(fl.turn_accel_params, "turn-ramp")
+        if got is None:
             return
         ramp = fl.turn_accel_limit(got)
         if ramp < veh.max_turn_accel_rad_s2 * (1.0 - 1e-6):

@@ -133,19 +133,28 @@ def autopilot_rows(link, flavour: str,
     return rows, (st.x_m, st.y_m, st.heading_rad)
 
 
+def _limit_row(link, name: str, names: tuple[str, ...], expected: str, judge) -> Row:
+    """A row of an autopilot limit: its parameters read back, judge(values) -> (value text,
+    ok); a no-go when they cannot be read."""
+    try:
+        got = link.read_params(list(names))
+    except (LinkError, AttributeError) as exc:
+        return Row(name, f"not readable: {exc}", expected, False)
+    value, ok = judge(got)
+    return Row(name, f"{value} ({param_text(got) or 'none read: defaults'})", expected, ok)
+
+
 def braking_row(link, f, sc: Scenario) -> Row:
     """How fast the autopilot lets its velocity setpoint slow down (Flavour.speed_change_limits)
     against vehicle.max_accel, the braking every stop of the safety filter is planned with."""
     want = sc.vehicle.max_accel_m_s2
-    expected = f">= vehicle.max_accel {want:g} m/s^2"
-    try:
-        got = link.read_params(list(f.speed_change_params))
-    except (LinkError, AttributeError) as exc:
-        return Row("braking", f"not readable: {exc}", expected, False)
-    decel = f.speed_change_limits(got)[1]
-    params = param_text(got) or "none read: defaults"
-    value = "no limit" if math.isinf(decel) else f"{decel:g} m/s^2"
-    return Row("braking", f"{value} ({params})", expected, decel >= want)
+
+    def judge(got):
+        decel = f.speed_change_limits(got)[1]
+        return ("no limit" if math.isinf(decel) else f"{decel:g} m/s^2"), decel >= want
+
+    return _limit_row(link, "braking", f.speed_change_params,
+                      f">= vehicle.max_accel {want:g} m/s^2", judge)
 
 
 def turning_row(link, f, sc: Scenario) -> Row:
@@ -153,31 +162,28 @@ def turning_row(link, f, sc: Scenario) -> Row:
     vehicle.max_turn_rate, which the controller commands and plans its arcs with."""
     veh = sc.vehicle
     want = veh.max_turn_rate_rad_s
-    expected = (f">= vehicle.max_turn_rate {math.degrees(want):g} deg/s at max_speed "
-                f"{veh.max_speed_m_s:g} m/s")
-    try:
-        got = link.read_params(list(f.turn_rate_params))
-    except (LinkError, AttributeError) as exc:
-        return Row("turning", f"not readable: {exc}", expected, False)
-    cap = f.turn_rate_limit(got, veh.max_speed_m_s)
-    params = param_text(got) or "none read: defaults"
-    return Row("turning", f"{math.degrees(cap):.1f} deg/s ({params})", expected,
-               cap >= want * (1.0 - 1e-6))
+
+    def judge(got):
+        cap = f.turn_rate_limit(got, veh.max_speed_m_s)
+        return f"{math.degrees(cap):.1f} deg/s", cap >= want * (1.0 - 1e-6)
+
+    return _limit_row(link, "turning", f.turn_rate_params,
+                      f">= vehicle.max_turn_rate {math.degrees(want):g} deg/s at max_speed "
+                      f"{veh.max_speed_m_s:g} m/s", judge)
 
 
 def turn_ramp_row(link, f, sc: Scenario) -> Row:
     """How fast the autopilot lets its turn-rate setpoint change (Flavour.turn_accel_limit)
     against vehicle.max_turn_accel_deg, what the formation was simulated and planned with."""
     want = sc.vehicle.max_turn_accel_rad_s2
-    expected = f">= vehicle.max_turn_accel_deg {math.degrees(want):g} deg/s^2"
-    try:
-        got = link.read_params(list(f.turn_accel_params))
-    except (LinkError, AttributeError) as exc:
-        return Row("turn ramp", f"not readable: {exc}", expected, False)
-    ramp = f.turn_accel_limit(got)
-    params = param_text(got) or "none read: defaults"
-    value = "no limit" if math.isinf(ramp) else f"{math.degrees(ramp):.0f} deg/s^2"
-    return Row("turn ramp", f"{value} ({params})", expected, ramp >= want * (1.0 - 1e-6))
+
+    def judge(got):
+        ramp = f.turn_accel_limit(got)
+        value = "no limit" if math.isinf(ramp) else f"{math.degrees(ramp):.0f} deg/s^2"
+        return value, ramp >= want * (1.0 - 1e-6)
+
+    return _limit_row(link, "turn ramp", f.turn_accel_params,
+                      f">= vehicle.max_turn_accel_deg {math.degrees(want):g} deg/s^2", judge)
 
 
 def gnss_rows(link, st, sc: Scenario) -> list[Row]:

@@ -299,6 +299,35 @@ def test_ardupilot_rover_ramps_its_turn_rate_at_atc_str_acc_max(truth, params, a
     assert (w1 - w0) / (t1 - t0) == pytest.approx(math.radians(accel_deg), rel=0.15)
 
 
+@pytest.mark.parametrize("params, go", [([], False), (["ATC_STR_ACC_MAX=360"], True)])
+def test_preflight_reads_an_ardupilot_rovers_limits_back(params, go):
+    """Preflight's braking, turning and turn ramp rows from an ArduPilot rover's parameters
+    read over MAVLink: out of the box it ramps turns at 120 deg/s^2, below the scenario's
+    360 (a no-go); braking at 1 m/s^2 against the paper's 3 and 0.6 g at 3 m/s against 90
+    deg/s are the others."""
+    from swarm.config import load_scenario
+    from swarm.field.preflight import braking_row, turn_ramp_row, turning_row
+    from tests.conftest import PAPER
+
+    sc = load_scenario(PAPER)
+    port = free_udp_port()
+    with mock_vehicle(29, "ardupilot", [f"udpout:127.0.0.1:{port}"],
+                      extra=[x for p in params for x in ("--param", p)]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=29, watchdog_s=HELD)
+        try:
+            link.connect(10.0)
+            f = link.flavour
+            ramp, brake, turn = (turn_ramp_row(link, f, sc), braking_row(link, f, sc),
+                                 turning_row(link, f, sc))
+        finally:
+            link.close()
+    assert ramp.value == ("360 deg/s^2 (ATC_STR_ACC_MAX 360)" if go
+                          else "120 deg/s^2 (ATC_STR_ACC_MAX 120)")
+    assert ramp.expected == ">= vehicle.max_turn_accel_deg 360 deg/s^2" and ramp.ok == go
+    assert brake.value == "1 m/s^2 (ATC_ACCEL_MAX 1, ATC_DECEL_MAX 0)" and not brake.ok
+    assert turn.value.startswith("112.4 deg/s (ATC_STR_RAT_MAX 120") and turn.ok
+
+
 def test_px4_refuses_offboard_without_stream():
     port = free_udp_port()
     with mock_vehicle(5, "px4", [f"udpout:127.0.0.1:{port}"]):
