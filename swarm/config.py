@@ -200,7 +200,8 @@ class VehicleConfig:
     altitude_m: float = 5.0  # copters: the default layer, m above home
     min_vertical_separation_m: float = 2.0  # copters in different layers: at least this apart
     max_climb_rate_m_s: float = 1.0  # copters: the altitude hold's climb/descent limit
-    # how fast a turn-rate command may change: the controller ramps its turn rate no faster
+    # how fast the vehicle's turn rate can change, rad/s^2: the heading law approaches its
+    # desired heading with it, the simulators' vehicles turn with it, the autopilot must allow it
     max_turn_accel_rad_s2: float = math.radians(360.0)
 
 
