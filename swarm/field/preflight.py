@@ -141,7 +141,7 @@ def _limit_row(link, name: str, names: tuple[str, ...], expected: str, judge) ->
     except (LinkError, AttributeError) as exc:
         return Row(name, f"not readable: {exc}", expected, False)
     value, ok = judge(got)
-    return Row(name, f"{value} ({param_text(got) or 'none read: defaults'})", expected, ok)
+    return Row(name, f"{value} ({param_text(got)})", expected, ok)
 
 
 def braking_row(link, f, sc: Scenario) -> Row:

@@ -395,8 +395,9 @@ BY_AUTOPILOT_ID = {PX4.autopilot_id: PX4, ARDUPILOT.autopilot_id: ARDUPILOT}
 
 
 def param_text(params: dict[str, float]) -> str:
-    """Parameters as read back, for a log line or a preflight row: "NAME value, ..."."""
-    return ", ".join(f"{k} {v:g}" for k, v in sorted(params.items()))
+    """Parameters as read back, for a log line or a preflight row: "NAME value, ...", or
+    that none was (the autopilot did not report them: its defaults are assumed)."""
+    return ", ".join(f"{k} {v:g}" for k, v in sorted(params.items())) or "none read: defaults"
 
 
 def vehicle_class(mav_type: int) -> str | None:

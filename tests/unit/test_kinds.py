@@ -246,3 +246,9 @@ def test_the_core_plans_its_stops_with_the_autopilot_braking_when_it_is_lower():
     assert core.turn_accel_rad_s2 == pytest.approx(math.radians(360.0))
     core.limit_turn_accel(fl.flavour("ardupilot-rover").turn_accel_limit({}))
     assert core.turn_accel_rad_s2 == pytest.approx(math.radians(120.0))
+
+
+def test_param_text_names_what_was_read_or_that_nothing_was():
+    assert fl.param_text({"ATC_STR_ACC_MAX": 120.0, "ATC_ACCEL_MAX": 1.5}) == \
+        "ATC_ACCEL_MAX 1.5, ATC_STR_ACC_MAX 120"
+    assert fl.param_text({}) == "none read: defaults"
