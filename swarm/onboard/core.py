@@ -474,9 +474,7 @@ class OnboardCore:
     def limit_braking(self, decel_m_s2: float) -> None:
         """Plan every stop at no more than decel_m_s2 (what the autopilot lets its setpoint
         slow down at, when that is less than the scenario's vehicle.max_accel)."""
-        if decel_m_s2 > 0.0:
-            c = self.batch.controller
-            c.amax[0] = min(c.amax[0], float(decel_m_s2))
+        _lower(self.batch.controller.amax, decel_m_s2)
 
     @property
     def turn_rate_rad_s(self) -> float:
@@ -486,9 +484,7 @@ class OnboardCore:
     def limit_turn_rate(self, w_rad_s: float) -> None:
         """Turn at no more than w_rad_s (the autopilot's own limit, when below the scenario's
         vehicle.max_turn_rate)."""
-        if w_rad_s > 0.0:
-            c = self.batch.controller
-            c.wmax[0] = min(c.wmax[0], float(w_rad_s))
+        _lower(self.batch.controller.wmax, w_rad_s)
 
     @property
     def turn_accel_rad_s2(self) -> float:
@@ -498,9 +494,7 @@ class OnboardCore:
     def limit_turn_accel(self, a_rad_s2: float) -> None:
         """Plan the heading law's approach with no more than a_rad_s2 (the autopilot's own
         turn-rate ramp, when below the scenario's vehicle.max_turn_accel_deg)."""
-        if a_rad_s2 > 0.0:
-            c = self.batch.controller
-            c.wacc[0] = min(c.wacc[0], float(a_rad_s2))
+        _lower(self.batch.controller.wacc, a_rad_s2)
 
     def _names(self, source: int) -> str:
         return "target" if source == 0 else str(source)
@@ -696,3 +690,10 @@ class OnboardCore:
 
 __all__ = ["Action", "BatchCore", "BatchInputs", "BatchOutputs", "Inputs", "OnboardCore",
            "Phase", "Request", "Setpoint", "StepResult"]
+
+
+def _lower(limit: np.ndarray, value: float) -> None:
+    """Lower the one vehicle's entry of a controller limit (K = 1) to value where that is
+    positive and below it (an autopilot that allows more changes nothing)."""
+    if value > 0.0:
+        limit[0] = min(limit[0], float(value))

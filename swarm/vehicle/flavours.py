@@ -134,6 +134,11 @@ class Flavour:
         """The parameters ``turn_accel_limit`` reads (none: no limit modelled)."""
         return TURN_ACCEL_PARAMS.get(self.kind, ())
 
+    def _param(self, params: dict[str, float], name: str) -> float:
+        """A parameter as read back, else the kind's default (no copy of either table: the
+        mock asks for its turn limit every physics step)."""
+        return params.get(name, self.default_params[name])
+
     def speed_change_limits(self, params: dict[str, float]) -> tuple[float, float]:
         """(acceleration, deceleration) m/s^2 that the autopilot allows its velocity setpoint
         from these parameters (inf: no limit), the kind's default for a missing one:
@@ -144,19 +149,19 @@ class Flavour:
         rovercontrol_params.yaml); PX4 multicopter offboard: no setpoint limit, the tilt
         limit MPC_TILTMAX_AIR bounds the horizontal acceleration at g tan(tilt)
         (PositionControl::_accelerationControl)."""
-        p = {**self.default_params, **params}
+        p = lambda name: self._param(params, name)  # noqa: E731
         if self.kind == "ardupilot-rover":
-            acc, dec = p["ATC_ACCEL_MAX"], p["ATC_DECEL_MAX"]
+            acc, dec = p("ATC_ACCEL_MAX"), p("ATC_DECEL_MAX")
             if acc <= 0.0:
                 return math.inf, math.inf
             return acc, dec if dec > 0.0 else acc
         if self.kind == "ardupilot-copter":
-            a = p["WPNAV_ACCEL"] / 100.0
+            a = p("WPNAV_ACCEL") / 100.0
             return (a, a) if a > 0.0 else (math.inf, math.inf)
         if self.kind == "px4-rover":
-            acc, dec = p["RO_ACCEL_LIM"], p["RO_DECEL_LIM"]
+            acc, dec = p("RO_ACCEL_LIM"), p("RO_DECEL_LIM")
             return acc if acc > 0.0 else math.inf, dec if dec > 0.0 else math.inf
-        tilt = math.radians(min(max(p["MPC_TILTMAX_AIR"], 0.0), 89.0))
+        tilt = math.radians(min(max(p("MPC_TILTMAX_AIR"), 0.0), 89.0))
         a = GRAVITY_M_S2 * math.tan(tilt)
         return a, a
 
@@ -169,9 +174,9 @@ class Flavour:
         GUIDED)."""
         if self.kind != "ardupilot-rover":
             return math.inf
-        p = {**self.default_params, **params}
-        rate = math.radians(p["ATC_STR_RAT_MAX"]) if p["ATC_STR_RAT_MAX"] > 0.0 else math.inf
-        lat = max(p["ATC_TURN_MAX_G"], 0.1) * GRAVITY_M_S2
+        rate_deg = self._param(params, "ATC_STR_RAT_MAX")
+        rate = math.radians(rate_deg) if rate_deg > 0.0 else math.inf
+        lat = max(self._param(params, "ATC_TURN_MAX_G"), 0.1) * GRAVITY_M_S2
         return min(rate, lat / max(abs(speed_m_s), 1.0))
 
     def turn_accel_limit(self, params: dict[str, float]) -> float:
@@ -181,7 +186,7 @@ class Flavour:
         heading command)."""
         if self.kind != "ardupilot-rover":
             return math.inf
-        a = {**self.default_params, **params}["ATC_STR_ACC_MAX"]
+        a = self._param(params, "ATC_STR_ACC_MAX")
         return math.radians(a) if a > 0.0 else math.inf
 
     def tuned_params(self, accel_m_s2: float, speed_m_s: float, turn_rate_rad_s: float,
