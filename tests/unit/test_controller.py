@@ -423,7 +423,9 @@ def test_a_turn_ramp_caps_the_heading_approach_so_it_can_stop_on_it(paper_model,
     u = np.array([[1.0, 0.0]])  # desired heading 0
     act = np.ones(1, dtype=bool)
     w_free = free._heading(u, np.zeros((1, 2)), np.array([e]), act)[2][0]
-    w = ramped._heading(u, np.zeros((1, 2)), np.array([e]), act)[2][0]
-    cap = math.sqrt(2.0 * accel * abs(e))
+    e_c, _, w_out = ramped._heading(u, np.zeros((1, 2)), np.array([e]), act)[:3]
+    w = w_out[0]
+    # the controller's own error: e wrapped to (-pi, pi] (a rounding near pi's ulp when tiny)
+    cap = math.sqrt(2.0 * accel * abs(e_c[0]))
     assert w == pytest.approx(math.copysign(min(abs(w_free), cap), w_free), abs=1e-12)
     assert abs(w) <= cap + 1e-12
