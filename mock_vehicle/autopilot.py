@@ -76,7 +76,9 @@ class Autopilot:
     pos: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the newest x, y, z (m, for arming)
 
     def __post_init__(self) -> None:
-        merged = dict(self.flavour.default_params)
+        # the firmware's defaults, then the airframe's (PX4 SITL boots an airframe file), then
+        # what the command line set
+        merged = {**self.flavour.default_params, **self.flavour.airframe_params}
         merged.update(self.params)
         self.params = merged
         self.mode = self.mode or self.flavour.initial_mode
@@ -228,7 +230,9 @@ class Autopilot:
                 self.bearing_cmd = None
         if self.copter:
             return self._copter(now, heading, x, y, z)
-        if not self.armed:
+        if not self.armed or self.flavour.drive_faults(self.params):
+            # PX4's rover modules stop an armed rover whose controllers fail their sanity
+            # checks, in every mode, and say so only in the event log (not STATUSTEXT)
             return Command()
         if self.mode == self.flavour.rtl_mode:
             return self._go_home(heading, x, y, float(self.params.get("WP_SPEED", 3.0)))

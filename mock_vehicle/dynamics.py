@@ -19,6 +19,7 @@ class Limits:
     max_climb_m_s: float = 3.0  # up and down
     max_vert_accel_m_s2: float = 4.0
     max_decel_m_s2: float | None = None  # slowing down (None: max_accel_m_s2)
+    max_turn_decel_rad_s2: float | None = None  # turning less (None: max_turn_accel_rad_s2)
 
 
 @dataclass(frozen=True)
@@ -50,7 +51,8 @@ def step(s: State, v_cmd: float, w_cmd: float, dt: float, lim: Limits,
     w_c = max(-lim.max_turn_rate_rad_s, min(lim.max_turn_rate_rad_s, w_cmd))
     vz_c = max(-lim.max_climb_m_s, min(lim.max_climb_m_s, vz_cmd))
     v = _approach(s.v_m_s, v_c, dt, lim.lag_s, lim.max_accel_m_s2, lim.max_decel_m_s2)
-    w = _approach(s.w_rad_s, w_c, dt, lim.lag_s, lim.max_turn_accel_rad_s2)
+    w = _approach(s.w_rad_s, w_c, dt, lim.lag_s, lim.max_turn_accel_rad_s2,
+                  lim.max_turn_decel_rad_s2)
     vz = _approach(s.vz_m_s, vz_c, dt, lim.lag_s, lim.max_vert_accel_m_s2)
     x, y, th = arc_step(s.x_m, s.y_m, s.theta_rad, v, w, dt)
     z = s.z_m + vz * dt

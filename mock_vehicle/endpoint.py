@@ -117,6 +117,12 @@ class MockVehicle:
         self.rng = random.Random(opt.seed)
         params = {("SYSID_THISMAV" if opt.flavour.name == "ardupilot" else "MAV_SYS_ID"):
                   float(opt.sysid)}
+        if "RO_MAX_THR_SPEED" in opt.flavour.airframe_params:
+            # the airframe's calibration of this vehicle: its wheels can drive its speed and
+            # turn-rate limits at once
+            lim, track = opt.limits, opt.flavour.airframe_params["RD_WHEEL_TRACK"]
+            params["RO_MAX_THR_SPEED"] = fl.rover_top_speed(lim.max_speed_m_s,
+                                                            lim.max_turn_rate_rad_s, track)
         params.update(opt.params)
         x, y, th = opt.start
         # each autopilot sets its EKF origin and home where it first has a fix: at power-on
@@ -297,21 +303,33 @@ class MockVehicle:
     def _limits(self) -> dynamics.Limits:
         """The vehicle's own limits, its speed and turn rate changed no faster than its
         autopilot's parameters let the setpoint change (Flavour.speed_change_limits,
-        turn_accel_limit: a default ArduPilot rover brakes at 1 m/s^2 and ramps its turn
+        turn_accel_limits: a default ArduPilot rover brakes at 1 m/s^2 and ramps its turn
         rate at 120 deg/s^2 whatever its motors could do)."""
         fl = self.opt.flavour
         names = fl.speed_change_params + fl.turn_accel_params
         key = tuple(self.ap.params.get(n) for n in names)
         if key != self._limits_key:
             acc, dec = fl.speed_change_limits(self.ap.params)
+            up, down = fl.turn_accel_limits(self.ap.params)
             base = self.opt.limits
             self._limits_cached = replace(
                 base, max_accel_m_s2=min(base.max_accel_m_s2, acc),
                 max_decel_m_s2=min(base.max_accel_m_s2, dec),
-                max_turn_accel_rad_s2=min(base.max_turn_accel_rad_s2,
-                                          fl.turn_accel_limit(self.ap.params)))
+                max_turn_accel_rad_s2=min(base.max_turn_accel_rad_s2, up),
+                max_turn_decel_rad_s2=min(base.max_turn_accel_rad_s2, down))
             self._limits_key = key
         return self._limits_cached
+
+    def _capped(self, v: float, w: float) -> tuple[float, float]:
+        """(v, w) within the autopilot's own turn-rate limit at this speed and its speed
+        limit at that turn rate (Flavour.turn_rate_limit, speed_limit: ArduPilot Rover's
+        ATC_STR_RAT_MAX and ATC_TURN_MAX_G, a PX4 rover's RO_YAW_RATE_LIM, RO_SPEED_LIM and
+        its wheels' top speed)."""
+        fl, params = self.opt.flavour, self.ap.params
+        cap = fl.turn_rate_limit(params, self.state.v_m_s)
+        w = max(-cap, min(cap, w))
+        top = fl.speed_limit(params, w)
+        return max(-top, min(top, v)), w
 
     def _target_state(self) -> dynamics.State:
         """Role target: the scripted motion at the time since MISSION_START (ground truth)."""
@@ -632,10 +650,9 @@ class MockVehicle:
                 if self.opt.target_motion is not None:
                     self.state = self._target_state()
                 else:
-                    # the autopilot's own turn-rate limits at this speed (ArduPilot Rover)
-                    cap = self.opt.flavour.turn_rate_limit(self.ap.params, self.state.v_m_s)
-                    self.state = dynamics.step(self.state, cmd.v, max(-cap, min(cap, cmd.w)),
-                                               now_m - last_phys, self._limits(), cmd.vz)
+                    v, w = self._capped(cmd.v, cmd.w)
+                    self.state = dynamics.step(self.state, v, w, now_m - last_phys,
+                                               self._limits(), cmd.vz)
                 last_phys = now_m
                 self.truth(now_m)
                 self.streams(now_m)

@@ -272,9 +272,11 @@ class Agent:
                 log.error("agent %d: %s", self.i, exc)
                 return 1
             self.coast_base_s = self._coast_base()
+            self._check_drive()
             self._check_braking()
             self._check_turning()
             self._check_turn_accel()
+            self._check_speed()
             self.pacer = Pacer(self.dt, self.link)
             try:
                 for line in geofence.install(self.link, self.opt.scenario):
@@ -392,6 +394,36 @@ class Agent:
                       "max_turn_accel_deg", self.i, math.degrees(ramp), param_text(got),
                       math.degrees(veh.max_turn_accel_rad_s2))
             self.core.limit_turn_accel(ramp)
+
+    def _check_speed(self) -> None:
+        """The autopilot's own speed limit while turning at the controller's turn-rate limit
+        (Flavour.speed_limit: a PX4 rover's RO_SPEED_LIM and its wheels' top speed) against
+        vehicle.max_speed: below it the controller drives and plans with the autopilot's and
+        says so; preflight shows it as a no-go."""
+        fl, veh = self.link.flavour, self.opt.scenario.vehicle
+        got = self._autopilot_params(fl.speed_limit_params, "speed-limit")
+        if got is None:
+            return
+        top = fl.speed_limit(got, self.core.turn_rate_rad_s)
+        if top < veh.max_speed_m_s * (1.0 - 1e-6):
+            log.error("agent %d: the autopilot drives at most %.2f m/s turning at %.0f deg/s "
+                      "(%s), less than vehicle.max_speed %g m/s: driving at most that; set the "
+                      "autopilot's limits or the scenario's max_speed", self.i, top,
+                      math.degrees(self.core.turn_rate_rad_s), param_text(got),
+                      veh.max_speed_m_s)
+            self.core.limit_speed(top)
+
+    def _check_drive(self) -> None:
+        """Whether the autopilot will drive at all (Flavour.drive_faults: a PX4 rover's
+        controllers fail their sanity checks on the firmware's defaults and keep the armed
+        rover still); preflight shows it as a no-go."""
+        fl = self.link.flavour
+        got = self._autopilot_params(fl.drive_params, "drive")
+        if got is None:
+            return
+        for fault in fl.drive_faults(got):
+            log.error("agent %d: the autopilot will not drive: %s (%s); set it up as its "
+                      "airframe needs", self.i, fault, param_text(got))
 
     def _shutdown_vehicle(self) -> None:
         if self.link is None:

@@ -477,6 +477,16 @@ class OnboardCore:
         _lower(self.batch.controller.amax, decel_m_s2)
 
     @property
+    def speed_m_s(self) -> float:
+        """The speed limit (m/s) the controller commands and plans with."""
+        return float(self.batch.controller.vmax[0])
+
+    def limit_speed(self, v_m_s: float) -> None:
+        """Drive at no more than v_m_s (the autopilot's own limit, when below the scenario's
+        vehicle.max_speed)."""
+        _lower(self.batch.controller.vmax, v_m_s)
+
+    @property
     def turn_rate_rad_s(self) -> float:
         """The turn-rate limit (rad/s) the controller commands and plans with."""
         return float(self.batch.controller.wmax[0])

@@ -18,9 +18,17 @@ SPEED_CHANGE_PARAMS = {"ardupilot-rover": ("ATC_ACCEL_MAX", "ATC_DECEL_MAX"),
                        "ardupilot-copter": ("WPNAV_ACCEL",),
                        "px4-rover": ("RO_ACCEL_LIM", "RO_DECEL_LIM"),
                        "px4-copter": ("MPC_TILTMAX_AIR",)}
-# ... Flavour.turn_rate_limit and Flavour.turn_accel_limit (ArduPilot Rover only)
-TURN_RATE_PARAMS = {"ardupilot-rover": ("ATC_STR_RAT_MAX", "ATC_TURN_MAX_G")}
-TURN_ACCEL_PARAMS = {"ardupilot-rover": ("ATC_STR_ACC_MAX",)}
+# ... Flavour.turn_rate_limit, turn_accel_limits and speed_limit (rovers only)
+TURN_RATE_PARAMS = {"ardupilot-rover": ("ATC_STR_RAT_MAX", "ATC_TURN_MAX_G"),
+                    "px4-rover": ("RO_YAW_RATE_LIM",)}
+TURN_ACCEL_PARAMS = {"ardupilot-rover": ("ATC_STR_ACC_MAX",),
+                     "px4-rover": ("RO_YAW_ACCEL_LIM", "RO_YAW_DECEL_LIM")}
+SPEED_LIMIT_PARAMS = {"px4-rover": ("RO_SPEED_LIM", "RO_MAX_THR_SPEED", "RD_WHEEL_TRACK",
+                                    "RO_YAW_RATE_CORR")}
+# ... and Flavour.drive_faults: PX4's rover modules drive only with these set (their
+# runSanityChecks: src/modules/rover_differential/Differential*Control/*.cpp)
+DRIVE_PARAMS = {"px4-rover": ("RO_YAW_P", "RO_YAW_RATE_LIM", "RO_SPEED_LIM", "RO_MAX_THR_SPEED",
+                              "RO_SPEED_P", "RD_WHEEL_TRACK", "RO_YAW_RATE_P")}
 
 # MAVLink enums used here (common.xml)
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -88,7 +96,9 @@ class Flavour:
     setpoint_timeout_s: float = 1.0
     failsafe_changes_mode: bool = True  # PX4: -> HOLD; ArduPilot: stop, stay in GUIDED
     needs_prestream: bool = True  # refuse the guided mode unless setpoints are streaming
-    default_params: dict[str, float] = field(default_factory=dict)
+    default_params: dict[str, float] = field(default_factory=dict)  # the firmware's defaults
+    # what a simulated airframe sets on top at boot (PX4 SITL's airframe file): the mock's
+    airframe_params: dict[str, float] = field(default_factory=dict)
     param_types: dict[str, int] = field(default_factory=dict)  # MAV_PARAM_TYPE; REAL32 if absent
     # integer parameters travel in PARAM_VALUE's float field bytewise (PX4) or numerically cast
     # (ArduPilot): the autopilot says which in AUTOPILOT_VERSION.capabilities
@@ -104,7 +114,8 @@ class Flavour:
     # PX4 differential/Ackermann rovers ignore yaw and yaw rate in offboard and steer along the
     # velocity vector (PX4 user guide, offboard mode, "MAVLink Offboard Control: Rover")
     rover_steers_by_velocity: bool = False
-    rover_yaw_p: float = 2.0  # 1/s: the rover's proportional yaw controller (PX4 RO_YAW_P)
+    # 1/s: the rover's proportional yaw controller (PX4 RO_YAW_P) where it cannot be read
+    rover_yaw_p: float = 5.0
     land_mode: str = ""  # the autopilot's land mode (rovers: none)
     rtl_mode: str = "RTL"
     takeoff_mode: str = ""  # PX4: NAV_TAKEOFF switches to this mode, which ends in hold_mode
@@ -131,8 +142,18 @@ class Flavour:
 
     @property
     def turn_accel_params(self) -> tuple[str, ...]:
-        """The parameters ``turn_accel_limit`` reads (none: no limit modelled)."""
+        """The parameters ``turn_accel_limits`` reads (none: no limit modelled)."""
         return TURN_ACCEL_PARAMS.get(self.kind, ())
+
+    @property
+    def speed_limit_params(self) -> tuple[str, ...]:
+        """The parameters ``speed_limit`` reads (none: no limit modelled)."""
+        return SPEED_LIMIT_PARAMS.get(self.kind, ())
+
+    @property
+    def drive_params(self) -> tuple[str, ...]:
+        """The parameters ``drive_faults`` reads (none: nothing keeps the vehicle still)."""
+        return DRIVE_PARAMS.get(self.kind, ())
 
     def _param(self, params: dict[str, float], name: str) -> float:
         """A parameter as read back, else the kind's default (no copy of either table: the
@@ -171,7 +192,11 @@ class Flavour:
         ATC_TURN_MAX_G, the lateral acceleration at most that many g (at least 0.1), the
         speed taken as at least 1 m/s (AR_AttitudeControl::get_steering_out_rate,
         get_turn_rate_from_lat_accel, used by Mode::calc_steering_from_turn_rate in
-        GUIDED)."""
+        GUIDED); PX4 rover RO_YAW_RATE_LIM deg/s, its yaw controller's output limit (0, the
+        firmware's default: no rate, and the rover does not drive, ``drive_faults``;
+        DifferentialAttControl::updateAttControl)."""
+        if self.kind == "px4-rover":
+            return math.radians(max(self._param(params, "RO_YAW_RATE_LIM"), 0.0))
         if self.kind != "ardupilot-rover":
             return math.inf
         rate_deg = self._param(params, "ATC_STR_RAT_MAX")
@@ -179,15 +204,68 @@ class Flavour:
         lat = max(self._param(params, "ATC_TURN_MAX_G"), 0.1) * GRAVITY_M_S2
         return min(rate, lat / max(abs(speed_m_s), 1.0))
 
-    def turn_accel_limit(self, params: dict[str, float]) -> float:
-        """rad/s^2: how fast the autopilot lets its turn-rate setpoint change (inf: none
-        modelled): ArduPilot Rover ATC_STR_ACC_MAX deg/s^2, 120 by default, 0 none, as fast
-        up as down (AR_AttitudeControl::get_steering_out_rate, every GUIDED turn-rate and
-        heading command)."""
+    def turn_accel_limits(self, params: dict[str, float]) -> tuple[float, float]:
+        """rad/s^2: how fast the autopilot lets its turn-rate setpoint grow and shrink in
+        magnitude (inf: none modelled): ArduPilot Rover ATC_STR_ACC_MAX deg/s^2, 120 by
+        default, 0 none, as fast up as down (AR_AttitudeControl::get_steering_out_rate, every
+        GUIDED turn-rate and heading command); PX4 rover RO_YAW_ACCEL_LIM / RO_YAW_DECEL_LIM
+        deg/s^2, -1 none (RoverControl::rateControl: growing while the setpoint's magnitude is
+        at least the measured rate's)."""
+        if self.kind == "px4-rover":
+            up, down = (self._param(params, n) for n in TURN_ACCEL_PARAMS["px4-rover"])
+            return (math.radians(up) if up > 0.0 else math.inf,
+                    math.radians(down) if down > 0.0 else math.inf)
         if self.kind != "ardupilot-rover":
-            return math.inf
+            return math.inf, math.inf
         a = self._param(params, "ATC_STR_ACC_MAX")
-        return math.radians(a) if a > 0.0 else math.inf
+        a = math.radians(a) if a > 0.0 else math.inf
+        return a, a
+
+    def turn_accel_limit(self, params: dict[str, float]) -> float:
+        """rad/s^2: the slower of ``turn_accel_limits`` (the heading law plans one ramp)."""
+        return min(self.turn_accel_limits(params))
+
+    def speed_limit(self, params: dict[str, float], turn_rate_rad_s: float) -> float:
+        """m/s: the fastest forward speed the autopilot lets its setpoint ask for while
+        turning at turn_rate_rad_s (inf: none modelled): PX4 rover RO_SPEED_LIM (-1, the
+        firmware's default: none, and the rover does not drive, ``drive_faults``), and the
+        wheels' share left by the turn, RO_MAX_THR_SPEED - |w| RD_WHEEL_TRACK / 2 x
+        RO_YAW_RATE_CORR, where both are set (DifferentialSpeedControl::calcSpeedSetpoint,
+        the rate controller's feed-forward; its feedback term is not modelled)."""
+        if self.kind != "px4-rover":
+            return math.inf
+        p = lambda name: self._param(params, name)  # noqa: E731
+        cap = max(p("RO_SPEED_LIM"), 0.0)
+        top, track = p("RO_MAX_THR_SPEED"), p("RD_WHEEL_TRACK")
+        if top > 0.0 and track > 0.0:
+            cap = min(cap, max(top - abs(turn_rate_rad_s) * track / 2.0 * p("RO_YAW_RATE_CORR"),
+                               0.0))
+        return cap
+
+    def drive_faults(self, params: dict[str, float]) -> tuple[str, ...]:
+        """Why the autopilot will not drive in the guided mode with these parameters (empty:
+        it will): PX4's differential-rover modules stop an armed rover whose velocity,
+        attitude or rate controller fails its sanity check (RoverDifferential::
+        runSanityChecks; the firmware's defaults fail: an airframe file sets them)."""
+        if self.kind != "px4-rover":
+            return ()
+        p = lambda name: self._param(params, name)  # noqa: E731
+        eps = 1.19e-7  # FLT_EPSILON
+        out = []
+        if (p("RD_WHEEL_TRACK") < eps or p("RO_MAX_THR_SPEED") < eps) and \
+                p("RO_YAW_RATE_P") < eps:
+            out.append("rate control: neither feed forward (RD_WHEEL_TRACK, RO_MAX_THR_SPEED) "
+                       "nor feedback (RO_YAW_RATE_P) is set up")
+        if p("RO_YAW_RATE_LIM") < eps:
+            out.append("attitude control: RO_YAW_RATE_LIM is not set")
+        if p("RO_YAW_P") < eps:
+            out.append("attitude control: RO_YAW_P is not set")
+        if p("RO_SPEED_LIM") < eps:
+            out.append("speed control: RO_SPEED_LIM is not set")
+        if p("RO_MAX_THR_SPEED") < eps and p("RO_SPEED_P") < eps:
+            out.append("speed control: neither feed forward (RO_MAX_THR_SPEED) nor feedback "
+                       "(RO_SPEED_P) is set up")
+        return tuple(out)
 
     def tuned_params(self, accel_m_s2: float, speed_m_s: float, turn_rate_rad_s: float,
                      turn_accel_rad_s2: float) -> dict[str, float]:
@@ -206,7 +284,14 @@ class Flavour:
         if self.kind == "ardupilot-copter":
             return {"WPNAV_ACCEL": 100.0 * a}
         if self.kind == "px4-rover":
-            return {"RO_ACCEL_LIM": a, "RO_DECEL_LIM": a}
+            top = rover_top_speed(speed_m_s, turn_rate_rad_s,
+                                  self._param(self.airframe_params, "RD_WHEEL_TRACK"))
+            ramp = math.degrees(turn_accel_rad_s2)
+            return {"RO_ACCEL_LIM": a, "RO_DECEL_LIM": a, "RO_SPEED_LIM": float(speed_m_s),
+                    "RO_MAX_THR_SPEED": max(top, self._param(self.airframe_params,
+                                                             "RO_MAX_THR_SPEED")),
+                    "RO_YAW_RATE_LIM": math.degrees(turn_rate_rad_s),
+                    "RO_YAW_ACCEL_LIM": ramp, "RO_YAW_DECEL_LIM": ramp}
         return {}
 
     @property
@@ -277,6 +362,19 @@ PX4_CAPABILITIES = (CAP_MISSION_INT | CAP_COMMAND_INT | CAP_PARAM_ENCODE_BYTEWIS
 PX4_INT_PARAMS = ("COM_OBL_RC_ACT", "MAV_SYS_ID", "COM_RCL_EXCEPT", "COM_RC_IN_MODE",
                   "MAV_FWDEXTSP", "COM_LOW_BAT_ACT", "GF_ACTION")
 
+ROVER_FIRMWARE_DEFAULTS = {"RO_YAW_P": 0.0, "RO_YAW_RATE_P": 0.0, "RO_YAW_RATE_LIM": 0.0,
+                           "RO_YAW_ACCEL_LIM": -1.0, "RO_YAW_DECEL_LIM": -1.0,
+                           "RO_YAW_RATE_CORR": 1.0, "RO_ACCEL_LIM": -1.0, "RO_DECEL_LIM": -1.0,
+                           "RO_SPEED_LIM": -1.0, "RO_MAX_THR_SPEED": 0.0, "RO_SPEED_P": 0.0,
+                           "RD_WHEEL_TRACK": 0.5}
+# the SIH differential rover's airframe (ROMFS/px4fmu_common/init.d-posix/airframes/
+# 10048_sihsim_rover_differential): what `make px4_sitl sihsim_rover_differential` boots with
+PX4_SIH_ROVER_AIRFRAME = {"RD_WHEEL_TRACK": 0.6, "RO_YAW_RATE_P": 0.25, "RO_YAW_RATE_LIM": 180.0,
+                          "RO_YAW_ACCEL_LIM": 400.0, "RO_YAW_DECEL_LIM": 800.0,
+                          "RO_YAW_RATE_CORR": 1.0, "RO_YAW_P": 5.0, "RO_ACCEL_LIM": 3.0,
+                          "RO_DECEL_LIM": 4.0, "RO_MAX_THR_SPEED": 2.0, "RO_SPEED_LIM": 1.8,
+                          "RO_SPEED_P": 0.01}
+
 PX4 = Flavour(
     name="px4",
     autopilot_id=MAV_AUTOPILOT_PX4,
@@ -290,9 +388,11 @@ PX4 = Flavour(
     needs_prestream=True,
     default_params={"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0, "MAV_SYS_ID": 1.0,
                     "GND_SPEED_MAX": 3.0, "COM_RCL_EXCEPT": 4.0, "COM_RC_IN_MODE": 0.0,
-                    "MAV_FWDEXTSP": 1.0, "RO_YAW_P": 2.0, "COM_LOW_BAT_ACT": 0.0,
-                    # lib/rover_control/rovercontrol_params.yaml: -1, no limit
-                    "RO_ACCEL_LIM": -1.0, "RO_DECEL_LIM": -1.0,
+                    "MAV_FWDEXTSP": 1.0, "COM_LOW_BAT_ACT": 0.0,
+                    # lib/rover_control/rovercontrol_params.yaml (-1: no limit; 0 and -1
+                    # leave the rover modules' sanity checks failing, drive_faults) and
+                    # modules/rover_differential/module.yaml (RD_WHEEL_TRACK)
+                    **ROVER_FIRMWARE_DEFAULTS,
                     "BAT_LOW_THR": 0.15, "BAT_CRIT_THR": 0.07, "BAT_EMERGEN_THR": 0.05,
                     # navigator/geofence_params.c
                     "GF_ACTION": 2.0, "GF_MAX_HOR_DIST": 0.0, "GF_MAX_VER_DIST": 0.0},
@@ -305,6 +405,7 @@ PX4 = Flavour(
     # %d unsupported" (mavlink_log_critical) and dropped
     setpoint_frames=(MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED),
     rover_steers_by_velocity=True,
+    airframe_params=PX4_SIH_ROVER_AIRFRAME,
     capabilities=PX4_CAPABILITIES,
 )
 
@@ -312,11 +413,12 @@ PX4 = Flavour(
 # then AUTO.LOITER), disarm refused in the air, auto-disarm COM_DISARM_PRFLT / COM_DISARM_LAND
 PX4_COPTER = Flavour(
     **{**PX4.__dict__, "vehicle": "copter", "rover_steers_by_velocity": False,
+       "airframe_params": {},
        "land_mode": "LAND", "takeoff_mode": "TAKEOFF", "takeoff_amsl": True,
        "auto_disarm_param": "COM_DISARM_PRFLT", "auto_disarm_s": 10.0,
        "default_params": {**{k: v for k, v in PX4.default_params.items()
-                             if k not in ("GND_SPEED_MAX", "RO_YAW_P", "MAV_FWDEXTSP",
-                                          "RO_ACCEL_LIM", "RO_DECEL_LIM")},
+                             if k not in ("GND_SPEED_MAX", "MAV_FWDEXTSP",
+                                          *ROVER_FIRMWARE_DEFAULTS)},
                           "MPC_TILTMAX_AIR": 45.0,  # mc_pos_control_params.c
                           "COM_DISARM_PRFLT": 10.0, "COM_DISARM_LAND": 2.0,
                           "MIS_TAKEOFF_ALT": 2.5, "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7,
@@ -397,6 +499,13 @@ KINDS = {f.kind: f for f in (PX4, PX4_COPTER, ARDUPILOT, ARDUPILOT_COPTER)}
 # an autopilot name alone means its rover (what the rover-only releases called a flavour)
 FLAVOURS = {**KINDS, "px4": PX4, "ardupilot": ARDUPILOT}
 BY_AUTOPILOT_ID = {PX4.autopilot_id: PX4, ARDUPILOT.autopilot_id: ARDUPILOT}
+
+
+def rover_top_speed(speed_m_s: float, turn_rate_rad_s: float, track_m: float) -> float:
+    """m/s, rounded up to 0.01: the wheel speed a differential rover of this wheel track
+    needs to drive speed_m_s while turning at turn_rate_rad_s (what its PX4 RO_MAX_THR_SPEED,
+    the speed at full throttle, must be at least: Flavour.speed_limit)."""
+    return math.ceil((speed_m_s + abs(turn_rate_rad_s) * track_m / 2.0) * 100.0 - 1e-9) / 100.0
 
 
 def param_text(params: dict[str, float]) -> str:

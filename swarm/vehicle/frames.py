@@ -105,16 +105,24 @@ def param_from_wire(raw: float, param_type: int, bytewise: bool) -> float:
 BEARING_SPEED_M_S = 0.01  # the least speed that still carries a bearing (a turn on the spot)
 
 
-def rover_velocity_ned(v_m_s: float, w_rad_s: float, heading_rad: float,
-                       yaw_p: float) -> tuple[float, float]:
+HEADING_LEAD_MAX_S = 0.2  # a heading sample older than this is not carried further
+
+
+def rover_velocity_ned(v_m_s: float, w_rad_s: float, heading_rad: float, yaw_p: float,
+                       heading_rate_rad_s: float = 0.0,
+                       heading_age_s: float = 0.0) -> tuple[float, float]:
     """(v, w) for a rover that steers along its velocity vector with a proportional yaw
     controller of gain yaw_p (1/s): speed v along the bearing heading + w / yaw_p, so that the
-    controller's yaw rate yaw_p * (bearing - heading) is w. A turn on the spot (v = 0, w != 0)
-    has no velocity direction: it is sent at BEARING_SPEED_M_S, which a differential rover
-    turns toward on the spot. Returns (north, east) m/s."""
+    controller's yaw rate yaw_p * (bearing - heading) is w. The heading is the sample's
+    carried forward at its measured turn rate over its age (at most HEADING_LEAD_MAX_S): the
+    rover compares the bearing with its heading of now, and a sample one 20 Hz period old
+    would slow the turn by yaw_p x 50 ms (25 % at PX4's SIH rover's RO_YAW_P 5). A turn on
+    the spot (v = 0, w != 0) has no velocity direction: it is sent at BEARING_SPEED_M_S, which
+    a differential rover turns toward on the spot. Returns (north, east) m/s."""
     if abs(v_m_s) < BEARING_SPEED_M_S and w_rad_s != 0.0:
         v_m_s = BEARING_SPEED_M_S
-    bearing = heading_rad + w_rad_s / yaw_p
+    lead = min(max(heading_age_s, 0.0), HEADING_LEAD_MAX_S) * heading_rate_rad_s
+    bearing = heading_rad + lead + w_rad_s / yaw_p
     n, e, _ = enu_to_ned(v_m_s * math.cos(bearing), v_m_s * math.sin(bearing))
     return n, e
 

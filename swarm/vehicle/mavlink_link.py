@@ -213,8 +213,11 @@ class MavlinkLink:
         self._armed = False
         self._pos: tuple[float, float, float, float] | None = None  # x, y, vx, vy (ENU)
         self._heading: float | None = None
+        self._heading_rate = 0.0  # rad/s, CCW (ATTITUDE.yawspeed)
+        self._heading_t = -math.inf  # when the heading was measured, our monotonic s
         self._mav_type = 0
         self._boot = BootClock()  # the autopilot's time_boot_ms on our monotonic clock
+        self._att_boot = BootClock()  # ... of ATTITUDE (its own: stamps of two streams interleave)
         self.rover_yaw_p = fl.PX4.rover_yaw_p  # read from the rover (RO_YAW_P) at connect
         self._tel_t = -math.inf
         self._positions = 0  # GLOBAL_POSITION_INT messages taken (wait_state)
@@ -283,6 +286,9 @@ class MavlinkLink:
                 self._positions += 1
             elif t == "ATTITUDE":
                 self._heading = frames.yaw_to_heading(msg.yaw)
+                rate = frames.yaw_rate_to_turn_rate(msg.yawspeed)
+                self._heading_rate = rate if math.isfinite(rate) else 0.0
+                self._heading_t = self._att_boot.measured_at(now, msg.time_boot_ms)
             elif t == "EXTENDED_SYS_STATE":
                 self._landed_state = msg.landed_state
             elif t == "GPS_RAW_INT":
@@ -385,7 +391,9 @@ class MavlinkLink:
         f = self.flavour
         if f is not None and f.steers_by_velocity(self._mav_type) and self._heading is not None:
             # a PX4 rover ignores yaw rate: the turn is a bearing lead (frames.rover_velocity_ned)
-            vn, ve = frames.rover_velocity_ned(v, w, self._heading, self.rover_yaw_p)
+            vn, ve = frames.rover_velocity_ned(v, w, self._heading, self.rover_yaw_p,
+                                               self._heading_rate,
+                                               time.monotonic() - self._heading_t)
             self.hub.send(self.sysid, lambda m: m.set_position_target_local_ned_send(
                 0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, fl.MAV_FRAME_LOCAL_NED,
                 fl.VELOCITY_XY_MASK, 0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))

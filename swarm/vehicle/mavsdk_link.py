@@ -72,6 +72,9 @@ class MavsdkLink:
         self._t = -math.inf
         self._pending: Future | None = None
         self._rover = False
+        self._heading_rate = 0.0  # rad/s, CCW
+        self._heading_t = -math.inf  # when the heading arrived, monotonic s
+        self.rover_yaw_p = self.flavour.rover_yaw_p  # read from the rover (RO_YAW_P) at connect
         self._battery = math.nan
         self._battery_v = math.nan
         self._fix = (-1, -1)  # GPS_RAW_INT fix type, satellites (-1: not reported)
@@ -140,6 +143,7 @@ class MavsdkLink:
         self._loop.create_task(self._watch_position())
         self._loop.create_task(self._watch_velocity())
         self._loop.create_task(self._watch_heading())
+        self._loop.create_task(self._watch_turn_rate())
         self._loop.create_task(self._watch_armed())
         self._loop.create_task(self._watch_mode())
         self._loop.create_task(self._watch_battery())
@@ -175,6 +179,13 @@ class MavsdkLink:
         async for h in self.telemetry.subscribe_heading():
             with self._lock:
                 self._heading = frames.yaw_to_heading(math.radians(h.heading_deg))
+                self._heading_t = time.monotonic()  # MAVSDK's heading carries no stamp
+
+    async def _watch_turn_rate(self) -> None:
+        async for a in self.telemetry.subscribe_attitude_angular_velocity_body():
+            with self._lock:
+                rate = frames.yaw_rate_to_turn_rate(a.yaw_rad_s)  # FRD: level, NED's yaw rate
+                self._heading_rate = rate if math.isfinite(rate) else 0.0
 
     async def _watch_armed(self) -> None:
         async for a in self.telemetry.subscribe_armed():
@@ -245,9 +256,22 @@ class MavsdkLink:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.state() is not None:
+                self._read_yaw_gain()
                 return
             time.sleep(0.05)  # polling our own telemetry cache, bounded by the deadline
         raise LinkError(f"MAVSDK: no position and heading from {self.url} in {timeout_s:g} s")
+
+    def _read_yaw_gain(self) -> None:
+        """A rover steers to the velocity's bearing at its RO_YAW_P (frames.rover_velocity_ned
+        needs it to turn at the rate asked for): the rover's own, where it can be read."""
+        if not self._rover:
+            return
+        try:
+            gain = self.read_params(["RO_YAW_P"], timeout_s=2.0).get("RO_YAW_P")
+        except LinkError:
+            gain = None
+        if gain is not None and gain > 0:
+            self.rover_yaw_p = gain
 
     def state(self) -> VehicleState | None:
         with self._lock:
@@ -279,7 +303,9 @@ class MavsdkLink:
         from mavsdk.asyncio.plugins.offboard import VelocityBodyYawspeed, VelocityNedYaw
 
         if self._rover and self._heading is not None:
-            vn, ve = frames.rover_velocity_ned(v, w, self._heading, self.flavour.rover_yaw_p)
+            vn, ve = frames.rover_velocity_ned(v, w, self._heading, self.rover_yaw_p,
+                                               self._heading_rate,
+                                               time.monotonic() - self._heading_t)
             yaw = math.degrees(frames.heading_to_yaw(self._heading))
             return self.offboard.set_velocity_ned(VelocityNedYaw(vn, ve, 0.0, yaw))
         # yawspeed is NED (clockwise positive), degrees: the ENU turn rate with its sign flipped

@@ -94,8 +94,9 @@ def test_px4_rover_turns_by_velocity_vector_with_either_backend(truth, backend):
     xy = np.array([[s["x"], s["y"]] for s in samples])
     th = np.unwrap([s["theta"] for s in samples])
     _, r = fit_circle(xy)
-    # the bearing is computed from a heading up to one telemetry period old, so the turn is a
-    # little slower than w: measured radii 2.0-2.3 m for v / |w| = 2 m
+    # the bearing leads the heading sample carried forward to the send (frames.rover_velocity_
+    # ned): measured radii 2.12-2.23 m for v / |w| = 2 m at the SIH airframe's RO_YAW_P 5,
+    # 2.45-2.48 m with the heading up to a telemetry period old
     assert r == pytest.approx(v / abs(w), rel=0.2)
     assert np.sign(th[-1] - th[0]) == np.sign(w)
 

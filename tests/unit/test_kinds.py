@@ -207,18 +207,62 @@ def test_tuned_params_give_the_asked_braking_and_turning(kind):
     assert dec >= 2.0 - 1e-12 and acc >= 2.0 - 1e-12
     assert all(f.turn_rate_limit(tuned, v) >= math.radians(150.0) - 1e-9 for v in (0, 2, 4))
     assert f.turn_accel_limit(tuned) >= math.radians(400.0) - 1e-9
+    assert f.speed_limit(tuned, math.radians(150.0)) >= 4.0 - 1e-9
+    assert f.drive_faults({**f.airframe_params, **tuned}) == ()
     assert set(tuned) <= (set(f.speed_change_params) | set(f.turn_rate_params)
-                          | set(f.turn_accel_params))
+                          | set(f.turn_accel_params) | set(f.speed_limit_params))
 
 
 @pytest.mark.parametrize("kind, params, limit", [
     ("ardupilot-rover", {}, math.radians(120.0)),  # AR_ATTCONTROL_STEER_ACCEL_MAX
     ("ardupilot-rover", {"ATC_STR_ACC_MAX": 360.0}, math.radians(360.0)),
     ("ardupilot-rover", {"ATC_STR_ACC_MAX": 0.0}, math.inf),  # 0: no ramp
-    ("px4-rover", {}, math.inf), ("ardupilot-copter", {}, math.inf),
+    ("px4-rover", {}, math.inf),  # RO_YAW_ACCEL_LIM / RO_YAW_DECEL_LIM -1: none
+    ("px4-rover", fl.PX4_SIH_ROVER_AIRFRAME, math.radians(400.0)),  # the slower of 400, 800
+    ("px4-rover", {"RO_YAW_ACCEL_LIM": -1.0, "RO_YAW_DECEL_LIM": 90.0}, math.radians(90.0)),
+    ("ardupilot-copter", {}, math.inf),
 ])
 def test_turn_accel_limit_per_kind(kind, params, limit):
     assert fl.flavour(kind).turn_accel_limit(params) == pytest.approx(limit)
+
+
+def test_px4_rover_turn_ramp_is_split_into_growing_and_shrinking():
+    up, down = fl.flavour("px4-rover").turn_accel_limits(fl.PX4_SIH_ROVER_AIRFRAME)
+    assert (up, down) == (pytest.approx(math.radians(400.0)), pytest.approx(math.radians(800.0)))
+    a = fl.flavour("ardupilot-rover").turn_accel_limits({"ATC_STR_ACC_MAX": 200.0})
+    assert a == (pytest.approx(math.radians(200.0)),) * 2
+
+
+def test_px4_rover_speed_limit_is_ro_speed_lim_and_what_the_wheels_leave_a_turn():
+    f = fl.flavour("px4-rover")
+    air = fl.PX4_SIH_ROVER_AIRFRAME  # RO_SPEED_LIM 1.8, RO_MAX_THR_SPEED 2, track 0.6
+    assert f.speed_limit(air, 0.0) == pytest.approx(1.8)
+    assert f.speed_limit(air, 1.0) == pytest.approx(2.0 - 0.3)  # 1 rad/s x 0.6 m / 2
+    assert f.speed_limit(air, -4.0) == pytest.approx(0.8)
+    assert f.speed_limit({**air, "RO_YAW_RATE_CORR": 2.0}, 1.0) == pytest.approx(1.4)
+    assert f.speed_limit({**air, "RO_MAX_THR_SPEED": 0.0}, 3.0) == pytest.approx(1.8)
+    assert f.speed_limit({}, 0.0) == 0.0  # the firmware's RO_SPEED_LIM -1: it does not drive
+    assert fl.flavour("ardupilot-rover").speed_limit({}, 1.0) == math.inf
+
+
+def test_px4_rover_drives_only_with_its_controllers_set_up():
+    """The firmware's defaults fail PX4's rover sanity checks (the airframe file sets them);
+    each missing parameter is named."""
+    f = fl.flavour("px4-rover")
+    assert len(f.drive_faults({})) == 5
+    air = fl.PX4_SIH_ROVER_AIRFRAME
+    assert f.drive_faults(air) == ()
+    for name, words in [("RO_YAW_RATE_LIM", "RO_YAW_RATE_LIM is not set"),
+                        ("RO_YAW_P", "RO_YAW_P is not set"),
+                        ("RO_SPEED_LIM", "RO_SPEED_LIM is not set")]:
+        assert f.drive_faults({**air, name: 0.0}) == (f"{'attitude' if 'YAW' in name else 'speed'}"
+                                                      f" control: {words}",)
+    # feed forward or feedback: either is enough
+    assert f.drive_faults({**air, "RD_WHEEL_TRACK": 0.0}) == ()
+    assert "rate control" in f.drive_faults({**air, "RD_WHEEL_TRACK": 0.0,
+                                             "RO_YAW_RATE_P": 0.0})[0]
+    assert f.drive_faults({**air, "RO_MAX_THR_SPEED": 0.0}) == ()  # RO_SPEED_P, RO_YAW_RATE_P
+    assert fl.flavour("ardupilot-rover").drive_faults({}) == ()
 
 
 def test_ardupilot_rover_turn_rate_limits():
@@ -226,7 +270,9 @@ def test_ardupilot_rover_turn_rate_limits():
     assert f.turn_rate_limit({}, 0.5) == pytest.approx(math.radians(120))  # ATC_STR_RAT_MAX
     assert f.turn_rate_limit({}, 3.0) == pytest.approx(0.6 * 9.80665 / 3.0)  # ATC_TURN_MAX_G
     assert f.turn_rate_limit({"ATC_STR_RAT_MAX": 0.0}, 0.2) == pytest.approx(0.6 * 9.80665)
-    assert fl.flavour("px4-rover").turn_rate_limit({}, 3.0) == math.inf
+    px4 = fl.flavour("px4-rover")
+    assert px4.turn_rate_limit({}, 3.0) == 0.0  # RO_YAW_RATE_LIM 0: it does not drive
+    assert px4.turn_rate_limit({"RO_YAW_RATE_LIM": 180.0}, 3.0) == pytest.approx(math.pi)
 
 
 def test_the_core_plans_its_stops_with_the_autopilot_braking_when_it_is_lower():
@@ -246,6 +292,11 @@ def test_the_core_plans_its_stops_with_the_autopilot_braking_when_it_is_lower():
     assert core.turn_accel_rad_s2 == pytest.approx(math.radians(360.0))
     core.limit_turn_accel(fl.flavour("ardupilot-rover").turn_accel_limit({}))
     assert core.turn_accel_rad_s2 == pytest.approx(math.radians(120.0))
+    assert core.speed_m_s == 3.0
+    core.limit_speed(0.0)  # a limit that is not one changes nothing
+    assert core.speed_m_s == 3.0
+    core.limit_speed(1.8)  # a PX4 rover at its airframe's RO_SPEED_LIM
+    assert core.speed_m_s == 1.8
 
 
 def test_param_text_names_what_was_read_or_that_nothing_was():
