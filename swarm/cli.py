@@ -387,7 +387,8 @@ def _cmd_preflight(args: argparse.Namespace) -> int:
         go, rows = preflight.run_fleet(Path(args.fleet), args.zenoh)
     elif args.bundle:
         go, rows = preflight.run(Path(args.bundle), args.wait, args.max_offset,
-                                 args.max_jitter, install_fence=args.install_fence)
+                                 args.max_jitter, install_fence=args.install_fence,
+                                 apply_params=args.apply_params)
     else:
         raise ConfigError("preflight", "give a BUNDLE folder or --fleet FLEET")
     print(preflight.render(go, rows))
@@ -667,6 +668,10 @@ def build_parser() -> argparse.ArgumentParser:
     pf.add_argument("--install-fence", action="store_true",
                     help="put the scenario's geofence on the autopilot first (what the agent "
                          "does when it starts), then check it")
+    pf.add_argument("--apply-params", action="store_true",
+                    help="write the bundle's autopilot parameter file (autopilot.params or "
+                         ".param: the scenario's limits and the failsafes) to the autopilot "
+                         "first, each read back, then check them")
     pf.set_defaults(func=_cmd_preflight)
 
     rp = sub.add_parser("replay", help="feed an agent's recorded inputs through the onboard core "

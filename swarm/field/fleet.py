@@ -21,6 +21,7 @@ from swarm.field import pki
 from swarm.mesh.security import acl, tls
 from swarm.mesh.zenoh_mesh import _merge, peer_config
 from swarm.scenario import build
+from swarm.vehicle import param_file
 from swarm.vehicle.flavours import FLAVOURS
 
 
@@ -213,6 +214,10 @@ def render(f: Fleet, out: Path, keys_dir: Path | None = None,
                 if f.secure and v.backend == "mavsdk" else "")
         (b / "agent.env").write_text(note + "".join(f"{k}={val}\n" for k, val in env.items()),
                                      encoding="utf-8")
+        kind = param_file.kind_of(v.flavour, f.scenario.vehicle.type)
+        (b / param_file.FILE_NAMES[kind.name]).write_text(param_file.render(
+            kind, v.sysid, param_file.required_params(kind, f.scenario.vehicle),
+            f"{v.id} ({kind.kind}) for scenario {f.scenario.name}"), encoding="utf-8")
         bundles.append(b)
     # the operator's laptop and the target tracker get their own identity and mesh config
     proto = "tls" if f.secure else "tcp"

@@ -32,6 +32,7 @@ from swarm.mesh import keys
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh
 from swarm.scenario import build
+from swarm.vehicle import param_file
 from swarm.vehicle.flavours import param_text
 
 # what the agent expects of the autopilot's failsafes: (parameter, test, description)
@@ -120,11 +121,15 @@ def autopilot_rows(link, flavour: str,
         val = params.get(name)
         rows.append(Row(f"param {name}", "missing" if val is None else f"{val:g}", desc,
                         bool(val is not None and test(val, params))))
+    if f.drive_params:
+        rows.append(drive_row(link, f))
     rows.append(braking_row(link, f, sc))
     if f.turn_rate_params:
         rows.append(turning_row(link, f, sc))
     if f.turn_accel_params:
         rows.append(turn_ramp_row(link, f, sc))
+    if f.speed_limit_params:
+        rows.append(speed_row(link, f, sc))
     valid = all(math.isfinite(x) for x in (st.x_m, st.y_m, st.heading_rad))
     rows.append(Row("position", f"({st.x_m:.2f}, {st.y_m:.2f}) m, heading "
                     f"{math.degrees(st.heading_rad):.1f} deg", "finite, fresh", valid))
@@ -184,6 +189,32 @@ def turn_ramp_row(link, f, sc: Scenario) -> Row:
 
     return _limit_row(link, "turn ramp", f.turn_accel_params,
                       f">= vehicle.max_turn_accel_deg {math.degrees(want):g} deg/s^2", judge)
+
+
+def speed_row(link, f, sc: Scenario) -> Row:
+    """The autopilot's own speed limit turning at vehicle.max_turn_rate (Flavour.speed_limit)
+    against vehicle.max_speed, which the controller commands and plans its arcs with."""
+    veh = sc.vehicle
+
+    def judge(got):
+        top = f.speed_limit(got, veh.max_turn_rate_rad_s)
+        return f"{top:.2f} m/s", top >= veh.max_speed_m_s * (1.0 - 1e-6)
+
+    return _limit_row(link, "speed limit", f.speed_limit_params,
+                      f">= vehicle.max_speed {veh.max_speed_m_s:g} m/s turning at "
+                      f"max_turn_rate {math.degrees(veh.max_turn_rate_rad_s):g} deg/s", judge)
+
+
+def drive_row(link, f) -> Row:
+    """Whether the autopilot's controllers are set up to drive at all (Flavour.drive_faults:
+    a PX4 rover on the firmware's defaults arms and stays still)."""
+
+    def judge(got):
+        faults = f.drive_faults(got)
+        return ("; ".join(faults) or "set up"), not faults
+
+    return _limit_row(link, "drive setup", f.drive_params,
+                      "the rover controllers' sanity checks pass", judge)
 
 
 def gnss_rows(link, st, sc: Scenario) -> list[Row]:
@@ -293,8 +324,10 @@ class _Heard:
 
 
 def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
-        max_jitter_s: float = 0.02, install_fence: bool = False) -> tuple[bool, list[Row]]:
-    """Every check of one companion computer's bundle; (go, rows)."""
+        max_jitter_s: float = 0.02, install_fence: bool = False,
+        apply_params: bool = False) -> tuple[bool, list[Row]]:
+    """Every check of one companion computer's bundle; (go, rows). apply_params: write the
+    bundle's autopilot parameter file to the vehicle first (swarm deploy render wrote it)."""
     env = read_env(bundle / "agent.env")
     try:
         sc_path = bundle / "scenario.toml"
@@ -304,7 +337,14 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
         flavour = env.get("SWARM_FLAVOUR", "px4")
     except (KeyError, ValueError) as exc:
         raise ConfigError(str(bundle / "agent.env"), f"incomplete bundle: {exc}") from None
-    rows, own_pos = _autopilot(env, sysid, flavour, sc, install_fence)
+    params: dict[str, float] | None = None
+    if apply_params:
+        path = param_file.bundle_file(bundle)
+        if path is None:
+            raise ConfigError(str(bundle), "no autopilot parameter file in the bundle: "
+                                           "render it again with swarm deploy render")
+        params = param_file.load(path)
+    rows, own_pos = _autopilot(env, sysid, flavour, sc, install_fence, params)
     if (bundle / "ca.pem").exists():
         rows.append(certificate_row(bundle))
     nbrs = [j + 1 for j in build(sc).local_view(i - 1).neighbours]
@@ -347,26 +387,39 @@ def certificate_row(bundle: Path, now: dt.datetime | None = None) -> Row:
 
 
 def _autopilot(env: dict[str, str], sysid: int, flavour: str, sc: Scenario,
-               install_fence: bool = False) -> tuple[list[Row], tuple[float, float, float] | None]:
+               install_fence: bool = False, params: dict[str, float] | None = None,
+               ) -> tuple[list[Row], tuple[float, float, float] | None]:
     from swarm.vehicle.mavlink_link import MavlinkLink
 
     link = MavlinkLink(env["SWARM_VEHICLE"], sysid, baud=int(env.get("SWARM_BAUD", "57600")),
                        datum=sc.site.datum)
     try:
         link.connect(timeout_s=10.0)
-        done = []
+        done = [] if params is None else [_apply_params(link, params)]
         if install_fence:
             try:
-                done = [Row("geofence install", "; ".join(geofence.install(link, sc)) or
-                            "no fence configured", "uploaded, read back", True)]
+                done.append(Row("geofence install", "; ".join(geofence.install(link, sc)) or
+                                "no fence configured", "uploaded, read back", True))
             except (LinkError, ValueError) as exc:
-                done = [Row("geofence install", str(exc), "uploaded, read back", False)]
+                done.append(Row("geofence install", str(exc), "uploaded, read back", False))
         rows, pos = autopilot_rows(link, flavour, sc)
         return done + rows, pos
     except LinkError as exc:
         return [Row("autopilot heartbeat", str(exc), "heartbeat within 10 s", False)], None
     finally:
         link.close()
+
+
+def _apply_params(link, params: dict[str, float]) -> Row:
+    """Write each parameter in the autopilot's own encoding and read it back (set_param)."""
+    failed = []
+    for name, value in params.items():
+        try:
+            link.set_param(name, value)
+        except LinkError as exc:
+            failed.append(str(exc))
+    return Row("parameters applied", "; ".join(failed) or f"{len(params)} written, read back",
+               f"the bundle's {len(params)}", not failed)
 
 
 def _listen(zenoh_cfg: Path, name: str, nbrs: list[int], wait_s: float) -> _Heard:

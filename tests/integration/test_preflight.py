@@ -64,24 +64,30 @@ def preflight(bundles: Path, *extra: str) -> subprocess.CompletedProcess:
 
 
 def test_good_setup_is_go(bundles):
-    """Before its agent runs a vehicle has no fence (a no-go naming it); --install-fence puts
-    it there as the agent would, and everything is a go."""
+    """Before its agent runs a vehicle has no fence, and a PX4 rover on its airframe's
+    parameters drives at most RO_SPEED_LIM 1.8 m/s: two no-gos naming them; --install-fence
+    puts the fence there as the agent would, --apply-params writes the bundle's parameter
+    file (the scenario's limits and the failsafes, each read back), and everything is a go."""
     with ExitStack() as st:
         setup(st, bundles)
         before = preflight(bundles)
-        r = preflight(bundles, "--install-fence")
-    assert before.returncode == 1 and "NO-GO: 1 check(s) failed" in before.stdout, before.stdout
+        r = preflight(bundles, "--install-fence", "--apply-params")
+    assert before.returncode == 1 and "NO-GO: 2 check(s) failed" in before.stdout, before.stdout
     assert "geofence on the vehicle: 0 vertices (differs)" in before.stdout
+    assert re.search(r"speed limit: 1\.80 m/s \(RD_WHEEL_TRACK 0\.6, RO_MAX_THR_SPEED 3\.48, "
+                     r"RO_SPEED_LIM 1\.8, RO_YAW_RATE_CORR 1\)", before.stdout), before.stdout
     assert r.returncode == 0, r.stdout + r.stderr
     assert "GO: every check passed" in r.stdout
     for row in ("autopilot heartbeat", "param COM_OF_LOSS_T", "neighbour 2",
                 "scenario hash of 2", "clock offset to 2", "target",
                 "swarm check at actual positions", "GNSS fix", "GNSS accuracy", "EKF origin",
-                "geofence install", "geofence on the vehicle", "param GF_ACTION"):
+                "geofence install", "geofence on the vehicle", "param GF_ACTION",
+                "drive setup", "turning", "turn ramp"):
         assert row in r.stdout
-    # a PX4 rover by default: no setpoint deceleration limit (RO_DECEL_LIM -1)
-    assert re.search(r"braking +no limit \(RO_ACCEL_LIM -1, RO_DECEL_LIM -1\) +>= "
+    assert re.search(r"parameters applied +10 written, read back", r.stdout), r.stdout
+    assert re.search(r"braking +3 m/s\^2 \(RO_ACCEL_LIM 3, RO_DECEL_LIM 3\) +>= "
                      r"vehicle\.max_accel 3 m/s\^2 +ok", r.stdout), r.stdout
+    assert re.search(r"speed limit +3\.00 m/s", r.stdout), r.stdout
 
 
 @pytest.mark.parametrize("case, kwargs, reason", [
@@ -90,8 +96,10 @@ def test_good_setup_is_go(bundles):
     ("wrong RC-loss exception", {"mock1_extra": ["--param", "COM_RCL_EXCEPT=0"]},
      r"param COM_RCL_EXCEPT: 0 \(expected bit 2 \(Offboard\) set"),
     ("slow braking", {"mock1_extra": ["--param", "RO_DECEL_LIM=1"]},
-     r"braking: 1 m/s\^2 \(RO_ACCEL_LIM -1, RO_DECEL_LIM 1\) \(expected >= "
+     r"braking: 1 m/s\^2 \(RO_ACCEL_LIM 3, RO_DECEL_LIM 1\) \(expected >= "
      r"vehicle\.max_accel 3 m/s\^2\)"),
+    ("rover not set up", {"mock1_extra": ["--param", "RO_YAW_RATE_LIM=0"]},
+     r"drive setup: attitude control: RO_YAW_RATE_LIM is not set"),
     ("dead neighbour", {"agent2": False}, r"neighbour 2: not heard"),
     ("clock offset", {"agent2_extra": ["--inject-clock-offset", "0.5"]},
      r"clock offset to 2: \+(49\d|50\d)\.\d ms"),  # 0.5 s, measured

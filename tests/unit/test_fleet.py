@@ -44,6 +44,14 @@ def test_render_example_fleet(tmp_path, capsys):
         env = dict(line.split("=", 1) for line in (b / "agent.env").read_text().splitlines()
                    if line and not line.startswith("#"))
         assert env["SWARM_AGENT"] == str(i) and env["SWARM_SYSID"] == str(i)
+        # the autopilot's parameters for the scenario, in its own tools' format
+        from swarm.vehicle import param_file
+
+        pfile = param_file.bundle_file(b)
+        px4 = env["SWARM_FLAVOUR"] == "px4"
+        assert pfile is not None and pfile.name == ("autopilot.params" if px4
+                                                    else "autopilot.param")
+        assert ("RO_SPEED_LIM" if px4 else "ATC_STR_ACC_MAX") in param_file.load(pfile)
     assert "MAVSDK cannot sign" in (out / "rover5" / "agent.env").read_text()
     for who in ("operator", "target"):
         assert (out / who / f"{who}.pem").exists()
