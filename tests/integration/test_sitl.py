@@ -455,11 +455,14 @@ def test_an_external_vehicle_joins_a_sitl_run(tmp_path):
     vehicle 5 from its agent's published states and says so."""
     from tests.integration.procs import free_udp_port, mock_vehicle
 
-    port = free_udp_port()
+    port, port4 = free_udp_port(), free_udp_port()
     out = tmp_path / "run"
     with mock_vehicle(5, "ardupilot", [f"udpout:127.0.0.1:{port}"], None, None,
-                      extra=["--config", str(FIELD), "--agent", "5"]):
-        s = sitl(out, FIELD, 20, "--vehicle", f"5=udpin:127.0.0.1:{port}")
+                      extra=["--config", str(FIELD), "--agent", "5"]), \
+            mock_vehicle(4, "px4", [f"udpout:127.0.0.1:{port4}"], None, None,
+                         extra=["--config", str(FIELD), "--agent", "4"]):
+        s = sitl(out, FIELD, 20, "--vehicle", f"5=udpin:127.0.0.1:{port}",
+                 "--vehicle", f"4=udpin:127.0.0.1:{port4}")
     assert s["truth_source"]["5"].startswith("agent telemetry")
     assert s["truth_source"]["1"] == "mock ground truth"
     assert "mock_5" not in s["processes"]
@@ -471,4 +474,8 @@ def test_an_external_vehicle_joins_a_sitl_run(tmp_path):
     assert "slows its setpoint at 1 m/s^2" in log5
     assert ("changes its turn rate at most at 120 deg/s^2 (ATC_STR_ACC_MAX 120), less than "
             "vehicle.max_turn_accel_deg 360 deg/s^2") in log5
+    # a PX4 rover on the SIH airframe's parameters: RO_SPEED_LIM 1.8 m/s
+    log4 = (out / "logs" / "agent_4.log").read_text()
+    assert "the autopilot drives at most 1.80 m/s turning at 90 deg/s" in log4, log4
+    assert "will not drive" not in log4
     _check_clean_stop(s, out)

@@ -300,6 +300,53 @@ def test_ardupilot_rover_ramps_its_turn_rate_at_atc_str_acc_max(truth, params, a
     assert (w1 - w0) / (t1 - t0) == pytest.approx(math.radians(accel_deg), rel=0.15)
 
 
+def test_a_px4_rover_drives_only_set_up_and_within_its_rover_limits(truth):
+    """PX4's rover modules over real MAVLink, the parameters set as a ground station does:
+    with RO_YAW_RATE_LIM 0 (the firmware's default) the armed rover in OFFBOARD does not
+    move; set, it drives; RO_SPEED_LIM caps the speed, RO_YAW_RATE_LIM the turn, and its
+    turn rate grows at RO_YAW_ACCEL_LIM and shrinks at RO_YAW_DECEL_LIM."""
+    port = free_udp_port()
+    with mock_vehicle(30, "px4", [f"udpout:127.0.0.1:{port}"], truth.port, "0,0,0",
+                      extra=["--lag", "0.02", "--max-turn-rate", "360", "--max-turn-accel",
+                             "5000", "--max-accel", "50", "--param", "RO_YAW_RATE_LIM=0",
+                             "--param", "RO_ACCEL_LIM=-1", "--param", "RO_DECEL_LIM=-1"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=30, watchdog_s=HELD)
+        try:
+            link.connect(10.0)
+            link.arm()
+            link.send_setpoint(1.0, 0.0)
+            link.start_guided()
+            _every_period(truth, 1.5, lambda: link.send_setpoint(1.0, 0.0))
+            last = truth.of(30)[-1]
+            assert last["mode"] == "OFFBOARD" and last["armed"] and last["v"] == 0.0
+            link.set_param("RO_YAW_RATE_LIM", 60.0)
+            link.set_param("RO_SPEED_LIM", 0.8)
+            _every_period(truth, 1.5, lambda: link.send_setpoint(2.0, 0.0))
+            assert truth.of(30)[-1]["v"] == pytest.approx(0.8, abs=0.01)
+            link.set_param("RO_YAW_ACCEL_LIM", 90.0)
+            link.set_param("RO_YAW_DECEL_LIM", 360.0)
+            t_turn = time.monotonic()
+            _every_period(truth, 2.0, lambda: link.send_setpoint(0.5, 3.0))
+            w_cap = truth.of(30)[-1]["w"]
+            t_straight = time.monotonic()
+            _every_period(truth, 1.0, lambda: link.send_setpoint(0.5, 0.0))
+            link.hold()
+        finally:
+            link.close()
+    assert w_cap == pytest.approx(math.radians(60.0), rel=0.05)
+
+    def slope(t_from: float, t_to: float, lo: float, hi: float) -> float:
+        pts = [(x["rx"], x["w"]) for x in truth.of(30) if t_from < x["rx"] < t_to and
+               lo * w_cap < x["w"] < hi * w_cap]
+        (t0, w0), (t1, w1) = pts[0], pts[-1]
+        return abs(w1 - w0) / (t1 - t0)
+
+    # 20 Hz ground truth, UDP arrival times
+    assert slope(t_turn, t_straight, 0.2, 0.8) == pytest.approx(math.radians(90.0), rel=0.2)
+    assert slope(t_straight, math.inf, 0.05, 0.95) == pytest.approx(math.radians(360.0),
+                                                                    rel=0.25)
+
+
 @pytest.mark.parametrize("params, go", [([], False), (["ATC_STR_ACC_MAX=360"], True)])
 def test_preflight_reads_an_ardupilot_rovers_limits_back(params, go):
     """Preflight's braking, turning and turn ramp rows from an ArduPilot rover's parameters
