@@ -409,9 +409,18 @@ class MockVehicle:
             # float field's bytes (param_set), ArduPilot casts it (GCS_Param.cpp)
             name = _param_name(msg.param_id)
             fl_ = self.opt.flavour
-            self.ap.params[name] = frames.param_from_wire(
-                float(msg.param_value), fl_.param_types.get(name, fl.PARAM_REAL32),
-                fl_.param_bytewise)
+            ptype = fl_.param_types.get(name, fl.PARAM_REAL32)
+            if fl_.name == "px4" and name not in self.ap.params:
+                # PX4 mavlink_parameters.cpp: told, nothing set, no PARAM_VALUE
+                self._statustext(f"[pm] unknown param: {name}", 6)
+                return
+            if fl_.name == "px4" and int(msg.param_type) != ptype:
+                # ... only (INT32, INT32) or (FLOAT, REAL32): an untyped write of an integer
+                # parameter (pymavlink's MAVParmDict, a plain NAME VALUE file) changes nothing
+                self._statustext(f"[pm] param types mismatch param: {name}", 6)
+                return
+            self.ap.params[name] = frames.param_from_wire(float(msg.param_value), ptype,
+                                                          fl_.param_bytewise)
             self._param_value(conn, name)
         elif t == "SETUP_SIGNING":
             self._setup_signing(msg)

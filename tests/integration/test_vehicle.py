@@ -514,6 +514,37 @@ def test_ardupilot_setpoint_rules_raw_mavlink(truth):
             link.close()
 
 
+def test_px4_takes_a_parameter_only_in_its_own_type():
+    """PX4 refuses a PARAM_SET whose type is not the parameter's (a REAL32 write of the INT32
+    COM_OBL_RC_ACT: "[pm] param types mismatch", nothing set) and one for a parameter it does
+    not have; the link's typed set_param is taken. ArduPilot casts a REAL32 write of an
+    integer parameter."""
+    port, port2 = free_udp_port(), free_udp_port()
+    with mock_vehicle(31, "px4", [f"udpout:127.0.0.1:{port}"]), \
+            mock_vehicle(32, "ardupilot", [f"udpout:127.0.0.1:{port2}"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=31, watchdog_s=HELD)
+        ap = MavlinkLink(f"udpin:127.0.0.1:{port2}", sysid=32, watchdog_s=HELD)
+        try:
+            link.connect(10.0)
+            ap.connect(10.0)
+            for name, value in (("COM_OBL_RC_ACT", 2.0), ("NO_SUCH_PARAM", 1.0)):
+                link.hub.send(31, lambda m, n=name, v=value: m.param_set_send(
+                    31, 1, n.encode(), v, 9))  # REAL32, as pymavlink's MAVParmDict sends
+            with link._cv:
+                assert link._cv.wait_for(lambda: sum(
+                    "param types mismatch param: COM_OBL_RC_ACT" in t or
+                    "unknown param: NO_SUCH_PARAM" in t for t in link.statustexts) == 2, 3.0)
+            assert link.read_params(["COM_OBL_RC_ACT"]) == {"COM_OBL_RC_ACT": 5.0}  # unchanged
+            link.set_param("COM_OBL_RC_ACT", 2.0)  # INT32, its bytes in the float field
+            assert link.read_params(["COM_OBL_RC_ACT"]) == {"COM_OBL_RC_ACT": 2.0}
+            ap.hub.send(32, lambda m: m.param_set_send(32, 1, b"FS_GCS_ENABLE", 1.0, 9))
+            with ap._cv:
+                assert ap._cv.wait_for(lambda: ap.params.get("FS_GCS_ENABLE") == 1.0, 3.0)
+        finally:
+            link.close()
+            ap.close()
+
+
 @pytest.mark.parametrize("autopilot, name, value, ptype, bytewise", [
     ("px4", "COM_OBL_RC_ACT", 5, 6, True), ("px4", "COM_OF_LOSS_T", 0.5, 9, False),
     ("ardupilot", "FS_GCS_ENABLE", 2, 2, False), ("ardupilot", "GUID_TIMEOUT", 2.5, 9, False)])
