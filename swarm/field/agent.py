@@ -331,15 +331,22 @@ class Agent:
 
     def _autopilot_params(self, names: tuple[str, ...], what: str) -> dict[str, float] | None:
         """The autopilot's values of names (missing ones left out), or None (logged) when
-        they cannot be read: the limit checks below then keep the scenario's figures."""
+        they cannot be read or none is reported: the limit checks below then keep the
+        scenario's figures."""
         if not names:
             return None
         try:
-            return self.link.read_params(list(names), timeout_s=2.0)
+            got = self.link.read_params(list(names), timeout_s=2.0)
         except (LinkError, ValueError) as exc:
             log.warning("agent %d: %s parameters unreadable (%s): planning with the "
                         "scenario's vehicle limits", self.i, what, exc)
             return None
+        if not got:  # firmware without them (another release's names), or every reply lost
+            log.warning("agent %d: %s parameters %s not reported by the autopilot: not "
+                        "checked, planning with the scenario's vehicle limits", self.i, what,
+                        ", ".join(names))
+            return None
+        return got
 
     def _check_braking(self) -> None:
         """The autopilot's own limit on slowing its setpoint (Flavour.speed_change_limits)

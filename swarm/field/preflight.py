@@ -140,11 +140,15 @@ def autopilot_rows(link, flavour: str,
 
 def _limit_row(link, name: str, names: tuple[str, ...], expected: str, judge) -> Row:
     """A row of an autopilot limit: its parameters read back, judge(values) -> (value text,
-    ok); a no-go when they cannot be read."""
+    ok; a parameter not reported taken at its default); a no-go when they cannot be read or
+    none is reported."""
     try:
         got = link.read_params(list(names))
     except (LinkError, AttributeError) as exc:
         return Row(name, f"not readable: {exc}", expected, False)
+    if not got:  # not the autopilot's defaults: a firmware without them, or replies lost
+        return Row(name, f"not reported: {', '.join(names)} (another firmware release's "
+                   "names, or the replies were lost: try again)", expected, False)
     value, ok = judge(got)
     return Row(name, f"{value} ({param_text(got)})", expected, ok)
 

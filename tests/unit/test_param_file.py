@@ -73,3 +73,29 @@ def test_a_bad_line_is_a_clear_error(tmp_path):
     path.write_text("1\t1\tCOM_OF_LOSS_T\n")
     with pytest.raises(ConfigError, match="3 columns"):
         param_file.load(path)
+
+
+class _Answers:
+    """What an autopilot answered to PARAM_REQUEST_READ (the rows' only use of the link)."""
+
+    def __init__(self, values: dict[str, float]) -> None:
+        self.values = values
+
+    def read_params(self, names: list[str]) -> dict[str, float]:
+        return {n: self.values[n] for n in names if n in self.values}
+
+
+def test_a_limit_row_with_nothing_reported_is_a_no_go_saying_so_not_a_judged_default():
+    """A firmware that reports none of a row's parameters (another release's names) is not
+    judged on the defaults: the row says they were not reported."""
+    from swarm.field.preflight import drive_row, speed_row
+
+    f = fl.flavour("px4-rover")
+    sc = load_scenario(ROOT / "configs" / "paper.toml")
+    row = speed_row(_Answers({}), f, sc)
+    assert not row.ok and row.value.startswith("not reported: RO_SPEED_LIM, RO_MAX_THR_SPEED")
+    assert not drive_row(_Answers({}), f).ok
+    tuned = {**f.airframe_params, "RO_SPEED_LIM": 3.0, "RO_MAX_THR_SPEED": 3.48,
+             "RO_YAW_RATE_LIM": 90.0}
+    assert speed_row(_Answers(tuned), f, sc).ok
+    assert drive_row(_Answers(tuned), f).value.startswith("set up")
