@@ -57,6 +57,7 @@ class Autopilot:
     vz_cmd: float = 0.0  # m/s up
     last_setpoint_t: float = -math.inf
     bearing_cmd: float | None = None  # PX4 rover: steer along this ENU heading (rad)
+    bearing_slewed: float | None = None  # ... the yaw setpoint its controller acts on (rad)
     events: list[str] = field(default_factory=list)  # STATUSTEXTs to send
     changed: bool = False  # mode or arming changed: send an extra heartbeat
     failsafe_active: bool = False
@@ -239,18 +240,33 @@ class Autopilot:
         if self.mode != self.flavour.guided_mode or self.failsafe_active:
             return Command()
         if self.bearing_cmd is not None:
-            err = math.atan2(math.sin(self.bearing_cmd - heading),
-                             math.cos(self.bearing_cmd - heading))
             gain = float(self.params.get("RO_YAW_P", self.flavour.rover_yaw_p))
-            return Command(self.v_cmd, gain * err)
+            return Command(self.v_cmd, gain * _wrap(self._slew_bearing(heading, dt) - heading))
+        self.bearing_slewed = None
         return Command(self.v_cmd, self.w_cmd)
+
+    def _slew_bearing(self, heading: float, dt: float) -> float:
+        """PX4 RoverControl::attitudeControl: the yaw setpoint its controller acts on moves
+        toward the bearing it was sent at most at RO_YAW_RATE_LIM, and is the bearing itself
+        whenever that is nearer the heading (a stale one is dropped, a lower turn is at
+        once)."""
+        target = self.bearing_cmd
+        rate = math.radians(float(self.params.get("RO_YAW_RATE_LIM", 0.0)))
+        adj = self.bearing_slewed
+        if adj is not None and rate > 0.0:
+            adj += max(-rate * dt, min(rate * dt, _wrap(target - adj)))
+            if abs(_wrap(adj - heading)) > abs(_wrap(target - heading)):
+                adj = target
+        else:
+            adj = target
+        self.bearing_slewed = adj
+        return adj
 
     def _go_home(self, heading: float, x: float, y: float, speed: float) -> Command:
         dx, dy = self.home_xy[0] - x, self.home_xy[1] - y
         if math.hypot(dx, dy) < HOME_REACHED_M:
             return Command()
-        err = math.atan2(math.sin(math.atan2(dy, dx) - heading),
-                         math.cos(math.atan2(dy, dx) - heading))
+        err = _wrap(math.atan2(dy, dx) - heading)
         return Command(speed * max(0.0, math.cos(err)), 2.0 * err)
 
     def _copter(self, now: float, heading: float, x: float, y: float, z: float) -> Command:
@@ -414,3 +430,8 @@ class Autopilot:
 
     def voltage(self) -> float:
         return BATTERY_CELLS * (3.3 + 0.9 * self.battery)
+
+
+def _wrap(a: float) -> float:
+    """An angle in (-pi, pi], rad."""
+    return math.atan2(math.sin(a), math.cos(a))

@@ -589,8 +589,10 @@ def test_a_stalled_control_loop_stops_the_vehicle_then_trips_the_failsafe(truth,
     then the stream stops and the autopilot's own failsafe acts: PX4 HOLD after COM_OF_LOSS_T,
     ArduPilot "target not received" after GUID_TIMEOUT (still GUIDED)."""
     port = free_udp_port()
-    # ArduPilot's setpoint ramp off (ATC_ACCEL_MAX 0): the vehicle brakes at once, as PX4's
-    ramp = ["--param", "ATC_ACCEL_MAX=0"] if autopilot == "ardupilot" else []
+    # the autopilot's setpoint ramp off (ArduPilot ATC_ACCEL_MAX 0, PX4 RO_DECEL_LIM -1 for the
+    # SIH airframe's 4 m/s^2): the vehicle brakes at once
+    ramp = (["--param", "ATC_ACCEL_MAX=0"] if autopilot == "ardupilot"
+            else ["--param", "RO_DECEL_LIM=-1"])
     with mock_vehicle(22, autopilot, [f"udpout:127.0.0.1:{port}"], truth.port,
                       extra=["--lag", "0.02", "--max-accel", "50", *ramp]):
         link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=22, watchdog_s=0.1)

@@ -240,3 +240,22 @@ def test_dynamics_slow_down_at_the_deceleration_limit():
     for _ in range(20):  # 0.2 s toward 0 at 3 m/s^2
         s = dynamics.step(s, 0.0, 0.0, DT, lim)
     assert s.v_m_s == pytest.approx(0.4)
+
+
+def test_a_px4_rovers_yaw_setpoint_slews_at_ro_yaw_rate_lim_and_drops_at_once():
+    """RoverControl::attitudeControl: the setpoint its yaw controller acts on moves toward a
+    new bearing at RO_YAW_RATE_LIM (so a sudden 0.5 rad lead builds the turn over time) and
+    is the bearing itself as soon as that is nearer the heading (a smaller turn at once)."""
+    ap = Autopilot(fl.flavour("px4-rover"), {"RO_YAW_RATE_LIM": 90.0, "RO_YAW_P": 5.0},
+                   home_alt_m=HOME_AMSL)
+    ap.armed, ap.mode = True, "OFFBOARD"
+    ap.setpoint(1.0, 0.0, 0.0, 0.0)  # straight along the heading 0
+    assert ap.tick(0.0, 0.0, dt=DT).w == 0.0
+    ap.setpoint(1.0, 0.0, 0.0, 0.5)  # a lead of 0.5 rad: 2.5 rad/s at RO_YAW_P 5 unslewed
+    c = ap.tick(0.0, 0.0, dt=DT)
+    assert c.w == pytest.approx(5.0 * math.radians(90.0) * DT)  # one step of 90 deg/s
+    for _ in range(40):
+        c = ap.tick(0.0, 0.0, dt=DT)
+    assert c.w == pytest.approx(2.5)  # reached the bearing (heading held still here)
+    ap.setpoint(1.0, 0.0, 0.0, 0.1)  # nearer the heading: taken at once
+    assert ap.tick(0.0, 0.0, dt=DT).w == pytest.approx(0.5)
