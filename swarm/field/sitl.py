@@ -43,6 +43,7 @@ from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config
 from swarm.scenario import build
 from swarm.sim.result import Checks, SimResult, Trajectory, funnel_margin
 from swarm.vehicle import flavours as fl
+from swarm.vehicle import param_file
 
 STOP_TIMEOUT_S = 5.0
 LOG_RATE_HZ = 50.0
@@ -304,9 +305,13 @@ def _bundle_specs(opt: SitlOptions, n: int, sc: Scenario) -> _Specs:
         port = url.rsplit(":", 1)[1]
         signed = "SWARM_SIGNING_KEY" in e
         key = ["--signing-key", str(b / "mavlink.key")] if signed else []
+        # the vehicle carries its bundle's parameter file, as one set up from it does
+        pfile = param_file.bundle_file(b)
+        params = ([x for k, v in param_file.load(pfile).items()
+                   for x in ("--param", f"{k}={v:.10g}")] if pfile is not None
+                  else tuned_params(e["SWARM_FLAVOUR"], sc))
         mocks.append(["--sysid", e["SWARM_SYSID"], "--autopilot", e["SWARM_FLAVOUR"],
-                      "--mavlink", f"udpout:127.0.0.1:{port}", *key,
-                      *tuned_params(e["SWARM_FLAVOUR"], sc)])
+                      "--mavlink", f"udpout:127.0.0.1:{port}", *key, *params])
         agents.append(["--vehicle", url, "--sysid", e["SWARM_SYSID"], "--backend",
                        e["SWARM_BACKEND"], "--zenoh", str(b / "zenoh.json5"), *key])
     used = {int(read_env(by_agent[i] / "agent.env")["SWARM_VEHICLE"].rsplit(":", 1)[1])

@@ -311,6 +311,7 @@ def test_secured_mixed_fleet_60s_converges(tmp_path):
     scenario's preset), the target a tracker mock read over MAVLink. They drive off together at
     the start time and enclose it within 0.3 m on ground truth, inside the fence; at the end
     each stops and disarms; every agent's recorded inputs replay to its setpoints bit for bit.
+    Each mock boots with its bundle's autopilot parameter file, as a vehicle set up from it.
     (One run for the secured and the mixed claims: each 60 s run costs CI 80 s.)"""
     b = tmp_path / "bundles"
     r = subprocess.run([sys.executable, "-m", "swarm", "deploy", "render",
@@ -343,6 +344,12 @@ def test_secured_mixed_fleet_60s_converges(tmp_path):
     # every agent ran until the end, then stopped and disarmed on the end command
     assert all("running" in ph and "stopped" in ph for ph in s["phases"].values()), s["phases"]
     assert s["end"]["all_disarmed_on_ground"], s["end"]
+    # each mock carried its bundle's parameter file: no agent found its autopilot short of
+    # the scenario's [vehicle] (a bare PX4 SIH rover drives 1.8 m/s, an ArduPilot one brakes
+    # at 1 m/s^2) nor unset up
+    for i in range(1, 6):
+        log = (out / "logs" / f"agent_{i}.log").read_text()
+        assert "less than vehicle." not in log and "will not drive" not in log, log
     _replays_exactly(out, tmp_path)
 
 
