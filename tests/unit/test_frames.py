@@ -138,3 +138,9 @@ def test_rover_velocity_leads_the_heading_by_w_over_k_and_turns_on_the_spot():
     assert math.hypot(n, e) == pytest.approx(frames.BEARING_SPEED_M_S)
     assert math.atan2(n, e) == pytest.approx(math.pi / 2 - 0.5)
     assert frames.rover_velocity_ned(0.0, 0.0, 1.0, 2.0) == (0.0, 0.0)
+    # the heading sample carried forward: 40 ms at 1 rad/s is 0.04 rad more lead; an age
+    # beyond HEADING_LEAD_MAX_S (a stale sample) is carried no further than that
+    n, e = frames.rover_velocity_ned(2.0, 0.5, 0.0, 5.0, 1.0, 0.04)
+    assert math.atan2(n, e) == pytest.approx(0.04 + 0.1)  # ENU bearing from east
+    n, e = frames.rover_velocity_ned(2.0, 0.0, 0.0, 5.0, -1.0, 3.0)
+    assert math.atan2(n, e) == pytest.approx(-frames.HEADING_LEAD_MAX_S)
