@@ -484,8 +484,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="scenarios per task (default: 1 exact, 100 deployed)")
     bt.add_argument("--vehicle", default="exact",
                     help="deployed mode: how the simulated vehicles respond: exact (the paper's "
-                         "unicycle) or mock (as mock_vehicle: 0.1 s lag, braking at max_accel, "
-                         "turning up to max_turn_accel_deg)")
+                         "unicycle), mock (as mock_vehicle: 0.1 s lag, braking at max_accel, "
+                         "turning up to max_turn_accel_deg) or px4-rover (the mock's PX4 rover: "
+                         "the turn sent as a bearing, its yaw setpoint slewed at max_turn_rate)")
     bt.set_defaults(func=_cmd_batch)
 
     ag = sub.add_parser("agent", help="the onboard agent of one vehicle")

@@ -44,12 +44,18 @@ class Response:
     delay_periods: int = 0
     own_age_periods: int = 0
     accel_limited: bool = False
+    # > 0: a PX4 rover's steering (docs/vehicle.md): the turn is sent as a bearing led by
+    # w / bearing_gain (RO_YAW_P, 1/s) from the heading at the send; its yaw setpoint slews to
+    # it at the scenario's max_turn_rate (RO_YAW_RATE_LIM as the scenario's mocks carry) and
+    # its yaw controller asks bearing_gain x (slewed setpoint - heading), within that rate
+    bearing_gain: float = 0.0
 
 
-# the vehicle responses a campaign can run with: the paper's exact unicycle, or the mock
+# the vehicle responses a campaign can run with: the paper's exact unicycle, the mock
 # vehicle's (mock_vehicle --lag default 0.1 s, braking at the scenario's max_accel, turning
-# up to its max_turn_accel_deg)
-VEHICLES = {"exact": Response(), "mock": Response(lag_s=0.1, accel_limited=True)}
+# up to its max_turn_accel_deg), and the mock's PX4 rover (the SIH airframe's RO_YAW_P 5)
+VEHICLES = {"exact": Response(), "mock": Response(lag_s=0.1, accel_limited=True),
+            "px4-rover": Response(lag_s=0.1, accel_limited=True, bearing_gain=5.0)}
 
 
 @dataclass
@@ -171,17 +177,39 @@ def _publish(lay: _Layout, p, theta, v, p0, noise_p, noise_v, rng) -> tuple:
     return z, lay.track_src < A
 
 
+@dataclass
+class Bearing:
+    """A PX4 rover's steering state over one period (Response.bearing_gain): the bearing it
+    was sent (K,) rad, its slewed yaw setpoint (K,) rad (carried from period to period), the
+    gain (1/s) and the slew rate = turn-rate limit (K,) rad/s."""
+
+    target: np.ndarray
+    slewed: np.ndarray
+    gain: float
+    rate: np.ndarray
+
+    def turn_rate(self, theta: np.ndarray, h: float) -> np.ndarray:
+        """The yaw-rate setpoint after h s at headings theta (RoverControl::attitudeControl:
+        the setpoint slews toward the bearing, or is the bearing when that is nearer)."""
+        adj = self.slewed + np.clip(wrap_angle(self.target - self.slewed), -self.rate * h,
+                                    self.rate * h)
+        nearer = np.abs(wrap_angle(adj - theta)) > np.abs(wrap_angle(self.target - theta))
+        self.slewed = np.where(nearer, self.target, adj)
+        return np.clip(self.gain * wrap_angle(self.slewed - theta), -self.rate, self.rate)
+
+
 def _respond(p: np.ndarray, theta: np.ndarray, va: np.ndarray, wa: np.ndarray,
              v: np.ndarray, w: np.ndarray, tau: np.ndarray, lag_s: float,
-             amax: np.ndarray | None = None,
-             wacc: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+             amax: np.ndarray | None = None, wacc: np.ndarray | None = None,
+             bearing: Bearing | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                       np.ndarray]:
     """Poses (S, K, 2), headings (S, K) at the substep times tau of a period commanded (v, w)
     from actual speed and turn rate (va, wa), which follow with the first-order lag (the speed
-    by at most amax (K,) m/s^2, the turn rate by at most wacc (K,) rad/s^2, where given);
-    returns them with the actual (va, wa) at the period's end. Exact arcs when lag_s is 0 and
-    amax and wacc are None."""
-    if lag_s <= 0.0 and amax is None and wacc is None:
+    by at most amax (K,) m/s^2, the turn rate by at most wacc (K,) rad/s^2, where given; the
+    turn rate toward a PX4 rover's yaw controller's instead of w, with a bearing); returns
+    them with the actual (va, wa) at the period's end. Exact arcs when lag_s is 0 and amax,
+    wacc and bearing are None."""
+    if lag_s <= 0.0 and amax is None and wacc is None and bearing is None:
         ps, ths = arc(p, theta, v, w, tau)
         return ps, ths, v, w
     ps, ths = np.empty((tau.size, *p.shape)), np.empty((tau.size, theta.size))
@@ -192,6 +220,8 @@ def _respond(p: np.ndarray, theta: np.ndarray, va: np.ndarray, wa: np.ndarray,
         dv = a * (v - va)
         if amax is not None:
             dv = np.clip(dv, -amax * h, amax * h)
+        if bearing is not None:
+            w = bearing.turn_rate(theta, h)
         dw = a * (w - wa)
         if wacc is not None:
             dw = np.clip(dw, -wacc * h, wacc * h)
@@ -227,6 +257,10 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
     rng = np.random.default_rng(seed)
     p = np.concatenate([m.p_init for m in models])
     theta = np.concatenate([m.theta_init for m in models])
+    steer = None
+    if response.bearing_gain > 0.0:
+        wmax = np.array([m.scenario.vehicle.max_turn_rate_rad_s for m in models])[lay.agent_scn]
+        steer = Bearing(theta.copy(), theta.copy(), response.bearing_gain, wmax)
     v = np.zeros(A)
     va, wa = np.zeros(A), np.zeros(A)  # the vehicles' actual speed and turn rate
     late = deque([(np.zeros(A), np.zeros(A))] * response.delay_periods)
@@ -260,8 +294,12 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
         if k == 0:
             log.sample(0.0, p, theta, v, w, out.e_theta, out.status)
         late.append((v, w))
-        ps, ths, va, wa = _respond(p, theta, va, wa, *late.popleft(), tau, response.lag_s,
-                                   *((amax, wacc) if response.accel_limited else (None, None)))
+        vc, wc = late.popleft()
+        if steer is not None:  # sent as a bearing led from the heading of now (the link's)
+            steer.target = theta + wc / response.bearing_gain
+        ps, ths, va, wa = _respond(p, theta, va, wa, vc, wc, tau, response.lag_s,
+                                   *((amax, wacc) if response.accel_limited else (None, None)),
+                                   steer)
         # every substep is checked
         sub_t = t + tau
         Vs = np.concatenate([ps, np.stack([targets.position(x) for x in sub_t])], axis=1)

@@ -64,3 +64,23 @@ def test_the_mock_response_is_the_mock_vehicles():
     assert mock.lag_s == Limits().lag_s == mock_parser().get_default("lag")
     from swarm.config import VehicleConfig  # the mock's own turn ramp is the scenario default
     assert Limits().max_turn_accel_rad_s2 == VehicleConfig().max_turn_accel_rad_s2
+
+
+def test_a_px4_rovers_bearing_builds_its_turn_at_the_slew_and_drops_at_once():
+    """Response.bearing_gain (docs/vehicle.md, PX4 rovers): the yaw setpoint slews to the bearing
+    at the turn-rate limit, the yaw controller asks gain x (setpoint - heading) within it, and a
+    bearing nearer the heading is taken at once."""
+    from swarm.sim.deployed import VEHICLES, Bearing
+
+    b = Bearing(np.array([0.5]), np.array([0.0]), 5.0, np.array([1.0]))
+    assert b.turn_rate(np.zeros(1), 0.1)[0] == pytest.approx(0.5)  # 0.1 rad slewed x 5
+    assert b.turn_rate(np.zeros(1), 10.0)[0] == pytest.approx(1.0)  # at the bearing: capped
+    b = Bearing(np.array([0.1]), np.array([0.4]), 5.0, np.array([1.0]))
+    assert b.turn_rate(np.zeros(1), 0.1)[0] == pytest.approx(0.5)  # nearer: at once
+    # a full-scale turn from straight: w_max (1 - exp(-gain t)), here through the mock's lag
+    b = Bearing(np.array([0.0]), np.array([0.0]), 5.0, np.array([1.0]))
+    b.target = np.array([1.0 / 5.0])  # what the link sends for w = 1 rad/s
+    _, _, _, wa = _respond(np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.zeros(1),
+                           np.zeros(1), np.array([1.0]), TAU[:40], 0.0, None, None, b)
+    assert wa[0] == pytest.approx(1.0 - np.exp(-5.0 * 0.2), abs=0.02)  # at 0.2 s
+    assert VEHICLES["px4-rover"].bearing_gain == 5.0  # the SIH airframe's RO_YAW_P
