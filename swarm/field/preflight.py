@@ -415,15 +415,23 @@ def _autopilot(env: dict[str, str], sysid: int, flavour: str, sc: Scenario,
 
 
 def _apply_params(link, params: dict[str, float]) -> Row:
-    """Write each parameter in the autopilot's own encoding and read it back (set_param)."""
+    """Write each parameter that differs in the autopilot's own encoding and read it back
+    (set_param); one already at its value is left alone (every write is a flash write)."""
+    try:
+        now = link.read_params(list(params))
+    except LinkError:
+        now = {}
+    todo = {k: v for k, v in params.items()
+            if k not in now or abs(now[k] - v) > 1e-6 * max(1.0, abs(v))}
     failed = []
-    for name, value in params.items():
+    for name, value in todo.items():
         try:
             link.set_param(name, value)
         except LinkError as exc:
             failed.append(str(exc))
-    return Row("parameters applied", "; ".join(failed) or f"{len(params)} written, read back",
-               f"the bundle's {len(params)}", not failed)
+    done = f"{len(todo)} written, read back; {len(params) - len(todo)} already set"
+    return Row("parameters applied", "; ".join(failed) or done, f"the bundle's {len(params)}",
+               not failed)
 
 
 def _listen(zenoh_cfg: Path, name: str, nbrs: list[int], wait_s: float) -> _Heard:

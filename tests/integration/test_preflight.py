@@ -84,7 +84,9 @@ def test_good_setup_is_go(bundles):
                 "geofence install", "geofence on the vehicle", "param GF_ACTION",
                 "drive setup", "turning", "turn ramp"):
         assert row in r.stdout
-    assert re.search(r"parameters applied +10 written, read back", r.stdout), r.stdout
+    # the failsafes and RO_ACCEL_LIM 3 were the vehicle's already: only 5 limits were written
+    assert re.search(r"parameters applied +5 written, read back; 5 already set", r.stdout), \
+        r.stdout
     assert re.search(r"braking +3 m/s\^2 \(RO_ACCEL_LIM 3, RO_DECEL_LIM 3\) +>= "
                      r"vehicle\.max_accel 3 m/s\^2 +ok", r.stdout), r.stdout
     assert re.search(r"speed limit +3\.00 m/s", r.stdout), r.stdout
