@@ -66,8 +66,13 @@ def test_a_campaign_runs_with_the_mock_vehicles_response_and_keeps_it_on_resume(
     (out / campaign.RESULTS).write_text("".join(json.dumps(r) + "\n" for r in exact))
     with pytest.raises(ConfigError, match="was run with --vehicle exact"):
         campaign.run(folder, "deployed", out, jobs=1, vehicle="mock")
-    with pytest.raises(ConfigError, match="one of exact, mock"):
+    with pytest.raises(ConfigError, match="one of exact, mock, px4-rover"):
         campaign.run(folder, "deployed", out, jobs=1, vehicle="truck")
+    # the PX4 rover's steering (a bearing, its yaw setpoint slewed) is a response of its own
+    px4 = campaign.run_chunk("deployed", chunk, "px4-rover")
+    assert [r["vehicle"] for r in px4] == ["px4-rover"] * 2
+    assert all(a["final_max_abs_distance_error_m"] != b["final_max_abs_distance_error_m"]
+               for a, b in zip(mock, px4))
 
 
 def test_a_campaign_with_a_collision_does_not_pass(tmp_path, capsys):
