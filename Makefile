@@ -9,6 +9,7 @@ $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/python -m swarm.sim.exact_kernel  # compile the exact simulator once (~20 s)
 	touch $@
 
 .PHONY: setup run test bench

@@ -34,6 +34,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from swarm.config import load_scenario
     from swarm.scenario import build
     from swarm.sim import exact as sim
+    from swarm.sim import exact_kernel
     from swarm.sim import summary as results
 
     model = build(load_scenario(args.config))
@@ -43,14 +44,18 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         from swarm import check
 
         # the published law cannot start outside its assumptions (a heading error beyond the
-        # bound is a singular barrier: LSODA ground on it for minutes instead of failing)
+        # bound is a singular barrier: the integrator grinds on it instead of failing)
         cannot = [r for r in check.run_checks(model, "exact").reasons
                   if "(Assumption" in r or "(Theorem 1)" in r]
         if cannot:
             raise ConfigError(args.config, "outside the published law's assumptions: "
                               + "; ".join(cannot) + "; --mode deployed runs the deployed "
                               "controller from here")
-        res = sim.simulate_exact(model, args.duration)
+        integrator = sim.resolve_integrator(args.integrator or model.scenario.sim.integrator)
+        if integrator == "dop853" and exact_kernel.needs_build():
+            print(f"swarm: compiling the exact simulator once (about 20 s) into "
+                  f"{exact_kernel.cache_dir()}", file=sys.stderr)
+        res = sim.simulate_exact(model, args.duration, integrator)
     else:
         from swarm.sim import deployed as deployed_sim
 
@@ -710,7 +715,10 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim", help="simulate a scenario (exact law or deployed controller)")
     s.add_argument("config", help="the scenario file (TOML, e.g. configs/paper-field.toml)")
     s.add_argument("--mode", choices=("exact", "deployed"), default="exact",
-                   help="exact: the paper's law (LSODA); deployed: every agent's onboard core")
+                   help="exact: the paper's law; deployed: every agent's onboard core")
+    s.add_argument("--integrator", choices=("auto", "dop853", "lsoda"), default=None,
+                   help="exact mode: dop853 (compiled with numba), lsoda (scipy, on the numpy "
+                        "law), auto: dop853 where numba is installed (default: sim.integrator)")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--duration", type=float, default=None, help="seconds (default: sim.duration)")
     s.add_argument("--plots", action="store_true", help="also write the paper's figures as PNG")

@@ -76,6 +76,12 @@ class _Table:
             raise ConfigError(self.key(name), f"expected a non-empty string, got {v!r}")
         return v
 
+    def choice(self, name: str, options: tuple[str, ...], default: Any = ...) -> str:
+        v = self.raw(name, default)
+        if v not in options:
+            raise ConfigError(self.key(name), f"expected one of {', '.join(options)}, got {v!r}")
+        return v
+
     def boolean(self, name: str, default: Any = ...) -> bool:
         v = self.raw(name, default)
         if not isinstance(v, bool):
@@ -268,8 +274,11 @@ class FenceConfig:
 class SimConfig:
     duration_s: float = 50.0
     log_rate_hz: float = 100.0
-    rtol: float = 1e-7
-    atol: float = 1e-9  # metres; the heading tolerance is sim.HEADING_ATOL_RAD
+    # exact mode: 1e-9 puts the final positions within 6e-8 m of the converged solution (1e-7:
+    # 4e-6 m, the formation's free rotation about the target sums the local errors); docs/law.md
+    rtol: float = 1e-9
+    atol: float = 1e-11  # metres; the heading tolerance is sim.HEADING_ATOL_RAD
+    integrator: str = "auto"  # exact mode: auto, dop853 (compiled, the fast extra) or lsoda
 
 
 @dataclass(frozen=True)
@@ -331,7 +340,8 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     sim = SimConfig(s.number("duration", _S.duration_s, positive=True),
                     s.number("log_rate_hz", _S.log_rate_hz, positive=True),
                     s.number("rtol", _S.rtol, positive=True),
-                    s.number("atol", _S.atol, positive=True))
+                    s.number("atol", _S.atol, positive=True),
+                    s.choice("integrator", ("auto", "dop853", "lsoda"), _S.integrator))
     s.done()
     sensing = _sensing(top.table("sensing", required=False))
     network = _network(top.table("network", required=False))

@@ -14,11 +14,17 @@ import numpy as np
 STRAIGHT_W = 1e-9  # rad/s: below this turn rate an arc is a straight line
 
 
+def wrap_pi(a):
+    """Pointwise wrap of float or float-array angles (rad) into (-pi, pi]: arithmetic only, so
+    that numba compiles it on floats (``swarm.sim.exact_kernel``)."""
+    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    # mod maps +pi to -pi; the convention here is (-pi, pi]
+    return w + 2.0 * np.pi * (w <= -np.pi)
+
+
 def wrap_angle(a):
     """Wrap angles (rad) into (-pi, pi]; floats in, float out; arrays in, arrays out."""
-    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
-    # mod maps +pi to -pi; the convention here is (-pi, pi]
-    w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
+    w = wrap_pi(np.asarray(a, dtype=float))
     return float(w) if np.ndim(w) == 0 else w
 
 

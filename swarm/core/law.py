@@ -15,6 +15,11 @@ The same functions serve every use:
 
 Symbols follow the paper: eta = d^2 - d*^2, xi = eta / beta, sigma(xi), zeta = sigma'(xi)/beta,
 u_i (virtual input), theta_id, e_theta, v_i, w_i.
+
+Each equation is written once, as a *pointwise* function of floats or same-shape arrays
+(arithmetic and numpy ufuncs only, masks as 0/1 factors rather than ``np.where``): the array
+functions below call them on whole edge and agent arrays, and ``swarm.sim.exact_kernel``
+compiles the very same functions with numba for the exact simulator's scalar loop.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from functools import cached_property
 
 import numpy as np
 
-from swarm.core.geometry import wrap_angle
+from swarm.core.geometry import wrap_pi
 
 _EPS_U = 1e-12  # |u| below this: theta_id = 0 and theta_id_dot = 0 (the paper's u_i = 0 case)
 
@@ -164,18 +169,43 @@ class EdgeState:
     in_domain: np.ndarray  # bool (M,): -xi_under < xi < xi_over
 
 
+def transformed_errors(px, py, d_star, xu, xo, beta):
+    """Pointwise, per edge from p_a - p_b = (px, py) m and beta(t):
+    (d^2, eta, xi, sigma, sigma', sigma'', zeta) of eqs. 11-13 and 28."""
+    d2 = px**2 + py**2
+    eta = d2 - d_star**2  # eq. 11
+    xi = eta / beta
+    s1 = dsigma_dxi(xi, xu, xo)
+    return d2, eta, xi, sigma_of_xi(xi, xu, xo), s1, d2sigma_dxi2(xi, xu, xo), s1 / beta
+
+
+def input_gain(k, zeta, sigma):
+    """Pointwise k_ij zeta_ij sigma_ij: the weight of (p_i - p_j) in u_i (eq. 20)."""
+    return k * zeta * sigma
+
+
+def input_gain_rate(px, py, vx, vy, xi, sigma, s1, s2, zeta, beta, beta_dot, k):
+    """Pointwise d/dt (k zeta sigma), from p_ab = (px, py) and its rate v_ab = (vx, vy).
+
+    eta_dot = 2 p_ab . v_ab, xi_dot = (eta_dot - beta_dot xi) / beta, sigma_dot = s1 xi_dot,
+    zeta_dot = (s2 xi_dot - s1 beta_dot / beta) / beta (eq. 28).
+    """
+    eta_dot = 2.0 * (px * vx + py * vy)
+    xi_dot = (eta_dot - beta_dot * xi) / beta
+    sigma_dot = s1 * xi_dot
+    zeta_dot = (s2 * xi_dot - s1 * beta_dot / beta) / beta
+    return k * (zeta_dot * sigma + zeta * sigma_dot)
+
+
 def edge_state(P: np.ndarray, p: EdgeParams, t: float) -> EdgeState:
     """Transformed errors of every edge for vertex positions P (V, 2) at performance time t (s)."""
     p_ab = P[p.a] - P[p.b]
-    d2 = p_ab[:, 0] ** 2 + p_ab[:, 1] ** 2
-    eta = d2 - p.d_star**2  # eq. 11
     beta, beta_dot = performance(t, p.beta0, p.beta_inf, p.gamma)
-    xi = eta / beta
     xu, xo = p.xi_under, p.xi_over
+    d2, eta, xi, sigma, s1, s2, zeta = transformed_errors(p_ab[:, 0], p_ab[:, 1], p.d_star, xu,
+                                                          xo, beta)
     inside = (xi > -xu) & (xi < xo)
-    s1 = dsigma_dxi(xi, xu, xo)
-    return EdgeState(p_ab, np.sqrt(d2), eta, xi, sigma_of_xi(xi, xu, xo), s1,
-                     d2sigma_dxi2(xi, xu, xo), s1 / beta, beta, beta_dot, inside)
+    return EdgeState(p_ab, np.sqrt(d2), eta, xi, sigma, s1, s2, zeta, beta, beta_dot, inside)
 
 
 def _scatter(values: np.ndarray, p: EdgeParams, n_vertices: int,
@@ -189,7 +219,7 @@ def _scatter(values: np.ndarray, p: EdgeParams, n_vertices: int,
 def virtual_input(st: EdgeState, p: EdgeParams, n_vertices: int, agents: np.ndarray,
                   v0: np.ndarray) -> np.ndarray:
     """u_i = v0 - sum_j k_ij zeta_ij sigma_ij (p_i - p_j) (eq. 20), (n, 2) m/s."""
-    f = (p.k * st.zeta * st.sigma)[:, None] * st.p_ab
+    f = input_gain(p.k, st.zeta, st.sigma)[:, None] * st.p_ab
     return v0 - _scatter(f, p, n_vertices, agents)
 
 
@@ -197,18 +227,13 @@ def virtual_input_rate(st: EdgeState, p: EdgeParams, Pdot: np.ndarray, agents: n
                        a0: np.ndarray) -> np.ndarray:
     """du_i/dt, analytic (n, 2) m/s^2, from vertex velocities Pdot (V, 2) and target accel a0.
 
-    Chain rule: d/dt [k zeta sigma p_ab] = k (zeta_dot sigma + zeta sigma_dot) p_ab
-    + k zeta sigma (pdot_a - pdot_b), with eta_dot = 2 p_ab . (pdot_a - pdot_b),
-    xi_dot = (eta_dot - beta_dot xi) / beta, sigma_dot = s1 xi_dot,
-    zeta_dot = (s2 xi_dot - s1 beta_dot / beta) / beta (eq. 28).
+    Chain rule: d/dt [k zeta sigma p_ab] = d/dt (k zeta sigma) p_ab + k zeta sigma (pdot_a - pdot_b)
+    (``input_gain_rate``).
     """
     v_ab = Pdot[p.a] - Pdot[p.b]
-    eta_dot = 2.0 * (st.p_ab[:, 0] * v_ab[:, 0] + st.p_ab[:, 1] * v_ab[:, 1])
-    xi_dot = (eta_dot - st.beta_dot * st.xi) / st.beta
-    sigma_dot = st.s1 * xi_dot
-    zeta_dot = (st.s2 * xi_dot - st.s1 * st.beta_dot / st.beta) / st.beta
-    c1 = p.k * (zeta_dot * st.sigma + st.zeta * sigma_dot)
-    c2 = p.k * st.zeta * st.sigma
+    c1 = input_gain_rate(st.p_ab[:, 0], st.p_ab[:, 1], v_ab[:, 0], v_ab[:, 1], st.xi, st.sigma,
+                         st.s1, st.s2, st.zeta, st.beta, st.beta_dot, p.k)
+    c2 = input_gain(p.k, st.zeta, st.sigma)
     fdot = c1[:, None] * st.p_ab + c2[:, None] * v_ab
     return a0 - _scatter(fdot, p, Pdot.shape[0], agents)
 
@@ -216,17 +241,31 @@ def virtual_input_rate(st: EdgeState, p: EdgeParams, Pdot: np.ndarray, agents: n
 # ---------------------------------------------------------------- Section IV-C: v_i and w_i
 
 
+def heading_demand(ux, uy):
+    """Pointwise theta_id = atan2(u_y, u_x), 0 where |u| < 1e-12 (eq. 21), rad."""
+    return np.arctan2(uy, ux) * (np.hypot(ux, uy) >= _EPS_U)
+
+
+def heading_demand_rate(ux, uy, dux, duy):
+    """Pointwise theta_id_dot = (u_x du_y - u_y du_x) / |u|^2, 0 where u = 0, rad/s."""
+    n2 = ux**2 + uy**2
+    small = n2 < _EPS_U**2
+    return (ux * duy - uy * dux) / (n2 + small * (1.0 - n2)) * (1.0 - small)
+
+
+def forward_speed(ux, uy, e):
+    """Pointwise v_i = |u_i| / cos(e_theta) (eq. 23), m/s."""
+    return np.hypot(ux, uy) / np.cos(e)
+
+
 def desired_heading(u: np.ndarray) -> np.ndarray:
     """theta_id = atan2(u_y, u_x), 0 where u = 0 (eq. 21), (n,) rad."""
-    small = np.hypot(u[:, 0], u[:, 1]) < _EPS_U
-    return np.where(small, 0.0, np.arctan2(u[:, 1], u[:, 0]))
+    return heading_demand(u[:, 0], u[:, 1])
 
 
 def desired_heading_rate(u: np.ndarray, du: np.ndarray) -> np.ndarray:
     """theta_id_dot = (u_x du_y - u_y du_x) / |u|^2, 0 where u = 0, (n,) rad/s."""
-    n2 = u[:, 0] ** 2 + u[:, 1] ** 2
-    safe = np.where(n2 < _EPS_U**2, 1.0, n2)
-    return np.where(n2 < _EPS_U**2, 0.0, (u[:, 0] * du[:, 1] - u[:, 1] * du[:, 0]) / safe)
+    return heading_demand_rate(u[:, 0], u[:, 1], du[:, 0], du[:, 1])
 
 
 def sigma_heading(e: np.ndarray, e_bar: np.ndarray) -> np.ndarray:
@@ -235,16 +274,21 @@ def sigma_heading(e: np.ndarray, e_bar: np.ndarray) -> np.ndarray:
     return eb2 * e / (eb2 - e * e)
 
 
-def angular_velocity(e: np.ndarray, theta_id_dot: np.ndarray, h: HeadingParams) -> np.ndarray:
-    """w_i (eq. 26), rad/s.
+def turn_rate(e, theta_id_dot, e_bar, kh1, kh2):
+    """Pointwise w_i (eq. 26), rad/s.
 
     w = -k_h1 e_bar^2 sigma_e - k_h2 ((e_bar^2 - e^2) / e_bar^2)^2 sign(sigma_e) |sigma_e|^(1/2)
     + theta_id_dot.
     """
-    eb2 = h.e_bar * h.e_bar
-    s = sigma_heading(e, h.e_bar)
+    eb2 = e_bar * e_bar
+    s = sigma_heading(e, e_bar)
     shrink = ((eb2 - e * e) / eb2) ** 2
-    return -h.kh1 * eb2 * s - h.kh2 * shrink * np.sign(s) * np.sqrt(np.abs(s)) + theta_id_dot
+    return -kh1 * eb2 * s - kh2 * shrink * np.sign(s) * np.sqrt(np.abs(s)) + theta_id_dot
+
+
+def angular_velocity(e: np.ndarray, theta_id_dot: np.ndarray, h: HeadingParams) -> np.ndarray:
+    """w_i (eq. 26) for headings errors e (n,) with the agents' constants h, rad/s."""
+    return turn_rate(e, theta_id_dot, h.e_bar, h.kh1, h.kh2)
 
 
 def fixed_time_bound(kh1: float, kh2: float) -> float:
@@ -283,8 +327,8 @@ def evaluate(P: np.ndarray, Pdot: np.ndarray, theta: np.ndarray, agents: np.ndar
     st = edge_state(P, p, t)
     u = virtual_input(st, p, P.shape[0], agents, v0)
     theta_id = desired_heading(u)
-    e = wrap_angle(theta - theta_id)
-    v = np.hypot(u[:, 0], u[:, 1]) / np.cos(e)  # eq. 23
+    e = wrap_pi(theta - theta_id)
+    v = forward_speed(u[:, 0], u[:, 1], e)
     pdot = np.empty((theta.size, 2))
     pdot[:, 0] = v * np.cos(theta)
     pdot[:, 1] = v * np.sin(theta)

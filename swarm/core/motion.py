@@ -8,6 +8,16 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def axis_state(t: float, p_init: float, offset: float, amp: float, w: float,
+               ph: float) -> tuple[float, float, float]:
+    """(p0, v0, a0) of one axis at time t (s), floats only (numba compiles it for the exact
+    simulator, ``swarm.sim.exact_kernel``): v0 = offset + amp cos(w t + ph)."""
+    arg = w * t + ph
+    c, s = math.cos(arg), math.sin(arg)
+    osc = amp * math.cos(ph) * t if w == 0.0 else amp / w * (s - math.sin(ph))
+    return p_init + offset * t + osc, offset + amp * c, -amp * w * s
+
+
 @dataclass(frozen=True)
 class TargetMotion:
     """Closed-form target trajectory; arrays are (2,) per axis, SI units, planar ENU."""
@@ -43,13 +53,9 @@ class TargetMotion:
         v = np.empty(2)
         a = np.empty(2)
         for k in range(2):
-            amp, w, ph = float(self.amplitude[k]), float(self.omega[k]), float(self.phase[k])
-            arg = w * t + ph
-            c, s = math.cos(arg), math.sin(arg)
-            osc = amp * math.cos(ph) * t if w == 0.0 else amp / w * (s - math.sin(ph))
-            p[k] = self.p_init[k] + self.offset[k] * t + osc
-            v[k] = self.offset[k] + amp * c
-            a[k] = -amp * w * s
+            p[k], v[k], a[k] = axis_state(t, float(self.p_init[k]), float(self.offset[k]),
+                                          float(self.amplitude[k]), float(self.omega[k]),
+                                          float(self.phase[k]))
         return p, v, a
 
     def max_speed(self) -> float:

@@ -1,18 +1,22 @@
-"""The exact simulator: the paper's continuous closed loop integrated with LSODA.
+"""The exact simulator: the paper's continuous closed loop, integrated to tight tolerances.
 
 Unicycles plus the closed-form target; every edge is checked against its hard limits and the
 funnel at every integration step; logged at ``log_rate_hz``; returns a ``SimResult``. The law is
-``swarm.core.law``; nothing here re-implements an equation.
+``swarm.core.law``; nothing here re-implements an equation. Two integrators (``[sim]
+integrator``): ``dop853``, SciPy's DOP853 algorithm compiled with numba around the law's own
+pointwise equations (``swarm.sim.exact_kernel``, needs the ``fast`` extra), and ``lsoda``,
+SciPy's LSODA on the numpy law; ``auto`` (the default) takes dop853 when numba is installed.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.integrate import LSODA
 
 from swarm.core import law
 from swarm.core.geometry import edge_lengths, wrap_angle
+from swarm.errors import ConfigError
 from swarm.scenario import ScenarioModel
+from swarm.sim import exact_kernel
 from swarm.sim.result import Checks, SimResult, Trajectory, funnel_margin
 
 # heading tolerance of the exact integrator (rad): the fixed-time term |sigma_e|^(1/2) is not
@@ -83,16 +87,81 @@ class _ExactClosedLoop:
         return ((F[1:] - F[0]) / h[:, None]).T
 
 
-def simulate_exact(model: ScenarioModel, duration: float | None = None) -> SimResult:
-    """Integrate the published closed loop (unicycles + target) with LSODA, checking each step."""
+def simulate_exact(model: ScenarioModel, duration: float | None = None,
+                   integrator: str | None = None) -> SimResult:
+    """Integrate the published closed loop (unicycles + target), checking each step.
+
+    ``integrator`` overrides the scenario's ``[sim] integrator``: "auto", "dop853" or "lsoda".
+    """
     sc = model.scenario.sim
     duration = sc.duration_s if duration is None else duration
-    n = model.n
+    name = resolve_integrator(sc.integrator if integrator is None else integrator)
+    run = _run_dop853 if name == "dop853" else _run_lsoda
+    return run(model, duration)
+
+
+def resolve_integrator(name: str) -> str:
+    """The integrator that ``name`` ("auto", "dop853", "lsoda") runs here; a clear error for
+    dop853 without numba."""
+    if name == "auto":
+        return "dop853" if exact_kernel.available() else "lsoda"
+    if name == "dop853" and not exact_kernel.available():
+        raise ConfigError("sim.integrator", "dop853 is compiled with numba, which is not "
+                          "installed: pip install 'swarm-enclose[fast]', or integrator = "
+                          "\"lsoda\"")
+    if name not in ("dop853", "lsoda"):
+        raise ConfigError("sim.integrator", f"expected auto, dop853 or lsoda, got {name!r}")
+    return name
+
+
+def _tolerances(model: ScenarioModel) -> tuple[np.ndarray, np.ndarray]:
+    sc, n = model.scenario.sim, model.n
     y0 = np.concatenate([model.p_init.ravel(), model.theta_init])
     atol = np.concatenate([np.full(2 * n, sc.atol), np.full(n, HEADING_ATOL_RAD)])
+    return y0, atol
+
+
+def _log_times(model: ScenarioModel, duration: float) -> np.ndarray:
+    return np.arange(0.0, duration + 1e-9, 1.0 / model.scenario.sim.log_rate_hz)
+
+
+def _run_dop853(model: ScenarioModel, duration: float) -> SimResult:
+    """The compiled DOP853: every accepted step comes back, then all are checked at once."""
+    sc = model.scenario.sim
+    y0, atol = _tolerances(model)
+    log_t = _log_times(model, duration)
+    _, integrate = exact_kernel.kernels()
+    status, ts, ys, log_y, n_log, nfev = integrate(
+        0.0, y0, float(duration), float(sc.rtol), atol, log_t,
+        *exact_kernel.pack(model.edge_params, model.heading_params, model.target))
+    checks = Checks()
+    completed, message = True, ""
+    t_left = _check_states(model, checks, ts, ys)
+    if status == exact_kernel.LEFT_DOMAIN and t_left is None:
+        t_left = float(ts[-1])  # the kernel's own domain test, at the step it stopped on
+    if t_left is not None:
+        completed = False
+        message = f"the law left its domain at t = {t_left:.4f} s"
+        n_log = min(n_log, max(1, int(np.searchsorted(log_t, t_left, side="left"))))
+    elif status == exact_kernel.STEP_TOO_SMALL:
+        completed = False
+        message = f"integrator failed at t = {ts[-1]:.4f} s: the step size became too small"
+    traj = _exact_trajectory(model, log_t[:n_log], log_y[:n_log])
+    return SimResult("exact", model, traj, checks, completed, message,
+                     {"integrator": "DOP853", "integrator_steps": checks.steps - 1,
+                      "rhs_evaluations": int(nfev), "rtol": sc.rtol, "atol_m": sc.atol,
+                      "atol_heading_rad": HEADING_ATOL_RAD})
+
+
+def _run_lsoda(model: ScenarioModel, duration: float) -> SimResult:
+    """LSODA on the numpy law, steps checked in chunks as they come."""
+    from scipy.integrate import LSODA  # 0.4-0.7 s to import: only on this path
+
+    sc = model.scenario.sim
+    y0, atol = _tolerances(model)
     loop = _ExactClosedLoop(model)
     solver = LSODA(loop.rhs, 0.0, y0, duration, rtol=sc.rtol, atol=atol, jac=loop.jac)
-    log_t = np.arange(0.0, duration + 1e-9, 1.0 / sc.log_rate_hz)
+    log_t = _log_times(model, duration)
     log_y = np.empty((log_t.size, y0.size))
     log_y[0] = y0
     k_log = 1

@@ -26,7 +26,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from swarm.config import DEFAULT_DATUM  # noqa: E402
 from swarm.errors import LinkError  # noqa: E402
-from swarm.vehicle import fence_items, frames  # noqa: E402
+from swarm.vehicle import fence_items, frames, signing  # noqa: E402
 from swarm.vehicle import flavours as fl  # noqa: E402
 from swarm.vehicle.boot_clock import BootClock  # noqa: E402
 from swarm.vehicle.ports import STATUSTEXT_KEPT, VehicleState  # noqa: E402
@@ -71,6 +71,7 @@ class MavlinkHub:
                 from None
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
+            signing.share_between_threads(self.conn.mav)  # our reader and senders share it
         self._links: dict[int, MavlinkLink] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
