@@ -114,7 +114,8 @@ def resolve_integrator(name: str) -> str:
     return name
 
 
-def _tolerances(model: ScenarioModel) -> tuple[np.ndarray, np.ndarray]:
+def _start(model: ScenarioModel) -> tuple[np.ndarray, np.ndarray]:
+    """The initial state y0 = [p (2N) m, theta (N) rad] and its absolute tolerances."""
     sc, n = model.scenario.sim, model.n
     y0 = np.concatenate([model.p_init.ravel(), model.theta_init])
     atol = np.concatenate([np.full(2 * n, sc.atol), np.full(n, HEADING_ATOL_RAD)])
@@ -128,7 +129,7 @@ def _log_times(model: ScenarioModel, duration: float) -> np.ndarray:
 def _run_dop853(model: ScenarioModel, duration: float) -> SimResult:
     """The compiled DOP853: every accepted step comes back, then all are checked at once."""
     sc = model.scenario.sim
-    y0, atol = _tolerances(model)
+    y0, atol = _start(model)
     log_t = _log_times(model, duration)
     _, integrate = exact_kernel.kernels()
     status, ts, ys, log_y, n_log, nfev = integrate(
@@ -158,7 +159,7 @@ def _run_lsoda(model: ScenarioModel, duration: float) -> SimResult:
     from scipy.integrate import LSODA  # 0.4-0.7 s to import: only on this path
 
     sc = model.scenario.sim
-    y0, atol = _tolerances(model)
+    y0, atol = _start(model)
     loop = _ExactClosedLoop(model)
     solver = LSODA(loop.rhs, 0.0, y0, duration, rtol=sc.rtol, atol=atol, jac=loop.jac)
     log_t = _log_times(model, duration)

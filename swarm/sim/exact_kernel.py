@@ -52,9 +52,16 @@ _E5 = np.ascontiguousarray(tab.E5)
 _D = np.ascontiguousarray(tab.D)
 
 
+def _numba_installed() -> bool:
+    try:
+        return importlib.util.find_spec("numba") is not None
+    except ValueError:  # sys.modules["numba"] = None: imports of it are blocked
+        return False
+
+
 def available() -> bool:
     """True when the compiled exact path can run: built already, or numba is installed."""
-    return _built_file().exists() or importlib.util.find_spec("numba") is not None
+    return _built_file().exists() or _numba_installed()
 
 
 def needs_build() -> bool:
@@ -399,7 +406,7 @@ def kernels() -> tuple:
         return _compiled
     path = _built_file()
     if not path.exists():
-        if importlib.util.find_spec("numba") is None:
+        if not _numba_installed():
             raise RuntimeError("the compiled exact simulator needs numba: "
                                "pip install 'swarm-enclose[fast]'")
         log.info("compiling the exact simulator's kernel into %s (once, ~20 s)", path.parent)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import subprocess
 import sys
 
@@ -55,7 +56,7 @@ def test_integrate_follows_scipys_dop853_step_for_step(paper_model, kernels):
     """
     m = paper_model
     _, integrate = kernels
-    y0, atol = exact._tolerances(m)
+    y0, atol = exact._start(m)
     rtol, t_end = 1e-9, 0.3
     log_t = np.arange(0.0, t_end + 1e-9, 0.01)
     status, ts, ys, log_y, n_log, _ = integrate(0.0, y0, t_end, rtol, atol, log_t, *_args(m))
@@ -122,3 +123,14 @@ def test_the_just_in_time_fallback_computes_the_same(paper_model, kernels):
     assert aot_closed_loop(0.3, y, a, *_args(m), ew, aw)
     assert jit_closed_loop(0.3, y, b, *_args(m), ew, aw)
     np.testing.assert_array_equal(a, b)
+
+
+def test_without_numba_or_a_built_module_auto_is_lsoda_and_dop853_says_what_to_install(tmp_path):
+    code = ("import sys; sys.modules['numba'] = None; "
+            "from swarm.errors import ConfigError; from swarm.sim import exact; "
+            "print(exact.resolve_integrator('auto')); "
+            "exact.resolve_integrator('dop853')")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60, env={**os.environ, "SWARM_NUMBA_CACHE": str(tmp_path)})
+    assert r.stdout.split() == ["lsoda"]
+    assert "pip install 'swarm-enclose[fast]'" in r.stderr and "ConfigError" in r.stderr
