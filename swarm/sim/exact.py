@@ -148,10 +148,7 @@ def _run_dop853(model: ScenarioModel, duration: float) -> SimResult:
         completed = False
         message = f"integrator failed at t = {ts[-1]:.4f} s: the step size became too small"
     traj = _exact_trajectory(model, log_t[:n_log], log_y[:n_log])
-    return SimResult("exact", model, traj, checks, completed, message,
-                     {"integrator": "DOP853", "integrator_steps": checks.steps - 1,
-                      "rhs_evaluations": int(nfev), "rtol": sc.rtol, "atol_m": sc.atol,
-                      "atol_heading_rad": HEADING_ATOL_RAD})
+    return _result(model, traj, checks, completed, message, "DOP853", int(nfev))
 
 
 def _run_lsoda(model: ScenarioModel, duration: float) -> SimResult:
@@ -195,10 +192,16 @@ def _run_lsoda(model: ScenarioModel, duration: float) -> SimResult:
         _check_states(model, checks, np.array(buf_t), np.array(buf_y))
     log_t, log_y = log_t[:k_log], log_y[:k_log]
     traj = _exact_trajectory(model, log_t, log_y)
+    return _result(model, traj, checks, completed, message, "LSODA", loop.nfev)
+
+
+def _result(model: ScenarioModel, traj: Trajectory, checks: Checks, completed: bool,
+            message: str, integrator: str, nfev: int) -> SimResult:
+    sc = model.scenario.sim
     return SimResult("exact", model, traj, checks, completed, message,
-                     {"integrator": "LSODA", "integrator_steps": checks.steps - 1,
-                      "rhs_evaluations": loop.nfev,
-                      "rtol": sc.rtol, "atol_m": sc.atol, "atol_heading_rad": HEADING_ATOL_RAD})
+                     {"integrator": integrator, "integrator_steps": checks.steps - 1,
+                      "rhs_evaluations": nfev, "rtol": sc.rtol, "atol_m": sc.atol,
+                      "atol_heading_rad": HEADING_ATOL_RAD})
 
 
 def _check_states(model: ScenarioModel, checks: Checks, t: np.ndarray,

@@ -288,6 +288,8 @@ def _integrate(t0, y0, t_end, rtol, atol, log_t, ends, ep, hp, tg):
     y_new = np.empty(m)
     f_new = np.empty(m)
     stage = np.empty(m)
+    err5, err3, acc = np.empty(m), np.empty(m), np.empty(m)  # reused: no allocation per step
+    F = np.empty((7, m))
     status = FINISHED
     while t < t_end:
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
@@ -313,8 +315,8 @@ def _integrate(t0, y0, t_end, rtol, atol, log_t, ends, ep, hp, tg):
             nfev += _N_STAGES
             K[_N_STAGES] = f_new
             scale = atol + np.maximum(np.abs(y), np.abs(y_new)) * rtol
-            err5 = np.zeros(m)
-            err3 = np.zeros(m)
+            err5[:] = 0.0
+            err3[:] = 0.0
             for j in range(_N_STAGES + 1):
                 err5 += _E5[j] * K[j]
                 err3 += _E3[j] * K[j]
@@ -347,7 +349,6 @@ def _integrate(t0, y0, t_end, rtol, atol, log_t, ends, ep, hp, tg):
                 _closed_loop(t + _C[s] * h, stage, K[s], ends, ep, hp, tg, ew, aw)
             nfev += 3
             dy = y_new - y
-            F = np.empty((7, m))
             F[0] = dy
             F[1] = h * K[0] - dy
             F[2] = 2.0 * dy - h * (f_new + K[0])
@@ -358,7 +359,7 @@ def _integrate(t0, y0, t_end, rtol, atol, log_t, ends, ep, hp, tg):
                 F[3 + r] *= h
             for q in range(n_log, k_end):
                 x = (log_t[q] - t) / h
-                acc = np.zeros(m)
+                acc[:] = 0.0
                 for i in range(7):
                     acc += F[6 - i]
                     acc *= x if i % 2 == 0 else 1.0 - x
