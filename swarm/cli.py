@@ -40,6 +40,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     model = build(load_scenario(args.config))
     if args.duration is not None and args.duration <= 0:
         raise ConfigError("--duration", f"must be positive, got {args.duration:g}")
+    # a folder that cannot be written fails now, not after a long run (or the kernel's build)
+    Path(args.out).mkdir(parents=True, exist_ok=True)
     if args.mode == "exact":
         from swarm import check
 

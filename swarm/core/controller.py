@@ -42,13 +42,13 @@ time is an argument. The rules are documented in docs/controller.md:
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from swarm.core import fence, law
+from swarm.core.codes import Code
 from swarm.core.folds import finite_rows, max_last, min_last
 from swarm.core.geometry import arc_integrals, edge_lengths, turn_around_travel, wrap_angle
 
@@ -73,6 +73,7 @@ SAFETY_FLOOR_M = 0.02  # keep at least this much of every margin after a period
 ORIENT_FLOOR_M = 1.0  # rule 11: an agent approaches the line of its triangle down to this (m)
 N_SPEED_CANDIDATES = 24  # grid of forward speeds the safety filter considers
 N_ARC_POINTS = 4  # points along the period's arc at which the filter checks
+_SPEED_FRACTIONS = np.linspace(0.0, 1.0, N_SPEED_CANDIDATES)  # of max_speed: the grid
 RESPONSE_S = 0.1  # s: a vehicle reaches a new speed command this much later (first-order lag)
 # a command may be held this many control periods: a late loop leaves the vehicle on its last
 # setpoint until the link's watchdog sends zero (swarm.field.agent uses the same number), so the
@@ -83,7 +84,7 @@ HOLD_PERIODS = 2
 CLEAR_M = 1e-4
 
 
-class Status(enum.IntEnum):
+class Status(Code):
     """Primary status of one control step (higher = more severe)."""
 
     NOMINAL = 0
@@ -93,7 +94,7 @@ class Status(enum.IntEnum):
     FALLBACK = 4
 
 
-class Reason(enum.IntEnum):
+class Reason(Code):
     """Why a step fell back, or what limited it."""
 
     NONE = 0
@@ -319,6 +320,8 @@ class BatchController:
         # rule 8: (inclusion polygon (V, 2), agent rows, margin m) per fenced group
         self.fences: list[tuple[np.ndarray, np.ndarray, float]] = []
         self.fence_limited = np.zeros(k, dtype=bool)  # the fence cut this step's speed
+        # rule 5's arc points: times (S,) s along the horizon
+        self._frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * limits.horizon_s
 
     def reset(self, agents: np.ndarray) -> None:
         """Forget the funnel memory of the agents in the boolean mask (K,): a fresh start."""
@@ -445,7 +448,7 @@ class BatchController:
         limit = np.where(self.mirrored[own], ORIENT_FLOOR_M, 0.0)
         score = np.where((un > 1e-6) & (h < limit), h, np.inf)
         order = np.lexsort((score, own))  # per agent, its worst row first
-        first = order[np.r_[True, own[order][1:] != own[order][:-1]]]
+        first = order[np.concatenate(([True], own[order][1:] != own[order][:-1]))]
         first = first[np.isfinite(score[first])]
         pick[own[first]] = rows[first]
         mirror = (pick >= 0) & ~skip
@@ -626,7 +629,7 @@ class BatchController:
 
     def _safe_command(self, Pc, Pdc, d, theta, v_nom, w, skip):
         """Rule 5: the safety filter on the nominal arc, then hard turns if nothing is safe."""
-        frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * self.lim.horizon_s  # (S,)
+        frac = self._frac
         rows = self._limit_rows(Pc, Pdc, d, frac)
         v, unsafe, worst = self._safety_filter(Pc, Pdc, rows, frac, theta, v_nom, w, skip)
         w_nominal = w.copy()
@@ -755,7 +758,7 @@ class BatchController:
         K = theta.size
         dt = self.lim.horizon_s  # the command may be held this long (a late loop), then a stop
         C = N_SPEED_CANDIDATES + 1
-        grid = np.linspace(0.0, 1.0, N_SPEED_CANDIDATES)[None, :] * self.vmax[:, None]
+        grid = _SPEED_FRACTIONS[None, :] * self.vmax[:, None]
         cand = np.concatenate([v_nom[:, None], grid], axis=1)  # (K, C)
         # own displacement along the arc for each candidate speed: v * integral of heading
         ix, iy = arc_integrals(theta, np.broadcast_to(w, theta.shape), frac)  # (K, S)

@@ -175,8 +175,9 @@ class Tracks:
         idx, t, zz, has_vel = idx[finite], t[finite], zz[finite], has_vel[finite]
         new = self.n[idx] == 0
         late = ~new & (t < self.t[idx])
-        self._start(idx[new], t[new], zz[new], has_vel[new])
-        self.accepted[idx[new]] += 1
+        if np.any(new):
+            self._start(idx[new], t[new], zz[new], has_vel[new])
+            self.accepted[idx[new]] += 1
         cur = ~new & ~late
         self._in_order(idx[cur], t[cur], zz[cur], has_vel[cur])
         for j in np.flatnonzero(late):

@@ -25,7 +25,7 @@ compiles the very same functions with numba for the exact simulator's scalar loo
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -105,7 +105,12 @@ class EdgeParams:
                           beta_inf=self.beta_inf[rows], gamma=self.gamma[rows])
 
     def with_bounds(self, xi_under: np.ndarray, xi_over: np.ndarray) -> EdgeParams:
-        return replace(self, xi_under=xi_under, xi_over=xi_over)
+        """The same edges with other funnel bounds (the scatter index kept: same ends)."""
+        out = EdgeParams(self.a, self.b, self.d_star, xi_under, xi_over, self.k, self.beta0,
+                         self.beta_inf, self.gamma)
+        if "_scatter_index" in self.__dict__:  # built once per edge set, not once per step
+            out.__dict__["_scatter_index"] = self.__dict__["_scatter_index"]
+        return out
 
 
 @dataclass(frozen=True)

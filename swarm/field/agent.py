@@ -26,6 +26,8 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from swarm.config import Scenario, scenario_sha256
 from swarm.core.controller import HOLD_PERIODS
 from swarm.errors import ConfigError, LinkError
@@ -677,7 +679,7 @@ class Agent:
             [msg.TrackTelemetry(tr.source, tr.age_s, tr.pos_std_m, tr.x_m, tr.y_m, now)
              for tr in tel.tracks if tr.state != "never_seen"],
             tel.funnel_relaxed_s, statistics.fmean(per) if per else math.nan,
-            statistics.pstdev(per) if len(per) > 1 else 0.0, self.missed,
+            float(np.std(per)) if len(per) > 1 else 0.0, self.missed,
             bool(st is not None and st.link_ok), dict(c.received), dict(c.lost), c.invalid,
             st.x_m if st else 0.0, st.y_m if st else 0.0, self.sha256,
             {k: v[0] for k, v in self.offsets.items()}, {k: v[1] for k, v in self.offsets.items()},

@@ -43,6 +43,7 @@ from swarm.scenario import ScenarioModel
 # jitter, quantisation); the configured GNSS accuracy and each sender's reported one raise it.
 NEIGHBOUR_NOISE = dict(q=20.0, r_pos=0.05, r_vel=0.1, init_vel_std=3.0)
 OWN_STALE_S = 0.5  # s: an own state older than this is not commanded from (link lost)
+_STALE = ctl.stale_command()  # what a holding agent reports
 TURN_RATE_GAP_S = 0.5  # s: two own reports further apart give no turn rate
 ALTITUDE_GAIN = 1.0  # 1/s: a copter's climb rate toward its layer (limited by max_climb_rate)
 TARGET_NOISE = dict(q=1.0, r_pos=0.1, r_vel=0.1, init_vel_std=3.0)
@@ -201,6 +202,8 @@ class BatchCore:
         self._head = np.full(self.K, np.nan)  # the newest own heading report, rad
         self._head_t = np.full(self.K, -np.inf)  # ... its stamp, s
         self._head_w = np.zeros(self.K)  # the turn rate of the last two reports, rad/s
+        n = self.tracks.size
+        self.estimates = (np.full((n, 2), np.nan), np.full(n, np.inf))  # (pos, std) at a step
         self.target_track = np.array([int(np.flatnonzero(self.track_is_target
                                                          & (self.track_owner == k))[0])
                                       for k in range(self.K)], dtype=np.intp)
@@ -224,9 +227,9 @@ class BatchCore:
             just=request != Request.NONE)
         request = np.where(request != Request.NONE, request, vehicle_request).astype(np.int8)
         self._observe(inp)
-        own_fix = self._own_fix(inp)
+        own_fix = self._own_fix(inp, now_k)
         tr = self.tracks
-        now_t = np.broadcast_to(np.asarray(inp.now, dtype=float), (K,))[self.track_owner]
+        now_t = now_k[self.track_owner]
         states = policy.track_states(tr.initialised, self.left, tr.age(now_t), self.stale_after)
         # a vehicle tracked only to be avoided (rule 10) never makes an agent hold: not heard
         # of, it is not avoided (it may be out of radio range, or not started)
@@ -260,7 +263,7 @@ class BatchCore:
                 hv, hw = self.controller.hold_safely(P, Pd, heading, give_way)
         else:
             hv = hw = np.zeros(K)
-        stale = ctl.stale_command()
+        stale = _STALE
         with np.errstate(invalid="ignore"):
             vz = np.where(self.copter, np.clip(ALTITUDE_GAIN * (self.layer - z), -self.max_climb,
                                                self.max_climb), 0.0)
@@ -287,10 +290,9 @@ class BatchCore:
         ok = np.isfinite(at) & (at > now) & (at - now <= MAX_START_WAIT_S)
         self.go_at = np.where(started, np.where(ok, at, -np.inf), self.go_at)
 
-    def _own_fix(self, inp: BatchInputs) -> np.ndarray:
-        """The own-position gate (swarm.onboard.ownfix) on this period's reports."""
+    def _own_fix(self, inp: BatchInputs, now: np.ndarray) -> np.ndarray:
+        """The own-position gate (swarm.onboard.ownfix) on this period's reports (now (K,) s)."""
         K = self.K
-        now = np.broadcast_to(np.asarray(inp.now, dtype=float), (K,))
         t = now if inp.own_age is None else now - np.where(np.isfinite(inp.own_age),
                                                            inp.own_age, 0.0)
         zero = np.zeros(K)
@@ -324,9 +326,9 @@ class BatchCore:
             self.left[k] = False
             order = np.argsort(k, kind="stable")
             ks = k[order]
-            first = np.r_[0, np.flatnonzero(ks[1:] != ks[:-1]) + 1]
+            first = np.flatnonzero(np.concatenate(([True], ks[1:] != ks[:-1])))
             rank = np.empty(k.size, dtype=np.intp)
-            rank[order] = np.arange(k.size) - np.repeat(first, np.diff(np.r_[first, k.size]))
+            rank[order] = np.arange(k.size) - np.repeat(first, np.diff(first, append=k.size))
             formation = (np.ones(k.size, dtype=bool) if inp.obs_formation is None
                          else np.asarray(inp.obs_formation, dtype=bool))
             if inp.obs_std is not None:  # the newest reported accuracy sets each track's R
@@ -382,10 +384,12 @@ class BatchCore:
         estimates, and (V,) the vertices coasted (unheard: they avoid nobody)."""
         b = self.batch
         tr = self.tracks
-        pos, vel, _ = tr.estimate(now_t)
+        pos, vel, std = tr.estimate(now_t)
+        self.estimates = (pos, std)  # this step's track estimates, before coasting (telemetry)
         age = tr.age(now_t)
         still = np.flatnonzero(policy.coasting(states, self.track_is_target, age))
         if still.size:
+            pos, vel = pos.copy(), vel.copy()
             it = self.intent[still]
             with np.errstate(invalid="ignore"):
                 pos[still], vel[still] = policy.coasted(
@@ -561,7 +565,7 @@ class OnboardCore:
     def _telemetry(self, inp: Inputs, out: BatchOutputs) -> CoreTelemetry:
         bc = self.batch
         tr = bc.tracks
-        pos, _, std = tr.estimate(inp.now)
+        pos, std = bc.estimates
         age = tr.age(inp.now)
         tracks = tuple(TrackView(self._names(int(s)), TrackState(int(st)).name.lower(),
                                  float(a), float(sd), float(p[0]), float(p[1]))

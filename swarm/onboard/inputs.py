@@ -6,12 +6,13 @@ builds them from a recording; the deployed simulator builds their array form dir
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass, field
 
+from swarm.core.codes import Code
 
-class Phase(enum.IntEnum):
+
+class Phase(Code):
     """The flight phase of one vehicle (``swarm.onboard.phase``)."""
 
     IDLE = 0  # waiting for an operator start; nothing is sent to the autopilot
@@ -26,7 +27,7 @@ class Phase(enum.IntEnum):
     RETURNING = 8  # the autopilot's return-to-launch, until landed and disarmed
 
 
-class Action(enum.IntEnum):
+class Action(Code):
     """Operator commands, as the core sees them."""
 
     NONE = 0
@@ -37,7 +38,7 @@ class Action(enum.IntEnum):
     RTL = 5  # return to launch (and land)
 
 
-class Request(enum.IntEnum):
+class Request(Code):
     """What the core asks the shell to do on the vehicle this step (at most one)."""
 
     NONE = 0
@@ -49,7 +50,7 @@ class Request(enum.IntEnum):
     RTL = 6  # the autopilot's return to launch
 
 
-class TrackState(enum.IntEnum):
+class TrackState(Code):
     """The loss/staleness policy's view of one track (``swarm.onboard.policy``)."""
 
     FRESH = 0

@@ -79,7 +79,7 @@ class OwnFix:
         z = np.stack([x, y], axis=-1)
         have = np.all(np.isfinite(z), axis=-1)
         dt = np.where(np.isfinite(self.t), t - self.t, np.inf)
-        v = np.stack([np.nan_to_num(vx), np.nan_to_num(vy)], axis=-1)
+        v = np.nan_to_num(np.stack([vx, vy], axis=-1))
         pred = self.xy + v * np.clip(dt, 0.0, REANCHOR_S)[:, None]
         acc = np.where(np.isfinite(acc_m), acc_m, self.configured_m)
         gate = np.maximum(GATE_FLOOR_M, GATE_SIGMAS * acc)

@@ -75,7 +75,7 @@ def on_vehicle(phase: np.ndarray, armed: np.ndarray, guided: np.ndarray,
     req = np.where(up, Request.ENGAGE, req)
     nxt = np.where(tk & failed, Phase.IDLE, nxt)
     nxt = np.where(tk & ~failed & (~armed | pilot), Phase.PREEMPTED, nxt)
-    down = np.isin(phase, (Phase.LANDING, Phase.RETURNING)) & settled
+    down = ((phase == Phase.LANDING) | (phase == Phase.RETURNING)) & settled
     nxt = np.where(down & ~failed & landed & ~armed, Phase.STOPPED, nxt)
     nxt = np.where(down & ~failed & pilot, Phase.PREEMPTED, nxt)
     nxt = np.where(down & failed, Phase.IDLE, nxt)
