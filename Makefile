@@ -28,3 +28,4 @@ bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench_deployed.py --count 100
 	$(BIN)/python benchmarks/bench_mock.py
 	$(BIN)/python benchmarks/bench_sitl.py
+	$(BIN)/python benchmarks/bench_step.py

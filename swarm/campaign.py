@@ -179,6 +179,9 @@ def run_chunk(mode: str, chunk: Chunk, vehicle: str = "exact") -> list[Row]:
     models = [(n, m) for n, m in loaded if not isinstance(m, Exception)]
     if mode == "exact":
         for n, m in models:
+            if (why := exact.cannot_start(m)) is not None:  # an error row, not a long grind
+                rows[n] = _error_row(n, ConfigError(n, why))
+                continue
             t0 = time.perf_counter()
             try:
                 rows[n] = _row(results.summarize(exact.simulate_exact(m)), n,

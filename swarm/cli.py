@@ -40,19 +40,11 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     model = build(load_scenario(args.config))
     if args.duration is not None and args.duration <= 0:
         raise ConfigError("--duration", f"must be positive, got {args.duration:g}")
+    if args.mode == "exact" and (why := sim.cannot_start(model)) is not None:
+        raise ConfigError(args.config, why)
     # a folder that cannot be written fails now, not after a long run (or the kernel's build)
     Path(args.out).mkdir(parents=True, exist_ok=True)
     if args.mode == "exact":
-        from swarm import check
-
-        # the published law cannot start outside its assumptions (a heading error beyond the
-        # bound is a singular barrier: the integrator grinds on it instead of failing)
-        cannot = [r for r in check.run_checks(model, "exact").reasons
-                  if "(Assumption" in r or "(Theorem 1)" in r]
-        if cannot:
-            raise ConfigError(args.config, "outside the published law's assumptions: "
-                              + "; ".join(cannot) + "; --mode deployed runs the deployed "
-                              "controller from here")
         integrator = sim.resolve_integrator(args.integrator or model.scenario.sim.integrator)
         if integrator == "dop853" and exact_kernel.needs_build():
             print(f"swarm: compiling the exact simulator once (about 20 s) into "

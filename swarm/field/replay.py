@@ -14,6 +14,7 @@ import struct
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from swarm.config import Scenario, load_scenario, parse_scenario
 from swarm.errors import ConfigError, RecordingError
 from swarm.field import inbox, recording
 from swarm.onboard.core import OnboardCore
-from swarm.onboard.inputs import Inputs, OwnState
+from swarm.onboard.inputs import Inputs, OwnState, Setpoint
 from swarm.scenario import build
 
 
@@ -47,8 +48,10 @@ def _bits(x: float) -> bytes:
     return struct.pack("<d", x)
 
 
-def replay(run: Path, agent: int, config: str | None = None) -> ReplayResult:
-    """Feed the recording through a fresh core; compare setpoints bit for bit."""
+def core_inputs(run: Path, agent: int,
+                config: str | None = None) -> tuple[OnboardCore, list[tuple[Inputs, Any]]]:
+    """A fresh core for the recording's agent (its stored scenario, or ``config``) and every
+    recorded step as (the core's Inputs, the recorded step), decoded as the agent did."""
     header, steps = recording.read(recording_path(run, agent))
     if header.agent != agent:
         raise RecordingError(f"the recording is of agent {header.agent}, not {agent}")
@@ -57,21 +60,33 @@ def replay(run: Path, agent: int, config: str | None = None) -> ReplayResult:
     sources = set(core.neighbours) | {0} | set(core.others)
     counters = inbox.Counters()
     gate = inbox.CommandGate()  # the agent's replay protection, from the same start
-    ts, rec, out = [], [], []
-    mismatches, first = 0, None
+    out = []
     for s in steps:
         d = inbox.decode([(x.key, x.payload) for x in s.samples], [tuple(a) for a in s.alive],
                          agent, sources, counters, s.now, gate)
         own = None if s.own is None else OwnState(*(getattr(s.own, f)
                                                     for f in s.own.__struct_fields__))
-        res = core.step(Inputs(s.now, own, d.observations, d.liveliness, d.action,
-                               s.request_failed, {int(k): v for k, v in s.offsets.items()},
-                               d.start_epoch_s))
-        sp = res.setpoint
-        same = (_bits(sp.v_m_s) == _bits(s.v_m_s) and _bits(sp.w_rad_s) == _bits(s.w_rad_s)
-                and _bits(sp.vz_m_s) == _bits(s.vz_m_s) and sp.stream == s.stream
-                and int(sp.request) == s.request)
-        if not same:
+        out.append((Inputs(s.now, own, d.observations, d.liveliness, d.action,
+                           s.request_failed, {int(k): v for k, v in s.offsets.items()},
+                           d.start_epoch_s), s))
+    return core, out
+
+
+def same_setpoint(sp: Setpoint, s: Any) -> bool:
+    """The core's setpoint is the recorded step's, bit for bit."""
+    return (_bits(sp.v_m_s) == _bits(s.v_m_s) and _bits(sp.w_rad_s) == _bits(s.w_rad_s)
+            and _bits(sp.vz_m_s) == _bits(s.vz_m_s) and sp.stream == s.stream
+            and int(sp.request) == s.request)
+
+
+def replay(run: Path, agent: int, config: str | None = None) -> ReplayResult:
+    """Feed the recording through a fresh core; compare setpoints bit for bit."""
+    core, steps = core_inputs(run, agent, config)
+    ts, rec, out = [], [], []
+    mismatches, first = 0, None
+    for inp, s in steps:
+        sp = core.step(inp).setpoint
+        if not same_setpoint(sp, s):
             mismatches += 1
             if first is None:
                 first = (f"t = {s.now:.3f}: recorded ({s.v_m_s!r}, {s.w_rad_s!r}, {s.stream}, "

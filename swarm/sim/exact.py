@@ -25,6 +25,21 @@ from swarm.sim.result import Checks, SimResult, Trajectory, funnel_margin
 HEADING_ATOL_RAD = 1e-4
 
 
+def cannot_start(model: ScenarioModel) -> str | None:
+    """Why the published law cannot start from this scenario (its Assumptions, Theorem 1's
+    initial heading bound), or None. Integrating it anyway is nonsense, and slow: a heading
+    error beyond the bound is a singular barrier, and the headings settle on e = +-pi (driving
+    backwards), where the wrapped error jumps (seen: a random N = 4 scenario, 2.5 s per 0.3 s)."""
+    from swarm import check
+
+    reasons = [r for r in check.run_checks(model, "exact").reasons
+               if "(Assumption" in r or "(Theorem 1)" in r]
+    if not reasons:
+        return None
+    return ("outside the published law's assumptions: " + "; ".join(reasons)
+            + "; --mode deployed runs the deployed controller from here")
+
+
 def evaluate_samples(model: ScenarioModel, t: np.ndarray, p: np.ndarray,
                      theta: np.ndarray) -> law.LawOutput:
     """The exact law at T instants in one vectorised call: (T, N, 2) positions, (T, N) headings."""

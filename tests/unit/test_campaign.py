@@ -92,3 +92,24 @@ def test_a_campaign_with_a_collision_does_not_pass(tmp_path, capsys):
     row["collision_free"] = True
     (out / campaign.RESULTS).write_text(json.dumps(row) + "\n")
     assert main(["batch", str(folder), "--out", str(out), "--jobs", "1"]) == 0
+
+
+def test_exact_mode_reports_a_scenario_outside_the_laws_assumptions_and_goes_on(tmp_path):
+    """The published law cannot start beyond its initial heading bound (Theorem 1): such a
+    scenario is an error row at once, as `swarm sim --mode exact` refuses it, not a grind on
+    e = +-pi; the next one runs."""
+    from pathlib import Path
+
+    from swarm.config import parse_scenario
+    from swarm.scenario import build
+    from swarm.sim import exact, montecarlo
+
+    assert exact.cannot_start(build(parse_scenario(montecarlo.draw_indexed(2026, 0))))
+    paper = Path(__file__).resolve().parents[2] / "configs" / "paper.toml"
+    short = tmp_path / "paper-2s.toml"
+    short.write_text(paper.read_text().replace("duration = 50.0", "duration = 2.0", 1))
+    rows = campaign.run_chunk("exact", ("seeds", (2026, 2.0, (0,))))
+    rows += campaign.run_chunk("exact", ("files", (str(short),)))
+    assert "outside the published law's assumptions" in rows[0]["error"]
+    assert "Theorem 1" in rows[0]["error"] and rows[0]["wall_s"] == 0.0
+    assert "error" not in rows[1] and rows[1]["completed"] and rows[1]["hard_constraints_ok"]
