@@ -8,7 +8,8 @@ and with ``--victim I`` (the flood test: 3) valid states on agent I's key, each 
 and filtered by the receivers. Those are forged (a fixed position): on an unsecured mesh the
 receivers take them (agent I's neighbours saw it jump to them and fell back), on a secured
 one the ACL refuses them (tests/integration/test_mesh_security.py), so the fault campaign
-floods without a victim. It prints the number of messages it put, as JSON, when it is done.
+floods without a victim. It prints ``{"flooding": SECONDS}`` once its publishers are declared
+and the number of messages it put, as JSON, when it is done.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Callable
 
 import zenoh
 
@@ -27,15 +29,18 @@ JUNK = b"\xff\x00garbage" * 8
 
 
 def flood(name: str, seconds: float, endpoints: list[str], victim: int = 0,
-          rate_hz: float = 0.0) -> int:
+          rate_hz: float = 0.0, started: Callable[[], None] | None = None) -> int:
     """Publish for ``seconds``, ``rate_hz`` rounds a second (0: as fast as put() goes);
-    returns the number of messages put. ``victim`` 0: no forged states of a real agent."""
+    returns the number of messages put. ``victim`` 0: no forged states of a real agent.
+    ``started`` is called as the flood begins."""
     cfg = zenoh.Config.from_json5(json.dumps(peer_config([], endpoints)))
     with zenoh.open(cfg) as s:
         junk = [s.declare_publisher(k) for k in (keys.target_obs(name),
                                                   keys.command(name, "all"))]
         states = [s.declare_publisher(keys.state(name, j)) for j in (999, victim) if j]
         n, seq = 0, 0
+        if started is not None:
+            started()
         t0 = time.monotonic()
         t_end = t0 + seconds
         while (now := time.monotonic()) < t_end:
@@ -61,7 +66,8 @@ def main(argv: list[str]) -> int:
               "ENDPOINT...", file=sys.stderr)
         return 2
     seconds = float(argv[1])
-    n = flood(argv[0], seconds, argv[2:], int(opts["--victim"]), opts["--rate"])
+    n = flood(argv[0], seconds, argv[2:], int(opts["--victim"]), opts["--rate"],
+              lambda: print(json.dumps({"flooding": seconds}), flush=True))
     print(json.dumps({"put": n, "seconds": seconds}), flush=True)
     return 0
 

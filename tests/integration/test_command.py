@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import struct
 import subprocess
 import sys
@@ -103,6 +104,20 @@ class FoxgloveClient(threading.Thread):
         except Exception as exc:  # reported by the test, not lost in the thread
             self.error = repr(exc)
 
+    def newest(self, topic: str) -> dict | None:
+        rows = self.data.get(topic)
+        return json.loads(rows[-1]) if rows else None
+
+    def until(self, cond, timeout_s: float, what: str) -> None:
+        """Wait for cond() on what this client's thread has received (a deadline, not a
+        guess at how long the swarm takes)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if cond():
+                return
+            time.sleep(0.05)  # the receiving thread fills data; the deadline decides
+        pytest.fail(f"Foxglove: not within {timeout_s} s: {what}")
+
 
 def _truth(out: Path, i: int) -> list[tuple[float, float, bool]]:
     """(t, speed, armed) of a mock's ground truth."""
@@ -151,7 +166,7 @@ def test_operator_commands_on_a_secured_swarm(tmp_path):
         assert set(w.phase.values()) == {"idle"}, w.phase
         mon_log = tmp_path / "monitor.err"
         mon = subprocess.Popen([sys.executable, "-m", "swarm", "monitor", "--config", field,
-                                *operator, "--once", "30", "--foxglove", "0", "--mcap",
+                                *operator, "--once", "90", "--foxglove", "0", "--mcap",
                                 str(tmp_path / "monitor.mcap")],
                                stdout=open(tmp_path / "monitor.out", "w"),  # noqa: SIM115
                                stderr=open(mon_log, "w"), start_new_session=True)  # noqa: SIM115
@@ -208,6 +223,14 @@ def test_operator_commands_on_a_secured_swarm(tmp_path):
                                           timeout_s=3.0, observe=w.sample)
             assert ok, answers
             assert max(a.latency_s for a in answers) < 1.0, answers
+            # the monitor's window ends once it has shown all of it (not at a fixed 30 s that a
+            # slow machine ran out of before the emergency stop): every vehicle disarmed and the
+            # estop in its log, then SIGTERM, on which --once renders its snapshot and exits
+            fox.until(lambda: all((a := fox.newest(f"/agent/{i}")) is not None and not a["armed"]
+                                  for i in range(1, 6))
+                      and b"estop" in b"".join(fox.data.get("/log", [])), 30,
+                      "every vehicle disarmed and the estop logged")
+            mon.send_signal(signal.SIGTERM)
             mon.wait(timeout=40)
             assert mon.returncode == 0, mon_log.read_text()
         finally:

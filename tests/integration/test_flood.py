@@ -4,6 +4,7 @@ its memory stays flat, and its telemetry names the flooded sources (swarm.mesh.l
 from __future__ import annotations
 
 import json
+import select
 import sys
 import time
 from contextlib import ExitStack
@@ -65,8 +66,12 @@ def test_a_flooding_peer_neither_stalls_the_loop_nor_grows_memory(tmp_path):
         flooder = st.enter_context(process(
             [sys.executable, "-m", "swarm.field.flood", "paper-field", str(FLOOD_S),
              "--victim", "3", endpoint]))
-        # the 80 Hz keys (3's state, the target's) at their caps; the commands' 200 Hz cap is
-        # not always reached by a flooder sharing two cores with the agent (counted below)
+        # from the flood's start (the flooder's own start-up is not counted: a slow spell
+        # once took most of 8 s), the 80 Hz keys (3's state, the target's) at their caps; the
+        # commands' 200 Hz cap is not always reached by a flooder sharing two cores with the
+        # agent (counted below)
+        ready, _, _ = select.select([flooder.stdout], [], [], 30.0)
+        assert ready and b"flooding" in flooder.stdout.readline(), "the flooder did not start"
         at_cap = tel.wait(lambda m: {"3", "target"} <= set(m.mesh_flooded), 8.0)
         t_flood, rss1 = time.monotonic(), _rss_kb(agent.pid)
         missed1 = at_cap.missed_periods
