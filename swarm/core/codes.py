@@ -4,8 +4,10 @@ numpy asks the type of every non-array operand for ``__array_ufunc__`` and
 ``__array_function__``; an ``IntEnum`` member on Python 3.11 (Raspberry Pi OS's Python) answers
 through ``EnumType.__getattr__``, which raises AttributeError from Python code: ``codes ==
 Phase.RUNNING`` took 4.7 us against 1.0 us with a plain int, and the one-agent step makes ~70
-such comparisons (issue 14). Naming ndarray's own methods here is numpy's documented way of
-saying "no override": the lookup succeeds in C and numpy proceeds exactly as for an int.
+such comparisons (issue 14). Naming ndarray's own methods here makes the lookup succeed in C,
+and numpy ignores an ``__array_ufunc__`` or ``__array_function__`` identical to ndarray's (its
+sources: numpy/_core/src/common/ufunc_override.c, multiarray/arrayfunction_override.c), so it
+proceeds exactly as for an int (tests/unit/test_codes.py).
 """
 
 from __future__ import annotations
