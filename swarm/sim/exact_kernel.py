@@ -111,7 +111,7 @@ def _register() -> None:
     """Make the law's pointwise functions (and the kernel's own) callable from compiled code."""
     from numba.extending import register_jitable
 
-    for f in (*_PURE, _rms, _closed_loop):
+    for f in (*_PURE, _rms, _scatter, _closed_loop, _stages, scratch):
         register_jitable(f)
 
 
@@ -179,12 +179,34 @@ def _rms(x):
     return np.sqrt(np.sum(x * x) / x.size)
 
 
+EDGE_ROWS, AGENT_ROWS = 12, 8  # the closed loop's scratch rows per edge and per agent
+
+
+def scratch(n_edges, n_agents):
+    """The closed loop's scratch arrays (ew, aw) for n_edges edges and n_agents agents."""
+    return np.empty((EDGE_ROWS, n_edges)), np.empty((AGENT_ROWS, n_agents))
+
+
+def _scatter(aw, row, ends, n, gx, gy):
+    """aw[row], aw[row + 1] = sum over edges of +(gx, gy) at end a, -(gx, gy) at end b, for
+    the agents (index < n): per edge term, in the order law._scatter sums them."""
+    aw[row:row + 2, :] = 0.0
+    for e in range(ends.shape[1]):
+        if ends[0, e] < n:
+            aw[row, ends[0, e]] += gx[e]
+            aw[row + 1, ends[0, e]] += gy[e]
+    for e in range(ends.shape[1]):
+        if ends[1, e] < n:
+            aw[row, ends[1, e]] += -gx[e]
+            aw[row + 1, ends[1, e]] += -gy[e]
+
+
 def _closed_loop(t, y, out, ends, ep, hp, tg, ew, aw):
     """dy/dt of y = [p (2N), theta (N)] into ``out``; True while every edge is in the law's domain.
 
     ends (2, M) int vertex indices (N is the target); ep (7, M) rows d*, xi_under, xi_over, k,
     beta0, beta_inf, gamma; hp (3, N) rows e_bar, k_h1, k_h2; tg (5, 2) the target's p_init,
-    offset, amplitude, omega, phase per axis; ew (10, M), aw (8, N) scratch.
+    offset, amplitude, omega, phase per axis; ew, aw scratch (``scratch``).
     """
     n = hp.shape[1]
     m = ends.shape[1]
@@ -203,16 +225,8 @@ def _closed_loop(t, y, out, ends, ep, hp, tg, ew, aw):
         ew[0, e], ew[1, e], ew[2, e], ew[3, e], ew[4, e] = px, py, xi, sig, s1
         ew[5, e], ew[6, e], ew[7, e], ew[8, e] = s2, zeta, beta, beta_dot
         ew[9, e] = law.input_gain(ep[3, e], zeta, sig)
-    # sum_j g (p_i - p_j): +g p_ab at end a over all edges, then -g p_ab at end b (law._scatter)
-    aw[0:2, :] = 0.0
-    for e in range(m):
-        if ends[0, e] < n:
-            aw[0, ends[0, e]] += ew[9, e] * ew[0, e]
-            aw[1, ends[0, e]] += ew[9, e] * ew[1, e]
-    for e in range(m):
-        if ends[1, e] < n:
-            aw[0, ends[1, e]] += -(ew[9, e] * ew[0, e])
-            aw[1, ends[1, e]] += -(ew[9, e] * ew[1, e])
+        ew[10, e], ew[11, e] = ew[9, e] * px, ew[9, e] * py
+    _scatter(aw, 0, ends, n, ew[10], ew[11])  # sum_j g (p_i - p_j)
     for i in range(n):
         ux, uy = v0x - aw[0, i], v0y - aw[1, i]
         th = y[2 * n + i]
@@ -220,7 +234,6 @@ def _closed_loop(t, y, out, ends, ep, hp, tg, ew, aw):
         v = law.forward_speed(ux, uy, err)
         aw[0, i], aw[1, i], aw[2, i] = ux, uy, err
         aw[3, i], aw[4, i] = v * np.cos(th), v * np.sin(th)
-    aw[5:7, :] = 0.0
     for e in range(m):
         a, b = ends[0, e], ends[1, e]
         vx = (aw[3, a] if a < n else v0x) - (aw[3, b] if b < n else v0x)
@@ -229,14 +242,7 @@ def _closed_loop(t, y, out, ends, ep, hp, tg, ew, aw):
         c1 = law.input_gain_rate(px, py, vx, vy, ew[2, e], ew[3, e], ew[4, e], ew[5, e],
                                  ew[6, e], ew[7, e], ew[8, e], ep[3, e])
         ew[0, e], ew[1, e] = c1 * px + g * vx, c1 * py + g * vy  # d/dt (g p_ab)
-    for e in range(m):
-        if ends[0, e] < n:
-            aw[5, ends[0, e]] += ew[0, e]
-            aw[6, ends[0, e]] += ew[1, e]
-    for e in range(m):
-        if ends[1, e] < n:
-            aw[5, ends[1, e]] += -ew[0, e]
-            aw[6, ends[1, e]] += -ew[1, e]
+    _scatter(aw, 5, ends, n, ew[0], ew[1])
     for i in range(n):
         dux, duy = a0x - aw[5, i], a0y - aw[6, i]
         rate = law.heading_demand_rate(aw[0, i], aw[1, i], dux, duy)
@@ -246,6 +252,15 @@ def _closed_loop(t, y, out, ends, ep, hp, tg, ew, aw):
     return inside
 
 
+def _stages(first, last, t, h, y, K, stage, ends, ep, hp, tg, ew, aw):
+    """DOP853's stages first..last-1 into K from y over the step h (SciPy's rk_step)."""
+    for s in range(first, last):
+        stage[:] = y
+        for j in range(s):
+            stage += (_A[s, j] * h) * K[j]
+        _closed_loop(t + _C[s] * h, stage, K[s], ends, ep, hp, tg, ew, aw)
+
+
 def _integrate(t0, y0, t_end, rtol, atol, log_t, ends, ep, hp, tg):
     """DOP853 (SciPy's algorithm) on the closed loop from t0 to t_end (s).
 
@@ -253,8 +268,7 @@ def _integrate(t0, y0, t_end, rtol, atol, log_t, ends, ep, hp, tg):
     at log_t (L, 3N) of which the first n_log are filled, n_log, right-hand side evaluations).
     """
     m = y0.size
-    ew = np.empty((10, ends.shape[1]))
-    aw = np.empty((8, hp.shape[1]))
+    ew, aw = scratch(ends.shape[1], hp.shape[1])
     K = np.empty((16, m))
     cap = 4096
     ts = np.empty(cap)
@@ -303,11 +317,7 @@ def _integrate(t0, y0, t_end, rtol, atol, log_t, ends, ep, hp, tg):
             h = t_new - t
             h_abs = abs(h)
             K[0] = f
-            for s in range(1, _N_STAGES):
-                stage[:] = y
-                for j in range(s):
-                    stage += (_A[s, j] * h) * K[j]
-                _closed_loop(t + _C[s] * h, stage, K[s], ends, ep, hp, tg, ew, aw)
+            _stages(1, _N_STAGES, t, h, y, K, stage, ends, ep, hp, tg, ew, aw)
             y_new[:] = y
             for j in range(_N_STAGES):
                 y_new += (h * _B[j]) * K[j]
@@ -342,11 +352,7 @@ def _integrate(t0, y0, t_end, rtol, atol, log_t, ends, ep, hp, tg):
         k_end = np.searchsorted(log_t, t_new, side="right")
         if k_end > n_log:
             # DOP853's dense output: three more stages, then the interpolant's F
-            for s in range(_N_STAGES + 1, 16):
-                stage[:] = y
-                for j in range(s):
-                    stage += (_A[s, j] * h) * K[j]
-                _closed_loop(t + _C[s] * h, stage, K[s], ends, ep, hp, tg, ew, aw)
+            _stages(_N_STAGES + 1, 16, t, h, y, K, stage, ends, ep, hp, tg, ew, aw)
             nfev += 3
             dy = y_new - y
             F[0] = dy
@@ -382,7 +388,6 @@ def _integrate(t0, y0, t_end, rtol, atol, log_t, ends, ep, hp, tg):
             status = LEFT_DOMAIN
             break
     return status, ts[:count].copy(), ys[:count].copy(), log_y, n_log, nfev
-
 
 
 def pack(ep: law.EdgeParams, hp: law.HeadingParams, target: motion.TargetMotion) -> tuple:

@@ -37,7 +37,7 @@ def test_closed_loop_equals_the_numpy_law(paper_model, kernels, seed, t):
     y = np.concatenate([(m.p_init + rng.normal(0, 0.05, m.p_init.shape)).ravel(),
                         rng.uniform(-np.pi, np.pi, m.n)])
     out = np.empty_like(y)
-    ew, aw = np.empty((10, m.edges.shape[0])), np.empty((8, m.n))
+    ew, aw = exact_kernel.scratch(m.edges.shape[0], m.n)
     inside = closed_loop(t, y, out, *_args(m), ew, aw)
     want = exact._ExactClosedLoop(m).rhs(t, y)
     np.testing.assert_allclose(out, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
@@ -119,7 +119,7 @@ def test_the_just_in_time_fallback_computes_the_same(paper_model, kernels):
     m = paper_model
     y = np.concatenate([m.p_init.ravel(), m.theta_init])
     a, b = np.empty_like(y), np.empty_like(y)
-    ew, aw = np.empty((10, m.edges.shape[0])), np.empty((8, m.n))
+    ew, aw = exact_kernel.scratch(m.edges.shape[0], m.n)
     assert aot_closed_loop(0.3, y, a, *_args(m), ew, aw)
     assert jit_closed_loop(0.3, y, b, *_args(m), ew, aw)
     np.testing.assert_array_equal(a, b)
