@@ -7,6 +7,12 @@ Per step: thread CPU time, so a preempted step does not count its wait. Against 
 (step p99 under 0.3 ms). ``--against DIR`` times another checkout on the same recordings in
 interleaved rounds (this VM's speed drifts by tens of percent over minutes: only same-sitting
 ratios mean anything) and prints the ratio.
+
+Back to back, a step runs with warm caches; a running agent steps once a period and sleeps in
+between, and each step then costs about twice as much (measured: 2.9 ms paced at 50 ms against
+1.25 ms back to back, the same recording, an otherwise quiet machine; as in live agents). So one
+agent is replayed once more on its recorded schedule, and that figure is the one to hold
+against the goal.
 """
 
 from __future__ import annotations
@@ -23,8 +29,10 @@ from pathlib import Path
 GOAL_P99_MS = 0.3
 
 
-def measure(run: Path, agents: list[int], reps: int) -> dict:
-    """Per agent: least mean and p99 over ``reps`` replays (ms), and the mismatched steps."""
+def measure(run: Path, agents: list[int], reps: int, paced: bool = False) -> dict:
+    """Per agent: least mean and p99 over ``reps`` replays (ms), and the mismatched steps.
+    ``paced``: each step at its recorded time after the first (the loop sleeping between
+    steps as a running agent does), not back to back."""
     import numpy as np
 
     replay = _replay()
@@ -34,7 +42,10 @@ def measure(run: Path, agents: list[int], reps: int) -> dict:
         for _ in range(reps):
             core, steps = replay.core_inputs(run, agent)
             ts = np.empty(len(steps))
+            start = time.monotonic() - (steps[0][0].now if steps else 0.0)
             for j, (inp, rec) in enumerate(steps):
+                if paced:  # benchmark pacing: the recorded schedule, not synchronisation
+                    time.sleep(max(0.0, start + inp.now - time.monotonic()))
                 t0 = time.thread_time_ns()
                 sp = core.step(inp).setpoint
                 ts[j] = (time.thread_time_ns() - t0) / 1e6
@@ -90,6 +101,8 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds with --against")
     ap.add_argument("--against", help="another checkout to time in the same sitting")
+    ap.add_argument("--paced-agent", type=int, default=1,
+                    help="the agent replayed once more on its recorded schedule (0: none)")
     ap.add_argument("--raw", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     agents = [int(x) for x in a.agents.split(",")]
@@ -116,6 +129,14 @@ def main() -> None:
             ratios.sort()
             print(f"  median of {len(ratios)} same-sitting ratios: {ratios[len(ratios) // 2]:.2f}x"
                   f" (range {ratios[0]:.2f}-{ratios[-1]:.2f})")
+        if a.paced_agent and not a.against:
+            k = a.paced_agent
+            m = measure(run, [k], 1, paced=True)[k]
+            print(f"agent {k} paced (each step at its recorded time, the loop asleep between, "
+                  f"as in a running agent): mean {m['mean']:.3f} ms, p50 {m['p50']:.3f}, p99 "
+                  f"{m['p99']:.3f} ms (goal p99 < {GOAL_P99_MS} ms: "
+                  f"{m['p99'] / GOAL_P99_MS:.1f}x over); setpoints not as recorded: "
+                  f"{m['mismatches']}")
 
 
 if __name__ == "__main__":

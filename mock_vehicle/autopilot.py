@@ -74,6 +74,7 @@ class Autopilot:
     guided_target: bool = False
     fence_xy: tuple[tuple[float, float], ...] = ()  # the uploaded inclusion polygon, ENU m
     fence_breach: str = ""  # what the vehicle breaches now ('' inside every fence)
+    fence_due: float = 0.0  # s: the next geofence check (Flavour.fence_check_period_s)
     pos: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the newest x, y, z (m, for arming)
 
     def __post_init__(self) -> None:
@@ -214,7 +215,11 @@ class Autopilot:
         steering toward a bearing; x, y, z: ENU m, for takeoff, land and return)."""
         self.pos = (x, y, z)
         self._battery(dt)
-        self._fence(x, y, z)
+        if now >= self.fence_due:  # at the autopilot's own rate, not every physics step
+            period = self.flavour.fence_check_period_s
+            nxt = self.fence_due + period
+            self.fence_due = nxt if nxt > now else now + period
+            self._fence(x, y, z)
         guided = self.mode == self.flavour.guided_mode and (
             self.guided_target or self.flavour.failsafe_changes_mode)
         if guided and now - self.last_setpoint_t > self.setpoint_timeout_s and \

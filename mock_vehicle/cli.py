@@ -99,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--signing-store", help="the autopilot's key storage: SETUP_SIGNING writes "
                                             "it, the next boot reads it (ArduPilot flavour)")
     ap.add_argument("--truth", type=_hostport, help="udp:HOST:PORT for ground-truth JSON")
+    ap.add_argument("--truth-rate", type=float, default=None,
+                    help="Hz of the ground-truth datagrams (default: every physics step; the "
+                         "truth file always has every step)")
     ap.add_argument("--truth-file", help="CSV file for ground truth")
     ap.add_argument("--param", type=_param, action="append", default=[],
                     help="override an autopilot parameter, NAME=VALUE (repeatable)")
@@ -114,6 +117,8 @@ def options_from_args(a: argparse.Namespace):
         raise SystemExit(f"mock-vehicle: --sysid must be in 1..250, got {a.sysid}")
     if a.physics_rate < 100:
         raise SystemExit("mock-vehicle: --physics-rate must be at least 100 Hz")
+    if a.truth_rate is not None and not a.truth_rate > 0:
+        raise SystemExit(f"mock-vehicle: --truth-rate must be positive, got {a.truth_rate}")
     max_speed, max_turn, max_accel, max_turn_accel = 3.0, 90.0, 3.0, 360.0
     start = a.start
     from swarm.config import DEFAULT_DATUM
@@ -180,7 +185,7 @@ def options_from_args(a: argparse.Namespace):
                    telemetry_rate_hz=a.telemetry_rate, physics_rate_hz=a.physics_rate,
                    gnss=a.gnss or gnss_name, gnss_faults=tuple(a.gnss_fault),
                    target_motion=motion, signing_key=key, signing_store=a.signing_store,
-                   truth=a.truth,
+                   truth=a.truth, truth_rate_hz=a.truth_rate,
                    truth_file=a.truth_file,
                    params=dict(a.param), seed=a.sysid, battery_drain_per_min=a.battery_drain)
 

@@ -74,7 +74,8 @@ class Options:
     signing_key: bytes | None = None  # a key already in the autopilot's storage
     signing_store: str | None = None  # the autopilot's storage for a provisioned key
     truth: tuple[str, int] | None = None  # UDP (host, port) for ground truth
-    truth_file: str | None = None
+    truth_rate_hz: float | None = None  # its datagrams' rate (None: every physics step)
+    truth_file: str | None = None  # every physics step
     params: dict[str, float] = field(default_factory=dict)
     battery_drain_per_min: float = 0.0  # percent of the pack per armed minute
     seed: int = 0
@@ -152,6 +153,7 @@ class MockVehicle:
                 key = fh.read()[:32]
         self._activate_signing(key)
         self.truth_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if opt.truth else None
+        self._truth_due = -math.inf  # monotonic s: the next truth datagram
         # kept open for the vehicle's life and closed (flushed) in close() on every exit path
         self.truth_fh = (open(opt.truth_file, "w", encoding="utf-8")  # noqa: SIM115
                          if opt.truth_file else None)
@@ -355,17 +357,21 @@ class MockVehicle:
         stamp an old state as new."""
         s = self.state
         t = time.time() + now_m - time.monotonic()
-        rec = {"sysid": self.opt.sysid, "t": t, "x": s.x_m, "y": s.y_m,
-               "z": s.z_m, "theta": s.theta_rad, "v": s.v_m_s, "w": s.w_rad_s,
-               "mode": self.ap.mode, "armed": self.ap.armed, "landed": self.ap.landed,
-               "battery": self.ap.battery}
-        if self.truth_sock is not None:
+        if self.truth_sock is not None and now_m >= self._truth_due:
+            if self.opt.truth_rate_hz:
+                period = 1.0 / self.opt.truth_rate_hz
+                nxt = self._truth_due + period
+                self._truth_due = nxt if nxt > now_m else now_m + period
+            rec = {"sysid": self.opt.sysid, "t": t, "x": s.x_m, "y": s.y_m,
+                   "z": s.z_m, "theta": s.theta_rad, "v": s.v_m_s, "w": s.w_rad_s,
+                   "mode": self.ap.mode, "armed": self.ap.armed, "landed": self.ap.landed,
+                   "battery": self.ap.battery}
             try:
                 self.truth_sock.sendto(json.dumps(rec).encode(), self.opt.truth)
             except OSError:
                 pass
         if self.truth_fh is not None:
-            self.truth_fh.write(f"{rec['t']:.6f},{rec['sysid']},{s.x_m:.6f},{s.y_m:.6f},"
+            self.truth_fh.write(f"{t:.6f},{self.opt.sysid},{s.x_m:.6f},{s.y_m:.6f},"
                                 f"{s.z_m:.6f},{s.theta_rad:.6f},{s.v_m_s:.6f},{s.w_rad_s:.6f},"
                                 f"{self.ap.mode},{int(self.ap.armed)},{int(self.ap.landed)},"
                                 f"{self.ap.battery:.4f}\n")

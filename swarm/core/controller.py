@@ -761,7 +761,8 @@ class BatchController:
         grid = _SPEED_FRACTIONS[None, :] * self.vmax[:, None]
         cand = np.concatenate([v_nom[:, None], grid], axis=1)  # (K, C)
         # own displacement along the arc for each candidate speed: v * integral of heading
-        ix, iy = arc_integrals(theta, np.broadcast_to(w, theta.shape), frac)  # (K, S)
+        w = w if np.shape(w) == theta.shape else np.broadcast_to(w, theta.shape)
+        ix, iy = arc_integrals(theta, w, frac)  # (K, S)
         th_end = theta + w * dt
         live = ~skip
         # a row no candidate can bring near its limits (its distance moves at most the own

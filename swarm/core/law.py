@@ -108,8 +108,8 @@ class EdgeParams:
         """The same edges with other funnel bounds (the scatter index kept: same ends)."""
         out = EdgeParams(self.a, self.b, self.d_star, xi_under, xi_over, self.k, self.beta0,
                          self.beta_inf, self.gamma)
-        if "_scatter_index" in self.__dict__:  # built once per edge set, not once per step
-            out.__dict__["_scatter_index"] = self.__dict__["_scatter_index"]
+        # built once per edge set (here, on the original), not once per step on each copy
+        out.__dict__["_scatter_index"] = self._scatter_index
         return out
 
 

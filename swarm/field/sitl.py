@@ -47,6 +47,10 @@ from swarm.vehicle import param_file
 
 STOP_TIMEOUT_S = 5.0
 LOG_RATE_HZ = 50.0
+# the mocks' truth datagrams: only each vehicle's newest is read while running (the end's
+# disarmed check; the summary reads the truth files, every physics step); at every physics
+# step (200 Hz) this process spent ~9 % of a core decoding them at 8 vehicles
+TRUTH_RATE_HZ = 20.0
 END_TIMEOUT_S = 90.0  # land / stop: every vehicle disarmed on the ground within this
 START_REPEAT_S = 5.0  # a fault plan's operator start, put again for as long as `swarm command`
 
@@ -398,8 +402,9 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
         pre = specs.prefix[i - 1] if specs.prefix else []
         procs.append(_spawn(f"mock_{i}", [
             *pre, py, "-m", "mock_vehicle", "--config", specs.config, "--agent", str(i),
-            "--truth", f"udp:{specs.truth_host}:{truth_port}", "--truth-file",
-            str(out / "logs" / f"mock_{i}.truth.csv"), "--log-level", "INFO",
+            "--truth", f"udp:{specs.truth_host}:{truth_port}", "--truth-rate",
+            str(TRUTH_RATE_HZ), "--truth-file", str(out / "logs" / f"mock_{i}.truth.csv"),
+            "--log-level", "INFO",
             *specs.mock_args[i - 1]],
             out / "logs"))
     if opt.target == "mock":
@@ -408,8 +413,8 @@ def _spawn_swarm(opt: SitlOptions, specs: _Specs, n: int, truth_port: int, out: 
             py, "-m", "mock_vehicle", "--sysid", str(TARGET_SYSID), "--role", "target",
             "--config", opt.target_config or specs.config, "--autopilot", "px4",
             "--mavlink", f"udpout:127.0.0.1:{src}", "--mavlink", f"udpout:127.0.0.1:{ctl}",
-            "--truth", f"udp:127.0.0.1:{truth_port}", "--truth-file",
-            str(out / "logs" / "mock_target.truth.csv"), "--log-level", "INFO",
+            "--truth", f"udp:127.0.0.1:{truth_port}", "--truth-rate", str(TRUTH_RATE_HZ),
+            "--truth-file", str(out / "logs" / "mock_target.truth.csv"), "--log-level", "INFO",
             *(["--gnss", opt.gnss] if opt.gnss else [])], out / "logs"))
         source = ["--source", f"mavlink:udpin:127.0.0.1:{src}", "--sysid", str(TARGET_SYSID)]
     else:

@@ -328,7 +328,8 @@ class BatchCore:
             ks = k[order]
             first = np.flatnonzero(np.concatenate(([True], ks[1:] != ks[:-1])))
             rank = np.empty(k.size, dtype=np.intp)
-            rank[order] = np.arange(k.size) - np.repeat(first, np.diff(first, append=k.size))
+            runs = np.concatenate((first[1:], [k.size])) - first  # each agent's count
+            rank[order] = np.arange(k.size) - np.repeat(first, runs)
             formation = (np.ones(k.size, dtype=bool) if inp.obs_formation is None
                          else np.asarray(inp.obs_formation, dtype=bool))
             if inp.obs_std is not None:  # the newest reported accuracy sets each track's R

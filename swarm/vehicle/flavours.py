@@ -124,6 +124,10 @@ class Flavour:
     # armed on the ground without taking off: the autopilot disarms itself after this long
     auto_disarm_param: str = ""
     auto_disarm_s: float = 10.0
+    # s between the autopilot's geofence checks: PX4's navigator every 200 ms
+    # (navigator_main.cpp GEOFENCE_CHECK_INTERVAL_US), ArduPilot's fence_check task at 10 Hz
+    # on Rover (Rover/Rover.cpp) and 25 Hz on Copter (ArduCopter/Copter.cpp)
+    fence_check_period_s: float = 0.2
 
     @property
     def kind(self) -> str:
@@ -437,6 +441,7 @@ ARDUPILOT = Flavour(
     initial_mode="HOLD",
     setpoint_timeout_param="GUID_TIMEOUT",
     setpoint_timeout_s=3.0,
+    fence_check_period_s=0.1,
     failsafe_changes_mode=False,
     needs_prestream=False,
     default_params={"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0.0, "SYSID_THISMAV": 1.0,
@@ -471,7 +476,7 @@ ARDUPILOT = Flavour(
 # MAV_CMD_NAV_TAKEOFF in GUIDED after arming (ArduCopter/takeoff.cpp do_user_takeoff), param7
 # above home; MAVLink disarm refused unless landed (AP_Arming_Copter.cpp); DISARM_DELAY
 ARDUPILOT_COPTER = Flavour(
-    **{**ARDUPILOT.__dict__, "vehicle": "copter",
+    **{**ARDUPILOT.__dict__, "vehicle": "copter", "fence_check_period_s": 0.04,
        "modes": {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5,
                  "RTL": 6, "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14,
                  "AUTOTUNE": 15, "POSHOLD": 16, "BRAKE": 17, "THROW": 18, "SMART_RTL": 21,

@@ -202,6 +202,23 @@ def test_a_rover_driven_out_of_its_fence_gets_the_breach_action(kind, params, mo
     assert any(e.startswith("Geofence breached: polygon") for e in s.ap.events)
 
 
+@pytest.mark.parametrize("kind, params, period", [
+    ("px4-rover", {}, 0.2),  # navigator: GEOFENCE_CHECK_INTERVAL_US
+    ("ardupilot-rover", {"FENCE_ENABLE": 1}, 0.1),  # Rover's fence_check task, 10 Hz
+    ("ardupilot-copter", {"FENCE_ENABLE": 1}, 0.04)])  # Copter's, 25 Hz
+def test_the_fence_is_checked_at_the_autopilots_own_rate(kind, params, period):
+    s = _fenced(kind, **params)
+    assert s.ap.arm(True, 0.0) == MAV_RESULT_ACCEPTED
+    s.ap.tick(0.0)  # a check, inside
+    t = 0.001
+    while t < period - 1e-9:  # outside from just after it: not noticed before the next
+        s.ap.tick(t, 0.0, 15.0, 0.0, 0.0, 0.005)
+        assert s.ap.fence_breach == ""
+        t += 0.005
+    s.ap.tick(period, 0.0, 15.0, 0.0, 0.0, 0.005)
+    assert s.ap.fence_breach == "polygon"
+
+
 def test_ardupilot_ignores_its_fence_until_enabled_and_px4_when_gf_action_is_none():
     for kind, params in (("ardupilot-rover", {}), ("px4-rover", {"GF_ACTION": 0})):
         s = _fenced(kind, **params)
