@@ -6,7 +6,8 @@ next control step that used it, which sends the setpoint at once (p50, p99: of t
 of each neighbour in each step while running, and of every state received); each agent's CPU
 (share of a core, from /proc, over the middle of the run) and memory; the control-period
 jitter; missed periods (a period longer than 1.5 x nominal). Each against issue 14's goal.
-Everything on 127.0.0.1.
+And the host's steal over the run: on a VM, the share of CPU time its hypervisor gave to
+others, which turns every figure here into the host's. Everything on 127.0.0.1.
 """
 
 from __future__ import annotations
@@ -24,10 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.field import recording
-from swarm.mesh import messages
-
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from swarm.field import recording  # noqa: E402
+from swarm.mesh import messages  # noqa: E402
+from tests.integration.procs import cpu_times, steal_share  # noqa: E402
 
 
 def circle_config(n: int) -> str:
@@ -119,6 +122,7 @@ def run(n: int, duration: float, tmp: Path, allow_late: bool) -> None:
                              str(duration), "--out", str(out),
                              *(["--allow-late"] if allow_late else [])],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    times0 = cpu_times()
     # the agents' CPU over the middle of the run (after the start, before the end)
     window = max(2.0, duration - 15.0)
     cpu, rss = [], []
@@ -136,6 +140,7 @@ def run(n: int, duration: float, tmp: Path, allow_late: bool) -> None:
                     cpu.append((_cpu_s(p) - c0[p]) / dt * 100)
                     rss.append(_rss_mb(p))
     err = proc.communicate(timeout=duration + 180)[1]
+    steal = steal_share(times0, cpu_times())
     if proc.returncode == 2 and not (out / "summary.json").exists():
         print(f"N = {n:2d}: refused at start: {err.strip().splitlines()[-1]}")
         return
@@ -154,6 +159,8 @@ def run(n: int, duration: float, tmp: Path, allow_late: bool) -> None:
     print(f"        loop jitter (std) median {np.median(jit):.2f} ms, max {max(jit):.2f} ms; "
           f"missed periods {missed} of ~{periods:.0f} ({missed / periods * 100:.2f} %, goal "
           f"< 0.1 %); hard limits ok: {s['hard_constraints_ok']}")
+    print(f"        host steal {steal * 100:.1f} % of the machine's CPU during the run (a VM's "
+          f"hypervisor running others; above ~15 % these figures are the host's, not ours)")
 
 
 if __name__ == "__main__":

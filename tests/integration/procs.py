@@ -15,6 +15,22 @@ from swarm.field.sitl import free_ports
 from swarm.field.truth import TruthReceiver
 
 
+def cpu_times() -> list[int]:
+    """/proc/stat's machine-wide user .. steal ticks ([] where there is none)."""
+    try:
+        with open("/proc/stat") as fh:
+            return [int(x) for x in fh.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return []
+
+
+def steal_share(before: list[int], after: list[int]) -> float:
+    """The share of the machine's CPU time between two ``cpu_times`` that the hypervisor gave to
+    others (steal: a VM's vCPU runnable but not running), 0 where unknown."""
+    d = [b - a for a, b in zip(before, after)]
+    return d[7] / sum(d) if len(d) == 8 and sum(d) > 0 else 0.0
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
