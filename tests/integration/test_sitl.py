@@ -275,11 +275,15 @@ def test_rc_takeover_hands_the_vehicle_over_at_once(tmp_path):
     s = sitl(out, FIELD, 14, "--takeover", "2", "--takeover-at", "8")
     # vehicle 2's own target edge is the pilot's from 8 s: the mock in POSCTL holds where it is
     # and nobody in the swarm controls either end (found: 2_0 at 0.794 m against 0.8 at 10.1 s,
-    # the target driving onto it); its ring edges are the neighbours' to keep. The summary
+    # the target driving onto it); its ring edges the neighbours release once they hear it left
+    # (rule 7: no upper limit, the collision distance kept; found in CI: 1_2 at 12.22 m against
+    # 12 at the end of the run, the pilot holding 2 while 1 followed the target). The summary
     # judges it so from the hand-off its agent published; checked here from the takeover on.
     assert s["hard_constraints_ok"], s["first_violation"]
     assert set(s["unowned_edges_s"]) == {"2_0"}, s["unowned_edges_s"]
-    assert _min_margins(out, exclude={"2_0": s["takeover_at_s"]}) > 0.0
+    assert set(s["released_edges_s"]) <= {"1_2", "2_3", "2_0"}, s["released_edges_s"]
+    assert _min_margins(out, exclude={"2_0": s["takeover_at_s"]},
+                        released=s["released_edges_s"]) > 0.0
     assert s["collision_free"], (s["closest_vehicles"], s["min_vehicle_distance_m"])
     taken = s["start_epoch_s"] + s["takeover_at_s"]
     _, steps = recording.read(out / "inputs" / "agent_2.inputs")
@@ -389,9 +393,13 @@ def test_secured_mixed_fleet_60s_converges(tmp_path):
     _judge_timing(s, timing)
 
 
-def _min_margins(out: Path, exclude: dict[str, float], config: Path = FIELD) -> float:
+def _min_margins(out: Path, exclude: dict[str, float], config: Path = FIELD,
+                 released: dict[str, float] | None = None) -> float:
     """The smallest margin to a hard limit of ``config`` over the run (ground truth at 50 Hz),
-    each edge in ``exclude`` left out from that time (s from the start) on."""
+    each edge in ``exclude`` left out from that time (s from the start) on, and each in
+    ``released`` held to its lower limit only from then on (controller rule 7: the neighbours
+    release every edge to a vehicle that left the formation, a pilot's or a failsafe's, and keep
+    only its collision distance)."""
     import numpy as np
 
     from swarm.config import load_scenario
@@ -403,9 +411,12 @@ def _min_margins(out: Path, exclude: dict[str, float], config: Path = FIELD) -> 
     data = np.array([[float(x) for x in r.split(",")] for r in rows[1:]])
     worst = np.inf
     t = data[:, hdr.index("t")]
+    released = released or {}
     for k, name in enumerate(m.names):
-        d = data[t < exclude.get(name, np.inf), hdr.index(f"d_{name}")]
-        worst = min(worst, float(np.min(np.minimum(d - m.d_min[k], m.d_max[k] - d))))
+        keep = t < exclude.get(name, np.inf)
+        d = data[keep, hdr.index(f"d_{name}")]
+        upper = np.where(t[keep] < released.get(name, np.inf), m.d_max[k] - d, np.inf)
+        worst = min(worst, float(np.min(np.minimum(d - m.d_min[k], upper))))
     return worst
 
 
@@ -488,7 +499,8 @@ def test_a_one_way_link_lets_the_vehicle_failsafe_and_its_agent_hand_off(tmp_pat
     assert seen and seen[0].own.mode_class == "failsafe"
     assert not any(st.stream for st in steps if st.now >= seen[0].now)
     assert seen[0].now - t_hold < 0.5  # the heartbeat at once, one period
-    assert _min_margins(out, exclude={"2_0": s["deafened_s"][0]}) > 0.0
+    assert _min_margins(out, exclude={"2_0": s["deafened_s"][0]},
+                        released=s["released_edges_s"]) > 0.0
     _check_clean_stop(s, out)
 
 

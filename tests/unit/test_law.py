@@ -144,3 +144,16 @@ def test_tile_equals_separate_calls(paper_model):
     ep, _ = law.tile(m.edge_params, m.heading_params, 3, V.shape[0])
     st3 = law.edge_state(np.vstack([V, V, V]), ep, 0.0)
     np.testing.assert_array_equal(np.tile(st1.sigma, 3), st3.sigma)
+
+
+def test_renewed_bounds_share_one_scatter_index(paper_model):
+    """The controller renews the funnel bounds every step (``with_bounds`` on the same edge
+    set): the scatter index is built once for the edge set, not once per copy (found: every
+    step rebuilt it, the original never having built its own), and scatters the same."""
+    ep = paper_model.edge_params
+    a = ep.with_bounds(ep.xi_under * 2.0, ep.xi_over * 2.0)
+    b = ep.with_bounds(ep.xi_under * 3.0, ep.xi_over * 3.0)
+    assert a._scatter_index is b._scatter_index is ep._scatter_index
+    fresh = law.EdgeParams(ep.a, ep.b, ep.d_star, ep.xi_under, ep.xi_over, ep.k, ep.beta0,
+                           ep.beta_inf, ep.gamma)
+    np.testing.assert_array_equal(a._scatter_index, fresh._scatter_index)
