@@ -58,6 +58,13 @@ def measure(run: Path, agents: list[int], reps: int, paced: bool = False) -> dic
     return out
 
 
+def _figures(m: dict) -> str:
+    """One measurement's figures against the goal."""
+    return (f"step mean {m['mean']:.3f} ms, p50 {m['p50']:.3f}, p99 {m['p99']:.3f} ms (goal p99 "
+            f"< {GOAL_P99_MS} ms: {m['p99'] / GOAL_P99_MS:.1f}x over); setpoints not as "
+            f"recorded: {m['mismatches']}")
+
+
 def _replay():
     """swarm.field.replay; for an older checkout without ``core_inputs``, this tree's replay
     module run on that checkout's core (the same decoding, the other core timed)."""
@@ -116,10 +123,7 @@ def main() -> None:
             ref = _other(a.against, run, agents, a.reps) if a.against else None
             new = measure(run, agents, a.reps)
             for k, m in new.items():
-                print(f"agent {k}: {m['steps']} steps; step mean {m['mean']:.3f} ms, p50 "
-                      f"{m['p50']:.3f}, p99 {m['p99']:.3f} ms (goal p99 < {GOAL_P99_MS} ms: "
-                      f"{m['p99'] / GOAL_P99_MS:.1f}x over); setpoints not as recorded: "
-                      f"{m['mismatches']}")
+                print(f"agent {k}: {m['steps']} steps; {_figures(m)}")
                 if ref is not None:
                     ratios.append(ref[k]["mean"] / m["mean"])
                     print(f"         reference {a.against}: mean {ref[k]['mean']:.3f} ms, p99 "
@@ -133,10 +137,7 @@ def main() -> None:
             k = a.paced_agent
             m = measure(run, [k], 1, paced=True)[k]
             print(f"agent {k} paced (each step at its recorded time, the loop asleep between, "
-                  f"as in a running agent): mean {m['mean']:.3f} ms, p50 {m['p50']:.3f}, p99 "
-                  f"{m['p99']:.3f} ms (goal p99 < {GOAL_P99_MS} ms: "
-                  f"{m['p99'] / GOAL_P99_MS:.1f}x over); setpoints not as recorded: "
-                  f"{m['mismatches']}")
+                  f"as in a running agent): {_figures(m)}")
 
 
 if __name__ == "__main__":

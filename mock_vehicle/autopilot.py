@@ -216,9 +216,7 @@ class Autopilot:
         self.pos = (x, y, z)
         self._battery(dt)
         if now >= self.fence_due:  # at the autopilot's own rate, not every physics step
-            period = self.flavour.fence_check_period_s
-            nxt = self.fence_due + period
-            self.fence_due = nxt if nxt > now else now + period
+            self.fence_due = next_due(self.fence_due, self.flavour.fence_check_period_s, now)
             self._fence(x, y, z)
         guided = self.mode == self.flavour.guided_mode and (
             self.guided_target or self.flavour.failsafe_changes_mode)
@@ -435,6 +433,13 @@ class Autopilot:
 
     def voltage(self) -> float:
         return BATTERY_CELLS * (3.3 + 0.9 * self.battery)
+
+
+def next_due(due: float, period: float, now: float) -> float:
+    """When a periodic task that was due at ``due`` (s) runs next: one period on, or, if the
+    loop fell behind that, one period from ``now`` (no burst of catch-up runs)."""
+    nxt = due + period
+    return nxt if nxt > now else now + period
 
 
 def _wrap(a: float) -> float:

@@ -22,6 +22,7 @@ from mock_vehicle.autopilot import (  # noqa: E402
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_UNSUPPORTED,
     Autopilot,
+    next_due,
 )
 from swarm.gnss import Fault  # noqa: E402
 from swarm.gnss import preset as gnss_preset  # noqa: E402
@@ -293,8 +294,7 @@ class MockVehicle:
             for msg_id, interval in port.intervals.items():
                 if interval is None or now_m < port.due.get(msg_id, 0.0):
                     continue
-                nxt = port.due.get(msg_id, now_m) + interval
-                port.due[msg_id] = nxt if nxt > now_m else now_m + interval
+                port.due[msg_id] = next_due(port.due.get(msg_id, now_m), interval, now_m)
                 if msg_id in POSITION_MSGS and self._position_invalid():
                     continue
                 try:
@@ -359,9 +359,7 @@ class MockVehicle:
         t = time.time() + now_m - time.monotonic()
         if self.truth_sock is not None and now_m >= self._truth_due:
             if self.opt.truth_rate_hz:
-                period = 1.0 / self.opt.truth_rate_hz
-                nxt = self._truth_due + period
-                self._truth_due = nxt if nxt > now_m else now_m + period
+                self._truth_due = next_due(self._truth_due, 1.0 / self.opt.truth_rate_hz, now_m)
             rec = {"sysid": self.opt.sysid, "t": t, "x": s.x_m, "y": s.y_m,
                    "z": s.z_m, "theta": s.theta_rad, "v": s.v_m_s, "w": s.w_rad_s,
                    "mode": self.ap.mode, "armed": self.ap.armed, "landed": self.ap.landed,

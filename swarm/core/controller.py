@@ -751,6 +751,7 @@ class BatchController:
                        nominal: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Forward speed closest to v_nom that keeps every limit row inside its share of margin.
 
+        theta, v_nom, w (K,): headings (rad), nominal speeds (m/s), turn rates (rad/s).
         Returns (v, no_safe_candidate, worst margin along the chosen arc), each (K,); the
         agents in ``skip`` get v = 0 and are not evaluated. ``nominal``: the law's own arc
         (its fence verdict is the step's).
@@ -761,7 +762,6 @@ class BatchController:
         grid = _SPEED_FRACTIONS[None, :] * self.vmax[:, None]
         cand = np.concatenate([v_nom[:, None], grid], axis=1)  # (K, C)
         # own displacement along the arc for each candidate speed: v * integral of heading
-        w = w if np.shape(w) == theta.shape else np.broadcast_to(w, theta.shape)
         ix, iy = arc_integrals(theta, w, frac)  # (K, S)
         th_end = theta + w * dt
         live = ~skip
@@ -894,7 +894,7 @@ class BatchController:
         the fence line at all (each: or no closer than now)."""
         ok = np.ones(cand.shape, dtype=bool)
         line = np.ones(cand.shape, dtype=bool)
-        th_end = theta + np.broadcast_to(w, theta.shape) * self.lim.horizon_s
+        th_end = theta + w * self.lim.horizon_s
         for poly, agents, margin in self.fences:
             p0 = P[self.b.self_idx[agents]]
             V = cand[agents]
