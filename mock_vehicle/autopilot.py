@@ -61,6 +61,11 @@ class Autopilot:
     events: list[str] = field(default_factory=list)  # STATUSTEXTs to send
     changed: bool = False  # mode or arming changed: send an extra heartbeat
     failsafe_active: bool = False
+    # PX4: the setpoint-loss hold is a mode *fallback* (failsafe/failsafe.cpp checkModeFallback,
+    # cleared when its condition clears: framework.h ClearCondition::WhenConditionClears); the
+    # user's mode stays OFFBOARD and the next setpoint brings the vehicle back to it, unless
+    # somebody changed the mode (or the arming) meanwhile
+    offboard_fallback: bool = False
     landed: bool = True
     takeoff_alt_m: float | None = None  # climbing to this height (m above home)
     ground_since: float = 0.0  # armed and on the ground since (auto-disarm clock)
@@ -113,6 +118,7 @@ class Autopilot:
         self.events.append(text)
 
     def _set_mode(self, mode: str) -> None:
+        self.offboard_fallback = False  # any mode change is the user's new intended mode
         if mode != self.mode:
             self.mode = mode
             self.changed = True
@@ -145,6 +151,7 @@ class Autopilot:
             return MAV_RESULT_FAILED
         self.armed = arm
         self.changed = True
+        self.offboard_fallback = False  # framework.cpp: arming or disarming clears the actions
         self._say("Armed" if arm else "Disarmed")
         if arm:
             self.ground_since = now
@@ -199,6 +206,10 @@ class Autopilot:
         """A (forward speed, ENU turn rate, climb rate) setpoint arrived, or (speed, bearing)
         for a rover that steers by velocity; it drives only in the guided mode."""
         self.last_setpoint_t = now
+        if self.offboard_fallback and self.mode == self.flavour.hold_mode:
+            # PX4: the offboard signal is back at once (Commander's hysteresis delays only its
+            # loss, COM_OF_LOSS_T), the fallback clears, the vehicle is in OFFBOARD again
+            self._set_mode(self.flavour.guided_mode)
         if self.mode == self.flavour.guided_mode:
             self.v_cmd, self.w_cmd, self.bearing_cmd, self.vz_cmd = v, w, bearing, vz
             self.guided_target = True
@@ -224,6 +235,7 @@ class Autopilot:
                 self.takeoff_alt_m is None:
             if self.flavour.failsafe_changes_mode:
                 self._set_mode(self.flavour.hold_mode)
+                self.offboard_fallback = True
                 self._say(f"Failsafe: offboard setpoints lost for {self.setpoint_timeout_s:g} s, "
                           f"switching to {self.mode}")
             elif not self.failsafe_active:

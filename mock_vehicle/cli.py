@@ -15,6 +15,7 @@ import math
 import signal
 import sys
 
+from swarm.field import lifeline
 from swarm.gnss import PRESETS
 from swarm.vehicle import flavours as fl
 
@@ -212,5 +213,6 @@ def main(argv: list[str] | None = None) -> int:
         vehicle.deaf = not vehicle.deaf
 
     signal.signal(signal.SIGUSR2, deafen)
+    lifeline.bind_to_parent()  # started by swarm sitl: stop (SIGTERM, as above) with it
     vehicle.run()
     return 0

@@ -722,6 +722,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from swarm.field import lifeline
+
+    lifeline.bind_to_parent()  # started by swarm sitl: end with it
     ap = build_parser()
     try:
         args = ap.parse_args(argv)

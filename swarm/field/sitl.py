@@ -34,7 +34,7 @@ import numpy as np
 from swarm.config import Scenario, load_scenario
 from swarm.core.geometry import edge_lengths, turn_around_travel
 from swarm.errors import MessageError, SwarmError
-from swarm.field import capacity, command, faults, netns
+from swarm.field import capacity, command, faults, lifeline, netns
 from swarm.field.faults import Fault
 from swarm.field.truth import Track, TruthReceiver, read_tracks
 from swarm.mesh import keys, limits
@@ -198,7 +198,8 @@ def _spawn(name: str, args: list[str], logdir: Path, suffix: str = "") -> Proc:
     fh = open(lp, "wb")  # noqa: SIM115 - handed to the child, closed right after spawning
     try:
         p = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
-                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                             env={**os.environ, "PYTHONUNBUFFERED": "1",
+                                  **lifeline.env_for_child()})
     finally:
         fh.close()
     return Proc(name, p, lp, args=args)

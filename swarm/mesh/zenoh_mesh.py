@@ -16,7 +16,6 @@ import itertools
 import json
 import os
 import random
-import statistics
 import struct
 import threading
 import time
@@ -27,6 +26,7 @@ from typing import Any
 import zenoh
 
 from swarm.errors import ConfigError, MeshError, MessageError
+from swarm.mesh.clock import offset_estimate
 from swarm.mesh.limits import IngressLimits, IngressMeter
 from swarm.mesh.signed import NONCE_BYTES, Signer, Verifier, unchecked_body
 
@@ -299,10 +299,11 @@ class ZenohMesh:
 
     def clock_offset(self, key: str, clock, samples: int = 5, timeout_s: float = 1.0,
                      agent: int | None = None) -> tuple[float, float, float] | None:
-        """NTP-style offset of the clock served on key relative to ``clock``: (offset median,
-        offset jitter (std), round trip median), seconds; None if nobody answered (under mTLS
-        only answers signed by ``agent``'s certificate count)."""
-        offs, rtts = [], []
+        """NTP-style offset of the clock served on key relative to ``clock``: (offset, its
+        jitter, round trip median), seconds, from the exchanges with the shortest round trips
+        (``swarm.mesh.clock.offset_estimate``); None if nobody answered (under mTLS only
+        answers signed by ``agent``'s certificate count)."""
+        exchanges = []
         for _ in range(samples):
             t0 = clock()
             got = self.ask(key, agent, timeout_s)
@@ -310,11 +311,8 @@ class ZenohMesh:
                 continue
             t3 = clock()
             (t1,) = struct.unpack("<d", got[0])
-            offs.append(t1 - (t0 + t3) / 2.0)
-            rtts.append(t3 - t0)
-        if not offs:
-            return None
-        return statistics.median(offs), statistics.pstdev(offs), statistics.median(rtts)
+            exchanges.append((t0, t1, t3))
+        return offset_estimate(exchanges) if exchanges else None
 
     def poll(self, now: float | None = None) -> list[tuple[str, bytes]]:
         """Messages whose (impaired) delivery time has come, oldest first."""

@@ -339,6 +339,16 @@ class MavlinkLink:
                 self._check_health(now)
                 if self._streaming and now <= self._fresh_until:
                     self._send_setpoint_now(*self._setpoint)
+                elif self._streaming and self._zeros_left == ZERO_SETPOINTS and \
+                        (why := self._zeros_unwanted(now)):
+                    # a setpoint now would not stop the vehicle: it would take a PX4 back
+                    # from its setpoint-loss hold into OFFBOARD (a mode fallback, cleared by
+                    # the next setpoint; docs/vehicle.md), driving it for COM_OF_LOSS_T more
+                    self.watchdog_trips += 1
+                    log.warning("vehicle %d: no fresh setpoint for %.2f s and %s: the stream "
+                                "stops without zero setpoints", self.sysid,
+                                now - self._fresh_until + self.watchdog_s, why)
+                    self._streaming = False
                 elif self._streaming and self._zeros_left > 0:
                     # the last setpoint was proven safe for one period, not for the autopilot's
                     # setpoint timeout (PX4 1 s, ArduPilot 3 s at that velocity): stop it now
@@ -356,6 +366,24 @@ class MavlinkLink:
                 if next_sp < now:
                     next_sp = now + period
             self._stop.wait(max(0.0, min(next_hb, next_sp) - time.monotonic()))
+
+    def _zeros_unwanted(self, now: float) -> str:
+        """Why the watchdog must not send its zero setpoints ('' when it should): the vehicle
+        already left the guided mode (a failsafe, a pilot), or the gap is past the autopilot's
+        own setpoint timeout, so it has (our whole process stood still: its heartbeats are
+        not read yet either)."""
+        f = self.flavour
+        if f is None:
+            return ""
+        with self._cv:
+            mode = f.mode_name(self._custom_mode) if self._custom_mode is not None else None
+            timeout = self.params.get(f.setpoint_timeout_param, f.setpoint_timeout_s)
+        if mode is not None and mode != f.guided_mode:
+            return f"the vehicle is in {mode}"
+        gap = now - self._fresh_until + self.watchdog_s
+        if gap >= timeout:
+            return f"past the autopilot's setpoint timeout ({timeout:g} s)"
+        return ""
 
     def _check_health(self, now: float) -> None:
         with self._cv:

@@ -193,15 +193,24 @@ class MavsdkLink:
                 self._armed = bool(a)
 
     async def _watchdog(self) -> None:
-        """No setpoint for watchdog_s: a zero setpoint replaces the last one (the next
-        send_setpoint goes on as before); none for the autopilot's own setpoint timeout
-        (COM_OF_LOSS_T) either: leave offboard to HOLD, as PX4 would after it."""
+        """No setpoint for watchdog_s while in OFFBOARD: a zero setpoint replaces the last one
+        (the next send_setpoint goes on as before); none for the autopilot's own setpoint
+        timeout (COM_OF_LOSS_T) either, or the vehicle in its hold already: leave offboard
+        (``offboard.stop``: MAVSDK stops repeating and sets HOLD, which also keeps PX4 from
+        taking the next setpoint as the end of its setpoint-loss fallback). A vehicle in a
+        mode somebody else chose (a pilot's, a failsafe's return or landing) keeps it:
+        ``offboard.stop`` would switch it to HOLD, so MAVSDK is left repeating a zero
+        setpoint, which PX4 ignores outside OFFBOARD."""
         while True:
             await asyncio.sleep(0.02)
             if not self._active or time.monotonic() <= self._fresh_until:
                 continue
             gap = time.monotonic() - self._fresh_until + self.watchdog_s
-            if not self._zeroed:
+            with self._lock:
+                mode = self._mode
+            ours = mode == "OFFBOARD"
+            if not self._zeroed and (ours and gap < self.flavour.setpoint_timeout_s
+                                     or mode not in ("OFFBOARD", "HOLD")):
                 self._zeroed = True
                 self.watchdog_trips += 1
                 log.warning("vehicle %d: no fresh setpoint for %.2f s: zero setpoint", self.sysid,
@@ -210,10 +219,17 @@ class MavsdkLink:
                     await self._velocity(0.0, 0.0)
                 except Exception as exc:  # logged; the next stage still leaves offboard
                     log.warning("vehicle %d: zero setpoint failed: %s", self.sysid, exc)
-            elif gap > self.flavour.setpoint_timeout_s:
+            elif not ours and mode != "HOLD":
                 self._active = False
-                log.warning("vehicle %d: no fresh setpoint for %.2f s: leaving offboard (HOLD)",
-                            self.sysid, gap)
+                log.warning("vehicle %d: in %s, not ours: MAVSDK goes on repeating a zero "
+                            "setpoint (leaving offboard would switch the vehicle to HOLD)",
+                            self.sysid, mode)
+            elif gap >= self.flavour.setpoint_timeout_s or not ours:
+                self._active = False
+                if not self._zeroed:
+                    self.watchdog_trips += 1  # a stall the autopilot's own timeout caught
+                log.warning("vehicle %d: no fresh setpoint for %.2f s, the vehicle in %s: "
+                            "leaving offboard (HOLD)", self.sysid, gap, mode)
                 try:
                     await self.offboard.stop()
                 except Exception as exc:  # the vehicle's own COM_OF_LOSS_T failsafe remains

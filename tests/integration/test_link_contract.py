@@ -4,6 +4,8 @@ against a PX4 rover mock over real MAVLink on 127.0.0.1."""
 from __future__ import annotations
 
 import math
+import os
+import signal
 import time
 
 import pytest
@@ -89,6 +91,43 @@ def test_the_link_contract(truth, backend):
             link.hold()
             link.disarm()
             assert _until(lambda: not link.state().armed, 3.0)
+        finally:
+            link.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_mode_the_link_did_not_choose_is_kept(truth, backend):
+    """The pilot flips the mode switch (POSCTL) while the link streams; the control loop then
+    stops, as the agent does once it sees the takeover. Neither backend's watchdog may change
+    the mode: MAVSDK's offboard.stop() would switch the vehicle to HOLD under the pilot."""
+    port = free_udp_port()
+    sysid = 14
+    with mock_vehicle(sysid, "px4", [f"udpout:127.0.0.1:{port}"], truth.port,
+                      "3,-2,90") as mock:
+        link = _link(backend, port, sysid, watchdog_s=0.1)
+        try:
+            link.connect(15.0)
+            link.arm()
+            link.send_setpoint(1.0, 0.0)
+            link.start_guided()
+            assert _until(lambda: link.state().mode == "OFFBOARD", 3.0)
+            t_end = time.monotonic() + 0.5
+            while time.monotonic() < t_end:  # the control loop drives
+                link.send_setpoint(1.0, 0.0)
+                link.wait_state(link.wait_state(0, 1.0), 1.0)
+            os.kill(mock.pid, signal.SIGUSR1)  # the pilot's mode switch
+            deadline = time.monotonic() + 3.0
+            while True:  # the loop runs until it sees the takeover
+                link.send_setpoint(1.0, 0.0)
+                if _until(lambda: link.state().mode == "POSCTL", 0.05):
+                    break
+                assert time.monotonic() < deadline, link.state().mode
+            t_stop = time.monotonic()
+            # past the watchdog and the autopilot's setpoint timeout (1 s), with a margin
+            changed = truth.wait_for(lambda s: any(x["rx"] > t_stop and x["mode"] != "POSCTL"
+                                                   for x in s if x["sysid"] == sysid), 2.5)
+            assert not changed, [x["mode"] for x in truth.of(sysid) if x["rx"] > t_stop]
+            assert link.state().mode == "POSCTL"
         finally:
             link.close()
 

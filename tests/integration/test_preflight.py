@@ -152,7 +152,8 @@ def test_fleet_preflight_over_the_mesh(bundles, tmp_path):
         r = subprocess.run([sys.executable, "-m", "swarm", "preflight", "--fleet",
                             str(ROOT / "configs" / "fleet-local.toml"), "--zenoh", str(opcfg)],
                            capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stdout + r.stderr
+    # the verdict and the failed checks first: CI's output may keep only the start
+    assert r.returncode == 0, r.stdout.rpartition("\n\n")[2] + "\n" + r.stderr + r.stdout
     for v in ("rover1", "rover3", "rover5"):
         assert f"{v}: param" in r.stdout and f"{v}: scenario hash" in r.stdout
     assert "GO: every check passed" in r.stdout

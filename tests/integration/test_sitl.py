@@ -83,6 +83,28 @@ def _report(s: dict) -> str:
             f"{s.get('flipped_at_end')}")
 
 
+def _assert_limits(s: dict, out: Path) -> None:
+    """Every hard limit held; otherwise everything CI's output needs to tell why (a violation
+    seen in CI once could not be explained from its first sample alone): each agent's last
+    telemetry before the violation, and the run's figures."""
+    if s["hard_constraints_ok"]:
+        return
+    said: dict[int, str] = {}
+    try:
+        t_bad = s["start_epoch_s"] + float(s["first_violation"].split("t = ")[1].split(" s")[0])
+        for ln in (out / "recording.jsonl").read_text().splitlines():
+            m = json.loads(ln).get("msg", {})
+            if m.get("type") == "Telemetry" and m["t_s"] <= t_bad:
+                said[m["agent"]] = (f"{m['t_s'] - s['start_epoch_s']:.2f} s {m['mode']}: "
+                                    f"{m['reason']}")
+    except (OSError, ValueError, IndexError, KeyError, TypeError) as exc:
+        said[0] = f"recording not read: {exc!r}"
+    pytest.fail(f"{s['first_violation']}; host steal {s.get('host_steal', math.nan):.1%}; "
+                f"{_report(s)}; released {s['released_edges_s']}; unowned "
+                f"{s['unowned_edges_s']}; phases {s['phases']}; each agent's telemetry just "
+                f"before {said}")
+
+
 def _check_clean_stop(s: dict, out: Path) -> None:
     assert s["all_stopped_within_s"] < 5.0
     assert not any(p["killed"] for p in s["processes"].values())
@@ -146,7 +168,7 @@ def test_mixed_copters_enclose_in_their_layers_and_a_low_battery_one_returns(tmp
              "--mock-param", "COM_LOW_BAT_ACT=3", "--mock-param", "RTL_RETURN_ALT=16")
     m = build(load_scenario(COPTERS))
     # the summary judges every edge without 3, and 3's edges from their release on
-    assert s["hard_constraints_ok"], s["first_violation"]
+    _assert_limits(s, out)
     assert set(s["released_edges_s"]) == {"2_3", "3_4", "3_0"}, s["released_edges_s"]
     rest = {e: x for e, x in s["final_abs_distance_error_m"].items() if "3" not in e}
     timing = [(max(rest.values()) < 0.2, f"final edge errors without 3: {rest}")]
@@ -196,7 +218,7 @@ def test_plain_gnss_with_limits_widened_for_it_keeps_every_limit(tmp_path):
     tracker: paper-field is a no-go for them (swarm check), paper-field-gnss runs clean."""
     out = tmp_path / "run"
     s = sitl(out, ROOT / "configs" / "paper-field-gnss.toml", 20, "--autopilot", "mixed")
-    assert s["hard_constraints_ok"], s["first_violation"]
+    _assert_limits(s, out)
     assert s["min_hard_margin_m"] > 0.0
     for a in s["agents"].values():
         assert (a["gnss"]["fix_type"], a["gnss"]["h_acc_m"]) == (3, 1.5), a["gnss"]
@@ -218,7 +240,7 @@ def test_a_target_leaving_the_fence_holds_the_swarm_inside_it(tmp_path):
     assert f["enclosure_ended_s"] == pytest.approx(19.0, abs=1.5), f  # 9.21 m from the fence
     assert f["target_left_fence_s"] == pytest.approx(28.0, abs=1.5), f
     assert f["vehicles_inside"], f
-    assert s["hard_constraints_ok"], s["first_violation"]
+    _assert_limits(s, out)
     for i in range(1, 6):
         log = (out / "logs" / f"agent_{i}.log").read_text()
         assert "fence of 4 vertices uploaded and read back" in log
@@ -235,7 +257,7 @@ def test_lossy_delayed_mesh_keeps_hard_limits(tmp_path):
                    "loss = 0.2\nseed = 3\n")
     out = tmp_path / "run"
     s = sitl(out, cfg, 20)  # the start transient, the hardest part, is in the first 20 s
-    assert s["hard_constraints_ok"], s["first_violation"]
+    _assert_limits(s, out)
     losses = [a["message_loss"] for a in s["agents"].values() if a["message_loss"] is not None]
     assert losses and 0.1 < sum(losses) / len(losses) < 0.3  # the impairment was applied
     _check_clean_stop(s, out)
@@ -260,7 +282,7 @@ def test_killed_agent_neighbours_hold(tmp_path):
     # 5.6 s after the kill, as the target moved on); its ring edges are the neighbours' to keep
     assert _min_margins(out, exclude={"3_0": s["killed_at_s"]}) > 0.0
     # the summary judges so too, from when the mesh saw agent 3 leave
-    assert s["hard_constraints_ok"], s["first_violation"]
+    _assert_limits(s, out)
     assert set(s["unowned_edges_s"]) == {"3_0"}, s["unowned_edges_s"]
     assert leftovers(str(out)) == []
 
@@ -279,7 +301,7 @@ def test_rc_takeover_hands_the_vehicle_over_at_once(tmp_path):
     # (rule 7: no upper limit, the collision distance kept; found in CI: 1_2 at 12.22 m against
     # 12 at the end of the run, the pilot holding 2 while 1 followed the target). The summary
     # judges it so from the hand-off its agent published; checked here from the takeover on.
-    assert s["hard_constraints_ok"], s["first_violation"]
+    _assert_limits(s, out)
     assert set(s["unowned_edges_s"]) == {"2_0"}, s["unowned_edges_s"]
     assert set(s["released_edges_s"]) <= {"1_2", "2_3", "2_0"}, s["released_edges_s"]
     assert _min_margins(out, exclude={"2_0": s["takeover_at_s"]},
@@ -357,7 +379,7 @@ def test_secured_mixed_fleet_60s_converges(tmp_path):
     assert r.returncode == 0, r.stderr
     out = tmp_path / "run"
     s = sitl(out, FIELD, 60, "--bundles", str(b))
-    assert s["hard_constraints_ok"], s["first_violation"]
+    _assert_limits(s, out)
     # from about 5 m at the start; measured 0.09-0.17 m when the agents missed under 10 periods
     # in the minute, 0.21-0.23 m when this machine was slower (45-110 missed, 4-7 % message
     # loss, the same tree): the tracking error follows the lateness, the claim is the enclosing
@@ -450,7 +472,7 @@ def test_a_stalled_and_a_frozen_agent_let_their_vehicles_failsafe(tmp_path):
     # (controller rule 7: nobody chases a vehicle the autopilot has; the lower limits stay),
     # which the summary's check applies as the agents do (found: edge 4_5 opened to 12.17 m
     # against 12 m at the end of a run, 4 s after agent 4 handed off)
-    assert s["hard_constraints_ok"], s["first_violation"]
+    _assert_limits(s, out)
     assert {"1_2", "1_0", "3_4", "4_5", "4_0"} <= set(s["released_edges_s"])
     assert min(s["released_edges_s"].values()) > 6.5
     # the last setpoint each vehicle got before the fault, from the agents' recordings
@@ -475,8 +497,13 @@ def test_a_stalled_and_a_frozen_agent_let_their_vehicles_failsafe(tmp_path):
             rest = next((r["t"] for r in rows if r["t"] > last and abs(r["v"]) < 0.05), None)
             took = 2 * 0.05 + 0.1 + v0 / decel + 0.3  # watchdog, zeros, braking, lag's tail
             assert v0 > 0.3 and rest is not None and rest - last < took, (v0, rest, last)
-        # and after the fault the agent found its vehicle in HOLD: hands off (PREEMPTED)
+        # and after the fault the agent found its vehicle in HOLD: hands off (PREEMPTED),
+        # sending nothing more: PX4's setpoint-loss hold is a mode fallback that the next
+        # setpoint ends (found: agent 4's link, thawed, sent its watchdog's zero setpoints and
+        # took the vehicle back into OFFBOARD for COM_OF_LOSS_T)
         assert steps[-1].own.mode == "HOLD" and steps[-1].own.mode_class == "failsafe"
+        after = [r["mode"] for r in rows if r["t"] > t_fs]
+        assert "OFFBOARD" not in after, (agent, sorted(set(after)))
     assert leftovers(str(out)) == []
 
 
@@ -521,7 +548,7 @@ def test_an_external_vehicle_joins_a_sitl_run(tmp_path):
     assert s["truth_source"]["5"].startswith("agent telemetry")
     assert s["truth_source"]["1"] == "mock ground truth"
     assert "mock_5" not in s["processes"]
-    assert s["hard_constraints_ok"], s["first_violation"]
+    _assert_limits(s, out)
     assert "running" in s["phases"]["5"]
     assert s["end"]["vehicles"]["5"]["disarmed_on_ground_after_s"] is not None
     # an autopilot out of the box, not tuned by sitl: its agent says what it plans with

@@ -176,6 +176,38 @@ def test_px4_copter_offboard_loss_holds():
     assert sim.ap.mode == "HOLD" and not sim.ap.landed
 
 
+@pytest.mark.parametrize("kind", ["px4-copter", "px4-rover"])
+def test_px4_offboard_loss_is_a_fallback_the_next_setpoint_clears(kind):
+    """PX4's setpoint-loss hold keeps OFFBOARD as the user's mode: the next setpoint is obeyed
+    in OFFBOARD again (failsafe.cpp checkModeFallback, WhenConditionClears); after a mode
+    change meanwhile (the pilot's, an operator's) a setpoint changes nothing."""
+    sim = _flying(kind) if kind == "px4-copter" else Sim(kind)
+    if kind == "px4-rover":
+        sim.arm()
+    sim.ap.setpoint(0.0, 0.0, sim.t)
+    assert sim.mode("OFFBOARD") == MAV_RESULT_ACCEPTED
+    sim.run(0.5, (1.0, 0.0, 0.0))
+    sim.run(1.5)
+    assert sim.ap.mode == "HOLD"
+    sim.run(0.5, (1.0, 0.0, 0.0))
+    assert sim.ap.mode == "OFFBOARD" and sim.s.v_m_s > 0.5
+    sim.run(1.5)  # lost again: hold again; then the mode is set to HOLD by a command
+    assert sim.ap.mode == "HOLD"
+    assert sim.mode("HOLD") == MAV_RESULT_ACCEPTED
+    sim.run(0.5, (1.0, 0.0, 0.0))
+    assert sim.ap.mode == "HOLD"
+
+
+def test_ardupilot_setpoint_loss_is_no_mode_change_to_clear():
+    """ArduPilot stops in GUIDED on GUID_TIMEOUT; the next target drives again, in GUIDED."""
+    sim = _flying("ardupilot-copter")
+    sim.run(0.5, (1.0, 0.0, 0.0))
+    sim.run(3.2)
+    assert sim.ap.failsafe_active and sim.ap.mode == "GUIDED"
+    sim.run(0.5, (1.0, 0.0, 0.0))
+    assert not sim.ap.failsafe_active and sim.ap.mode == "GUIDED" and sim.s.v_m_s > 0.5
+
+
 # ---------------------------------------------------------------- geofence
 
 SQUARE_FENCE = ((-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0))
