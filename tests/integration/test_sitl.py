@@ -91,7 +91,8 @@ def _assert_limits(s: dict, out: Path) -> None:
         return
     said: dict[int, str] = {}
     try:
-        t_bad = s["start_epoch_s"] + float(s["first_violation"].split("t = ")[1].split(" s")[0])
+        first = str(s.get("first_violation"))  # None when only NaNs broke the run
+        t_bad = s["start_epoch_s"] + float(first.split("t = ")[1].split(" s")[0])
         for ln in (out / "recording.jsonl").read_text().splitlines():
             m = json.loads(ln).get("msg", {})
             if m.get("type") == "Telemetry" and m["t_s"] <= t_bad:
