@@ -47,6 +47,17 @@ MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "U
                     4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 
 
+class _ClientSet(set):
+    """pymavlink's udpin client addresses, iterated over a copy: its ``mavudp.write`` loops
+    over the set in Python while our reader thread's ``recv`` adds a new sender's address (a
+    second vehicle on the port, an autopilot rebooted onto a new source port), and the
+    "Set changed size during iteration" killed a link's transmit thread (found in CI: no
+    heartbeat sent, the link never came up). The copy is taken in C, under the GIL."""
+
+    def __iter__(self):
+        return iter(tuple(set.__iter__(self)))
+
+
 class MavlinkHub:
     """One pymavlink connection shared by the links of several vehicles.
 
@@ -69,6 +80,8 @@ class MavlinkHub:
         except OSError as exc:  # a port in use, a serial device missing: say which
             raise LinkError(f"cannot open the autopilot link {url}: {exc.strerror or exc}") \
                 from None
+        if isinstance(getattr(self.conn, "clients", None), set):
+            self.conn.clients = _ClientSet(self.conn.clients)
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
             signing.share_between_threads(self.conn.mav)  # our reader and senders share it
@@ -233,6 +246,7 @@ class MavlinkLink:
         self.implausible = 0  # received messages with impossible values, ignored
         self._fresh_until = -math.inf
         self.watchdog_trips = 0
+        self.tx_errors = 0  # transmit rounds that failed (logged; the thread goes on)
         self._next_stream_req = -math.inf
         self._stop = threading.Event()
         self._was_ok = False
@@ -326,46 +340,58 @@ class MavlinkLink:
 
     # ------------------------------------------------------------------ transmit side
     def _tx(self) -> None:
+        """The transmit thread: our heartbeat at 1 Hz, the setpoint stream and its watchdog at
+        setpoint_rate_hz. A failed round is logged and the next one goes on: a dead transmit
+        thread would leave the vehicle without setpoints behind a link that looks alive."""
         period = 1.0 / self.setpoint_rate_hz
         next_hb = time.monotonic()
         next_sp = next_hb
         while not self._stop.is_set():
             now = time.monotonic()
-            if now >= next_hb:
-                self.hub.send(self.sysid, lambda m: m.heartbeat_send(
-                    fl.MAV_TYPE_ONBOARD_CONTROLLER, fl.MAV_AUTOPILOT_INVALID, 0, 0, 4))
-                next_hb += 1.0
-            if now >= next_sp:
-                self._check_health(now)
-                if self._streaming and now <= self._fresh_until:
-                    self._send_setpoint_now(*self._setpoint)
-                elif self._streaming and self._zeros_left == ZERO_SETPOINTS and \
-                        (why := self._zeros_unwanted(now)):
-                    # a setpoint now would not stop the vehicle: it would take a PX4 back
-                    # from its setpoint-loss hold into OFFBOARD (a mode fallback, cleared by
-                    # the next setpoint; docs/vehicle.md), driving it for COM_OF_LOSS_T more
-                    self.watchdog_trips += 1
-                    log.warning("vehicle %d: no fresh setpoint for %.2f s and %s: the stream "
-                                "stops without zero setpoints", self.sysid,
-                                now - self._fresh_until + self.watchdog_s, why)
-                    self._streaming = False
-                elif self._streaming and self._zeros_left > 0:
-                    # the last setpoint was proven safe for one period, not for the autopilot's
-                    # setpoint timeout (PX4 1 s, ArduPilot 3 s at that velocity): stop it now
-                    if self._zeros_left == ZERO_SETPOINTS:
-                        self.watchdog_trips += 1
-                        log.warning("vehicle %d: no fresh setpoint for %.2f s: zero setpoint, "
-                                    "then the stream stops and the autopilot's own failsafe "
-                                    "takes over", self.sysid,
-                                    now - self._fresh_until + self.watchdog_s)
-                    self._zeros_left -= 1
-                    self._send_setpoint_now(0.0, 0.0, 0.0)
-                elif self._streaming:
-                    self._streaming = False
-                next_sp += period
-                if next_sp < now:
-                    next_sp = now + period
+            try:
+                if now >= next_hb:
+                    next_hb += 1.0
+                    self.hub.send(self.sysid, lambda m: m.heartbeat_send(
+                        fl.MAV_TYPE_ONBOARD_CONTROLLER, fl.MAV_AUTOPILOT_INVALID, 0, 0, 4))
+                if now >= next_sp:
+                    next_sp += period
+                    if next_sp < now:
+                        next_sp = now + period
+                    self._check_health(now)
+                    self._stream(now)
+            except Exception:
+                self.tx_errors += 1
+                if self.tx_errors % 100 == 1:  # the first, then every 100th (5 s at 20 Hz)
+                    log.exception("vehicle %d: transmit round failed (%d so far)", self.sysid,
+                                  self.tx_errors)
             self._stop.wait(max(0.0, min(next_hb, next_sp) - time.monotonic()))
+
+    def _stream(self, now: float) -> None:
+        """One period of the setpoint stream, or of its watchdog."""
+        if self._streaming and now <= self._fresh_until:
+            self._send_setpoint_now(*self._setpoint)
+        elif self._streaming and self._zeros_left == ZERO_SETPOINTS and \
+                (why := self._zeros_unwanted(now)):
+            # a setpoint now would not stop the vehicle: it would take a PX4 back from its
+            # setpoint-loss hold into OFFBOARD (a mode fallback, cleared by the next
+            # setpoint; docs/vehicle.md), driving it for COM_OF_LOSS_T more
+            self.watchdog_trips += 1
+            log.warning("vehicle %d: no fresh setpoint for %.2f s and %s: the stream stops "
+                        "without zero setpoints", self.sysid,
+                        now - self._fresh_until + self.watchdog_s, why)
+            self._streaming = False
+        elif self._streaming and self._zeros_left > 0:
+            # the last setpoint was proven safe for one period, not for the autopilot's
+            # setpoint timeout (PX4 1 s, ArduPilot 3 s at that velocity): stop it now
+            if self._zeros_left == ZERO_SETPOINTS:
+                self.watchdog_trips += 1
+                log.warning("vehicle %d: no fresh setpoint for %.2f s: zero setpoint, then the "
+                            "stream stops and the autopilot's own failsafe takes over",
+                            self.sysid, now - self._fresh_until + self.watchdog_s)
+            self._zeros_left -= 1
+            self._send_setpoint_now(0.0, 0.0, 0.0)
+        elif self._streaming:
+            self._streaming = False
 
     def _zeros_unwanted(self, now: float) -> str:
         """Why the watchdog must not send its zero setpoints ('' when it should): the vehicle
