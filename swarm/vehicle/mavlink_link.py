@@ -369,7 +369,7 @@ class MavlinkLink:
     def _stream(self, now: float) -> None:
         """One period of the setpoint stream, or of its watchdog."""
         if self._streaming and now <= self._fresh_until:
-            self._send_setpoint_now(*self._setpoint)
+            self._send_setpoint_now(*self._setpoint, until=self._fresh_until)
         elif self._streaming and self._zeros_left == ZERO_SETPOINTS and \
                 (why := self._zeros_unwanted(now)):
             # a setpoint now would not stop the vehicle: it would take a PX4 back from its
@@ -389,7 +389,8 @@ class MavlinkLink:
                             "stream stops and the autopilot's own failsafe takes over",
                             self.sysid, now - self._fresh_until + self.watchdog_s)
             self._zeros_left -= 1
-            self._send_setpoint_now(0.0, 0.0, 0.0)
+            self._send_setpoint_now(0.0, 0.0, 0.0, until=self._fresh_until - self.watchdog_s +
+                                    self._setpoint_timeout())
         elif self._streaming:
             self._streaming = False
 
@@ -403,13 +404,22 @@ class MavlinkLink:
             return ""
         with self._cv:
             mode = f.mode_name(self._custom_mode) if self._custom_mode is not None else None
-            timeout = self.params.get(f.setpoint_timeout_param, f.setpoint_timeout_s)
+        timeout = self._setpoint_timeout()
         if mode is not None and mode != f.guided_mode:
             return f"the vehicle is in {mode}"
         gap = now - self._fresh_until + self.watchdog_s
         if gap >= timeout:
             return f"past the autopilot's setpoint timeout ({timeout:g} s)"
         return ""
+
+    def _setpoint_timeout(self) -> float:
+        """The autopilot's own setpoint timeout (COM_OF_LOSS_T, GUID_TIMEOUT) as read from it,
+        else the firmware default, s."""
+        f = self.flavour
+        if f is None:
+            return math.inf
+        with self._cv:
+            return float(self.params.get(f.setpoint_timeout_param, f.setpoint_timeout_s))
 
     def _check_health(self, now: float) -> None:
         with self._cv:
@@ -442,23 +452,33 @@ class MavlinkLink:
                 self.hub.send(self.sysid, lambda m, s=stream_id, r=hz: m.request_data_stream_send(
                     self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, s, r, 1))
 
-    def _send_setpoint_now(self, v: float, w: float, vz: float = 0.0) -> None:
+    def _send_setpoint_now(self, v: float, w: float, vz: float = 0.0,
+                           until: float = math.inf) -> None:
+        """Send (v, w, vz) now, unless the monotonic clock is past ``until`` when the shared
+        connection is ours: the check is made at the last moment because a process frozen
+        between its decision and the send (SIGSTOP, a stolen vCPU) would otherwise send a
+        stale setpoint at the thaw, which on PX4 ends the setpoint-loss hold (found in CI: a
+        thawed transmit thread resent the last setpoint, taken 3 s before)."""
         f = self.flavour
         if f is not None and f.steers_by_velocity(self._mav_type) and self._heading is not None:
             # a PX4 rover ignores yaw rate: the turn is a bearing lead (frames.rover_velocity_ned)
             vn, ve = frames.rover_velocity_ned(v, w, self._heading, self.rover_yaw_p,
                                                self._heading_rate,
                                                time.monotonic() - self._heading_t)
-            self.hub.send(self.sysid, lambda m: m.set_position_target_local_ned_send(
-                0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, fl.MAV_FRAME_LOCAL_NED,
-                fl.VELOCITY_XY_MASK, 0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            self.hub.send(self.sysid, lambda m: time.monotonic() <= until and
+                          m.set_position_target_local_ned_send(
+                              0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, fl.MAV_FRAME_LOCAL_NED,
+                              fl.VELOCITY_XY_MASK, 0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0,
+                              0.0, 0.0))
             return
         frame = fl.MAV_FRAME_BODY_NED
         yaw_rate = frames.turn_rate_to_yaw_rate(w)
         down = -vz if f is not None and f.is_copter else 0.0  # BODY_NED z is down
-        self.hub.send(self.sysid, lambda m: m.set_position_target_local_ned_send(
-            0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, frame, fl.VELOCITY_YAWRATE_MASK,
-            0.0, 0.0, 0.0, v, 0.0, down, 0.0, 0.0, 0.0, 0.0, yaw_rate))
+        self.hub.send(self.sysid, lambda m: time.monotonic() <= until and
+                      m.set_position_target_local_ned_send(
+                          0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, frame,
+                          fl.VELOCITY_YAWRATE_MASK, 0.0, 0.0, 0.0, v, 0.0, down, 0.0, 0.0, 0.0,
+                          0.0, yaw_rate))
 
     # ------------------------------------------------------------------ VehicleLink
     @property

@@ -46,3 +46,29 @@ def test_the_hub_writes_to_every_sender_through_the_safe_set():
         a.close()
         b.close()
         hub.close()
+
+
+def test_a_setpoint_past_its_time_when_the_connection_is_ours_is_not_sent():
+    """The freshness of a setpoint is checked under the connection's lock, right before it is
+    encoded: a thread frozen between its decision and the send sends nothing at the thaw."""
+    import time
+
+    from swarm.vehicle.mavlink_link import MavlinkLink
+
+    hub = MavlinkHub(f"udpin:127.0.0.1:{_free_port()}")
+    sent: list[str] = []
+    hub.conn.mav.set_send_callback(lambda m: sent.append(m.get_type()))
+    link = MavlinkLink(sysid=7, hub=hub, watchdog_s=0.1)
+    try:
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        peer.bind(("127.0.0.1", 0))
+        hub.conn.clients.add(peer.getsockname())  # somebody to send to
+        hub.conn.clients_last_alive[peer.getsockname()] = float("inf")
+        link._send_setpoint_now(1.0, 0.0, until=time.monotonic() - 1.0)
+        assert "SET_POSITION_TARGET_LOCAL_NED" not in sent
+        link._send_setpoint_now(1.0, 0.0, until=time.monotonic() + 10.0)
+        assert sent.count("SET_POSITION_TARGET_LOCAL_NED") == 1
+        peer.close()
+    finally:
+        link.close()
+        hub.close()
