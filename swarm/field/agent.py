@@ -586,12 +586,7 @@ class Agent:
         sp = res.setpoint
         self.request_failed = self._carry_out(sp.request)
         if sp.stream:
-            late = time.monotonic() - now_m
-            if late <= self.link.watchdog_s:
-                self.link.send_setpoint(sp.v_m_s, sp.w_rad_s, sp.vz_m_s)
-            else:  # the safety filter proved it for watchdog_s from now_m, no longer
-                log.warning("agent %d: setpoint computed %.2f s ago (the process stood still): "
-                            "not sent", self.i, late)
+            self.link.send_setpoint(sp.v_m_s, sp.w_rad_s, sp.vz_m_s)
         self._publish_state(st, inp, sp, res, now)  # first: the neighbours' latency
         for e in res.events:
             log.info("agent %d: %s", self.i, e)
