@@ -100,8 +100,7 @@ class Autopilot:
 
     @property
     def setpoint_timeout_s(self) -> float:
-        return float(self.params.get(self.flavour.setpoint_timeout_param,
-                                     self.flavour.setpoint_timeout_s))
+        return self.flavour.setpoint_timeout(self.params)
 
     @property
     def landed_state(self) -> int:

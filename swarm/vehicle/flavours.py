@@ -317,6 +317,11 @@ class Flavour:
             return "pilot"
         return "failsafe" if mode in self.failsafe_modes else "unknown"
 
+    def setpoint_timeout(self, params: dict[str, float]) -> float:
+        """The autopilot's own setpoint timeout (COM_OF_LOSS_T, GUID_TIMEOUT) from its
+        parameters, else the firmware default, s."""
+        return float(params.get(self.setpoint_timeout_param, self.setpoint_timeout_s))
+
     def mode_name(self, custom_mode: int) -> str:
         for k, v in self.modes.items():
             if v == custom_mode:

@@ -378,7 +378,7 @@ class MavlinkLink:
             self.watchdog_trips += 1
             log.warning("vehicle %d: no fresh setpoint for %.2f s and %s: the stream stops "
                         "without zero setpoints", self.sysid,
-                        now - self._fresh_until + self.watchdog_s, why)
+                        self._gap(now), why)
             self._streaming = False
         elif self._streaming and self._zeros_left > 0:
             # the last setpoint was proven safe for one period, not for the autopilot's
@@ -387,9 +387,9 @@ class MavlinkLink:
                 self.watchdog_trips += 1
                 log.warning("vehicle %d: no fresh setpoint for %.2f s: zero setpoint, then the "
                             "stream stops and the autopilot's own failsafe takes over",
-                            self.sysid, now - self._fresh_until + self.watchdog_s)
+                            self.sysid, self._gap(now))
             self._zeros_left -= 1
-            self._send_setpoint_now(0.0, 0.0, 0.0, until=self._fresh_until - self.watchdog_s +
+            self._send_setpoint_now(0.0, 0.0, 0.0, until=now - self._gap(now) +
                                     self._setpoint_timeout())
         elif self._streaming:
             self._streaming = False
@@ -407,10 +407,14 @@ class MavlinkLink:
         timeout = self._setpoint_timeout()
         if mode is not None and mode != f.guided_mode:
             return f"the vehicle is in {mode}"
-        gap = now - self._fresh_until + self.watchdog_s
+        gap = self._gap(now)
         if gap >= timeout:
             return f"past the autopilot's setpoint timeout ({timeout:g} s)"
         return ""
+
+    def _gap(self, now: float) -> float:
+        """Seconds since the newest fresh setpoint (send_setpoint), at monotonic ``now``."""
+        return now - self._fresh_until + self.watchdog_s
 
     def _setpoint_timeout(self) -> float:
         """The autopilot's own setpoint timeout (COM_OF_LOSS_T, GUID_TIMEOUT) as read from it,
@@ -419,7 +423,7 @@ class MavlinkLink:
         if f is None:
             return math.inf
         with self._cv:
-            return float(self.params.get(f.setpoint_timeout_param, f.setpoint_timeout_s))
+            return f.setpoint_timeout(self.params)
 
     def _check_health(self, now: float) -> None:
         with self._cv:
