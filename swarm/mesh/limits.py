@@ -19,7 +19,9 @@ not stall the control loop that drains the inbox, nor grow its memory. Two layer
   over many keys grows no table), an inbox of bounded length, and per-source counters:
   messages admitted, dropped by the bucket, dropped because the inbox was full, and the seconds
   each source spent at its cap (Zenoh's own drops are not visible to Python; a key arriving at
-  >= SATURATED of its cap for a whole second is a flood).
+  >= SATURATED of its cap for a whole second is a flood: twice the nominal rate, which a
+  legitimate sender never keeps up for a second, while a flood thinned by Zenoh on a starved
+  host still reaches it).
 
 A legitimate burst (a Wi-Fi link that stalled and delivers its queue at once) loses all but the
 first message of each 1/cap s: a track is refreshed one period later. The caps are FLOOD_FACTOR
@@ -43,7 +45,13 @@ COMMAND_RATE_HZ = 200.0
 OTHER_RATE_HZ = 10.0  # every key without a cap of its own, together (Python layer only)
 OTHER = "other"
 INBOX_CAPACITY = 4096  # messages waiting for the owner's poll
-SATURATED = 0.9  # a key admitted at >= this fraction of its cap for a whole second is a flood
+# a key admitted at >= this fraction of its cap for a whole second is a flood. Not near 1:
+# Zenoh's downsampler keeps the first message of each 1/cap s *as its receive thread sees
+# them*, and a descheduled receiver gets the flood in batches, one let through per batch: with
+# the receiver stopped 10 ms of every 40 (emulated host steal) an 80 Hz key got 68-73/s, 20 of
+# 60: 56-65/s, 40 of 80: 44-51/s (a quiet host: 79-80/s); CI's host once gave 62/s, and the
+# old 0.9 never named the flood
+SATURATED = 0.5
 WINDOW_S = 1.0
 BURST_S = 0.25  # the bucket holds this many seconds of its rate
 

@@ -11,6 +11,8 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
+import pytest
+
 from swarm.field.sitl import free_ports
 from swarm.field.truth import TruthReceiver
 
@@ -29,6 +31,30 @@ def steal_share(before: list[int], after: list[int]) -> float:
     others (steal: a VM's vCPU runnable but not running), 0 where unknown."""
     d = [b - a for a, b in zip(before, after)]
     return d[7] / sum(d) if len(d) == 8 and sum(d) > 0 else 0.0
+
+
+# the share of this machine's CPU time the hypervisor gave to others during a run (steal) above
+# which the claims that need real time are not judged: measured 2026-12-20 on the 2-core CI VM,
+# about 1 % idle and 5-9 % under two busy loops, and 35-40 % over SITL runs in a contended hour,
+# when a 5-vehicle run missed 12 % of its periods and lost 20 % of its messages with this tree
+# and the previous one alike
+STEAL_LIMIT = 0.15
+
+
+def judge_timing(steal: float, claims: list[tuple[bool, str]]) -> None:
+    """Claims that need the machine to hold real time, judged after every other claim of a
+    test: failed, unless the host took more than STEAL_LIMIT of the CPU meanwhile (``steal``,
+    from ``steal_share``; then reported as not judged, a skip with the figures: a starved VM
+    misses periods and messages, whatever the tree; the hard claims, judged before, must hold
+    all the same). Steal is the hypervisor's, not our processes': a slower tree does not raise
+    it."""
+    failed = [why for ok, why in claims if not ok]
+    if not failed:
+        return
+    if steal > STEAL_LIMIT:
+        pytest.skip(f"the host took {steal:.0%} of this machine's CPU meanwhile (steal time): "
+                    f"not judged: {'; '.join(failed)}")
+    pytest.fail("; ".join(failed))
 
 
 def free_udp_port() -> int:

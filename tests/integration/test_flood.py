@@ -16,7 +16,15 @@ from swarm.mesh import keys, limits
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config
 from tests.conftest import ROOT
-from tests.integration.procs import free_tcp_port, free_udp_port, mock_vehicle, process
+from tests.integration.procs import (
+    cpu_times,
+    free_tcp_port,
+    free_udp_port,
+    judge_timing,
+    mock_vehicle,
+    process,
+    steal_share,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -67,11 +75,12 @@ def test_a_flooding_peer_neither_stalls_the_loop_nor_grows_memory(tmp_path):
             [sys.executable, "-m", "swarm.field.flood", "paper-field", str(FLOOD_S),
              "--victim", "3", endpoint]))
         # from the flood's start (the flooder's own start-up is not counted: a slow spell
-        # once took most of 8 s), the 80 Hz keys (3's state, the target's) at their caps; the
+        # once took most of 8 s), the 80 Hz keys (3's state, the target's) named flooded; the
         # commands' 200 Hz cap is not always reached by a flooder sharing two cores with the
         # agent (counted below)
         ready, _, _ = select.select([flooder.stdout], [], [], 30.0)
         assert ready and b"flooding" in flooder.stdout.readline(), "the flooder did not start"
+        c0 = cpu_times()
         at_cap = tel.wait(lambda m: {"3", "target"} <= set(m.mesh_flooded), 8.0)
         t_flood, rss1 = time.monotonic(), _rss_kb(agent.pid)
         missed1 = at_cap.missed_periods
@@ -79,19 +88,16 @@ def test_a_flooding_peer_neither_stalls_the_loop_nor_grows_memory(tmp_path):
         sent = json.loads(flooder.stdout.read().decode().strip().splitlines()[-1])
         last = tel.wait(lambda m: True, 2.0)
         rss2, t_end = _rss_kb(agent.pid), time.monotonic()
+        steal = steal_share(c0, cpu_times())
     during = [m for t, m in tel.rows if t_flood <= t <= t_end]
     rate = sent["put"] / sent["seconds"]
     print(f"flood {rate:.0f} msg/s; agent RSS {rss0} -> {rss1} -> {rss2} kB; missed periods "
           f"{before.missed_periods} -> {missed1} -> {last.missed_periods}; loop "
           f"{1e3 * last.loop_period_mean_s:.2f} +- {1e3 * last.loop_jitter_s:.2f} ms; "
-          f"invalid {last.dropped_invalid}; received from 3: {last.received.get('3')}")
+          f"invalid {last.dropped_invalid}; received from 3: {last.received.get('3')}; host steal "
+          f"{steal:.1%}")
     assert rate > 20_000, sent  # it was a flood (thousands of times the 20 Hz a peer uses)
-    # the loop kept its 50 ms period: no more than 2 missed periods (> 75 ms) in 100 during the
-    # flood, with the flooder using one of this machine's two cores
-    assert last.missed_periods - missed1 <= (t_end - t_flood) * 20 * 2 / 100
-    assert abs(last.loop_period_mean_s - 0.05) < 0.0025 and last.loop_jitter_s < 0.01
-    # telemetry kept coming at its 5 Hz; memory flat (not growing with the 1e5+ messages)
-    assert len(during) >= 0.8 * 5 * (t_end - t_flood)
+    # memory flat (not growing with the 1e5+ messages)
     assert rss2 - rss1 < 4096, (rss1, rss2)
     # what reached Python was cut to the caps: agent 3's states at most 80/s, the garbage at
     # most the target's and the commands' caps, not the flood's rate
@@ -102,3 +108,12 @@ def test_a_flooding_peer_neither_stalls_the_loop_nor_grows_memory(tmp_path):
     assert last.dropped_invalid <= garbage_cap * (FLOOD_S + 2)
     log = (tmp_path / "agent.log").read_text()
     assert log.count("dropped") <= 2 * 2 * (FLOOD_S / 5 + 1)  # a summary per key per 5 s
+    # the loop kept its 50 ms period: no more than 2 missed periods (> 75 ms) in 100 during the
+    # flood, with the flooder using one of this machine's two cores; telemetry kept its 5 Hz
+    missed = last.missed_periods - missed1
+    judge_timing(steal, [
+        (missed <= (t_end - t_flood) * 20 * 2 / 100, f"{missed} missed periods"),
+        (abs(last.loop_period_mean_s - 0.05) < 0.0025 and last.loop_jitter_s < 0.01,
+         f"loop {1e3 * last.loop_period_mean_s:.2f} +- {1e3 * last.loop_jitter_s:.2f} ms"),
+        (len(during) >= 0.8 * 5 * (t_end - t_flood),
+         f"{len(during)} telemetry messages in {t_end - t_flood:.1f} s")])

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import ROOT
-from tests.integration.procs import cpu_times, process, steal_share
+from tests.integration.procs import cpu_times, judge_timing, process, steal_share
 
 pytestmark = pytest.mark.integration
 FIELD = ROOT / "configs" / "paper-field.toml"
@@ -35,14 +35,6 @@ def leftovers(marker: str) -> list[str]:
     return found
 
 
-# the share of this machine's CPU time the hypervisor gave to others during a run (steal) above
-# which the claims that need real time are not judged: measured 2026-12-20 on the 2-core CI VM,
-# about 1 % idle and 5-9 % under two busy loops, and 35-40 % over SITL runs in a contended hour,
-# when a 5-vehicle run missed 12 % of its periods and lost 20 % of its messages with this tree
-# and the previous one alike
-STEAL_LIMIT = 0.15
-
-
 def sitl(out: Path, config: Path, duration: float, *extra: str) -> dict:
     """The run's summary, and under ``host_steal`` the share of CPU time stolen meanwhile."""
     c0 = cpu_times()
@@ -57,19 +49,9 @@ def sitl(out: Path, config: Path, duration: float, *extra: str) -> dict:
 
 
 def _judge_timing(s: dict, claims: list[tuple[bool, str]]) -> None:
-    """Claims that need the machine to hold real time (the enclosing's final error, the
-    neighbours' estimates), judged after every other claim of the run: failed, unless the host
-    took more than STEAL_LIMIT of the CPU meanwhile (then reported as not judged, a skip with
-    the figures: a starved VM misses periods and messages, whatever the tree; the hard limits,
-    judged before, must hold all the same). Steal is the hypervisor's, not our processes': a
-    slower tree does not raise it."""
-    failed = [why for ok, why in claims if not ok]
-    if not failed:
-        return
-    if s["host_steal"] > STEAL_LIMIT:
-        pytest.skip(f"the host took {s['host_steal']:.0%} of this machine's CPU during the run "
-                    f"(steal time): not judged: {'; '.join(failed)}")
-    pytest.fail("; ".join(failed))
+    """The run's claims that need real time (the enclosing's final error, the neighbours'
+    estimates), judged after every other claim of the run (``judge_timing``)."""
+    judge_timing(s["host_steal"], claims)
 
 
 def _report(s: dict) -> str:

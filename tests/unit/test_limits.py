@@ -63,6 +63,25 @@ def test_a_flood_is_cut_to_the_cap_counted_and_named_while_others_pass():
     assert m.flooding(t + 2.5) == []  # it stopped
 
 
+def test_a_flood_thinned_by_a_starved_receiver_is_still_named():
+    # Zenoh lets one message per batch through to a descheduled receiver: 44-65/s of an 80 Hz
+    # cap measured under emulated host steal; 0.6 of the cap here, one message per 1/48 s
+    m = IngressMeter(for_swarm("s", 2, 20.0))
+    k = keys.state("s", 2)
+    t = [i / 48.0 for i in range(48 * 4)]
+    assert all(m.admit(k, ti, 0) for ti in t)
+    assert m.flooding(t[-1]) == ["2"]
+
+
+def test_twice_the_nominal_rate_is_where_a_flood_begins():
+    lim = for_swarm("s", 2, 20.0)  # states: 20 Hz nominal, 80 Hz cap
+    for rate, named in ((38.0, []), (42.0, ["1"])):
+        m = IngressMeter(lim)
+        t = [i / rate for i in range(int(rate * 4))]
+        assert all(m.admit(keys.state("s", 1), ti, 0) for ti in t)
+        assert m.flooding(t[-1]) == named, rate
+
+
 def test_keys_without_a_cap_share_one_bucket():
     m = IngressMeter(for_swarm("s", 2, 20.0))
     # a flood over a thousand distinct keys: one shared bucket, no table growing per key
