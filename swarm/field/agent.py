@@ -585,16 +585,8 @@ class Agent:
         res = self.core.step(inp)
         sp = res.setpoint
         self.request_failed = self._carry_out(sp.request)
-        if sp.stream:
-            late = time.monotonic() - now_m
-            f = self.link.flavour
-            patience = f.setpoint_timeout(getattr(self.link, "params", {})) if f else 1.0
-            if late < patience:
-                self.link.send_setpoint(sp.v_m_s, sp.w_rad_s, sp.vz_m_s)
-            else:  # frozen between the step and its send for longer than the autopilot waits:
-                # it may be in its setpoint-loss hold, which on PX4 this setpoint would end
-                log.warning("agent %d: setpoint computed %.2f s ago, past the autopilot's "
-                            "setpoint timeout: not sent", self.i, late)
+        if sp.stream:  # after a lapse past the autopilot's timeout the link waits for its mode
+            self.link.send_setpoint(sp.v_m_s, sp.w_rad_s, sp.vz_m_s)
         self._publish_state(st, inp, sp, res, now)  # first: the neighbours' latency
         for e in res.events:
             log.info("agent %d: %s", self.i, e)

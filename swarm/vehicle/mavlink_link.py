@@ -43,6 +43,10 @@ ZERO_SETPOINTS = 2  # sent when the setpoint watchdog trips (one may be lost on 
 # setpoints at 20 Hz, room for lost ones. It was 1 s: a vehicle re-engaged 13 m from a target
 # driving away stood that long and the edge broke 15 m (chaos run, 1_0 at 15.0005 m)
 PRESTREAM_S = 0.3
+# after the stream lapsed past the autopilot's setpoint timeout, a heartbeat read this long
+# after the lapse was noticed was sent after it: a frozen process reads the heartbeats queued
+# in its socket within milliseconds of the thaw, and they show the mode of before
+MODE_READ_AFTER_S = 0.25
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                     4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 
@@ -246,6 +250,12 @@ class MavlinkLink:
         self.implausible = 0  # received messages with impossible values, ignored
         self._fresh_until = -math.inf
         self.watchdog_trips = 0
+        # the stream lapsed (its watchdog ended it, or nobody sent for the autopilot's setpoint
+        # timeout): when it was noticed (monotonic s), None while the stream is ours
+        self._lapsed_at: float | None = None
+        self._stream_t = -math.inf  # the newest setpoint sent (or the stream's start), monotonic
+        self._ended_by_watchdog = False
+        self.refused_setpoints = 0  # not sent: the stream lapsed and the mode was not read again
         self.tx_errors = 0  # transmit rounds that failed (logged; the thread goes on)
         self._next_stream_req = -math.inf
         self._stop = threading.Event()
@@ -379,7 +389,7 @@ class MavlinkLink:
             log.warning("vehicle %d: no fresh setpoint for %.2f s and %s: the stream stops "
                         "without zero setpoints", self.sysid,
                         self._gap(now), why)
-            self._streaming = False
+            self._streaming, self._ended_by_watchdog = False, True
         elif self._streaming and self._zeros_left > 0:
             # the last setpoint was proven safe for one period, not for the autopilot's
             # setpoint timeout (PX4 1 s, ArduPilot 3 s at that velocity): stop it now
@@ -392,7 +402,7 @@ class MavlinkLink:
             self._send_setpoint_now(0.0, 0.0, 0.0, until=now - self._gap(now) +
                                     self._setpoint_timeout())
         elif self._streaming:
-            self._streaming = False
+            self._streaming, self._ended_by_watchdog = False, True
 
     def _zeros_unwanted(self, now: float) -> str:
         """Why the watchdog must not send its zero setpoints ('' when it should): the vehicle
@@ -469,20 +479,23 @@ class MavlinkLink:
             vn, ve = frames.rover_velocity_ned(v, w, self._heading, self.rover_yaw_p,
                                                self._heading_rate,
                                                time.monotonic() - self._heading_t)
-            self.hub.send(self.sysid, lambda m: time.monotonic() <= until and
-                          m.set_position_target_local_ned_send(
-                              0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, fl.MAV_FRAME_LOCAL_NED,
-                              fl.VELOCITY_XY_MASK, 0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0,
-                              0.0, 0.0))
-            return
-        frame = fl.MAV_FRAME_BODY_NED
-        yaw_rate = frames.turn_rate_to_yaw_rate(w)
-        down = -vz if f is not None and f.is_copter else 0.0  # BODY_NED z is down
-        self.hub.send(self.sysid, lambda m: time.monotonic() <= until and
-                      m.set_position_target_local_ned_send(
-                          0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, frame,
-                          fl.VELOCITY_YAWRATE_MASK, 0.0, 0.0, 0.0, v, 0.0, down, 0.0, 0.0, 0.0,
-                          0.0, yaw_rate))
+            frame, mask, vel, yaw_rate = (fl.MAV_FRAME_LOCAL_NED, fl.VELOCITY_XY_MASK,
+                                          (vn, ve, 0.0), 0.0)
+        else:
+            down = -vz if f is not None and f.is_copter else 0.0  # BODY_NED z is down
+            frame, mask, vel, yaw_rate = (fl.MAV_FRAME_BODY_NED, fl.VELOCITY_YAWRATE_MASK,
+                                          (v, 0.0, down), frames.turn_rate_to_yaw_rate(w))
+
+        def send(m) -> None:
+            t = time.monotonic()
+            if t > until:
+                return
+            m.set_position_target_local_ned_send(0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1,
+                                                 frame, mask, 0.0, 0.0, 0.0, *vel, 0.0, 0.0,
+                                                 0.0, 0.0, yaw_rate)
+            self._stream_t = t
+
+        self.hub.send(self.sysid, send)
 
     # ------------------------------------------------------------------ VehicleLink
     @property
@@ -595,6 +608,8 @@ class MavlinkLink:
         self._setpoint = (0.0, 0.0, 0.0)
         self._fresh_until = time.monotonic() + prestream_s + timeout_s  # the link streams
         self._streaming = True
+        self._lapsed_at, self._ended_by_watchdog = None, False  # taken anew, by its mode
+        self._stream_t = time.monotonic()
         if self.flavour.needs_prestream:
             self._stop.wait(prestream_s)
         self.set_mode(self.flavour.guided_mode, timeout_s)
@@ -604,17 +619,50 @@ class MavlinkLink:
         setpoint_rate_hz; sent at once too. Rovers ignore vz."""
         if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s) and math.isfinite(vz_m_s)):
             raise ValueError(f"setpoint must be finite, got ({v_m_s}, {w_rad_s}, {vz_m_s})")
+        if self._resume_refused(time.monotonic()):
+            self.refused_setpoints += 1
+            return
         self._setpoint = (v_m_s, w_rad_s, vz_m_s)
         self._fresh_until = time.monotonic() + self.watchdog_s
         self._streaming = True
         self._zeros_left = ZERO_SETPOINTS
         self._send_setpoint_now(v_m_s, w_rad_s, vz_m_s)
 
+    def _resume_refused(self, now: float) -> bool:
+        """Whether a setpoint at monotonic ``now`` must not be sent: the stream lapsed for the
+        autopilot's setpoint timeout (our process stood still, or our loop did) and no
+        heartbeat read since shows the vehicle still in its guided mode. PX4 is then in its
+        setpoint-loss hold, a mode fallback that the next setpoint ends (docs/vehicle.md): a
+        thawed companion would silently take its vehicle back. ArduPilot stays in GUIDED and
+        the stream resumes with its next heartbeat; start_guided takes the vehicle anew."""
+        f = self.flavour
+        if f is None:
+            return False
+        if self._lapsed_at is None:
+            if not (self._streaming or self._ended_by_watchdog) or \
+                    now - self._stream_t < self._setpoint_timeout():
+                return False
+            self._lapsed_at = now
+            log.warning("vehicle %d: no setpoint sent for %.2f s, past the autopilot's setpoint "
+                        "timeout: the stream resumes only when a heartbeat read from now on "
+                        "shows the vehicle still in %s", self.sysid, now - self._stream_t,
+                        f.guided_mode)
+        with self._cv:
+            read_t, mode = self._hb_t, self._custom_mode
+        if read_t >= self._lapsed_at + MODE_READ_AFTER_S and mode is not None and \
+                f.mode_name(mode) == f.guided_mode:
+            log.info("vehicle %d: still in %s after the lapse: the stream resumes", self.sysid,
+                     f.guided_mode)
+            self._lapsed_at, self._ended_by_watchdog = None, False
+            return False
+        return True
+
     def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
         """Arm and climb to altitude_m above home, each autopilot's way: ArduCopter in GUIDED
         (arm, then MAV_CMD_NAV_TAKEOFF with param7 above home), PX4 from its hold (arm, then
         MAV_CMD_NAV_TAKEOFF with param7 AMSL: AUTO.TAKEOFF, which ends in AUTO.LOITER)."""
         f = self._need_copter("take off")
+        self._ended_by_watchdog = False  # a new phase: what follows is the takeoff's mode
         if f.takeoff_needs_guided and self.state().mode != f.guided_mode:
             self.set_mode(f.guided_mode, timeout_s)
         if not self._armed:
@@ -634,13 +682,13 @@ class MavlinkLink:
     def land(self, timeout_s: float = 3.0) -> None:
         """The autopilot's land mode (PX4 AUTO.LAND, ArduCopter LAND): it disarms on the ground."""
         f = self._need_copter("land")
-        self._streaming = False
+        self._streaming, self._ended_by_watchdog = False, False
         self.set_mode(f.land_mode, timeout_s)
 
     def return_to_launch(self, timeout_s: float = 3.0) -> None:
         if self.flavour is None:
             raise LinkError(f"system {self.sysid}: not connected")
-        self._streaming = False
+        self._streaming, self._ended_by_watchdog = False, False
         self.set_mode(self.flavour.rtl_mode, timeout_s)
 
     def _need_copter(self, what: str) -> fl.Flavour:
@@ -651,14 +699,14 @@ class MavlinkLink:
         return self.flavour
 
     def stop_stream(self) -> None:
-        self._streaming = False
+        self._streaming, self._ended_by_watchdog = False, False
 
     def hold(self, timeout_s: float = 3.0) -> None:
         """Zero setpoint, then the kind's hold mode (copters hover, rovers stop)."""
         self._setpoint = (0.0, 0.0, 0.0)
         if self.flavour is not None:
             self.set_mode(self.flavour.hold_mode, timeout_s)
-        self._streaming = False
+        self._streaming, self._ended_by_watchdog = False, False
 
     def read_params(self, names: list[str], timeout_s: float = 3.0) -> dict[str, float]:
         for n in names:

@@ -622,6 +622,18 @@ def test_a_stalled_control_loop_stops_the_vehicle_then_trips_the_failsafe(truth,
             want = "HOLD" if autopilot == "px4" else "GUIDED"
             with link._cv:
                 assert link._cv.wait_for(lambda: link.state().mode == want, 1.0)
+            # the loop comes back without having read the mode (a thawed process): PX4's hold
+            # is a mode fallback the next setpoint would end, so the link does not resume the
+            # stream; ArduPilot, still GUIDED, drives again once a heartbeat read after the
+            # lapse shows it (1 Hz)
+            t_back = time.monotonic()
+            _every_period(truth, 2.5, lambda: link.send_setpoint(1.0, 0.0))
+            back = [x for x in truth.of(22) if x["rx"] > t_back]
+            if autopilot == "px4":
+                assert {x["mode"] for x in back} == {"HOLD"}
+            else:
+                assert any(x["v"] > 0.5 for x in back), [x["v"] for x in back]
+            assert link.refused_setpoints >= 1
         finally:
             link.close()
     # stopped within the watchdog, the zeros' period and the mock's braking and lag
