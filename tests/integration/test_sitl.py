@@ -261,7 +261,7 @@ def test_killed_agent_neighbours_hold(tmp_path):
                     "neighbour 3 left" in m["reason"]:
                 seen.setdefault(m["agent"], r["rx"])
     assert set(seen) == {2, 4}, seen
-    assert all(t - killed < 2.0 for t in seen.values()), {k: v - killed for k, v in seen.items()}
+    took = {k: round(v - killed, 2) for k, v in seen.items()}
     # every edge keeps its limits but the dead vehicle's own target edge: its PX4 vehicle holds
     # where it is and nobody controls both ends (found: 3_0 at 15.02 m against 15 at 15.6 s,
     # 5.6 s after the kill, as the target moved on); its ring edges are the neighbours' to keep
@@ -270,6 +270,9 @@ def test_killed_agent_neighbours_hold(tmp_path):
     _assert_limits(s, out)
     assert set(s["unowned_edges_s"]) == {"3_0"}, s["unowned_edges_s"]
     assert leftovers(str(out)) == []
+    # both neighbours said so within 2 s of the kill (Zenoh's liveliness: the closed socket)
+    _judge_timing(s, [(all(t < 2.0 for t in took.values()), f"neighbour 3 left seen {took} s "
+                                                              "after the kill")])
 
 
 def test_rc_takeover_hands_the_vehicle_over_at_once(tmp_path):
