@@ -29,8 +29,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from swarm.field import recording  # noqa: E402
+from swarm.field.capacity import cpu_times, steal_share  # noqa: E402
 from swarm.mesh import messages  # noqa: E402
-from tests.integration.procs import cpu_times, steal_share  # noqa: E402
 
 
 def circle_config(n: int) -> str:

@@ -240,6 +240,9 @@ def _cmd_chaos(args: argparse.Namespace) -> int:
     return EXIT_OK if report["ok"] else EXIT_NOGO
 
 
+MISSED_SHARE_LATE = 0.01  # a run whose agents missed more of their periods ran late
+
+
 def sitl_verdict(s: dict, idle: bool = False) -> str:
     """One line: did the run keep its limits and converge, and if not, why."""
     from swarm.sim.summary import CONVERGED_DISTANCE_M, CONVERGED_HEADING_RAD
@@ -248,13 +251,14 @@ def sitl_verdict(s: dict, idle: bool = False) -> str:
     if s.get("hard_constraints_ok") is None:
         return f"verdict: no result ({s.get('message', 'interrupted')})"
     head = "INTERRUPTED, " if s.get("interrupted") else ""
+    late = _not_real_time(s)
     if not s["hard_constraints_ok"]:
         why = s.get("first_violation") or s.get("message") or "see summary.json"
-        return f"verdict: {head}FAILED: a hard limit was broken: {why}"
+        return f"verdict: {head}FAILED: a hard limit was broken: {why}{late}"
     if s.get("collision_free") is False:
         return (f"verdict: {head}FAILED: a collision: vehicles {s['closest_vehicles']} came "
                 f"within {s['min_vehicle_distance_m']:.2f} m at t = {s['closest_at_s']:.2f} s "
-                f"(collision distance {s['collision_distance_m']:g} m)")
+                f"(collision distance {s['collision_distance_m']:g} m){late}")
     if idle:
         return f"verdict: {head}idle run (--no-start): every limit kept"
     err = s.get("window_max_rms_distance_error_m")
@@ -266,7 +270,21 @@ def sitl_verdict(s: dict, idle: bool = False) -> str:
     return (f"verdict: {head}limits kept but NOT converged (wants RMS distance errors < "
             f"{CONVERGED_DISTANCE_M:g} m and RMS headings < {CONVERGED_HEADING_DEG:g} deg "
             f"{over}): largest RMS distance error {_fmt(err, 3)} m, largest RMS heading error "
-            f"{_fmt(head_deg, 1)} deg")
+            f"{_fmt(head_deg, 1)} deg{late}")
+
+
+def _not_real_time(s: dict) -> str:
+    """'' or why the run's machine did not hold real time (its figures), for the verdict: a
+    starved machine misses control periods, and a vehicle whose period was missed stops (the
+    link's watchdog)."""
+    from swarm.field.capacity import STEAL_LIMIT
+
+    missed, steal = s.get("missed_period_share"), s.get("host_steal")
+    if (missed or 0.0) <= MISSED_SHARE_LATE and (steal or 0.0) <= STEAL_LIMIT:
+        return ""
+    parts = [f"{missed:.1%} of the control periods missed" if missed is not None else "",
+             f"{steal:.0%} of the CPU taken by the host (steal)" if steal is not None else ""]
+    return f"; this machine did not hold real time: {', '.join(p for p in parts if p)}"
 
 
 def _fmt(x: float | None, nd: int) -> str:

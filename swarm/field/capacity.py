@@ -33,6 +33,28 @@ USABLE = 0.75  # of the cores: the supervisor, the recorder, the target and the 
 OVER = 1.5
 CALIBRATION_STEPS = 20
 CALIBRATION_BATCHES = 5
+# the share of this machine's CPU time the hypervisor gave to others during a run (steal)
+# above which the machine did not hold real time, whatever our processes did: measured
+# 2026-12-20 on the 2-core CI VM, about 1 % idle and 5-9 % under two busy loops, and 35-40 %
+# over SITL runs in a contended hour, when a 5-vehicle run missed 12 % of its periods and lost
+# 20 % of its messages with this tree and the previous one alike
+STEAL_LIMIT = 0.15
+
+
+def cpu_times() -> list[int]:
+    """/proc/stat's machine-wide user .. steal ticks ([] where there is none)."""
+    try:
+        with open("/proc/stat") as fh:
+            return [int(x) for x in fh.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return []
+
+
+def steal_share(before: list[int], after: list[int]) -> float:
+    """The share of the machine's CPU time between two ``cpu_times`` that the hypervisor gave to
+    others (steal: a VM's vCPU runnable but not running); NaN where unknown."""
+    d = [b - a for a, b in zip(before, after)]
+    return d[7] / sum(d) if len(d) == 8 and sum(d) > 0 else math.nan
 
 
 def calibrate(model: ScenarioModel) -> float:

@@ -633,6 +633,8 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     record_path = out / "recording.jsonl"
     target_started = None
     runner: _FaultRunner | None = None
+    cpu_up: list[int] = []  # the machine's CPU ticks when the swarm came up (host steal)
+    t_up = math.nan
     tb: netns.Testbed | None = None
     truth: TruthReceiver | None = None
     tracker: _Tracker | None = None
@@ -660,6 +662,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                 return _interrupted_summary(out, procs)
             say(f"swarm up; watch it with: "
                 f"{monitor_command(specs.config, specs.recorder, bool(opt.bundles))}")
+            cpu_up, t_up = capacity.cpu_times(), time.time()
             # arming and the prestream come first; copters climb to their layers before
             # the target starts moving (scenario time 0)
             epoch = time.time() + command.START_LEAD_S + takeoff_allowance_s(sc)
@@ -681,6 +684,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                 runner.step(time.time())
                 time.sleep(0.02)
             t_end = time.time()
+            steal = capacity.steal_share(cpu_up, capacity.cpu_times())
             interrupted = stop_requested.is_set()
             if interrupted:
                 say(f"interrupted at t = {t_end - epoch:.1f} s: ending the run ({opt.end})")
@@ -712,6 +716,12 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
         "start_epoch_s": epoch, "recording": str(record_path), "recorded_messages": rec.lines,
         "inputs": str(out / "inputs"),
         "left_seen_s": {k: v - epoch for k, v in rec.left_seen.items()}})
+    # did this machine hold real time: the agents' missed periods (from their telemetry) over
+    # the periods since the swarm came up, and what the hypervisor took (a VM's steal)
+    missed = [a["missed_periods"] or 0 for a in summary.get("agents", {}).values()]
+    periods = (t_end - t_up) * sc.vehicle.control_rate_hz * len(missed)
+    summary["missed_period_share"] = sum(missed) / periods if periods > 0 else None
+    summary["host_steal"] = None if math.isnan(steal) else steal
     def at(kind: str) -> list[float]:
         return [t - epoch for t in runner.times(kind)] if runner else []
 

@@ -13,32 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from swarm.field.capacity import STEAL_LIMIT
 from swarm.field.sitl import free_ports
 from swarm.field.truth import TruthReceiver
-
-
-def cpu_times() -> list[int]:
-    """/proc/stat's machine-wide user .. steal ticks ([] where there is none)."""
-    try:
-        with open("/proc/stat") as fh:
-            return [int(x) for x in fh.readline().split()[1:9]]
-    except (OSError, ValueError):
-        return []
-
-
-def steal_share(before: list[int], after: list[int]) -> float:
-    """The share of the machine's CPU time between two ``cpu_times`` that the hypervisor gave to
-    others (steal: a VM's vCPU runnable but not running), 0 where unknown."""
-    d = [b - a for a, b in zip(before, after)]
-    return d[7] / sum(d) if len(d) == 8 and sum(d) > 0 else 0.0
-
-
-# the share of this machine's CPU time the hypervisor gave to others during a run (steal) above
-# which the claims that need real time are not judged: measured 2026-12-20 on the 2-core CI VM,
-# about 1 % idle and 5-9 % under two busy loops, and 35-40 % over SITL runs in a contended hour,
-# when a 5-vehicle run missed 12 % of its periods and lost 20 % of its messages with this tree
-# and the previous one alike
-STEAL_LIMIT = 0.15
 
 
 def judge_timing(steal: float, claims: list[tuple[bool, str]]) -> None:
@@ -51,7 +28,7 @@ def judge_timing(steal: float, claims: list[tuple[bool, str]]) -> None:
     failed = [why for ok, why in claims if not ok]
     if not failed:
         return
-    if steal > STEAL_LIMIT:
+    if steal > STEAL_LIMIT:  # NaN (unknown): judged
         pytest.skip(f"the host took {steal:.0%} of this machine's CPU meanwhile (steal time): "
                     f"not judged: {'; '.join(failed)}")
     pytest.fail("; ".join(failed))

@@ -12,18 +12,17 @@ from pathlib import Path
 
 import pytest
 
+from swarm.field.capacity import cpu_times, steal_share
 from swarm.mesh import keys, limits
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config
 from tests.conftest import ROOT
 from tests.integration.procs import (
-    cpu_times,
     free_tcp_port,
     free_udp_port,
     judge_timing,
     mock_vehicle,
     process,
-    steal_share,
 )
 
 pytestmark = pytest.mark.integration

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from swarm.field.capacity import cpu_times, steal_share
 from tests.conftest import ROOT
-from tests.integration.procs import cpu_times, judge_timing, process, steal_share
+from tests.integration.procs import judge_timing, process
 
 pytestmark = pytest.mark.integration
 FIELD = ROOT / "configs" / "paper-field.toml"

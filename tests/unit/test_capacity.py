@@ -58,3 +58,11 @@ def test_sitl_refuses_at_start_a_swarm_this_machine_cannot_hold(tmp_path):
     assert r.returncode == 2, r.stderr
     assert f"{n} vehicles need about" in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()  # nothing started, nothing written
+
+
+def test_host_steal_is_the_hypervisors_share_of_the_machines_time():
+    assert capacity.steal_share([0] * 8, [10, 0, 5, 60, 5, 0, 0, 20]) == 0.2
+    assert math.isnan(capacity.steal_share([], [1] * 8))
+    assert math.isnan(capacity.steal_share([0] * 8, [0] * 8))
+    t = capacity.cpu_times()
+    assert t == [] or (len(t) == 8 and all(x >= 0 for x in t))

@@ -48,6 +48,25 @@ def test_sitl_verdicts_say_why():
     assert sitl_verdict({**ok, "interrupted": True}).startswith("verdict: INTERRUPTED")
 
 
+def test_a_verdict_says_when_the_machine_did_not_hold_real_time():
+    ok = {"hard_constraints_ok": True, "collision_free": True, "converged": False,
+          "window_s": 5.0, "window_max_rms_distance_error_m": 0.234,
+          "window_max_rms_heading_error_deg": 6.1}
+    quiet = {**ok, "missed_period_share": 0.002, "host_steal": 0.01}
+    assert "real time" not in sitl_verdict(quiet)
+    assert "real time" not in sitl_verdict(ok)  # figures unknown: nothing claimed
+    starved = {**ok, "missed_period_share": 0.057, "host_steal": 0.23}
+    assert sitl_verdict(starved).endswith("; this machine did not hold real time: 5.7% of the "
+                                          "control periods missed, 23% of the CPU taken by the "
+                                          "host (steal)")
+    late = {**ok, "missed_period_share": 0.03, "host_steal": None}
+    assert sitl_verdict(late).endswith("real time: 3.0% of the control periods missed")
+    broken = {**starved, "hard_constraints_ok": False, "first_violation": "edge 3_0"}
+    assert "broken: edge 3_0; this machine did not hold real time" in sitl_verdict(broken)
+    converged = {**starved, "converged": True}
+    assert "real time" not in sitl_verdict(converged)
+
+
 def test_monitor_keys_confirm_start_and_land_but_not_estop():
     from swarm.field.monitor import Keyboard
 
