@@ -29,6 +29,7 @@ from swarm.errors import LinkError  # noqa: E402
 from swarm.vehicle import fence_items, frames, signing  # noqa: E402
 from swarm.vehicle import flavours as fl  # noqa: E402
 from swarm.vehicle.boot_clock import BootClock  # noqa: E402
+from swarm.vehicle.lapse import Lapse, Verdict  # noqa: E402
 from swarm.vehicle.ports import STATUSTEXT_KEPT, VehicleState  # noqa: E402
 
 log = logging.getLogger("swarm.vehicle")
@@ -43,10 +44,6 @@ ZERO_SETPOINTS = 2  # sent when the setpoint watchdog trips (one may be lost on 
 # setpoints at 20 Hz, room for lost ones. It was 1 s: a vehicle re-engaged 13 m from a target
 # driving away stood that long and the edge broke 15 m (chaos run, 1_0 at 15.0005 m)
 PRESTREAM_S = 0.3
-# after the stream lapsed past the autopilot's setpoint timeout, a heartbeat read this long
-# after the lapse was noticed was sent after it: a frozen process reads the heartbeats queued
-# in its socket within milliseconds of the thaw, and they show the mode of before
-MODE_READ_AFTER_S = 0.25
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                     4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 
@@ -250,9 +247,8 @@ class MavlinkLink:
         self.implausible = 0  # received messages with impossible values, ignored
         self._fresh_until = -math.inf
         self.watchdog_trips = 0
-        # the stream lapsed (its watchdog ended it, or nobody sent for the autopilot's setpoint
-        # timeout): when it was noticed (monotonic s), None while the stream is ours
-        self._lapsed_at: float | None = None
+        # the stream lapsed past the autopilot's setpoint timeout (swarm.vehicle.lapse)
+        self._lapse = Lapse()
         self._stream_t = -math.inf  # the newest setpoint sent (or the stream's start), monotonic
         self._ended_by_watchdog = False
         self.refused_setpoints = 0  # not sent: the stream lapsed and the mode was not read again
@@ -608,8 +604,8 @@ class MavlinkLink:
         self._setpoint = (0.0, 0.0, 0.0)
         self._fresh_until = time.monotonic() + prestream_s + timeout_s  # the link streams
         self._streaming = True
-        self._lapsed_at, self._ended_by_watchdog = None, False  # taken anew, by its mode
-        self._stream_t = time.monotonic()
+        self._lapse.clear()  # the vehicle taken anew, by its mode
+        self._ended_by_watchdog, self._stream_t = False, time.monotonic()
         if self.flavour.needs_prestream:
             self._stop.wait(prestream_s)
         self.set_mode(self.flavour.guided_mode, timeout_s)
@@ -629,33 +625,28 @@ class MavlinkLink:
         self._send_setpoint_now(v_m_s, w_rad_s, vz_m_s)
 
     def _resume_refused(self, now: float) -> bool:
-        """Whether a setpoint at monotonic ``now`` must not be sent: the stream lapsed for the
-        autopilot's setpoint timeout (our process stood still, or our loop did) and no
-        heartbeat read since shows the vehicle still in its guided mode. PX4 is then in its
-        setpoint-loss hold, a mode fallback that the next setpoint ends (docs/vehicle.md): a
-        thawed companion would silently take its vehicle back. ArduPilot stays in GUIDED and
-        the stream resumes with its next heartbeat; start_guided takes the vehicle anew."""
+        """Whether a setpoint at monotonic ``now`` must not be sent: the stream lapsed past the
+        autopilot's setpoint timeout and no heartbeat read since shows the guided mode
+        (``swarm.vehicle.lapse``: on PX4 it would end the setpoint-loss hold)."""
         f = self.flavour
         if f is None:
             return False
-        if self._lapsed_at is None:
-            if not (self._streaming or self._ended_by_watchdog) or \
-                    now - self._stream_t < self._setpoint_timeout():
-                return False
-            self._lapsed_at = now
+        engaged = self._streaming or self._ended_by_watchdog
+        with self._cv:
+            read_t, mode = self._hb_t, self._custom_mode
+        v = self._lapse.check(now, now - self._stream_t if engaged else 0.0,
+                              self._setpoint_timeout(), read_t,
+                              mode is not None and f.mode_name(mode) == f.guided_mode)
+        if v is Verdict.LAPSED:
             log.warning("vehicle %d: no setpoint sent for %.2f s, past the autopilot's setpoint "
                         "timeout: the stream resumes only when a heartbeat read from now on "
                         "shows the vehicle still in %s", self.sysid, now - self._stream_t,
                         f.guided_mode)
-        with self._cv:
-            read_t, mode = self._hb_t, self._custom_mode
-        if read_t >= self._lapsed_at + MODE_READ_AFTER_S and mode is not None and \
-                f.mode_name(mode) == f.guided_mode:
+        elif v is Verdict.RESUMED:
             log.info("vehicle %d: still in %s after the lapse: the stream resumes", self.sysid,
                      f.guided_mode)
-            self._lapsed_at, self._ended_by_watchdog = None, False
-            return False
-        return True
+            self._ended_by_watchdog = False
+        return v in (Verdict.LAPSED, Verdict.WAIT)
 
     def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
         """Arm and climb to altitude_m above home, each autopilot's way: ArduCopter in GUIDED

@@ -20,6 +20,7 @@ from swarm.config import DEFAULT_DATUM
 from swarm.errors import LinkError
 from swarm.vehicle import flavours as fl
 from swarm.vehicle import frames
+from swarm.vehicle.lapse import Lapse, Verdict
 from swarm.vehicle.ports import STATUSTEXT_KEPT, VehicleState
 
 log = logging.getLogger("swarm.vehicle")
@@ -89,6 +90,12 @@ class MavsdkLink:
         self._fresh_until = -math.inf
         self._active = False
         self._zeroed = False
+        # MAVSDK's repeats stop only when the whole process stands still: the watchdog's last
+        # round (every 20 ms) dates that; then swarm.vehicle.lapse decides when to resume
+        self._lapse = Lapse()
+        self._tick_t = -math.inf
+        self._mode_t = -math.inf  # when the newest flight mode (a heartbeat) was read
+        self.refused_setpoints = 0
 
     def _run(self, coro, timeout_s: float):
         """Run a coroutine on the MAVSDK loop; every failure is a LinkError (a refused arm,
@@ -203,6 +210,7 @@ class MavsdkLink:
         setpoint, which PX4 ignores outside OFFBOARD."""
         while True:
             await asyncio.sleep(0.02)
+            self._tick_t = time.monotonic()
             if not self._active or time.monotonic() <= self._fresh_until:
                 continue
             gap = time.monotonic() - self._fresh_until + self.watchdog_s
@@ -266,6 +274,7 @@ class MavsdkLink:
         async for m in self.telemetry.subscribe_flight_mode():
             with self._lock:
                 self._mode = str(getattr(m, "name", m)).split(".")[-1]
+                self._mode_t = time.monotonic()  # MAVSDK yields it on every heartbeat
 
     def connect(self, timeout_s: float = 10.0) -> None:
         self._run(self._connect(timeout_s), timeout_s + 2.0)
@@ -332,6 +341,7 @@ class MavsdkLink:
         self._fresh_until = time.monotonic() + 2 * timeout_s
         self._run(self._velocity(0.0, 0.0), timeout_s)
         self._run(self.offboard.start(), timeout_s)
+        self._lapse.clear()
         self._active = True
 
     def send_setpoint(self, v_m_s: float, w_rad_s: float, vz_m_s: float = 0.0) -> None:
@@ -339,6 +349,9 @@ class MavsdkLink:
         control loop never blocks here; a setpoint still queued is replaced by the newer one."""
         if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s)):
             raise ValueError(f"setpoint must be finite, got ({v_m_s}, {w_rad_s})")
+        if self._resume_refused(time.monotonic()):
+            self.refused_setpoints += 1
+            return
         self._fresh_until = time.monotonic() + self.watchdog_s
         self._zeroed = False
         if self._pending is not None and not self._pending.done():
@@ -346,6 +359,23 @@ class MavsdkLink:
         self._pending = asyncio.run_coroutine_threadsafe(self._velocity(v_m_s, w_rad_s),
                                                          self._loop)
         self._pending.add_done_callback(self._setpoint_done)
+
+    def _resume_refused(self, now: float) -> bool:
+        """Whether a setpoint at monotonic ``now`` must not be sent: the process stood still
+        past COM_OF_LOSS_T and no heartbeat read since shows OFFBOARD (``swarm.vehicle.lapse``:
+        it would end PX4's setpoint-loss hold)."""
+        with self._lock:
+            mode, mode_t = self._mode, self._mode_t
+        v = self._lapse.check(now, now - self._tick_t if self._active else 0.0,
+                              self.flavour.setpoint_timeout_s, mode_t, mode == "OFFBOARD")
+        if v is Verdict.LAPSED:
+            log.warning("vehicle %d: the link stood still for %.2f s, past the autopilot's "
+                        "setpoint timeout: setpoints resume only when a heartbeat read from now "
+                        "on shows OFFBOARD", self.sysid, now - self._tick_t)
+        elif v is Verdict.RESUMED:
+            log.info("vehicle %d: still in OFFBOARD after the lapse: setpoints resume",
+                     self.sysid)
+        return v in (Verdict.LAPSED, Verdict.WAIT)
 
     def _setpoint_done(self, fut: Future) -> None:
         if not fut.cancelled() and fut.exception() is not None:
