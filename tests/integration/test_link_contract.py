@@ -3,15 +3,18 @@ against a PX4 rover mock over real MAVLink on 127.0.0.1."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import select
 import signal
+import sys
 import time
 
 import pytest
 
 from swarm.errors import LinkError
-from tests.integration.procs import Truth, free_udp_port, mock_vehicle
+from tests.integration.procs import Truth, free_udp_port, mock_vehicle, process
 
 pytestmark = pytest.mark.integration
 BACKENDS = ["pymavlink", "mavsdk"]
@@ -32,6 +35,21 @@ def _link(backend: str, port: int, sysid: int, watchdog_s: float):
     from swarm.vehicle.mavlink_link import MavlinkLink
 
     return MavlinkLink(f"udpin:127.0.0.1:{port}", sysid, watchdog_s=watchdog_s)
+
+
+def _line(proc, marker: bytes, timeout_s: float) -> bool:
+    """Read proc's output (MAVSDK logs there too) until a line holding marker, or timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        ready, _, _ = select.select([proc.stdout], [], [], left)
+        if not ready:
+            return False
+        line = proc.stdout.readline()
+        if not line:
+            return False
+        if marker in line:
+            return True
+    return False
 
 
 def _until(pred, timeout_s: float) -> bool:
@@ -130,6 +148,43 @@ def test_a_mode_the_link_did_not_choose_is_kept(truth, backend):
             assert link.state().mode == "POSCTL"
         finally:
             link.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_frozen_control_process_does_not_take_its_vehicle_back(truth, backend):
+    """The whole control process stands still (SIGSTOP) for 2.5 s while it drives: PX4 holds
+    after COM_OF_LOSS_T. Thawed, the loop sends again without looking at the mode (as an
+    agent's first step after a freeze does: the heartbeats are not read yet). PX4's hold is a
+    mode fallback that a setpoint ends, so the link must refuse them until it has read the
+    mode: the vehicle stays in HOLD. (MAVSDK's own thread may resend its last setpoint at the
+    thaw before anything of ours runs: a known gap, given 0.5 s here.)"""
+    port = free_udp_port()
+    sysid = 15
+    with mock_vehicle(sysid, "px4", [f"udpout:127.0.0.1:{port}"], truth.port), \
+            process([sys.executable, "-m", "tests.integration.link_driver", backend,
+                     f"udpin:127.0.0.1:{port}", str(sysid), "8"]) as driver:
+        assert _line(driver, b"driving", 30.0), "the driver did not start"
+        assert truth.wait_for(lambda s: any(x["sysid"] == sysid and x["mode"] == "OFFBOARD" and
+                                            x["v"] > 0.5 for x in s), 5.0)
+        os.kill(driver.pid, signal.SIGSTOP)
+        t_stop = time.monotonic()
+        try:
+            assert truth.wait_for(lambda s: any(x["rx"] > t_stop and x["mode"] == "HOLD"
+                                                for x in s if x["sysid"] == sysid), 3.0)
+            # the freeze's length, paced by ground-truth samples
+            truth.wait_for(lambda s: s[-1]["rx"] > t_stop + 2.5, 5.0)
+        finally:
+            os.kill(driver.pid, signal.SIGCONT)
+        t_thaw = time.monotonic()
+        driver.wait(timeout=30.0)
+        report = json.loads(next(ln for ln in driver.stdout.read().decode().splitlines()[::-1]
+                                 if ln.startswith("{")))
+    grace = 0.5 if backend == "mavsdk" else 0.0
+    after = [x for x in truth.of(sysid) if x["rx"] > t_thaw + grace]
+    assert after and {x["mode"] for x in after} == {"HOLD"}, sorted({x["mode"] for x in after})
+    # the pymavlink link's watchdog never leaves offboard by itself: its refusals kept the
+    # hold; MAVSDK's watchdog, if it runs first at the thaw, leaves offboard (HOLD, chosen)
+    assert backend == "mavsdk" or report["refused"] >= 1, report
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
