@@ -162,7 +162,7 @@ def test_a_frozen_control_process_does_not_take_its_vehicle_back(truth, backend)
     sysid = 15
     with mock_vehicle(sysid, "px4", [f"udpout:127.0.0.1:{port}"], truth.port), \
             process([sys.executable, "-m", "tests.integration.link_driver", backend,
-                     f"udpin:127.0.0.1:{port}", str(sysid), "8"]) as driver:
+                     f"udpin:127.0.0.1:{port}", str(sysid), "6"]) as driver:
         assert _line(driver, b"driving", 30.0), "the driver did not start"
         assert truth.wait_for(lambda s: any(x["sysid"] == sysid and x["mode"] == "OFFBOARD" and
                                             x["v"] > 0.5 for x in s), 5.0)
