@@ -587,7 +587,8 @@ def test_a_stalled_control_loop_stops_the_vehicle_then_trips_the_failsafe(truth,
     watchdog (0.1 s) two zero setpoints stop the vehicle at once (either autopilot would drive
     the last setpoint for its whole setpoint timeout, which the safety filter never proved),
     then the stream stops and the autopilot's own failsafe acts: PX4 HOLD after COM_OF_LOSS_T,
-    ArduPilot "target not received" after GUID_TIMEOUT (still GUIDED)."""
+    ArduPilot "target not received" after GUID_TIMEOUT (still GUIDED). Then the caller sends
+    again: the link resumes only once it has read the guided mode (swarm.vehicle.lapse)."""
     port = free_udp_port()
     # the autopilot's setpoint ramp off (ArduPilot ATC_ACCEL_MAX 0, PX4 RO_DECEL_LIM -1 for the
     # SIH airframe's 4 m/s^2): the vehicle brakes at once
