@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from swarm.field import recording  # noqa: E402
-from swarm.field.capacity import cpu_times, steal_share  # noqa: E402
+from swarm.field.capacity import STEAL_LIMIT, cpu_times, steal_share  # noqa: E402
 from swarm.mesh import messages  # noqa: E402
 
 
@@ -148,7 +148,7 @@ def run(n: int, duration: float, tmp: Path, allow_late: bool) -> None:
     every, used = _latencies(out, n)
     jit = [a["loop_jitter_s"] * 1000 for a in s["agents"].values() if a["loop_jitter_s"]]
     missed = sum(a["missed_periods"] or 0 for a in s["agents"].values())
-    periods = duration * 20 * n
+    share = s["missed_period_share"] or 0.0  # over the periods since the swarm came up
     print(f"N = {n:2d}: state -> neighbour's next step: newest used p50 "
           f"{np.percentile(used, 50):5.1f} ms, p99 {np.percentile(used, 99):5.1f} ms (goal "
           f"< 60 at N = 5); every state received p50 {np.percentile(every, 50):5.1f}, p99 "
@@ -157,10 +157,11 @@ def run(n: int, duration: float, tmp: Path, allow_late: bool) -> None:
         print(f"        agent CPU {np.median(cpu):.1f} % of a core median, {max(cpu):.1f} % max "
               f"(goal < 3 %); RSS {np.median(rss):.0f} MB")
     print(f"        loop jitter (std) median {np.median(jit):.2f} ms, max {max(jit):.2f} ms; "
-          f"missed periods {missed} of ~{periods:.0f} ({missed / periods * 100:.2f} %, goal "
-          f"< 0.1 %); hard limits ok: {s['hard_constraints_ok']}")
+          f"missed periods {missed} ({share * 100:.2f} %, goal < 0.1 %); hard limits ok: "
+          f"{s['hard_constraints_ok']}")
     print(f"        host steal {steal * 100:.1f} % of the machine's CPU during the run (a VM's "
-          f"hypervisor running others; above ~15 % these figures are the host's, not ours)")
+          f"hypervisor running others; above {STEAL_LIMIT:.0%} these figures are the host's, "
+          f"not ours)")
 
 
 if __name__ == "__main__":

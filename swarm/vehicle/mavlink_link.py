@@ -673,13 +673,13 @@ class MavlinkLink:
     def land(self, timeout_s: float = 3.0) -> None:
         """The autopilot's land mode (PX4 AUTO.LAND, ArduCopter LAND): it disarms on the ground."""
         f = self._need_copter("land")
-        self._streaming, self._ended_by_watchdog = False, False
+        self._let_go()
         self.set_mode(f.land_mode, timeout_s)
 
     def return_to_launch(self, timeout_s: float = 3.0) -> None:
         if self.flavour is None:
             raise LinkError(f"system {self.sysid}: not connected")
-        self._streaming, self._ended_by_watchdog = False, False
+        self._let_go()
         self.set_mode(self.flavour.rtl_mode, timeout_s)
 
     def _need_copter(self, what: str) -> fl.Flavour:
@@ -690,6 +690,10 @@ class MavlinkLink:
         return self.flavour
 
     def stop_stream(self) -> None:
+        self._let_go()
+
+    def _let_go(self) -> None:
+        """The stream stopped on purpose (hold, land, RTL, stop): no lapse follows from it."""
         self._streaming, self._ended_by_watchdog = False, False
 
     def hold(self, timeout_s: float = 3.0) -> None:
@@ -697,7 +701,7 @@ class MavlinkLink:
         self._setpoint = (0.0, 0.0, 0.0)
         if self.flavour is not None:
             self.set_mode(self.flavour.hold_mode, timeout_s)
-        self._streaming, self._ended_by_watchdog = False, False
+        self._let_go()
 
     def read_params(self, names: list[str], timeout_s: float = 3.0) -> dict[str, float]:
         for n in names:
