@@ -15,6 +15,7 @@ import math
 import signal
 import sys
 
+from swarm import argtypes as num
 from swarm.field import lifeline
 from swarm.gnss import PRESETS
 from swarm.vehicle import flavours as fl
@@ -75,15 +76,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="x,y,heading: ENU metres, degrees counter-clockwise from east")
     ap.add_argument("--config", help="scenario TOML to read the start pose from")
     ap.add_argument("--agent", type=int, help="agent number (1..N) in --config")
-    ap.add_argument("--max-speed", type=float, default=None, help="m/s (default: config or 3)")
-    ap.add_argument("--max-turn-rate", type=float, default=None, help="deg/s (default 90)")
-    ap.add_argument("--max-accel", type=float, default=None,
+    ap.add_argument("--max-speed", type=num.positive, default=None,
+                    help="m/s (default: config or 3)")
+    ap.add_argument("--max-turn-rate", type=num.positive, default=None, help="deg/s (default 90)")
+    ap.add_argument("--max-accel", type=num.positive, default=None,
                     help="m/s^2 (default: config or 3)")
-    ap.add_argument("--max-turn-accel", type=float, default=None,
+    ap.add_argument("--max-turn-accel", type=num.positive, default=None,
                     help="how fast the turn rate can change, deg/s^2 (default: config or 360)")
-    ap.add_argument("--lag", type=float, default=0.1, help="response time constant, s")
-    ap.add_argument("--telemetry-rate", type=float, default=20.0, help="Hz")
-    ap.add_argument("--physics-rate", type=float, default=200.0, help="Hz (>= 100)")
+    ap.add_argument("--lag", type=num.nonneg, default=0.1, help="response time constant, s")
+    ap.add_argument("--telemetry-rate", type=num.positive, default=20.0, help="Hz")
+    ap.add_argument("--physics-rate", type=num.positive, default=200.0, help="Hz (>= 100)")
     ap.add_argument("--gnss", choices=sorted(PRESETS), default=None,
                     help="the receiver's error model (default: the config's [gnss] preset, "
                          "else exact)")
@@ -93,14 +95,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--role", choices=("vehicle", "target"), default="vehicle",
                     help="target: drive the config's target motion (from MAV_CMD_MISSION_START) "
                          "instead of taking setpoints")
-    ap.add_argument("--battery-drain", type=float, default=0.0,
+    ap.add_argument("--battery-drain", type=num.nonneg, default=0.0,
                     help="battery use, percent per armed minute (low-battery failsafe tests)")
     ap.add_argument("--signing-key", help="file with the 32-byte MAVLink 2 signing key (one "
                                           "already provisioned into the autopilot)")
     ap.add_argument("--signing-store", help="the autopilot's key storage: SETUP_SIGNING writes "
                                             "it, the next boot reads it (ArduPilot flavour)")
     ap.add_argument("--truth", type=_hostport, help="udp:HOST:PORT for ground-truth JSON")
-    ap.add_argument("--truth-rate", type=float, default=None,
+    ap.add_argument("--truth-rate", type=num.positive, default=None,
                     help="Hz of the ground-truth datagrams (default: every physics step; the "
                          "truth file always has every step)")
     ap.add_argument("--truth-file", help="CSV file for ground truth")
@@ -118,8 +120,6 @@ def options_from_args(a: argparse.Namespace):
         raise SystemExit(f"mock-vehicle: --sysid must be in 1..250, got {a.sysid}")
     if a.physics_rate < 100:
         raise SystemExit("mock-vehicle: --physics-rate must be at least 100 Hz")
-    if a.truth_rate is not None and not a.truth_rate > 0:
-        raise SystemExit(f"mock-vehicle: --truth-rate must be positive, got {a.truth_rate}")
     max_speed, max_turn, max_accel, max_turn_accel = 3.0, 90.0, 3.0, 360.0
     start = a.start
     from swarm.config import DEFAULT_DATUM

@@ -9,6 +9,7 @@ import os
 import sys
 from pathlib import Path
 
+from swarm import argtypes as num
 from swarm.errors import ConfigError, SwarmError
 
 EXIT_OK, EXIT_NOGO, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -38,8 +39,6 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from swarm.sim import summary as results
 
     model = build(load_scenario(args.config))
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError("--duration", f"must be positive, got {args.duration:g}")
     if args.mode == "exact" and (why := sim.cannot_start(model)) is not None:
         raise ConfigError(args.config, why)
     # a folder that cannot be written fails now, not after a long run (or the kernel's build)
@@ -481,7 +480,8 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--count", type=int, required=True, help="how many scenarios")
     mc.add_argument("--seed", type=int, default=0, help="seed of the generator")
     mc.add_argument("--out", required=True, help="folder for the scenario files")
-    mc.add_argument("--duration", type=float, default=60.0, help="each scenario's duration, s")
+    mc.add_argument("--duration", type=num.positive, default=60.0,
+                    help="each scenario's duration, s")
     mc.add_argument("--lazy", action="store_true",
                     help="write only campaign.toml: the workers draw each scenario (a 1e6 "
                          "campaign without a million files)")
@@ -530,13 +530,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="serial baud rate when --vehicle is a device (env SWARM_BAUD)")
     ag.add_argument("--record", help="write every input and output of the onboard core to this "
                                      "file (for swarm replay)")
-    ag.add_argument("--inject-stall", type=float, nargs=2, metavar=("AFTER_S", "FOR_S"),
+    ag.add_argument("--inject-stall", type=num.nonneg, nargs=2, metavar=("AFTER_S", "FOR_S"),
                     help="fault injection for tests: AFTER_S s after driving off, the "
                          "control loop blocks for FOR_S s (the process and its threads live)")
-    ag.add_argument("--inject-overload", type=float, nargs=2, metavar=("AFTER_S", "FOR_S"),
+    ag.add_argument("--inject-overload", type=num.nonneg, nargs=2, metavar=("AFTER_S", "FOR_S"),
                     help="fault injection for tests: AFTER_S s after driving off, each "
                          "control period is a random 0 to 1.5 periods late for FOR_S s")
-    ag.add_argument("--inject-clock-offset", type=float, default=0.0,
+    ag.add_argument("--inject-clock-offset", type=num.finite, default=0.0,
                     help="fault injection for tests: run this agent's clock ahead by S seconds")
     ag.add_argument("--faults", metavar="FILE",
                     help="fault injection for swarm chaos: a JSON file (mesh delay and loss, "
@@ -553,9 +553,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "nmea:udp:HOST:PORT | nmea:tcp:HOST:PORT | nmea:DEVICE")
     tg.add_argument("--sysid", type=int, help="the tracker's MAVLink system id")
     tg.add_argument("--baud", type=int, default=57600, help="serial MAVLink baud rate")
-    tg.add_argument("--rate", type=float, default=10.0, help="Hz (script; mavlink requests it)")
-    tg.add_argument("--noise", type=float, default=0.0, help="script: position noise std, m")
-    tg.add_argument("--dropout", type=float, default=0.0,
+    tg.add_argument("--rate", type=num.positive, default=10.0,
+                    help="Hz (script; mavlink requests it)")
+    tg.add_argument("--noise", type=num.nonneg, default=0.0, help="script: position noise std, m")
+    tg.add_argument("--dropout", type=num.share, default=0.0,
                     help="script: fraction of samples not sent")
     tg.add_argument("--seed", type=int, default=0, help="script: seed of the noise")
     tg.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING or ERROR")
@@ -570,15 +571,15 @@ def build_parser() -> argparse.ArgumentParser:
     cm.add_argument("--config", help="the scenario: its name, and agents 1..N must all answer")
     cm.add_argument("--swarm", help="the swarm's name (without --config: the agents alive on "
                                     "the mesh must answer)")
-    cm.add_argument("--timeout", type=float, default=5.0, help="s to wait for the answers")
-    cm.add_argument("--lead", type=float, default=1.5,
+    cm.add_argument("--timeout", type=num.positive, default=5.0, help="s to wait for the answers")
+    cm.add_argument("--lead", type=num.nonneg, default=1.5,
                     help="start: scenario time 0 this many s after sending")
     _add_zenoh(cm)
     cm.set_defaults(func=_cmd_command)
 
     si = sub.add_parser("sitl", help="the whole swarm locally against mock vehicles")
     si.add_argument("config", help="the scenario file (TOML, e.g. configs/paper-field.toml)")
-    si.add_argument("--duration", type=float, default=60.0, help="seconds after the start")
+    si.add_argument("--duration", type=num.positive, default=60.0, help="seconds after the start")
     si.add_argument("--out", required=True, help="output folder (summary, recording, logs)")
     si.add_argument("--plots", action="store_true", help="also write the figures as PNG")
     si.add_argument("--autopilot", default="px4",
@@ -590,12 +591,12 @@ def build_parser() -> argparse.ArgumentParser:
                          "(repeatable)")
     si.add_argument("--end", choices=("land", "rtl", "hold"), default="land",
                     help="at the end: land (copters land, rovers stop and disarm), rtl, or hold")
-    si.add_argument("--battery-drain", type=float, nargs=2, metavar=("I", "PCT_PER_MIN"),
+    si.add_argument("--battery-drain", type=num.nonneg, nargs=2, metavar=("I", "PCT_PER_MIN"),
                     help="fault injection: vehicle I's battery drains this fast")
     si.add_argument("--mock-param", action="append", default=[], metavar="NAME=VALUE",
                     help="an autopilot parameter of every mock (repeatable), e.g. "
                          "COM_LOW_BAT_ACT=3")
-    si.add_argument("--deafen", type=float, nargs=3, metavar=("I", "AT_S", "FOR_S"),
+    si.add_argument("--deafen", type=num.nonneg, nargs=3, metavar=("I", "AT_S", "FOR_S"),
                     help="fault injection: a one-way link: mock I hears nothing from AT_S s "
                          "for FOR_S s while it still sends (SIGUSR2 to it)")
     si.add_argument("--target", choices=("mock", "script"), default="mock",
@@ -615,14 +616,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="vehicle I's receiver fault, KIND[:VALUES]@AT+FOR in seconds after "
                          "it armed: glitch:DX,DY | degrade:H_ACC | loss (repeatable)")
     si.add_argument("--kill-agent", type=int, help="fault injection: SIGKILL this agent ...")
-    si.add_argument("--kill-at", type=float, default=10.0, help="... this many seconds in")
+    si.add_argument("--kill-at", type=num.nonneg, default=10.0, help="... this many seconds in")
     si.add_argument("--takeover", type=int, help="fault injection: the pilot of vehicle I "
                                                   "switches to manual (SIGUSR1 to its mock) ...")
-    si.add_argument("--takeover-at", type=float, default=10.0, help="... this many seconds in")
-    si.add_argument("--stall", type=float, nargs=3, metavar=("I", "AFTER_S", "FOR_S"),
+    si.add_argument("--takeover-at", type=num.nonneg, default=10.0, help="... this many seconds in")
+    si.add_argument("--stall", type=num.nonneg, nargs=3, metavar=("I", "AFTER_S", "FOR_S"),
                     help="fault injection: agent I's control loop blocks FOR_S s, AFTER_S s "
                          "after it starts running (its process and threads live)")
-    si.add_argument("--sigstop", type=float, nargs=3, metavar=("I", "AT_S", "FOR_S"),
+    si.add_argument("--sigstop", type=num.nonneg, nargs=3, metavar=("I", "AT_S", "FOR_S"),
                     help="fault injection: SIGSTOP agent I AT_S s in, SIGCONT FOR_S s later")
     si.add_argument("--no-start", action="store_true",
                     help="leave the swarm idle (no start command): for preflight")
@@ -651,14 +652,14 @@ def build_parser() -> argparse.ArgumentParser:
     kis.add_argument("names", nargs="+", help="vehicle ids (the certificate common names)")
     kis.add_argument("--dir", required=True, help="the fleet CA's folder (swarm keys init)")
     kis.add_argument("--address", action="append", help="IP address for the certificate")
-    kis.add_argument("--days", type=float, help="validity (default: 30 days)")
+    kis.add_argument("--days", type=num.positive, help="validity (default: 30 days)")
     kis.add_argument("--agent", type=int, help="the vehicle's agent number (signed answers "
                                                "are checked against it; one name)")
     kr = ksub.add_parser("renew", help="new certificate and TLS key for bundles (same names "
                                        "and addresses; MAVLink keys unchanged)")
     kr.add_argument("bundles", nargs="+", help="bundle folders (swarm deploy render)")
     kr.add_argument("--keys", required=True, help="the fleet key folder the bundles came from")
-    kr.add_argument("--days", type=float, help="validity (default: 30 days)")
+    kr.add_argument("--days", type=num.positive, help="validity (default: 30 days)")
     kp = ksub.add_parser("provision", help="put a bundle's MAVLink signing key into its "
                                            "ArduPilot autopilot (SETUP_SIGNING, trusted link)")
     kp.add_argument("bundle", help="the vehicle's bundle folder")
@@ -680,9 +681,9 @@ def build_parser() -> argparse.ArgumentParser:
     pf.add_argument("bundle", nargs="?", help="the vehicle's bundle folder (swarm deploy render)")
     pf.add_argument("--fleet", help="fleet file: ask every running agent over the mesh")
     pf.add_argument("--zenoh", help="with --fleet: the operator's Zenoh config")
-    pf.add_argument("--wait", type=float, default=3.0, help="seconds to listen on the mesh")
-    pf.add_argument("--max-offset", type=float, default=0.05, help="clock offset bound, s")
-    pf.add_argument("--max-jitter", type=float, default=0.02, help="clock jitter bound, s")
+    pf.add_argument("--wait", type=num.positive, default=3.0, help="seconds to listen on the mesh")
+    pf.add_argument("--max-offset", type=num.positive, default=0.05, help="clock offset bound, s")
+    pf.add_argument("--max-jitter", type=num.positive, default=0.02, help="clock jitter bound, s")
     pf.add_argument("--install-fence", action="store_true",
                     help="put the scenario's geofence on the autopilot first (what the agent "
                          "does when it starts), then check it")
@@ -709,7 +710,7 @@ def build_parser() -> argparse.ArgumentParser:
     mo.add_argument("--swarm", help="swarm name (default: the --config's, else paper-field)")
     mo.add_argument("--config", help="the scenario (needed for --foxglove and --mcap: site "
                                      "datum, edges and limits)")
-    mo.add_argument("--once", type=float, default=None,
+    mo.add_argument("--once", type=num.positive, default=None,
                     help="collect this many seconds, print one snapshot and exit (1 if no "
                          "agent was heard)")
     mo.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
@@ -732,7 +733,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exact mode: dop853 (compiled with numba), lsoda (scipy, on the numpy "
                         "law), auto: dop853 where numba is installed (default: sim.integrator)")
     s.add_argument("--out", required=True, help="output folder")
-    s.add_argument("--duration", type=float, default=None, help="seconds (default: sim.duration)")
+    s.add_argument("--duration", type=num.positive, default=None,
+                   help="seconds (default: sim.duration)")
     s.add_argument("--plots", action="store_true", help="also write the paper's figures as PNG")
     s.add_argument("--seed", type=int, default=0, help="seed of the sensing noise (deployed)")
     s.set_defaults(func=_cmd_sim)

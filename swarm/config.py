@@ -20,7 +20,7 @@ from swarm.errors import ConfigError
 # ---------------------------------------------------------------- table reader
 
 
-class _Table:
+class Table:
     """A TOML table being read: tracks the key path and rejects unknown keys."""
 
     def __init__(self, data: Any, path: str) -> None:
@@ -50,13 +50,13 @@ class _Table:
             return default
         return self._data.pop(name)
 
-    def table(self, name: str, required: bool = True) -> _Table:
+    def table(self, name: str, required: bool = True) -> Table:
         self._asked.add(name)
         if name not in self._data:
             if required:
                 raise ConfigError(self.key(name), "missing table" + self._misspelt(name))
-            return _Table({}, self.key(name))
-        return _Table(self._data.pop(name), self.key(name))
+            return Table({}, self.key(name))
+        return Table(self._data.pop(name), self.key(name))
 
     def number(self, name: str, default: Any = ..., *, positive: bool = False,
                nonneg: bool = False) -> float:
@@ -127,6 +127,12 @@ def _number(v: Any, key: str, *, positive: bool = False, nonneg: bool = False) -
 
 
 # ---------------------------------------------------------------- dataclasses
+
+
+# Hz, (above, at most): PX4 wants offboard setpoints at more than 2 Hz (docs, offboard mode);
+# a 10 ms period is already 4x the agent's measured step and 3x PX4's default position stream
+# on an onboard link (LOCAL_POSITION_NED 30 Hz, mavlink_main.cpp)
+CONTROL_RATE_RANGE_HZ = (2.0, 100.0)
 
 
 @dataclass(frozen=True)
@@ -326,7 +332,7 @@ _W = NetworkConfig()
 
 def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     """Validate a TOML document (already parsed) into a ``Scenario``."""
-    top = _Table(data, "")
+    top = Table(data, "")
     name = top.string("name")
     formation = _formation(top.table("formation"))
     n = formation.n_agents
@@ -352,7 +358,7 @@ def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
                     network, source, site, gnss_cfg, fence)
 
 
-def _gnss(t: _Table) -> GnssConfig:
+def _gnss(t: Table) -> GnssConfig:
     """``preset`` names the receivers (swarm.gnss.PRESETS); ``accuracy`` (m, per-axis 1-sigma)
     defaults to what the preset reports (0 for exact); ``target_accuracy`` to ``accuracy``."""
     from swarm import gnss
@@ -379,7 +385,7 @@ def with_gnss_preset(sc: Scenario, name: str) -> Scenario:
     return dataclasses.replace(sc, gnss=GnssConfig(name, acc, acc))
 
 
-def _fence(t: _Table, site: SiteConfig) -> FenceConfig:
+def _fence(t: Table, site: SiteConfig) -> FenceConfig:
     """``polygon = [[lat, lon], ...]`` (deg) or ``polygon_m = [[east, north], ...]`` (m about
     the site), at least 3 vertices, not self-intersecting; ``max_altitude`` m above home."""
     import numpy as np
@@ -414,7 +420,7 @@ def _fence(t: _Table, site: SiteConfig) -> FenceConfig:
     return out
 
 
-def _site(t: _Table) -> SiteConfig:
+def _site(t: Table) -> SiteConfig:
     d = SiteConfig()
     out = SiteConfig(t.number("latitude", d.latitude_deg), t.number("longitude", d.longitude_deg),
                      t.number("altitude", d.altitude_m))
@@ -428,7 +434,7 @@ def _site(t: _Table) -> SiteConfig:
 ANGLE_SUM_TOL_DEG = 1e-3  # separations written with a few decimals still close the circle
 
 
-def _formation(f: _Table) -> FormationConfig:
+def _formation(f: Table) -> FormationConfig:
     radius = f.number("radius", positive=True)
     sep_raw = f.raw("separation_deg")
     if not isinstance(sep_raw, list) or len(sep_raw) < 3:
@@ -446,7 +452,7 @@ def _formation(f: _Table) -> FormationConfig:
     return FormationConfig(radius, sep)
 
 
-def _limits(lim: _Table, n: int) -> LimitsConfig:
+def _limits(lim: Table, n: int) -> LimitsConfig:
     nmax = lim.vector("neighbor_max_range", n - 1, positive=True)
     nmin = lim.vector("neighbor_min_distance", n - 1, nonneg=True)
     tmax = lim.vector("target_max_range", n, positive=True)
@@ -461,7 +467,7 @@ def _limits(lim: _Table, n: int) -> LimitsConfig:
     return LimitsConfig(nmax, nmin, tmax, tmin)
 
 
-def _control(c: _Table, n: int) -> ControlConfig:
+def _control(c: Table, n: int) -> ControlConfig:
     gains = c.vector("edge_gain", 2 * n - 1, positive=True)
     hg = c.vector("heading_gains", 2, positive=True, scalar_ok=False)
     ebar = c.number("heading_error_bound_deg", positive=True)
@@ -481,7 +487,7 @@ def _control(c: _Table, n: int) -> ControlConfig:
     return ControlConfig(gains, (hg[0], hg[1]), math.radians(ebar), mu, perf)
 
 
-def _position(t: _Table, site: SiteConfig) -> tuple[float, float]:
+def _position(t: Table, site: SiteConfig) -> tuple[float, float]:
     """``position = [east, north]`` (m about the site) or ``latlon = [lat, lon]`` (deg, WGS-84,
     converted about the site datum), exactly one of them."""
     if t.has("latlon") == t.has("position"):
@@ -498,7 +504,7 @@ def _position(t: _Table, site: SiteConfig) -> tuple[float, float]:
     return e, n
 
 
-def _target(t: _Table, site: SiteConfig) -> TargetConfig:
+def _target(t: Table, site: SiteConfig) -> TargetConfig:
     tpos = _position(t, site)
     tv = t.table("velocity", required=False)
     vel = TargetVelocityConfig(
@@ -520,7 +526,7 @@ def _agents(agents_raw: Any, n: int, site: SiteConfig) -> tuple[AgentConfig, ...
                                     f"so {n} [[agents]] tables are needed, got {len(agents_raw)}")
     agents = []
     for i, a_raw in enumerate(agents_raw):
-        a = _Table(a_raw, f"agents[{i}]")
+        a = Table(a_raw, f"agents[{i}]")
         pos = _position(a, site)
         hdg = a.number("heading_deg")
         alt = a.number("altitude", positive=True) if a.has("altitude") else None
@@ -529,7 +535,7 @@ def _agents(agents_raw: Any, n: int, site: SiteConfig) -> tuple[AgentConfig, ...
     return tuple(agents)
 
 
-def _vehicle(v: _Table) -> VehicleConfig:
+def _vehicle(v: Table) -> VehicleConfig:
     out = VehicleConfig(
         v.number("max_speed", _V.max_speed_m_s, positive=True),
         math.radians(v.number("max_turn_rate_deg", math.degrees(_V.max_turn_rate_rad_s),
@@ -545,11 +551,16 @@ def _vehicle(v: _Table) -> VehicleConfig:
     )
     if out.type not in ("rover", "copter"):
         raise ConfigError(v.key("type"), f"expected \"rover\" or \"copter\", got {out.type!r}")
+    lo, hi = CONTROL_RATE_RANGE_HZ
+    if not lo < out.control_rate_hz <= hi:
+        raise ConfigError(v.key("control_rate_hz"),
+                          f"must be above {lo:g} Hz (PX4 leaves offboard on slower setpoints) and "
+                          f"at most {hi:g} Hz, got {out.control_rate_hz:g}")
     v.done()
     return out
 
 
-def _sensing(se: _Table) -> SensingConfig:
+def _sensing(se: Table) -> SensingConfig:
     sensing = SensingConfig(se.number("position_noise_m", _N.position_noise_m, nonneg=True),
                             se.number("velocity_noise_m_s", _N.velocity_noise_m_s, nonneg=True),
                             se.number("delay_s", _N.delay_s, nonneg=True),
@@ -561,7 +572,7 @@ def _sensing(se: _Table) -> SensingConfig:
     return sensing
 
 
-def _network(nw: _Table) -> NetworkConfig:
+def _network(nw: Table) -> NetworkConfig:
     network = NetworkConfig(nw.number("delay_ms", _W.delay_ms, nonneg=True),
                             nw.number("jitter_ms", _W.jitter_ms, nonneg=True),
                             nw.number("loss", _W.loss, nonneg=True),

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm.config import Table
 from swarm.errors import ConfigError
 from swarm.field import faults
 from swarm.field.faults import Fault
@@ -66,14 +67,16 @@ def load_plan(path: str | Path, n_agents: int) -> Plan:
         raise ConfigError(str(path), f"cannot read the plan: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(str(path), f"not valid TOML: {exc}") from None
-    extra = set(raw) - {"duration_s", "autopilot", "fault"}
-    if extra:
-        raise ConfigError(str(path), f"unknown key(s) {sorted(extra)}")
-    duration = float(raw.get("duration_s", 60.0))
-    fl = [faults.check(faults.from_table(t), n_agents, duration) for t in raw.get("fault", [])]
-    if not fl:
+    top = Table(raw, "")
+    duration = top.number("duration_s", 60.0, positive=True)
+    autopilot = top.string("autopilot", "px4")
+    tables = top.raw("fault", [])
+    top.done()
+    if not isinstance(tables, list) or not tables:
         raise ConfigError(str(path), "no [[fault]] in the plan")
-    return Plan(duration, str(raw.get("autopilot", "px4")), fl)
+    fl = [faults.check(faults.from_table(t, f"fault[{i}]"), n_agents, duration)
+          for i, t in enumerate(tables)]
+    return Plan(duration, autopilot, fl)
 
 
 # ---------------------------------------------------------------- what the run left

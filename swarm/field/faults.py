@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from swarm.config import Table
 from swarm.errors import ConfigError
 
 # kinds that need a vehicle, a duration; kinds that act through the agents' fault files
@@ -98,27 +99,21 @@ def check(f: Fault, n_agents: int, duration_s: float) -> Fault:
     return f
 
 
-def from_table(t: dict[str, Any]) -> Fault:
-    """One ``[[fault]]`` table of a plan."""
-    known = {"kind", "at_s", "for_s", "vehicle", "group", "offset_m", "offset_s", "delay_ms",
-             "loss", "drain_pct_min", "rate_hz"}
-    extra = set(t) - known
-    if extra:
-        raise ConfigError(f"fault {t.get('kind', '?')}", f"unknown key(s) {sorted(extra)}; "
-                                                         f"known: {sorted(known)}")
-    try:
-        return Fault(str(t["kind"]), float(t["at_s"]), float(t.get("for_s", 0.0)),
-                     None if t.get("vehicle") is None else int(t["vehicle"]),
-                     tuple(int(i) for i in t.get("group", ())),
-                     tuple(float(x) for x in t.get("offset_m", (0.0, 0.0))),  # type: ignore
-                     float(t.get("offset_s", 0.0)), float(t.get("delay_ms", 0.0)),
-                     float(t.get("loss", 0.0)), float(t.get("drain_pct_min", 0.0)),
-                     float(t.get("rate_hz", 2000.0)))
-    except KeyError as exc:
-        raise ConfigError(f"fault {t.get('kind', '?')}", f"missing {exc.args[0]!r}") from None
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"fault {t.get('kind', '?')}", f"bad value: {exc}") from None
-
+def from_table(t: Any, where: str = "fault") -> Fault:
+    """One ``[[fault]]`` table of a plan; a ConfigError naming the key (``where``.key) that is
+    missing, unknown or of the wrong type (a vehicle of 2.7 or inf is not truncated)."""
+    tb = Table(t, where)
+    group = tb.raw("group", [])
+    if not isinstance(group, list) or any(isinstance(i, bool) or not isinstance(i, int)
+                                          for i in group):
+        raise ConfigError(tb.key("group"), f"expected a list of agent numbers, got {group!r}")
+    f = Fault(tb.string("kind"), tb.number("at_s"), tb.number("for_s", 0.0),
+              tb.integer("vehicle") if tb.has("vehicle") else None, tuple(group),
+              tb.vector("offset_m", 2, [0.0, 0.0], scalar_ok=False),  # type: ignore[arg-type]
+              tb.number("offset_s", 0.0), tb.number("delay_ms", 0.0), tb.number("loss", 0.0),
+              tb.number("drain_pct_min", 0.0), tb.number("rate_hz", 2000.0, nonneg=True))
+    tb.done()
+    return f
 
 def agent_args(faults: list[Fault], i: int, fault_file: Path | None) -> list[str]:
     """Agent i's command-line part of the schedule."""

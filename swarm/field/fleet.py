@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from swarm.config import Scenario, _Table, load_scenario
+from swarm.config import Scenario, Table, load_scenario
 from swarm.errors import ConfigError
 from swarm.field import pki
 from swarm.mesh.security import acl, tls
@@ -63,7 +63,7 @@ def load_fleet(path: str | Path) -> Fleet:
         raise ConfigError("", f"cannot read {p}: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("", f"{p}: not valid TOML: {exc}") from None
-    top = _Table(data, "")
+    top = Table(data, "")
     sc_path = (p.parent / top.string("scenario")).resolve()
     sc = load_scenario(sc_path)
     mesh = top.table("mesh", required=False)
@@ -89,7 +89,7 @@ def load_fleet(path: str | Path) -> Fleet:
         raise ConfigError("vehicles", "expected one or more [[vehicles]] tables")
     vehicles = []
     for k, v_raw in enumerate(raw):
-        t = _Table(v_raw, f"vehicles[{k}]")
+        t = Table(v_raw, f"vehicles[{k}]")
         conn = t.string("autopilot")
         flavour = t.string("flavour", "px4")
         if flavour not in FLAVOURS:

@@ -23,7 +23,7 @@ from swarm.core.motion import TargetMotion
 from swarm.onboard.core import BatchCore, BatchInputs
 from swarm.onboard.inputs import Action
 from swarm.scenario import ScenarioModel
-from swarm.sim.result import Checks, SimResult, Trajectory
+from swarm.sim.result import Checks, SimResult, Trajectory, check_duration
 from swarm.sim.sensing import DelayLine, LinkParams
 
 MAX_SUBSTEP_S = 0.005  # integration substep for the limit checks
@@ -238,7 +238,10 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
     """Run several scenarios with the same control rate as one vectorised batch."""
     core = BatchCore([(m, list(range(m.n))) for m in models])
     dt = core.dt
+    what = "sim.duration" if duration is None else "--duration"
     duration = models[0].scenario.sim.duration_s if duration is None else duration
+    check_duration(duration, max(m.scenario.sim.log_rate_hz for m in models),
+                   sum(m.n for m in models), sum(len(m.names) for m in models), what)
     n_steps = int(round(duration / dt))
     n_sub = max(1, math.ceil(dt / MAX_SUBSTEP_S))
     log_rate = max(m.scenario.sim.log_rate_hz for m in models)

@@ -17,7 +17,7 @@ from swarm.core.geometry import edge_lengths, wrap_angle
 from swarm.errors import ConfigError
 from swarm.scenario import ScenarioModel
 from swarm.sim import exact_kernel
-from swarm.sim.result import Checks, SimResult, Trajectory, funnel_margin
+from swarm.sim.result import Checks, SimResult, Trajectory, check_duration, funnel_margin
 
 # heading tolerance of the exact integrator (rad): the fixed-time term |sigma_e|^(1/2) is not
 # Lipschitz at e = 0, so a tighter heading tolerance only makes the step size chatter (h ~
@@ -109,7 +109,9 @@ def simulate_exact(model: ScenarioModel, duration: float | None = None,
     ``integrator`` overrides the scenario's ``[sim] integrator``: "auto", "dop853" or "lsoda".
     """
     sc = model.scenario.sim
+    what = "sim.duration" if duration is None else "--duration"
     duration = sc.duration_s if duration is None else duration
+    check_duration(duration, sc.log_rate_hz, model.n, len(model.names), what)
     name = resolve_integrator(sc.integrator if integrator is None else integrator)
     run = _run_dop853 if name == "dop853" else _run_lsoda
     return run(model, duration)

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import math
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from swarm.core import law
+from swarm.errors import ConfigError
 from swarm.scenario import ScenarioModel
+
+MEMORY_SHARE = 0.5  # a run's log may take this share of the machine's memory
 
 
 @dataclass
@@ -70,6 +75,27 @@ class SimResult:
     completed: bool  # integrated to the end (False: the law left its domain)
     message: str = ""
     extras: dict[str, Any] = field(default_factory=dict)
+
+
+def check_duration(duration_s: float, log_rate_hz: float, n_agents: int, n_edges: int,
+                   what: str = "--duration") -> None:
+    """A clear error, before anything is allocated, for a duration (s) that is not a finite
+    positive number or whose log (every agent's samples at ``log_rate_hz``) would not fit in
+    ``MEMORY_SHARE`` of this machine's memory (found: ``swarm sim --duration 1e9`` died in
+    numpy asking for 373 GiB)."""
+    if not (math.isfinite(duration_s) and duration_s > 0.0):
+        raise ConfigError(what, f"must be a finite positive number of seconds, got {duration_s}")
+    per_sample = 8 * (8 + 8 * n_agents + n_edges)  # t, p0, v0; p, theta, v, w, e, status; d
+    need = (duration_s * log_rate_hz + 1) * per_sample
+    try:
+        have = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not reported here: no bound
+        return
+    if need > MEMORY_SHARE * have:
+        raise ConfigError(what, f"a {duration_s:g} s run logs {need / 2**30:.1f} GiB at "
+                                f"{log_rate_hz:g} Hz, more than {MEMORY_SHARE:.0%} of this "
+                                f"machine's {have / 2**30:.1f} GiB: shorten it, or lower "
+                                f"[sim] log_rate_hz")
 
 
 def funnel_margin(model: ScenarioModel, t: np.ndarray, d: np.ndarray) -> np.ndarray:

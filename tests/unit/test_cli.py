@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import pytest
+
 from swarm.cli import build_parser, main, sitl_verdict
 
 
@@ -89,3 +91,42 @@ def test_an_output_folder_that_cannot_be_made_is_a_clear_error(tmp_path, capsys)
         err = capsys.readouterr().err
         assert err.startswith("swarm: cannot use ") and str(blocker) in err
         assert "Traceback" not in err
+
+
+def test_every_number_on_the_command_line_is_checked():
+    """No float argument takes nan, inf or a negative where a time or rate is meant (found:
+    ``swarm sim --duration nan`` died in numpy, ``swarm sitl --duration 0`` ran and judged an
+    empty run, ``swarm monitor --once -3`` waited -3 s)."""
+    from mock_vehicle.cli import build_parser as mock_parser
+
+    plain = [f"{p.prog} {a.dest}" for par in (build_parser(), mock_parser())
+             for p in _parsers(par) for a in p._actions if a.type is float]
+    assert plain == []
+
+
+@pytest.mark.parametrize("args, message", [
+    (["sim", "x.toml", "--out", "o", "--duration", "nan"], "--duration: expected a finite"),
+    (["sim", "x.toml", "--out", "o", "--duration", "inf"], "--duration: expected a finite"),
+    (["sitl", "x.toml", "--out", "o", "--duration", "0"], "--duration: must be positive"),
+    (["monitor", "--once", "-3"], "--once: must be positive"),
+    (["target", "x.toml", "--dropout", "1"], r"--dropout: must be in \[0, 1\)"),
+    (["sitl", "x.toml", "--out", "o", "--stall", "1", "-1", "2"], "--stall: must not be "),
+    (["command", "stop", "--timeout", "abc"], "--timeout: expected a number, got 'abc'"),
+])
+def test_a_bad_number_is_a_usage_error_naming_the_argument(args, message, capsys):
+    import re
+
+    assert main(args) == 2
+    assert re.search(f"argument {message}", capsys.readouterr().err)
+
+
+def test_a_run_whose_log_cannot_fit_in_memory_is_refused_before_it_starts():
+    from swarm.errors import ConfigError
+    from swarm.sim.result import check_duration
+
+    check_duration(60.0, 50.0, 5, 9)
+    with pytest.raises(ConfigError, match=r"--duration: a 1e\+09 s run logs .* GiB at 50 Hz, "
+                                          r"more than 50% of this machine's"):
+        check_duration(1e9, 50.0, 5, 9)
+    with pytest.raises(ConfigError, match="sim.duration: must be a finite positive"):
+        check_duration(float("nan"), 50.0, 5, 9, "sim.duration")

@@ -127,3 +127,18 @@ def test_the_turn_ramp_is_read_in_degrees_and_must_be_positive(tmp_path):
     (tmp_path / "bad.toml").write_text(text.replace("= 120", "= -5"))
     with pytest.raises(ConfigError, match=r"vehicle\.max_turn_accel_deg: .*positive"):
         load_scenario(tmp_path / "bad.toml")
+
+
+@pytest.mark.parametrize("rate", ["1e-300", "2", "0.5", "101", "1e6"])
+def test_the_control_rate_must_be_one_an_autopilot_and_the_agent_can_keep(tmp_path, rate):
+    """A positive but absurd rate reached the simulator, which died allocating its substeps
+    (found by fuzzing the config: 1e-300 Hz); PX4 leaves offboard at 2 Hz and below."""
+    text = PAPER.read_text().replace("control_rate_hz = 20", f"control_rate_hz = {rate}")
+    assert f"control_rate_hz = {rate}" in text
+    (tmp_path / "rate.toml").write_text(text)
+    with pytest.raises(ConfigError, match=r"vehicle\.control_rate_hz: must be above 2 Hz .* "
+                                          r"at most 100 Hz, got "):
+        load_scenario(tmp_path / "rate.toml")
+    ok = text.replace(f"control_rate_hz = {rate}", "control_rate_hz = 2.5")
+    (tmp_path / "ok.toml").write_text(ok)
+    assert load_scenario(tmp_path / "ok.toml").vehicle.control_rate_hz == 2.5

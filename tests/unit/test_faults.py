@@ -43,9 +43,21 @@ def test_process_arguments_of_the_schedule():
     ({"kind": "partition", "at_s": 1, "for_s": 1, "group": [1, 2, 3, 4, 5]},
      "a proper subset"),
     ({"kind": "mesh_burst", "at_s": 1, "for_s": 1, "loss": 1.5}, "0 <= loss < 1"),
-    ({"kind": "kill", "at_s": 1, "vehicle": 1, "vehicel": 2}, "unknown key"),
-    ({"kind": "kill", "vehicle": 1}, "missing 'at_s'"),
-    ({"kind": "kill", "at_s": "soon", "vehicle": 1}, "bad value"),
+    ({"kind": "kill", "at_s": 1, "vehicle": 1, "vehicel": 2},
+     r"fault: unknown key\(s\): vehicel \(did you mean vehicle\?\)"),
+    ({"kind": "kill", "vehicle": 1}, r"fault\.at_s: missing key"),
+    ({"kind": "kill", "at_s": "soon", "vehicle": 1}, "fault.at_s: expected a number, got 'soon'"),
+    # found by fuzzing the plan: these were tracebacks, or a vehicle truncated
+    ({"kind": "kill", "at_s": 1, "vehicle": float("inf")}, "fault.vehicle: expected an integer"),
+    ({"kind": "kill", "at_s": 1, "vehicle": 2.7}, "fault.vehicle: expected an integer, got 2.7"),
+    ({"kind": "kill", "at_s": 1, "vehicle": True}, "fault.vehicle: expected an integer"),
+    ({"kind": 3, "at_s": 1, "vehicle": 1}, "fault.kind: expected a non-empty string"),
+    ({"kind": "partition", "at_s": 1, "for_s": 1, "group": [1, "2"]},
+     "fault.group: expected a list of agent numbers"),
+    ({"kind": "gnss_glitch", "at_s": 1, "for_s": 1, "vehicle": 1, "offset_m": [1.0]},
+     r"fault.offset_m: wrong length"),
+    ({"kind": "freeze", "at_s": 1, "for_s": float("nan"), "vehicle": 1},
+     "fault.for_s: must be finite"),
 ])
 def test_a_bad_fault_is_named_with_what_is_wrong(table, message):
     with pytest.raises(ConfigError, match=message):
@@ -62,6 +74,18 @@ def test_a_bad_plan_file_is_a_clear_error(tmp_path):
         chaos.load_plan(p, 5)
     with pytest.raises(ConfigError, match="cannot read the plan"):
         chaos.load_plan(tmp_path / "missing.toml", 5)
+    # found by fuzzing the plan: tracebacks before
+    for text, message in (('duration_s = "x"\n', "duration_s: expected a number, got 'x'"),
+                          ("duration_s = [1]\n", "duration_s: expected a number"),
+                          ("duration_s = -5\n", "duration_s: must be positive"),
+                          ("autopilot = 4\n", "autopilot: expected a non-empty string"),
+                          ("fault = 3\n", "no \\[\\[fault\\]\\]"),
+                          ('[[fault]]\nkind = "kill"\nat_s = 1\nvehicle = 1\n'
+                           '[[fault]]\nkind = "kill"\nat_s = 2\nvehicle = "x"\n',
+                           "fault\\[1\\].vehicle: expected an integer, got 'x'")):
+        p.write_text(text)
+        with pytest.raises(ConfigError, match=message):
+            chaos.load_plan(p, 5)
 
 
 def test_the_shipped_plans_load():
