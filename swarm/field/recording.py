@@ -109,7 +109,7 @@ def read(path: str | Path) -> tuple[Header, Iterator[Step]]:
         data = Path(path).read_bytes()
     except OSError as exc:
         raise RecordingError(f"cannot read {path}: {exc.strerror or exc}") from None
-    frames = list(_frames(data))
+    frames = list(_frames(data, path))
     if not frames or not isinstance(frames[0], Header):
         raise RecordingError(f"{path}: not an agent input recording (no header)")
     h = frames[0]
@@ -118,11 +118,16 @@ def read(path: str | Path) -> tuple[Header, Iterator[Step]]:
     return h, iter([f for f in frames[1:] if isinstance(f, Step)])
 
 
-def _frames(data: bytes) -> Iterator[Frame]:
-    off = 0
+def _frames(data: bytes, path: str | Path) -> Iterator[Frame]:
+    off = k = 0
     while off + 4 <= len(data):
         (n,) = struct.unpack_from("<I", data, off)
         if off + 4 + n > len(data):
             return
-        yield _dec.decode(data[off + 4:off + 4 + n])
+        try:
+            yield _dec.decode(data[off + 4:off + 4 + n])
+        except msgspec.DecodeError as exc:  # ValidationError is one
+            raise RecordingError(f"{path}: frame {k} (byte {off}) is damaged ({exc}); the "
+                                 f"recording cannot be replayed from there") from None
         off += 4 + n
+        k += 1

@@ -1,0 +1,40 @@
+"""The agent's input recording: what is written reads back; a damaged file is a clear error."""
+
+from __future__ import annotations
+
+import pytest
+
+from swarm.errors import RecordingError
+from swarm.field import recording as rec
+
+
+def _write(path, n: int) -> None:
+    with rec.Writer(path, rec.Header(rec.VERSION, 2, "s", "ab" * 32, "name = 's'\n")) as w:
+        for k in range(n):
+            w.write(rec.Step(0.05 * k, None, [rec.Sample(0.05 * k, "swarm/s/state/1", b"x")],
+                             [("1", True)], "", {"1": 0.001}, 0.5, 0.1, True, 0))
+
+
+def test_what_is_written_reads_back_and_a_cut_last_frame_is_left_out(tmp_path):
+    p = tmp_path / "a.inputs"
+    _write(p, 5)
+    h, steps = rec.read(p)
+    steps = list(steps)
+    assert h.agent == 2 and len(steps) == 5 and steps[3].now == pytest.approx(0.15)
+    p.write_bytes(p.read_bytes()[:-3])  # the agent killed mid-write
+    assert len(list(rec.read(p)[1])) == 4
+
+
+def test_a_damaged_frame_names_where_it_is(tmp_path):
+    """Found by fuzzing ``swarm replay``: a damaged frame was a msgspec traceback."""
+    p = tmp_path / "a.inputs"
+    _write(p, 5)
+    data = bytearray(p.read_bytes())
+    data[-20:-12] = b"\xc1" * 8  # 0xc1: never used in msgpack
+    p.write_bytes(bytes(data))
+    with pytest.raises(RecordingError, match=r"a\.inputs: frame 5 \(byte \d+\) is damaged .*"
+                                             r"cannot be replayed from there"):
+        rec.read(p)
+    p.write_bytes(b"\x03\x00\x00\x00abc")
+    with pytest.raises(RecordingError, match="frame 0 .* is damaged"):
+        rec.read(p)
