@@ -11,6 +11,7 @@ Mission Planner / MAVProxy ``NAME,VALUE`` lines for ArduPilot (which casts every
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from swarm.config import VehicleConfig
@@ -30,6 +31,7 @@ FAILSAFES = {
 }
 COMPONENT = fl.MAV_COMP_ID_AUTOPILOT1
 FILE_NAMES = {"px4": "autopilot.params", "ardupilot": "autopilot.param"}  # as their tools save
+PARAM_ID_LEN = 16  # PARAM_SET.param_id: char[16], no terminator when full
 
 
 def kind_of(flavour: str, vehicle_type: str) -> fl.Flavour:
@@ -77,7 +79,11 @@ def load(path: Path) -> dict[str, float]:
     """NAME -> value from either format (QGroundControl's tab-separated five columns, or
     NAME,VALUE / NAME VALUE lines); a clear error for a line that is neither."""
     out: dict[str, float] = {}
-    for n, raw in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), f"cannot read the parameter file: {exc}") from None
+    for n, raw in enumerate(text.splitlines(), 1):
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
@@ -91,5 +97,10 @@ def load(path: Path) -> dict[str, float]:
                 raise ValueError(f"{len(cols)} columns")
         except ValueError as exc:
             raise ConfigError(f"{path}:{n}", f"not a parameter line ({exc}): {line!r}") from None
+        if not math.isfinite(value):
+            raise ConfigError(f"{path}:{n}", f"{name}: the value must be finite, got {value}")
+        if not (name.isascii() and 0 < len(name) <= PARAM_ID_LEN):
+            raise ConfigError(f"{path}:{n}", f"{name!r}: a parameter name is 1 to "
+                                             f"{PARAM_ID_LEN} ASCII characters (MAVLink param_id)")
         out[name] = value
     return out

@@ -73,6 +73,19 @@ def test_a_bad_line_is_a_clear_error(tmp_path):
     path.write_text("1\t1\tCOM_OF_LOSS_T\n")
     with pytest.raises(ConfigError, match="3 columns"):
         param_file.load(path)
+    # a value or name no autopilot can take would have been sent as it was
+    for text, message in (("GUID_TIMEOUT,nan\n", r":1.*GUID_TIMEOUT: the value must be finite"),
+                          ("COM_OF_LOSS_T inf\n", "must be finite"),
+                          ("A_NAME_OF_17_CHAR,1\n", "1 to 16 ASCII characters"),
+                          ("GUID_TIMEOUT_\u00e9,1\n", "1 to 16 ASCII characters")):
+        path.write_text(text, encoding="utf-8")
+        with pytest.raises(ConfigError, match=message):
+            param_file.load(path)
+    path.write_bytes(b"GUID_TIMEOUT,3\n\xff\xfe\n")
+    with pytest.raises(ConfigError, match="cannot read the parameter file"):
+        param_file.load(path)
+    path.write_text("A_NAME_OF_16_CHR,1\n")
+    assert param_file.load(path) == {"A_NAME_OF_16_CHR": 1.0}
 
 
 class _Answers:
