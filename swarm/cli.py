@@ -138,7 +138,11 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from swarm.field.pki import read_signing_key
 
     key = read_signing_key(args.signing_key) if args.signing_key else None
-    opt = AgentOptions(load_scenario(args.config), args.agent, args.vehicle, _zenoh_arg(args),
+    scenario = load_scenario(args.config)
+    if not 1 <= args.agent <= scenario.formation.n_agents:
+        raise ConfigError("--agent", f"must be in 1..{scenario.formation.n_agents} (the "
+                                     f"scenario's agents), got {args.agent}")
+    opt = AgentOptions(scenario, args.agent, args.vehicle, _zenoh_arg(args),
                        args.backend, args.sysid, key, args.record, baud=args.baud,
                        clock_offset_s=args.inject_clock_offset,
                        stall=tuple(args.inject_stall) if args.inject_stall else None,

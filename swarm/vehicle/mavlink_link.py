@@ -81,6 +81,10 @@ class MavlinkHub:
         except OSError as exc:  # a port in use, a serial device missing: say which
             raise LinkError(f"cannot open the autopilot link {url}: {exc.strerror or exc}") \
                 from None
+        except ValueError as exc:  # pymavlink took it for HOST:PORT (e.g. a typo'd scheme)
+            raise LinkError(f"cannot open the autopilot link {url!r}: not a MAVLink address "
+                            f"({exc}); expected udpin:HOST:PORT, udpout:HOST:PORT, "
+                            f"tcp:HOST:PORT or a serial device") from None
         if isinstance(getattr(self.conn, "clients", None), set):
             self.conn.clients = _ClientSet(self.conn.clients)
         if signing_key is not None:

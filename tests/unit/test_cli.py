@@ -130,3 +130,11 @@ def test_a_run_whose_log_cannot_fit_in_memory_is_refused_before_it_starts():
         check_duration(1e9, 50.0, 5, 9)
     with pytest.raises(ConfigError, match="sim.duration: must be a finite positive"):
         check_duration(float("nan"), 50.0, 5, 9, "sim.duration")
+
+
+def test_an_agent_number_outside_the_scenario_is_refused_before_anything_opens(capsys):
+    from tests.conftest import ROOT
+
+    cfg = str(ROOT / "configs" / "paper-field.toml")
+    assert main(["agent", cfg, "--agent", "9", "--vehicle", "udpin:127.0.0.1:1"]) == 2
+    assert "--agent: must be in 1..5 (the scenario's agents), got 9" in capsys.readouterr().err

@@ -72,3 +72,13 @@ def test_a_setpoint_past_its_time_when_the_connection_is_ours_is_not_sent():
     finally:
         link.close()
         hub.close()
+
+
+@pytest.mark.parametrize("url", ["bogus://x", "udpin:127.0.0.1:port", "/dev/no-such-autopilot"])
+def test_an_address_that_cannot_be_opened_is_a_link_error_naming_it(url):
+    """A typo'd scheme was a ValueError traceback from inside pymavlink (found by fuzzing the
+    agent's command line); a missing device an OSError."""
+    from swarm.errors import LinkError
+
+    with pytest.raises(LinkError, match=f"cannot open the autopilot link '?{url}"):
+        MavlinkHub(url)
