@@ -39,6 +39,7 @@ STREAM_RETRY_S = 1.0  # no telemetry this long while heartbeats arrive: request 
 COMMAND_TIMEOUT_S = 0.5
 COMMAND_RETRIES = 3
 ZERO_SETPOINTS = 2  # sent when the setpoint watchdog trips (one may be lost on the link)
+REPEAT_AFTER = 1.5  # stream periods without a setpoint sent before the stream repeats one
 # PX4 takes OFFBOARD once a setpoint arrived within COM_OF_LOSS_T (commander's
 # HealthAndArmingChecks/checks/offboardCheck.cpp: offboard_control_mode recent); 0.3 s is six
 # setpoints at 20 Hz, room for lost ones. It was 1 s: a vehicle re-engaged 13 m from a target
@@ -254,6 +255,7 @@ class MavlinkLink:
         # the stream lapsed past the autopilot's setpoint timeout (swarm.vehicle.lapse)
         self._lapse = Lapse()
         self._stream_t = -math.inf  # the newest setpoint sent (or the stream's start), monotonic
+        self._repeated = False  # the newest was the stream's repeat, not a step's
         self._ended_by_watchdog = False
         self.refused_setpoints = 0  # not sent: the stream lapsed and the mode was not read again
         self.tx_errors = 0  # transmit rounds that failed (logged; the thread goes on)
@@ -351,35 +353,53 @@ class MavlinkLink:
     # ------------------------------------------------------------------ transmit side
     def _tx(self) -> None:
         """The transmit thread: our heartbeat at 1 Hz, the setpoint stream and its watchdog at
-        setpoint_rate_hz. A failed round is logged and the next one goes on: a dead transmit
+        setpoint_rate_hz, and a repeat of the held setpoint when ``REPEAT_AFTER`` periods pass
+        without one sent. A failed round is logged and the next one goes on: a dead transmit
         thread would leave the vehicle without setpoints behind a link that looks alive."""
         period = 1.0 / self.setpoint_rate_hz
         next_hb = time.monotonic()
         next_sp = next_hb
         while not self._stop.is_set():
             now = time.monotonic()
+            due = self._repeat_due()
             try:
                 if now >= next_hb:
                     next_hb += 1.0
                     self.hub.send(self.sysid, lambda m: m.heartbeat_send(
                         fl.MAV_TYPE_ONBOARD_CONTROLLER, fl.MAV_AUTOPILOT_INVALID, 0, 0, 4))
-                if now >= next_sp:
-                    next_sp += period
-                    if next_sp < now:
-                        next_sp = now + period
-                    self._check_health(now)
+                if now >= next_sp or now >= due:
+                    if now >= next_sp:
+                        next_sp += period
+                        if next_sp < now:
+                            next_sp = now + period
+                        self._check_health(now)
                     self._stream(now)
             except Exception:
                 self.tx_errors += 1
                 if self.tx_errors % 100 == 1:  # the first, then every 100th (5 s at 20 Hz)
                     log.exception("vehicle %d: transmit round failed (%d so far)", self.sysid,
                                   self.tx_errors)
-            self._stop.wait(max(0.0, min(next_hb, next_sp) - time.monotonic()))
+            due = self._repeat_due()
+            wake = min(next_hb, next_sp, due if due > time.monotonic() else math.inf)
+            self._stop.wait(max(0.0, wake - time.monotonic()))
+
+    def _repeat_due(self) -> float:
+        """Monotonic s when the stream repeats the held setpoint: ``REPEAT_AFTER`` periods
+        after a step's own send, one period after a repeat (inf when not streaming)."""
+        if not self._streaming:
+            return math.inf
+        return self._stream_t + (1.0 if self._repeated else REPEAT_AFTER) / self.setpoint_rate_hz
 
     def _stream(self, now: float) -> None:
-        """One period of the setpoint stream, or of its watchdog."""
+        """One round of the setpoint stream, or of its watchdog. A held setpoint is repeated
+        only when none went out for ``REPEAT_AFTER`` periods: with the control loop at the
+        stream's rate each step's own send is the stream (repeating every period as well
+        doubled the setpoint traffic to ~39 Hz: measured in a SITL tlog, 2.5 kB/s, 44 % of a
+        57600-baud telemetry radio)."""
         if self._streaming and now <= self._fresh_until:
-            self._send_setpoint_now(*self._setpoint, until=self._fresh_until)
+            if now >= self._repeat_due() - 1e-3:
+                self._send_setpoint_now(*self._setpoint, until=self._fresh_until)
+                self._repeated = True
         elif self._streaming and self._zeros_left == ZERO_SETPOINTS and \
                 (why := self._zeros_unwanted(now)):
             # a setpoint now would not stop the vehicle: it would take a PX4 back from its
@@ -610,6 +630,7 @@ class MavlinkLink:
         self._streaming = True
         self._lapse.clear()  # the vehicle taken anew, by its mode
         self._ended_by_watchdog, self._stream_t = False, time.monotonic()
+        self._repeated = True  # the stream's own zeros, one per period from now
         if self.flavour.needs_prestream:
             self._stop.wait(prestream_s)
         self.set_mode(self.flavour.guided_mode, timeout_s)
@@ -627,6 +648,7 @@ class MavlinkLink:
         self._streaming = True
         self._zeros_left = ZERO_SETPOINTS
         self._send_setpoint_now(v_m_s, w_rad_s, vz_m_s)
+        self._repeated = False
 
     def _resume_refused(self, now: float) -> bool:
         """Whether a setpoint at monotonic ``now`` must not be sent: the stream lapsed past the

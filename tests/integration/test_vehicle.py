@@ -748,3 +748,42 @@ def test_a_px4_autopilot_is_refused_naming_the_fix(tmp_path):
     assert r.returncode == 2
     assert "is not ArduPilot" in r.stderr and "PX4's own tools" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_loop_stepping_at_the_stream_rate_sends_each_setpoint_once(tmp_path, autopilot):
+    """A control loop that steps on each new position (``wait_state``, the 20 Hz stream) and
+    sends a setpoint each time is the setpoint stream: the transmit thread repeats the held
+    setpoint only when no step sent one for 1.5 of its periods. It used to repeat every
+    period anyway: ~39 setpoints/s on the wire for a 20 Hz loop (a SITL agent's tlog), twice
+    the traffic on a telemetry radio. Without steps the stream still repeats (the watchdog's
+    own tests above)."""
+    from pymavlink import mavutil
+
+    port = free_udp_port()
+    tlog = tmp_path / "link.tlog"
+    with mock_vehicle(3, autopilot, [f"udpout:127.0.0.1:{port}"], None, "0,0,0"):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=3, tlog=str(tlog))
+        try:
+            link.connect(10.0)
+            link.arm()
+            link.start_guided()
+            seen = link.wait_state(0, 1.0)
+            t0 = time.time()
+            steps = 0
+            while time.time() < t0 + 3.0:
+                seen = link.wait_state(seen, 1.0)
+                link.send_setpoint(0.5, 0.0)
+                steps += 1
+            t1 = time.time()
+            assert link.state().guided and link.watchdog_trips == 0
+            link.hold()
+        finally:
+            link.close()
+    log = mavutil.mavlink_connection(str(tlog))
+    sent = 0
+    while (m := log.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+        sent += t0 + 0.5 <= m._timestamp <= t1
+    rate = sent / (t1 - t0 - 0.5)
+    assert 50 <= steps <= 70, steps  # the loop did follow the 20 Hz position stream
+    assert 17.0 <= rate <= 24.0, f"{rate:.1f} setpoints/s for a 20 Hz loop"
