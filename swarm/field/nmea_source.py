@@ -30,6 +30,16 @@ QUALITY_ACCURACY_M = {2: 0.7, 4: 0.02, 5: 0.3}
 UERE_M = 1.5
 
 
+def _std(*fields) -> float:
+    """A GST sentence's per-axis accuracy (m): the larger standard deviation; NaN unless both
+    are finite and not negative (the accuracy then follows the fix quality)."""
+    try:
+        v = [float(f) for f in fields]
+    except (TypeError, ValueError):
+        return math.nan
+    return max(v) if all(math.isfinite(x) and x >= 0.0 for x in v) else math.nan
+
+
 def accuracy(gga, gst_std_m: float) -> float:
     """Per-axis accuracy (m) of a GGA fix: GST's if known, else from quality and HDOP."""
     if math.isfinite(gst_std_m):
@@ -98,28 +108,42 @@ class NmeaTarget(FixQueue):
 
     def _read(self) -> None:
         for raw in self._lines:
-            self.line(raw.decode("ascii", errors="replace").strip())
+            try:
+                self.line(raw.decode("ascii", errors="replace").strip())
+            except Exception:  # one sentence must never end the source (and the target)
+                self.bad_lines += 1
+                log.exception("NMEA source: a sentence could not be handled")
 
     def line(self, text: str) -> None:
-        """Take one NMEA sentence (checksummed); anything unparsable is counted and dropped."""
+        """Take one NMEA sentence (checksummed); anything unparsable, or with a value no
+        receiver reports (a latitude beyond 90 deg, an infinite altitude), is counted in
+        ``bad_lines`` and dropped."""
         if not text.startswith("$"):
             return
         try:
             s = pynmea2.parse(text, check=True)
-        except (pynmea2.ParseError, ValueError, AttributeError):
+            if isinstance(s, pynmea2.types.talker.GST):
+                self._gst = _std(s.std_dev_latitude, s.std_dev_longitude)
+            elif isinstance(s, pynmea2.types.talker.GGA):
+                fix = self._fix(s)
+                if fix is not None:
+                    self._push(fix)
+        except (pynmea2.ParseError, ValueError, TypeError, AttributeError):
             self.bad_lines += 1
-            return
-        if isinstance(s, pynmea2.types.talker.GST):
-            try:
-                self._gst = max(float(s.std_dev_latitude), float(s.std_dev_longitude))
-            except (TypeError, ValueError):
-                self._gst = math.nan
-        elif isinstance(s, pynmea2.types.talker.GGA):
-            if not s.gps_qual or not s.lat:
-                return  # no fix
-            alt = float(s.altitude) if s.altitude not in (None, "") else self.datum[2]
-            x, y, _ = geodetic_to_enu(s.latitude, s.longitude, alt, self.datum)
-            self._push(TargetFix(time.time(), x, y, accuracy(s, self._gst)))
+
+    def _fix(self, gga) -> TargetFix | None:
+        """A GGA sentence's fix in site ENU (None: no fix); ValueError for impossible values."""
+        if not gga.gps_qual or not gga.lat:
+            return None  # no fix
+        lat, lon = float(gga.latitude), float(gga.longitude)
+        alt = float(gga.altitude) if gga.altitude not in (None, "") else self.datum[2]
+        if not (abs(lat) <= 90.0 and abs(lon) <= 180.0 and math.isfinite(alt)):
+            raise ValueError(f"impossible fix ({lat}, {lon}, {alt})")
+        x, y, _ = geodetic_to_enu(lat, lon, alt, self.datum)
+        acc = accuracy(gga, self._gst)
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(acc) and acc >= 0.0):
+            raise ValueError(f"impossible fix ({x}, {y}) m, accuracy {acc}")
+        return TargetFix(time.time(), x, y, acc)
 
     def close(self) -> None:
         self._stop_reader(self._thread)

@@ -31,6 +31,9 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MSG_GLOBAL_POSITION_INT, MSG_GPS_RAW_INT = 33, 24
 STREAM_RETRY_S = 1.0
 MAX_QUEUED = 256
+# m: a target fix farther from the site datum than this is a wrong fix (or a wrong [site]),
+# never a target to enclose: the formation's edges are metres, its site a few km across
+MAX_SITE_RADIUS_M = 100_000.0
 
 
 @dataclass(frozen=True)
@@ -52,11 +55,25 @@ class FixQueue:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.received = 0
+        self.implausible = 0  # fixes dropped: not finite, or beyond MAX_SITE_RADIUS_M
+        self._last_ok = True
 
     def _push(self, fix: TargetFix) -> None:
+        """Queue a fix unless no real target can be there (counted in ``implausible``; the
+        first of each run of them logged)."""
+        ok = (math.isfinite(fix.x_m) and math.isfinite(fix.y_m) and math.isfinite(fix.pos_std_m)
+              and fix.pos_std_m >= 0.0 and math.hypot(fix.x_m, fix.y_m) <= MAX_SITE_RADIUS_M)
         with self._lock:
-            self._fixes.append(fix)
-            self.received += 1
+            if not ok:
+                if self.implausible == 0 or self._last_ok:
+                    log.warning("target source: implausible fix dropped (%.6g, %.6g) m from the "
+                                "site datum, accuracy %.3g m: a wrong fix or a wrong [site]",
+                                fix.x_m, fix.y_m, fix.pos_std_m)
+                self.implausible += 1
+            else:
+                self._fixes.append(fix)
+                self.received += 1
+            self._last_ok = ok
 
     def poll(self) -> list[TargetFix]:
         with self._lock:
@@ -113,6 +130,11 @@ class MavlinkTarget(FixQueue):
              boot_ms: float) -> None:
         if lat_e7 == 0 and lon_e7 == 0:
             return  # no position yet (both messages' "unknown")
+        if not (abs(lat_e7) <= 900_000_000 and abs(lon_e7) <= 1_800_000_000
+                and math.isfinite(alt_m)):
+            with self._lock:
+                self.implausible += 1  # a corrupted frame that passed the CRC
+            return
         x, y, _ = frames.geodetic_to_enu(frames.e7_to_deg(lat_e7), frames.e7_to_deg(lon_e7),
                                          alt_m, self.datum)
         acc = self._h_acc if math.isfinite(self._h_acc) else 0.0

@@ -112,6 +112,44 @@ def test_an_nmea_receiver_over_udp_gives_site_metres_and_its_accuracy():
         src.close()
 
 
+
+def test_a_receiver_sending_impossible_values_neither_stops_the_source_nor_moves_the_target():
+    """Sentences with valid checksums but values no receiver reports (found by fuzzing the
+    parser): a latitude field 'abc' raised out of the reader thread and ended the source (the
+    swarm would have lost its target); an altitude of inf gave a NaN fix; a longitude of
+    47 deg E at a site at 8.5 deg E a fix 2700 km off; a negative GST an accuracy below 0.
+    Each is dropped and counted; the next good sentence is still a fix."""
+    import math
+    import socket
+
+    port = free_udp_port()
+    src = NmeaTarget(f"udp:127.0.0.1:{port}", SITE)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    lat, lon, _ = enu_to_geodetic(3.0, 4.0, 0.0, SITE)
+    good = _gga(lat, lon, 4)
+    f = good.split("*")[0][1:].split(",")
+
+    def gga(**change) -> str:
+        g = list(f)
+        for i, v in change.items():
+            g[int(i[1:])] = v
+        return str(pynmea2.GGA("GP", "GGA", tuple(g[1:])))
+
+    bad_gst = str(pynmea2.GST("GP", "GST", ("120000.00", "0.01", "0.01", "0.01", "45.0",
+                                            "-0.5", "-0.4", "0.02")))
+    try:
+        for line in (gga(f2="abc"), gga(f9="inf"), gga(f4="04700.0000000"), bad_gst, good):
+            tx.sendto((line + "\r\n").encode(), ("127.0.0.1", port))
+        got = _fixes(src, 1)
+        assert len(got) == 1, got
+        assert (got[0].x_m, got[0].y_m) == pytest.approx((3.0, 4.0), abs=0.005)
+        assert got[0].pos_std_m == 0.02  # the negative GST ignored: RTK fixed's accuracy
+        assert src.bad_lines == 2 and src.implausible == 1  # 'abc' and inf; 2700 km
+        assert src._thread.is_alive() and all(math.isfinite(x.x_m) for x in got)
+    finally:
+        tx.close()
+        src.close()
+
 def test_nmea_accuracy_without_gst_follows_the_fix_quality():
     rtk = pynmea2.parse(_gga(47.0, 8.0, 4))
     plain = pynmea2.parse(_gga(47.0, 8.0, 1))
