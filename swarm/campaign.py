@@ -189,10 +189,12 @@ def run_chunk(mode: str, chunk: Chunk, vehicle: str = "exact") -> list[Row]:
             except Exception as exc:  # reported, the chunk goes on
                 rows[n] = _error_row(n, exc)
     else:
-        by_rate: dict[float, list[tuple[str, Any]]] = {}
+        # one batch shares its control period and its duration
+        batches: dict[tuple[float, float], list[tuple[str, Any]]] = {}
         for n, m in models:
-            by_rate.setdefault(m.scenario.vehicle.control_rate_hz, []).append((n, m))
-        for group in by_rate.values():
+            key = (m.scenario.vehicle.control_rate_hz, m.scenario.sim.duration_s)
+            batches.setdefault(key, []).append((n, m))
+        for group in batches.values():
             t0 = time.perf_counter()
             try:
                 res = deployed.simulate_deployed_many([m for _, m in group],

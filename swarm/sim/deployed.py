@@ -239,6 +239,8 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
     core = BatchCore([(m, list(range(m.n))) for m in models])
     dt = core.dt
     what = "sim.duration" if duration is None else "--duration"
+    if duration is None and len({m.scenario.sim.duration_s for m in models}) > 1:
+        raise ValueError("scenarios of one batch must share their duration (or give one)")
     duration = models[0].scenario.sim.duration_s if duration is None else duration
     check_duration(duration, max(m.scenario.sim.log_rate_hz for m in models),
                    sum(m.n for m in models), sum(len(m.names) for m in models), what)

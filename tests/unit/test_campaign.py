@@ -113,3 +113,26 @@ def test_exact_mode_reports_a_scenario_outside_the_laws_assumptions_and_goes_on(
     assert "outside the published law's assumptions" in rows[0]["error"]
     assert "Theorem 1" in rows[0]["error"] and rows[0]["wall_s"] == 0.0
     assert "error" not in rows[1] and rows[1]["completed"] and rows[1]["hard_constraints_ok"]
+
+
+def test_scenarios_of_different_durations_each_run_their_own(tmp_path):
+    """A folder of hand-written scenarios at one control rate but with different ``[sim]
+    duration``s ran as one batch, every one for the first's duration (montecarlo folders share
+    one, which hid it)."""
+    from tests.conftest import PAPER
+
+    text = PAPER.read_text()
+    assert "duration = 50.0" in text
+    files = []
+    for d in (3.0, 5.0):
+        p = tmp_path / f"d{d:g}.toml"
+        p.write_text(text.replace("duration = 50.0", f"duration = {d}"))
+        files.append(str(p))
+    rows = campaign.run_chunk("deployed", ("files", tuple(files)))
+    assert [r["duration_s"] for r in rows] == pytest.approx([3.0, 5.0])
+    from swarm.config import load_scenario
+    from swarm.scenario import build
+    from swarm.sim import deployed
+
+    with pytest.raises(ValueError, match="must share their duration"):
+        deployed.simulate_deployed_many([build(load_scenario(f)) for f in files])
