@@ -115,6 +115,7 @@ def from_table(t: Any, where: str = "fault") -> Fault:
     tb.done()
     return f
 
+
 def agent_args(faults: list[Fault], i: int, fault_file: Path | None) -> list[str]:
     """Agent i's command-line part of the schedule."""
     out: list[str] = []

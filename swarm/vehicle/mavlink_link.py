@@ -367,13 +367,14 @@ class MavlinkLink:
                     next_hb += 1.0
                     self.hub.send(self.sysid, lambda m: m.heartbeat_send(
                         fl.MAV_TYPE_ONBOARD_CONTROLLER, fl.MAV_AUTOPILOT_INVALID, 0, 0, 4))
-                if now >= next_sp or now >= due:
-                    if now >= next_sp:
-                        next_sp += period
-                        if next_sp < now:
-                            next_sp = now + period
-                        self._check_health(now)
+                if now >= next_sp:
+                    next_sp += period
+                    if next_sp < now:
+                        next_sp = now + period
+                    self._check_health(now)
                     self._stream(now)
+                elif now >= due and now <= self._fresh_until:
+                    self._stream(now)  # a repeat between ticks; the watchdog acts on ticks
             except Exception:
                 self.tx_errors += 1
                 if self.tx_errors % 100 == 1:  # the first, then every 100th (5 s at 20 Hz)
