@@ -105,7 +105,8 @@ def load_fleet(path: str | Path) -> Fleet:
         peers = t.raw("peers", [])
         if not isinstance(peers, list) or not all(isinstance(x, str) for x in peers):
             raise ConfigError(t.key("peers"), "expected a list of vehicle ids")
-        vehicles.append(Vehicle(t.string("id"), t.integer("agent", minimum=1),
+        vehicles.append(Vehicle(pki.check_identity(t.string("id"), t.key("id")),
+                                t.integer("agent", minimum=1),
                                 t.integer("sysid", minimum=1), conn, t.integer("baud", 57600),
                                 flavour, backend, addr, t.integer("port", 7447, minimum=1),
                                 tuple(peers)))

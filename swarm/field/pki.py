@@ -14,6 +14,7 @@ from __future__ import annotations
 import datetime as dt
 import ipaddress
 import os
+import re
 import secrets
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,18 @@ CA_CERT, CA_KEY = "ca.pem", "ca.key"
 VALID_DAYS = 3650  # the CA's
 CERT_VALID_DAYS = 30  # a vehicle's, the operator's and the target's
 RENEW_WITHIN_DAYS = 2.0  # preflight: a certificate that expires sooner is a no-go
+# an identity is a file name, a certificate's DNS name and a systemd instance
+# (swarm-agent@ID.service): a DNS label's letters, digits and hyphens, plus _ and .
+IDENTITY = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,62}")
+
+
+def check_identity(name: str, key: str = "name") -> str:
+    """The name, or a ConfigError (under ``key``) when it cannot be an identity."""
+    if not isinstance(name, str) or not IDENTITY.fullmatch(name):
+        raise ConfigError(key, f"{name!r} is not a usable identity: 1 to 63 letters, digits, "
+                               f"'-', '_' or '.', starting with a letter or digit (it names "
+                               f"files, the certificate and the systemd unit)")
+    return name
 
 
 def _write_private(path: Path, data: bytes) -> None:
@@ -74,8 +87,7 @@ def issue(directory: Path, name: str, addresses: list[str] | None = None,
     ``valid_days`` from ``not_before`` (default: five minutes ago), a new key, and a 32-byte
     MAVLink signing key (kept if the name already has one, unless ``new_signing_key``);
     returns the paths."""
-    if not name or "/" in name or name.startswith("."):
-        raise ConfigError("name", f"{name!r} is not a usable identity")
+    check_identity(name)
     try:
         ca_key = serialization.load_pem_private_key((directory / CA_KEY).read_bytes(), None)
         ca_cert = x509.load_pem_x509_certificate((directory / CA_CERT).read_bytes())

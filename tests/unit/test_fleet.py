@@ -85,6 +85,10 @@ BAD_FLEETS = [
      r"target\.source: expected script, mavlink:URL or nmea:SOURCE, got 'serial'"),
     ('[operator]', '[target]\nsource = "mavlink:/dev/ttyUSB0"\n\n[operator]',
      r"target\.sysid: a mavlink target source needs the tracker's sysid"),
+    # an id names files, the certificate and swarm-agent@ID.service: a space rendered a bundle
+    # whose unit systemd cannot start
+    ('id = "rover1"', 'id = "rover 1"', r"vehicles\[0\]\.id: 'rover 1' is not a usable identity"),
+    ('id = "rover1"', 'id = "../rover1"', r"vehicles\[0\]\.id: '../rover1' is not a usable"),
 ]
 
 

@@ -113,3 +113,12 @@ def test_a_rendered_vehicle_certificate_names_its_agent_and_renew_keeps_it(tmp_p
     assert agent_of(x509.load_pem_x509_certificate((b / f"{v.id}.pem").read_bytes())) == v.agent
     op = x509.load_pem_x509_certificate((out / "operator" / "operator.pem").read_bytes())
     assert agent_of(op) is None
+
+
+@pytest.mark.parametrize("name", ["", "../x", ".hidden", "a b", "x/y", "-rf", "a" * 64,
+                                  "r\u00f6ver"])
+def test_a_name_that_cannot_be_a_file_a_certificate_and_a_unit_is_refused(tmp_path, name):
+    pki.init_ca(tmp_path)
+    with pytest.raises(ConfigError, match="is not a usable identity"):
+        pki.issue(tmp_path, name)
+    assert pki.check_identity("rover-1_a.b") == "rover-1_a.b"
