@@ -179,6 +179,13 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                        f"brake harder")
     if reasons and np.any(model.margin > 0):
         reasons.insert(0, gnss_words(model))
+    se, nw = sc.sensing, sc.network
+    latency = se.delay_s + nw.delay_ms / 1000.0
+    if latency >= se.stale_after_s:
+        reasons.append(f"every state arrives {latency:g} s old (sensing.delay_s "
+                       f"{se.delay_s:g} s + network.delay_ms {nw.delay_ms:g}), not younger than "
+                       f"sensing.stale_after_s {se.stale_after_s:g} s: the controller would stop "
+                       f"on stale estimates")
     reasons += layer_reasons(sc.layers_m, veh.min_vertical_separation_m) if sc.copters else []
     reasons += fence_reasons(model)
     return CheckReport(sc.name, rows, head_deg, math.degrees(ebar), t_max, rig_star.rank,

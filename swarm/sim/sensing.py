@@ -40,9 +40,11 @@ class LinkParams:
 class DelayLine:
     """Messages in flight to T tracks, one slot per control period of sending."""
 
-    def __init__(self, links: LinkParams, dt: float) -> None:
+    def __init__(self, links: LinkParams, dt: float, horizon_s: float = math.inf) -> None:
+        """``horizon_s``: the run's length; nothing sent arrives later than that in it, so no
+        slot needs to live longer (a 1e9 s delay asked for 3.6 TiB of slots)."""
         T = links.delay.size
-        worst = float(np.max(links.delay + 6.0 * links.jitter, initial=0.0))
+        worst = min(float(np.max(links.delay + 6.0 * links.jitter, initial=0.0)), horizon_s)
         self.depth = int(math.ceil(worst / dt)) + 2
         self.links = links
         self.t = np.zeros((self.depth, T))

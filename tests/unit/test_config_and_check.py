@@ -142,3 +142,19 @@ def test_the_control_rate_must_be_one_an_autopilot_and_the_agent_can_keep(tmp_pa
     ok = text.replace(f"control_rate_hz = {rate}", "control_rate_hz = 2.5")
     (tmp_path / "ok.toml").write_text(ok)
     assert load_scenario(tmp_path / "ok.toml").vehicle.control_rate_hz == 2.5
+
+
+def test_a_latency_past_the_stale_limit_is_a_no_go_and_still_simulates(tmp_path):
+    """Every estimate would arrive stale and the controller stop: a study of a slow mesh may
+    still simulate it (a 1e9 s delay asked the simulator for 3.6 TiB of in-flight slots)."""
+    from swarm.sim.deployed import simulate_deployed
+
+    text = PAPER.read_text() + "\n[sensing]\ndelay_s = 1e9\n"
+    (tmp_path / "slow.toml").write_text(text)
+    model = build(load_scenario(tmp_path / "slow.toml"))
+    rep = check.run_checks(model, "deployed")
+    assert not rep.go
+    assert any("every state arrives 1e+09 s old" in r and "stale_after_s 1 s" in r
+               for r in rep.reasons), rep.reasons
+    res = simulate_deployed(model, 1.0)  # nothing arrives: every agent stands (stale)
+    assert res.traj.t[-1] == pytest.approx(1.0) and not res.traj.v[1:].any()
