@@ -195,6 +195,9 @@ def _gnss_faults(raw: list[list[str]]) -> list[tuple[int, str]]:
 def _cmd_sitl(args: argparse.Namespace) -> int:
     from swarm.field import sitl
 
+    if args.battery_drain and args.battery_drain[0] != int(args.battery_drain[0]):
+        raise ConfigError("--battery-drain", f"expected a vehicle number and a rate, got "
+                                             f"{args.battery_drain}")
     s = sitl.run(sitl.SitlOptions(args.config, args.duration, Path(args.out), args.plots,
                                   args.autopilot, args.kill_agent, args.kill_at,
                                   args.takeover, args.takeover_at,

@@ -33,7 +33,7 @@ import numpy as np
 
 from swarm.config import Scenario, load_scenario
 from swarm.core.geometry import edge_lengths, turn_around_travel
-from swarm.errors import MessageError, SwarmError
+from swarm.errors import ConfigError, MessageError, SwarmError
 from swarm.field import capacity, command, faults, lifeline, netns
 from swarm.field.faults import Fault
 from swarm.field.truth import Track, TruthReceiver, read_tracks
@@ -144,9 +144,9 @@ class SitlOptions:
     def schedule(self) -> list[Fault]:
         """Every scheduled fault: the single-fault options' and the plan's."""
         out = list(self.faults)
-        if self.kill_agent:
+        if self.kill_agent is not None:
             out.append(Fault("kill", self.kill_at_s, vehicle=self.kill_agent))
-        if self.takeover:
+        if self.takeover is not None:
             out.append(Fault("takeover", self.takeover_at_s, vehicle=self.takeover))
         if self.stall:
             out.append(Fault("stall", self.stall[1], self.stall[2], vehicle=self.stall[0]))
@@ -608,6 +608,28 @@ def progress_line(t_s: float, rec: _Recorder) -> str:
     return line
 
 
+def _check_options(opt: SitlOptions, n: int) -> None:
+    """A ConfigError for an option that names no vehicle of the scenario or cannot reach a
+    mock, before anything starts (found: ``--battery-drain 9 5`` on 5 vehicles ran and drained
+    nothing; ``--mock-param FOO`` killed every mock at start)."""
+    named = [("--vehicle", i) for i in opt.external] + \
+        [("--gnss-fault", i) for i, _ in opt.gnss_faults] + \
+        ([("--battery-drain", opt.battery_drain[0])] if opt.battery_drain else [])
+    for what, i in named:
+        if not 1 <= i <= n:
+            raise ConfigError(what, f"vehicle {i} is not one of the scenario's 1..{n}")
+    for p in opt.mock_params:
+        name, sep, value = p.partition("=")
+        try:
+            ok = bool(sep and name.strip()) and math.isfinite(float(value))
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ConfigError("--mock-param", f"expected NAME=NUMBER, got {p!r}")
+    if opt.target_config is not None:
+        load_scenario(opt.target_config)  # its own ConfigError, naming the file
+
+
 def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     sc = load_scenario(opt.config)
     model = build(sc)
@@ -616,6 +638,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     schedule = opt.schedule()
     for f in schedule:  # a bad fault is a clear error before anything starts
         faults.check(f, n, opt.duration_s)
+    _check_options(opt, n)
     if opt.bundles and any(f.kind == "flood" for f in schedule):
         raise SwarmError("the flood fault needs the unsecured local mesh (the flooder has no "
                          "certificate): run it without --bundles")

@@ -138,3 +138,27 @@ def test_an_agent_number_outside_the_scenario_is_refused_before_anything_opens(c
     cfg = str(ROOT / "configs" / "paper-field.toml")
     assert main(["agent", cfg, "--agent", "9", "--vehicle", "udpin:127.0.0.1:1"]) == 2
     assert "--agent: must be in 1..5 (the scenario's agents), got 9" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--vehicle", "9=udpin:127.0.0.1:14550"], "--vehicle: vehicle 9 is not one of the "
+                                                "scenario's 1..5"),
+    (["--gnss-fault", "9", "loss@1+1"], "--gnss-fault: vehicle 9 is not one"),
+    (["--battery-drain", "9", "5"], "--battery-drain: vehicle 9 is not one"),
+    (["--battery-drain", "1.5", "5"], "--battery-drain: expected a vehicle number"),
+    (["--mock-param", "COM_LOW_BAT_ACT"], "--mock-param: expected NAME=NUMBER"),
+    (["--mock-param", "COM_LOW_BAT_ACT=three"], "--mock-param: expected NAME=NUMBER"),
+    (["--takeover", "0", "--takeover-at", "1"], "fault takeover 0 at 1 s: needs vehicle"),
+    (["--target-config", "/nonexistent.toml"], "cannot read /nonexistent.toml"),
+])
+def test_a_sitl_option_naming_no_vehicle_is_refused_before_anything_starts(tmp_path, capsys,
+                                                                            extra, message):
+    """Found: each of these ran (draining, faulting or driving nothing; vehicle 0 is falsy and
+    ``--takeover 0`` was dropped) or killed every mock at start."""
+    from tests.conftest import ROOT
+
+    out = tmp_path / "run"
+    assert main(["sitl", str(ROOT / "configs" / "paper-field.toml"), "--duration", "5",
+                 "--out", str(out), *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()  # nothing started, nothing written
