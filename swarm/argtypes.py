@@ -39,3 +39,23 @@ def share(text: str) -> float:
     if not 0.0 <= x < 1.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text!r}")
     return x
+
+
+def integer(lo: int, hi: int | None = None):
+    """argparse type factory: an integer in [lo, hi] (no upper bound when hi is None)."""
+    def parse(text: str) -> int:
+        try:
+            x = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if x < lo or (hi is not None and x > hi):
+            span = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+            raise argparse.ArgumentTypeError(f"must be {span}, got {x}")
+        return x
+
+    parse.__name__ = f"integer {lo}..{hi if hi is not None else ''}"
+    return parse
+
+
+SYSID = integer(1, 255)  # a MAVLink system id (0 is the broadcast address)
+BAUD = integer(1)

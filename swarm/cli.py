@@ -500,7 +500,8 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--mode", choices=("exact", "deployed"), default="deployed",
                     help="simulator: the paper's law, or every agent's onboard core")
     bt.add_argument("--out", required=True, help="folder for results.jsonl and the report")
-    bt.add_argument("--jobs", type=int, default=2, help="worker processes (without --scheduler)")
+    bt.add_argument("--jobs", type=num.integer(1), default=2,
+                    help="worker processes (without --scheduler)")
     bt.add_argument("--scheduler", metavar="ADDRESS",
                     help="a Dask distributed scheduler (tcp://host:8786) whose workers run the "
                          "chunks; default: this machine's processes")
@@ -515,7 +516,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ag = sub.add_parser("agent", help="the onboard agent of one vehicle")
     ag.add_argument("config", help="the scenario file (TOML, e.g. configs/paper-field.toml)")
-    ag.add_argument("--agent", type=int, required=True, help="agent number 1..N")
+    ag.add_argument("--agent", type=num.integer(1), required=True, help="agent number 1..N")
     ag.add_argument("--vehicle", required=True,
                     help="autopilot connection: udpin:127.0.0.1:14541, /dev/ttyACM0, ...")
     ag.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
@@ -524,7 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="what the vehicle must be: px4, ardupilot or a whole kind (px4-copter, "
                          "ardupilot-rover, ...); a contradicting HEARTBEAT is refused (env "
                          "SWARM_FLAVOUR)")
-    ag.add_argument("--sysid", type=int, help="MAVLink system id (default: the agent number)")
+    ag.add_argument("--sysid", type=num.SYSID, help="MAVLink system id (default: the agent number)")
     ag.add_argument("--tlog", help="write a telemetry log of the autopilot link (.tlog: "
                                    "mavlogdump.py, MAVExplorer, QGroundControl read it)")
     ag.add_argument("--gcs", default=os.environ.get("SWARM_GCS") or None,
@@ -533,7 +534,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "e.g. in the bundle's agent.env)")
     ag.add_argument("--signing-key", default=os.environ.get("SWARM_SIGNING_KEY") or None,
                     help="MAVLink 2 signing key file (pymavlink backend; env SWARM_SIGNING_KEY)")
-    ag.add_argument("--baud", type=int, default=int(os.environ.get("SWARM_BAUD", "57600")),
+    ag.add_argument("--baud", type=num.BAUD, default=int(os.environ.get("SWARM_BAUD", "57600")),
                     help="serial baud rate when --vehicle is a device (env SWARM_BAUD)")
     ag.add_argument("--record", help="write every input and output of the onboard core to this "
                                      "file (for swarm replay)")
@@ -558,8 +559,8 @@ def build_parser() -> argparse.ArgumentParser:
     tg.add_argument("--source", default="script",
                     help="script (the configured motion), mavlink:URL (with --sysid) or "
                          "nmea:udp:HOST:PORT | nmea:tcp:HOST:PORT | nmea:DEVICE")
-    tg.add_argument("--sysid", type=int, help="the tracker's MAVLink system id")
-    tg.add_argument("--baud", type=int, default=57600, help="serial MAVLink baud rate")
+    tg.add_argument("--sysid", type=num.SYSID, help="the tracker's MAVLink system id")
+    tg.add_argument("--baud", type=num.BAUD, default=57600, help="serial MAVLink baud rate")
     tg.add_argument("--rate", type=num.positive, default=10.0,
                     help="Hz (script; mavlink requests it)")
     tg.add_argument("--noise", type=num.nonneg, default=0.0, help="script: position noise std, m")
@@ -574,7 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
                                         "agent's acknowledgement")
     cm.add_argument("action", choices=("start", "hold", "land", "rtl", "stop", "estop"),
                     help="what the agents do (docs/field-guide.md, step 9)")
-    cm.add_argument("--agent", type=int, help="only this agent (default: all)")
+    cm.add_argument("--agent", type=num.integer(1), help="only this agent (default: all)")
     cm.add_argument("--config", help="the scenario: its name, and agents 1..N must all answer")
     cm.add_argument("--swarm", help="the swarm's name (without --config: the agents alive on "
                                     "the mesh must answer)")
@@ -703,7 +704,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="feed an agent's recorded inputs through the onboard core "
                                        "again; exit 0 when every setpoint matches")
     rp.add_argument("run", help="a swarm sitl output folder, or one agent's .inputs recording")
-    rp.add_argument("--agent", type=int, required=True, help="agent number 1..N")
+    rp.add_argument("--agent", type=num.integer(1), required=True, help="agent number 1..N")
     rp.add_argument("--config", help="what-if: another scenario (tuning) for the same inputs")
     rp.add_argument("--out", help="with --config: folder for whatif.csv and whatif.png")
     rp.set_defaults(func=_cmd_replay)
@@ -720,7 +721,8 @@ def build_parser() -> argparse.ArgumentParser:
     mo.add_argument("--once", type=num.positive, default=None,
                     help="collect this many seconds, print one snapshot and exit (1 if no "
                          "agent was heard)")
-    mo.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+    mo.add_argument("--foxglove", type=num.integer(0, 65535), nargs="?", const=8765,
+                    default=None, metavar="PORT",
                     help="serve a live Foxglove WebSocket on PORT (default 8765; 0 = any free)")
     mo.add_argument("--foxglove-host", default="127.0.0.1",
                     help="address the Foxglove WebSocket binds (default 127.0.0.1; 0.0.0.0 "

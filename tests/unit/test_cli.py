@@ -112,6 +112,12 @@ def test_every_number_on_the_command_line_is_checked():
     (["target", "x.toml", "--dropout", "1"], r"--dropout: must be in \[0, 1\)"),
     (["sitl", "x.toml", "--out", "o", "--stall", "1", "-1", "2"], "--stall: must not be "),
     (["command", "stop", "--timeout", "abc"], "--timeout: expected a number, got 'abc'"),
+    # MAVLink system ids are 1..255 (0 broadcasts); --sysid 0 silently became the agent number
+    (["agent", "x.toml", "--agent", "1", "--vehicle", "u", "--sysid", "0"],
+     "--sysid: must be in 1..255, got 0"),
+    (["target", "x.toml", "--sysid", "300"], "--sysid: must be in 1..255, got 300"),
+    (["batch", "d", "--out", "o", "--jobs", "0"], "--jobs: must be >= 1, got 0"),
+    (["monitor", "--foxglove", "70000"], "--foxglove: must be in 0..65535"),
 ])
 def test_a_bad_number_is_a_usage_error_naming_the_argument(args, message, capsys):
     import re
