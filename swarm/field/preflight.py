@@ -332,6 +332,9 @@ def run(bundle: Path, wait_s: float = 3.0, max_offset_s: float = 0.05,
         apply_params: bool = False) -> tuple[bool, list[Row]]:
     """Every check of one companion computer's bundle; (go, rows). apply_params: write the
     bundle's autopilot parameter file to the vehicle first (swarm deploy render wrote it)."""
+    if not (bundle / "agent.env").is_file():
+        raise ConfigError(str(bundle), "not a vehicle bundle (no agent.env): render the bundles "
+                                       "with swarm deploy render, and give one vehicle's folder")
     env = read_env(bundle / "agent.env")
     try:
         sc_path = bundle / "scenario.toml"

@@ -168,3 +168,10 @@ def test_a_sitl_option_naming_no_vehicle_is_refused_before_anything_starts(tmp_p
                  "--out", str(out), *extra]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()  # nothing started, nothing written
+
+
+def test_preflight_of_a_folder_that_is_no_bundle_says_so(tmp_path, capsys):
+    """It said "cannot use .../agent.env: No such file or directory"."""
+    assert main(["preflight", str(tmp_path)]) == 2
+    assert "not a vehicle bundle (no agent.env): render the bundles with swarm deploy render" \
+        in capsys.readouterr().err
