@@ -172,6 +172,11 @@ def validate(msg: Message) -> Message:
         raise MessageError(f"command {msg.action!r} is not one of {COMMANDS}")
     elif isinstance(msg, Ack) and (msg.action not in COMMANDS or not _finite(msg.t_s)):
         raise MessageError(f"ack of {msg.action!r}: not a command, or a non-finite time")
+    elif isinstance(msg, Telemetry) and not all(_finite(e.d_m, e.margin_m, e.err_m)
+                                                for e in msg.edges):
+        # an agent reports only the edges it can measure: a NaN margin would be the operator's
+        # "smallest margin" (NaN compares false with every other)
+        raise MessageError(f"telemetry of agent {msg.agent}: a non-finite edge")
     return msg
 
 

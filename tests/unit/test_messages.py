@@ -31,6 +31,9 @@ def test_round_trip():
     (m.encode(state(cmd_v_m_s=1e4)), "implausible"),
     (m.encode(m.Command(1, 1, 2.0, "jump")), "not one of"),
     (m.encode(m.TargetObs(1, 1, math.inf, 0.0, 0.0)), "non-finite"),
+    (m.encode(m.Telemetry(1, 3, 1, 1.0, "running", "nominal", "",
+                          [m.EdgeTelemetry("3_0", 5.0, math.nan, 0.1)], [], 0.0, 0.05, 0.0, 0,
+                          True)), "telemetry of agent 3: a non-finite edge"),
 ])
 def test_bad_messages_are_message_errors(data, match):
     with pytest.raises(MessageError, match=match):
