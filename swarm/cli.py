@@ -534,7 +534,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "e.g. in the bundle's agent.env)")
     ag.add_argument("--signing-key", default=os.environ.get("SWARM_SIGNING_KEY") or None,
                     help="MAVLink 2 signing key file (pymavlink backend; env SWARM_SIGNING_KEY)")
-    ag.add_argument("--baud", type=num.BAUD, default=int(os.environ.get("SWARM_BAUD", "57600")),
+    ag.add_argument("--baud", type=num.BAUD, default=os.environ.get("SWARM_BAUD", "57600"),
                     help="serial baud rate when --vehicle is a device (env SWARM_BAUD)")
     ag.add_argument("--record", help="write every input and output of the onboard core to this "
                                      "file (for swarm replay)")
