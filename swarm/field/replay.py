@@ -56,6 +56,12 @@ def core_inputs(run: Path, agent: int,
     if header.agent != agent:
         raise RecordingError(f"the recording is of agent {header.agent}, not {agent}")
     sc = load_scenario(config) if config else _stored_scenario(header)
+    if config:
+        n_rec = _stored_scenario(header).formation.n_agents
+        if sc.formation.n_agents != n_rec:
+            raise ConfigError(config, f"{sc.formation.n_agents} agents, the recording's swarm "
+                                      f"{n_rec}: a what-if retunes the same swarm (its "
+                                      f"neighbours' recorded states would not fit)")
     core = OnboardCore(build(sc), agent)
     sources = set(core.neighbours) | {0} | set(core.others)
     counters = inbox.Counters()

@@ -368,7 +368,7 @@ class BatchCore:
         h = np.asarray(inp.heading, dtype=float)
         if inp.own_age is None:
             return h
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore"):  # gap 0: not a new report
             age = np.where(np.isfinite(inp.own_age), inp.own_age, 0.0)
             t_rep = now - age
             new = np.isfinite(h) & (t_rep > self._head_t + 1e-9)

@@ -38,3 +38,27 @@ def test_a_damaged_frame_names_where_it_is(tmp_path):
     p.write_bytes(b"\x03\x00\x00\x00abc")
     with pytest.raises(RecordingError, match="frame 0 .* is damaged"):
         rec.read(p)
+
+
+def test_a_what_if_with_another_number_of_agents_is_refused(tmp_path):
+    """It replayed a 5-agent recording through a 4-agent scenario without a word (the fifth
+    vehicle's states ignored, its collision distance with them)."""
+    from swarm.errors import ConfigError
+    from swarm.field import replay
+    from tests.conftest import ROOT
+
+    field = (ROOT / "configs" / "paper-field.toml").read_text()
+    p = tmp_path / "agent_2.inputs"
+    with rec.Writer(p, rec.Header(rec.VERSION, 2, "paper-field", "ab" * 32, field)):
+        pass
+    four = field.replace("separation_deg = [65, 75, 75, 80, 65]",
+                         "separation_deg = [90, 90, 90, 90]")
+    i, j = four.rfind("[[agents]]"), four.find("[vehicle]")
+    four = four[:i] + four[j:]  # the fifth [[agents]] table out
+    four = four.replace("neighbor_max_range = [12, 15, 15, 12]", "neighbor_max_range = 15")
+    four = four.replace("neighbor_min_distance = [0.6, 0.6, 1, 1]", "neighbor_min_distance = 0.6")
+    (tmp_path / "four.toml").write_text(four)
+    with pytest.raises(ConfigError, match="4 agents, the recording's swarm 5"):
+        replay.core_inputs(p, 2, str(tmp_path / "four.toml"))
+    core, steps = replay.core_inputs(p, 2, str(ROOT / "configs" / "paper-field.toml"))
+    assert steps == []
