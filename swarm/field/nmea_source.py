@@ -28,6 +28,7 @@ log = logging.getLogger("swarm.target")
 # 5 RTK float; HDOP scales the plain fix (a 1.5 m user range error)
 QUALITY_ACCURACY_M = {2: 0.7, 4: 0.02, 5: 0.3}
 UERE_M = 1.5
+REOPEN_S = 1.0  # a device that failed (unplugged) is opened again this often
 
 
 def _std(*fields) -> float:
@@ -100,11 +101,27 @@ class NmeaTarget(FixQueue):
 
     def _file_lines(self):
         while not self._stop.is_set():
-            line = self._fh.readline()
+            try:
+                line = self._fh.readline()
+            except OSError as exc:  # a USB receiver unplugged: wait for it to come back
+                log.warning("NMEA source %s: %s; reopening", self.source, exc)
+                self._reopen()
+                continue
             if not line:
                 time.sleep(0.05)  # a serial device or a growing file: wait for more
                 continue
             yield line
+
+    def _reopen(self) -> None:
+        """Open the device again, once a second until it is back or the source is closed."""
+        self._fh.close()
+        while not self._stop.wait(REOPEN_S):
+            try:
+                self._fh = open(self.source, "rb")  # noqa: SIM115 - closed in close()
+                log.warning("NMEA source %s: open again", self.source)
+                return
+            except OSError:
+                continue
 
     def _read(self) -> None:
         for raw in self._lines:

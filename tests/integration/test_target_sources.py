@@ -150,6 +150,31 @@ def test_a_receiver_sending_impossible_values_neither_stops_the_source_nor_moves
         tx.close()
         src.close()
 
+
+def test_a_serial_receiver_that_goes_away_is_waited_for_not_the_end_of_the_source():
+    """A USB receiver unplugged: reading its tty fails with EIO (here: a pty whose other side
+    closed). The reader ended with that error (the target lost for the rest of the run); now
+    it reopens the device once a second until it is back or the source is closed."""
+    import os
+
+    master, slave = os.openpty()
+    src = NmeaTarget(os.ttyname(slave), SITE)
+    try:
+        lat, lon, _ = enu_to_geodetic(1.0, 2.0, 0.0, SITE)
+        os.write(master, (_gga(lat, lon, 4) + "\r\n").encode())
+        got = _fixes(src, 1)
+        assert len(got) == 1 and got[0].x_m == pytest.approx(1.0, abs=0.005)
+        os.close(master)  # the device goes away: the next read is EIO
+        os.close(slave)
+        deadline = time.monotonic() + 5.0
+        while src._fh.closed is False and time.monotonic() < deadline:
+            time.sleep(0.02)  # a bounded wait for the reader to meet the error
+        assert src._fh.closed, "the reader never met the failed device"
+        assert src._thread.is_alive()  # waiting to reopen it, not dead
+    finally:
+        src.close()
+    assert not src._thread.is_alive()
+
 def test_nmea_accuracy_without_gst_follows_the_fix_quality():
     rtk = pynmea2.parse(_gga(47.0, 8.0, 4))
     plain = pynmea2.parse(_gga(47.0, 8.0, 1))
