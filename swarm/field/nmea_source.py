@@ -85,19 +85,39 @@ class NmeaTarget(FixQueue):
 
     def _socket_lines(self):
         buf = b""
+        tcp = self.source.startswith("tcp")
         while not self._stop.is_set():
             try:
                 data = self._sock.recv(4096)
             except TimeoutError:
                 continue
             except OSError as exc:
-                log.warning("NMEA source: %s", exc)
-                return
-            if not data and self.source.startswith("tcp"):
-                return  # the server closed
-            buf += data if self.source.startswith("tcp") else data + b"\n"
+                data = None
+                log.warning("NMEA source %s: %s", self.source, exc)
+            if tcp and not data:  # the server closed, or the link failed: connect again
+                log.warning("NMEA source %s: connection lost; connecting again", self.source)
+                buf = b""
+                self._reconnect()
+                continue
+            if data is None:
+                self._stop.wait(REOPEN_S)  # a failing socket: not a busy loop of warnings
+                continue
+            buf += data if tcp else data + b"\n"
             *lines, buf = buf.split(b"\n")
             yield from lines
+
+    def _reconnect(self) -> None:
+        """A new TCP connection, tried once a second until it opens or the source closes."""
+        self._sock.close()
+        host, _, port = self.source.partition(":")[2].rpartition(":")
+        while not self._stop.wait(REOPEN_S):
+            try:
+                self._sock = socket.create_connection((host, int(port)), timeout=5.0)
+                self._sock.settimeout(0.2)
+                log.warning("NMEA source %s: connected again", self.source)
+                return
+            except OSError:
+                continue
 
     def _file_lines(self):
         while not self._stop.is_set():

@@ -175,6 +175,28 @@ def test_a_serial_receiver_that_goes_away_is_waited_for_not_the_end_of_the_sourc
         src.close()
     assert not src._thread.is_alive()
 
+
+def test_an_nmea_server_that_closes_the_connection_is_connected_again():
+    """A caster or receiver restarted: the reader ended at the closed connection (the target
+    lost for the rest of the run); now it connects again once a second."""
+    import socket
+
+    port = free_tcp_port()
+    srv = socket.create_server(("127.0.0.1", port))
+    srv.settimeout(10.0)
+    src = NmeaTarget(f"tcp:127.0.0.1:{port}", SITE)
+    try:
+        for east in (1.0, 6.0):  # one connection each, the first closed by the server
+            conn, _ = srv.accept()
+            lat, lon, _ = enu_to_geodetic(east, 0.0, 0.0, SITE)
+            conn.sendall((_gga(lat, lon, 4) + "\r\n").encode())
+            got = _fixes(src, 1)
+            conn.close()
+            assert len(got) == 1 and got[0].x_m == pytest.approx(east, abs=0.005)
+    finally:
+        src.close()
+        srv.close()
+
 def test_nmea_accuracy_without_gst_follows_the_fix_quality():
     rtk = pynmea2.parse(_gga(47.0, 8.0, 4))
     plain = pynmea2.parse(_gga(47.0, 8.0, 1))
