@@ -53,7 +53,6 @@ def integer(lo: int, hi: int | None = None):
             raise argparse.ArgumentTypeError(f"must be {span}, got {x}")
         return x
 
-    parse.__name__ = f"integer {lo}..{hi if hi is not None else ''}"
     return parse
 
 

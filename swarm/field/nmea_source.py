@@ -67,21 +67,40 @@ class NmeaTarget(FixQueue):
         self._thread.start()
 
     def _open(self, source: str):
-        kind, _, rest = source.partition(":")
         try:
-            if kind in ("udp", "tcp"):
-                host, _, port = rest.rpartition(":")
-                if kind == "udp":
-                    self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    self._sock.bind((host, int(port)))
-                else:
-                    self._sock = socket.create_connection((host, int(port)), timeout=5.0)
-                self._sock.settimeout(0.2)
-                return self._socket_lines()
-            self._fh = open(source, "rb")  # noqa: SIM115 - closed in close()
-            return self._file_lines()
+            self._connect()
         except (OSError, ValueError) as exc:
             raise LinkError(f"NMEA source {source!r}: {exc}") from None
+        return self._socket_lines() if source.startswith(("udp:", "tcp:")) else \
+            self._file_lines()
+
+    def _connect(self) -> None:
+        """Open the source: bind the UDP port, connect the TCP server, or open the device."""
+        kind, _, rest = self.source.partition(":")
+        if kind in ("udp", "tcp"):
+            host, _, port = rest.rpartition(":")
+            if kind == "udp":
+                self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._sock.bind((host, int(port)))
+            else:
+                self._sock = socket.create_connection((host, int(port)), timeout=5.0)
+            self._sock.settimeout(0.2)
+        else:
+            self._fh = open(self.source, "rb")  # noqa: SIM115 - closed in close()
+
+    def _reconnect(self) -> None:
+        """Open the source again (a TCP server that closed, a device unplugged), once a second
+        until it is back or the source is closed."""
+        for h in (getattr(self, "_sock", None), getattr(self, "_fh", None)):
+            if h is not None:
+                h.close()
+        while not self._stop.wait(REOPEN_S):
+            try:
+                self._connect()
+                log.warning("NMEA source %s: open again", self.source)
+                return
+            except OSError:
+                continue
 
     def _socket_lines(self):
         buf = b""
@@ -106,42 +125,18 @@ class NmeaTarget(FixQueue):
             *lines, buf = buf.split(b"\n")
             yield from lines
 
-    def _reconnect(self) -> None:
-        """A new TCP connection, tried once a second until it opens or the source closes."""
-        self._sock.close()
-        host, _, port = self.source.partition(":")[2].rpartition(":")
-        while not self._stop.wait(REOPEN_S):
-            try:
-                self._sock = socket.create_connection((host, int(port)), timeout=5.0)
-                self._sock.settimeout(0.2)
-                log.warning("NMEA source %s: connected again", self.source)
-                return
-            except OSError:
-                continue
-
     def _file_lines(self):
         while not self._stop.is_set():
             try:
                 line = self._fh.readline()
             except OSError as exc:  # a USB receiver unplugged: wait for it to come back
                 log.warning("NMEA source %s: %s; reopening", self.source, exc)
-                self._reopen()
+                self._reconnect()
                 continue
             if not line:
                 time.sleep(0.05)  # a serial device or a growing file: wait for more
                 continue
             yield line
-
-    def _reopen(self) -> None:
-        """Open the device again, once a second until it is back or the source is closed."""
-        self._fh.close()
-        while not self._stop.wait(REOPEN_S):
-            try:
-                self._fh = open(self.source, "rb")  # noqa: SIM115 - closed in close()
-                log.warning("NMEA source %s: open again", self.source)
-                return
-            except OSError:
-                continue
 
     def _read(self) -> None:
         for raw in self._lines:
@@ -177,10 +172,7 @@ class NmeaTarget(FixQueue):
         if not (abs(lat) <= 90.0 and abs(lon) <= 180.0 and math.isfinite(alt)):
             raise ValueError(f"impossible fix ({lat}, {lon}, {alt})")
         x, y, _ = geodetic_to_enu(lat, lon, alt, self.datum)
-        acc = accuracy(gga, self._gst)
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(acc) and acc >= 0.0):
-            raise ValueError(f"impossible fix ({x}, {y}) m, accuracy {acc}")
-        return TargetFix(time.time(), x, y, acc)
+        return TargetFix(time.time(), x, y, accuracy(gga, self._gst))  # judged by _push
 
     def close(self) -> None:
         self._stop_reader(self._thread)
