@@ -59,8 +59,9 @@ class Table:
         return Table(self._data.pop(name), self.key(name))
 
     def number(self, name: str, default: Any = ..., *, positive: bool = False,
-               nonneg: bool = False) -> float:
-        return _number(self.raw(name, default), self.key(name), positive=positive, nonneg=nonneg)
+               nonneg: bool = False, at_most: float | None = None) -> float:
+        return _number(self.raw(name, default), self.key(name), positive=positive, nonneg=nonneg,
+                       at_most=at_most)
 
     def integer(self, name: str, default: Any = ..., *, minimum: int | None = None) -> int:
         v = self.raw(name, default)
@@ -89,7 +90,8 @@ class Table:
         return v
 
     def vector(self, name: str, length: int, default: Any = ..., *, positive: bool = False,
-               nonneg: bool = False, scalar_ok: bool = True) -> tuple[float, ...]:
+               nonneg: bool = False, scalar_ok: bool = True,
+               at_most: float | None = None) -> tuple[float, ...]:
         """A list of ``length`` numbers, or one scalar broadcast to that length."""
         v = self.raw(name, default)
         key = self.key(name)
@@ -101,7 +103,7 @@ class Table:
             raise ConfigError(key, f"expected a list of {length} numbers, got {v!r}")
         if len(v) != length:
             raise ConfigError(key, f"wrong length: expected {length} values, got {len(v)}")
-        return tuple(_number(x, f"{key}[{i}]", positive=positive, nonneg=nonneg)
+        return tuple(_number(x, f"{key}[{i}]", positive=positive, nonneg=nonneg, at_most=at_most)
                      for i, x in enumerate(v))
 
     def done(self) -> None:
@@ -113,7 +115,8 @@ class Table:
             raise ConfigError(self._path or "<top>", f"unknown key(s): {', '.join(names)}")
 
 
-def _number(v: Any, key: str, *, positive: bool = False, nonneg: bool = False) -> float:
+def _number(v: Any, key: str, *, positive: bool = False, nonneg: bool = False,
+            at_most: float | None = None) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ConfigError(key, f"expected a number, got {v!r}")
     x = float(v)
@@ -123,6 +126,8 @@ def _number(v: Any, key: str, *, positive: bool = False, nonneg: bool = False) -
         raise ConfigError(key, f"must be positive, got {v!r}")
     if nonneg and x < 0:
         raise ConfigError(key, f"must not be negative, got {v!r}")
+    if at_most is not None and x > at_most:
+        raise ConfigError(key, f"must be at most {at_most:g}, got {v!r}")
     return x
 
 
@@ -133,6 +138,10 @@ def _number(v: Any, key: str, *, positive: bool = False, nonneg: bool = False) -
 # a 10 ms period is already 4x the agent's measured step and 3x PX4's default position stream
 # on an onboard link (LOCAL_POSITION_NED 30 Hz, mavlink_main.cpp)
 CONTROL_RATE_RANGE_HZ = (2.0, 100.0)
+# the largest gain (k_ij, k_h1, k_h2; 1/s) and performance value (beta(0), beta(inf), gamma) read:
+# at 1e308 the law's products overflow to inf and NaN near the barrier; up to 1e6 (five orders
+# above the paper's) both simulators run clean, the deployed one saturated
+CONTROL_MAX = 1e6
 
 
 @dataclass(frozen=True)
@@ -468,17 +477,16 @@ def _limits(lim: Table, n: int) -> LimitsConfig:
 
 
 def _control(c: Table, n: int) -> ControlConfig:
-    gains = c.vector("edge_gain", 2 * n - 1, positive=True)
-    hg = c.vector("heading_gains", 2, positive=True, scalar_ok=False)
+    gains = c.vector("edge_gain", 2 * n - 1, positive=True, at_most=CONTROL_MAX)
+    hg = c.vector("heading_gains", 2, positive=True, scalar_ok=False, at_most=CONTROL_MAX)
     ebar = c.number("heading_error_bound_deg", positive=True)
     if ebar >= 90.0:
         raise ConfigError(c.key("heading_error_bound_deg"),
                           f"must be below 90 deg (v = |u|/cos e is singular at 90), got {ebar:g}")
     mu = c.number("mu", positive=True)
     perf_t = c.table("performance")
-    perf = PerformanceConfig(perf_t.number("initial", positive=True),
-                             perf_t.number("final", positive=True),
-                             perf_t.number("rate", positive=True))
+    perf = PerformanceConfig(*(perf_t.number(k, positive=True, at_most=CONTROL_MAX)
+                               for k in ("initial", "final", "rate")))
     if perf.final > perf.initial:
         raise ConfigError(perf_t.key("final"),
                           f"beta(inf) = {perf.final:g} must not exceed beta(0) = {perf.initial:g}")

@@ -23,6 +23,12 @@ from swarm.sim.result import Checks, SimResult, Trajectory, check_duration, funn
 # Lipschitz at e = 0, so a tighter heading tolerance only makes the step size chatter (h ~
 # sqrt(tol)/k_h2) without changing any observable; 1e-4 rad = 0.006 deg.
 HEADING_ATOL_RAD = 1e-4
+# the accepted steps an exact run may take: the Section VI run takes 168 a second (8383 in 50 s,
+# docs/law.md), so 20000 a second is 120 times that; a stiffer loop (k_h2 = 1e6: by the
+# chattering above a step of ~1e-8 s, a 10 s run was still silent after 300 s) stops with a
+# message. The total bounds the steps' memory (128 B each at N = 5) and the run's time.
+STEPS_PER_S = 20_000
+MAX_STEPS = 1_000_000
 
 
 def cannot_start(model: ScenarioModel) -> str | None:
@@ -117,6 +123,18 @@ def simulate_exact(model: ScenarioModel, duration: float | None = None,
     return run(model, duration)
 
 
+def step_budget(duration: float) -> int:
+    """The accepted steps an exact run of ``duration`` s may take."""
+    return int(min(MAX_STEPS, STEPS_PER_S * max(duration, 1.0)))
+
+
+def _too_many_steps(steps: int, t: float) -> str:
+    return (f"the integrator took {steps} steps by t = {t:.4f} s ({STEPS_PER_S} a second at "
+            f"most, {MAX_STEPS} in all): the closed loop is too stiff at these gains to "
+            "integrate (its step is about 0.01/k_h2 s); lower control.heading_gains, or run "
+            "--mode deployed")
+
+
 def resolve_integrator(name: str) -> str:
     """The integrator that ``name`` ("auto", "dop853", "lsoda") runs here; a clear error for
     dop853 without numba."""
@@ -150,7 +168,7 @@ def _run_dop853(model: ScenarioModel, duration: float) -> SimResult:
     log_t = _log_times(model, duration)
     _, integrate = exact_kernel.kernels()
     status, ts, ys, log_y, n_log, nfev = integrate(
-        0.0, y0, float(duration), float(sc.rtol), atol, log_t,
+        0.0, y0, float(duration), float(sc.rtol), atol, log_t, step_budget(duration),
         *exact_kernel.pack(model.edge_params, model.heading_params, model.target))
     checks = Checks()
     completed, message = True, ""
@@ -164,6 +182,9 @@ def _run_dop853(model: ScenarioModel, duration: float) -> SimResult:
     elif status == exact_kernel.STEP_TOO_SMALL:
         completed = False
         message = f"integrator failed at t = {ts[-1]:.4f} s: the step size became too small"
+    elif status == exact_kernel.TOO_MANY_STEPS:
+        completed = False
+        message = _too_many_steps(ts.size - 1, float(ts[-1]))
     traj = _exact_trajectory(model, log_t[:n_log], log_y[:n_log])
     return _result(model, traj, checks, completed, message, "DOP853", int(nfev))
 
@@ -185,8 +206,10 @@ def _run_lsoda(model: ScenarioModel, duration: float) -> SimResult:
     buf_t: list[float] = [0.0]
     buf_y: list[np.ndarray] = [y0]
     completed, message = True, ""
+    budget, steps = step_budget(duration), 0
     while solver.status == "running":
         msg = solver.step()
+        steps += 1
         if solver.status == "failed":
             completed, message = False, f"integrator failed at t = {solver.t:.4f} s: {msg}"
             break
@@ -197,7 +220,8 @@ def _run_lsoda(model: ScenarioModel, duration: float) -> SimResult:
             dense = solver.dense_output()
             log_y[k_log:k_end] = dense(log_t[k_log:k_end]).T
             k_log = k_end
-        if len(buf_t) >= 128 or solver.status != "running":
+        out_of_steps = steps >= budget and solver.status == "running"
+        if len(buf_t) >= 128 or solver.status != "running" or out_of_steps:
             t_left = _check_states(model, checks, np.array(buf_t), np.array(buf_y))
             buf_t, buf_y = [], []
             if t_left is not None:
@@ -205,6 +229,9 @@ def _run_lsoda(model: ScenarioModel, duration: float) -> SimResult:
                 message = f"the law left its domain at t = {t_left:.4f} s"
                 k_log = max(1, int(np.searchsorted(log_t, t_left, side="left")))
                 break
+        if out_of_steps:
+            completed, message = False, _too_many_steps(steps, solver.t)
+            break
     if buf_t and completed:
         _check_states(model, checks, np.array(buf_t), np.array(buf_y))
     log_t, log_y = log_t[:k_log], log_y[:k_log]

@@ -39,7 +39,7 @@ from swarm.sim import dop853_tableau as tab
 log = logging.getLogger(__name__)
 
 # status codes of integrate()
-FINISHED, LEFT_DOMAIN, STEP_TOO_SMALL = 0, 1, 2
+FINISHED, LEFT_DOMAIN, STEP_TOO_SMALL, TOO_MANY_STEPS = 0, 1, 2, 3
 
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0  # scipy.integrate._ivp.rk
 _ERROR_EXPONENT = -1.0 / 8.0  # DOP853: error estimator of order 7
@@ -103,7 +103,7 @@ _PURE = (law.performance, law.sigma_of_xi, law.dsigma_dxi, law.d2sigma_dxi2,
 _SIG_CLOSED_LOOP = ("b1(f8, f8[::1], f8[::1], i8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], "
                     "f8[:, ::1], f8[:, ::1])")
 _SIG_INTEGRATE = ("Tuple((i8, f8[::1], f8[:, ::1], f8[:, ::1], i8, i8))(f8, f8[::1], f8, f8, "
-                  "f8[::1], f8[::1], i8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1])")
+                  "f8[::1], f8[::1], i8, i8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1])")
 
 
 @functools.cache
@@ -261,8 +261,9 @@ def _stages(first, last, t, h, y, K, stage, ends, ep, hp, tg, ew, aw):
         _closed_loop(t + _C[s] * h, stage, K[s], ends, ep, hp, tg, ew, aw)
 
 
-def _integrate(t0, y0, t_end, rtol, atol, log_t, ends, ep, hp, tg):
-    """DOP853 (SciPy's algorithm) on the closed loop from t0 to t_end (s).
+def _integrate(t0, y0, t_end, rtol, atol, log_t, max_steps, ends, ep, hp, tg):
+    """DOP853 (SciPy's algorithm) on the closed loop from t0 to t_end (s), at most max_steps
+    accepted steps (then TOO_MANY_STEPS).
 
     Returns (status, the times of every accepted state (S,), those states (S, 3N), the states
     at log_t (L, 3N) of which the first n_log are filled, n_log, right-hand side evaluations).
@@ -306,6 +307,9 @@ def _integrate(t0, y0, t_end, rtol, atol, log_t, ends, ep, hp, tg):
     F = np.empty((7, m))
     status = FINISHED
     while t < t_end:
+        if count > max_steps:
+            status = TOO_MANY_STEPS
+            break
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
         h_abs = max(h_abs, min_step)
         rejected = False

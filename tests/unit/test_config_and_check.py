@@ -144,6 +144,24 @@ def test_the_control_rate_must_be_one_an_autopilot_and_the_agent_can_keep(tmp_pa
     assert load_scenario(tmp_path / "ok.toml").vehicle.control_rate_hz == 2.5
 
 
+@pytest.mark.parametrize("old, new, key", [
+    ("edge_gain = 0.2", "edge_gain = 1e308", r"control\.edge_gain\[0\]"),
+    ("heading_gains = [0.5, 0.5]", "heading_gains = [0.5, 2e6]", r"control\.heading_gains\[1\]"),
+    ("initial = 1.0", "initial = 1e308", r"control\.performance\.initial"),
+    ("rate = 0.1", "rate = 1e7", r"control\.performance\.rate"),
+])
+def test_a_gain_the_law_cannot_compute_with_is_refused(tmp_path, old, new, key):
+    """Found by fuzzing: at 1e308 the law's products overflow (NaN headings in the check, a
+    ZeroDivisionError out of the exact integrator)."""
+    text = PAPER.read_text()
+    assert old in text
+    (tmp_path / "gain.toml").write_text(text.replace(old, new))
+    with pytest.raises(ConfigError, match=key + r": must be at most 1e\+06, got "):
+        load_scenario(tmp_path / "gain.toml")
+    (tmp_path / "ok.toml").write_text(text.replace(old, old.replace("0.5]", "1e6]")))
+    load_scenario(tmp_path / "ok.toml")
+
+
 def test_a_latency_past_the_stale_limit_is_a_no_go_and_still_simulates(tmp_path):
     """Every estimate would arrive stale and the controller stop: a study of a slow mesh may
     still simulate it (a 1e9 s delay asked the simulator for 3.6 TiB of in-flight slots)."""

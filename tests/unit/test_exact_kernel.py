@@ -59,7 +59,7 @@ def test_integrate_follows_scipys_dop853_step_for_step(paper_model, kernels):
     y0, atol = exact._start(m)
     rtol, t_end = 1e-9, 0.3
     log_t = np.arange(0.0, t_end + 1e-9, 0.01)
-    status, ts, ys, log_y, n_log, _ = integrate(0.0, y0, t_end, rtol, atol, log_t, *_args(m))
+    status, ts, ys, log_y, n_log, _ = integrate(0.0, y0, t_end, rtol, atol, log_t, 10**6, *_args(m))
     ref = solve_ivp(exact._ExactClosedLoop(m).rhs, (0.0, t_end), y0, method="DOP853",
                     rtol=rtol, atol=atol, dense_output=True)
     assert status == exact_kernel.FINISHED
@@ -92,6 +92,22 @@ def test_a_start_outside_the_laws_domain_ends_the_run_there(paper_model, integra
     assert not res.completed
     assert res.message == "the law left its domain at t = 0.0000 s"
     assert res.traj.t.size == 1
+
+
+@pytest.mark.parametrize("integrator", ["dop853", "lsoda"])
+def test_a_loop_too_stiff_to_integrate_stops_at_the_step_budget(paper_model, integrator,
+                                                               monkeypatch):
+    """k_h2 = 1e6 makes the step ~1e-8 s: the run once went on for hours, saying nothing."""
+    assert exact.step_budget(50.0) == 1_000_000 and exact.step_budget(0.1) == 20_000
+    monkeypatch.setattr(exact, "MAX_STEPS", 2000)
+    hp = dataclasses.replace(paper_model.heading_params,
+                             kh2=np.full_like(paper_model.heading_params.kh2, 1e6))
+    res = exact.simulate_exact(dataclasses.replace(paper_model, heading_params=hp), 10.0,
+                               integrator=integrator)
+    assert not res.completed
+    assert res.message.startswith("the integrator took 2000 steps by t = 0.00")
+    assert "too stiff at these gains" in res.message
+    assert res.checks.steps == 2001 and res.checks.hard_violations == 0
 
 
 def test_an_unknown_integrator_is_a_config_error():
