@@ -92,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--gnss-fault", type=_fault, action="append", default=[],
                     help="KIND[:VALUES]@AT+FOR, seconds after the first arming: glitch:DX,DY "
                          "(m), degrade:H_ACC (m), loss (repeatable)")
+    ap.add_argument("--gnss-ttff", type=num.nonneg, default=0.0, metavar="S",
+                    help="a cold start: the receiver's first fix S seconds after boot (until "
+                         "then no EKF origin, no home, no position; default 0)")
     ap.add_argument("--role", choices=("vehicle", "target"), default="vehicle",
                     help="target: drive the config's target motion (from MAV_CMD_MISSION_START) "
                          "instead of taking setpoints")
@@ -185,6 +188,7 @@ def options_from_args(a: argparse.Namespace):
                    start=(start[0], start[1], math.radians(start[2])), limits=lim,
                    telemetry_rate_hz=a.telemetry_rate, physics_rate_hz=a.physics_rate,
                    gnss=a.gnss or gnss_name, gnss_faults=tuple(a.gnss_fault),
+                   gnss_ttff_s=a.gnss_ttff,
                    target_motion=motion, signing_key=key, signing_store=a.signing_store,
                    truth=a.truth, truth_rate_hz=a.truth_rate,
                    truth_file=a.truth_file,

@@ -20,6 +20,7 @@ from pymavlink import mavutil  # noqa: E402
 from mock_vehicle import dynamics, gnss  # noqa: E402
 from mock_vehicle.autopilot import (  # noqa: E402
     MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
     MAV_RESULT_UNSUPPORTED,
     Autopilot,
     next_due,
@@ -69,6 +70,7 @@ class Options:
     physics_rate_hz: float = 200.0
     gnss: str = "exact"  # a swarm.gnss preset: the receiver's error model
     gnss_faults: tuple[Fault, ...] = ()
+    gnss_ttff_s: float = 0.0  # a cold start: no fix (no EKF origin, no home) for this long
     # role target: a tracker on the target, moving along this swarm.core.motion.TargetMotion
     # from MAV_CMD_MISSION_START on (before it, at its initial position); setpoints ignored
     target_motion: object | None = None
@@ -141,8 +143,12 @@ class MockVehicle:
                       for url in opt.endpoints]
         self.ports = [_Port(self._default_intervals()) for _ in self.conns]
         self._reported = None  # (state, position): the receiver's fix of this physics step
-        self.receiver = gnss.Receiver(gnss_preset(opt.gnss), self.rng, opt.gnss_faults)
+        self.receiver = gnss.Receiver(gnss_preset(opt.gnss), self.rng, opt.gnss_faults,
+                                      opt.gnss_ttff_s)
         self.fix: gnss.Fix | None = None
+        # both autopilots set their EKF origin (and home) at the first fix: until then PX4 has
+        # no position at all and ArduPilot sends its cached, zero Location (_position_invalid)
+        self.origin_set = opt.gnss_ttff_s <= 0.0
         self.first_armed: float | None = None  # boot time s of the first arming (faults)
         self.motion_t0: float | None = None  # role target: boot time s of MISSION_START
         self.fence_items: list[fence_items.FenceItem] = []  # the stored MISSION_TYPE_FENCE
@@ -235,6 +241,7 @@ class MockVehicle:
             if not fix.valid and self.fix is not None:
                 fix = gnss.Fix(self.fix.dx_m, self.fix.dy_m, False, fix.fix_type, fix.h_acc_m,
                                fix.satellites, fix.hdop)
+            self.origin_set = self.origin_set or fix.valid
             self.fix = fix
             lat, lon, alt = frames.enu_to_geodetic(s.x_m + fix.dx_m, s.y_m + fix.dy_m,
                                                    self.home[2] - self.opt.site[2] + s.z_m,
@@ -256,6 +263,12 @@ class MockVehicle:
         if msg_id == MSG_ATTITUDE:
             rate = frames.turn_rate_to_yaw_rate(s.w_rad_s)
             return lambda m: m.attitude_send(tb, 0.0, 0.0, yaw, 0.0, 0.0, rate)
+        if msg_id == MSG_GLOBAL_POSITION_INT and not self.origin_set:
+            # ArduPilot before its first position: the Location it caches is still zero
+            # (GCS.h global_position_current_loc: "send it even if the AHRS has no idea where
+            # we are"); velocity unknown (zero), the heading its compass's
+            return lambda m: m.global_position_int_send(tb, 0, 0, 0, 0, 0, 0, 0,
+                                                        frames.yaw_to_cdeg(yaw))
         if msg_id == MSG_GLOBAL_POSITION_INT:
             alt_mm = int(round(alt * 1000))
             return lambda m: m.global_position_int_send(
@@ -270,9 +283,10 @@ class MockVehicle:
         if msg_id == MSG_GPS_RAW_INT:
             f = self.fix
             course = yaw if s.v_m_s > 0.05 else 0.0
+            g = (lat, lon, alt) if self.origin_set else (0.0, 0.0, 0.0)  # never had a fix
             return lambda m: m.gps_raw_int_send(
-                tb * 1000, f.fix_type, frames.deg_to_e7(lat), frames.deg_to_e7(lon),
-                int(round(alt * 1000)), frames.dop_to_wire(f.hdop), frames.dop_to_wire(f.hdop),
+                tb * 1000, f.fix_type, frames.deg_to_e7(g[0]), frames.deg_to_e7(g[1]),
+                int(round(g[2] * 1000)), frames.dop_to_wire(f.hdop), frames.dop_to_wire(f.hdop),
                 frames.mps_to_cmps(abs(s.v_m_s)), frames.yaw_to_cdeg(course), f.satellites,
                 0, frames.m_to_mm(f.h_acc_m), frames.m_to_mm(2.0 * f.h_acc_m))
         if msg_id == MSG_GPS_GLOBAL_ORIGIN:
@@ -295,7 +309,7 @@ class MockVehicle:
                 if interval is None or now_m < port.due.get(msg_id, 0.0):
                     continue
                 port.due[msg_id] = next_due(port.due.get(msg_id, now_m), interval, now_m)
-                if msg_id in POSITION_MSGS and self._position_invalid():
+                if self._unsendable(msg_id):
                     continue
                 try:
                     self._message(msg_id, tb)(c.mav)
@@ -350,6 +364,17 @@ class MockVehicle:
         its global position is valid; ArduPilot goes on sending its dead-reckoned estimate."""
         self._reported_position()
         return self.opt.flavour.name == "px4" and self.fix is not None and not self.fix.valid
+
+    def _unsendable(self, msg_id: int) -> bool:
+        """A message the autopilot has nothing for now: the positions while PX4 has none,
+        and before the first fix the EKF origin (both), the home, and ArduPilot's local
+        position (GCS_Common.cpp send_local_position and send_gps_global_origin return
+        without an origin; its GLOBAL_POSITION_INT is sent, zero)."""
+        if msg_id in POSITION_MSGS and self._position_invalid():
+            return True
+        if self.origin_set:
+            return False
+        return msg_id in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION, MSG_LOCAL_POSITION_NED)
 
     def truth(self, now_m: float) -> None:
         """Ground truth of the state integrated to ``now_m`` (monotonic), stamped with that
@@ -536,6 +561,11 @@ class MockVehicle:
                                                 0, 0, b"\0" * 8,
                                                 b"\0" * 8, b"\0" * 8, 0, 0, self.opt.sysid)
                 return MAV_RESULT_ACCEPTED
+            if what in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION) and self._unsendable(what):
+                # PX4 MavlinkReceiver::handle_request_message_command: DENIED when the stream
+                # sent nothing; ArduPilot queues the message, ACCEPTED, and sends nothing
+                return (MAV_RESULT_DENIED if self.opt.flavour.name == "px4"
+                        else MAV_RESULT_ACCEPTED)
             if what == MSG_GPS_GLOBAL_ORIGIN:
                 self._message(MSG_GPS_GLOBAL_ORIGIN, self.boot_ms())(conn.mav)
                 return MAV_RESULT_ACCEPTED

@@ -9,6 +9,8 @@ first armed (``--gnss-fault``):
 * ``degrade:H_ACC`` the reported accuracy and the white noise become H_ACC m (multipath, a
   fix dropping from RTK to float);
 * ``loss`` no fix: fix type 1, no satellites; the autopilot's position is no longer valid.
+
+A cold start (``--gnss-ttff``): no fix for the first ``ttff_s`` seconds after boot.
 """
 
 from __future__ import annotations
@@ -35,8 +37,9 @@ class Fix:
 
 class Receiver:
     def __init__(self, preset: Preset, rng: random.Random,
-                 faults: tuple[Fault, ...] = ()) -> None:
+                 faults: tuple[Fault, ...] = (), ttff_s: float = 0.0) -> None:
         self.preset = preset
+        self.ttff_s = ttff_s
         self.rng = rng
         self.faults = faults
         b = preset.bias_m
@@ -55,6 +58,8 @@ class Receiver:
         white, h_acc, fix, sats = p.white_m, p.h_acc_m, p.fix_type, p.satellites
         jump = (0.0, 0.0)
         valid = True
+        if t_s < self.ttff_s:  # no first fix yet
+            return Fix(0.0, 0.0, False, FIX_NONE, 99.0, 0, 99.99)
         for f in self.faults:
             if not f.active(t_armed_s):
                 continue

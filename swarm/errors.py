@@ -24,6 +24,10 @@ class LinkError(SwarmError, RuntimeError):
     """The vehicle link failed (no heartbeat, command refused or timed out)."""
 
 
+class NoPositionYet(LinkError):
+    """The autopilot answers but has no position estimate yet (no first GNSS fix)."""
+
+
 class MessageError(SwarmError, ValueError):
     """A mesh message could not be decoded or is implausible."""
 

@@ -269,10 +269,10 @@ class Agent:
                 return 1
             stack.callback(self._shutdown_vehicle)
             try:
-                self.link.connect(timeout_s=20.0)
+                self.link.connect(timeout_s=20.0, wait_fix=self._wait_fix)
             except LinkError as exc:
                 log.error("agent %d: %s", self.i, exc)
-                return 1
+                return 1 if self.running else 0
             self.coast_base_s = self._coast_base()
             self._check_drive()
             self._check_braking()
@@ -295,6 +295,13 @@ class Agent:
             stack.callback(self._sync_stop.set)
             self._loop()
         return 0
+
+    def _wait_fix(self, why: str) -> bool:
+        """The autopilot is up without a position yet (a cold start): wait on unless asked
+        to stop. Nothing is published meanwhile: the neighbours see no state of this agent."""
+        if self.running:
+            log.warning("agent %d: %s; waiting", self.i, why)
+        return self.running
 
     def _intent(self, sp, age_s: float) -> tuple[float, float, float, float]:
         """What the vehicle does if this process stops now, for the neighbours to coast it

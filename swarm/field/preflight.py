@@ -26,7 +26,7 @@ from pathlib import Path
 
 from swarm import check
 from swarm.config import AgentConfig, Scenario, load_scenario, scenario_sha256
-from swarm.errors import ConfigError, LinkError, MessageError
+from swarm.errors import ConfigError, LinkError, MessageError, NoPositionYet
 from swarm.field import geofence
 from swarm.mesh import keys
 from swarm.mesh import messages as msg
@@ -411,6 +411,8 @@ def _autopilot(env: dict[str, str], sysid: int, flavour: str, sc: Scenario,
                 done.append(Row("geofence install", str(exc), "uploaded, read back", False))
         rows, pos = autopilot_rows(link, flavour, sc)
         return done + rows, pos
+    except NoPositionYet as exc:
+        return [Row("autopilot position", str(exc), "a position within 10 s", False)], None
     except LinkError as exc:
         return [Row("autopilot heartbeat", str(exc), "heartbeat within 10 s", False)], None
     finally:

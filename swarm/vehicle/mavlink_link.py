@@ -19,13 +19,14 @@ import struct
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from swarm.config import DEFAULT_DATUM  # noqa: E402
-from swarm.errors import LinkError  # noqa: E402
+from swarm.errors import LinkError, NoPositionYet  # noqa: E402
 from swarm.vehicle import fence_items, frames, signing  # noqa: E402
 from swarm.vehicle import flavours as fl  # noqa: E402
 from swarm.vehicle.boot_clock import BootClock  # noqa: E402
@@ -250,6 +251,7 @@ class MavlinkLink:
         self.watchdog_s = watchdog_s
         self._zeros_left = ZERO_SETPOINTS
         self.implausible = 0  # received messages with impossible values, ignored
+        self.no_position = 0  # positions of an autopilot that has none yet (lat = lon = 0)
         self._fresh_until = -math.inf
         self.watchdog_trips = 0
         # the stream lapsed past the autopilot's setpoint timeout (swarm.vehicle.lapse)
@@ -295,6 +297,10 @@ class MavlinkLink:
             elif t == "GLOBAL_POSITION_INT" and not (abs(msg.lat) <= 900_000_000
                                                       and abs(msg.lon) <= 1_800_000_000):
                 self.implausible += 1  # a corrupted frame that passed the CRC: ignored
+            elif t == "GLOBAL_POSITION_INT" and msg.lat == 0 and msg.lon == 0:
+                # ArduPilot before its first position sends the zero Location it caches
+                # (GCS.h global_position_current_loc); 0, 0 is never a site (Location::is_zero)
+                self.no_position += 1
             elif t == "ATTITUDE" and not math.isfinite(msg.yaw):
                 self.implausible += 1
             elif t == "GLOBAL_POSITION_INT":
@@ -523,17 +529,33 @@ class MavlinkLink:
     def link_ok(self) -> bool:
         return time.monotonic() - self._hb_t <= HEARTBEAT_TIMEOUT_S
 
-    def connect(self, timeout_s: float = 10.0) -> None:
+    def connect(self, timeout_s: float = 10.0,
+                wait_fix: Callable[[str], bool] | None = None) -> None:
         """Wait for the autopilot's heartbeat and the first position; refuse a vehicle whose
-        kind (HEARTBEAT autopilot + type) we do not drive or that contradicts ``expect_kind``."""
-        deadline = time.monotonic() + timeout_s
-        with self._cv:
-            ok = self._cv.wait_for(lambda: self._seen is not None and self._pos is not None
-                                   and self._heading is not None and self.link_ok,
-                                   timeout=max(0.0, deadline - time.monotonic()))
-        if not ok:
-            raise LinkError(f"no heartbeat and position from system {self.sysid} on "
-                            f"{self.hub.url} within {timeout_s:g} s")
+        kind (HEARTBEAT autopilot + type) we do not drive or that contradicts ``expect_kind``.
+        An autopilot that is up but has no position yet (a cold start) is waited for another
+        ``timeout_s`` while ``wait_fix(why)`` returns True; else NoPositionYet."""
+        while True:
+            with self._cv:
+                if self._cv.wait_for(lambda: self._seen is not None and self._pos is not None
+                                     and self._heading is not None and self.link_ok,
+                                     timeout=timeout_s):
+                    break
+                up = self._seen is not None and self.link_ok
+                fix, _, sats = self._gps
+            if not up:
+                raise LinkError(f"no heartbeat and position from system {self.sysid} on "
+                                f"{self.hub.url} within {timeout_s:g} s")
+            if fix < 0 and not self.no_position:  # no GNSS report either: not a cold start
+                raise LinkError(f"system {self.sysid} sends heartbeats but no position or GNSS "
+                                f"report within {timeout_s:g} s: it ignores our stream "
+                                "requests (signing? a port that streams nothing?)")
+            why = (f"system {self.sysid} is up but has no position within {timeout_s:g} s "
+                   f"(GNSS fix type {fix}, {max(sats, 0)} satellites"
+                   + (f", {self.no_position} zero positions" if self.no_position else "")
+                   + "): its first fix after a cold start can take a minute")
+            if wait_fix is None or not wait_fix(why):
+                raise NoPositionYet(why)
         check_kind(self.flavour, self._seen, self.expect_kind, self.sysid)
         if self.flavour.steers_by_velocity(self._mav_type):
             gain = self.read_params(["RO_YAW_P"], timeout_s=2.0).get("RO_YAW_P")

@@ -14,10 +14,11 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Future
 
 from swarm.config import DEFAULT_DATUM
-from swarm.errors import LinkError
+from swarm.errors import LinkError, NoPositionYet
 from swarm.vehicle import flavours as fl
 from swarm.vehicle import frames
 from swarm.vehicle.lapse import Lapse, Verdict
@@ -168,6 +169,8 @@ class MavsdkLink:
         """The site frame from the global position (GLOBAL_POSITION_INT): MAVSDK's
         position_velocity_ned is about the autopilot's own EKF origin, not the site's."""
         async for p in self.telemetry.subscribe_position():
+            if p.latitude_deg == 0.0 and p.longitude_deg == 0.0:
+                continue  # an autopilot without a position yet (ArduPilot sends zeros)
             x, y, _ = frames.geodetic_to_enu(p.latitude_deg, p.longitude_deg,
                                              p.absolute_altitude_m, self.datum)
             with self._lock:
@@ -276,15 +279,28 @@ class MavsdkLink:
                 self._mode = str(getattr(m, "name", m)).split(".")[-1]
                 self._mode_t = time.monotonic()  # MAVSDK yields it on every heartbeat
 
-    def connect(self, timeout_s: float = 10.0) -> None:
+    def connect(self, timeout_s: float = 10.0,
+                wait_fix: Callable[[str], bool] | None = None) -> None:
+        """The autopilot and its first position and heading; one that is up without a
+        position (a cold start) is waited for while ``wait_fix(why)`` returns True."""
         self._run(self._connect(timeout_s), timeout_s + 2.0)
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.state() is not None:
-                self._read_yaw_gain()
-                return
-            time.sleep(0.05)  # polling our own telemetry cache, bounded by the deadline
-        raise LinkError(f"MAVSDK: no position and heading from {self.url} in {timeout_s:g} s")
+        while True:
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                if self.state() is not None:
+                    self._read_yaw_gain()
+                    return
+                time.sleep(0.05)  # polling our own telemetry cache, bounded by the deadline
+            with self._lock:
+                fix, sats = self._fix
+            if fix < 0:  # no GNSS report either: not a cold start
+                raise LinkError(f"MAVSDK: {self.url} is up but sends no position or GNSS "
+                                f"report within {timeout_s:g} s")
+            why = (f"MAVSDK: {self.url} is up but has no position and heading within "
+                   f"{timeout_s:g} s (GNSS fix type {fix}, {max(sats, 0)} satellites): its "
+                   "first fix after a cold start can take a minute")
+            if wait_fix is None or not wait_fix(why):
+                raise NoPositionYet(why)
 
     def _read_yaw_gain(self) -> None:
         """A rover steers to the velocity's bearing at its RO_YAW_P (frames.rover_velocity_ned

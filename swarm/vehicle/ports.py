@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -48,7 +49,8 @@ class VehicleLink(Protocol):
     flavour: Flavour | None
     watchdog_s: float  # the last setpoint is streamed this long without a new one, s
 
-    def connect(self, timeout_s: float = 10.0) -> None: ...
+    def connect(self, timeout_s: float = 10.0,
+                wait_fix: Callable[[str], bool] | None = None) -> None: ...
     def state(self) -> VehicleState | None: ...
     def wait_state(self, seen: int, timeout_s: float) -> int: ...
     def arm(self, timeout_s: float = 3.0) -> None: ...

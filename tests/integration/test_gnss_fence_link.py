@@ -4,12 +4,13 @@ what arming and a breach do, and the preflight rows."""
 
 from __future__ import annotations
 
+import math
 import time
 
 import pytest
 
 from swarm.config import load_scenario
-from swarm.errors import LinkError
+from swarm.errors import LinkError, NoPositionYet
 from swarm.field import geofence
 from swarm.field.preflight import autopilot_rows
 from swarm.vehicle.mavlink_link import MavlinkLink
@@ -33,6 +34,54 @@ def _wait(pred, timeout_s: float = 5.0) -> bool:
             return True
         time.sleep(0.02)  # polling the link's cache under a deadline
     return False
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_cold_start_is_waited_for_and_never_taken_for_a_position(autopilot):
+    """Before its first fix an autopilot has no EKF origin: PX4 sends no position, ArduPilot
+    the zero Location it caches, which the link took for a vehicle 4,717 km from the site."""
+    port = free_udp_port()
+    with mock_vehicle(7, autopilot, [f"udpout:127.0.0.1:{port}"], None, "3,4,0",
+                      extra=["--gnss-ttff", "6"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=7)
+        try:
+            assert _wait(lambda: link.link_ok, 10.0)
+            # GPS_RAW_INT comes at 1 Hz: within 2.5 s there is one (no fix)
+            with pytest.raises(NoPositionYet, match=r"system 7 is up but has no position "
+                                                    r"within 2.5 s \(GNSS fix type 1, 0 sat"):
+                link.connect(2.5)
+            assert link.state() is None
+            assert link.ekf_origin(timeout_s=0.5) is None
+            waited: list[str] = []
+            link.connect(1.0, wait_fix=lambda why: waited.append(why) is None)
+            st = link.state()
+            assert math.hypot(st.x_m - 3.0, st.y_m - 4.0) < 0.1
+            assert _wait(lambda: link.state().fix_type == 6)
+            assert waited and all("no position" in w for w in waited)
+            if autopilot == "ardupilot":
+                assert link.no_position > 0 and "zero positions" in waited[0]
+            else:
+                assert link.no_position == 0
+            assert link.ekf_origin() is not None
+        finally:
+            link.close()
+
+
+def test_the_mavsdk_link_waits_for_a_px4_cold_start():
+    from swarm.vehicle.mavsdk_link import MavsdkLink
+
+    port = free_udp_port()
+    with mock_vehicle(7, "px4", [f"udpout:127.0.0.1:{port}"], None, "3,4,0",
+                      extra=["--gnss-ttff", "6"]):
+        link = MavsdkLink(f"udpin://127.0.0.1:{port}", sysid=7)
+        try:
+            waited: list[str] = []
+            link.connect(2.5, wait_fix=lambda why: waited.append(why) is None)
+            st = link.state()
+            assert math.hypot(st.x_m - 3.0, st.y_m - 4.0) < 0.1
+            assert waited and "(GNSS fix type 1, 0 satellites)" in waited[0]
+        finally:
+            link.close()
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])

@@ -454,7 +454,7 @@ def test_signing_vehicle_ignores_unsigned_obeys_signed(tmp_path, truth):
         try:
             # a receiver without a key reads the signed heartbeats, but ArduPilot streams
             # nothing more on this port until asked, and it ignores the unsigned request
-            with pytest.raises(LinkError, match="no heartbeat and position"):
+            with pytest.raises(LinkError, match="sends heartbeats but no position or GNSS "):
                 unsigned.connect(4.0)
             assert unsigned.flavour is not None and unsigned.state() is None
         finally:
