@@ -81,6 +81,7 @@ class Autopilot:
     fence_breach: str = ""  # what the vehicle breaches now ('' inside every fence)
     fence_due: float = 0.0  # s: the next geofence check (Flavour.fence_check_period_s)
     pos: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the newest x, y, z (m, for arming)
+    position_ok: bool = True  # the estimator has a position (False before the first fix)
 
     def __post_init__(self) -> None:
         # the firmware's defaults, then the airframe's (PX4 SITL boots an airframe file), then
@@ -168,9 +169,18 @@ class Autopilot:
 
     def enter(self, mode: str, now: float) -> int:
         streaming = now - self.last_setpoint_t <= self.setpoint_timeout_s
-        if mode == self.flavour.guided_mode and self.flavour.needs_prestream and not streaming:
+        guided = mode == self.flavour.guided_mode
+        # PX4 offboardCheck.cpp: velocity setpoints with no valid local velocity (no fix yet)
+        # leave the offboard signal unavailable, the same refusal as no stream
+        if guided and self.flavour.needs_prestream and not (streaming and self.position_ok):
             self._say("Offboard mode rejected: no setpoint stream")
             return MAV_RESULT_TEMPORARILY_REJECTED
+        if guided and not self.flavour.needs_prestream and self.armed and not self.position_ok:
+            # ArduPilot checks a mode's position needs only when armed (Rover/mode.cpp
+            # Mode::enter, Rover.cpp set_mode; ArduCopter mode.cpp mode_change_failed)
+            self._say("Mode change failed: requires position" if self.copter
+                      else "Flight mode change failed")
+            return MAV_RESULT_FAILED
         self._set_mode(mode)
         return MAV_RESULT_ACCEPTED
 

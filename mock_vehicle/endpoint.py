@@ -682,6 +682,7 @@ class MockVehicle:
                 if self.first_armed is None and self.ap.armed:
                     self.first_armed = self.now()
                 s = self.state
+                self.ap.position_ok = self.origin_set
                 cmd = self.ap.tick(self.now(), s.theta_rad, s.x_m, s.y_m, s.z_m,
                                    now_m - last_phys)
                 for text in self.ap.events:

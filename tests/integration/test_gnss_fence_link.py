@@ -42,10 +42,20 @@ def test_a_cold_start_is_waited_for_and_never_taken_for_a_position(autopilot):
     the zero Location it caches, which the link took for a vehicle 4,717 km from the site."""
     port = free_udp_port()
     with mock_vehicle(7, autopilot, [f"udpout:127.0.0.1:{port}"], None, "3,4,0",
-                      extra=["--gnss-ttff", "6"]):
+                      extra=["--gnss-ttff", "8"]):
         link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=7)
         try:
             assert _wait(lambda: link.link_ok, 10.0)
+            # and no guided mode: PX4's offboard signal needs a local velocity, ArduPilot
+            # checks the mode's position needs once armed
+            if autopilot == "ardupilot":
+                link.arm()
+            with pytest.raises(LinkError, match="refused: (TEMPORARILY_REJECTED|FAILED)"):
+                link.start_guided(timeout_s=1.0)
+            assert _wait(lambda: ("Offboard mode rejected: no setpoint stream" if autopilot ==
+                                  "px4" else "Flight mode change failed") in link.statustexts)
+            if autopilot == "ardupilot":
+                link.disarm()
             # GPS_RAW_INT comes at 1 Hz: within 2.5 s there is one (no fix)
             with pytest.raises(NoPositionYet, match=r"system 7 is up but has no position "
                                                     r"within 2.5 s \(GNSS fix type 1, 0 sat"):
