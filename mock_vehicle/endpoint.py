@@ -147,7 +147,7 @@ class MockVehicle:
                                       opt.gnss_ttff_s)
         self.fix: gnss.Fix | None = None
         # both autopilots set their EKF origin (and home) at the first fix: until then PX4 has
-        # no position at all and ArduPilot sends its cached, zero Location (_position_invalid)
+        # no position at all and ArduPilot sends its cached, zero Location (_unsendable)
         self.origin_set = opt.gnss_ttff_s <= 0.0
         self.first_armed: float | None = None  # boot time s of the first arming (faults)
         self.motion_t0: float | None = None  # role target: boot time s of MISSION_START
@@ -563,7 +563,8 @@ class MockVehicle:
                 return MAV_RESULT_ACCEPTED
             if what in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION) and self._unsendable(what):
                 # PX4 MavlinkReceiver::handle_request_message_command: DENIED when the stream
-                # sent nothing; ArduPilot queues the message, ACCEPTED, and sends nothing
+                # sent nothing; ArduPilot (GCS_Common.cpp handle_command_request_message)
+                # queues the message, ACCEPTED, and its sender returns without an origin
                 return (MAV_RESULT_DENIED if self.opt.flavour.name == "px4"
                         else MAV_RESULT_ACCEPTED)
             if what == MSG_GPS_GLOBAL_ORIGIN:

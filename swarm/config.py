@@ -139,7 +139,7 @@ def _number(v: Any, key: str, *, positive: bool = False, nonneg: bool = False,
 # on an onboard link (LOCAL_POSITION_NED 30 Hz, mavlink_main.cpp)
 CONTROL_RATE_RANGE_HZ = (2.0, 100.0)
 # the largest gain (k_ij, k_h1, k_h2; 1/s) and performance value (beta(0), beta(inf), gamma) read:
-# at 1e308 the law's products overflow to inf and NaN near the barrier; up to 1e6 (five orders
+# at 1e308 the law's products overflow to inf and NaN near the barrier; up to 1e6 (six orders
 # above the paper's) both simulators run clean, the deployed one saturated
 CONTROL_MAX = 1e6
 
