@@ -103,6 +103,8 @@ def test_good_setup_is_go(bundles):
     ("rover not set up", {"mock1_extra": ["--param", "RO_YAW_RATE_LIM=0"]},
      r"drive setup: attitude control: RO_YAW_RATE_LIM is not set"),
     ("dead neighbour", {"agent2": False}, r"neighbour 2: not heard"),
+    ("no first fix", {"agent2": False, "mock1_extra": ["--gnss-ttff", "60"]},
+     r"autopilot position: system 1 is up but has no position within 10 s \(GNSS fix type 1"),
     ("clock offset", {"agent2_extra": ["--inject-clock-offset", "0.5"]},
      r"clock offset to 2: \+(49\d|50\d)\.\d ms"),  # 0.5 s, measured
     ("scenario hash", {"scenario2": "MODIFIED"}, r"scenario hash of 2"),
