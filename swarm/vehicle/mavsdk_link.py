@@ -91,6 +91,9 @@ class MavsdkLink:
         self._fresh_until = -math.inf
         self._active = False
         self._zeroed = False
+        # offboard.start was acknowledged but no heartbeat has said OFFBOARD since (PX4's come
+        # at 1 Hz): the mode seen until then is the one before it, not a fallback
+        self._unconfirmed = False
         # MAVSDK's repeats stop only when the whole process stands still: the watchdog's last
         # round (every 20 ms) dates that; then swarm.vehicle.lapse decides when to resume
         self._lapse = Lapse()
@@ -219,7 +222,7 @@ class MavsdkLink:
             gap = time.monotonic() - self._fresh_until + self.watchdog_s
             with self._lock:
                 mode = self._mode
-            ours = mode == "OFFBOARD"
+            ours = mode == "OFFBOARD" or self._unconfirmed
             if not self._zeroed and (ours and gap < self.flavour.setpoint_timeout_s
                                      or mode not in ("OFFBOARD", "HOLD")):
                 self._zeroed = True
@@ -277,6 +280,7 @@ class MavsdkLink:
         async for m in self.telemetry.subscribe_flight_mode():
             with self._lock:
                 self._mode = str(getattr(m, "name", m)).split(".")[-1]
+                self._unconfirmed = self._unconfirmed and self._mode != "OFFBOARD"
                 self._mode_t = time.monotonic()  # MAVSDK yields it on every heartbeat
 
     def connect(self, timeout_s: float = 10.0,
@@ -357,6 +361,8 @@ class MavsdkLink:
         self._fresh_until = time.monotonic() + 2 * timeout_s
         self._run(self._velocity(0.0, 0.0), timeout_s)
         self._run(self.offboard.start(), timeout_s)
+        with self._lock:
+            self._unconfirmed = self._mode != "OFFBOARD"
         self._lapse.clear()
         self._active = True
 
