@@ -80,6 +80,13 @@ def e7_to_deg(e7: int) -> float:
     return e7 / 1e7
 
 
+def no_position(lat: float, lon: float) -> bool:
+    """Latitude and longitude both 0 (degE7 or degrees): no position yet, never a site. ArduPilot
+    sends the zero Location it caches before its first fix (GCS.h global_position_current_loc;
+    Location::is_zero); FOLLOW_TARGET and GLOBAL_POSITION_INT senders use it for "unknown"."""
+    return lat == 0 and lon == 0
+
+
 _PARAM_CODE = {1: "B", 2: "b", 3: "H", 4: "h", 5: "I", 6: "i"}  # MAV_PARAM_TYPE -> struct
 
 

@@ -297,10 +297,8 @@ class MavlinkLink:
             elif t == "GLOBAL_POSITION_INT" and not (abs(msg.lat) <= 900_000_000
                                                       and abs(msg.lon) <= 1_800_000_000):
                 self.implausible += 1  # a corrupted frame that passed the CRC: ignored
-            elif t == "GLOBAL_POSITION_INT" and msg.lat == 0 and msg.lon == 0:
-                # ArduPilot before its first position sends the zero Location it caches
-                # (GCS.h global_position_current_loc); 0, 0 is never a site (Location::is_zero)
-                self.no_position += 1
+            elif t == "GLOBAL_POSITION_INT" and frames.no_position(msg.lat, msg.lon):
+                self.no_position += 1  # an autopilot without its first fix
             elif t == "ATTITUDE" and not math.isfinite(msg.yaw):
                 self.implausible += 1
             elif t == "GLOBAL_POSITION_INT":

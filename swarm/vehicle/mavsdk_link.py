@@ -172,8 +172,8 @@ class MavsdkLink:
         """The site frame from the global position (GLOBAL_POSITION_INT): MAVSDK's
         position_velocity_ned is about the autopilot's own EKF origin, not the site's."""
         async for p in self.telemetry.subscribe_position():
-            if p.latitude_deg == 0.0 and p.longitude_deg == 0.0:
-                continue  # an autopilot without a position yet (ArduPilot sends zeros)
+            if frames.no_position(p.latitude_deg, p.longitude_deg):
+                continue
             x, y, _ = frames.geodetic_to_enu(p.latitude_deg, p.longitude_deg,
                                              p.absolute_altitude_m, self.datum)
             with self._lock:

@@ -128,8 +128,8 @@ class MavlinkTarget(FixQueue):
 
     def _fix(self, lat_e7: int, lon_e7: int, alt_m: float, rx_m: float,
              boot_ms: float) -> None:
-        if lat_e7 == 0 and lon_e7 == 0:
-            return  # no position yet (both messages' "unknown")
+        if frames.no_position(lat_e7, lon_e7):
+            return
         if not (abs(lat_e7) <= 900_000_000 and abs(lon_e7) <= 1_800_000_000
                 and math.isfinite(alt_m)):
             with self._lock:

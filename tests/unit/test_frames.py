@@ -144,3 +144,8 @@ def test_rover_velocity_leads_the_heading_by_w_over_k_and_turns_on_the_spot():
     assert math.atan2(n, e) == pytest.approx(0.04 + 0.1)  # ENU bearing from east
     n, e = frames.rover_velocity_ned(2.0, 0.0, 0.0, 5.0, -1.0, 3.0)
     assert math.atan2(n, e) == pytest.approx(-frames.HEADING_LEAD_MAX_S)
+
+
+def test_latitude_and_longitude_zero_is_no_position_in_either_unit():
+    assert frames.no_position(0, 0) and frames.no_position(0.0, 0.0)
+    assert not frames.no_position(0, 1) and not frames.no_position(473977420, 0)
