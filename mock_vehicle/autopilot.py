@@ -59,7 +59,7 @@ class Autopilot:
     bearing_cmd: float | None = None  # PX4 rover: steer along this ENU heading (rad)
     bearing_slewed: float | None = None  # ... the yaw setpoint its controller acts on (rad)
     events: list[str] = field(default_factory=list)  # STATUSTEXTs to send
-    changed: bool = False  # mode or arming changed: send an extra heartbeat
+    mode_changed: bool = False  # the mode changed (ArduPilot announces it with a heartbeat)
     failsafe_active: bool = False
     # PX4: the setpoint-loss hold is a mode *fallback* (failsafe/failsafe.cpp checkModeFallback,
     # cleared when its condition clears: framework.h ClearCondition::WhenConditionClears); the
@@ -121,7 +121,7 @@ class Autopilot:
         self.offboard_fallback = False  # any mode change is the user's new intended mode
         if mode != self.mode:
             self.mode = mode
-            self.changed = True
+            self.mode_changed = True
             self.guided_target = False
         self.failsafe_active = False
         self.takeoff_alt_m = None if mode != self.flavour.takeoff_mode else self.takeoff_alt_m
@@ -150,7 +150,6 @@ class Autopilot:
                 return MAV_RESULT_TEMPORARILY_REJECTED
             return MAV_RESULT_FAILED
         self.armed = arm
-        self.changed = True
         self.offboard_fallback = False  # framework.cpp: arming or disarming clears the actions
         self._say("Armed" if arm else "Disarmed")
         if arm:
@@ -178,7 +177,7 @@ class Autopilot:
         if guided and not self.flavour.needs_prestream and self.armed and not self.position_ok:
             # ArduPilot checks a mode's position needs only when armed (Rover/mode.cpp
             # Mode::enter, Rover.cpp set_mode; ArduCopter mode.cpp mode_change_failed)
-            self._say("Mode change failed: requires position" if self.copter
+            self._say(f"Mode change to {mode} failed: requires position" if self.copter
                       else "Flight mode change failed")
             return MAV_RESULT_FAILED
         self._set_mode(mode)
@@ -373,7 +372,6 @@ class Autopilot:
             why = "landing" if landing else "auto disarm"
         if now - self.ground_since >= delay:
             self.armed = False
-            self.changed = True
             self.flew = self.rtl_cruise = False
             self._say(f"Disarmed by {why}")
 
@@ -447,7 +445,6 @@ class Autopilot:
             self._say(f"Geofence breached: {why}" + (f", {mode}" if mode else ""))
             if mode == "DISARM":
                 self.armed = False
-                self.changed = True
             elif mode:
                 self._set_mode(mode)
         self.fence_breach = why

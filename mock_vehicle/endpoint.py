@@ -41,6 +41,7 @@ MAV_CMD_GET_HOME_POSITION = 410
 MAV_CMD_MISSION_START = 300
 MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT = 1, 30, 32, 33
 MSG_EXTENDED_SYS_STATE = 245
+MSG_HEARTBEAT = 0
 MSG_GPS_GLOBAL_ORIGIN = 49
 MSG_GPS_RAW_INT = 24
 STREAMED = (MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT,
@@ -170,6 +171,7 @@ class MockVehicle:
         self.running = True
         self.takeover_requested = False
         self.deaf = False  # fault injection: a one-way link, nothing received is handled
+        self.heartbeat_asked: list = []  # ports whose REQUEST_MESSAGE(HEARTBEAT) is queued
         self.counters = {"commands": 0, "setpoints": 0, "ignored_other_target": 0,
                          "ignored_setpoints": 0, "deaf_dropped": 0}
 
@@ -223,10 +225,13 @@ class MockVehicle:
 
     # ------------------------------------------------------------------ sending
     def heartbeat(self) -> None:
+        self._all(self._heartbeat_to)
+
+    def _heartbeat_to(self, mav) -> None:
         ap = self.ap
-        self._all(lambda m: m.heartbeat_send(
-            self.opt.vehicle_type, ap.flavour.autopilot_id, ap.flavour.base_mode(ap.armed, ap.mode),
-            ap.custom_mode, 4 if ap.armed else 3))
+        mav.heartbeat_send(self.opt.vehicle_type, ap.flavour.autopilot_id,
+                           ap.flavour.base_mode(ap.armed, ap.mode), ap.custom_mode,
+                           4 if ap.armed else 3)
 
     def _reported_position(self) -> tuple[float, float, float, float, float, float]:
         """The position estimate of this instant (true position + the receiver's error) as
@@ -567,6 +572,15 @@ class MockVehicle:
                 # queues the message, ACCEPTED, and its sender returns without an origin
                 return (MAV_RESULT_DENIED if self.opt.flavour.name == "px4"
                         else MAV_RESULT_ACCEPTED)
+            if what == MSG_HEARTBEAT:
+                # on the asking port only; PX4's stream sends it at once, before the ACK
+                # (mavlink_receiver.cpp handle_request_message_command); ArduPilot queues it
+                # (GCS_Common.cpp handle_command_request_message): it follows the ACK
+                if self.opt.flavour.name == "px4":
+                    self._heartbeat_to(conn.mav)
+                else:
+                    self.heartbeat_asked.append(conn)
+                return MAV_RESULT_ACCEPTED
             if what == MSG_GPS_GLOBAL_ORIGIN:
                 self._message(MSG_GPS_GLOBAL_ORIGIN, self.boot_ms())(conn.mav)
                 return MAV_RESULT_ACCEPTED
@@ -676,6 +690,12 @@ class MockVehicle:
                             self.handle(c, msg)
                         except Exception:  # a bad message must never kill the vehicle
                             log.exception("error handling %s", msg.get_type())
+                for c in self.heartbeat_asked:
+                    try:
+                        self._heartbeat_to(c.mav)
+                    except OSError as exc:
+                        log.debug("send failed: %s", exc)
+                self.heartbeat_asked.clear()
                 now_m = time.monotonic()
                 if self.takeover_requested:
                     self.takeover_requested = False
@@ -689,9 +709,14 @@ class MockVehicle:
                 for text in self.ap.events:
                     self._statustext(text)
                 self.ap.events.clear()
-                if self.ap.changed:
-                    self.ap.changed = False
-                    self.heartbeat()
+                if self.ap.mode_changed:
+                    self.ap.mode_changed = False
+                    # ArduPilot sends a heartbeat from set_mode (Rover/system.cpp,
+                    # ArduCopter/mode.cpp); PX4's is a constant 1 Hz stream, never sent early
+                    # (streams/HEARTBEAT.hpp const_rate, mavlink_main.cpp), so its mode (and,
+                    # on both, the arming) is seen up to 1 s late
+                    if self.opt.flavour.name == "ardupilot":
+                        self.heartbeat()
                 if self.opt.target_motion is not None:
                     self.state = self._target_state()
                 else:

@@ -192,6 +192,18 @@ def _gnss_faults(raw: list[list[str]]) -> list[tuple[int, str]]:
     return out
 
 
+def _cold_starts(raw: list[list[str]]) -> list[tuple[int, float]]:
+    out = []
+    for i, ttff in raw:
+        if not i.isdigit():
+            raise ConfigError("--cold-start", f"expected a vehicle number, got {i!r}")
+        try:
+            out.append((int(i), num.nonneg(ttff)))
+        except argparse.ArgumentTypeError as exc:
+            raise ConfigError("--cold-start", f"seconds to the first fix: {exc}") from None
+    return out
+
+
 def _cmd_sitl(args: argparse.Namespace) -> int:
     from swarm.field import sitl
 
@@ -210,6 +222,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
                                   mock_params=args.mock_param, deafen=_fault(args.deafen),
                                   target=args.target, target_config=args.target_config,
                                   gnss=args.gnss, gnss_faults=_gnss_faults(args.gnss_fault),
+                                  cold_starts=_cold_starts(args.cold_start),
                                   progress=lambda line: print(f"sitl: {line}", file=sys.stderr,
                                                               flush=True),
                                   netns=args.netns, allow_late=args.allow_late))
@@ -623,6 +636,11 @@ def build_parser() -> argparse.ArgumentParser:
                     metavar=("I", "FAULT"),
                     help="vehicle I's receiver fault, KIND[:VALUES]@AT+FOR in seconds after "
                          "it armed: glitch:DX,DY | degrade:H_ACC | loss (repeatable)")
+    si.add_argument("--cold-start", nargs=2, action="append", default=[],
+                    metavar=("I", "S"),
+                    help="vehicle I's autopilot has no GNSS fix for its first S seconds (a cold "
+                         "start: its agent waits for the fix, the swarm starts once it is up; "
+                         "repeatable)")
     si.add_argument("--kill-agent", type=int, help="fault injection: SIGKILL this agent ...")
     si.add_argument("--kill-at", type=num.nonneg, default=10.0, help="... this many seconds in")
     si.add_argument("--takeover", type=int, help="fault injection: the pilot of vehicle I "

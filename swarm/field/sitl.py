@@ -52,6 +52,7 @@ LOG_RATE_HZ = 50.0
 # step (200 Hz) this process spent ~9 % of a core decoding them at 8 vehicles
 TRUTH_RATE_HZ = 20.0
 END_TIMEOUT_S = 90.0  # land / stop: every vehicle disarmed on the ground within this
+UP_TIMEOUT_S = 60.0  # every agent and the target up within this (plus a cold start's first fix)
 START_REPEAT_S = 5.0  # a fault plan's operator start, put again for as long as `swarm command`
 
 
@@ -136,6 +137,7 @@ class SitlOptions:
     target_config: str | None = None  # the target mock drives this scenario's motion instead
     gnss: str | None = None  # the mocks' receiver preset (default: the scenario's)
     gnss_faults: list[tuple[int, str]] = field(default_factory=list)  # (vehicle, fault)
+    cold_starts: list[tuple[int, float]] = field(default_factory=list)  # (vehicle, TTFF s)
     progress: Callable[[str], None] | None = None  # a line every PROGRESS_S while it runs
     faults: list[Fault] = field(default_factory=list)  # a chaos plan's schedule (swarm chaos)
     netns: bool = False  # each vehicle in a network namespace of its own (root; swarm.field.netns)
@@ -274,6 +276,8 @@ def _local_specs(opt: SitlOptions, n: int, out: Path, sc: Scenario,
                             else []),
                           *(["--gnss", opt.gnss] if opt.gnss else []),
                           *[x for v, f in opt.gnss_faults if v == i for x in ("--gnss-fault", f)],
+                          *[x for v, t in opt.cold_starts if v == i
+                            for x in ("--gnss-ttff", f"{t:g}")],
                           *faults.mock_args(opt.schedule(), i),
                           *tuned_params(aps[i - 1], sc),
                           *[x for p in opt.mock_params for x in ("--param", p)]])
@@ -565,10 +569,11 @@ class _Tracker:
 
 
 def _wait_up(rec: _Recorder, procs: list[Proc], n: int, stop: threading.Event,
-             out: Path) -> bool:
-    """Until every agent's and the target's liveliness token is seen (60 s at most); False
-    if the run was interrupted (SIGINT, SIGTERM) before."""
-    deadline = time.monotonic() + 60.0
+             out: Path, first_fix_s: float = 0.0) -> bool:
+    """Until every agent's and the target's liveliness token is seen (60 s at most, plus the
+    longest first fix of a cold start: an agent comes up at its vehicle's first fix); False if
+    the run was interrupted (SIGINT, SIGTERM) before."""
+    deadline = time.monotonic() + UP_TIMEOUT_S + first_fix_s
     want = {str(i) for i in range(1, n + 1)} | {"target"}
     while not want <= set(rec.first_seen):
         rec.drain()
@@ -614,6 +619,7 @@ def _check_options(opt: SitlOptions, n: int) -> None:
     nothing; ``--mock-param FOO`` killed every mock at start)."""
     named = [("--vehicle", i) for i in opt.external] + \
         [("--gnss-fault", i) for i, _ in opt.gnss_faults] + \
+        [("--cold-start", i) for i, _ in opt.cold_starts] + \
         ([("--battery-drain", opt.battery_drain[0])] if opt.battery_drain else [])
     for what, i in named:
         if not 1 <= i <= n:
@@ -679,7 +685,8 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                                   tracker.port if tracker else 0)
             say = opt.progress or (lambda line: None)
             say(f"starting {n} agents, {n} mock vehicles and the target; logs in {out / 'logs'}")
-            if not _wait_up(rec, procs, n, stop_requested, out):
+            if not _wait_up(rec, procs, n, stop_requested, out,
+                            max((t for _, t in opt.cold_starts), default=0.0)):
                 say("interrupted before the swarm came up: stopping every process")
                 _stop_all(procs)
                 return _interrupted_summary(out, procs)

@@ -46,6 +46,12 @@ REPEAT_AFTER = 1.5  # stream periods without a setpoint sent before the stream r
 # setpoints at 20 Hz, room for lost ones. It was 1 s: a vehicle re-engaged 13 m from a target
 # driving away stood that long and the edge broke 15 m (chaos run, 1_0 at 15.0005 m)
 PRESTREAM_S = 0.3
+# PX4 sends HEARTBEAT at a constant 1 Hz, never early (streams/HEARTBEAT.hpp): a mode or arming
+# change it acknowledged shows in a heartbeat up to 1 s later. Asked for (REQUEST_MESSAGE, both
+# autopilots answer it), the heartbeat comes at once; asked again this often while it still
+# shows the old state (the ACK may come before the autopilot published the new one)
+HEARTBEAT_ASK_S = 0.2
+MAV_CMD_REQUEST_MESSAGE = 512
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                     4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 
@@ -256,6 +262,7 @@ class MavlinkLink:
         self.watchdog_trips = 0
         # the stream lapsed past the autopilot's setpoint timeout (swarm.vehicle.lapse)
         self._lapse = Lapse()
+        self._asked_t = -math.inf  # the newest REQUEST_MESSAGE(HEARTBEAT), monotonic
         self._stream_t = -math.inf  # the newest setpoint sent (or the stream's start), monotonic
         self._repeated = False  # the newest was the stream's repeat, not a step's
         self._ended_by_watchdog = False
@@ -612,10 +619,27 @@ class MavlinkLink:
                         f"{retries + 1} tries (state unknown: the vehicle may have acted)")
 
     def _expect(self, ok, what: str, timeout_s: float) -> None:
-        with self._cv:
-            if not self._cv.wait_for(ok, timeout=timeout_s):
+        """Wait until a heartbeat shows ``ok()``, asking for heartbeats meanwhile."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._cv:
+                if ok():
+                    return
+            left = deadline - time.monotonic()
+            if left <= 0:
                 raise LinkError(f"system {self.sysid}: {what} not confirmed by heartbeat "
                                 f"within {timeout_s:g} s")
+            self._ask_heartbeat()
+            with self._cv:
+                self._cv.wait_for(ok, timeout=min(left, HEARTBEAT_ASK_S))
+
+    def _ask_heartbeat(self) -> None:
+        """REQUEST_MESSAGE(HEARTBEAT), not waited for: its ACK finds no waiter, the heartbeat
+        is what counts."""
+        self._asked_t = time.monotonic()
+        self.hub.send(self.sysid, lambda m: m.command_long_send(
+            self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, MAV_CMD_REQUEST_MESSAGE, 0,
+            0, 0, 0, 0, 0, 0, 0))
 
     def _accepted(self, result: int, what: str) -> None:
         if result != 0:
@@ -684,6 +708,8 @@ class MavlinkLink:
         v = self._lapse.check(now, now - self._stream_t if engaged else 0.0,
                               self._setpoint_timeout(), read_t,
                               mode is not None and f.mode_name(mode) == f.guided_mode)
+        if v in (Verdict.LAPSED, Verdict.WAIT) and now - self._asked_t >= HEARTBEAT_ASK_S:
+            self._ask_heartbeat()  # the mode now, not at the next 1 Hz heartbeat
         if v is Verdict.LAPSED:
             log.warning("vehicle %d: no setpoint sent for %.2f s, past the autopilot's setpoint "
                         "timeout: the stream resumes only when a heartbeat read from now on "
@@ -784,7 +810,7 @@ class MavlinkLink:
         with self._cv:
             self._origin = None
         try:
-            self.command(512, 49.0)
+            self.command(MAV_CMD_REQUEST_MESSAGE, 49.0)
         except LinkError:
             return None
         with self._cv:
@@ -928,10 +954,10 @@ def provision_signing(url: str, sysid: int, key: bytes, baud: int = 57600,
         conn.setup_signing(key, sign_outgoing=True, initial_timestamp=stamp + 1000)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            conn.mav.command_long_send(sysid, fl.MAV_COMP_ID_AUTOPILOT1, 512, 0, 148, 0, 0, 0,
-                                       0, 0, 0)
+            conn.mav.command_long_send(sysid, fl.MAV_COMP_ID_AUTOPILOT1,
+                                       MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
             ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0)
-            if ack is not None and ack.command == 512 and ack.result == 0:
+            if ack is not None and ack.command == MAV_CMD_REQUEST_MESSAGE and ack.result == 0:
                 return "ardupilot"
         raise LinkError(f"system {sysid} did not answer a signed request after SETUP_SIGNING")
     finally:

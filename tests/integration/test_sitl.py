@@ -278,8 +278,8 @@ def test_killed_agent_neighbours_hold(tmp_path):
 
 def test_rc_takeover_hands_the_vehicle_over_at_once(tmp_path):
     """The pilot of vehicle 2 switches to POSCTL at 8 s: from the first step its agent sees the
-    mode, it stops streaming, says who took over, never re-enters OFFBOARD; the others keep
-    every hard limit and nothing collides."""
+    mode (in PX4's next heartbeat), it stops streaming, says who took over, never re-enters
+    OFFBOARD; the others keep every hard limit and nothing collides."""
     from swarm.field import recording
 
     out = tmp_path / "run"
@@ -303,7 +303,9 @@ def test_rc_takeover_hands_the_vehicle_over_at_once(tmp_path):
     after = [st for st in steps if st.now > ran[-1].now]
     assert ran and after and after[0].own.mode == "POSCTL" and after[0].own.mode_class == "pilot"
     assert not any(st.stream for st in after)  # hands off from the first step that saw it
-    assert after[0].now - taken < 0.3  # heartbeat at once + one 50 ms period, on 2 busy cores
+    # PX4 shows the pilot's mode only in its next 1 Hz heartbeat (none is sent at a mode change,
+    # streams/HEARTBEAT.hpp): up to 1 s, then one 50 ms period, on 2 busy cores
+    assert after[0].now - taken < 1.3
     assert not any(st.own.guided for st in after)  # never fought back
     reasons = [json.loads(ln)["msg"].get("reason", "") for ln in
                (out / "recording.jsonl").read_text().splitlines()
@@ -525,13 +527,16 @@ def test_a_one_way_link_lets_the_vehicle_failsafe_and_its_agent_hand_off(tmp_pat
 def test_an_external_vehicle_joins_a_sitl_run(tmp_path):
     """`--vehicle 5=URL`: agent 5 flies a vehicle sitl did not start (here an ArduPilot rover
     emulator started by the test, standing in for an autopilot's own SITL); the summary takes
-    vehicle 5 from its agent's published states and says so."""
+    vehicle 5 from its agent's published states and says so. Vehicle 5 cold-starts (no GNSS
+    fix for 6 s, ArduPilot's zero positions meanwhile: taken, they put it 4,717 km away and
+    broke every limit of its edges): its link waits for the fix, the swarm starts once it is
+    up."""
     from tests.integration.procs import free_udp_port, mock_vehicle
 
     port, port4 = free_udp_port(), free_udp_port()
     out = tmp_path / "run"
     with mock_vehicle(5, "ardupilot", [f"udpout:127.0.0.1:{port}"], None, None,
-                      extra=["--config", str(FIELD), "--agent", "5"]), \
+                      extra=["--config", str(FIELD), "--agent", "5", "--gnss-ttff", "6"]), \
             mock_vehicle(4, "px4", [f"udpout:127.0.0.1:{port4}"], None, None,
                          extra=["--config", str(FIELD), "--agent", "4"]):
         s = sitl(out, FIELD, 20, "--vehicle", f"5=udpin:127.0.0.1:{port}",

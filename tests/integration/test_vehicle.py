@@ -391,6 +391,25 @@ def test_px4_refuses_offboard_without_stream():
             link.close()
 
 
+def test_the_link_asks_for_the_heartbeat_that_confirms_a_change():
+    """PX4 shows an acknowledged mode or arming change only in its next 1 Hz heartbeat; the link
+    asks for one (REQUEST_MESSAGE) instead of waiting up to 1 s for it."""
+    port = free_udp_port()
+    with mock_vehicle(6, "px4", [f"udpout:127.0.0.1:{port}"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=6, watchdog_s=HELD)
+        try:
+            link.connect(10.0)
+            for change in (lambda: link.set_mode("MANUAL", timeout_s=0.7),
+                           lambda: link.arm(timeout_s=0.7)):
+                with link._cv:  # right after a periodic heartbeat: the next is 1 s away
+                    t0 = link._hb_t
+                    assert link._cv.wait_for(lambda t0=t0: link._hb_t > t0, timeout=3.0)
+                change()
+            assert link.state().mode == "MANUAL" and link._armed
+        finally:
+            link.close()
+
+
 def test_several_mocks_one_port_no_cross_talk(truth):
     port = free_udp_port()
     hub = MavlinkHub(f"udpin:127.0.0.1:{port}")
@@ -705,6 +724,66 @@ def test_streams_on_a_companion_port_follow_each_autopilot(autopilot):
             conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
             conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.2)  # in flight
             assert _count(conn, "LOCAL_POSITION_NED", 1.0) == 0
+        finally:
+            conn.close()
+
+
+def _next(conn, types: list[str], timeout_s: float = 3.0):
+    """The next message of one of ``types`` from the autopilot (component 1), or None."""
+    t_end = time.monotonic() + timeout_s
+    while (left := t_end - time.monotonic()) > 0:
+        m = conn.recv_match(type=types, blocking=True, timeout=left)
+        if m is not None and m.get_srcComponent() == 1:
+            return m
+    return None
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_heartbeats_show_a_change_each_autopilots_way(autopilot):
+    """PX4 sends HEARTBEAT at 1 Hz only: an acknowledged mode change shows in the next periodic
+    one. ArduPilot sends one more from set_mode at once; neither sends one for arming. Both
+    answer REQUEST_MESSAGE(HEARTBEAT) on the asking port: PX4 before its ACK, ArduPilot
+    after."""
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    from swarm.vehicle import flavours as fl
+
+    kind = fl.flavour(f"{autopilot}-rover")
+    port = free_udp_port()
+    with mock_vehicle(24, autopilot, [f"udpout:127.0.0.1:{port}"]):
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=24,
+                                          source_component=191)
+        try:
+            assert _next(conn, ["HEARTBEAT"], 10.0) is not None
+            _next(conn, ["HEARTBEAT"])  # a periodic one: the next is 1 s away
+            conn.mav.command_long_send(24, 1, 512, 0, 0, 0, 0, 0, 0, 0, 0)
+            order = []
+            while (m := _next(conn, ["HEARTBEAT", "COMMAND_ACK"], 0.5)) is not None:
+                order.append(m.get_type())
+            assert order == (["HEARTBEAT", "COMMAND_ACK"] if autopilot == "px4"
+                             else ["COMMAND_ACK", "HEARTBEAT"])
+            for what in ("mode", "arm"):
+                # the next heartbeat is a periodic one (the extra ones were read): the one
+                # after it comes 1 s later unless the change is announced at once
+                assert _next(conn, ["HEARTBEAT"]) is not None
+                t_hb = time.monotonic()
+                if what == "mode":
+                    p1, p2, p3 = kind.set_mode_params("MANUAL", False)
+                    conn.mav.command_long_send(24, 1, 176, 0, p1, p2, p3, 0, 0, 0, 0)
+                else:
+                    conn.mav.command_long_send(24, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+                ack = _next(conn, ["COMMAND_ACK"])
+                assert ack is not None and ack.result == 0
+                hb = _next(conn, ["HEARTBEAT"])
+                early = time.monotonic() - t_hb < 0.7
+                if what == "mode":
+                    assert hb.custom_mode == kind.modes["MANUAL"]
+                else:
+                    assert hb.base_mode & fl.MODE_FLAG_SAFETY_ARMED
+                assert early == (what == "mode" and autopilot == "ardupilot")
         finally:
             conn.close()
 

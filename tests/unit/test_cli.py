@@ -150,6 +150,9 @@ def test_an_agent_number_outside_the_scenario_is_refused_before_anything_opens(c
     (["--vehicle", "9=udpin:127.0.0.1:14550"], "--vehicle: vehicle 9 is not one of the "
                                                 "scenario's 1..5"),
     (["--gnss-fault", "9", "loss@1+1"], "--gnss-fault: vehicle 9 is not one"),
+    (["--cold-start", "9", "30"], "--cold-start: vehicle 9 is not one"),
+    (["--cold-start", "2", "-1"], "--cold-start: seconds to the first fix: must not be negative"),
+    (["--cold-start", "x", "30"], "--cold-start: expected a vehicle number"),
     (["--battery-drain", "9", "5"], "--battery-drain: vehicle 9 is not one"),
     (["--battery-drain", "1.5", "5"], "--battery-drain: expected a vehicle number"),
     (["--mock-param", "COM_LOW_BAT_ACT"], "--mock-param: expected NAME=NUMBER"),
