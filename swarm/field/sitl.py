@@ -52,6 +52,8 @@ LOG_RATE_HZ = 50.0
 # step (200 Hz) this process spent ~9 % of a core decoding them at 8 vehicles
 TRUTH_RATE_HZ = 20.0
 END_TIMEOUT_S = 90.0  # land / stop: every vehicle disarmed on the ground within this
+# the faults that act on a vehicle's mock (sitl signals it, or the mock times them itself)
+MOCK_FAULTS = ("one_way", "takeover", "gnss_glitch", "low_battery")
 UP_TIMEOUT_S = 60.0  # every agent and the target up within this (plus a cold start's first fix)
 START_REPEAT_S = 5.0  # a fault plan's operator start, put again for as long as `swarm command`
 
@@ -624,6 +626,13 @@ def _check_options(opt: SitlOptions, n: int) -> None:
     for what, i in named:
         if not 1 <= i <= n:
             raise ConfigError(what, f"vehicle {i} is not one of the scenario's 1..{n}")
+    # these act on a mock (its arguments or a signal to it): an external vehicle has none
+    on_mock = [(what, i) for what, i in named if what != "--vehicle"] + \
+        [(f"fault {f.kind}", f.vehicle) for f in opt.schedule() if f.kind in MOCK_FAULTS]
+    for what, i in on_mock:
+        if i in opt.external:
+            raise ConfigError(what, f"vehicle {i} is external (--vehicle {i}=URL): there is no "
+                                    "mock to act on")
     for p in opt.mock_params:
         name, sep, value = p.partition("=")
         try:
