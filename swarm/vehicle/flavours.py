@@ -54,6 +54,12 @@ ROVER_TYPES = (MAV_TYPE_GROUND_ROVER, MAV_TYPE_SURFACE_BOAT)
 # multirotors and helicopters: ArduPilot's Copter firmware, PX4's multicopter
 COPTER_TYPES = (MAV_TYPE_QUADROTOR, 3, 4, 13, 14, 15)  # coaxial, heli, hexa, octo, tri
 MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH = 22, 21, 20
+MAV_CMD_REQUEST_MESSAGE = 512
+# PX4 sends HEARTBEAT at a constant 1 Hz, never early (streams/HEARTBEAT.hpp): a mode or arming
+# change it acknowledged shows in a heartbeat up to 1 s later. Asked for (REQUEST_MESSAGE, both
+# autopilots answer it), the heartbeat comes at once; the links ask again this often while it
+# still shows the old state (the ACK may come before the autopilot published the new one)
+HEARTBEAT_ASK_S = 0.2
 FORCE_DISARM_MAGIC = 21196  # ARM_DISARM param2: disarm even in the air (never sent by us)
 # EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)
 LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4

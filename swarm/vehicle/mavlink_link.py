@@ -46,12 +46,6 @@ REPEAT_AFTER = 1.5  # stream periods without a setpoint sent before the stream r
 # setpoints at 20 Hz, room for lost ones. It was 1 s: a vehicle re-engaged 13 m from a target
 # driving away stood that long and the edge broke 15 m (chaos run, 1_0 at 15.0005 m)
 PRESTREAM_S = 0.3
-# PX4 sends HEARTBEAT at a constant 1 Hz, never early (streams/HEARTBEAT.hpp): a mode or arming
-# change it acknowledged shows in a heartbeat up to 1 s later. Asked for (REQUEST_MESSAGE, both
-# autopilots answer it), the heartbeat comes at once; asked again this often while it still
-# shows the old state (the ACK may come before the autopilot published the new one)
-HEARTBEAT_ASK_S = 0.2
-MAV_CMD_REQUEST_MESSAGE = 512
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                     4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 
@@ -631,14 +625,14 @@ class MavlinkLink:
                                 f"within {timeout_s:g} s")
             self._ask_heartbeat()
             with self._cv:
-                self._cv.wait_for(ok, timeout=min(left, HEARTBEAT_ASK_S))
+                self._cv.wait_for(ok, timeout=min(left, fl.HEARTBEAT_ASK_S))
 
     def _ask_heartbeat(self) -> None:
         """REQUEST_MESSAGE(HEARTBEAT), not waited for: its ACK finds no waiter, the heartbeat
         is what counts."""
         self._asked_t = time.monotonic()
         self.hub.send(self.sysid, lambda m: m.command_long_send(
-            self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, MAV_CMD_REQUEST_MESSAGE, 0,
+            self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, fl.MAV_CMD_REQUEST_MESSAGE, 0,
             0, 0, 0, 0, 0, 0, 0))
 
     def _accepted(self, result: int, what: str) -> None:
@@ -708,7 +702,7 @@ class MavlinkLink:
         v = self._lapse.check(now, now - self._stream_t if engaged else 0.0,
                               self._setpoint_timeout(), read_t,
                               mode is not None and f.mode_name(mode) == f.guided_mode)
-        if v in (Verdict.LAPSED, Verdict.WAIT) and now - self._asked_t >= HEARTBEAT_ASK_S:
+        if v in (Verdict.LAPSED, Verdict.WAIT) and now - self._asked_t >= fl.HEARTBEAT_ASK_S:
             self._ask_heartbeat()  # the mode now, not at the next 1 Hz heartbeat
         if v is Verdict.LAPSED:
             log.warning("vehicle %d: no setpoint sent for %.2f s, past the autopilot's setpoint "
@@ -810,7 +804,7 @@ class MavlinkLink:
         with self._cv:
             self._origin = None
         try:
-            self.command(MAV_CMD_REQUEST_MESSAGE, 49.0)
+            self.command(fl.MAV_CMD_REQUEST_MESSAGE, 49.0)
         except LinkError:
             return None
         with self._cv:
@@ -955,9 +949,9 @@ def provision_signing(url: str, sysid: int, key: bytes, baud: int = 57600,
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             conn.mav.command_long_send(sysid, fl.MAV_COMP_ID_AUTOPILOT1,
-                                       MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+                                       fl.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
             ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0)
-            if ack is not None and ack.command == MAV_CMD_REQUEST_MESSAGE and ack.result == 0:
+            if ack is not None and ack.command == fl.MAV_CMD_REQUEST_MESSAGE and ack.result == 0:
                 return "ardupilot"
         raise LinkError(f"system {sysid} did not answer a signed request after SETUP_SIGNING")
     finally:

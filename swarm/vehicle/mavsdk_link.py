@@ -9,6 +9,7 @@ thread so that this backend offers the same synchronous interface as ``MavlinkLi
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import math
 import threading
@@ -94,6 +95,8 @@ class MavsdkLink:
         # offboard.start was acknowledged but no heartbeat has said OFFBOARD since (PX4's come
         # at 1 Hz): the mode seen until then is the one before it, not a fallback
         self._unconfirmed = False
+        self._asked_t = -math.inf  # the newest REQUEST_MESSAGE(HEARTBEAT), monotonic
+        self._direct = None  # MAVSDK's MavlinkDirect: the tlog, and asking for heartbeats
         # MAVSDK's repeats stop only when the whole process stands still: the watchdog's last
         # round (every 20 ms) dates that; then swarm.vehicle.lapse decides when to resume
         self._lapse = Lapse()
@@ -161,10 +164,10 @@ class MavsdkLink:
         self._loop.create_task(self._watch_gps_info())
         self._loop.create_task(self._watch_raw_gps())
         self._loop.create_task(self._watch_status_text())
-        if self.tlog is not None:
-            from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 
-            self._direct = MavlinkDirectAsync(system)
+        self._direct = MavlinkDirectAsync(system)
+        if self.tlog is not None:
             self._loop.create_task(self._record())
         self._loop.create_task(self._watchdog())
 
@@ -217,6 +220,8 @@ class MavsdkLink:
         while True:
             await asyncio.sleep(0.02)
             self._tick_t = time.monotonic()
+            if self._unconfirmed:
+                self._ask_heartbeat()  # OFFBOARD shown now, not in the next 1 Hz heartbeat
             if not self._active or time.monotonic() <= self._fresh_until:
                 continue
             gap = time.monotonic() - self._fresh_until + self.watchdog_s
@@ -264,6 +269,28 @@ class MavsdkLink:
         async for r in self.telemetry.subscribe_raw_gps():  # GPS_RAW_INT h_acc, m
             with self._lock:
                 self._h_acc = float(r.horizontal_uncertainty_m) or math.nan
+
+    def _ask_heartbeat(self) -> None:
+        """REQUEST_MESSAGE(HEARTBEAT) through MavlinkDirect, at most every HEARTBEAT_ASK_S and
+        not waited for (MAVSDK drops the ACK of a command it did not send): PX4 sends its
+        heartbeat at 1 Hz only, and MAVSDK's flight mode is the newest heartbeat's."""
+        now = time.monotonic()
+        if self._direct is None or now - self._asked_t < fl.HEARTBEAT_ASK_S:
+            return
+        self._asked_t = now
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        fields = {"target_system": self.sysid, "target_component": fl.MAV_COMP_ID_AUTOPILOT1,
+                  "command": fl.MAV_CMD_REQUEST_MESSAGE, "confirmation": 0, "param1": 0,
+                  **{f"param{k}": 0 for k in range(2, 8)}}
+        msg = MavlinkMessage("COMMAND_LONG", 0, 0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1,
+                             json.dumps(fields))
+        fut = asyncio.run_coroutine_threadsafe(self._direct.send_message(msg), self._loop)
+        fut.add_done_callback(self._asked)
+
+    def _asked(self, fut: Future) -> None:
+        if not fut.cancelled() and fut.exception() is not None:
+            log.debug("vehicle %d: heartbeat request failed: %s", self.sysid, fut.exception())
 
     async def _record(self) -> None:
         async for m in self._direct.subscribe_message(""):  # every message received
@@ -390,6 +417,8 @@ class MavsdkLink:
             mode, mode_t = self._mode, self._mode_t
         v = self._lapse.check(now, now - self._tick_t if self._active else 0.0,
                               self.flavour.setpoint_timeout_s, mode_t, mode == "OFFBOARD")
+        if v in (Verdict.LAPSED, Verdict.WAIT):
+            self._ask_heartbeat()  # the mode now, not at the next 1 Hz heartbeat
         if v is Verdict.LAPSED:
             log.warning("vehicle %d: the link stood still for %.2f s, past the autopilot's "
                         "setpoint timeout: setpoints resume only when a heartbeat read from now "

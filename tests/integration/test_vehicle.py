@@ -410,6 +410,36 @@ def test_the_link_asks_for_the_heartbeat_that_confirms_a_change():
             link.close()
 
 
+def _until(cond, timeout_s: float) -> float:
+    """Poll a link's own cache until cond() (bounded); the time it took, s."""
+    t0 = time.monotonic()
+    while not cond():
+        assert time.monotonic() - t0 < timeout_s
+        time.sleep(0.002)
+    return time.monotonic() - t0
+
+
+def test_the_mavsdk_link_asks_for_the_heartbeat_that_confirms_offboard():
+    """MAVSDK's flight mode is the newest heartbeat's; PX4 sends one a second: the link asks
+    for one (REQUEST_MESSAGE through MavlinkDirect) right after offboard.start (measured: OFFBOARD
+    seen 1.0 s after it without asking, 0.01-0.02 s with)."""
+    from swarm.vehicle.mavsdk_link import MavsdkLink
+
+    port = free_udp_port()
+    with mock_vehicle(5, "px4", [f"udpout:127.0.0.1:{port}"]):
+        link = MavsdkLink(f"udpin://127.0.0.1:{port}", sysid=5)
+        try:
+            link.connect(10.0)
+            link.arm()
+            t_mode = link._mode_t
+            _until(lambda: link._mode_t != t_mode, 3.0)  # a periodic heartbeat just came
+            link.start_guided()
+            assert _until(lambda: not link._unconfirmed, 3.0) < 0.5
+            assert link._mode == "OFFBOARD"
+        finally:
+            link.close()
+
+
 def test_several_mocks_one_port_no_cross_talk(truth):
     port = free_udp_port()
     hub = MavlinkHub(f"udpin:127.0.0.1:{port}")
