@@ -176,7 +176,7 @@ class Autopilot:
             return MAV_RESULT_TEMPORARILY_REJECTED
         if guided and not self.flavour.needs_prestream and self.armed and not self.position_ok:
             # ArduPilot checks a mode's position needs only when armed (Rover/mode.cpp
-            # Mode::enter, Rover.cpp set_mode; ArduCopter mode.cpp mode_change_failed)
+            # Mode::enter, Rover/system.cpp set_mode; ArduCopter mode.cpp mode_change_failed)
             self._say(f"Mode change to {mode} failed: requires position" if self.copter
                       else "Flight mode change failed")
             return MAV_RESULT_FAILED
