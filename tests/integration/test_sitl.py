@@ -528,9 +528,8 @@ def test_an_external_vehicle_joins_a_sitl_run(tmp_path):
     """`--vehicle 5=URL`: agent 5 flies a vehicle sitl did not start (here an ArduPilot rover
     emulator started by the test, standing in for an autopilot's own SITL); the summary takes
     vehicle 5 from its agent's published states and says so. Vehicle 5 cold-starts (no GNSS
-    fix for 6 s, ArduPilot's zero positions meanwhile: taken, they put it 4,717 km away and
-    broke every limit of its edges): its link waits for the fix, the swarm starts once it is
-    up."""
+    fix for 6 s, ArduPilot's zero positions meanwhile, never to be taken for a position): its
+    link waits for the fix, the swarm starts once it is up."""
     from tests.integration.procs import free_udp_port, mock_vehicle
 
     port, port4 = free_udp_port(), free_udp_port()
