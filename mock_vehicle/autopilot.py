@@ -31,6 +31,17 @@ ARDUPILOT_FENCE_ACTIONS = {"copter": {0: None, 1: "RTL", 2: "LAND", 3: "RTL", 4:
                            "rover": {0: None, 1: "RTL", 2: "HOLD", 3: "RTL", 4: "HOLD",
                                      5: "DISARM", 6: "LOITER"}}
 FENCE_POLYGON, FENCE_CIRCLE, FENCE_ALT_MAX = 4, 2, 1  # ArduPilot FENCE_TYPE bits
+# the modes that need a position estimate to arm in, before the first fix: PX4 (multicopter and
+# rover) ModeUtil/mode_requirements.cpp (POSCTL and TAKEOFF local, HOLD = AUTO_LOITER and
+# MISSION global and local; RTL and LAND prevent arming at all: not modelled); ArduPilot
+# Mode::requires_position (Rover)
+# and requires_GPS (Copter), checked by AP_Arming_Rover / AP_Arming_Copter::gps_checks
+ARM_NEEDS_POSITION = {
+    "px4": ("POSCTL", "HOLD", "TAKEOFF", "MISSION"),
+    "ardupilot-rover": ("AUTO", "GUIDED", "LOITER", "FOLLOW", "RTL", "SMART_RTL"),
+    "ardupilot-copter": ("AUTO", "GUIDED", "LOITER", "RTL", "CIRCLE", "DRIFT", "POSHOLD",
+                         "BRAKE", "THROW", "SMART_RTL", "FOLLOW"),
+}
 ARDUPILOT_BATT_ACTIONS = {"copter": {1: "LAND", 2: "RTL", 3: "RTL", 4: "LAND", 7: "LAND"},
                           "rover": {1: "RTL", 2: "HOLD", 3: "RTL", 4: "HOLD"}}
 
@@ -141,6 +152,18 @@ class Autopilot:
                 self._say("Geofence: approaching or outside geofence")
                 return MAV_RESULT_DENIED
             self._say(f"PreArm: vehicle outside fence ({why})")
+            return MAV_RESULT_FAILED
+        if arm and not force and not self.position_ok and self.mode in ARM_NEEDS_POSITION[
+                "px4" if self.flavour.name == "px4" else self.flavour.kind]:
+            # PX4 modeCheck.cpp (the mode's failing requirement is an arming check) and
+            # Commander::arm; ArduPilot AP_Arming::pre_arm_checks -> gps_checks
+            if self.flavour.name == "px4":
+                self._say("Preflight Fail: No valid global position estimate" if self.mode in
+                          ("HOLD", "MISSION") else
+                          "Preflight Fail: No valid local position estimate")
+                self._say("Arming denied: Resolve system health failures first")
+                return MAV_RESULT_TEMPORARILY_REJECTED
+            self._say("PreArm: Need Position Estimate")
             return MAV_RESULT_FAILED
         if not arm and self.copter and not self.landed and not force:
             # PX4 Commander.cpp: "Disarming denied: not landed"; ArduCopter

@@ -172,6 +172,7 @@ class MockVehicle:
         self.takeover_requested = False
         self.deaf = False  # fault injection: a one-way link, nothing received is handled
         self.heartbeat_asked: list = []  # ports whose REQUEST_MESSAGE(HEARTBEAT) is queued
+        self._text_id = 0  # STATUSTEXT.id of the next long text
         self.counters = {"commands": 0, "setpoints": 0, "ignored_other_target": 0,
                          "ignored_setpoints": 0, "deaf_dropped": 0}
 
@@ -220,8 +221,24 @@ class MockVehicle:
                 log.debug("send failed: %s", exc)
 
     def _statustext(self, text: str, severity: int = 4) -> None:
+        """A text in 50-byte chunks sharing an id. PX4 numbers every text, from 0, and sends no
+        empty chunk after a full last one (streams/STATUSTEXT.hpp); ArduPilot numbers only a
+        text longer than a chunk (never 0) and ends a full last chunk with an empty one
+        (GCS_Common.cpp send_textv)."""
         log.info("STATUSTEXT: %s", text)
-        self._all(lambda m: m.statustext_send(severity, text.encode()[:50]))
+        raw = text.encode()
+        chunks = [raw[i:i + 50] for i in range(0, len(raw), 50)] or [b""]
+        if self.opt.flavour.name == "px4":
+            text_id, self._text_id = self._text_id, (self._text_id + 1) & 0xFFFF
+        elif len(chunks) > 1:
+            self._text_id = self._text_id % 0xFFFF + 1
+            text_id = self._text_id
+            if len(chunks[-1]) == 50:
+                chunks.append(b"")
+        else:
+            text_id = 0
+        for seq, chunk in enumerate(chunks):
+            self._all(lambda m, c=chunk, s=seq: m.statustext_send(severity, c, text_id, s))
 
     # ------------------------------------------------------------------ sending
     def heartbeat(self) -> None:

@@ -32,6 +32,7 @@ from swarm.vehicle import flavours as fl  # noqa: E402
 from swarm.vehicle.boot_clock import BootClock  # noqa: E402
 from swarm.vehicle.lapse import Lapse, Verdict  # noqa: E402
 from swarm.vehicle.ports import STATUSTEXT_KEPT, VehicleState  # noqa: E402
+from swarm.vehicle.statustext import Reassembler  # noqa: E402
 
 log = logging.getLogger("swarm.vehicle")
 
@@ -268,6 +269,7 @@ class MavlinkLink:
         self.lost_count = 0
         self.recovered_count = 0
         self.statustexts: deque[str] = deque(maxlen=STATUSTEXT_KEPT)  # the newest ones
+        self._texts = Reassembler()  # a long STATUSTEXT comes in chunks
         self.params: dict[str, float] = {}
         self._mission: queue.Queue = queue.Queue()  # MISSION_* of the fence transfers
         self._origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN
@@ -339,8 +341,10 @@ class MavlinkLink:
                         w.event.set()
             elif t == "STATUSTEXT":
                 text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-                self.statustexts.append(text)
-                log.info("vehicle %d: %s", self.sysid, text)
+                for whole in self._texts.add(text, getattr(msg, "id", 0),
+                                             getattr(msg, "chunk_seq", 0)):
+                    self.statustexts.append(whole)
+                    log.info("vehicle %d: %s", self.sysid, whole)
             elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_COUNT",
                        "MISSION_ITEM_INT") and \
                     getattr(msg, "mission_type", 0) == fence_items.MAV_MISSION_TYPE_FENCE:

@@ -39,16 +39,27 @@ def _wait(pred, timeout_s: float = 5.0) -> bool:
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_a_cold_start_is_waited_for_and_never_taken_for_a_position(autopilot):
     """Before its first fix an autopilot has no EKF origin: PX4 sends no position, ArduPilot
-    the zero Location it caches, which the link took for a vehicle 4,717 km from the site."""
+    the zero Location it caches, which the link took for a vehicle 4,717 km from the site;
+    neither arms in a mode that needs a position, nor enters its guided mode armed."""
     port = free_udp_port()
     with mock_vehicle(7, autopilot, [f"udpout:127.0.0.1:{port}"], None, "3,4,0",
                       extra=["--gnss-ttff", "8"]):
         link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=7)
         try:
             assert _wait(lambda: link.link_ok, 10.0)
+            # no arming in a mode that needs a position: PX4's HOLD (AUTO_LOITER); ArduPilot's
+            # GUIDED (its HOLD needs none)
+            if autopilot == "ardupilot":
+                link.set_mode("GUIDED")  # disarmed: any mode is taken
+            with pytest.raises(LinkError, match="arm refused: (TEMPORARILY_REJECTED|FAILED)"):
+                link.arm()
+            assert _wait(lambda: ("Arming denied: Resolve system health failures first" if
+                                  autopilot == "px4" else "PreArm: Need Position Estimate")
+                         in link.statustexts)
             # and no guided mode: PX4's offboard signal needs a local velocity, ArduPilot
             # checks the mode's position needs once armed
             if autopilot == "ardupilot":
+                link.set_mode("HOLD")
                 link.arm()
             with pytest.raises(LinkError, match="refused: (TEMPORARILY_REJECTED|FAILED)"):
                 link.start_guided(timeout_s=1.0)

@@ -123,7 +123,8 @@ def test_px4_rover_ignores_yaw_rate_and_px4_rejects_offset_frames(truth):
                 0, 24, 1, 9, 1479, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0.0))
             with link._cv:
                 assert link._cv.wait_for(lambda: any(
-                    "coordinate frame 9" in t for t in link.statustexts), 3.0)  # 50 chars
+                    t == "SET_POSITION_TARGET_LOCAL_NED coordinate frame 9 unsupported"
+                    for t in link.statustexts), 3.0)  # 58 characters: two chunks
         finally:
             link.close()
 
