@@ -34,8 +34,8 @@ FENCE_POLYGON, FENCE_CIRCLE, FENCE_ALT_MAX = 4, 2, 1  # ArduPilot FENCE_TYPE bit
 # the modes that need a position estimate to arm in, before the first fix: PX4 (multicopter and
 # rover) ModeUtil/mode_requirements.cpp (POSCTL and TAKEOFF local, HOLD = AUTO_LOITER and
 # MISSION global and local; RTL and LAND prevent arming at all: not modelled); ArduPilot
-# Mode::requires_position (Rover)
-# and requires_GPS (Copter), checked by AP_Arming_Rover / AP_Arming_Copter::gps_checks
+# Mode::requires_position (Rover) and requires_GPS (Copter), checked by AP_Arming_Rover and
+# AP_Arming_Copter gps_checks
 ARM_NEEDS_POSITION = {
     "px4": ("POSCTL", "HOLD", "TAKEOFF", "MISSION"),
     "ardupilot-rover": ("AUTO", "GUIDED", "LOITER", "FOLLOW", "RTL", "SMART_RTL"),
