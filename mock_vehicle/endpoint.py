@@ -213,8 +213,8 @@ class MockVehicle:
     def boot_ms(self) -> int:
         return int(self.now() * 1000) & 0xFFFFFFFF
 
-    def _all(self, fn) -> None:
-        for c in self.conns:
+    def _all(self, fn, conns=None) -> None:
+        for c in self.conns if conns is None else conns:
             try:
                 fn(c.mav)
             except OSError as exc:  # peer not there yet (udpout) or gone
@@ -707,11 +707,7 @@ class MockVehicle:
                             self.handle(c, msg)
                         except Exception:  # a bad message must never kill the vehicle
                             log.exception("error handling %s", msg.get_type())
-                for c in self.heartbeat_asked:
-                    try:
-                        self._heartbeat_to(c.mav)
-                    except OSError as exc:
-                        log.debug("send failed: %s", exc)
+                self._all(self._heartbeat_to, self.heartbeat_asked)
                 self.heartbeat_asked.clear()
                 now_m = time.monotonic()
                 if self.takeover_requested:

@@ -177,31 +177,32 @@ def _cmd_command(args: argparse.Namespace) -> int:
     return EXIT_OK if ok else EXIT_NOGO
 
 
+def _per_vehicle(raw: list[list[str]], option: str, parse, what: str = "") -> list[tuple]:
+    """``OPTION I VALUE`` pairs (repeatable): (vehicle number, parse(VALUE)); a ConfigError
+    naming the option for a bad one."""
+    out = []
+    for i, value in raw:
+        if not i.isdigit():
+            raise ConfigError(option, f"expected a vehicle number, got {i!r}")
+        try:
+            out.append((int(i), parse(value)))
+        except (ValueError, argparse.ArgumentTypeError) as exc:
+            raise ConfigError(option, f"{what}{exc}") from None
+    return out
+
+
 def _gnss_faults(raw: list[list[str]]) -> list[tuple[int, str]]:
     from swarm.gnss import parse_fault
 
-    out = []
-    for i, text in raw:
-        if not i.isdigit():
-            raise ConfigError("--gnss-fault", f"expected a vehicle number, got {i!r}")
-        try:
-            parse_fault(text)
-        except ValueError as exc:
-            raise ConfigError("--gnss-fault", str(exc)) from None
-        out.append((int(i), text))
-    return out
+    def checked(text: str) -> str:
+        parse_fault(text)  # a ValueError naming the fault
+        return text
+
+    return _per_vehicle(raw, "--gnss-fault", checked)
 
 
 def _cold_starts(raw: list[list[str]]) -> list[tuple[int, float]]:
-    out = []
-    for i, ttff in raw:
-        if not i.isdigit():
-            raise ConfigError("--cold-start", f"expected a vehicle number, got {i!r}")
-        try:
-            out.append((int(i), num.nonneg(ttff)))
-        except argparse.ArgumentTypeError as exc:
-            raise ConfigError("--cold-start", f"seconds to the first fix: {exc}") from None
-    return out
+    return _per_vehicle(raw, "--cold-start", num.nonneg, "seconds to the first fix: ")
 
 
 def _cmd_sitl(args: argparse.Namespace) -> int:
