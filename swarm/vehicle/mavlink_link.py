@@ -47,6 +47,10 @@ REPEAT_AFTER = 1.5  # stream periods without a setpoint sent before the stream r
 # setpoints at 20 Hz, room for lost ones. It was 1 s: a vehicle re-engaged 13 m from a target
 # driving away stood that long and the edge broke 15 m (chaos run, 1_0 at 15.0005 m)
 PRESTREAM_S = 0.3
+# the prestream counts setpoints sent, not time slept: a process stalled for the whole 0.3 s
+# (a throttled machine, measured) woke with none sent, its mode request went out first and
+# PX4 refused OFFBOARD ("no setpoint stream"); the agent never engaged
+PRESTREAM_SETPOINTS = 3
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                     4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 
@@ -259,6 +263,7 @@ class MavlinkLink:
         self._lapse = Lapse()
         self._asked_t = -math.inf  # the newest REQUEST_MESSAGE(HEARTBEAT), monotonic
         self._stream_t = -math.inf  # the newest setpoint sent (or the stream's start), monotonic
+        self.sent_setpoints = 0  # every setpoint that went out on the link
         self._repeated = False  # the newest was the stream's repeat, not a step's
         self._ended_by_watchdog = False
         self.refused_setpoints = 0  # not sent: the stream lapsed and the mode was not read again
@@ -524,6 +529,7 @@ class MavlinkLink:
                                                  frame, mask, 0.0, 0.0, 0.0, *vel, 0.0, 0.0,
                                                  0.0, 0.0, yaw_rate)
             self._stream_t = t
+            self.sent_setpoints += 1
 
         self.hub.send(self.sysid, send)
 
@@ -665,7 +671,8 @@ class MavlinkLink:
         self._expect(lambda: self._custom_mode == target, f"mode {mode}", timeout_s)
 
     def start_guided(self, timeout_s: float = 5.0, prestream_s: float = PRESTREAM_S) -> None:
-        """Stream zero setpoints for prestream_s (PX4 needs it), then enter OFFBOARD/GUIDED."""
+        """Stream zero setpoints (PX4 needs them: for prestream_s and at least
+        PRESTREAM_SETPOINTS sent), then enter OFFBOARD/GUIDED."""
         if self.flavour is None:
             raise LinkError(f"system {self.sysid}: not connected")
         self._setpoint = (0.0, 0.0, 0.0)
@@ -675,8 +682,20 @@ class MavlinkLink:
         self._ended_by_watchdog, self._stream_t = False, time.monotonic()
         self._repeated = True  # the stream's own zeros, one per period from now
         if self.flavour.needs_prestream:
-            self._stop.wait(prestream_s)
+            self._prestream(prestream_s, timeout_s)
         self.set_mode(self.flavour.guided_mode, timeout_s)
+
+    def _prestream(self, prestream_s: float, timeout_s: float) -> None:
+        """Wait prestream_s, then on until the stream has sent PRESTREAM_SETPOINTS since the
+        call (within timeout_s, else LinkError)."""
+        n0, t0 = self.sent_setpoints, time.monotonic()
+        self._stop.wait(prestream_s)
+        while self.sent_setpoints - n0 < PRESTREAM_SETPOINTS:
+            if time.monotonic() - t0 > timeout_s:
+                raise LinkError(f"system {self.sysid}: the setpoint stream did not start within "
+                                f"{timeout_s:g} s ({self.sent_setpoints - n0} sent)")
+            if self._stop.wait(0.5 / self.setpoint_rate_hz):
+                raise LinkError(f"system {self.sysid}: link closed")
 
     def send_setpoint(self, v_m_s: float, w_rad_s: float, vz_m_s: float = 0.0) -> None:
         """Hold (v, w, vz: forward m/s, ENU turn rad/s, climb m/s up) and stream it at

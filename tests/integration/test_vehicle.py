@@ -411,6 +411,29 @@ def test_the_link_asks_for_the_heartbeat_that_confirms_a_change():
             link.close()
 
 
+def test_the_prestream_counts_setpoints_not_time():
+    """PX4 takes OFFBOARD only once setpoints arrive; the link's prestream waits for them to
+    have gone out, not only for PRESTREAM_S to pass (found on a throttled machine: a process
+    stalled through the whole prestream sent its mode request before any setpoint, PX4 refused
+    OFFBOARD and the agent never engaged). A stream slower than the prestream (2 Hz: its first
+    setpoint 0.5 s after the start, past PRESTREAM_S) shows the difference."""
+    from swarm.vehicle.mavlink_link import PRESTREAM_S, PRESTREAM_SETPOINTS
+
+    port = free_udp_port()
+    with mock_vehicle(7, "px4", [f"udpout:127.0.0.1:{port}"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=7, watchdog_s=HELD,
+                           setpoint_rate_hz=2.0)
+        try:
+            assert PRESTREAM_S < 1.0 / 2.0  # the first setpoint comes after it
+            link.connect(10.0)
+            link.arm()
+            link.start_guided()
+            assert link.state().mode == "OFFBOARD"
+            assert link.sent_setpoints >= PRESTREAM_SETPOINTS
+        finally:
+            link.close()
+
+
 def _until(cond, timeout_s: float) -> float:
     """Poll a link's own cache until cond() (bounded); the time it took, s."""
     t0 = time.monotonic()
