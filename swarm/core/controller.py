@@ -79,6 +79,14 @@ RESPONSE_S = 0.1  # s: a vehicle reaches a new speed command this much later (fi
 # setpoint until the link's watchdog sends zero (swarm.field.agent uses the same number), so the
 # safety filter proves each command for that long, not for one period (issue 13, overload)
 HOLD_PERIODS = 2
+# ... but the watchdog cannot end a setpoint while the whole process stands still (a throttled
+# or swapping computer stops its transmit thread too): then the command stays on the vehicle
+# until the next step. So while one of the last LATE_WINDOW control periods took more than
+# LATE_PERIODS periods, each command is proven for the longest of them and one period more
+# (at most MAX_HOLD_PERIODS periods): a computer that stalled drives as if it may stall again
+LATE_WINDOW = 40
+LATE_PERIODS = 1.5
+MAX_HOLD_PERIODS = 10
 # m: a limit row whose distance cannot come this close to its bounds at the fastest candidate
 # is safe for every candidate and not evaluated (far beyond the rounding of the arc's quadratic)
 CLEAR_M = 1e-4
@@ -320,8 +328,15 @@ class BatchController:
         # rule 8: (inclusion polygon (V, 2), agent rows, margin m) per fenced group
         self.fences: list[tuple[np.ndarray, np.ndarray, float]] = []
         self.fence_limited = np.zeros(k, dtype=bool)  # the fence cut this step's speed
-        # rule 5's arc points: times (S,) s along the horizon
+        # rule 5's arc points: times (S,) s along the horizon the commands are proven for
+        self.horizon_s = limits.horizon_s
         self._frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * limits.horizon_s
+
+    def prove_for(self, horizon_s: float) -> None:
+        """Prove every command from now on for horizon_s (s; ``proof_horizon``)."""
+        if horizon_s != self.horizon_s:
+            self.horizon_s = float(horizon_s)
+            self._frac = np.arange(1, N_ARC_POINTS + 1) / N_ARC_POINTS * self.horizon_s
 
     def reset(self, agents: np.ndarray) -> None:
         """Forget the funnel memory of the agents in the boolean mask (K,): a fresh start."""
@@ -757,7 +772,7 @@ class BatchController:
         (its fence verdict is the step's).
         """
         K = theta.size
-        dt = self.lim.horizon_s  # the command may be held this long (a late loop), then a stop
+        dt = self.horizon_s  # the command may be held this long (a late loop), then a stop
         C = N_SPEED_CANDIDATES + 1
         grid = _SPEED_FRACTIONS[None, :] * self.vmax[:, None]
         cand = np.concatenate([v_nom[:, None], grid], axis=1)  # (K, C)
@@ -865,7 +880,7 @@ class BatchController:
         now, _ = _height(P[me], P[other], P[tv], sgn)
         lo = now - SAFETY_SHARE * np.maximum(now - ORIENT_FLOOR_M, 0.0)
         # while stopping from the candidate speed: the heading's component toward the line
-        th_end = theta[own] + w[own] * self.lim.horizon_s
+        th_end = theta[own] + w[own] * self.horizon_s
         n_x, n_y = -u[:, -1, 1] / un[:, -1], u[:, -1, 0] / un[:, -1]  # left normal of the line
         toward = -sgn * (np.cos(th_end) * n_x + np.sin(th_end) * n_y)  # > 0: closing on it
         # on the wrong side (or unknown), or crossing back (rule 13): free to come back
@@ -894,7 +909,7 @@ class BatchController:
         the fence line at all (each: or no closer than now)."""
         ok = np.ones(cand.shape, dtype=bool)
         line = np.ones(cand.shape, dtype=bool)
-        th_end = theta + w * self.lim.horizon_s
+        th_end = theta + w * self.horizon_s
         for poly, agents, margin in self.fences:
             p0 = P[self.b.self_idx[agents]]
             V = cand[agents]
@@ -955,21 +970,35 @@ def _stopping_distance(v: np.ndarray, amax: np.ndarray) -> np.ndarray:
     return v * RESPONSE_S + v * v / (2.0 * amax)
 
 
-def follow_room(v: float, amax: float, dt_s: float) -> float:
+def proof_horizon(periods: np.ndarray, dt_s: float) -> float:
+    """How long (s) the safety filter proves a command for, given the newest control periods
+    (s; the last LATE_WINDOW count): HOLD_PERIODS periods while each kept time (at most
+    LATE_PERIODS periods), else the longest and one period more, at most MAX_HOLD_PERIODS."""
+    p = np.asarray(periods, dtype=float)[-LATE_WINDOW:]
+    longest = float(np.max(p[np.isfinite(p)], initial=0.0))
+    if longest <= LATE_PERIODS * dt_s:
+        return HOLD_PERIODS * dt_s
+    return min(longest + dt_s, MAX_HOLD_PERIODS * dt_s)
+
+
+def follow_room(v: float, amax: float, dt_s: float, horizon_s: float | None = None) -> float:
     """m: the room between an inter-agent distance and its hard limit that the safety filter
     (rule 5, or rule 10 for a pair without an edge) needs to let one end drive toward the
     limit at v m/s, e.g. follow the other, or lead it, along the edge: its share of that room
-    must hold the horizon's travel and a stop at amax m/s^2, the other end held where it is."""
-    return (v * HOLD_PERIODS * dt_s + float(_stopping_distance(v, amax))) / SAFETY_SHARE \
-        + SAFETY_FLOOR_M
+    must hold the horizon's travel (HOLD_PERIODS periods of dt_s unless ``horizon_s``, s) and a
+    stop at amax m/s^2, the other end held where it is."""
+    h = HOLD_PERIODS * dt_s if horizon_s is None else horizon_s
+    return (v * h + float(_stopping_distance(v, amax))) / SAFETY_SHARE + SAFETY_FLOOR_M
 
 
-def follow_speed(room: float, amax: float, dt_s: float) -> float:
-    """m/s: the fastest v with ``follow_room(v, amax, dt_s) <= room`` (0 if none)."""
+def follow_speed(room: float, amax: float, dt_s: float,
+                 horizon_s: float | None = None) -> float:
+    """m/s: the fastest v with ``follow_room(v, amax, dt_s, horizon_s) <= room`` (0 if none)."""
     c = (room - SAFETY_FLOOR_M) * SAFETY_SHARE
     if c <= 0.0:
         return 0.0
-    b = HOLD_PERIODS * dt_s + RESPONSE_S  # s: v b + v^2 / (2 amax) = c
+    # v b + v^2 / (2 amax) = c, b in s
+    b = (HOLD_PERIODS * dt_s if horizon_s is None else horizon_s) + RESPONSE_S
     return amax * (math.sqrt(b * b + 2.0 * c / amax) - b)
 
 

@@ -20,6 +20,7 @@ controller for the agents that are RUNNING and need not hold; the setpoint.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -162,6 +163,7 @@ class BatchCore:
                                                             self.dt, np.array(amax),
                                                             np.array(wacc)))
         self.controller.fences = self.fences  # rule 8: every candidate speed stays inside
+        self._step_t: deque[float] = deque(maxlen=ctl.LATE_WINDOW + 1)  # the newest steps' now
         own = np.zeros(b.n_vertices, dtype=bool)
         own[b.self_idx] = True
         self.track_vertex = np.flatnonzero(~own)  # tracks are the non-self vertex rows
@@ -218,6 +220,7 @@ class BatchCore:
         landed = np.ones(K, dtype=bool) if inp.landed is None else np.asarray(inp.landed, bool)
         nxt, request, reset = ph.on_action(self.phase, action, self.copter, ~landed)
         now_k = np.broadcast_to(np.asarray(inp.now, dtype=float), (K,))
+        self._prove_for_lateness(float(np.max(now_k)))
         if np.any(reset):
             self.controller.reset(reset)
             self._start_time(reset, now_k, inp.start_epoch)
@@ -276,6 +279,16 @@ class BatchCore:
             reason=np.where(held, int(stale.reason), out.reason), hold=hold,
             e_theta=np.where(active, out.e_theta, np.nan), track_state=states, P=P,
             own_xy=self.own.xy.copy(), own_fix=own_fix)
+
+    def _prove_for_lateness(self, now: float) -> None:
+        """The safety filter's proof horizon from the newest control periods (the steps' own
+        clock, so a replay proves as the agent did): longer after a late loop."""
+        st = self._step_t
+        if st and not now > st[-1]:  # a clock that went back: no period to judge
+            st.clear()
+        st.append(now)
+        if len(st) > 1:
+            self.controller.prove_for(ctl.proof_horizon(np.diff(st), self.dt))
 
     def _start_time(self, started: np.ndarray, now: np.ndarray,
                     epoch: np.ndarray | None) -> None:

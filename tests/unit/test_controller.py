@@ -429,3 +429,40 @@ def test_a_turn_ramp_caps_the_heading_approach_so_it_can_stop_on_it(paper_model,
     cap = math.sqrt(2.0 * accel * abs(e_c[0]))
     assert w == pytest.approx(math.copysign(min(abs(w_free), cap), w_free), abs=1e-12)
     assert abs(w) <= cap + 1e-12
+
+
+def test_the_proof_horizon_follows_the_latest_late_period():
+    """HOLD_PERIODS periods (exactly the Limits' horizon) while every period of the window kept
+    time; after a late one, that period and one more, capped; forgotten LATE_WINDOW periods on."""
+    dt = LIMITS.dt_s
+    on_time = np.full(ctl.LATE_WINDOW, dt) + np.linspace(-0.01, 0.02, ctl.LATE_WINDOW)
+    assert ctl.proof_horizon(on_time, dt) == LIMITS.horizon_s
+    assert ctl.proof_horizon(np.array([]), dt) == LIMITS.horizon_s
+    late = np.concatenate([on_time, [0.2], np.full(5, dt)])
+    assert ctl.proof_horizon(late, dt) == pytest.approx(0.25)
+    assert ctl.proof_horizon(np.concatenate([late, [math.nan]]), dt) == pytest.approx(0.25)
+    assert ctl.proof_horizon(np.array([3.0, dt]), dt) == pytest.approx(ctl.MAX_HOLD_PERIODS * dt)
+    later = np.concatenate([late, np.full(ctl.LATE_WINDOW - 6, dt)])
+    assert ctl.proof_horizon(later, dt) == pytest.approx(0.25)  # the late one still in it
+    assert ctl.proof_horizon(np.append(later, dt), dt) == LIMITS.horizon_s
+
+
+@pytest.mark.parametrize("gap", [0.3, 1.0, 2.0])
+def test_a_late_loop_proves_each_command_for_as_long_as_it_was_late(paper_model, gap):
+    """Behind another vehicle ``gap`` beyond the collision distance, the filter's speed is
+    ``follow_speed`` for the horizon it proves commands for: after a 0.2 s period (the whole
+    process stood still, the link's watchdog with it) 0.25 s, and slower than on time."""
+    m = paper_model
+    theta = np.array([m.theta_init[0]])
+    ahead = np.array([math.cos(theta[0]), math.sin(theta[0])])
+    step = LIMITS.max_speed_m_s / (ctl.N_SPEED_CANDIDATES - 1)
+    speeds = []
+    for horizon in (LIMITS.horizon_s, 0.25):
+        b, P, Pd, first_other = _one_with_others(m, 0)
+        b.prove_for(horizon)
+        P[first_other] = P[0] + ahead * (m.collision_lo_m + gap)
+        v = b.step_arrays(P, Pd, theta, np.zeros((1, 2))).v[0]
+        top = ctl.follow_speed(gap, LIMITS.max_accel_m_s2, LIMITS.dt_s, horizon)
+        assert top - step < v <= top
+        speeds.append(v)
+    assert speeds[1] < speeds[0]

@@ -534,3 +534,39 @@ def test_overload_is_counted_against_its_budget():
     assert not overloaded([0.08] * 20 + [dt] * 40, dt)[0]
     assert not overloaded([dt] * 39 + [1.0], dt)[0]
     assert overloaded([], dt) == (False, "")
+
+
+def test_a_late_step_lengthens_the_proof_horizon_until_it_leaves_the_window(core):
+    """The core judges its own step times (so a replay proves as the agent did): on time, the
+    Limits' horizon exactly (the deployed simulator's steps keep its arithmetic); after a step
+    0.2 s late, 0.25 s; LATE_WINDOW punctual periods later, back; a clock that goes back judges
+    nothing."""
+    from swarm.core import controller as ctl
+
+    c, m = core
+    ctrl = c.batch.controller
+    base = ctrl.horizon_s
+    assert base == ctl.HOLD_PERIODS * c.batch.dt
+    t = 100.0
+
+    def at(now):
+        c.step(Inputs(now, _own(*m.p_init[1], m.theta_init[1]), _everyone(m, now)))
+
+    for _ in range(5):
+        t += c.batch.dt
+        at(t)
+    assert ctrl.horizon_s == base
+    t += 0.2
+    at(t)
+    assert ctrl.horizon_s == pytest.approx(0.2 + c.batch.dt)
+    for _ in range(ctl.LATE_WINDOW - 1):
+        t += c.batch.dt
+        at(t)
+    assert ctrl.horizon_s == pytest.approx(0.2 + c.batch.dt)
+    t += c.batch.dt
+    at(t)
+    assert ctrl.horizon_s == base
+    at(t + 0.2)
+    at(t - 1.0)  # back: the late period is forgotten with the rest
+    at(t - 1.0 + c.batch.dt)
+    assert ctrl.horizon_s == base
