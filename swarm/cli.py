@@ -300,10 +300,14 @@ def _not_real_time(s: dict) -> str:
     from swarm.field.capacity import STEAL_LIMIT
 
     missed, steal = s.get("missed_period_share"), s.get("host_steal")
-    if (missed or 0.0) <= MISSED_SHARE_LATE and (steal or 0.0) <= STEAL_LIMIT:
+    held = s.get("host_throttled")
+    if (missed or 0.0) <= MISSED_SHARE_LATE and (steal or 0.0) <= STEAL_LIMIT and \
+            (held or 0.0) <= STEAL_LIMIT:
         return ""
     parts = [f"{missed:.1%} of the control periods missed" if missed is not None else "",
-             f"{steal:.0%} of the CPU taken by the host (steal)" if steal is not None else ""]
+             f"{steal:.0%} of the CPU taken by the host (steal)" if steal is not None else "",
+             f"held back {held:.0%} of the time by a CPU quota (cgroup throttling)"
+             if held else ""]
     return f"; this machine did not hold real time: {', '.join(p for p in parts if p)}"
 
 

@@ -57,6 +57,48 @@ def steal_share(before: list[int], after: list[int]) -> float:
     return d[7] / sum(d) if len(d) == 8 and sum(d) > 0 else math.nan
 
 
+def _cgroup_cpu_stat() -> str | None:
+    """The cpu.stat of this process's cgroup (v2, or v1's cpu controller); None if none."""
+    try:
+        with open("/proc/self/cgroup") as fh:
+            lines = fh.read().splitlines()
+    except OSError:
+        return None
+    paths = []
+    for ln in lines:
+        parts = ln.split(":", 2)
+        if len(parts) != 3:
+            continue
+        _, ctrl, path = parts
+        if ctrl == "":
+            paths.append(f"/sys/fs/cgroup{path}")
+        elif "cpu" in ctrl.split(","):
+            paths += [f"/sys/fs/cgroup/{ctrl}{path}", f"/sys/fs/cgroup/cpu{path}"]
+    for p in paths:
+        f = os.path.join(p.rstrip("/"), "cpu.stat")
+        if os.path.exists(f):
+            return f
+    return None
+
+
+def throttled_s(stat_path: str | None = None) -> float:
+    """Seconds this process's cgroup (or the cpu.stat at ``stat_path``) has been held back by a
+    CPU quota so far (throttled_usec, v2, or throttled_time, v1, ns); NaN where there is no
+    quota accounting. Like steal, time the machine's owner did not give us, whatever our
+    processes did."""
+    f = _cgroup_cpu_stat() if stat_path is None else stat_path
+    try:
+        with open(f) as fh:  # type: ignore[arg-type]
+            stat = dict(ln.split() for ln in fh if len(ln.split()) == 2)
+        if "throttled_usec" in stat:
+            return int(stat["throttled_usec"]) / 1e6
+        if "throttled_time" in stat:
+            return int(stat["throttled_time"]) / 1e9
+    except (OSError, TypeError, ValueError):
+        pass
+    return math.nan
+
+
 def calibrate(model: ScenarioModel) -> float:
     """CPU time (s) of one control step of agent 1, alone, from the initial poses: the least
     of CALIBRATION_BATCHES batches' medians, in this thread's CPU time (other processes' time

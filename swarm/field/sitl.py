@@ -701,7 +701,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                 return _interrupted_summary(out, procs)
             say(f"swarm up; watch it with: "
                 f"{monitor_command(specs.config, specs.recorder, bool(opt.bundles))}")
-            cpu_up, t_up = capacity.cpu_times(), time.time()
+            cpu_up, t_up, held_up = capacity.cpu_times(), time.time(), capacity.throttled_s()
             # arming and the prestream come first; copters climb to their layers before
             # the target starts moving (scenario time 0)
             epoch = time.time() + command.START_LEAD_S + takeoff_allowance_s(sc)
@@ -724,6 +724,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                 time.sleep(0.02)
             t_end = time.time()
             steal = capacity.steal_share(cpu_up, capacity.cpu_times())
+            throttled = (capacity.throttled_s() - held_up) / max(t_end - t_up, 1e-9)
             interrupted = stop_requested.is_set()
             if interrupted:
                 say(f"interrupted at t = {t_end - epoch:.1f} s: ending the run ({opt.end})")
@@ -761,6 +762,9 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
     periods = (t_end - t_up) * sc.vehicle.control_rate_hz * len(missed)
     summary["missed_period_share"] = sum(missed) / periods if periods > 0 else None
     summary["host_steal"] = None if math.isnan(steal) else steal
+    # ... and what a CPU quota on our cgroup held back (a container's throttling), as a share
+    # of the run's time
+    summary["host_throttled"] = None if math.isnan(throttled) else throttled
     def at(kind: str) -> list[float]:
         return [t - epoch for t in runner.times(kind)] if runner else []
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import signal
 import socket
@@ -18,19 +19,24 @@ from swarm.field.sitl import free_ports
 from swarm.field.truth import TruthReceiver
 
 
-def judge_timing(steal: float, claims: list[tuple[bool, str]]) -> None:
+def judge_timing(steal: float, claims: list[tuple[bool, str]],
+                 throttled: float = math.nan) -> None:
     """Claims that need the machine to hold real time, judged after every other claim of a
     test: failed, unless the host took more than STEAL_LIMIT of the CPU meanwhile (``steal``,
-    from ``steal_share``; then reported as not judged, a skip with the figures: a starved VM
-    misses periods and messages, whatever the tree; the hard claims, judged before, must hold
-    all the same). Steal is the hypervisor's, not our processes': a slower tree does not raise
-    it."""
+    from ``steal_share``, or ``throttled``: the share of the time a CPU quota held our cgroup
+    back, ``capacity.throttled_s``; then reported as not judged, a skip with the figures: a
+    starved machine misses periods and messages, whatever the tree; the hard claims, judged
+    before, must hold all the same). Both are the host's, not our processes': a slower tree
+    raises neither."""
     failed = [why for ok, why in claims if not ok]
     if not failed:
         return
     if steal > STEAL_LIMIT:  # NaN (unknown): judged
         pytest.skip(f"the host took {steal:.0%} of this machine's CPU meanwhile (steal time): "
                     f"not judged: {'; '.join(failed)}")
+    if throttled > STEAL_LIMIT:
+        pytest.skip(f"a CPU quota held this machine's processes back {throttled:.0%} of the "
+                    f"time meanwhile (cgroup throttling): not judged: {'; '.join(failed)}")
     pytest.fail("; ".join(failed))
 
 
@@ -68,6 +74,20 @@ def process(args: list[str], env: dict[str, str] | None = None, stop_timeout_s: 
         yield p
     finally:
         stop(p, stop_timeout_s)
+
+
+def run_together(commands: list[list[str]], timeout_s: float) -> list[subprocess.CompletedProcess]:
+    """Run independent commands at once (the machine's cores in parallel, not one after
+    another) and return each one's result, in order; every one still running at the end (a
+    timeout, a failure) is stopped."""
+    procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              start_new_session=True) for c in commands]
+    try:
+        return [subprocess.CompletedProcess(c, p.returncode, *p.communicate(timeout=timeout_s))
+                for c, p in zip(commands, procs)]
+    finally:
+        for p in procs:
+            stop(p)
 
 
 def _terminal_signals() -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.field.capacity import cpu_times, steal_share
+from swarm.field.capacity import cpu_times, steal_share, throttled_s
 from swarm.mesh import keys, limits
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config
@@ -79,7 +79,7 @@ def test_a_flooding_peer_neither_stalls_the_loop_nor_grows_memory(tmp_path):
         # agent (counted below)
         ready, _, _ = select.select([flooder.stdout], [], [], 30.0)
         assert ready and b"flooding" in flooder.stdout.readline(), "the flooder did not start"
-        c0 = cpu_times()
+        c0, q0, t0 = cpu_times(), throttled_s(), time.monotonic()
         at_cap = tel.wait(lambda m: {"3", "target"} <= set(m.mesh_flooded), 8.0)
         t_flood, rss1 = time.monotonic(), _rss_kb(agent.pid)
         missed1 = at_cap.missed_periods
@@ -88,6 +88,7 @@ def test_a_flooding_peer_neither_stalls_the_loop_nor_grows_memory(tmp_path):
         last = tel.wait(lambda m: True, 2.0)
         rss2, t_end = _rss_kb(agent.pid), time.monotonic()
         steal = steal_share(c0, cpu_times())
+        throttled = (throttled_s() - q0) / (time.monotonic() - t0)
     during = [m for t, m in tel.rows if t_flood <= t <= t_end]
     rate = sent["put"] / sent["seconds"]
     print(f"flood {rate:.0f} msg/s; agent RSS {rss0} -> {rss1} -> {rss2} kB; missed periods "
@@ -115,4 +116,4 @@ def test_a_flooding_peer_neither_stalls_the_loop_nor_grows_memory(tmp_path):
         (abs(last.loop_period_mean_s - 0.05) < 0.0025 and last.loop_jitter_s < 0.01,
          f"loop {1e3 * last.loop_period_mean_s:.2f} +- {1e3 * last.loop_jitter_s:.2f} ms"),
         (len(during) >= 0.8 * 5 * (t_end - t_flood),
-         f"{len(during)} telemetry messages in {t_end - t_flood:.1f} s")])
+         f"{len(during)} telemetry messages in {t_end - t_flood:.1f} s")], throttled)

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from swarm.field.capacity import cpu_times, steal_share
+from swarm.field.capacity import cpu_times, steal_share, throttled_s
 from tests.conftest import ROOT
-from tests.integration.procs import judge_timing, process
+from tests.integration.procs import judge_timing, process, run_together
 
 pytestmark = pytest.mark.integration
 FIELD = ROOT / "configs" / "paper-field.toml"
@@ -37,22 +37,24 @@ def leftovers(marker: str) -> list[str]:
 
 
 def sitl(out: Path, config: Path, duration: float, *extra: str) -> dict:
-    """The run's summary, and under ``host_steal`` the share of CPU time stolen meanwhile."""
-    c0 = cpu_times()
+    """The run's summary, and under ``host_steal`` the share of CPU time stolen meanwhile,
+    under ``host_throttled`` the share of the time a CPU quota held us back."""
+    c0, q0, t0 = cpu_times(), throttled_s(), time.monotonic()
     r = subprocess.run([sys.executable, "-m", "swarm", "sitl", str(config), "--duration",
                         str(duration), "--out", str(out), *extra], capture_output=True,
                        text=True, timeout=duration + 120)
     steal = steal_share(c0, cpu_times())
+    throttled = (throttled_s() - q0) / (time.monotonic() - t0)
     assert (out / "summary.json").exists(), r.stdout + r.stderr
     s = json.loads((out / "summary.json").read_text())
-    s["host_steal"] = steal
+    s["host_steal"], s["host_throttled"] = steal, throttled
     return s
 
 
 def _judge_timing(s: dict, claims: list[tuple[bool, str]]) -> None:
     """The run's claims that need real time (the enclosing's final error, the neighbours'
     estimates), judged after every other claim of the run (``judge_timing``)."""
-    judge_timing(s["host_steal"], claims)
+    judge_timing(s["host_steal"], claims, s["host_throttled"])
 
 
 def _report(s: dict) -> str:
@@ -76,14 +78,20 @@ def _assert_limits(s: dict, out: Path) -> None:
     try:
         first = str(s.get("first_violation"))  # None when only NaNs broke the run
         t_bad = s["start_epoch_s"] + float(first.split("t = ")[1].split(" s")[0])
+        edge = first.split()[1] if first.startswith("edge ") else ""
         for ln in (out / "recording.jsonl").read_text().splitlines():
             m = json.loads(ln).get("msg", {})
             if m.get("type") == "Telemetry" and m["t_s"] <= t_bad:
+                # the agent's own view of the broken edge: a distance it believed (or a margin
+                # it chose to spend) tells an estimate's error from the safety filter's trade
+                seen = [f"; {edge} believed {e['d_m']:.3f} m, margin {e['margin_m']:.3f} m"
+                        for e in m.get("edges", []) if e.get("name") == edge]
                 said[m["agent"]] = (f"{m['t_s'] - s['start_epoch_s']:.2f} s {m['mode']}: "
-                                    f"{m['reason']}")
+                                    f"{m['reason']}{''.join(seen)}")
     except (OSError, ValueError, IndexError, KeyError, TypeError) as exc:
         said[0] = f"recording not read: {exc!r}"
-    pytest.fail(f"{s['first_violation']}; host steal {s.get('host_steal', math.nan):.1%}; "
+    pytest.fail(f"{s['first_violation']}; host steal {s.get('host_steal', math.nan):.1%}, "
+                f"throttled {s.get('host_throttled', math.nan):.1%}; "
                 f"{_report(s)}; released {s['released_edges_s']}; unowned "
                 f"{s['unowned_edges_s']}; phases {s['phases']}; each agent's telemetry just "
                 f"before {said}")
@@ -98,36 +106,36 @@ def _check_clean_stop(s: dict, out: Path) -> None:
 def _replays_exactly(out: Path, tmp_path: Path, timing: list[tuple[bool, str]]) -> None:
     """The recorded inputs of a PX4 (1), an ArduPilot (3) and a MAVSDK-driven (5) agent give
     its recorded setpoints again, bit for bit; another tuning on agent 3's inputs gives other
-    setpoints and the what-if files. (Each replay costs about 7 s here.) The own state's age
-    goes to ``timing`` (it needs a machine that holds real time)."""
+    setpoints and the what-if files. (Each replay costs about 7 s here; the four run at once.)
+    The own state's age goes to ``timing`` (it needs a machine that holds real time)."""
     import csv
     import statistics
 
     from swarm.field import recording
 
-    for i in (1, 3, 5):
-        r = subprocess.run([sys.executable, "-m", "swarm", "replay", str(out), "--agent",
-                            str(i)], capture_output=True, text=True, timeout=120)
-        assert r.returncode == 0, r.stdout + r.stderr
-        steps = int(r.stdout.split(":")[1].split()[0])
+    other = tmp_path / "other.toml"
+    other.write_text(FIELD.read_text().replace("max_speed = 3.0 ", "max_speed = 2.0 "))
+    replay = [sys.executable, "-m", "swarm", "replay", str(out), "--agent"]
+    *plain, r = run_together([replay + [str(i)] for i in (1, 3, 5)]
+                             + [replay + ["3", "--config", str(other), "--out",
+                                          str(tmp_path / "whatif")]], timeout_s=180)
+    steps = {}
+    for i, p in zip((1, 3, 5), plain):
+        assert p.returncode == 0, p.stdout + p.stderr
+        steps[i] = int(p.stdout.split(":")[1].split()[0])
         # 60 s at 20 Hz: 1200 periods when the loop keeps time (fewer, never under half, on a
-        # starved machine)
-        assert steps > 600 and " 0 setpoint mismatches" in r.stdout, r.stdout
+        # starved machine: 664 in a CI run)
+        assert steps[i] > 600 and " 0 setpoint mismatches" in p.stdout, p.stdout
         # each period starts on the vehicle's fresh position (through either backend): the
         # own state a step acts on is a few ms old, not up to a 50 ms stream period
         _, recorded = recording.read(out / "inputs" / f"agent_{i}.inputs")
         age = statistics.median([s.now - s.own.t_s for s in recorded if s.own is not None])
         timing.append((age < 0.01, f"agent {i}'s own state {age * 1000:.1f} ms old (median)"))
-    other = tmp_path / "other.toml"
-    other.write_text(FIELD.read_text().replace("max_speed = 3.0 ", "max_speed = 2.0 "))
-    r = subprocess.run([sys.executable, "-m", "swarm", "replay", str(out), "--agent", "3",
-                        "--config", str(other), "--out", str(tmp_path / "whatif")],
-                       capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "whatif" / "whatif.png").stat().st_size > 20_000
     with open(tmp_path / "whatif" / "whatif.csv", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) > 1000
+    assert len(rows) == steps[3]  # one row per recorded step
     # the comparison sees a different tuning: the slower one never goes beyond its 2 m/s
     assert sum(r["v_recorded"] != r["v_replayed"] for r in rows) > 100
     assert max(float(r["v_replayed"]) for r in rows) <= 2.0 < max(float(r["v_recorded"])

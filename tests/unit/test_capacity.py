@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -66,3 +67,16 @@ def test_host_steal_is_the_hypervisors_share_of_the_machines_time():
     assert math.isnan(capacity.steal_share([0] * 8, [0] * 8))
     t = capacity.cpu_times()
     assert t == [] or (len(t) == 8 and all(x >= 0 for x in t))
+
+
+def test_cgroup_throttling_is_read_from_either_cgroup_version(tmp_path):
+    v1, v2 = tmp_path / "v1.stat", tmp_path / "v2.stat"
+    v1.write_text("nr_periods 317\nnr_throttled 305\nthrottled_time 34009519561\n")
+    v2.write_text("usage_usec 9\nnr_throttled 2\nthrottled_usec 1500000\nnr_bursts 0\n")
+    assert capacity.throttled_s(str(v1)) == pytest.approx(34.009519561)
+    assert capacity.throttled_s(str(v2)) == pytest.approx(1.5)
+    assert math.isnan(capacity.throttled_s(str(tmp_path / "none")))
+    (tmp_path / "bad.stat").write_text("throttled_time many\n")
+    assert math.isnan(capacity.throttled_s(str(tmp_path / "bad.stat")))
+    here = capacity.throttled_s()
+    assert math.isnan(here) or here >= 0.0

@@ -63,6 +63,10 @@ def test_a_verdict_says_when_the_machine_did_not_hold_real_time():
                                           "host (steal)")
     late = {**ok, "missed_period_share": 0.03, "host_steal": None}
     assert sitl_verdict(late).endswith("real time: 3.0% of the control periods missed")
+    quota = {**ok, "missed_period_share": 0.001, "host_steal": 0.0, "host_throttled": 0.4}
+    assert sitl_verdict(quota).endswith("0.1% of the control periods missed, 0% of the CPU "
+                                        "taken by the host (steal), held back 40% of the time "
+                                        "by a CPU quota (cgroup throttling)")
     broken = {**starved, "hard_constraints_ok": False, "first_violation": "edge 3_0"}
     assert "broken: edge 3_0; this machine did not hold real time" in sitl_verdict(broken)
     converged = {**starved, "converged": True}
