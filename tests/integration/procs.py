@@ -83,8 +83,9 @@ def run_together(commands: list[list[str]], timeout_s: float) -> list[subprocess
     procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                               start_new_session=True) for c in commands]
     try:
-        return [subprocess.CompletedProcess(c, p.returncode, *p.communicate(timeout=timeout_s))
-                for c, p in zip(commands, procs)]
+        out = [p.communicate(timeout=timeout_s) for p in procs]
+        return [subprocess.CompletedProcess(c, p.returncode, o, e)
+                for c, p, (o, e) in zip(commands, procs, out)]
     finally:
         for p in procs:
             stop(p)
