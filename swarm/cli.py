@@ -271,7 +271,7 @@ def sitl_verdict(s: dict, idle: bool = False) -> str:
     if s.get("hard_constraints_ok") is None:
         return f"verdict: no result ({s.get('message', 'interrupted')})"
     head = "INTERRUPTED, " if s.get("interrupted") else ""
-    late = _not_real_time(s)
+    late = _not_real_time(s) + ("" if idle else _never_drove(s))
     if not s["hard_constraints_ok"]:
         why = s.get("first_violation") or s.get("message") or "see summary.json"
         return f"verdict: {head}FAILED: a hard limit was broken: {why}{late}"
@@ -286,11 +286,24 @@ def sitl_verdict(s: dict, idle: bool = False) -> str:
     over = f"over the last {s.get('window_s', 0.0):g} s"
     if s.get("converged"):
         return (f"verdict: {head}converged: every limit kept; {over}, RMS distance errors <= "
-                f"{_fmt(err, 3)} m, RMS headings <= {_fmt(head_deg, 1)} deg")
+                f"{_fmt(err, 3)} m, RMS headings <= {_fmt(head_deg, 1)} deg{_never_drove(s)}")
     return (f"verdict: {head}limits kept but NOT converged (wants RMS distance errors < "
             f"{CONVERGED_DISTANCE_M:g} m and RMS headings < {CONVERGED_HEADING_DEG:g} deg "
             f"{over}): largest RMS distance error {_fmt(err, 3)} m, largest RMS heading error "
             f"{_fmt(head_deg, 1)} deg{late}")
+
+
+def _never_drove(s: dict) -> str:
+    """'' or which agents never reached RUNNING (an engage the autopilot refused, a start they
+    never heard): the swarm went on without them, and a limit they broke standing still is
+    their absence, not the law's."""
+    idle = sorted((i for i, ph in (s.get("phases") or {}).items() if "running" not in ph),
+                  key=int)
+    if not idle:
+        return ""
+    logs = ", ".join(f"logs/agent_{i}.log" for i in idle)
+    return (f"; agent{'s' if len(idle) > 1 else ''} {', '.join(idle)} never drove (never "
+            f"RUNNING: why is in {logs})")
 
 
 def _not_real_time(s: dict) -> str:

@@ -69,6 +69,15 @@ def test_a_verdict_says_when_the_machine_did_not_hold_real_time():
                                         "by a CPU quota (cgroup throttling)")
     broken = {**starved, "hard_constraints_ok": False, "first_violation": "edge 3_0"}
     assert "broken: edge 3_0; this machine did not hold real time" in sitl_verdict(broken)
+    # an agent that never engaged (PX4 refused OFFBOARD): the swarm ran without it
+    phases = {"1": {"idle": -3.0, "running": -2.1}, "3": {"idle": -3.0, "starting": -2.4},
+              "4": {"idle": -3.0}}
+    absent = {**broken, "missed_period_share": 0.0, "host_steal": 0.0, "phases": phases}
+    assert sitl_verdict(absent).endswith("broken: edge 3_0; agents 3, 4 never drove (never "
+                                         "RUNNING: why is in logs/agent_3.log, "
+                                         "logs/agent_4.log)")
+    assert "never drove" not in sitl_verdict({**ok, "phases": phases}, idle=True)
+    assert "never drove" not in sitl_verdict({**ok, "phases": {"1": phases["1"]}})
     converged = {**starved, "converged": True}
     assert "real time" not in sitl_verdict(converged)
 
