@@ -163,7 +163,8 @@ class BatchCore:
                                                             self.dt, np.array(amax),
                                                             np.array(wacc)))
         self.controller.fences = self.fences  # rule 8: every candidate speed stays inside
-        self._step_t: deque[float] = deque(maxlen=ctl.LATE_WINDOW + 1)  # the newest steps' now
+        self._last_now = math.nan  # the previous step's now, s
+        self._periods: deque[float] = deque(maxlen=ctl.LATE_WINDOW)  # the newest periods, s
         own = np.zeros(b.n_vertices, dtype=bool)
         own[b.self_idx] = True
         self.track_vertex = np.flatnonzero(~own)  # tracks are the non-self vertex rows
@@ -283,12 +284,12 @@ class BatchCore:
     def _prove_for_lateness(self, now: float) -> None:
         """The safety filter's proof horizon from the newest control periods (the steps' own
         clock, so a replay proves as the agent did): longer after a late loop."""
-        st = self._step_t
-        if st and not now > st[-1]:  # a clock that went back: no period to judge
-            st.clear()
-        st.append(now)
-        if len(st) > 1:
-            self.controller.prove_for(ctl.proof_horizon(np.diff(st), self.dt))
+        last, self._last_now = self._last_now, now
+        if not now > last:  # the first step, or a clock that went back: no period to judge
+            self._periods.clear()
+            return
+        self._periods.append(now - last)
+        self.controller.prove_for(ctl.proof_horizon(self._periods, self.dt))
 
     def _start_time(self, started: np.ndarray, now: np.ndarray,
                     epoch: np.ndarray | None) -> None:
