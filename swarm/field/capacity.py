@@ -99,6 +99,12 @@ def throttled_s(stat_path: str | None = None) -> float:
     return math.nan
 
 
+def throttled_share(since_s: float, seconds: float) -> float:
+    """The share of the last ``seconds`` that a CPU quota held us back, from the
+    ``throttled_s`` reading ``since_s`` taken at their start; NaN where unknown."""
+    return (throttled_s() - since_s) / seconds if seconds > 0.0 else math.nan
+
+
 def calibrate(model: ScenarioModel) -> float:
     """CPU time (s) of one control step of agent 1, alone, from the initial poses: the least
     of CALIBRATION_BATCHES batches' medians, in this thread's CPU time (other processes' time

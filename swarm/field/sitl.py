@@ -724,7 +724,7 @@ def _run(opt: SitlOptions, stop_requested: threading.Event) -> dict[str, Any]:
                 time.sleep(0.02)
             t_end = time.time()
             steal = capacity.steal_share(cpu_up, capacity.cpu_times())
-            throttled = (capacity.throttled_s() - held_up) / max(t_end - t_up, 1e-9)
+            throttled = capacity.throttled_share(held_up, t_end - t_up)
             interrupted = stop_requested.is_set()
             if interrupted:
                 say(f"interrupted at t = {t_end - epoch:.1f} s: ending the run ({opt.end})")

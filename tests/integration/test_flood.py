@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.field.capacity import cpu_times, steal_share, throttled_s
+from swarm.field.capacity import cpu_times, steal_share, throttled_s, throttled_share
 from swarm.mesh import keys, limits
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import ZenohMesh, peer_config
@@ -88,7 +88,7 @@ def test_a_flooding_peer_neither_stalls_the_loop_nor_grows_memory(tmp_path):
         last = tel.wait(lambda m: True, 2.0)
         rss2, t_end = _rss_kb(agent.pid), time.monotonic()
         steal = steal_share(c0, cpu_times())
-        throttled = (throttled_s() - q0) / (time.monotonic() - t0)
+        throttled = throttled_share(q0, time.monotonic() - t0)
     during = [m for t, m in tel.rows if t_flood <= t <= t_end]
     rate = sent["put"] / sent["seconds"]
     print(f"flood {rate:.0f} msg/s; agent RSS {rss0} -> {rss1} -> {rss2} kB; missed periods "

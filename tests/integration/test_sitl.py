@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.field.capacity import cpu_times, steal_share, throttled_s
+from swarm.field.capacity import cpu_times, steal_share, throttled_s, throttled_share
 from tests.conftest import ROOT
 from tests.integration.procs import judge_timing, process, run_together
 
@@ -44,7 +44,7 @@ def sitl(out: Path, config: Path, duration: float, *extra: str) -> dict:
                         str(duration), "--out", str(out), *extra], capture_output=True,
                        text=True, timeout=duration + 120)
     steal = steal_share(c0, cpu_times())
-    throttled = (throttled_s() - q0) / (time.monotonic() - t0)
+    throttled = throttled_share(q0, time.monotonic() - t0)
     assert (out / "summary.json").exists(), r.stdout + r.stderr
     s = json.loads((out / "summary.json").read_text())
     s["host_steal"], s["host_throttled"] = steal, throttled
