@@ -10,7 +10,8 @@ Checks, each with its source:
   slower than the vehicles with margin, every hard limit must leave room for the motion of
   both ends during one control period, and the desired formation must let a vehicle follow
   another along any of its edges (and pairs without one) at the target's top speed within the
-  safety filter's share of the margin (``controller.follow_speed``).
+  safety filter's share of the margin (``controller.follow_speed``); how far beyond d* a
+  vehicle trailing the target at its top speed settles is reported (``controller.trail_room``).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 from swarm import gnss
 from swarm.core import fence as fence_math
 from swarm.core import formation, law
-from swarm.core.controller import follow_room, follow_speed
+from swarm.core.controller import follow_room, follow_speed, trail_room
 from swarm.core.geometry import turn_around_travel
 from swarm.scenario import ScenarioModel
 
@@ -66,6 +67,8 @@ class CheckReport:
     fence_vertices: int = 0
     follow_speed: float = math.inf  # m/s: fastest a vehicle can follow another (tightest pair)
     follow_tightest: str = ""  # which pair that is
+    trail_lag_m: float = 0.0  # m beyond d* a vehicle trailing the target at top speed settles
+    trail_edge: str = ""  # the target edge where that is largest
 
     @property
     def go(self) -> bool:
@@ -177,6 +180,11 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                        f"target moves at up to {vt:.2f} m/s (needs {need:.3f} m): widen the "
                        f"limits, slow the target, or raise vehicle.max_accel if the vehicles "
                        f"brake harder")
+    # the target-edge room above keeps the turn-around reserve on both sides of d*, so where a
+    # trailing vehicle settles (d_min + reserve + a stop) stays inside d_max: only reported
+    held = trail_distances(model)
+    lag, trail_edge = max(((d - model.d_star[k], model.names[k]) for k, d in held.items()),
+                          key=lambda x: x[0], default=(0.0, ""))
     if reasons and np.any(model.margin > 0):
         reasons.insert(0, gnss_words(model))
     se, nw = sc.sensing, sc.network
@@ -194,7 +202,22 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                        layers_m=list(sc.layers_m) if sc.copters else [],
                        gnss_margin_m=float(np.max(model.margin)),
                        fence_vertices=len(sc.fence.polygon_m),
-                       follow_speed=v_follow, follow_tightest=tightest)
+                       follow_speed=v_follow, follow_tightest=tightest,
+                       trail_lag_m=max(float(lag), 0.0), trail_edge=trail_edge)
+
+
+def trail_distances(model: ScenarioModel) -> dict[int, float]:
+    """Each target edge's distance (m, by edge index) at which a vehicle straight behind the
+    target at its top speed settles: the safety filter lets it keep the target's speed toward
+    it only ``trail_room`` above the edge's d_min (rule 5: the turn-around reserve and room to
+    stop), so it trails there until the target slows. Empty if the target stands still."""
+    veh = model.scenario.vehicle
+    vt = model.target.max_speed()
+    if vt <= 0.0:
+        return {}
+    room = trail_room(vt, veh.max_accel_m_s2, veh.max_turn_rate_rad_s)
+    return {int(k): float(model.d_lo[k] + room)
+            for k in np.flatnonzero(model.edges[:, 1] == model.n)}
 
 
 def follow_limit(model: ScenarioModel) -> tuple[float, str, float]:
@@ -330,6 +353,14 @@ def render(rep: CheckReport) -> str:
     if rep.follow_tightest:
         lines.append(f"the formation can follow a target at up to {rep.follow_speed:.3f} m/s "
                      f"(tightest: {rep.follow_tightest})")
+    if rep.trail_edge and rep.trail_lag_m > 0.0:
+        lines.append(f"a vehicle trailing the target at its top speed settles up to "
+                     f"{rep.trail_lag_m:.3f} m beyond d* on its target edge ({rep.trail_edge}; "
+                     f"the target's travel while it turns around, and room to stop), until "
+                     f"the target slows")
+    elif rep.trail_edge:
+        lines.append("a vehicle trailing the target at its top speed can hold d* on its "
+                     "target edge")
     if rep.layers_m:
         lines.append("copter layers (m above home): " + ", ".join(f"{z:g}" for z in rep.layers_m))
     lines.append("")

@@ -994,12 +994,36 @@ def follow_room(v: float, amax: float, dt_s: float, horizon_s: float | None = No
 def follow_speed(room: float, amax: float, dt_s: float,
                  horizon_s: float | None = None) -> float:
     """m/s: the fastest v with ``follow_room(v, amax, dt_s, horizon_s) <= room`` (0 if none)."""
-    c = (room - SAFETY_FLOOR_M) * SAFETY_SHARE
+    h = HOLD_PERIODS * dt_s if horizon_s is None else horizon_s
+    return _speed_within((room - SAFETY_FLOOR_M) * SAFETY_SHARE, h, amax)
+
+
+def _speed_within(c: float, h: float, amax: float) -> float:
+    """m/s: the v >= 0 whose travel over the horizon h (s) and a stop, v h + v RESPONSE_S +
+    v^2 / (2 amax), is c m (0 if c <= 0)."""
     if c <= 0.0:
         return 0.0
-    # v b + v^2 / (2 amax) = c, b in s
-    b = (HOLD_PERIODS * dt_s if horizon_s is None else horizon_s) + RESPONSE_S
+    b = h + RESPONSE_S
     return amax * (math.sqrt(b * b + 2.0 * c / amax) - b)
+
+
+def trail_room(v0: float, amax: float, wmax: float) -> float:
+    """m: the room above a target edge's d_min that the safety filter (rule 5) needs to let a
+    vehicle straight behind the target keep the target's speed v0 (m/s) toward it: the 2 cm
+    floor, the turn-around reserve (the target's travel while the vehicle turns through pi at
+    wmax rad/s) and a stop from v0 at amax m/s^2. The horizon's travel cancels (the target's
+    predicted motion counts on a target edge), so a trailing vehicle settles this far above
+    d_min whatever the horizon."""
+    return SAFETY_FLOOR_M + turn_around_travel(v0, wmax) + float(_stopping_distance(v0, amax))
+
+
+def trail_speed(room: float, v0: float, amax: float, wmax: float, dt_s: float,
+                horizon_s: float | None = None) -> float:
+    """m/s: the fastest the safety filter lets a vehicle drive straight at the target that
+    moves straight away at v0 m/s, ``room`` m above the target edge's d_min (0 if none):
+    c h + c RESPONSE_S + c^2 / (2 amax) = room - floor - turn-around + v0 h, h the horizon."""
+    h = HOLD_PERIODS * dt_s if horizon_s is None else horizon_s
+    return _speed_within(room - SAFETY_FLOOR_M - turn_around_travel(v0, wmax) + v0 * h, h, amax)
 
 
 def _max_scale(v0: np.ndarray, g: np.ndarray, vmax: np.ndarray) -> np.ndarray:

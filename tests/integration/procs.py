@@ -37,7 +37,9 @@ def judge_timing(steal: float, claims: list[tuple[bool, str]],
     if throttled > STEAL_LIMIT:
         pytest.skip(f"a CPU quota held this machine's processes back {throttled:.0%} of the "
                     f"time meanwhile (cgroup throttling): not judged: {'; '.join(failed)}")
-    pytest.fail("; ".join(failed))
+    # the host's figures go with the failure: a CI log is all a later reader has
+    pytest.fail(f"{'; '.join(failed)} (host steal {steal:.1%}, cgroup throttled "
+                f"{throttled:.1%} meanwhile)")
 
 
 def free_udp_port() -> int:

@@ -78,6 +78,17 @@ def test_paper_is_go(capsys):
         assert any(line.split()[:2] == [name, dstar] for line in out.splitlines())
     assert "T_max = 5.257 s" in out
     assert "follow a target at up to 3.223 m/s (tightest: edge 1_2)" in out
+    assert "a vehicle trailing the target at its top speed settles up to 0.147 m beyond d*" in out
+
+
+def test_the_trailing_lag_is_the_filters_trail_room_beyond_d_star():
+    """Paper: target at up to sqrt(1 + 1.5^2) m/s, d_min 0.8 m, d* 5 m, 90 deg/s, 3 m/s^2: a
+    vehicle straight behind it keeps 0.02 + v pi / (pi / 2) + 0.1 v + v^2 / 6 above d_min."""
+    v = math.sqrt(3.25)
+    rep = check.run_checks(build(load_scenario(PAPER)))
+    assert rep.trail_lag_m == pytest.approx(0.8 + 0.02 + 2.0 * v + 0.1 * v + v * v / 6.0 - 5.0,
+                                            abs=1e-4)
+    assert rep.trail_edge == "1_0"  # every target edge alike: the first
 
 
 def test_missing_file_is_config_error():

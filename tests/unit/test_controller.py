@@ -194,6 +194,61 @@ def test_follow_speed_inverts_follow_room(v, amax, dt):
     assert ctl.follow_speed(ctl.follow_room(v, amax, dt), amax, dt) == pytest.approx(v, abs=1e-9)
 
 
+def test_trail_room_known_value_and_inverse():
+    # 1.8 m/s, 3 m/s^2, 90 deg/s: 2 cm floor + 1.8 * 2 s turning round + 0.18 lag + 1.8^2 / 6
+    assert ctl.trail_room(1.8, 3.0, math.radians(90)) == pytest.approx(0.02 + 3.6 + 0.18 + 0.54)
+    assert ctl.trail_speed(ctl.SAFETY_FLOOR_M, 0.0, 3.0, 1.0, 0.05) == 0.0
+
+
+@given(st.floats(0.0, 5.0), st.floats(0.5, 10.0), st.floats(0.3, 6.0),
+       st.sampled_from([0.02, 0.05, 0.1]), st.sampled_from([None, 0.25, 0.5]))
+def test_trail_speed_is_the_targets_own_at_the_trail_room(v0, amax, wmax, dt, horizon):
+    room = ctl.trail_room(v0, amax, wmax)
+    assert ctl.trail_speed(room, v0, amax, wmax, dt, horizon) == pytest.approx(v0, abs=1e-9)
+
+
+def _trailing(m, room, v0):
+    """Agent 1 straight behind the target, which moves straight away at v0: its target edge's
+    d_min set ``room`` below the distance, its neighbours on their desired spots and moving
+    with the target. Returns the filtered speed and the free one (the paper's d_min)."""
+    i, k, d, heading = 0, m.names.index("1_0"), 6.0, 0.3
+    ahead = np.array([math.cos(heading), math.sin(heading)])
+    out = []
+    for d_min_t in (m.d_min[k], d - room):
+        d_min = m.d_min.copy()
+        d_min[k] = d_min_t
+        view, others = m.local_view(i), m.others(i)
+        b = ctl.BatchController(ctl.make_batch([view], d_min, m.d_max, m.scenario.control.mu_m,
+                                               [len(others)], m.collision_lo_m), LIMITS)
+        P = np.full((b.b.n_vertices, 2), 100.0)
+        Pd = np.zeros_like(P)
+        t = len(view.neighbours) + 1
+        P[0], P[t], Pd[t] = 0.0, ahead * d, ahead * v0
+        for q, j in enumerate(view.neighbours, start=1):
+            P[q], Pd[q] = P[t] + (m.p_star[j] - m.p_star[-1]), Pd[t]
+        for q in range(len(others)):
+            P[t + 1 + q] += 10.0 * q
+        out.append(b.step_arrays(P, Pd, np.array([heading]), Pd[t][None, :]).v[0])
+    return out[1], out[0]
+
+
+@pytest.mark.parametrize("gap", [-0.4, -0.1, 0.0, 0.05, 0.3])
+def test_trail_speed_is_what_the_filter_allows_behind_the_target(paper_model, gap):
+    """``trail_speed`` (what ``swarm check``'s trailing figure comes from) is the filter's own
+    limit: behind the target, which moves away at 1.5 m/s, ``gap`` beyond ``trail_room``
+    above the target edge's d_min, the filter picks the fastest candidate of its grid at or
+    below it; at the trail room that is the target's own speed (found in SITL: a copter
+    trailing a 1.8 m/s target was held to 1.7 m/s and its target edge opened by 0.26 m)."""
+    v0, amax, wmax = 1.5, LIMITS.max_accel_m_s2, LIMITS.max_turn_rate_rad_s
+    room = ctl.trail_room(v0, amax, wmax) + gap
+    v, free = _trailing(paper_model, room, v0)
+    top = ctl.trail_speed(room, v0, amax, wmax, LIMITS.dt_s)
+    assert free > top  # the law wants to close in faster than the filter lets it
+    step = LIMITS.max_speed_m_s / (ctl.N_SPEED_CANDIDATES - 1)
+    assert top - step < v <= top
+    assert top == pytest.approx(v0) if gap == 0.0 else (top > v0) == (gap > 0.0)
+
+
 def test_every_vehicle_is_either_a_neighbour_or_avoided(paper_model):
     m = paper_model
     for i in range(m.n):
