@@ -19,12 +19,14 @@ run: $(BIN)/.installed
 	$(BIN)/swarm check configs/paper-field.toml --mode deployed
 	$(BIN)/swarm sitl configs/paper-field.toml --duration 60 --out runs/sitl --plots
 
-# the pure tests (math, simulators) on both cores at once; the integration tests one at a time
-# (they run real processes in real time, and two at once would starve each other)
+# the pure tests (math, simulators) on both cores at once; the integration tests with one vehicle
+# or link each two at a time (under a core each: 178 s for 344 s of them); those that run a
+# swarm or load the CPU themselves (marked alone) one at a time, as two would starve each other
 test: $(BIN)/.installed
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -n 2 tests/unit tests/sim tests/test_architecture.py
-	$(BIN)/python -m pytest tests/integration
+	$(BIN)/python -m pytest -n 2 -m "not alone" tests/integration
+	$(BIN)/python -m pytest -m alone tests/integration
 
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench_exact.py

@@ -111,3 +111,16 @@ def test_core_import_loads_no_io_library():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=True)
     assert out.stdout.strip() == ""
+
+
+SWARM_RUNS = ('"sitl"', "sitl(", '"chaos"', '"flood"', "FloodRun", "run_together")
+
+
+def test_integration_tests_that_run_a_swarm_run_alone():
+    """make test runs the integration tests two at a time except those marked ``alone``: a
+    module that starts a swarm (``swarm sitl``, chaos, a flood, replays at once) must be one,
+    or two swarms would starve each other on a 2-core machine."""
+    missing = [p.name for p in sorted((ROOT / "tests" / "integration").glob("test_*.py"))
+               if any(s in p.read_text() for s in SWARM_RUNS)
+               and "pytest.mark.alone" not in p.read_text()]
+    assert missing == []

@@ -20,6 +20,9 @@ from tests.integration.procs import process
 
 pytest.importorskip("distributed")
 
+# alone: a swarm or a CPU load of its own, run one at a time (make test)
+pytestmark = [pytest.mark.integration, pytest.mark.alone]
+
 COUNT, CHUNK = 12, 2
 
 

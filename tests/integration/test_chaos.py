@@ -13,7 +13,8 @@ import pytest
 
 from tests.conftest import ROOT
 
-pytestmark = pytest.mark.integration
+# alone: a swarm or a CPU load of its own, run one at a time (make test)
+pytestmark = [pytest.mark.integration, pytest.mark.alone]
 
 
 def test_a_short_fault_campaign_keeps_every_invariant(tmp_path):

@@ -26,7 +26,8 @@ from swarm.mesh.zenoh_mesh import FileConfig, ZenohMesh
 from tests.conftest import ROOT
 from tests.integration.procs import process, stop
 
-pytestmark = pytest.mark.integration
+# alone: a swarm or a CPU load of its own, run one at a time (make test)
+pytestmark = [pytest.mark.integration, pytest.mark.alone]
 MOVING_M_S = 0.2
 STOPPED_M_S = 0.05
 

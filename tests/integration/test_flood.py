@@ -25,7 +25,8 @@ from tests.integration.procs import (
     process,
 )
 
-pytestmark = pytest.mark.integration
+# alone: a swarm or a CPU load of its own, run one at a time (make test)
+pytestmark = [pytest.mark.integration, pytest.mark.alone]
 
 FIELD = ROOT / "configs" / "paper-field.toml"
 FLOOD_S = 10.0

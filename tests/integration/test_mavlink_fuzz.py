@@ -26,7 +26,8 @@ from swarm.vehicle.mavlink_link import MavlinkLink  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
 from tests.integration.procs import free_udp_port, mock_vehicle  # noqa: E402
 
-pytestmark = pytest.mark.integration
+# alone: a swarm or a CPU load of its own, run one at a time (make test)
+pytestmark = [pytest.mark.integration, pytest.mark.alone]
 N = 100_000
 
 

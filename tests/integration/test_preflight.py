@@ -14,7 +14,8 @@ import pytest
 from tests.conftest import ROOT
 from tests.integration.procs import mock_vehicle, process
 
-pytestmark = pytest.mark.integration
+# alone: a swarm or a CPU load of its own, run one at a time (make test)
+pytestmark = [pytest.mark.integration, pytest.mark.alone]
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,8 @@ from swarm.field.capacity import cpu_times, steal_share, throttled_s, throttled_
 from tests.conftest import ROOT
 from tests.integration.procs import judge_timing, process, run_together
 
-pytestmark = pytest.mark.integration
+# alone: a swarm or a CPU load of its own, run one at a time (make test)
+pytestmark = [pytest.mark.integration, pytest.mark.alone]
 FIELD = ROOT / "configs" / "paper-field.toml"
 
 
