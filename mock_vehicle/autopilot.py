@@ -165,6 +165,18 @@ class Autopilot:
                 return MAV_RESULT_TEMPORARILY_REJECTED
             self._say("PreArm: Need Position Estimate")
             return MAV_RESULT_FAILED
+        if arm and not force and self.mode in self.flavour.no_arm_modes:
+            # PX4 modeCheck.cpp checkArmingRequirement ("Mode not suitable for arming", an
+            # arming check: Commander::arm's refusal); ArduCopter AP_Arming_Copter::arm_checks
+            # ("%s mode not armable", an arm check); Rover AP_Arming_Rover::mode_checks (in
+            # pre_arm_checks)
+            if self.flavour.name == "px4":
+                self._say("Preflight Fail: Mode not suitable for arming")
+                self._say("Arming denied: Resolve system health failures first")
+                return MAV_RESULT_TEMPORARILY_REJECTED
+            self._say(f"Arm: {self.mode} mode not armable" if self.copter
+                      else "PreArm: Mode not armable")
+            return MAV_RESULT_FAILED
         if not arm and self.copter and not self.landed and not force:
             # PX4 Commander.cpp: "Disarming denied: not landed"; ArduCopter
             # AP_Arming_Copter::disarm refuses a GCS disarm unless land_complete

@@ -130,6 +130,12 @@ class Flavour:
     # armed on the ground without taking off: the autopilot disarms itself after this long
     auto_disarm_param: str = ""
     auto_disarm_s: float = 10.0
+    # modes the autopilot refuses to arm in (PX4 ModeUtil/mode_requirements.cpp
+    # mode_req_prevent_arming, checked by modeCheck.cpp checkArmingRequirement; ArduPilot
+    # Mode::allows_arming, Rover/mode.h and ArduCopter/mode.h), and the mode the links switch
+    # to before arming in one: a vehicle landed by RTL or LAND stays in it, disarmed
+    no_arm_modes: tuple[str, ...] = ()
+    arm_mode: str = ""
     # s between the autopilot's geofence checks: PX4's navigator every 200 ms
     # (navigator_main.cpp GEOFENCE_CHECK_INTERVAL_US), ArduPilot's fence_check task at 10 Hz
     # on Rover (Rover/Rover.cpp) and 25 Hz on Copter (ArduCopter/Copter.cpp)
@@ -416,6 +422,8 @@ PX4 = Flavour(
     pilot_modes=("MANUAL", "ALTCTL", "POSCTL", "STABILIZED", "ACRO"),
     failsafe_modes=("HOLD", "RTL", "LAND"),
     pilot_mode="POSCTL",
+    no_arm_modes=("RTL", "LAND"),  # and DESCEND, TERMINATION, ORBIT, ...: not in the mock
+    arm_mode="HOLD",
     # mavlink_receiver.cpp: any other frame is "SET_POSITION_TARGET_LOCAL_NED coordinate frame
     # %d unsupported" (mavlink_log_critical) and dropped
     setpoint_frames=(MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED),
@@ -477,6 +485,8 @@ ARDUPILOT = Flavour(
     pilot_modes=("MANUAL", "ACRO", "STEERING"),
     failsafe_modes=("HOLD", "RTL", "SMART_RTL"),
     pilot_mode="MANUAL",
+    no_arm_modes=("RTL", "SMART_RTL"),  # Rover/mode.h: ModeRTL, ModeSmartRTL
+    arm_mode="HOLD",
     streams_by_default=False,
     capabilities=(CAP_MISSION_FLOAT | CAP_PARAM_FLOAT | CAP_MISSION_INT | CAP_COMMAND_INT
                   | CAP_SET_ATTITUDE_TARGET | CAP_SET_POSITION_TARGET_LOCAL_NED | CAP_MAVLINK2
@@ -509,7 +519,10 @@ ARDUPILOT_COPTER = Flavour(
                        "RTL_ALT": PARAM_INT32, "LAND_SPEED": PARAM_INT16},
        "pilot_modes": ("STABILIZE", "ACRO", "ALT_HOLD", "LOITER", "POSHOLD", "SPORT", "DRIFT"),
        "failsafe_modes": ("RTL", "LAND", "SMART_RTL", "BRAKE"),
-       "pilot_mode": "LOITER"})
+       "pilot_mode": "LOITER",
+       # ArduCopter/mode.h: ModeRTL, ModeLand (ModeSmartRTL is a ModeRTL); GUIDED, where the
+       # links take off from, is armable from a GCS
+       "no_arm_modes": ("RTL", "LAND", "SMART_RTL"), "arm_mode": "GUIDED"})
 
 KINDS = {f.kind: f for f in (PX4, PX4_COPTER, ARDUPILOT, ARDUPILOT_COPTER)}
 # an autopilot name alone means its rover (what the rover-only releases called a flavour)

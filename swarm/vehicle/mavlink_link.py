@@ -651,6 +651,15 @@ class MavlinkLink:
                             f"{MAV_RESULT_NAMES.get(result, result)}")
 
     def arm(self, timeout_s: float = 3.0) -> None:
+        """Arm; from a mode the autopilot will not arm in (a vehicle landed by RTL or LAND
+        stays in it) by way of the flavour's ``arm_mode``."""
+        f = self.flavour
+        with self._cv:
+            mode = self._custom_mode
+        if f is not None and mode is not None and f.mode_name(mode) in f.no_arm_modes:
+            log.info("vehicle %d: %s does not arm in %s: switching to %s first", self.sysid,
+                     f.name, f.mode_name(mode), f.arm_mode)
+            self.set_mode(f.arm_mode, timeout_s)
         self._accepted(self.command(400, 1.0), "arm")
         self._expect(lambda: self._armed, "arming", timeout_s)
 

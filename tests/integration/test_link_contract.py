@@ -226,3 +226,39 @@ def test_gnss_origin_and_fence_through_either_backend(backend):
             assert same_polygon(link.download_fence(), fence)
         finally:
             link.close()
+
+
+@pytest.mark.parametrize("autopilot, backend", [("px4", "pymavlink"), ("px4", "mavsdk"),
+                                                ("ardupilot", "pymavlink")])
+def test_a_vehicle_left_in_rtl_is_armed_by_way_of_its_arm_mode(truth, autopilot, backend):
+    """A vehicle that came back by RTL stays in it, disarmed, and neither autopilot arms there
+    (PX4: "Mode not suitable for arming", ArduPilot Rover: "Mode not armable"): the pymavlink
+    link switches to the flavour's arm mode (HOLD) first, so the agent's next engage arms;
+    MAVSDK's Action.arm does the same by itself (action_impl.cpp need_hold_before_arm)."""
+    from pymavlink import mavutil
+
+    from swarm.vehicle import flavours as fl
+
+    port, gcs_port = free_udp_port(), free_udp_port()
+    sysid = 16
+    f = fl.FLAVOURS[autopilot]
+    with mock_vehicle(sysid, autopilot, [f"udpout:127.0.0.1:{port}",
+                                         f"udpout:127.0.0.1:{gcs_port}"], truth.port, "1,1,0"):
+        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
+        link = _link(backend, port, sysid, watchdog_s=0.1)
+        try:
+            assert gcs.wait_heartbeat(timeout=10) is not None
+            gcs.mav.command_long_send(sysid, 1, 176, 0, *f.set_mode_params("RTL", False),
+                                      0, 0, 0, 0)  # the operator's RTL, as after a return
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+            assert ack is not None and ack.command == 176 and ack.result == 0, ack
+            link.connect(15.0)
+            assert _until(lambda: link.state().mode in ("RTL", "RETURN_TO_LAUNCH"), 3.0)
+            link.arm()
+            assert _until(lambda: link.state().armed, 3.0)
+            assert link.state().mode == f.arm_mode
+            assert truth.wait_for(lambda s: any(x["sysid"] == sysid and x["armed"]
+                                                and x["mode"] == f.arm_mode for x in s), 3.0)
+        finally:
+            link.close()
+            gcs.close()

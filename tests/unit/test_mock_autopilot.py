@@ -308,3 +308,26 @@ def test_a_px4_rovers_yaw_setpoint_slews_at_ro_yaw_rate_lim_and_drops_at_once():
     assert c.w == pytest.approx(2.5)  # reached the bearing (heading held still here)
     ap.setpoint(1.0, 0.0, 0.0, 0.1)  # nearer the heading: taken at once
     assert ap.tick(0.0, 0.0, dt=DT).w == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("kind, mode, result, text", [
+    ("px4-rover", "RTL", MAV_RESULT_TEMPORARILY_REJECTED,
+     "Preflight Fail: Mode not suitable for arming"),
+    ("px4-copter", "LAND", MAV_RESULT_TEMPORARILY_REJECTED,
+     "Preflight Fail: Mode not suitable for arming"),
+    ("ardupilot-rover", "RTL", MAV_RESULT_FAILED, "PreArm: Mode not armable"),
+    ("ardupilot-rover", "SMART_RTL", MAV_RESULT_FAILED, "PreArm: Mode not armable"),
+    ("ardupilot-copter", "LAND", MAV_RESULT_FAILED, "Arm: LAND mode not armable"),
+    ("ardupilot-copter", "RTL", MAV_RESULT_FAILED, "Arm: RTL mode not armable")])
+def test_no_arming_in_a_return_or_land_mode_each_autopilot_its_way(kind, mode, result, text):
+    """PX4's modes that prevent arming (mode_requirements.cpp) refuse it as an arming check;
+    ArduPilot's modes that do not allow arming (Rover/mode.h, ArduCopter/mode.h) as a pre-arm
+    (Rover) or arm (Copter) check; the flavour's arm mode arms, as the links switch to it."""
+    sim = Sim(kind)
+    assert sim.mode(mode) == MAV_RESULT_ACCEPTED
+    assert sim.ap.arm(True, sim.t) == result
+    assert text in sim.ap.events and not sim.ap.armed
+    assert sim.ap.arm(True, sim.t, force=True) == MAV_RESULT_ACCEPTED  # forced: no checks
+    sim.ap.arm(False, sim.t, force=True)
+    assert sim.mode(sim.ap.flavour.arm_mode) == MAV_RESULT_ACCEPTED
+    assert sim.ap.arm(True, sim.t) == MAV_RESULT_ACCEPTED and sim.ap.armed
