@@ -196,6 +196,7 @@ class BatchCore:
         b_edges = b.edges
         self._edge_a, self._edge_b = b_edges.a, b_edges.b
         self.phase = np.full(self.K, Phase.IDLE, dtype=np.int8)
+        self.engage_left = np.zeros(self.K, dtype=np.int8)  # refused engages still to retry
         self.layer = np.array(layer, dtype=float)  # (K,) m above home (rovers 0)
         self.copter = np.array(copter, dtype=bool)
         self.max_climb = np.array(climb, dtype=float)
@@ -226,9 +227,17 @@ class BatchCore:
             self.controller.reset(reset)
             self._start_time(reset, now_k, inp.start_epoch)
         at_layer = z >= self.layer - ph.LAYER_TOLERANCE_M
+        just = request != Request.NONE
+        retry = self.engage_left > 0
         self.phase, vehicle_request = ph.on_vehicle(
-            nxt, inp.armed, inp.guided, failed, landed, inp.pilot, at_layer,
-            just=request != Request.NONE)
+            nxt, inp.armed, inp.guided, failed, landed, inp.pilot, at_layer, just=just,
+            retry=retry)
+        # each new engage (a start, a copter at its layer) may be retried ENGAGE_TRIES - 1 times
+        again = (nxt == Phase.STARTING) & failed & retry & (vehicle_request == Request.ENGAGE)
+        fresh_engage = (just & (nxt == Phase.STARTING)) | \
+            ((vehicle_request == Request.ENGAGE) & ~again)
+        self.engage_left = np.where(fresh_engage, ph.ENGAGE_TRIES - 1,
+                                    self.engage_left - again).astype(np.int8)
         request = np.where(request != Request.NONE, request, vehicle_request).astype(np.int8)
         self._observe(inp)
         own_fix = self._own_fix(inp, now_k)

@@ -1,6 +1,7 @@
 """The flight cycle of a vehicle, vectorised over K agents (pure).
 
-    IDLE --start--> STARTING (rovers, copters in the air: arm, enter OFFBOARD / GUIDED)
+    IDLE --start--> STARTING (rovers, copters in the air: arm, enter OFFBOARD / GUIDED;
+                  refused, asked again up to ENGAGE_TRIES times in all, then back to IDLE)
          --start--> TAKING_OFF (copters on the ground: arm, take off to the layer)
     TAKING_OFF --at the layer--> STARTING --armed and guided--> RUNNING (enclosing)
     any --hold--> HOLDING (the autopilot's hold: copters hover, rovers stop)
@@ -24,6 +25,10 @@ import numpy as np
 from swarm.onboard.inputs import Action, Phase, Request
 
 LAYER_TOLERANCE_M = 0.5  # a copter within this of its layer has finished its takeoff
+# an engage the autopilot refused is asked again on the next period, twice, before the cycle
+# goes back to IDLE: PX4 answers TEMPORARILY_REJECTED for what passes a moment later (OFFBOARD
+# before its setpoint stream is seen, a check still settling), MAVLink's "try again later"
+ENGAGE_TRIES = 3
 
 
 def on_action(phase: np.ndarray, action: np.ndarray, copter: np.ndarray,
@@ -56,19 +61,22 @@ def on_action(phase: np.ndarray, action: np.ndarray, copter: np.ndarray,
 def on_vehicle(phase: np.ndarray, armed: np.ndarray, guided: np.ndarray,
                failed: np.ndarray, landed: np.ndarray | None = None,
                pilot: np.ndarray | None = None, at_layer: np.ndarray | None = None,
-               just: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               just: np.ndarray | None = None,
+               retry: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(next phase, vehicle request) after the autopilot's report. ``just``: the phase was set
-    by an operator command this step (its request not carried out yet: no verdict on it)."""
+    by an operator command this step (its request not carried out yet: no verdict on it);
+    ``retry``: a failed engage may be asked again (the caller counts the ENGAGE_TRIES)."""
     K = np.shape(phase)
     landed = np.ones(K, dtype=bool) if landed is None else np.asarray(landed, dtype=bool)
     pilot = np.zeros(K, dtype=bool) if pilot is None else np.asarray(pilot, dtype=bool)
     at_layer = np.zeros(K, dtype=bool) if at_layer is None else np.asarray(at_layer, dtype=bool)
     settled = np.ones(K, dtype=bool) if just is None else ~np.asarray(just, dtype=bool)
+    again = np.zeros(K, dtype=bool) if retry is None else np.asarray(retry, dtype=bool)
     starting = phase == Phase.STARTING
     nxt = np.where(starting & armed & guided, Phase.RUNNING, phase)
     nxt = np.where((phase == Phase.RUNNING) & ~(armed & guided), Phase.PREEMPTED, nxt)
-    nxt = np.where(starting & failed, Phase.IDLE, nxt)
-    req = np.zeros(K, dtype=np.int8)
+    nxt = np.where(starting & failed & ~again, Phase.IDLE, nxt)
+    req = np.where(starting & failed & again, Request.ENGAGE, 0)
     tk = (phase == Phase.TAKING_OFF) & settled
     up = tk & armed & at_layer & ~failed
     nxt = np.where(up, Phase.STARTING, nxt)

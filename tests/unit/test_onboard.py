@@ -83,6 +83,10 @@ def test_no_command_keeps_the_phase_and_the_vehicle_moves_starting_on():
     out, _ = ph.on_vehicle(s, np.array([1, 1, 0, 1], bool), np.array([1, 0, 1, 0], bool),
                            np.array([0, 0, 0, 1], bool))
     assert list(out) == [P.RUNNING, P.STARTING, P.STARTING, P.IDLE]
+    # a refused engage that may be retried is asked again, one that may not ends the start
+    out, req = ph.on_vehicle(np.full(2, P.STARTING), np.zeros(2, bool), np.zeros(2, bool),
+                             np.ones(2, bool), retry=np.array([1, 0], bool))
+    assert list(out) == [P.STARTING, P.IDLE] and list(req) == [R.ENGAGE, R.NONE]
     assert _vehicle(P.HOLDING, True, True, True)[0] == P.HOLDING
     # the autopilot leaving the guided mode (or disarming) while RUNNING hands it over
     r = np.full(3, P.RUNNING)
@@ -375,14 +379,31 @@ def test_a_neighbour_that_leaves_is_coasted_to_a_stop_and_the_agent_keeps_enclos
     np.testing.assert_allclose(seen(5.0), x3 + v3 / speed * stop, atol=1e-12)
 
 
-def test_a_failed_start_returns_to_idle_and_a_lost_link_stops_streaming(core):
+def test_a_refused_start_is_asked_again_then_returns_to_idle_and_a_lost_link_stops_streaming(
+        core):
+    """An engage the autopilot refuses is asked again on the next period, ENGAGE_TRIES in all
+    (PX4's TEMPORARILY_REJECTED is a "try again"), then the cycle goes back to IDLE."""
     c, m = core
     own = _own(*m.p_init[1], m.theta_init[1])
     not_guided = dataclasses.replace(own, guided=False)
     r = c.step(Inputs(0.0, not_guided, _everyone(m, 0.0), action=Action.START))
     assert r.telemetry.phase == "starting" and r.setpoint.stream
-    r = c.step(Inputs(0.05, not_guided, _everyone(m, 0.05), request_failed="arm refused"))
+    assert r.setpoint.request == Request.ENGAGE
+    t = 0.0
+    for _ in range(ph.ENGAGE_TRIES - 1):
+        t += 0.05
+        r = c.step(Inputs(t, not_guided, _everyone(m, t), request_failed="arm refused"))
+        assert r.telemetry.phase == "starting" and r.setpoint.request == Request.ENGAGE
+    t += 0.05
+    r = c.step(Inputs(t, not_guided, _everyone(m, t), request_failed="arm refused"))
     assert r.telemetry.phase == "idle" and "arm refused" in r.telemetry.reason
+    assert r.setpoint.request == Request.NONE
+    # a new start has its own tries: refused once, then accepted
+    r = c.step(Inputs(0.3, not_guided, _everyone(m, 0.3), action=Action.START))
+    r = c.step(Inputs(0.35, not_guided, _everyone(m, 0.35), request_failed="arm refused"))
+    assert r.telemetry.phase == "starting" and r.setpoint.request == Request.ENGAGE
+    r = c.step(Inputs(0.4, own, _everyone(m, 0.4)))
+    assert r.telemetry.phase == "running"
     c.step(Inputs(0.1, own, _everyone(m, 0.1), action=Action.START))
     r = c.step(Inputs(0.15, dataclasses.replace(own, link_ok=False), _everyone(m, 0.15)))
     assert not r.setpoint.stream and "vehicle link lost" in r.telemetry.reason
