@@ -182,9 +182,7 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                        f"brake harder")
     # the target-edge room above keeps the turn-around reserve on both sides of d*, so where a
     # trailing vehicle settles (d_min + reserve + a stop) stays inside d_max: only reported
-    held = trail_distances(model)
-    lag, trail_edge = max(((d - model.d_star[k], model.names[k]) for k, d in held.items()),
-                          key=lambda x: x[0], default=(0.0, ""))
+    lag, trail_edge = trail_lag(model)
     if reasons and np.any(model.margin > 0):
         reasons.insert(0, gnss_words(model))
     se, nw = sc.sensing, sc.network
@@ -203,7 +201,17 @@ def run_checks(model: ScenarioModel, mode: str = "exact") -> CheckReport:
                        gnss_margin_m=float(np.max(model.margin)),
                        fence_vertices=len(sc.fence.polygon_m),
                        follow_speed=v_follow, follow_tightest=tightest,
-                       trail_lag_m=max(float(lag), 0.0), trail_edge=trail_edge)
+                       trail_lag_m=lag, trail_edge=trail_edge)
+
+
+def trail_lag(model: ScenarioModel) -> tuple[float, str]:
+    """How far beyond d* (m, at least 0) a vehicle straight behind the target at its top speed
+    settles, and on which target edge that is largest (the first of equals; "" if the target
+    stands still)."""
+    held = trail_distances(model)
+    lag, edge = max(((d - model.d_star[k], model.names[k]) for k, d in held.items()),
+                    key=lambda x: x[0], default=(0.0, ""))
+    return max(float(lag), 0.0), edge
 
 
 def trail_distances(model: ScenarioModel) -> dict[int, float]:

@@ -289,8 +289,24 @@ def sitl_verdict(s: dict, idle: bool = False) -> str:
                 f"{_fmt(err, 3)} m, RMS headings <= {_fmt(head_deg, 1)} deg{_never_drove(s)}")
     return (f"verdict: {head}limits kept but NOT converged (wants RMS distance errors < "
             f"{CONVERGED_DISTANCE_M:g} m and RMS headings < {CONVERGED_HEADING_DEG:g} deg "
-            f"{over}): largest RMS distance error {_fmt(err, 3)} m, largest RMS heading error "
-            f"{_fmt(head_deg, 1)} deg{late}")
+            f"{over}): largest RMS distance error {_fmt(err, 3)} m{_trailing(s)}, largest RMS "
+            f"heading error {_fmt(head_deg, 1)} deg{late}")
+
+
+TRAIL_SLACK_M = 0.1  # the target's estimated speed sets the turn-around reserve: its noise
+
+
+def _trailing(s: dict) -> str:
+    """'' or why the largest distance error may be no fault: it is on a target edge, within
+    where a vehicle trailing the target at its top speed settles beyond d* (swarm check)."""
+    lag, edge = s.get("trail_lag_m"), s.get("window_worst_edge")
+    err = s.get("window_max_rms_distance_error_m")
+    if not lag or not edge or not edge.endswith("_0") or err is None or \
+            err > lag + TRAIL_SLACK_M:
+        return ""
+    return (f" (on {edge}, a target edge: a vehicle trailing the target at its top speed "
+            f"settles up to {lag:.3f} m beyond d*, swarm check; it closes as the target "
+            f"slows)")
 
 
 def _never_drove(s: dict) -> str:

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from swarm.check import trail_lag
 from swarm.core.controller import side
 from swarm.core.geometry import closest_pairs
 from swarm.sim.result import SimResult, Trajectory
@@ -55,7 +56,8 @@ def summarize(res: SimResult) -> dict[str, Any]:
     w = tr.t >= tr.t[-1] - CONVERGED_WINDOW_S
     vs_target = np.mod(tr.theta[w] - np.arctan2(tr.v0[w, 1], tr.v0[w, 0])[:, None] + np.pi,
                        2 * np.pi) - np.pi
-    rms_dist = float(np.max(_rms(e[w])))
+    rms_edges = _rms(e[w])
+    rms_dist = float(np.max(rms_edges))
     rms_head = min(float(np.max(_rms(tr.e_theta[w]))), float(np.max(_rms(vs_target))))
     c = res.checks
     summary: dict[str, Any] = {
@@ -84,6 +86,10 @@ def summarize(res: SimResult) -> dict[str, Any]:
         "final_max_heading_vs_target_deg": _finite(math.degrees(final_vs_target)),
         "window_s": CONVERGED_WINDOW_S,
         "window_max_rms_distance_error_m": _finite(rms_dist),
+        "window_worst_edge": m.names[int(np.nanargmax(rms_edges))]
+        if np.any(np.isfinite(rms_edges)) else None,
+        # where a vehicle trailing the target at its top speed settles beyond d* (swarm check)
+        "trail_lag_m": trail_lag(m)[0],
         "window_max_rms_heading_error_deg": _finite(math.degrees(rms_head)),
         "converged": bool(res.completed and rms_dist < CONVERGED_DISTANCE_M
                           and rms_head < CONVERGED_HEADING_RAD),

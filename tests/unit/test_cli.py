@@ -40,6 +40,14 @@ def test_sitl_verdicts_say_why():
             "window_max_rms_heading_error_deg": 12.0}
     assert "NOT converged" in sitl_verdict(slow) and "0.400 m" in sitl_verdict(slow)
     assert "12.0 deg" in sitl_verdict(slow)
+    # a target edge within where a vehicle trailing the target settles (swarm check) says so
+    trailing = {**slow, "window_max_rms_distance_error_m": 0.186, "window_worst_edge": "3_0",
+                "trail_lag_m": 0.267}
+    assert "(on 3_0, a target edge: a vehicle trailing the target at its top speed settles " \
+           "up to 0.267 m beyond d*" in sitl_verdict(trailing)
+    for other in ({"window_worst_edge": "2_3"}, {"window_max_rms_distance_error_m": 0.4},
+                  {"trail_lag_m": 0.0}):
+        assert "trailing" not in sitl_verdict({**trailing, **other})
     hit = {**ok, "collision_free": False, "closest_vehicles": "2-4",
            "min_vehicle_distance_m": 0.07, "closest_at_s": 37.9, "collision_distance_m": 0.6}
     assert "collision: vehicles 2-4 came within 0.07 m at t = 37.90 s" in sitl_verdict(hit)
