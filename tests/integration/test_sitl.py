@@ -535,7 +535,11 @@ def test_a_one_way_link_lets_the_vehicle_failsafe_and_its_agent_hand_off(tmp_pat
             and st.own.mode == "HOLD"]
     assert seen and seen[0].own.mode_class == "failsafe"
     assert not any(st.stream for st in steps if st.now >= seen[0].now)
-    assert seen[0].now - t_hold < 0.5  # the heartbeat at once, one period
+    # PX4 heartbeats at 1 Hz and sends none early (the mock as PX4: streams/HEARTBEAT.hpp), and a
+    # deaf vehicle drops the link's ask for one: HOLD is heard at the next heartbeat, up to 1 s
+    # late, then one period (found: 0.64 s in a CI run; the bound was 0.5 s from when the mock
+    # sent a heartbeat at every mode change, which PX4 does not)
+    assert seen[0].now - t_hold < 1.0 + 0.1, seen[0].now - t_hold
     assert _min_margins(out, exclude={"2_0": s["deafened_s"][0]},
                         released=s["released_edges_s"]) > 0.0
     _check_clean_stop(s, out)
