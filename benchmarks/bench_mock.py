@@ -52,7 +52,10 @@ def latency(trials: int = 20) -> None:
     lat = []
     try:
         with mock_vehicle(1, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,
-                          extra=["--lag", "0.0", "--max-accel", "1000"]):
+                          # no lag, and ArduPilot Rover's speed ramp (ATC_ACCEL_MAX, 1 m/s^2 by
+                          # default) off: the figure is the link and the physics step only
+                          extra=["--lag", "0.0", "--max-accel", "1000",
+                                 "--param", "ATC_ACCEL_MAX=0"]):
             link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=1)
             try:
                 link.connect(10.0)
