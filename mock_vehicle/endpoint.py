@@ -14,21 +14,20 @@ import socket
 import time
 from dataclasses import dataclass, field, replace
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
-from mock_vehicle import dynamics, gnss  # noqa: E402
-from mock_vehicle.autopilot import (  # noqa: E402
+from mock_vehicle import dynamics, gnss
+from mock_vehicle.autopilot import (
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
+    MAV_RESULT_FAILED,
     MAV_RESULT_UNSUPPORTED,
     Autopilot,
     next_due,
 )
-from swarm.gnss import Fault  # noqa: E402
-from swarm.gnss import preset as gnss_preset  # noqa: E402
-from swarm.vehicle import fence_items, frames  # noqa: E402
-from swarm.vehicle import flavours as fl  # noqa: E402
+from swarm.gnss import Fault
+from swarm.gnss import preset as gnss_preset
+from swarm.vehicle import fence_items, frames
+from swarm.vehicle import flavours as fl
+from swarm.vehicle.mavlink_env import mavutil
 
 log = logging.getLogger("mock_vehicle")
 
@@ -44,8 +43,15 @@ MSG_EXTENDED_SYS_STATE = 245
 MSG_HEARTBEAT = 0
 MSG_GPS_GLOBAL_ORIGIN = 49
 MSG_GPS_RAW_INT = 24
+MSG_CURRENT_MODE = fl.MSG_CURRENT_MODE
 STREAMED = (MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT,
             MSG_EXTENDED_SYS_STATE, MSG_GPS_GLOBAL_ORIGIN, MSG_GPS_RAW_INT)
+# PX4 Commander publishes vehicle_status at 2 Hz and at once on a change (Commander.cpp: "publish
+# states ... at 2 Hz or immediately when changed"); CURRENT_MODE is sent on each publication
+STATUS_PERIOD_S = 0.5
+# PX4 src/lib/modes/standard_modes.hpp getStandardModeFromNavState (MAV_STANDARD_MODE); the
+# mock's other modes are NON_STANDARD (0)
+PX4_STANDARD_MODES = {"RTL": 5, "MISSION": 7, "LAND": 8, "TAKEOFF": 9}
 POSITION_MSGS = (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT)
 # REQUEST_DATA_STREAM groups, as ArduPilot's GCS_MAVLink streams them (of what the mock sends;
 # GPS_RAW_INT is in EXTENDED_STATUS, libraries/GCS_MAVLink/GCS_Common.cpp STREAM_EXTENDED_STATUS)
@@ -91,12 +97,16 @@ class _Port:
 
     intervals: dict[int, float | None]
     due: dict[int, float] = field(default_factory=dict)
+    status_sent: int = -1  # the vehicle_status publication CURRENT_MODE last carried
 
     def set_interval(self, msg_id: int, interval_us: float,
-                     defaults: dict[int, float | None]) -> int:
-        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 off, 0 the default rate, else microseconds."""
-        if msg_id not in STREAMED:
-            return MAV_RESULT_UNSUPPORTED
+                     defaults: dict[int, float | None], streamed: tuple[int, ...]) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 off, 0 the default rate, else microseconds. FAILED
+        for a message not streamed (PX4 mavlink_receiver.cpp set_message_interval: PX4_ERROR
+        for HEARTBEAT and a message without a stream; ArduPilot GCS_Common.cpp
+        set_message_interval: a message it cannot map)."""
+        if msg_id not in streamed:
+            return MAV_RESULT_FAILED
         if interval_us < 0:
             self.intervals[msg_id] = None
         elif interval_us == 0:
@@ -172,6 +182,8 @@ class MockVehicle:
         self.takeover_requested = False
         self.deaf = False  # fault injection: a one-way link, nothing received is handled
         self.heartbeat_asked: list = []  # ports whose REQUEST_MESSAGE(HEARTBEAT) is queued
+        # PX4's vehicle_status publications (CURRENT_MODE): a count, when and what armed
+        self.status_seq, self._status_t, self._status_armed = 0, -math.inf, False
         self._text_id = 0  # STATUSTEXT.id of the next long text
         self.counters = {"commands": 0, "setpoints": 0, "ignored_other_target": 0,
                          "ignored_setpoints": 0, "deaf_dropped": 0}
@@ -315,8 +327,25 @@ class MockVehicle:
             o = self.home
             return lambda m: m.gps_global_origin_send(
                 frames.deg_to_e7(o[0]), frames.deg_to_e7(o[1]), int(round(o[2] * 1000)), 0)
+        if msg_id == MSG_CURRENT_MODE:
+            ap = self.ap
+            std = PX4_STANDARD_MODES.get(ap.mode, 0)
+            # the user's intention: still OFFBOARD in the setpoint-loss fallback (failsafe.cpp
+            # checkModeFallback leaves user_intended_mode alone); otherwise the mode itself (the
+            # other failsafes' intention is not modelled: the links do not read it)
+            intended = (ap.flavour.modes[ap.flavour.guided_mode] if ap.offboard_fallback
+                        else ap.custom_mode)
+            return lambda m: m.current_mode_send(std, ap.custom_mode, intended)
         landed = self.ap.landed_state
         return lambda m: m.extended_sys_state_send(0, landed)
+
+    def _publish_status(self, now_m: float, changed: bool) -> None:
+        """PX4's vehicle_status: at STATUS_PERIOD_S, and at once on a mode or arming change."""
+        armed = self.ap.armed
+        if self.opt.flavour.mode_stream and (changed or armed != self._status_armed
+                                             or now_m >= self._status_t + STATUS_PERIOD_S):
+            self.status_seq += 1
+            self._status_t, self._status_armed = now_m, armed
 
     def streams(self, now_m: float) -> None:
         """Every port's due messages: each port streams what it was asked for (PX4 starts with
@@ -330,6 +359,12 @@ class MockVehicle:
             for msg_id, interval in port.intervals.items():
                 if interval is None or now_m < port.due.get(msg_id, 0.0):
                     continue
+                if msg_id == MSG_CURRENT_MODE:
+                    # sent only on a new vehicle_status; until one comes the stream stays due
+                    # (streams/CURRENT_MODE.hpp send() returns false, mavlink_stream.cpp)
+                    if port.status_sent == self.status_seq:
+                        continue
+                    port.status_sent = self.status_seq
                 port.due[msg_id] = next_due(port.due.get(msg_id, now_m), interval, now_m)
                 if self._unsendable(msg_id):
                     continue
@@ -540,8 +575,15 @@ class MockVehicle:
         if not self.opt.flavour.streams_by_default:
             return {}
         tel = 1.0 / self.opt.telemetry_rate_hz
-        return {MSG_LOCAL_POSITION_NED: tel, MSG_ATTITUDE: tel, MSG_GLOBAL_POSITION_INT: tel,
-                MSG_SYS_STATUS: 1.0, MSG_EXTENDED_SYS_STATE: 1.0, MSG_GPS_RAW_INT: 1.0}
+        out = {MSG_LOCAL_POSITION_NED: tel, MSG_ATTITUDE: tel, MSG_GLOBAL_POSITION_INT: tel,
+               MSG_SYS_STATUS: 1.0, MSG_EXTENDED_SYS_STATE: 1.0, MSG_GPS_RAW_INT: 1.0}
+        if self.opt.flavour.mode_stream:
+            out[MSG_CURRENT_MODE] = 2.0  # mavlink_main.cpp streams_mode_onboard: 0.5 Hz
+        return out
+
+    def _streamed(self) -> tuple[int, ...]:
+        """The messages SET_MESSAGE_INTERVAL may set on this autopilot."""
+        return STREAMED + ((MSG_CURRENT_MODE,) if self.opt.flavour.mode_stream else ())
 
     def _port(self, conn) -> _Port:
         return self.ports[self.conns.index(conn)]
@@ -609,7 +651,7 @@ class MockVehicle:
             return MAV_RESULT_UNSUPPORTED
         if c == MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._port(conn).set_interval(int(msg.param1), msg.param2,
-                                                 self._default_intervals())
+                                                 self._default_intervals(), self._streamed())
         return MAV_RESULT_UNSUPPORTED
 
     def _position_target(self, msg, now: float) -> None:
@@ -722,14 +764,14 @@ class MockVehicle:
                 for text in self.ap.events:
                     self._statustext(text)
                 self.ap.events.clear()
-                if self.ap.mode_changed:
-                    self.ap.mode_changed = False
+                changed, self.ap.mode_changed = self.ap.mode_changed, False
+                if changed and self.opt.flavour.name == "ardupilot":
                     # ArduPilot sends a heartbeat from set_mode (Rover/system.cpp,
                     # ArduCopter/mode.cpp); PX4's is a constant 1 Hz stream, never sent early
-                    # (streams/HEARTBEAT.hpp const_rate, mavlink_main.cpp), so its mode (and,
-                    # on both, the arming) is seen up to 1 s late
-                    if self.opt.flavour.name == "ardupilot":
-                        self.heartbeat()
+                    # (streams/HEARTBEAT.hpp const_rate, mavlink_main.cpp): its mode is in
+                    # CURRENT_MODE at once (_publish_status), the arming only in the heartbeat
+                    self.heartbeat()
+                self._publish_status(now_m, changed)
                 if self.opt.target_motion is not None:
                     self.state = self._target_state()
                 else:

@@ -38,7 +38,8 @@ SEEN: dict[str, tuple[float, str]] = {
     # the budget is counted over 2 s of periods, telemetry comes every 0.5 s
     "overload": (3.0, "its telemetry says overloaded"),
     "one_way": (4.0, "its vehicle's setpoint-loss failsafe (PX4 HOLD, ArduPilot at rest)"),
-    # PX4 shows the pilot's mode in its next 1 Hz heartbeat, then a period and a telemetry
+    # the pilot's mode at once (PX4's CURRENT_MODE; a PX4 without it: its next 1 Hz
+    # heartbeat), then a period and a telemetry
     "takeover": (2.0, "its telemetry says the autopilot took over"),
     "gnss_glitch": (1.0, "its telemetry's own-fix gate rejects the jump"),
     "low_battery": (math.inf, "the autopilot's battery warning in its telemetry"),

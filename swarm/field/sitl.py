@@ -544,8 +544,7 @@ class _Tracker:
     time 0 (resent until acknowledged), as a mission would start the target moving."""
 
     def __init__(self) -> None:
-        os.environ.setdefault("MAVLINK20", "1")
-        from pymavlink import mavutil
+        from swarm.vehicle.mavlink_env import mavutil
 
         # bound to a port of its own choosing now, before the processes get theirs
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,

@@ -60,6 +60,14 @@ MAV_CMD_REQUEST_MESSAGE = 512
 # autopilots answer it), the heartbeat comes at once; the links ask again this often while it
 # still shows the old state (the ACK may come before the autopilot published the new one)
 HEARTBEAT_ASK_S = 0.2
+MSG_CURRENT_MODE = 436  # PX4 1.14+: the mode as it changes (Flavour.mode_stream)
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+# the links ask for CURRENT_MODE at their control period; it then comes at 2 Hz and at each
+# change. Slower than this or none this long: ask again (mode_stream_slow), at most this often
+# (a firmware without the message answers each ask with FAILED)
+MODE_STREAM_STALE_S = 1.5
+MODE_STREAM_RETRY_S = 5.0
+
 FORCE_DISARM_MAGIC = 21196  # ARM_DISARM param2: disarm even in the air (never sent by us)
 # EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)
 LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
@@ -85,6 +93,13 @@ CAP_MISSION_FLOAT, CAP_PARAM_FLOAT, CAP_MISSION_INT, CAP_COMMAND_INT = 1, 2, 4, 
 CAP_PARAM_ENCODE_BYTEWISE, CAP_FTP, CAP_SET_ATTITUDE_TARGET = 16, 32, 64
 CAP_SET_POSITION_TARGET_LOCAL_NED, CAP_MAVLINK2, CAP_MISSION_FENCE = 128, 8192, 16384
 CAP_MISSION_RALLY, CAP_PARAM_ENCODE_C_CAST = 32768, 131072
+
+
+def mode_stream_slow(now: float, newest_t: float, gap_s: float) -> bool:
+    """Whether CURRENT_MODE is not (or no longer) at the rate the links ask for: none for
+    MODE_STREAM_STALE_S, or its two newest that far apart (PX4's 0.5 Hz default, as at the start
+    and after a reboot; a stream that merely exists is not one at our rate). Times in s."""
+    return now - newest_t > MODE_STREAM_STALE_S or gap_s > MODE_STREAM_STALE_S
 
 
 @dataclass(frozen=True)
@@ -116,6 +131,12 @@ class Flavour:
     # PX4 streams its onboard-mode set on a companion port by itself; ArduPilot streams on a
     # port only what its SRx_ parameters or a REQUEST_DATA_STREAM / SET_MESSAGE_INTERVAL ask
     streams_by_default: bool = True
+    # PX4 (1.14+) streams CURRENT_MODE (436) on each vehicle_status update, which Commander
+    # publishes at 2 Hz and at once on a mode or arming change (Commander.cpp), no more often
+    # than the stream's interval (0.5 Hz by default; SET_MESSAGE_INTERVAL raises it, unlike
+    # the HEARTBEAT's 1 Hz): streams/CURRENT_MODE.hpp, mavlink_stream.cpp. ArduPilot announces
+    # a mode change with a heartbeat instead (Rover/system.cpp, ArduCopter/mode.cpp)
+    mode_stream: bool = False
     setpoint_frames: tuple[int, ...] = SETPOINT_FRAMES  # SET_POSITION_TARGET_LOCAL_NED frames
     # PX4 differential/Ackermann rovers ignore yaw and yaw rate in offboard and steer along the
     # velocity vector (PX4 user guide, offboard mode, "MAVLink Offboard Control: Rover")
@@ -422,6 +443,7 @@ PX4 = Flavour(
     pilot_modes=("MANUAL", "ALTCTL", "POSCTL", "STABILIZED", "ACRO"),
     failsafe_modes=("HOLD", "RTL", "LAND"),
     pilot_mode="POSCTL",
+    mode_stream=True,
     no_arm_modes=("RTL", "LAND"),  # and DESCEND, TERMINATION, ORBIT, ...: not in the mock
     arm_mode="HOLD",
     # mavlink_receiver.cpp: any other frame is "SET_POSITION_TARGET_LOCAL_NED coordinate frame

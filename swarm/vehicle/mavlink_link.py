@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import os
 import queue
 import struct
 import threading
@@ -22,17 +21,15 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
-from swarm.config import DEFAULT_DATUM  # noqa: E402
-from swarm.errors import LinkError, NoPositionYet  # noqa: E402
-from swarm.vehicle import fence_items, frames, signing  # noqa: E402
-from swarm.vehicle import flavours as fl  # noqa: E402
-from swarm.vehicle.boot_clock import BootClock  # noqa: E402
-from swarm.vehicle.lapse import Lapse, Verdict  # noqa: E402
-from swarm.vehicle.ports import STATUSTEXT_KEPT, VehicleState  # noqa: E402
-from swarm.vehicle.statustext import Reassembler  # noqa: E402
+from swarm.config import DEFAULT_DATUM
+from swarm.errors import LinkError, NoPositionYet
+from swarm.vehicle import fence_items, frames, signing
+from swarm.vehicle import flavours as fl
+from swarm.vehicle.boot_clock import BootClock
+from swarm.vehicle.lapse import Lapse, Verdict
+from swarm.vehicle.mavlink_env import mavutil
+from swarm.vehicle.ports import STATUSTEXT_KEPT, VehicleState
+from swarm.vehicle.statustext import Reassembler
 
 log = logging.getLogger("swarm.vehicle")
 
@@ -236,6 +233,10 @@ class MavlinkLink:
         self._cv = threading.Condition()
         self._hb_t = -math.inf
         self._custom_mode: int | None = None
+        self._mode_t = -math.inf  # when the mode was last read (HEARTBEAT or CURRENT_MODE)
+        self._mode_msg_t = -math.inf  # the newest CURRENT_MODE (Flavour.mode_stream)
+        self._mode_gap = math.inf  # s between the two newest CURRENT_MODE
+        self._next_mode_req = -math.inf
         self._armed = False
         self._pos: tuple[float, float, float, float] | None = None  # x, y, vx, vy (ENU)
         self._heading: float | None = None
@@ -294,7 +295,7 @@ class MavlinkLink:
                 self._seen = (msg.autopilot, msg.type)
                 self.flavour = fl.detect(msg.autopilot, msg.type) or self.flavour
                 self._mav_type = msg.type
-                self._hb_t = now
+                self._hb_t = self._mode_t = now
                 self._custom_mode = msg.custom_mode
                 self._armed = bool(msg.base_mode & fl.MODE_FLAG_SAFETY_ARMED)
                 if not self._was_ok:
@@ -302,6 +303,12 @@ class MavlinkLink:
                         self.recovered_count += 1
                         log.warning("vehicle %d: link recovered", self.sysid)
                     self._was_ok = True
+            elif t == "CURRENT_MODE" and comp == fl.MAV_COMP_ID_AUTOPILOT1 and \
+                    self._seen is not None:
+                # PX4's mode at its change, not at the next 1 Hz heartbeat (Flavour.mode_stream)
+                self._custom_mode = msg.custom_mode
+                self._mode_gap = now - self._mode_msg_t
+                self._mode_t = self._mode_msg_t = now
             elif t == "GLOBAL_POSITION_INT" and not (abs(msg.lat) <= 900_000_000
                                                       and abs(msg.lon) <= 1_800_000_000):
                 self.implausible += 1  # a corrupted frame that passed the CRC: ignored
@@ -482,24 +489,44 @@ class MavlinkLink:
             # heartbeats but no telemetry (a fresh or rebooted autopilot, an ArduPilot port
             # whose SRx rates are 0): ask for the streams again, once a second
             ask = ok and now - self._tel_t > STREAM_RETRY_S and now >= self._next_stream_req
+            # PX4 sends CURRENT_MODE at 2 Hz once asked (vehicle_status's rate); older than
+            # that: a reboot reset its interval, or (rarely) a firmware without it
+            f = self.flavour
+            ask_mode = (ok and not ask and f is not None and f.mode_stream
+                        and fl.mode_stream_slow(now, self._mode_msg_t, self._mode_gap)
+                        and now >= self._next_mode_req)
         if ask:
             self._next_stream_req = now + STREAM_RETRY_S
             self.request_streams()
+        elif ask_mode:
+            self._next_mode_req = now + fl.MODE_STREAM_RETRY_S
+            self._set_interval(fl.MSG_CURRENT_MODE, 1e6 / self.setpoint_rate_hz)
 
     def request_streams(self) -> None:
         """SET_MESSAGE_INTERVAL for what the agent reads (both autopilots honour it), and
         ArduPilot's REQUEST_DATA_STREAM groups too for firmware without it. Not waited for:
         the telemetry arriving is the acknowledgement (``_check_health`` repeats it)."""
         period_us = 1e6 / self.setpoint_rate_hz
-        for msg_id, us in ((32, period_us), (30, period_us), (33, period_us), (1, 1e6),
-                           (245, 1e6), (24, 2e5)):
-            self.hub.send(self.sysid, lambda m, i=msg_id, u=us: m.command_long_send(
-                self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, 511, 0, float(i), float(u), 0, 0, 0, 0, 0))
+        wanted = [(32, period_us), (30, period_us), (33, period_us), (1, 1e6), (245, 1e6),
+                  (24, 2e5)]
+        if self.flavour is not None and self.flavour.mode_stream:
+            # a mode change (a pilot's switch, a failsafe) heard within a control period
+            wanted.append((fl.MSG_CURRENT_MODE, period_us))
+            self._next_mode_req = time.monotonic() + fl.MODE_STREAM_RETRY_S
+        for msg_id, us in wanted:
+            self._set_interval(msg_id, us)
         if self.flavour is not None and not self.flavour.streams_by_default:
             rate = int(round(self.setpoint_rate_hz))
             for stream_id, hz in ((6, rate), (10, rate), (2, 1)):  # POSITION, EXTRA1, STATUS
                 self.hub.send(self.sysid, lambda m, s=stream_id, r=hz: m.request_data_stream_send(
                     self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, s, r, 1))
+
+    def _set_interval(self, msg_id: int, interval_us: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL, not waited for."""
+        self.hub.send(self.sysid, lambda m: m.command_long_send(
+            self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, fl.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+            float(msg_id), float(interval_us),
+            0, 0, 0, 0, 0))
 
     def _send_setpoint_now(self, v: float, w: float, vz: float = 0.0,
                            until: float = math.inf) -> None:
@@ -730,7 +757,7 @@ class MavlinkLink:
             return False
         engaged = self._streaming or self._ended_by_watchdog
         with self._cv:
-            read_t, mode = self._hb_t, self._custom_mode
+            read_t, mode = self._mode_t, self._custom_mode
         v = self._lapse.check(now, now - self._stream_t if engaged else 0.0,
                               self._setpoint_timeout(), read_t,
                               mode is not None and f.mode_name(mode) == f.guided_mode)

@@ -27,6 +27,10 @@ from swarm.vehicle.ports import STATUSTEXT_KEPT, VehicleState
 
 log = logging.getLogger("swarm.vehicle")
 
+# MAVSDK's Telemetry.FlightMode names where they differ from the flavour's (PX4 custom modes);
+# a custom mode it does not know is UNKNOWN
+MAVSDK_MODE_NAMES = {"RTL": "RETURN_TO_LAUNCH"}
+
 
 def mavsdk_url(url: str, baud: int = 57600) -> str:
     """pymavlink-style URLs in MAVSDK's form: udpin:H:P, udpout:H:P, udp:H:P (pymavlink's
@@ -101,7 +105,10 @@ class MavsdkLink:
         # round (every 20 ms) dates that; then swarm.vehicle.lapse decides when to resume
         self._lapse = Lapse()
         self._tick_t = -math.inf
-        self._mode_t = -math.inf  # when the newest flight mode (a heartbeat) was read
+        self._mode_t = -math.inf  # when the newest flight mode (heartbeat, CURRENT_MODE) was read
+        self._mode_msg_t = -math.inf  # the newest CURRENT_MODE (Flavour.mode_stream)
+        self._mode_gap = math.inf  # s between the two newest CURRENT_MODE
+        self._next_mode_req = -math.inf
         self.refused_setpoints = 0
 
     def _run(self, coro, timeout_s: float):
@@ -169,6 +176,7 @@ class MavsdkLink:
         self._direct = MavlinkDirectAsync(system)
         if self.tlog is not None:
             self._loop.create_task(self._record())
+        self._loop.create_task(self._watch_current_mode())
         self._loop.create_task(self._watchdog())
 
     async def _watch_position(self) -> None:
@@ -220,6 +228,7 @@ class MavsdkLink:
         while True:
             await asyncio.sleep(0.02)
             self._tick_t = time.monotonic()
+            self._ask_mode_stream(self._tick_t)
             if self._unconfirmed:
                 self._ask_heartbeat()  # OFFBOARD shown now, not in the next 1 Hz heartbeat
             if not self._active or time.monotonic() <= self._fresh_until:
@@ -278,19 +287,57 @@ class MavsdkLink:
         if self._direct is None or now - self._asked_t < fl.HEARTBEAT_ASK_S:
             return
         self._asked_t = now
+        self._command_long(fl.MAV_CMD_REQUEST_MESSAGE, 0.0)
+
+    def _ask_mode_stream(self, now: float) -> None:
+        """SET_MESSAGE_INTERVAL for CURRENT_MODE at the control period, while it is not at that
+        rate (flavours.mode_stream_slow: at the start, after an autopilot reboot), at most every
+        MODE_STREAM_RETRY_S: a pilot's or a failsafe's mode is then read as it changes, not in
+        the next 1 Hz heartbeat."""
+        if self._direct is None or not self.flavour.mode_stream or now < self._next_mode_req:
+            return
+        with self._lock:
+            if not fl.mode_stream_slow(now, self._mode_msg_t, self._mode_gap):
+                return
+        self._next_mode_req = now + fl.MODE_STREAM_RETRY_S
+        self._command_long(fl.MAV_CMD_SET_MESSAGE_INTERVAL, float(fl.MSG_CURRENT_MODE),
+                           1e6 / self.position_rate_hz)
+
+    def _command_long(self, command: int, *params: float) -> None:
+        """A COMMAND_LONG to the autopilot through MavlinkDirect, not waited for."""
         from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
+        p = list(params) + [0.0] * (7 - len(params))
         fields = {"target_system": self.sysid, "target_component": fl.MAV_COMP_ID_AUTOPILOT1,
-                  "command": fl.MAV_CMD_REQUEST_MESSAGE, "confirmation": 0, "param1": 0,
-                  **{f"param{k}": 0 for k in range(2, 8)}}
+                  "command": command, "confirmation": 0,
+                  **{f"param{k + 1}": p[k] for k in range(7)}}
         msg = MavlinkMessage("COMMAND_LONG", 0, 0, self.sysid, fl.MAV_COMP_ID_AUTOPILOT1,
                              json.dumps(fields))
         fut = asyncio.run_coroutine_threadsafe(self._direct.send_message(msg), self._loop)
-        fut.add_done_callback(self._asked)
+        fut.add_done_callback(self._sent)
 
-    def _asked(self, fut: Future) -> None:
+    def _sent(self, fut: Future) -> None:
         if not fut.cancelled() and fut.exception() is not None:
-            log.debug("vehicle %d: heartbeat request failed: %s", self.sysid, fut.exception())
+            log.debug("vehicle %d: command failed: %s", self.sysid, fut.exception())
+
+    async def _watch_current_mode(self) -> None:
+        """PX4's CURRENT_MODE: the mode as it changes (Flavour.mode_stream), named as MAVSDK
+        names the heartbeat's."""
+        async for m in self._direct.subscribe_message("CURRENT_MODE"):
+            if m.system_id != self.sysid or m.component_id != fl.MAV_COMP_ID_AUTOPILOT1:
+                continue
+            try:
+                custom = int(json.loads(m.fields_json)["custom_mode"])
+            except (ValueError, KeyError, TypeError):
+                continue
+            name = self.flavour.mode_name(custom)
+            name = "UNKNOWN" if name.startswith("UNKNOWN") else MAVSDK_MODE_NAMES.get(name, name)
+            with self._lock:
+                self._mode = name
+                self._unconfirmed = self._unconfirmed and self._mode != "OFFBOARD"
+                now = time.monotonic()
+                self._mode_gap = now - self._mode_msg_t
+                self._mode_t = self._mode_msg_t = now
 
     async def _record(self) -> None:
         async for m in self._direct.subscribe_message(""):  # every message received
@@ -542,7 +589,7 @@ class TlogWriter:
     in it; ``unencodable`` counts the messages pymavlink's dialect could not rebuild."""
 
     def __init__(self, path: str) -> None:
-        from pymavlink.dialects.v20 import ardupilotmega as dialect
+        from pymavlink.dialects.v20 import all as dialect  # mavlink_env's
 
         self._d = dialect
         self._mav: dict[tuple[int, int], object] = {}

@@ -12,18 +12,15 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
-from swarm.errors import LinkError  # noqa: E402
-from swarm.vehicle import frames  # noqa: E402
-from swarm.vehicle.boot_clock import BootClock  # noqa: E402
+from swarm.errors import LinkError
+from swarm.vehicle import frames
+from swarm.vehicle.boot_clock import BootClock
+from swarm.vehicle.mavlink_env import mavutil
 
 log = logging.getLogger("swarm.target")
 

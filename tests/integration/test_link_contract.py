@@ -210,7 +210,10 @@ def test_gnss_origin_and_fence_through_either_backend(backend):
         link = _link(backend, port, 13, watchdog_s=0.1)
         try:
             link.connect(15.0)
-            assert _until(lambda: link.state().fix_type == 6, 5.0)
+            # MAVSDK hands GPS_RAW_INT's fix and its accuracy to two subscriptions, one after
+            # the other: wait for both
+            assert _until(lambda: link.state().fix_type == 6
+                          and math.isfinite(link.state().h_acc_m), 5.0)
             st = link.state()
             assert st.h_acc_m == pytest.approx(0.02) and st.satellites == 22
             origin = link.ekf_origin()
@@ -259,6 +262,49 @@ def test_a_vehicle_left_in_rtl_is_armed_by_way_of_its_arm_mode(truth, autopilot,
             assert link.state().mode == f.arm_mode
             assert truth.wait_for(lambda s: any(x["sysid"] == sysid and x["armed"]
                                                 and x["mode"] == f.arm_mode for x in s), 3.0)
+        finally:
+            link.close()
+            gcs.close()
+
+
+@pytest.mark.parametrize("autopilot, backend", [("px4", "pymavlink"), ("px4", "mavsdk"),
+                                                ("ardupilot", "pymavlink")])
+def test_a_mode_somebody_else_sets_is_read_as_it_changes(truth, autopilot, backend):
+    """A pilot's switch or a failsafe changes the mode under the agent: the link must read it
+    within a control period or so, not at the next 1 Hz heartbeat. PX4 sends its heartbeat at
+    1 Hz only, but CURRENT_MODE on every mode change once the link raised its interval
+    (0.5 Hz by default); ArduPilot announces a mode change with a heartbeat. Six changes from
+    a second MAVLink port (a ground station's), each timed from its COMMAND_ACK; by the 1 Hz
+    heartbeat alone each would wait up to 1 s (about 0.5 s on average)."""
+    from swarm.vehicle import flavours as fl
+    from swarm.vehicle.mavlink_env import mavutil
+
+    port, gcs_port = free_udp_port(), free_udp_port()
+    sysid = 17
+    f = fl.FLAVOURS[autopilot]
+    modes = (["POSCTL", "HOLD", "MANUAL", "HOLD", "POSCTL", "HOLD"] if autopilot == "px4"
+             else ["MANUAL", "HOLD", "ACRO", "HOLD", "MANUAL", "HOLD"])
+    names = {"RTL": ("RTL", "RETURN_TO_LAUNCH")}
+    with mock_vehicle(sysid, autopilot, [f"udpout:127.0.0.1:{port}",
+                                         f"udpout:127.0.0.1:{gcs_port}"], truth.port):
+        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
+        link = _link(backend, port, sysid, watchdog_s=0.1)
+        try:
+            assert gcs.wait_heartbeat(timeout=10) is not None
+            link.connect(15.0)
+            late = []
+            for k, mode in enumerate(["MANUAL"] + modes):  # the first warms the stream up
+                gcs.mav.command_long_send(sysid, 1, 176, 0, *f.set_mode_params(mode, False),
+                                          0, 0, 0, 0)
+                ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+                assert ack is not None and ack.command == 176 and ack.result == 0, ack
+                t_ack = time.monotonic()
+                assert _until(lambda m=mode: link.state().mode in names.get(m, (m,)), 3.0), \
+                    (mode, link.state().mode)
+                if k:
+                    late.append(time.monotonic() - t_ack)
+            print("mode read after its ACK, s:", [round(x, 3) for x in late])
+            assert max(late) < 0.25, late
         finally:
             link.close()
             gcs.close()

@@ -842,6 +842,50 @@ def test_heartbeats_show_a_change_each_autopilots_way(autopilot):
             conn.close()
 
 
+def test_px4_sends_current_mode_on_a_change_only_as_often_as_its_interval(truth):
+    """PX4's CURRENT_MODE goes with each vehicle_status (2 Hz, and at once on a change) but no
+    more often than its interval: 0.5 Hz by default, so a mode change waits up to 2 s; at a
+    50 ms interval it comes at 2 Hz and at once on a change. ArduPilot has no such stream: its
+    SET_MESSAGE_INTERVAL for it FAILS, as for any message an autopilot does not stream."""
+    from swarm.vehicle import flavours as fl
+    from swarm.vehicle.mavlink_env import mavutil
+
+    port, ap_port = free_udp_port(), free_udp_port()
+    with mock_vehicle(26, "px4", [f"udpout:127.0.0.1:{port}"], truth.port), \
+            mock_vehicle(27, "ardupilot", [f"udpout:127.0.0.1:{ap_port}"], truth.port):
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=26,
+                                          source_component=191)
+        ap = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ap_port}", source_system=27,
+                                        source_component=191)
+        try:
+            assert _next(conn, ["CURRENT_MODE"], 10.0) is not None
+            t_cm = time.monotonic()
+            conn.mav.command_long_send(26, 1, 176, 0, *fl.PX4.set_mode_params("MANUAL", False),
+                                       0, 0, 0, 0)
+            assert _next(conn, ["COMMAND_ACK"]).result == 0
+            cm = _next(conn, ["CURRENT_MODE"])
+            assert cm.custom_mode == fl.PX4.modes["MANUAL"]
+            assert time.monotonic() - t_cm > 1.5  # the default interval held it back
+            conn.mav.command_long_send(26, 1, fl.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                       fl.MSG_CURRENT_MODE, 50_000, 0, 0, 0, 0, 0)
+            assert _next(conn, ["COMMAND_ACK"]).result == 0
+            assert 1 <= _count(conn, "CURRENT_MODE", 1.6) <= 4  # vehicle_status's 2 Hz
+            conn.mav.command_long_send(26, 1, 176, 0, *fl.PX4.set_mode_params("HOLD", False),
+                                       0, 0, 0, 0)
+            assert _next(conn, ["COMMAND_ACK"]).result == 0
+            t_ack = time.monotonic()
+            cm = _next(conn, ["CURRENT_MODE"])
+            assert cm.custom_mode == fl.PX4.modes["HOLD"]
+            assert time.monotonic() - t_ack < 0.1, time.monotonic() - t_ack
+            assert _next(ap, ["HEARTBEAT"], 10.0) is not None
+            ap.mav.command_long_send(27, 1, fl.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                     fl.MSG_CURRENT_MODE, 50_000, 0, 0, 0, 0, 0)
+            assert _next(ap, ["COMMAND_ACK"]).result == 4  # MAV_RESULT_FAILED
+        finally:
+            conn.close()
+            ap.close()
+
+
 def test_signing_key_provisioned_into_an_ardupilot_autopilot(tmp_path):
     """`swarm keys provision BUNDLE` sends SETUP_SIGNING over the trusted link; from then on the
     autopilot obeys only signed commands, and a reboot keeps the key (its storage)."""

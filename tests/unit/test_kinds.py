@@ -303,3 +303,13 @@ def test_param_text_names_what_was_read_or_that_nothing_was():
     assert fl.param_text({"ATC_STR_ACC_MAX": 120.0, "ATC_ACCEL_MAX": 1.5}) == \
         "ATC_ACCEL_MAX 1.5, ATC_STR_ACC_MAX 120"
     assert fl.param_text({}) == "none read: defaults"
+
+
+def test_current_mode_counts_as_at_our_rate_only_when_two_came_close_together():
+    """PX4 streams CURRENT_MODE at 0.5 Hz by default: one fresh message is not yet our rate."""
+    mode_stream_slow = fl.mode_stream_slow
+    assert mode_stream_slow(10.0, -math.inf, math.inf)  # none yet
+    assert mode_stream_slow(10.0, 9.9, math.inf)  # the first: the rate is not known
+    assert mode_stream_slow(10.0, 9.9, 2.0)  # the default 0.5 Hz
+    assert not mode_stream_slow(10.0, 9.9, 0.5)  # vehicle_status's 2 Hz
+    assert mode_stream_slow(11.6, 10.0, 0.5)  # stopped (a reboot, a lost link)
