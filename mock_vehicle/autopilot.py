@@ -145,26 +145,30 @@ class Autopilot:
             force: bool = False) -> int:
         if arm == self.armed:
             return MAV_RESULT_ACCEPTED
-        if arm and not force and (why := self.fence_violation(*self.pos)):
-            # PX4 geofenceCheck.cpp (arming check while GF_ACTION != none); ArduPilot
-            # AC_Fence::pre_arm_check (FENCE_ENABLE set)
-            if self.flavour.name == "px4":
-                self._say("Geofence: approaching or outside geofence")
-                return MAV_RESULT_DENIED
-            self._say(f"PreArm: vehicle outside fence ({why})")
-            return MAV_RESULT_FAILED
-        if arm and not force and not self.position_ok and self.mode in ARM_NEEDS_POSITION[
-                "px4" if self.flavour.name == "px4" else self.flavour.kind]:
+        px4 = self.flavour.name == "px4"
+        if arm and not force and px4 and self.fence_violation(*self.pos):
+            # PX4 geofenceCheck.cpp (arming check while GF_ACTION != none)
+            self._say("Geofence: approaching or outside geofence")
+            return MAV_RESULT_DENIED
+        needs_position = not self.position_ok and self.mode in ARM_NEEDS_POSITION[
+            "px4" if px4 else self.flavour.kind]
+        if arm and not force and px4 and needs_position:
             # PX4 modeCheck.cpp (the mode's failing requirement is an arming check) and
-            # Commander::arm; ArduPilot AP_Arming::pre_arm_checks -> gps_checks
-            if self.flavour.name == "px4":
-                self._say("Preflight Fail: No valid global position estimate" if self.mode in
-                          ("HOLD", "MISSION") else
-                          "Preflight Fail: No valid local position estimate")
-                self._say("Arming denied: Resolve system health failures first")
-                return MAV_RESULT_TEMPORARILY_REJECTED
-            self._say("PreArm: Need Position Estimate")
-            return MAV_RESULT_FAILED
+            # Commander::arm
+            self._say("Preflight Fail: No valid global position estimate" if self.mode in
+                      ("HOLD", "MISSION") else
+                      "Preflight Fail: No valid local position estimate")
+            self._say("Arming denied: Resolve system health failures first")
+            return MAV_RESULT_TEMPORARILY_REJECTED
+        if arm and not force and not px4:
+            # AP_Arming::pre_arm_checks runs every check (and'ed with &, each reporting its
+            # own "PreArm: " text): gps_checks (the mode's position), then fence_checks
+            failed = (["Need Position Estimate"] if needs_position else []) + \
+                [t for t in [self._ardupilot_fence_prearm()] if t]
+            if failed:
+                for text in failed:
+                    self._say(f"PreArm: {text}")
+                return MAV_RESULT_FAILED
         if arm and not force and self.mode in self.flavour.no_arm_modes:
             # PX4 modeCheck.cpp checkArmingRequirement ("Mode not suitable for arming", an
             # arming check: Commander::arm's refusal); ArduCopter AP_Arming_Copter::arm_checks
@@ -456,14 +460,50 @@ class Autopilot:
                     else "max altitude" if 0 < ver < z else "")
         if int(p.get("FENCE_ENABLE", 0)) != 1:
             return ""
-        kinds = int(p.get("FENCE_TYPE", 0))
-        if kinds & FENCE_POLYGON and poly_out:
-            return "polygon"
-        if kinds & FENCE_CIRCLE and home > float(p.get("FENCE_RADIUS", 300.0)):
-            return "circle"
-        if self.copter and kinds & FENCE_ALT_MAX and z > float(p.get("FENCE_ALT_MAX", 100.0)):
-            return "max altitude"
+        for bit, name in ((FENCE_POLYGON, "polygon"), (FENCE_CIRCLE, "circle"),
+                          (FENCE_ALT_MAX, "max altitude")):
+            if self._fence_breached(bit, x, y, z):
+                return name
         return ""
+
+    def _fence_breached(self, bit: int, x: float, y: float, z: float) -> bool:
+        """Whether ArduPilot's fence ``bit`` (of FENCE_TYPE) is set and breached at x, y, z (ENU
+        m, z above home): the uploaded polygon, the FENCE_RADIUS circle about home, a copter's
+        FENCE_ALT_MAX."""
+        from swarm.core.fence import inside
+
+        p = self.params
+        if not int(p.get("FENCE_TYPE", 0)) & bit:
+            return False
+        if bit == FENCE_POLYGON:
+            return bool(self.fence_xy) and not bool(inside((x, y), self.fence_xy))
+        if bit == FENCE_CIRCLE:
+            home = math.hypot(x - self.home_xy[0], y - self.home_xy[1])
+            return home > float(p.get("FENCE_RADIUS", 300.0))
+        return self.copter and z > float(p.get("FENCE_ALT_MAX", 100.0))
+
+    def _ardupilot_fence_prearm(self) -> str:
+        """ArduPilot's AC_Fence::pre_arm_check failure, '' if it passes: FENCE_ENABLE = 1 with
+        no FENCE_TYPE bit set; a circle or polygon fence without a position relative to home
+        (before the first fix); the fences breached now, named by get_fence_names (bit order:
+        "Max Alt", "Circle", "Polygon", "... and ... fences"). FENCE_AUTOENABLE is taken as 0
+        (its default)."""
+        p = self.params
+        if int(p.get("FENCE_ENABLE", 0)) != 1:
+            return ""
+        kinds = int(p.get("FENCE_TYPE", 0))
+        if not kinds:
+            return "Fences enabled, but none selected"
+        if kinds & (FENCE_CIRCLE | FENCE_POLYGON) and not self.position_ok:
+            return "Fence requires position"
+        names = {FENCE_ALT_MAX: "Max Alt", FENCE_CIRCLE: "Circle", FENCE_POLYGON: "Polygon"}
+        breached = [name for bit, name in sorted(names.items())
+                    if self._fence_breached(bit, *self.pos)]
+        if not breached:
+            return ""
+        listed = (", ".join(breached[:-1]) + " and " + breached[-1] if len(breached) > 1
+                  else breached[0])
+        return f"Vehicle breaching {listed} fence" + ("s" if len(breached) > 1 else "")
 
     def _fence(self, x: float, y: float, z: float) -> None:
         """While armed: on entering a breach, the configured action, once (again only after the

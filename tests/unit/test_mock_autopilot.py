@@ -265,9 +265,38 @@ def test_arming_outside_the_fence_is_refused_each_autopilot_its_way():
     ap = _fenced("ardupilot-rover", FENCE_ENABLE=1)
     ap.ap.pos = (15.0, 0.0, 0.0)
     assert ap.ap.arm(True, 0.0) == MAV_RESULT_FAILED
-    assert ap.ap.events[-1].startswith("PreArm: vehicle outside fence")
+    assert ap.ap.events[-1] == "PreArm: Vehicle breaching Polygon fence"
     ap.ap.pos = (0.0, 0.0, 0.0)
     assert ap.ap.arm(True, 0.0) == MAV_RESULT_ACCEPTED
+
+
+def test_ardupilot_fence_prearm_texts_as_ac_fence_words_them():
+    """AC_Fence::pre_arm_check through AP_Arming::fence_checks ("PreArm: " + its text); every
+    failing pre-arm check says its own text (AP_Arming::pre_arm_checks and's them with &)."""
+    ap = _fenced("ardupilot-rover", FENCE_ENABLE=1, FENCE_RADIUS=10.0)
+    ap.ap.pos = (15.0, 0.0, 0.0)  # outside the 10 m square and the 10 m circle
+    assert ap.ap.arm(True, 0.0) == MAV_RESULT_FAILED
+    assert ap.ap.events[-1] == "PreArm: Vehicle breaching Circle and Polygon fences"
+    none = _fenced("ardupilot-rover", FENCE_ENABLE=1, FENCE_TYPE=0)
+    assert none.ap.arm(True, 0.0) == MAV_RESULT_FAILED
+    assert none.ap.events[-1] == "PreArm: Fences enabled, but none selected"
+    # before the first fix a circle or polygon fence cannot be checked: no arming even in
+    # HOLD, which needs no position by itself; in GUIDED both checks fail and both say so
+    cold = _fenced("ardupilot-rover", FENCE_ENABLE=1)
+    cold.ap.position_ok = False
+    assert cold.ap.arm(True, 0.0) == MAV_RESULT_FAILED
+    assert cold.ap.events == ["PreArm: Fence requires position"]
+    cold.ap.events.clear()
+    assert cold.mode("GUIDED") == MAV_RESULT_ACCEPTED
+    assert cold.ap.arm(True, 0.0) == MAV_RESULT_FAILED
+    assert cold.ap.events == ["PreArm: Need Position Estimate", "PreArm: Fence requires position"]
+    # the altitude fence alone needs none; without FENCE_ENABLE nothing is checked
+    alt = Sim("ardupilot-copter", FENCE_ENABLE=1, FENCE_TYPE=1)
+    alt.ap.position_ok = False
+    assert alt.ap.arm(True, 0.0) == MAV_RESULT_ACCEPTED
+    off = _fenced("ardupilot-rover")
+    off.ap.position_ok = False
+    assert off.ap.arm(True, 0.0) == MAV_RESULT_ACCEPTED
 
 
 def test_copter_ceilings_px4_gf_max_ver_dist_and_ardupilot_fence_alt_max():
