@@ -26,6 +26,13 @@ BATTERY_CELLS = 3  # the mock's pack: 3S, 9.9 V empty .. 12.6 V full
 # ArduPilot FENCE_ACTION (libraries/AC_Fence/AC_Fence.cpp, Copter and Rover values differ);
 # None = report only, "DISARM" = flight termination
 PX4_FENCE_ACTIONS = {0: None, 1: None, 2: "hold", 3: "rtl", 4: "DISARM", 5: "land"}
+# PX4 COM_OBL_RC_ACT, the setpoint-loss action (commander_params.c; failsafe/failsafe.cpp
+# fromOffboardLossActParam): 0 Position (the firmware default), 1 Altitude, 2 Stabilized,
+# 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm. The mock has an RC transmitter with its
+# sticks centred, so the pilot modes can run (without RC, checkModeFallback would go on
+# from them to Return)
+PX4_OFFBOARD_LOSS_ACTIONS = {0: "POSCTL", 1: "ALTCTL", 2: "STABILIZED", 3: "rtl", 4: "land",
+                             5: "hold", 6: "DISARM", 7: "DISARM"}
 ARDUPILOT_FENCE_ACTIONS = {"copter": {0: None, 1: "RTL", 2: "LAND", 3: "RTL", 4: "BRAKE",
                                       5: "LAND"},
                            "rover": {0: None, 1: "RTL", 2: "HOLD", 3: "RTL", 4: "HOLD",
@@ -253,7 +260,7 @@ class Autopilot:
         """A (forward speed, ENU turn rate, climb rate) setpoint arrived, or (speed, bearing)
         for a rover that steers by velocity; it drives only in the guided mode."""
         self.last_setpoint_t = now
-        if self.offboard_fallback and self.mode == self.flavour.hold_mode:
+        if self.offboard_fallback:  # (any other mode change ended it: _set_mode)
             # PX4: the offboard signal is back at once (Commander's hysteresis delays only its
             # loss, COM_OF_LOSS_T), the fallback clears, the vehicle is in OFFBOARD again
             self._set_mode(self.flavour.guided_mode)
@@ -281,10 +288,18 @@ class Autopilot:
         if guided and now - self.last_setpoint_t > self.setpoint_timeout_s and \
                 self.takeoff_alt_m is None:
             if self.flavour.failsafe_changes_mode:
-                self._set_mode(self.flavour.hold_mode)
-                self.offboard_fallback = True
-                self._say(f"Failsafe: offboard setpoints lost for {self.setpoint_timeout_s:g} s, "
-                          f"switching to {self.mode}")
+                act = self._px4_mode(PX4_OFFBOARD_LOSS_ACTIONS.get(
+                    int(self.params.get("COM_OBL_RC_ACT", 0)), "POSCTL"))
+                lost = f"Failsafe: offboard setpoints lost for {self.setpoint_timeout_s:g} s"
+                if act == "DISARM":  # Terminate, Disarm: no fallback mode to come back from
+                    if self.armed:
+                        self.armed = False
+                        self.v_cmd = self.w_cmd = self.vz_cmd = 0.0
+                        self._say(f"{lost}, disarming")
+                else:
+                    self._set_mode(act)
+                    self.offboard_fallback = True
+                    self._say(f"{lost}, switching to {self.mode}")
             elif not self.failsafe_active:
                 self.failsafe_active = True
                 self._say(f"target not received last {self.setpoint_timeout_s:.1f} secs, "
@@ -482,6 +497,13 @@ class Autopilot:
             return home > float(p.get("FENCE_RADIUS", 300.0))
         return self.copter and z > float(p.get("FENCE_ALT_MAX", 100.0))
 
+    def _px4_mode(self, act: str | None) -> str | None:
+        """A PX4 failsafe action's mode: hold, rtl, land as this kind has them (a rover has no
+        land mode: it holds); a mode name or DISARM as it is."""
+        f = self.flavour
+        return {"hold": f.hold_mode, "rtl": f.rtl_mode,
+                "land": f.land_mode or f.hold_mode}.get(act, act) if act else act
+
     def _ardupilot_fence_prearm(self) -> str:
         """ArduPilot's AC_Fence::pre_arm_check failure, '' if it passes: FENCE_ENABLE = 1 with
         no FENCE_TYPE bit set; a circle or polygon fence without a position relative to home
@@ -512,9 +534,7 @@ class Autopilot:
         if why and not self.fence_breach:
             f, p = self.flavour, self.params
             if f.name == "px4":
-                act = PX4_FENCE_ACTIONS.get(int(p.get("GF_ACTION", 2)))
-                mode = {"hold": f.hold_mode, "rtl": f.rtl_mode,
-                        "land": f.land_mode or f.hold_mode}.get(act, act)
+                mode = self._px4_mode(PX4_FENCE_ACTIONS.get(int(p.get("GF_ACTION", 2))))
             else:
                 mode = ARDUPILOT_FENCE_ACTIONS[f.vehicle].get(int(p.get("FENCE_ACTION", 1)))
             self._say(f"Geofence breached: {why}" + (f", {mode}" if mode else ""))

@@ -186,14 +186,15 @@ def autopilots(spec: str, n: int) -> list[str]:
 
 def tuned_params(autopilot: str, sc: Scenario) -> list[str]:
     """``--param`` arguments that tune a mock's autopilot to the scenario's [vehicle] braking,
-    turning, turn ramp and speed, as a vehicle set up for the swarm carries (docs/vehicle.md: a
-    default ArduPilot rover brakes its setpoint at 1 m/s^2, the SIH PX4 rover drives at most
-    1.8 m/s, and the agent would fly either as if at the scenario's figures)."""
+    turning, turn ramp and speed and set its failsafes, as a vehicle set up for the swarm
+    carries (docs/vehicle.md: a default ArduPilot rover brakes its setpoint at 1 m/s^2, the SIH
+    PX4 rover drives at most 1.8 m/s, and the agent would fly either as if at the scenario's
+    figures; a PX4 out of the box answers a setpoint loss with Position mode, not Hold)."""
     kind = fl.flavour(autopilot if "-" in autopilot else f"{autopilot}-{sc.vehicle.type}")
     veh = sc.vehicle
-    return [x for k, v in kind.tuned_params(veh.max_accel_m_s2, veh.max_speed_m_s,
-                                             veh.max_turn_rate_rad_s,
-                                             veh.max_turn_accel_rad_s2).items()
+    tuned = kind.tuned_params(veh.max_accel_m_s2, veh.max_speed_m_s, veh.max_turn_rate_rad_s,
+                              veh.max_turn_accel_rad_s2)
+    return [x for k, v in {**tuned, **param_file.FAILSAFES[kind.kind]}.items()
             for x in ("--param", f"{k}={v:.10g}")]
 
 

@@ -17,6 +17,8 @@ import pytest
 from swarm.field.capacity import STEAL_LIMIT
 from swarm.field.sitl import free_ports
 from swarm.field.truth import TruthReceiver
+from swarm.vehicle import flavours as fl
+from swarm.vehicle.param_file import FAILSAFES
 
 
 def judge_timing(steal: float, claims: list[tuple[bool, str]],
@@ -116,9 +118,16 @@ def stop(p: subprocess.Popen, timeout_s: float = 5.0) -> None:
 
 
 def mock_vehicle(sysid: int, autopilot: str, mavlink: list[str], truth_port: int | None = None,
-                 start: str | None = "0,0,90", extra: list[str] | None = None):
+                 start: str | None = "0,0,90", extra: list[str] | None = None,
+                 factory: bool = False):
+    """A mock vehicle process carrying the failsafes a vehicle set up for the swarm has
+    (param_file.FAILSAFES; ``factory``: the firmware's defaults); ``extra`` goes last, so its
+    ``--param`` wins."""
     args = [sys.executable, "-m", "mock_vehicle", "--sysid", str(sysid), "--autopilot",
             autopilot]
+    if not factory:
+        args += [x for k, v in FAILSAFES[fl.flavour(autopilot).kind].items()
+                 for x in ("--param", f"{k}={v:g}")]
     if start is not None:
         args += ["--start", start]
     for url in mavlink:

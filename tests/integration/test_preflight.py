@@ -35,12 +35,13 @@ def env(b: Path) -> dict[str, str]:
 
 
 def setup(stack: ExitStack, bundles: Path, *, mock1_extra=(), agent2=True, agent2_extra=(),
-          scenario2: Path | None = None) -> None:
-    """Vehicle 1's mock (preflight connects to it), neighbour 2 (mock + agent), the target."""
+          scenario2: Path | None = None, factory1: bool = False) -> None:
+    """Vehicle 1's mock (preflight connects to it; ``factory1``: on PX4's own defaults, not the
+    swarm's failsafes), neighbour 2 (mock + agent), the target."""
     port1 = env(bundles / "rover1")["SWARM_VEHICLE"].rsplit(":", 1)[1]
     stack.enter_context(mock_vehicle(1, "px4", [f"udpout:127.0.0.1:{port1}"], start=None,
                                      extra=["--config", str(bundles / "rover1" / "scenario.toml"),
-                                            "--agent", "1", *mock1_extra]))
+                                            "--agent", "1", *mock1_extra], factory=factory1))
     if agent2:
         e2 = env(bundles / "rover2")
         port2 = e2["SWARM_VEHICLE"].rsplit(":", 1)[1]
@@ -65,16 +66,20 @@ def preflight(bundles: Path, *extra: str) -> subprocess.CompletedProcess:
 
 
 def test_good_setup_is_go(bundles):
-    """Before its agent runs a vehicle has no fence, and a PX4 rover on its airframe's
-    parameters drives at most RO_SPEED_LIM 1.8 m/s: two no-gos naming them; --install-fence
-    puts the fence there as the agent would, --apply-params writes the bundle's parameter
-    file (the scenario's limits and the failsafes, each read back), and everything is a go."""
+    """A PX4 rover out of the box: no fence before its agent runs, at most RO_SPEED_LIM
+    1.8 m/s on its airframe's parameters, and the firmware's failsafes (a setpoint loss puts
+    it in Position mode, COM_OBL_RC_ACT 0; an RC loss in offboard is not excepted,
+    COM_RCL_EXCEPT 0): four no-gos naming them; --install-fence puts the fence there as the
+    agent would, --apply-params writes the bundle's parameter file (the scenario's limits and
+    the failsafes, each read back), and everything is a go."""
     with ExitStack() as st:
-        setup(st, bundles)
+        setup(st, bundles, factory1=True)
         before = preflight(bundles)
         r = preflight(bundles, "--install-fence", "--apply-params")
-    assert before.returncode == 1 and "NO-GO: 2 check(s) failed" in before.stdout, before.stdout
+    assert before.returncode == 1 and "NO-GO: 4 check(s) failed" in before.stdout, before.stdout
     assert "geofence on the vehicle: 0 vertices (differs)" in before.stdout
+    nogo = before.stdout.split("NO-GO:", 1)[1]
+    assert "param COM_OBL_RC_ACT: 0" in nogo and "param COM_RCL_EXCEPT: 0" in nogo, nogo
     assert re.search(r"speed limit: 1\.80 m/s \(RD_WHEEL_TRACK 0\.6, RO_MAX_THR_SPEED 3\.48, "
                      r"RO_SPEED_LIM 1\.8, RO_YAW_RATE_CORR 1\)", before.stdout), before.stdout
     assert r.returncode == 0, r.stdout + r.stderr
@@ -85,8 +90,9 @@ def test_good_setup_is_go(bundles):
                 "geofence install", "geofence on the vehicle", "param GF_ACTION",
                 "drive setup", "turning", "turn ramp"):
         assert row in r.stdout
-    # the failsafes and RO_ACCEL_LIM 3 were the vehicle's already: only 5 limits were written
-    assert re.search(r"parameters applied +5 written, read back; 5 already set", r.stdout), \
+    # 5 limits and 2 failsafes written; COM_OF_LOSS_T 1, MAV_FWDEXTSP 1 (the firmware's) and
+    # RO_ACCEL_LIM 3 were the vehicle's already
+    assert re.search(r"parameters applied +7 written, read back; 3 already set", r.stdout), \
         r.stdout
     assert re.search(r"braking +3 m/s\^2 \(RO_ACCEL_LIM 3, RO_DECEL_LIM 3\) +>= "
                      r"vehicle\.max_accel 3 m/s\^2 +ok", r.stdout), r.stdout

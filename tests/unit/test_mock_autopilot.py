@@ -47,8 +47,8 @@ class Sim:
         return self.ap.arm(True, self.t, (self.s.x_m, self.s.y_m))
 
 
-def _flying(kind: str, alt: float = 5.0) -> Sim:
-    sim = Sim(kind)
+def _flying(kind: str, alt: float = 5.0, **params: float) -> Sim:
+    sim = Sim(kind, **params)
     sim.arm()
     if kind == "px4-copter":
         assert sim.ap.takeoff(HOME_AMSL + alt, sim.s.z_m, sim.t) == MAV_RESULT_ACCEPTED
@@ -168,7 +168,7 @@ def test_ardupilot_guided_timeout_only_after_a_velocity_target():
 
 
 def test_px4_copter_offboard_loss_holds():
-    sim = _flying("px4-copter")
+    sim = _flying("px4-copter", COM_OBL_RC_ACT=5)
     sim.ap.setpoint(0.0, 0.0, sim.t)
     sim.mode("OFFBOARD")
     sim.run(0.5, (1.0, 0.0, 0.0))
@@ -177,11 +177,36 @@ def test_px4_copter_offboard_loss_holds():
 
 
 @pytest.mark.parametrize("kind", ["px4-copter", "px4-rover"])
+@pytest.mark.parametrize("act, mode", [(None, "POSCTL"), (0, "POSCTL"), (1, "ALTCTL"),
+                                       (2, "STABILIZED"), (3, "RTL"), (4, "LAND"),
+                                       (5, "HOLD"), (6, None), (7, None)])
+def test_px4_offboard_loss_action_is_com_obl_rc_act(kind, act, mode):
+    """COM_OBL_RC_ACT (failsafe.cpp fromOffboardLossActParam; 0, Position mode, out of the
+    box): the fallback mode, a rover holding for Land (it has none); 6 and 7 disarm."""
+    params = {} if act is None else {"COM_OBL_RC_ACT": act}
+    sim = _flying(kind, **params) if kind == "px4-copter" else Sim(kind, **params)
+    if kind == "px4-rover":
+        sim.arm()
+    sim.ap.setpoint(0.0, 0.0, sim.t)
+    assert sim.mode("OFFBOARD") == MAV_RESULT_ACCEPTED
+    sim.run(0.5, (1.0, 0.0, 0.0))
+    sim.run(1.2)
+    if mode is None:
+        assert not sim.ap.armed and sim.ap.events[-1].endswith("disarming")
+    else:
+        want = "HOLD" if mode == "LAND" and kind == "px4-rover" else mode
+        assert sim.ap.armed and sim.ap.mode == want and sim.ap.offboard_fallback
+        sim.run(0.2, (1.0, 0.0, 0.0))  # any fallback clears with the next setpoint
+        assert sim.ap.mode == "OFFBOARD"
+
+
+@pytest.mark.parametrize("kind", ["px4-copter", "px4-rover"])
 def test_px4_offboard_loss_is_a_fallback_the_next_setpoint_clears(kind):
     """PX4's setpoint-loss hold keeps OFFBOARD as the user's mode: the next setpoint is obeyed
     in OFFBOARD again (failsafe.cpp checkModeFallback, WhenConditionClears); after a mode
     change meanwhile (the pilot's, an operator's) a setpoint changes nothing."""
-    sim = _flying(kind) if kind == "px4-copter" else Sim(kind)
+    sim = _flying(kind, COM_OBL_RC_ACT=5) if kind == "px4-copter" else Sim(kind,
+                                                                          COM_OBL_RC_ACT=5)
     if kind == "px4-rover":
         sim.arm()
     sim.ap.setpoint(0.0, 0.0, sim.t)
