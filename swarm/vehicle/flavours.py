@@ -429,9 +429,10 @@ PX4 = Flavour(
     failsafe_changes_mode=True,
     needs_prestream=True,
     # commander_params.c: COM_OBL_RC_ACT 0 (Position mode) and COM_RCL_EXCEPT 0 out of the
-    # box; a vehicle set up for the swarm carries 5 (Hold) and 4 (param_file.FAILSAFES)
+    # box (a vehicle set up for the swarm carries 5, Hold, and 4: param_file.FAILSAFES);
+    # COM_RC_IN_MODE 3 (RC or joystick, the first kept) since its values became 0-4
     default_params={"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0, "MAV_SYS_ID": 1.0,
-                    "GND_SPEED_MAX": 3.0, "COM_RCL_EXCEPT": 0.0, "COM_RC_IN_MODE": 0.0,
+                    "GND_SPEED_MAX": 3.0, "COM_RCL_EXCEPT": 0.0, "COM_RC_IN_MODE": 3.0,
                     "MAV_FWDEXTSP": 1.0, "COM_LOW_BAT_ACT": 0.0,
                     # lib/rover_control/rovercontrol_params.yaml (-1: no limit; 0 and -1
                     # leave the rover modules' sanity checks failing, drive_faults) and
