@@ -176,6 +176,17 @@ def test_px4_copter_offboard_loss_holds():
     assert sim.ap.mode == "HOLD" and not sim.ap.landed
 
 
+def _driving_offboard(kind: str, **params: float) -> Sim:
+    """A PX4 rover (armed) or copter (in the air) driven 0.5 s in OFFBOARD."""
+    sim = _flying(kind, **params) if kind == "px4-copter" else Sim(kind, **params)
+    if kind == "px4-rover":
+        sim.arm()
+    sim.ap.setpoint(0.0, 0.0, sim.t)
+    assert sim.mode("OFFBOARD") == MAV_RESULT_ACCEPTED
+    sim.run(0.5, (1.0, 0.0, 0.0))
+    return sim
+
+
 @pytest.mark.parametrize("kind", ["px4-copter", "px4-rover"])
 @pytest.mark.parametrize("act, mode", [(None, "POSCTL"), (0, "POSCTL"), (1, "ALTCTL"),
                                        (2, "STABILIZED"), (3, "RTL"), (4, "LAND"),
@@ -183,13 +194,7 @@ def test_px4_copter_offboard_loss_holds():
 def test_px4_offboard_loss_action_is_com_obl_rc_act(kind, act, mode):
     """COM_OBL_RC_ACT (failsafe.cpp fromOffboardLossActParam; 0, Position mode, out of the
     box): the fallback mode, a rover holding for Land (it has none); 6 and 7 disarm."""
-    params = {} if act is None else {"COM_OBL_RC_ACT": act}
-    sim = _flying(kind, **params) if kind == "px4-copter" else Sim(kind, **params)
-    if kind == "px4-rover":
-        sim.arm()
-    sim.ap.setpoint(0.0, 0.0, sim.t)
-    assert sim.mode("OFFBOARD") == MAV_RESULT_ACCEPTED
-    sim.run(0.5, (1.0, 0.0, 0.0))
+    sim = _driving_offboard(kind, **({} if act is None else {"COM_OBL_RC_ACT": act}))
     sim.run(1.2)
     if mode is None:
         assert not sim.ap.armed and sim.ap.events[-1].endswith("disarming")
@@ -205,13 +210,7 @@ def test_px4_offboard_loss_is_a_fallback_the_next_setpoint_clears(kind):
     """PX4's setpoint-loss hold keeps OFFBOARD as the user's mode: the next setpoint is obeyed
     in OFFBOARD again (failsafe.cpp checkModeFallback, WhenConditionClears); after a mode
     change meanwhile (the pilot's, an operator's) a setpoint changes nothing."""
-    sim = _flying(kind, COM_OBL_RC_ACT=5) if kind == "px4-copter" else Sim(kind,
-                                                                          COM_OBL_RC_ACT=5)
-    if kind == "px4-rover":
-        sim.arm()
-    sim.ap.setpoint(0.0, 0.0, sim.t)
-    assert sim.mode("OFFBOARD") == MAV_RESULT_ACCEPTED
-    sim.run(0.5, (1.0, 0.0, 0.0))
+    sim = _driving_offboard(kind, COM_OBL_RC_ACT=5)
     sim.run(1.5)
     assert sim.ap.mode == "HOLD"
     sim.run(0.5, (1.0, 0.0, 0.0))
