@@ -33,6 +33,12 @@ PX4_FENCE_ACTIONS = {0: None, 1: None, 2: "hold", 3: "rtl", 4: "DISARM", 5: "lan
 # from them to Return)
 PX4_OFFBOARD_LOSS_ACTIONS = {0: "POSCTL", 1: "ALTCTL", 2: "STABILIZED", 3: "rtl", 4: "land",
                              5: "hold", 6: "DISARM", 7: "DISARM"}
+# PX4 NAV_RCL_ACT, the RC-loss action (commander_params.c, default 2; failsafe.cpp
+# fromNavDllOrRclActParam): 0 none, 1 Hold (cleared when RC is back), 2 Return, 3 Land (both
+# kept until a mode change or disarm), 5 Terminate, 6 Disarm; COM_RCL_EXCEPT bits: the modes in
+# which RC loss is ignored (checkStateAndMode)
+PX4_RC_LOSS_ACTIONS = {0: None, 1: "hold", 2: "rtl", 3: "land", 5: "DISARM", 6: "DISARM"}
+PX4_RCL_EXCEPT_BITS = {"MISSION": 1, "HOLD": 2, "TAKEOFF": 2, "OFFBOARD": 4}
 ARDUPILOT_FENCE_ACTIONS = {"copter": {0: None, 1: "RTL", 2: "LAND", 3: "RTL", 4: "BRAKE",
                                       5: "LAND"},
                            "rover": {0: None, 1: "RTL", 2: "HOLD", 3: "RTL", 4: "HOLD",
@@ -100,6 +106,13 @@ class Autopilot:
     fence_due: float = 0.0  # s: the next geofence check (Flavour.fence_check_period_s)
     pos: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the newest x, y, z (m, for arming)
     position_ok: bool = True  # the estimator has a position (False before the first fix)
+    # PX4 RC (the mock's transmitter, sticks centred): when its signal went ('' = present)
+    rc_lost_t: float | None = None
+    rc_lost_at_arming: bool = False  # failsafe.cpp: then RC counts as optional until it is back
+    rc_failsafe: str = ""  # the RC-loss action taken ('' none), until its clear condition
+    rc_delay_until: float | None = None  # holding until then before rc_failsafe's mode
+    rc_user_mode: str = ""  # the mode a cleared RC-loss Hold returns to
+    rc_taken_over: bool = False  # a mode switch during the RC-loss action: no action again
 
     def __post_init__(self) -> None:
         # the firmware's defaults, then the airframe's (PX4 SITL boots an airframe file), then
@@ -137,6 +150,10 @@ class Autopilot:
 
     def _set_mode(self, mode: str) -> None:
         self.offboard_fallback = False  # any mode change is the user's new intended mode
+        # ... and is the user's takeover from an RC-loss action (framework.cpp
+        # getSelectedAction: a mode switch while it lasts), which then is not taken again
+        self.rc_taken_over = bool(self.rc_failsafe) or self.rc_taken_over
+        self.rc_failsafe, self.rc_delay_until = "", None
         if mode != self.mode:
             self.mode = mode
             self.mode_changed = True
@@ -197,6 +214,8 @@ class Autopilot:
             return MAV_RESULT_FAILED
         self.armed = arm
         self.offboard_fallback = False  # framework.cpp: arming or disarming clears the actions
+        self.rc_failsafe, self.rc_delay_until, self.rc_taken_over = "", None, False
+        self.rc_lost_at_arming = self.rc_lost_t is not None
         self._say("Armed" if arm else "Disarmed")
         if arm:
             self.ground_since = now
@@ -252,8 +271,66 @@ class Autopilot:
         return MAV_RESULT_ACCEPTED
 
     def pilot_takeover(self) -> None:
-        """The pilot's RC mode switch: the kind's manual/position mode, sticks centred."""
-        self._set_mode(self.flavour.pilot_mode)
+        """The pilot's RC mode switch: the kind's manual/position mode, sticks centred (not
+        while the RC signal is lost)."""
+        if self.rc_lost_t is None:
+            self._set_mode(self.flavour.pilot_mode)
+
+    def set_rc(self, present: bool, now: float) -> None:
+        """The RC transmitter's signal comes or goes (fault injection)."""
+        if not present and self.rc_lost_t is None:
+            self.rc_lost_t = now
+        elif present and self.rc_lost_t is not None:
+            self.rc_lost_t = None
+            self.rc_lost_at_arming = self.rc_taken_over = False
+            if self.rc_failsafe == "hold":  # Hold clears with its condition: back to the user's
+                self._set_mode(self.rc_user_mode or self.flavour.hold_mode)
+                self.rc_taken_over = False
+                self._say("Manual control regained")
+
+    def _rc_loss(self, now: float) -> None:
+        """PX4's RC-loss failsafe (failsafe.cpp checkStateAndMode, framework.cpp): RC gone for
+        COM_RC_LOSS_T while armed, not already gone at arming, COM_RC_IN_MODE not 4 and the mode
+        not excepted by COM_RCL_EXCEPT: NAV_RCL_ACT, after holding COM_FAIL_ACT_T (the delay
+        for Hold, Return, Land; checkFailsafe, getSelectedAction)."""
+        p = self.params
+        if self.rc_delay_until is not None and now >= self.rc_delay_until:
+            act = self.rc_failsafe
+            mode = self._px4_mode(act)
+            self._set_mode(mode)
+            self.rc_failsafe, self.rc_taken_over = act, False
+            self._say(f"Failsafe: manual control lost, switching to {mode}")
+            return
+        lost = (self.rc_lost_t is not None
+                and now - self.rc_lost_t > float(p.get("COM_RC_LOSS_T", 0.5)))
+        if (not lost or not self.armed or self.rc_failsafe or self.rc_lost_at_arming
+                or self.rc_taken_over):
+            return
+        if int(p.get("COM_RC_IN_MODE", 3)) == 4:
+            return
+        # the user's intended mode: still OFFBOARD in the setpoint-loss fallback
+        intended = self.flavour.guided_mode if self.offboard_fallback else self.mode
+        if int(p.get("COM_RCL_EXCEPT", 0)) & PX4_RCL_EXCEPT_BITS.get(intended, 0):
+            return
+        act = PX4_RC_LOSS_ACTIONS.get(int(p.get("NAV_RCL_ACT", 2)), "rtl")
+        if act is None:
+            return
+        if act == "DISARM":
+            self.armed = False
+            self.v_cmd = self.w_cmd = self.vz_cmd = 0.0
+            self._say("Failsafe: manual control lost, disarming")
+            return
+        delay = float(p.get("COM_FAIL_ACT_T", 5.0))
+        self.rc_user_mode = intended
+        self._set_mode(self.flavour.hold_mode)
+        self.rc_failsafe, self.rc_taken_over = act, False
+        if delay > 0.1 and act != "hold":
+            self.rc_delay_until = now + delay
+            self._say(f"Failsafe activated: entering Hold for {int(delay + 0.5)} seconds")
+        elif act != "hold":
+            self.rc_delay_until = now  # no delay: the action at the next tick
+        else:
+            self._say("Failsafe: manual control lost, switching to HOLD")
 
     def setpoint(self, v: float, w: float, now: float, bearing: float | None = None,
                  vz: float = 0.0) -> None:
@@ -280,6 +357,8 @@ class Autopilot:
         steering toward a bearing; x, y, z: ENU m, for takeoff, land and return)."""
         self.pos = (x, y, z)
         self._battery(dt)
+        if self.flavour.name == "px4":
+            self._rc_loss(now)
         if now >= self.fence_due:  # at the autopilot's own rate, not every physics step
             self.fence_due = next_due(self.fence_due, self.flavour.fence_check_period_s, now)
             self._fence(x, y, z)

@@ -57,6 +57,19 @@ def _fault(text: str):
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _rc_loss(text: str) -> tuple[float, float]:
+    at, plus, span = text.partition("+")
+    try:
+        out = (float(at), float(span) if plus else math.inf)
+    except ValueError:
+        out = (-1.0, 0.0)
+    if not (math.isfinite(out[0]) and out[0] >= 0 and out[1] > 0):
+        raise argparse.ArgumentTypeError(
+            f"--rc-loss: expected AT or AT+FOR (s after the first arming, AT >= 0, FOR > 0), "
+            f"got {text!r}")
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mock-vehicle", description=__doc__.splitlines()[0])
     ap.add_argument("--sysid", type=int, required=True, help="MAVLink system id (1-250)")
@@ -109,6 +122,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="Hz of the ground-truth datagrams (default: every physics step; the "
                          "truth file always has every step)")
     ap.add_argument("--truth-file", help="CSV file for ground truth")
+    ap.add_argument("--rc-loss", type=_rc_loss, default=None, metavar="AT[+FOR]",
+                    help="PX4: the RC transmitter's signal lost AT s after the first arming, "
+                         "for FOR s (default: to the end); its failsafe follows NAV_RCL_ACT, "
+                         "COM_RCL_EXCEPT, COM_FAIL_ACT_T")
     ap.add_argument("--param", type=_param, action="append", default=[],
                     help="override an autopilot parameter, NAME=VALUE (repeatable)")
     ap.add_argument("--log-level", default="WARNING")
@@ -179,6 +196,9 @@ def options_from_args(a: argparse.Namespace):
         max_turn_accel_rad_s2=math.radians(a.max_turn_accel if a.max_turn_accel is not None
                                            else max_turn_accel), lag_s=a.lag)
     vtype = vtype or "rover"
+    if a.rc_loss is not None and kind.name != "px4":
+        raise SystemExit("mock-vehicle: --rc-loss is modelled for PX4 only (ArduPilot's radio "
+                         "failsafe, FS_THR_ENABLE, is not)")
     if "-" in a.autopilot and vtype != kind.vehicle:
         raise SystemExit(f"mock-vehicle: --autopilot {a.autopilot} is not a {vtype}")
     return Options(sysid=a.sysid, flavour=fl.flavour(f"{kind.name}-{vtype}"), endpoints=a.mavlink,
@@ -192,7 +212,8 @@ def options_from_args(a: argparse.Namespace):
                    target_motion=motion, signing_key=key, signing_store=a.signing_store,
                    truth=a.truth, truth_rate_hz=a.truth_rate,
                    truth_file=a.truth_file,
-                   params=dict(a.param), seed=a.sysid, battery_drain_per_min=a.battery_drain)
+                   params=dict(a.param), seed=a.sysid, battery_drain_per_min=a.battery_drain,
+                   rc_loss=a.rc_loss)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -88,6 +88,9 @@ class Options:
     truth_file: str | None = None  # every physics step
     params: dict[str, float] = field(default_factory=dict)
     battery_drain_per_min: float = 0.0  # percent of the pack per armed minute
+    # PX4: the RC transmitter's signal lost AT s after the first arming, for FOR s (inf: to the
+    # end): (AT, FOR), or None
+    rc_loss: tuple[float, float] | None = None
     seed: int = 0
 
 
@@ -757,6 +760,10 @@ class MockVehicle:
                     self.ap.pilot_takeover()
                 if self.first_armed is None and self.ap.armed:
                     self.first_armed = self.now()
+                if self.opt.rc_loss is not None and self.first_armed is not None:
+                    at, span = self.opt.rc_loss
+                    since = self.now() - self.first_armed
+                    self.ap.set_rc(not at <= since < at + span, self.now())
                 s = self.state
                 self.ap.position_ok = self.origin_set
                 cmd = self.ap.tick(self.now(), s.theta_rad, s.x_m, s.y_m, s.z_m,

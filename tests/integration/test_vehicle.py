@@ -190,6 +190,47 @@ def test_px4_failsafe_hold_after_1s(truth):
     assert stopped - t_last == pytest.approx(1.0, abs=0.2)
 
 
+@pytest.mark.parametrize("except_offboard", [True, False])
+def test_a_px4_rovers_rc_lost_in_offboard_fails_safe_unless_excepted(truth, except_offboard):
+    """The pilot's transmitter goes out of range 1 s after arming while the rover drives in
+    OFFBOARD. With the swarm's COM_RCL_EXCEPT (bit 2, what preflight requires) it drives on;
+    with PX4's own 0 it holds after COM_RC_LOSS_T (0.5 s), says so, and returns after
+    COM_FAIL_ACT_T (1 s here): the link reads both modes."""
+    port = free_udp_port()
+    extra = ["--rc-loss", "1", "--param", "COM_FAIL_ACT_T=1"]
+    if not except_offboard:
+        extra += ["--param", "COM_RCL_EXCEPT=0"]
+    with mock_vehicle(5, "px4", [f"udpout:127.0.0.1:{port}"], truth.port, extra=extra):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=5, watchdog_s=HELD)
+        try:
+            link.connect(10.0)
+            link.send_setpoint(1.0, 0.0)
+            link.arm()
+            t_armed = time.monotonic()
+            link.start_guided()
+            modes = []
+            t_end = t_armed + 4.0
+            while time.monotonic() < t_end:  # a control loop, paced by the ground truth
+                link.send_setpoint(1.0, 0.0)
+                modes.append((time.monotonic() - t_armed, link.state().mode))
+                t1 = time.monotonic()
+                truth.wait_for(lambda s, t1=t1: s[-1]["rx"] > t1 + 0.04, 1.0)
+            with link._cv:
+                texts = list(link.statustexts)
+        finally:
+            link.close()
+    if except_offboard:
+        assert all(m == "OFFBOARD" for t, m in modes if t > 1.0), modes
+        assert not any("Failsafe" in t for t in texts), texts
+        return
+    # t_armed is the arm's confirmation, up to a heartbeat request (0.2 s) after the mock's
+    t_hold = next(t for t, m in modes if m == "HOLD" and t > 1.0)
+    t_rtl = next(t for t, m in modes if m == "RTL")
+    assert 1.2 <= t_hold <= 2.0 and 0.8 <= t_rtl - t_hold <= 1.3, (t_hold, t_rtl)
+    assert all(m == "RTL" for t, m in modes if t > t_rtl), modes
+    assert "Failsafe activated: entering Hold for 1 seconds" in texts, texts
+
+
 def test_ardupilot_failsafe_stop_after_3s_stays_guided(truth):
     port = free_udp_port()
     with mock_vehicle(4, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,

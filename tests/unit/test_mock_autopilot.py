@@ -222,6 +222,80 @@ def test_px4_offboard_loss_is_a_fallback_the_next_setpoint_clears(kind):
     assert sim.ap.mode == "HOLD"
 
 
+@pytest.mark.parametrize("kind", ["px4-copter", "px4-rover"])
+def test_px4_rc_loss_in_offboard_is_ignored_only_when_excepted(kind):
+    """An RC transmitter lost while driving in OFFBOARD (failsafe.cpp checkStateAndMode): with
+    COM_RCL_EXCEPT bit 2 (the swarm's) nothing happens; out of the box (0) the vehicle holds
+    COM_FAIL_ACT_T (5 s) then returns (NAV_RCL_ACT 2), which RC coming back does not undo."""
+    sim = _driving_offboard(kind, COM_RCL_EXCEPT=4)
+    sim.ap.set_rc(False, sim.t)
+    sim.run(2.0, (1.0, 0.0, 0.0))
+    assert sim.ap.mode == "OFFBOARD" and sim.ap.armed
+    sim.ap.pilot_takeover()  # no transmitter, no mode switch
+    assert sim.ap.mode == "OFFBOARD"
+
+    sim = _driving_offboard(kind)
+    sim.ap.set_rc(False, sim.t)
+    t_lost = sim.t
+    sim.run(1.0, (1.0, 0.0, 0.0))  # COM_RC_LOSS_T 0.5 s: then Hold, setpoints or not
+    assert sim.ap.mode == "HOLD" and not sim.ap.offboard_fallback
+    assert "Failsafe activated: entering Hold for 5 seconds" in sim.ap.events
+    sim.ap.set_rc(True, sim.t)
+    sim.run(5.0, (1.0, 0.0, 0.0), until=lambda s: s.ap.mode != "HOLD")
+    assert sim.ap.mode == "RTL" and 5.4 <= sim.t - t_lost <= 5.6, sim.t - t_lost
+    sim.run(0.5, (1.0, 0.0, 0.0))
+    assert sim.ap.mode == "RTL"
+
+
+def test_px4_rc_loss_actions_delay_takeover_and_exceptions():
+    """NAV_RCL_ACT 1 holds at once and clears when RC is back; COM_FAIL_ACT_T 0 returns at
+    once; 6 disarms; a mode switch during the action is the user's takeover (no second action
+    while RC stays lost); RC already lost at arming, or COM_RC_IN_MODE 4, is no failsafe; the
+    setpoint-loss fallback keeps OFFBOARD as the mode RC loss is excepted in."""
+    hold = _driving_offboard("px4-rover", NAV_RCL_ACT=1)
+    hold.ap.set_rc(False, hold.t)
+    hold.run(1.0)
+    assert hold.ap.mode == "HOLD"
+    hold.ap.set_rc(True, hold.t)
+    assert hold.ap.mode == "OFFBOARD"
+
+    now = _driving_offboard("px4-rover", COM_FAIL_ACT_T=0)
+    now.ap.set_rc(False, now.t)
+    now.run(1.0)
+    assert now.ap.mode == "RTL"
+
+    disarm = _driving_offboard("px4-rover", NAV_RCL_ACT=6)
+    disarm.ap.set_rc(False, disarm.t)
+    disarm.run(1.0)
+    assert not disarm.ap.armed
+
+    taken = _driving_offboard("px4-rover")
+    taken.ap.set_rc(False, taken.t)
+    taken.run(1.0)
+    assert taken.ap.mode == "HOLD"
+    assert taken.mode("MANUAL") == MAV_RESULT_ACCEPTED  # a ground station's switch
+    taken.run(6.0)
+    assert taken.ap.mode == "MANUAL"
+
+    for params in ({"COM_RC_IN_MODE": 4}, {}):
+        sim = Sim("px4-rover", **params)
+        if not params:
+            sim.ap.set_rc(False, sim.t)  # lost before arming: optional until it is back
+        sim.arm()
+        sim.ap.setpoint(0.0, 0.0, sim.t)
+        assert sim.mode("OFFBOARD") == MAV_RESULT_ACCEPTED
+        sim.ap.set_rc(False, sim.t)
+        sim.run(2.0, (1.0, 0.0, 0.0))
+        assert sim.ap.mode == "OFFBOARD", params
+
+    fallback = _driving_offboard("px4-rover", COM_RCL_EXCEPT=4, COM_OBL_RC_ACT=5)
+    fallback.run(1.5)  # setpoints lost: the HOLD fallback, OFFBOARD still the user's mode
+    assert fallback.ap.mode == "HOLD" and fallback.ap.offboard_fallback
+    fallback.ap.set_rc(False, fallback.t)
+    fallback.run(1.0)
+    assert fallback.ap.offboard_fallback and not fallback.ap.rc_failsafe
+
+
 def test_ardupilot_setpoint_loss_is_no_mode_change_to_clear():
     """ArduPilot stops in GUIDED on GUID_TIMEOUT; the next target drives again, in GUIDED."""
     sim = _flying("ardupilot-copter")
