@@ -212,18 +212,24 @@ class Autopilot:
                 self._say("Disarming denied: not landed")
                 return MAV_RESULT_TEMPORARILY_REJECTED
             return MAV_RESULT_FAILED
-        self.armed = arm
-        self.offboard_fallback = False  # framework.cpp: arming or disarming clears the actions
-        self.rc_failsafe, self.rc_delay_until, self.rc_taken_over = "", None, False
-        self.rc_lost_at_arming = self.rc_lost_t is not None
+        self._set_armed(arm)
         self._say("Armed" if arm else "Disarmed")
         if arm:
             self.ground_since = now
             self.home_xy = xy
-        else:
+        return MAV_RESULT_ACCEPTED
+
+    def _set_armed(self, arm: bool) -> None:
+        """Armed or disarmed (a command or a failsafe): PX4's failsafe actions cleared
+        (framework.cpp: an arming change clears them), RC's state at arming kept
+        (failsafe.cpp updateArmingState); a disarmed vehicle's commands zeroed."""
+        self.armed = arm
+        self.offboard_fallback = False
+        self.rc_failsafe, self.rc_delay_until, self.rc_taken_over = "", None, False
+        self.rc_lost_at_arming = self.rc_lost_t is not None
+        if not arm:
             self.v_cmd = self.w_cmd = self.vz_cmd = 0.0
             self.takeoff_alt_m = None
-        return MAV_RESULT_ACCEPTED
 
     def set_mode(self, p2: float, p3: float, now: float) -> int:
         mode = self.flavour.mode_from_params(p2, p3)
@@ -316,8 +322,7 @@ class Autopilot:
         if act is None:
             return
         if act == "DISARM":
-            self.armed = False
-            self.v_cmd = self.w_cmd = self.vz_cmd = 0.0
+            self._set_armed(False)
             self._say("Failsafe: manual control lost, disarming")
             return
         delay = float(p.get("COM_FAIL_ACT_T", 5.0))
@@ -372,8 +377,7 @@ class Autopilot:
                 lost = f"Failsafe: offboard setpoints lost for {self.setpoint_timeout_s:g} s"
                 if act == "DISARM":  # Terminate, Disarm: no fallback mode to come back from
                     if self.armed:
-                        self.armed = False
-                        self.v_cmd = self.w_cmd = self.vz_cmd = 0.0
+                        self._set_armed(False)
                         self._say(f"{lost}, disarming")
                 else:
                     self._set_mode(act)
@@ -544,11 +548,11 @@ class Autopilot:
         from swarm.core.fence import inside
 
         p = self.params
-        home = math.hypot(x - self.home_xy[0], y - self.home_xy[1])
-        poly_out = bool(self.fence_xy) and not bool(inside((x, y), self.fence_xy))
         if self.flavour.name == "px4":
             if int(p.get("GF_ACTION", 2)) == 0:
                 return ""
+            home = math.hypot(x - self.home_xy[0], y - self.home_xy[1])
+            poly_out = bool(self.fence_xy) and not bool(inside((x, y), self.fence_xy))
             hor, ver = float(p.get("GF_MAX_HOR_DIST", 0)), float(p.get("GF_MAX_VER_DIST", 0))
             return ("polygon" if poly_out else "max distance" if 0 < hor < home
                     else "max altitude" if 0 < ver < z else "")
@@ -618,7 +622,7 @@ class Autopilot:
                 mode = ARDUPILOT_FENCE_ACTIONS[f.vehicle].get(int(p.get("FENCE_ACTION", 1)))
             self._say(f"Geofence breached: {why}" + (f", {mode}" if mode else ""))
             if mode == "DISARM":
-                self.armed = False
+                self._set_armed(False)
             elif mode:
                 self._set_mode(mode)
         self.fence_breach = why
