@@ -39,6 +39,19 @@ PX4_OFFBOARD_LOSS_ACTIONS = {0: "POSCTL", 1: "ALTCTL", 2: "STABILIZED", 3: "rtl"
 # which RC loss is ignored (checkStateAndMode)
 PX4_RC_LOSS_ACTIONS = {0: None, 1: "hold", 2: "rtl", 3: "land", 5: "DISARM", 6: "DISARM"}
 PX4_RCL_EXCEPT_BITS = {"MISSION": 1, "HOLD": 2, "TAKEOFF": 2, "OFFBOARD": 4}
+# ArduPilot's radio failsafe: RC gone RC_FS_TIMEOUT (1 s; RC_Channels_VarInfo.h, read by Copter
+# radio.cpp read_radio and Rover radio.cpp radio_failsafe_check; older releases: a fixed 0.5 s,
+# FS_RADIO_TIMEOUT_MS) with FS_THR_ENABLE set. Copter acts at once by FS_THR_ENABLE
+# (events.cpp failsafe_radio_on_event, do_failsafe_action: 1, 2 RTL, 3 LAND, 4, 5 SmartRTL,
+# 6 RTL without a DO_LAND_START mission, 7 BRAKE, any other LAND), unless FS_OPTIONS excepts
+# the mode (bit 0 AUTO, bit 2 GUIDED, bit 3 a landing); Rover after FS_TIMEOUT more by
+# FS_ACTION (failsafe.cpp failsafe_trigger: 0 nothing, 1 RTL, 2 HOLD, 3, 4 SmartRTL,
+# 5 disarm, 6 LOITER), never in RTL, in HOLD only with FS_OPTIONS bit 0
+ARDUPILOT_RADIO_ACTIONS = {"copter": {0: None, 1: "RTL", 2: "RTL", 3: "LAND", 4: "SMART_RTL",
+                                      5: "SMART_RTL", 6: "RTL", 7: "BRAKE"},
+                           "rover": {0: None, 1: "RTL", 2: "HOLD", 3: "SMART_RTL",
+                                     4: "SMART_RTL", 5: "DISARM", 6: "LOITER"}}
+ARDUPILOT_FS_CONTINUE = {"AUTO": 1, "GUIDED": 4, "LAND": 8}  # Copter FS_OPTIONS bits
 ARDUPILOT_FENCE_ACTIONS = {"copter": {0: None, 1: "RTL", 2: "LAND", 3: "RTL", 4: "BRAKE",
                                       5: "LAND"},
                            "rover": {0: None, 1: "RTL", 2: "HOLD", 3: "RTL", 4: "HOLD",
@@ -113,6 +126,9 @@ class Autopilot:
     rc_delay_until: float | None = None  # holding until then before rc_failsafe's mode
     rc_user_mode: str = ""  # the mode a cleared RC-loss Hold returns to
     rc_taken_over: bool = False  # a mode switch during the RC-loss action: no action again
+    # ArduPilot's radio failsafe: its condition (RC gone RC_FS_TIMEOUT) since (s), whether it acted
+    radio_fs_since: float | None = None
+    radio_fs_triggered: bool = False
 
     def __post_init__(self) -> None:
         # the firmware's defaults, then the airframe's (PX4 SITL boots an airframe file), then
@@ -337,6 +353,70 @@ class Autopilot:
         else:
             self._say("Failsafe: manual control lost, switching to HOLD")
 
+    def _radio_failsafe(self, now: float) -> None:
+        """ArduPilot's radio failsafe (ARDUPILOT_RADIO_ACTIONS): on when RC is gone
+        RC_FS_TIMEOUT and FS_THR_ENABLE is not 0, "Radio Failsafe Cleared" when it is back; the
+        mode it chose stays."""
+        p = self.params
+        on = (self.rc_lost_t is not None
+              and now - self.rc_lost_t > float(p.get("RC_FS_TIMEOUT", 1.0))
+              and int(p.get("FS_THR_ENABLE", 1)) != 0)
+        if not on:
+            if self.radio_fs_since is not None and self.radio_fs_triggered:
+                self._say("Radio Failsafe Cleared")
+            self.radio_fs_since, self.radio_fs_triggered = None, False
+            return
+        if self.radio_fs_since is None:
+            self.radio_fs_since = now
+        if self.radio_fs_triggered:
+            return
+        if self.copter:
+            self.radio_fs_triggered = True
+            self._copter_radio_failsafe()
+            return
+        # Rover failsafe_trigger: checked on every loop until it acts once
+        if (now - self.radio_fs_since <= float(p.get("FS_TIMEOUT", 1.5))
+                or self.mode == self.flavour.rtl_mode
+                or (self.mode == self.flavour.hold_mode and not int(p.get("FS_OPTIONS", 0)) & 1)):
+            return
+        self.radio_fs_triggered = True
+        self._say("Radio Failsafe")
+        if self.mode == "AUTO" and int(p.get("FS_THR_ENABLE", 1)) == 2:
+            self._say("Failsafe - Continuing Auto Mode")
+            return
+        self._radio_action(ARDUPILOT_RADIO_ACTIONS["rover"].get(int(p.get("FS_ACTION", 2))))
+
+    def _copter_radio_failsafe(self) -> None:
+        """ArduCopter failsafe_radio_on_event: disarm on the ground, go on where FS_OPTIONS
+        says so, else the FS_THR_ENABLE action."""
+        p = self.params
+        act = ARDUPILOT_RADIO_ACTIONS["copter"].get(int(p.get("FS_THR_ENABLE", 1)), "LAND")
+        options = int(p.get("FS_OPTIONS", 16))
+        if self.landed:
+            self._say("Radio Failsafe - Disarming")
+            act = "DISARM" if self.armed else None
+        elif self.mode == self.flavour.land_mode and options & ARDUPILOT_FS_CONTINUE["LAND"]:
+            self._say("Radio Failsafe - Continuing Landing")
+            act = self.flavour.land_mode
+        elif self.mode == "AUTO" and options & ARDUPILOT_FS_CONTINUE["AUTO"]:
+            self._say("Radio Failsafe - Continuing Auto")
+            act = None
+        elif (self.mode == self.flavour.guided_mode
+              and options & ARDUPILOT_FS_CONTINUE["GUIDED"]):
+            self._say("Radio Failsafe - Continuing Guided Mode")
+            act = None
+        else:
+            self._say("Radio Failsafe")
+        self._radio_action(act)
+
+    def _radio_action(self, act: str | None) -> None:
+        """A radio failsafe's action: a mode, DISARM, or nothing (None)."""
+        if act == "DISARM":
+            self._set_armed(False)
+            self._say("Disarmed")
+        elif act is not None and act != self.mode:
+            self._set_mode(act)
+
     def setpoint(self, v: float, w: float, now: float, bearing: float | None = None,
                  vz: float = 0.0) -> None:
         """A (forward speed, ENU turn rate, climb rate) setpoint arrived, or (speed, bearing)
@@ -364,6 +444,8 @@ class Autopilot:
         self._battery(dt)
         if self.flavour.name == "px4":
             self._rc_loss(now)
+        else:
+            self._radio_failsafe(now)
         if now >= self.fence_due:  # at the autopilot's own rate, not every physics step
             self.fence_due = next_due(self.fence_due, self.flavour.fence_check_period_s, now)
             self._fence(x, y, z)

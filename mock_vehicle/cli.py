@@ -123,9 +123,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "truth file always has every step)")
     ap.add_argument("--truth-file", help="CSV file for ground truth")
     ap.add_argument("--rc-loss", type=_rc_loss, default=None, metavar="AT[+FOR]",
-                    help="PX4: the RC transmitter's signal lost AT s after the first arming, "
-                         "for FOR s (default: to the end); its failsafe follows NAV_RCL_ACT, "
-                         "COM_RCL_EXCEPT, COM_FAIL_ACT_T")
+                    help="the RC transmitter's signal lost AT s after the first arming, for "
+                         "FOR s (default: to the end); its failsafe follows PX4's NAV_RCL_ACT, "
+                         "COM_RCL_EXCEPT, COM_FAIL_ACT_T or ArduPilot's FS_THR_ENABLE, "
+                         "FS_OPTIONS (Copter), FS_ACTION, FS_TIMEOUT (Rover)")
     ap.add_argument("--param", type=_param, action="append", default=[],
                     help="override an autopilot parameter, NAME=VALUE (repeatable)")
     ap.add_argument("--log-level", default="WARNING")
@@ -196,9 +197,6 @@ def options_from_args(a: argparse.Namespace):
         max_turn_accel_rad_s2=math.radians(a.max_turn_accel if a.max_turn_accel is not None
                                            else max_turn_accel), lag_s=a.lag)
     vtype = vtype or "rover"
-    if a.rc_loss is not None and kind.name != "px4":
-        raise SystemExit("mock-vehicle: --rc-loss is modelled for PX4 only (ArduPilot's radio "
-                         "failsafe, FS_THR_ENABLE, is not)")
     if "-" in a.autopilot and vtype != kind.vehicle:
         raise SystemExit(f"mock-vehicle: --autopilot {a.autopilot} is not a {vtype}")
     return Options(sysid=a.sysid, flavour=fl.flavour(f"{kind.name}-{vtype}"), endpoints=a.mavlink,

@@ -41,7 +41,12 @@ from swarm.vehicle.flavours import param_text
 # input (a swarm without a transmitter): either keeps an absent transmitter from failing every
 # vehicle out of offboard at once. ArduPilot: GUID_TIMEOUT (Rover/Parameters.cpp); the GCS
 # failsafe counts only heartbeats from SYSID_MYGCS, not the agent's, so FS_GCS_ENABLE must be 0
-# (GUID_TIMEOUT is what catches a lost agent).
+# (GUID_TIMEOUT is what catches a lost agent). ArduPilot's radio failsafe (FS_THR_ENABLE, on
+# by default) leaves GUIDED on an RC loss unless ArduCopter's FS_OPTIONS bit 2 continues in
+# Guided (events.cpp failsafe_radio_on_event); ArduRover has no such bit (failsafe.cpp
+# failsafe_trigger) but FS_ACTION 0 takes no action, and a rover a pilot drives still stops
+# (Mode::get_pilot_input: no throttle while the radio failsafe is on). FS_THR_ENABLE 0 (no
+# radio failsafe: a swarm without transmitters) also does.
 _PX4_OFFBOARD = [
     ("COM_OF_LOSS_T", lambda v, p: 0.0 < v <= 1.0, "in (0, 1] s"),
     ("COM_OBL_RC_ACT", lambda v, p: int(v) == 5, "5 (Hold)"),
@@ -58,8 +63,14 @@ EXPECTED = {
         ("MAV_FWDEXTSP", lambda v, p: int(v) == 1, "1 (setpoints reach the rover modules)")],
     "px4-copter": _PX4_OFFBOARD + [
         ("COM_LOW_BAT_ACT", lambda v, p: int(v) in (2, 3), "2 (land) or 3 (return)")],
-    "ardupilot-rover": _ARDUPILOT_GUIDED,
+    "ardupilot-rover": _ARDUPILOT_GUIDED + [
+        ("FS_ACTION", lambda v, p: int(v) == 0 or int(p.get("FS_THR_ENABLE", 1)) == 0,
+         "0 (RC loss ends no GUIDED run), or FS_THR_ENABLE = 0"),
+        ("FS_THR_ENABLE", lambda v, p: 0 <= int(v) <= 2, "0-2 (reported)")],
     "ardupilot-copter": _ARDUPILOT_GUIDED + [
+        ("FS_OPTIONS", lambda v, p: int(v) & 4 or int(p.get("FS_THR_ENABLE", 1)) == 0,
+         "bit 2 (continue in Guided on RC loss) set, or FS_THR_ENABLE = 0"),
+        ("FS_THR_ENABLE", lambda v, p: 0 <= int(v) <= 7, "0-7 (reported)"),
         ("BATT_FS_LOW_ACT", lambda v, p: int(v) != 0, "an action (1 land, 2 RTL, ...), not 0")],
 }
 MIN_BATTERY_PCT = 50.0  # below this a vehicle does not start a mission

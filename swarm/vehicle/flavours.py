@@ -491,6 +491,10 @@ ARDUPILOT = Flavour(
     default_params={"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0.0, "SYSID_THISMAV": 1.0,
                     "CRUISE_SPEED": 3.0, "WP_SPEED": 3.0, "BATT_LOW_VOLT": 10.5,
                     "BATT_FS_LOW_ACT": 0.0,
+                    # Rover/Parameters.cpp: the radio failsafe on, Hold 1.5 s after it starts;
+                    # RC_Channels_VarInfo.h: RC_FS_TIMEOUT 1 s without RC starts it
+                    "FS_THR_ENABLE": 1.0, "FS_ACTION": 2.0, "FS_TIMEOUT": 1.5, "FS_OPTIONS": 0.0,
+                    "RC_FS_TIMEOUT": 1.0,
                     # AC_Fence.cpp: off by default; Rover's FENCE_TYPE circle + polygon
                     "FENCE_ENABLE": 0.0, "FENCE_TYPE": 6.0, "FENCE_ACTION": 1.0,
                     "FENCE_RADIUS": 300.0, "FENCE_MARGIN": 2.0,
@@ -500,10 +504,11 @@ ARDUPILOT = Flavour(
                     # ... AR_ATTCONTROL_STEER_RATE_MAX 120 deg/s, _TURN_MAX_G 0.6,
                     # AR_ATTCONTROL_STEER_ACCEL_MAX 120 deg/s^2
                     "ATC_STR_RAT_MAX": 120.0, "ATC_TURN_MAX_G": 0.6, "ATC_STR_ACC_MAX": 120.0},
-    # AP_Param types (Rover/Parameters.cpp: FS_GCS_ENABLE AP_Int8, SYSID_THISMAV AP_Int16;
-    # AP_BattMonitor_Params.cpp: BATT_FS_LOW_ACT AP_Int8; AC_Fence.h: ENABLE, TYPE, ACTION
-    # AP_Int8); GCS_Param.cpp sends cast_to_float()
+    # AP_Param types (Rover/Parameters.h: FS_GCS_ENABLE, FS_THR_ENABLE, FS_ACTION AP_Int8,
+    # SYSID_THISMAV AP_Int16, FS_OPTIONS AP_Int32; AP_BattMonitor_Params.cpp: BATT_FS_LOW_ACT
+    # AP_Int8; AC_Fence.h: ENABLE, TYPE, ACTION AP_Int8); GCS_Param.cpp sends cast_to_float()
     param_types={"FS_GCS_ENABLE": PARAM_INT8, "SYSID_THISMAV": PARAM_INT16,
+                 "FS_THR_ENABLE": PARAM_INT8, "FS_ACTION": PARAM_INT8, "FS_OPTIONS": PARAM_INT32,
                  "BATT_FS_LOW_ACT": PARAM_INT8, "FENCE_ENABLE": PARAM_INT8,
                  "FENCE_TYPE": PARAM_INT8, "FENCE_ACTION": PARAM_INT8},
     param_bytewise=False,
@@ -531,8 +536,11 @@ ARDUPILOT_COPTER = Flavour(
        "takeoff_needs_guided": True, "auto_disarm_param": "DISARM_DELAY",
        "auto_disarm_s": 10.0,
        "default_params": {**{k: v for k, v in ARDUPILOT.default_params.items()
-                             if k not in ("CRUISE_SPEED", "WP_SPEED") and
-                             not k.startswith("ATC_")},
+                             if k not in ("CRUISE_SPEED", "WP_SPEED", "FS_ACTION", "FS_TIMEOUT")
+                             and not k.startswith("ATC_")},
+                          # ArduCopter/Parameters.cpp: FS_THR_ENABLE 1 (always RTL), FS_OPTIONS
+                          # 16 (continue in pilot modes on a GCS failsafe); no FS_ACTION
+                          "FS_OPTIONS": 16.0,
                           "WPNAV_ACCEL": 250.0,  # AC_WPNav.cpp: WPNAV_ACCELERATION_MS 2.5
                           "DISARM_DELAY": 10.0, "WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0,
                           "LAND_SPEED": 50.0, "RTL_ALT": 1500.0, "PILOT_SPEED_UP": 250.0,
@@ -540,7 +548,8 @@ ARDUPILOT_COPTER = Flavour(
                           # AC_Fence.cpp: Copter's FENCE_TYPE max altitude + circle + polygon
                           "FENCE_TYPE": 7.0, "FENCE_ALT_MAX": 100.0},
        # ArduCopter/Parameters.cpp: DISARM_DELAY AP_Int8, RTL_ALT AP_Int32, LAND_SPEED AP_Int16
-       "param_types": {**ARDUPILOT.param_types, "DISARM_DELAY": PARAM_INT8,
+       "param_types": {**{k: t for k, t in ARDUPILOT.param_types.items() if k != "FS_ACTION"},
+                       "DISARM_DELAY": PARAM_INT8,
                        "RTL_ALT": PARAM_INT32, "LAND_SPEED": PARAM_INT16},
        "pilot_modes": ("STABILIZE", "ACRO", "ALT_HOLD", "LOITER", "POSHOLD", "SPORT", "DRIFT"),
        "failsafe_modes": ("RTL", "LAND", "SMART_RTL", "BRAKE"),

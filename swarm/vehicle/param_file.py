@@ -26,8 +26,10 @@ FAILSAFES = {
                   "MAV_FWDEXTSP": 1.0},
     "px4-copter": {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0, "COM_RCL_EXCEPT": 4.0,
                    "COM_LOW_BAT_ACT": 3.0},  # return (docs/field-guide.md: RTL above layers)
-    "ardupilot-rover": {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0.0},
-    "ardupilot-copter": {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0.0, "BATT_FS_LOW_ACT": 2.0},
+    "ardupilot-rover": {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0.0, "FS_ACTION": 0.0},
+    # FS_OPTIONS 20: bit 2 (continue in Guided on RC loss) on Copter's default 16
+    "ardupilot-copter": {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0.0, "FS_OPTIONS": 20.0,
+                         "BATT_FS_LOW_ACT": 2.0},
 }
 COMPONENT = fl.MAV_COMP_ID_AUTOPILOT1
 FILE_NAMES = {"px4": "autopilot.params", "ardupilot": "autopilot.param"}  # as their tools save

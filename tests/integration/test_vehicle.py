@@ -231,6 +231,54 @@ def test_a_px4_rovers_rc_lost_in_offboard_fails_safe_unless_excepted(truth, exce
     assert "Failsafe activated: entering Hold for 1 seconds" in texts, texts
 
 
+
+@pytest.mark.parametrize("kind", ["ardupilot-rover", "ardupilot-copter"])
+@pytest.mark.parametrize("set_up", [True, False])
+def test_an_ardupilot_vehicles_rc_lost_in_guided_fails_safe_unless_set_up(truth, kind, set_up):
+    """The pilot's transmitter goes out of range while the vehicle drives in GUIDED (a copter
+    3 s after arming, in the air). Set up for the swarm (Rover FS_ACTION 0, Copter FS_OPTIONS
+    20, what preflight requires) it drives on and says so; out of the box ArduCopter returns
+    RC_FS_TIMEOUT (1 s) after the loss and ArduRover holds FS_TIMEOUT (1.5 s) later: the link
+    reads the mode."""
+    port = free_udp_port()
+    copter = kind == "ardupilot-copter"
+    at = 3.0 if copter else 1.0
+    with mock_vehicle(6, kind, [f"udpout:127.0.0.1:{port}"], truth.port,
+                      extra=["--rc-loss", f"{at:g}"], factory=not set_up):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=6, watchdog_s=HELD)
+        try:
+            link.connect(10.0)
+            if copter:
+                link.takeoff(2.0)
+                t_armed = time.monotonic()
+                assert truth.wait_for(lambda s: s[-1]["z"] > 1.9, 10.0)  # then set points
+            else:
+                link.arm()
+                t_armed = time.monotonic()
+                link.start_guided()
+            modes = []
+            while time.monotonic() < t_armed + at + 3.0:  # a control loop, paced by the truth
+                link.send_setpoint(1.0, 0.0)
+                modes.append((time.monotonic() - t_armed - at, link.state().mode))
+                t1 = time.monotonic()
+                truth.wait_for(lambda s, t1=t1: s[-1]["rx"] > t1 + 0.04, 1.0)
+            with link._cv:
+                texts = list(link.statustexts)
+        finally:
+            link.close()
+    if set_up:
+        assert all(m == "GUIDED" for t, m in modes), modes
+        assert ("Radio Failsafe - Continuing Guided Mode" if copter else "Radio Failsafe") \
+            in texts, texts
+        return
+    # t_armed is the arm's confirmation, up to a heartbeat request (0.2 s) after the mock's
+    left = next(t for t, m in modes if m != "GUIDED")
+    want, mode = (1.0, "RTL") if copter else (2.5, "HOLD")
+    assert want - 0.25 <= left <= want + 0.35, (left, modes)
+    assert all(m == mode for t, m in modes if t > left), modes
+    assert "Radio Failsafe" in texts, texts
+
+
 def test_ardupilot_failsafe_stop_after_3s_stays_guided(truth):
     port = free_udp_port()
     with mock_vehicle(4, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,

@@ -143,17 +143,31 @@ def test_unit_files_verify():
              "COM_RC_IN_MODE": 4, "MAV_FWDEXTSP": 1}, []),
     ("px4-rover", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
              "COM_RC_IN_MODE": 0, "MAV_FWDEXTSP": 0}, ["MAV_FWDEXTSP"]),
-    ("ardupilot-rover", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0}, []),
-    ("ardupilot-rover", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 1}, ["FS_GCS_ENABLE"]),
-    ("ardupilot-rover", {"GUID_TIMEOUT": 5.0, "FS_GCS_ENABLE": 0}, ["GUID_TIMEOUT"]),
+    ("ardupilot-rover", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0, "FS_ACTION": 0,
+                         "FS_THR_ENABLE": 1}, []),
+    ("ardupilot-rover", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 1, "FS_ACTION": 0,
+                         "FS_THR_ENABLE": 1}, ["FS_GCS_ENABLE"]),
+    ("ardupilot-rover", {"GUID_TIMEOUT": 5.0, "FS_GCS_ENABLE": 0, "FS_ACTION": 0,
+                         "FS_THR_ENABLE": 1}, ["GUID_TIMEOUT"]),
+    # the radio failsafe: Rover's factory Hold ends a GUIDED run, unless it is off
+    ("ardupilot-rover", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0, "FS_ACTION": 2,
+                         "FS_THR_ENABLE": 1}, ["FS_ACTION"]),
+    ("ardupilot-rover", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0, "FS_ACTION": 2,
+                         "FS_THR_ENABLE": 0}, []),
     # copters: the battery failsafe must act (both default to a warning only)
     ("px4-copter", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
                     "COM_RC_IN_MODE": 0, "COM_LOW_BAT_ACT": 0}, ["COM_LOW_BAT_ACT"]),
     ("px4-copter", {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 4,
                     "COM_RC_IN_MODE": 0, "COM_LOW_BAT_ACT": 3}, []),
-    ("ardupilot-copter", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0, "BATT_FS_LOW_ACT": 0},
-     ["BATT_FS_LOW_ACT"]),
-    ("ardupilot-copter", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0, "BATT_FS_LOW_ACT": 2}, []),
+    ("ardupilot-copter", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0, "FS_OPTIONS": 20,
+                          "FS_THR_ENABLE": 1, "BATT_FS_LOW_ACT": 0}, ["BATT_FS_LOW_ACT"]),
+    ("ardupilot-copter", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0, "FS_OPTIONS": 20,
+                          "FS_THR_ENABLE": 1, "BATT_FS_LOW_ACT": 2}, []),
+    # ... and RC loss must not end GUIDED: Copter's factory FS_OPTIONS 16 returns home
+    ("ardupilot-copter", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0, "FS_OPTIONS": 16,
+                          "FS_THR_ENABLE": 1, "BATT_FS_LOW_ACT": 2}, ["FS_OPTIONS"]),
+    ("ardupilot-copter", {"GUID_TIMEOUT": 3.0, "FS_GCS_ENABLE": 0, "FS_OPTIONS": 16,
+                          "FS_THR_ENABLE": 0, "BATT_FS_LOW_ACT": 2}, []),
 ])
 def test_each_wrong_failsafe_setting_is_a_no_go_naming_the_parameter(flavour, params, bad):
     from swarm.field.preflight import EXPECTED

@@ -306,6 +306,89 @@ def test_ardupilot_setpoint_loss_is_no_mode_change_to_clear():
     assert not sim.ap.failsafe_active and sim.ap.mode == "GUIDED" and sim.s.v_m_s > 0.5
 
 
+
+def _guided_radio_lost(kind: str, **params: float) -> tuple[Sim, float]:
+    """An ArduPilot rover (armed) or copter (in the air) driving in GUIDED, its RC transmitter
+    then lost: (the sim, when)."""
+    sim = _flying(kind, **params) if kind == "ardupilot-copter" else Sim(kind, **params)
+    if kind == "ardupilot-rover":
+        sim.arm()
+        assert sim.mode("GUIDED") == MAV_RESULT_ACCEPTED
+    sim.run(0.5, (1.0, 0.0, 0.0))
+    sim.ap.set_rc(False, sim.t)
+    return sim, sim.t
+
+
+def _left_guided_at(sim: Sim, lost: float, seconds: float) -> float | None:
+    """Drive on in GUIDED for ``seconds``: when (s after the loss) the mode left it, or None."""
+    sim.run(seconds, (1.0, 0.0, 0.0), until=lambda s: s.ap.mode != "GUIDED")
+    return None if sim.ap.mode == "GUIDED" else sim.t - lost
+
+
+def test_ardupilot_copter_rc_loss_in_guided_returns_unless_fs_options_continues():
+    """ArduCopter's radio failsafe (radio.cpp, events.cpp failsafe_radio_on_event): RC_FS_TIMEOUT
+    (1 s) after the RC went, FS_THR_ENABLE's action (1 out of the box: RTL), unless FS_OPTIONS bit 2
+    (the swarm's 20) continues in Guided; RC back clears it, the mode stays."""
+    sim, lost = _guided_radio_lost("ardupilot-copter")
+    assert 1.0 <= _left_guided_at(sim, lost, 2.0) <= 1.03
+    assert sim.ap.mode == "RTL" and "Radio Failsafe" in sim.ap.events
+    sim.ap.set_rc(True, sim.t)
+    sim.run(0.1)
+    assert sim.ap.mode == "RTL" and sim.ap.events[-1] == "Radio Failsafe Cleared"
+
+    go_on, lost = _guided_radio_lost("ardupilot-copter", FS_OPTIONS=20)
+    assert _left_guided_at(go_on, lost, 2.0) is None and go_on.s.v_m_s > 0.9
+    assert "Radio Failsafe - Continuing Guided Mode" in go_on.ap.events
+
+    off, lost = _guided_radio_lost("ardupilot-copter", FS_THR_ENABLE=0)
+    assert _left_guided_at(off, lost, 2.0) is None
+    assert not any("Radio" in t for t in off.ap.events)
+
+    land, lost = _guided_radio_lost("ardupilot-copter", FS_THR_ENABLE=3)
+    assert _left_guided_at(land, lost, 2.0) is not None and land.ap.mode == "LAND"
+
+    ground = Sim("ardupilot-copter")  # armed in GUIDED, not yet taken off: disarmed
+    ground.arm()
+    ground.mode("GUIDED")
+    ground.ap.set_rc(False, ground.t)
+    ground.run(1.5)
+    assert not ground.ap.armed and "Radio Failsafe - Disarming" in ground.ap.events
+
+
+def test_ardupilot_rover_rc_loss_holds_after_fs_timeout_unless_fs_action_is_none():
+    """ArduRover's radio failsafe (radio.cpp radio_failsafe_check, failsafe.cpp
+    failsafe_trigger): on RC_FS_TIMEOUT (1 s) after the RC went, acting FS_TIMEOUT (1.5 s)
+    later by FS_ACTION (2 out of the box: HOLD); 0 (the swarm's) says so and drives on; never
+    in HOLD (without FS_OPTIONS bit 0), so a switch to GUIDED while RC is still gone acts
+    then."""
+    sim, lost = _guided_radio_lost("ardupilot-rover")
+    assert 2.5 <= _left_guided_at(sim, lost, 3.0) <= 2.53
+    assert sim.ap.mode == "HOLD" and "Radio Failsafe" in sim.ap.events
+    assert sim.mode("GUIDED") == MAV_RESULT_ACCEPTED  # acted once: not again while it lasts
+    assert _left_guided_at(sim, lost, 1.0) is None
+    sim.ap.set_rc(True, sim.t)
+    sim.run(0.1, (1.0, 0.0, 0.0))
+    assert sim.ap.mode == "GUIDED" and sim.ap.events[-1] == "Radio Failsafe Cleared"
+
+    go_on, lost = _guided_radio_lost("ardupilot-rover", FS_ACTION=0)
+    assert _left_guided_at(go_on, lost, 3.0) is None and go_on.s.v_m_s > 0.9
+    assert "Radio Failsafe" in go_on.ap.events
+
+    for act, want in ((1, "RTL"), (5, None)):
+        other, lost = _guided_radio_lost("ardupilot-rover", FS_ACTION=act)
+        other.run(2.7, (1.0, 0.0, 0.0))
+        assert (other.ap.mode == want) if want else not other.ap.armed, act
+
+    held = Sim("ardupilot-rover")  # lost while holding: nothing until the mode leaves HOLD
+    held.arm()
+    held.ap.set_rc(False, held.t)
+    held.run(3.0)
+    assert held.ap.mode == "HOLD" and not held.ap.radio_fs_triggered
+    assert held.mode("GUIDED") == MAV_RESULT_ACCEPTED
+    held.run(0.1, (1.0, 0.0, 0.0))
+    assert held.ap.mode == "HOLD" and held.ap.radio_fs_triggered
+
+
 # ---------------------------------------------------------------- geofence
 
 SQUARE_FENCE = ((-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0))
