@@ -126,6 +126,7 @@ class Autopilot:
     rc_delay_until: float | None = None  # holding until then before rc_failsafe's mode
     rc_user_mode: str = ""  # the mode a cleared RC-loss Hold returns to
     rc_taken_over: bool = False  # a mode switch during the RC-loss action: no action again
+    rc_ever_seen: bool = True  # a frame from the receiver since power-on (False: --no-rc)
     # ArduPilot's radio failsafe: its condition (RC gone RC_FS_TIMEOUT) since (s), whether it acted
     radio_fs_since: float | None = None
     radio_fs_triggered: bool = False
@@ -202,8 +203,10 @@ class Autopilot:
             return MAV_RESULT_TEMPORARILY_REJECTED
         if arm and not force and not px4:
             # AP_Arming::pre_arm_checks runs every check (and'ed with &, each reporting its
-            # own "PreArm: " text): gps_checks (the mode's position), then fence_checks
-            failed = (["Need Position Estimate"] if needs_position else []) + \
+            # own "PreArm: " text): the RC ones, gps_checks (the mode's position), then
+            # fence_checks
+            failed = [t for t in [self._ardupilot_rc_prearm()] if t] + \
+                (["Need Position Estimate"] if needs_position else []) + \
                 [t for t in [self._ardupilot_fence_prearm()] if t]
             if failed:
                 for text in failed:
@@ -304,6 +307,7 @@ class Autopilot:
             self.rc_lost_t = now
         elif present and self.rc_lost_t is not None:
             self.rc_lost_t = None
+            self.rc_ever_seen = True
             self.rc_lost_at_arming = self.rc_taken_over = False
             if self.rc_failsafe == "hold":  # Hold clears with its condition: back to the user's
                 self._set_mode(self.rc_user_mode or self.flavour.hold_mode)
@@ -353,6 +357,18 @@ class Autopilot:
         else:
             self._say("Failsafe: manual control lost, switching to HOLD")
 
+    def _ardupilot_rc_prearm(self) -> str:
+        """ArduPilot's RC pre-arm failure, '' if it passes (ARMING_CHECK's RC bit, on by
+        default): "Radio failsafe on" while the radio failsafe is (AP_Arming
+        manual_transmitter_checks); ArduCopter with FS_THR_ENABLE set and no receiver ever
+        seen: "RC not found" (AP_Arming_Copter rc_throttle_failsafe_checks; a copter that
+        never saw RC is in no failsafe while disarmed)."""
+        if self.radio_fs_since is not None:
+            return "Radio failsafe on"
+        if self.copter and not self.rc_ever_seen and int(self.params.get("FS_THR_ENABLE", 1)):
+            return "RC not found"
+        return ""
+
     def _radio_failsafe(self, now: float) -> None:
         """ArduPilot's radio failsafe (ARDUPILOT_RADIO_ACTIONS): on when RC is gone
         RC_FS_TIMEOUT and FS_THR_ENABLE is not 0, "Radio Failsafe Cleared" when it is back; the
@@ -360,7 +376,9 @@ class Autopilot:
         p = self.params
         on = (self.rc_lost_t is not None
               and now - self.rc_lost_t > float(p.get("RC_FS_TIMEOUT", 1.0))
-              and int(p.get("FS_THR_ENABLE", 1)) != 0)
+              and int(p.get("FS_THR_ENABLE", 1)) != 0
+              # Copter radio.cpp read_radio: none while disarmed if it never saw a receiver
+              and (self.rc_ever_seen or self.armed or not self.copter))
         if not on:
             if self.radio_fs_since is not None and self.radio_fs_triggered:
                 self._say("Radio Failsafe Cleared")

@@ -127,6 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "FOR s (default: to the end); its failsafe follows PX4's NAV_RCL_ACT, "
                          "COM_RCL_EXCEPT, COM_FAIL_ACT_T or ArduPilot's FS_THR_ENABLE, "
                          "FS_OPTIONS (Copter), FS_ACTION, FS_TIMEOUT (Rover)")
+    ap.add_argument("--no-rc", action="store_true",
+                    help="no RC transmitter at all (from power-on): PX4 flies without it (RC "
+                         "optional when it was absent at arming); ArduPilot's pre-arm checks "
+                         "refuse to arm unless FS_THR_ENABLE is 0")
     ap.add_argument("--param", type=_param, action="append", default=[],
                     help="override an autopilot parameter, NAME=VALUE (repeatable)")
     ap.add_argument("--log-level", default="WARNING")
@@ -197,6 +201,8 @@ def options_from_args(a: argparse.Namespace):
         max_turn_accel_rad_s2=math.radians(a.max_turn_accel if a.max_turn_accel is not None
                                            else max_turn_accel), lag_s=a.lag)
     vtype = vtype or "rover"
+    if a.no_rc and a.rc_loss is not None:
+        raise SystemExit("mock-vehicle: --no-rc has no transmitter to lose: drop --rc-loss")
     if "-" in a.autopilot and vtype != kind.vehicle:
         raise SystemExit(f"mock-vehicle: --autopilot {a.autopilot} is not a {vtype}")
     return Options(sysid=a.sysid, flavour=fl.flavour(f"{kind.name}-{vtype}"), endpoints=a.mavlink,
@@ -211,7 +217,7 @@ def options_from_args(a: argparse.Namespace):
                    truth=a.truth, truth_rate_hz=a.truth_rate,
                    truth_file=a.truth_file,
                    params=dict(a.param), seed=a.sysid, battery_drain_per_min=a.battery_drain,
-                   rc_loss=a.rc_loss)
+                   rc_loss=a.rc_loss, no_rc=a.no_rc)
 
 
 def main(argv: list[str] | None = None) -> int:

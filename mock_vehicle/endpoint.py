@@ -88,9 +88,10 @@ class Options:
     truth_file: str | None = None  # every physics step
     params: dict[str, float] = field(default_factory=dict)
     battery_drain_per_min: float = 0.0  # percent of the pack per armed minute
-    # PX4: the RC transmitter's signal lost AT s after the first arming, for FOR s (inf: to the
+    # the RC transmitter's signal lost AT s after the first arming, for FOR s (inf: to the
     # end): (AT, FOR), or None
     rc_loss: tuple[float, float] | None = None
+    no_rc: bool = False  # no RC receiver signal ever (a swarm without transmitters)
     seed: int = 0
 
 
@@ -147,6 +148,9 @@ class MockVehicle:
         self.home = opt.home or frames.enu_to_geodetic(x, y, 0.0, opt.site)
         self.ap = Autopilot(opt.flavour, params, home_alt_m=self.home[2],
                             battery_drain_per_s=opt.battery_drain_per_min / 100.0 / 60.0)
+        if opt.no_rc:  # never a frame from power-on
+            self.ap.rc_ever_seen = False
+            self.ap.set_rc(False, 0.0)
         self.state = dynamics.State(x, y, th, 0.0, 0.0)
         self._limits_key: tuple | None = None  # the speed-change parameters _limits read
         self._limits_cached = opt.limits

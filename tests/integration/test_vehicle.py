@@ -279,6 +279,39 @@ def test_an_ardupilot_vehicles_rc_lost_in_guided_fails_safe_unless_set_up(truth,
     assert "Radio Failsafe" in texts, texts
 
 
+
+@pytest.mark.parametrize("kind, text", [("ardupilot-rover", "PreArm: Radio failsafe on"),
+                                        ("ardupilot-copter", "PreArm: RC not found")])
+@pytest.mark.parametrize("fs_thr", [1, 0])
+def test_an_ardupilot_vehicle_without_a_transmitter_arms_only_with_fs_thr_enable_0(
+        truth, kind, text, fs_thr):
+    """No RC transmitter at all (a swarm flown without one): ArduPilot's pre-arm checks refuse
+    the link's arm and say why; with FS_THR_ENABLE 0 the same vehicle arms and drives."""
+    port = free_udp_port()
+    with mock_vehicle(8, kind, [f"udpout:127.0.0.1:{port}"], truth.port,
+                      extra=["--no-rc", "--param", f"FS_THR_ENABLE={fs_thr}"]):
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=8, watchdog_s=HELD)
+        try:
+            link.connect(10.0)
+            # the radio failsafe comes on RC_FS_TIMEOUT (1 s) after power-on
+            assert truth.wait_for(lambda s: s[-1]["t"] - s[0]["t"] > 1.5, 10.0)
+            if fs_thr:
+                with pytest.raises(LinkError, match="arm refused: FAILED"):
+                    link.arm()
+                with link._cv:
+                    assert link._cv.wait_for(lambda: text in link.statustexts, 2.0), \
+                        list(link.statustexts)
+            elif kind == "ardupilot-copter":
+                link.takeoff(2.0)
+                assert truth.wait_for(lambda s: s[-1]["z"] > 1.9, 10.0)
+            else:
+                link.arm()
+                link.start_guided()
+                _every_period(truth, 1.0, lambda: link.send_setpoint(1.0, 0.0))
+                assert truth.wait_for(lambda s: s[-1]["v"] > 0.9, 5.0)
+        finally:
+            link.close()
+
 def test_ardupilot_failsafe_stop_after_3s_stays_guided(truth):
     port = free_udp_port()
     with mock_vehicle(4, "ardupilot", [f"udpout:127.0.0.1:{port}"], truth.port,

@@ -389,6 +389,50 @@ def test_ardupilot_rover_rc_loss_holds_after_fs_timeout_unless_fs_action_is_none
     assert held.ap.mode == "HOLD" and held.ap.radio_fs_triggered
 
 
+
+def _without_rc(kind: str, **params: float) -> Sim:
+    """A vehicle whose RC receiver never had a signal (mock_vehicle --no-rc), 3 s after boot."""
+    sim = Sim(kind, **params)
+    sim.ap.rc_ever_seen = False
+    sim.ap.set_rc(False, 0.0)
+    sim.run(3.0)
+    return sim
+
+
+@pytest.mark.parametrize("kind, text", [("ardupilot-rover", "PreArm: Radio failsafe on"),
+                                        ("ardupilot-copter", "PreArm: RC not found")])
+def test_ardupilot_without_rc_arms_only_with_the_radio_failsafe_off(kind, text):
+    """No transmitter at all: ArduRover's radio failsafe is on from power-on and its pre-arm
+    check refuses (AP_Arming manual_transmitter_checks); ArduCopter, which never saw a
+    receiver, refuses with "RC not found" (rc_throttle_failsafe_checks). With FS_THR_ENABLE 0
+    both arm and drive in GUIDED; PX4 arms (RC is optional when it was absent at arming)."""
+    sim = _without_rc(kind)
+    assert sim.arm() == MAV_RESULT_FAILED and text in sim.ap.events and not sim.ap.armed
+    off = _without_rc(kind, FS_THR_ENABLE=0)
+    assert off.arm() == MAV_RESULT_ACCEPTED
+    assert off.mode("GUIDED") == MAV_RESULT_ACCEPTED
+    off.run(3.0, (1.0, 0.0, 0.0))
+    assert off.ap.armed and off.ap.mode == "GUIDED"
+    assert not any("Radio" in t or "RC" in t for t in off.ap.events)
+    px4 = _without_rc("px4-rover")
+    assert px4.arm() == MAV_RESULT_ACCEPTED
+    px4.ap.setpoint(0.0, 0.0, px4.t)
+    assert px4.mode("OFFBOARD") == MAV_RESULT_ACCEPTED
+    px4.run(3.0, (1.0, 0.0, 0.0))
+    assert px4.ap.mode == "OFFBOARD" and px4.s.v_m_s > 0.9
+
+
+def test_ardupilot_does_not_rearm_while_its_radio_failsafe_is_on():
+    """RC lost after a run, the vehicle disarmed: "PreArm: Radio failsafe on" until it is back."""
+    sim, _ = _guided_radio_lost("ardupilot-rover", FS_ACTION=0)
+    sim.run(1.5)
+    assert sim.ap.arm(False, sim.t) == MAV_RESULT_ACCEPTED
+    assert sim.arm() == MAV_RESULT_FAILED and "PreArm: Radio failsafe on" in sim.ap.events
+    sim.ap.set_rc(True, sim.t)
+    sim.run(0.1)
+    assert sim.arm() == MAV_RESULT_ACCEPTED
+
+
 # ---------------------------------------------------------------- geofence
 
 SQUARE_FENCE = ((-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0))
