@@ -127,6 +127,9 @@ class Autopilot:
     rc_user_mode: str = ""  # the mode a cleared RC-loss Hold returns to
     rc_taken_over: bool = False  # a mode switch during the RC-loss action: no action again
     rc_ever_seen: bool = True  # a frame from the receiver since power-on (False: --no-rc)
+    # ArduPilot AP_Arming::update (1 Hz): failing pre-arm checks said every 30 s while
+    # disarmed, the first 30 s after boot (PREARM_DISPLAY_PERIOD)
+    prearm_display_due: float = 30.0
     # ArduPilot's radio failsafe: its condition (RC gone RC_FS_TIMEOUT) since (s), whether it acted
     radio_fs_since: float | None = None
     radio_fs_triggered: bool = False
@@ -186,44 +189,12 @@ class Autopilot:
             force: bool = False) -> int:
         if arm == self.armed:
             return MAV_RESULT_ACCEPTED
-        px4 = self.flavour.name == "px4"
-        if arm and not force and px4 and self.fence_violation(*self.pos):
-            # PX4 geofenceCheck.cpp (arming check while GF_ACTION != none)
-            self._say("Geofence: approaching or outside geofence")
-            return MAV_RESULT_DENIED
-        needs_position = not self.position_ok and self.mode in ARM_NEEDS_POSITION[
-            "px4" if px4 else self.flavour.kind]
-        if arm and not force and px4 and needs_position:
-            # PX4 modeCheck.cpp (the mode's failing requirement is an arming check) and
-            # Commander::arm
-            self._say("Preflight Fail: No valid global position estimate" if self.mode in
-                      ("HOLD", "MISSION") else
-                      "Preflight Fail: No valid local position estimate")
-            self._say("Arming denied: Resolve system health failures first")
-            return MAV_RESULT_TEMPORARILY_REJECTED
-        if arm and not force and not px4:
-            # AP_Arming::pre_arm_checks runs every check (and'ed with &, each reporting its
-            # own "PreArm: " text): the RC ones, gps_checks (the mode's position), then
-            # fence_checks
-            failed = [t for t in [self._ardupilot_rc_prearm()] if t] + \
-                (["Need Position Estimate"] if needs_position else []) + \
-                [t for t in [self._ardupilot_fence_prearm()] if t]
-            if failed:
-                for text in failed:
-                    self._say(f"PreArm: {text}")
-                return MAV_RESULT_FAILED
-        if arm and not force and self.mode in self.flavour.no_arm_modes:
-            # PX4 modeCheck.cpp checkArmingRequirement ("Mode not suitable for arming", an
-            # arming check: Commander::arm's refusal); ArduCopter AP_Arming_Copter::arm_checks
-            # ("%s mode not armable", an arm check); Rover AP_Arming_Rover::mode_checks (in
-            # pre_arm_checks)
-            if self.flavour.name == "px4":
-                self._say("Preflight Fail: Mode not suitable for arming")
-                self._say("Arming denied: Resolve system health failures first")
-                return MAV_RESULT_TEMPORARILY_REJECTED
-            self._say(f"Arm: {self.mode} mode not armable" if self.copter
-                      else "PreArm: Mode not armable")
-            return MAV_RESULT_FAILED
+        if arm and not force:
+            result, texts = self.arming_refusal()
+            for text in texts:
+                self._say(text)
+            if result != MAV_RESULT_ACCEPTED:
+                return result
         if not arm and self.copter and not self.landed and not force:
             # PX4 Commander.cpp: "Disarming denied: not landed"; ArduCopter
             # AP_Arming_Copter::disarm refuses a GCS disarm unless land_complete
@@ -237,6 +208,54 @@ class Autopilot:
             self.ground_since = now
             self.home_xy = xy
         return MAV_RESULT_ACCEPTED
+
+    def arming_refusal(self, arm_checks: bool = True) -> tuple[int, list[str]]:
+        """What an arm command would get now, in the current mode: (MAV_RESULT, the texts the
+        autopilot says), (ACCEPTED, []) when its checks pass. ``arm_checks`` False: the
+        pre-arm checks only (ArduCopter's armable-mode check is an arm check, run only on a
+        command)."""
+        px4 = self.flavour.name == "px4"
+        if px4 and self.fence_violation(*self.pos):
+            # PX4 geofenceCheck.cpp (arming check while GF_ACTION != none)
+            return MAV_RESULT_DENIED, ["Geofence: approaching or outside geofence"]
+        needs_position = not self.position_ok and self.mode in ARM_NEEDS_POSITION[
+            "px4" if px4 else self.flavour.kind]
+        if px4 and needs_position:
+            # PX4 modeCheck.cpp (the mode's failing requirement is an arming check) and
+            # Commander::arm
+            return MAV_RESULT_TEMPORARILY_REJECTED, [
+                "Preflight Fail: No valid global position estimate" if self.mode in
+                ("HOLD", "MISSION") else "Preflight Fail: No valid local position estimate",
+                "Arming denied: Resolve system health failures first"]
+        if not px4:
+            # AP_Arming::pre_arm_checks runs every check (and'ed with &, each reporting its
+            # own "PreArm: " text): the RC ones, gps_checks (the mode's position), then
+            # fence_checks
+            failed = [t for t in [self._ardupilot_rc_prearm()] if t] + \
+                (["Need Position Estimate"] if needs_position else []) + \
+                [t for t in [self._ardupilot_fence_prearm()] if t]
+            if failed:
+                return MAV_RESULT_FAILED, [f"PreArm: {text}" for text in failed]
+        if self.mode in self.flavour.no_arm_modes and (arm_checks or not self.copter or px4):
+            # PX4 modeCheck.cpp checkArmingRequirement ("Mode not suitable for arming", an
+            # arming check: Commander::arm's refusal); ArduCopter AP_Arming_Copter::arm_checks
+            # ("%s mode not armable", an arm check); Rover AP_Arming_Rover::mode_checks (in
+            # pre_arm_checks)
+            if px4:
+                return MAV_RESULT_TEMPORARILY_REJECTED, [
+                    "Preflight Fail: Mode not suitable for arming",
+                    "Arming denied: Resolve system health failures first"]
+            return MAV_RESULT_FAILED, [f"Arm: {self.mode} mode not armable" if self.copter
+                                       else "PreArm: Mode not armable"]
+        return MAV_RESULT_ACCEPTED, []
+
+    @property
+    def prearm_ok(self) -> bool:
+        """SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health: armed, or the checks pass in the
+        current mode (PX4 HealthAndArmingChecks/mavlink: can_arm_mode_flags for nav_state;
+        ArduPilot GCS_Common.cpp: soft-armed or AP_Notify pre_arm_check, the 1 Hz
+        pre_arm_checks)."""
+        return self.armed or self.arming_refusal(arm_checks=False)[0] == MAV_RESULT_ACCEPTED
 
     def _set_armed(self, arm: bool) -> None:
         """Armed or disarmed (a command or a failsafe): PX4's failsafe actions cleared
@@ -464,6 +483,11 @@ class Autopilot:
             self._rc_loss(now)
         else:
             self._radio_failsafe(now)
+            if now >= self.prearm_display_due:
+                self.prearm_display_due = now + 30.0
+                if not self.armed:
+                    for text in self.arming_refusal(arm_checks=False)[1]:
+                        self._say(text)
         if now >= self.fence_due:  # at the autopilot's own rate, not every physics step
             self.fence_due = next_due(self.fence_due, self.flavour.fence_check_period_s, now)
             self._fence(x, y, z)

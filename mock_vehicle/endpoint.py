@@ -59,7 +59,8 @@ STREAM_GROUPS = {2: (MSG_SYS_STATUS, MSG_GPS_RAW_INT),
                  6: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED), 10: (MSG_ATTITUDE,)}
 MSG_AUTOPILOT_VERSION = 148
 MSG_HOME_POSITION = 242
-SENSORS = 0x1 | 0x2 | 0x4 | 0x20 | 0x10000000  # gyro, accel, mag, gps, prearm check
+PREARM_CHECK = frames.MAV_SYS_STATUS_PREARM_CHECK  # healthy when the vehicle would arm
+SENSORS = 0x1 | 0x2 | 0x4 | 0x20 | PREARM_CHECK  # gyro, accel, mag, gps, prearm check
 
 
 @dataclass
@@ -319,7 +320,8 @@ class MockVehicle:
         if msg_id == MSG_SYS_STATUS:
             mv = int(round(self.ap.voltage() * 1000))
             pct = int(round(self.ap.battery * 100))
-            return lambda m: m.sys_status_send(SENSORS, SENSORS, SENSORS, 200, mv, -1, pct, 0,
+            health = SENSORS if self.ap.prearm_ok else SENSORS & ~PREARM_CHECK
+            return lambda m: m.sys_status_send(SENSORS, SENSORS, health, 200, mv, -1, pct, 0,
                                                0, 0, 0, 0, 0)
         if msg_id == MSG_GPS_RAW_INT:
             f = self.fix

@@ -1,7 +1,8 @@
 """``swarm preflight BUNDLE``: go/no-go on a companion computer before anything moves.
 
 Checks, one table row each: the autopilot link and heartbeat; the vehicle kind (HEARTBEAT
-autopilot + type against the fleet file) and mode list; the battery level; the failsafe
+autopilot + type against the fleet file) and mode list; the battery level; the autopilot's
+own pre-arm verdict (SYS_STATUS) with its newest reason; the failsafe
 parameters of that kind read back against what the agent expects; the autopilot's braking of
 its setpoint against vehicle.max_accel, its turn-rate cap against vehicle.max_turn_rate and
 its turn-rate ramp against vehicle.max_turn_accel_deg; position validity; the GNSS
@@ -116,12 +117,14 @@ def autopilot_rows(link, flavour: str,
     rows.append(Row("mode list", ", ".join(f.modes), f"has {f.guided_mode} and {f.hold_mode}",
                     True))
     deadline = time.monotonic() + BATTERY_WAIT_S
-    while not math.isfinite(st.battery_pct) and time.monotonic() < deadline:
+    while ((not math.isfinite(st.battery_pct) or st.prearm_ok is None)
+           and time.monotonic() < deadline):
         time.sleep(0.1)  # SYS_STATUS comes at 1 Hz: a bounded wait for the first one
         st = link.state() or st
     bat = st.battery_pct
     rows.append(Row("battery", "not reported" if not math.isfinite(bat) else f"{bat:.0f} %",
                     f">= {MIN_BATTERY_PCT:g} %", math.isfinite(bat) and bat >= MIN_BATTERY_PCT))
+    rows.append(prearm_row(link, st))
     names = [n for n, _, _ in EXPECTED[f.kind]]
     try:
         params = link.read_params(names)
@@ -147,6 +150,22 @@ def autopilot_rows(link, flavour: str,
     rows += gnss_rows(link, st, sc)
     rows += [Row(*r) for r in geofence.preflight_rows(link, sc)]
     return rows, (st.x_m, st.y_m, st.heading_rad)
+
+
+PREARM_TEXTS = ("PreArm:", "Arm:", "Preflight Fail:")  # the reasons (not "Arming denied")
+
+
+def prearm_row(link, st) -> Row:
+    """The autopilot's own pre-arm verdict (SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK) in its
+    current mode, with its newest reason when failing: a vehicle that will refuse the
+    agent's arm (an ArduPilot without a transmitter and its radio failsafe on, a fence it is
+    outside, ...) is a no-go here rather than at the start."""
+    ok = st.prearm_ok
+    value = {True: "passing", False: "failing", None: "not reported"}[ok]
+    why = [t for t in getattr(link, "statustexts", ()) if t.startswith(PREARM_TEXTS)]
+    if ok is False:  # ArduPilot says its reasons every 30 s while disarmed, both at an arm
+        value += f" ({why[-1]})" if why else " (no reason sent yet)"
+    return Row("autopilot pre-arm checks", value, f"passing in {st.mode}", ok is True)
 
 
 def _limit_row(link, name: str, names: tuple[str, ...], expected: str, judge) -> Row:

@@ -153,3 +153,16 @@ def dop_to_wire(dop: float) -> int:
 def dop_from_wire(eph: int) -> float:
     """GPS_RAW_INT.eph -> HDOP; NaN for UINT16_MAX (unknown)."""
     return math.nan if eph == 65535 else eph / 100.0
+
+
+MAV_SYS_STATUS_PREARM_CHECK = 0x10000000  # SYS_STATUS onboard_control_sensors_* bit
+
+
+def prearm_ok(present: int, enabled: int, health: int) -> bool | None:
+    """SYS_STATUS's pre-arm check: True when the autopilot would arm in its current mode (the
+    check disabled counts as passing: ArduPilot with ARMING_CHECK 0 leaves it present, not
+    enabled), None when it is not reported."""
+    bit = MAV_SYS_STATUS_PREARM_CHECK
+    if not present & bit:
+        return None
+    return not enabled & bit or bool(health & bit)

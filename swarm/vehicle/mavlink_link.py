@@ -230,6 +230,7 @@ class MavlinkLink:
         self._battery = math.nan  # percent
         self._gps = (-1, math.nan, -1)  # fix type, h_acc (m), satellites (GPS_RAW_INT)
         self._battery_v = math.nan
+        self._prearm: bool | None = None  # SYS_STATUS's pre-arm check (None: not reported)
         self._cv = threading.Condition()
         self._hb_t = -math.inf
         self._custom_mode: int | None = None
@@ -346,6 +347,9 @@ class MavlinkLink:
                                  else math.nan)
                 self._battery_v = (msg.voltage_battery / 1000.0
                                    if msg.voltage_battery != 65535 else math.nan)
+                self._prearm = frames.prearm_ok(msg.onboard_control_sensors_present,
+                                                msg.onboard_control_sensors_enabled,
+                                                msg.onboard_control_sensors_health)
             elif t == "COMMAND_ACK":
                 for w in self._waiters:
                     if w.command == msg.command and msg.result != 5:  # 5 = IN_PROGRESS
@@ -611,7 +615,7 @@ class MavlinkLink:
                                 now - self._hb_t <= HEARTBEAT_TIMEOUT_S, now - self._hb_t,
                                 mode == self.flavour.guided_mode, z, vz, self._on_ground(z),
                                 self._battery, *self._gps, self._battery_v,
-                                float(self.hub.conn.packet_loss()))
+                                float(self.hub.conn.packet_loss()), self._prearm)
 
     def wait_state(self, seen: int, timeout_s: float) -> int:
         """Block until the vehicle's position count exceeds ``seen`` or timeout_s passes;

@@ -84,6 +84,7 @@ class MavsdkLink:
         self.rover_yaw_p = self.flavour.rover_yaw_p  # read from the rover (RO_YAW_P) at connect
         self._battery = math.nan
         self._battery_v = math.nan
+        self._prearm: bool | None = None  # MAVSDK's Health.is_armable (None: none yet)
         self._fix = (-1, -1)  # GPS_RAW_INT fix type, satellites (-1: not reported)
         self._h_acc = math.nan  # m
         self.setpoint_errors = 0
@@ -168,6 +169,7 @@ class MavsdkLink:
         self._loop.create_task(self._watch_armed())
         self._loop.create_task(self._watch_mode())
         self._loop.create_task(self._watch_battery())
+        self._loop.create_task(self._watch_health())
         self._loop.create_task(self._watch_gps_info())
         self._loop.create_task(self._watch_raw_gps())
         self._loop.create_task(self._watch_status_text())
@@ -268,6 +270,13 @@ class MavsdkLink:
             with self._lock:
                 self._battery = float(b.remaining_percent)
                 self._battery_v = float(b.voltage_v)
+
+    async def _watch_health(self) -> None:
+        # MAVSDK telemetry_impl.cpp process_sys_status: is_armable is SYS_STATUS's
+        # MAV_SYS_STATUS_PREARM_CHECK health bit
+        async for h in self.telemetry.subscribe_health():
+            with self._lock:
+                self._prearm = bool(h.is_armable)
 
     async def _watch_gps_info(self) -> None:
         async for g in self.telemetry.subscribe_gps_info():  # GPS_RAW_INT fix type, satellites
@@ -402,7 +411,7 @@ class MavsdkLink:
                                 age < 3.0, age, self._mode == "OFFBOARD",
                                 battery_pct=self._battery, fix_type=self._fix[0],
                                 h_acc_m=self._h_acc, satellites=self._fix[1],
-                                battery_v=self._battery_v)
+                                battery_v=self._battery_v, prearm_ok=self._prearm)
 
     def wait_state(self, seen: int, timeout_s: float) -> int:
         """Block until the position count exceeds ``seen`` or timeout_s passes; the count."""

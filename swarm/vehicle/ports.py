@@ -36,6 +36,9 @@ class VehicleState:
     satellites: int = -1
     battery_v: float = math.nan  # SYS_STATUS voltage_battery, V (NaN: not reported)
     link_loss_pct: float = math.nan  # MAVLink sequence gaps on the autopilot link, percent
+    # SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK: the autopilot would arm in its current mode
+    # (None: not reported yet)
+    prearm_ok: bool | None = None
 
 
 class VehicleLink(Protocol):

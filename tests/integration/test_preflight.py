@@ -84,7 +84,8 @@ def test_good_setup_is_go(bundles):
                      r"RO_SPEED_LIM 1\.8, RO_YAW_RATE_CORR 1\)", before.stdout), before.stdout
     assert r.returncode == 0, r.stdout + r.stderr
     assert "GO: every check passed" in r.stdout
-    for row in ("autopilot heartbeat", "param COM_OF_LOSS_T", "neighbour 2",
+    for row in ("autopilot heartbeat", "autopilot pre-arm checks", "param COM_OF_LOSS_T",
+                "neighbour 2",
                 "scenario hash of 2", "clock offset to 2", "target",
                 "swarm check at actual positions", "GNSS fix", "GNSS accuracy", "EKF origin",
                 "geofence install", "geofence on the vehicle", "param GF_ACTION",

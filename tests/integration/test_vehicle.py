@@ -285,23 +285,35 @@ def test_an_ardupilot_vehicles_rc_lost_in_guided_fails_safe_unless_set_up(truth,
 @pytest.mark.parametrize("fs_thr", [1, 0])
 def test_an_ardupilot_vehicle_without_a_transmitter_arms_only_with_fs_thr_enable_0(
         truth, kind, text, fs_thr):
-    """No RC transmitter at all (a swarm flown without one): ArduPilot's pre-arm checks refuse
-    the link's arm and say why; with FS_THR_ENABLE 0 the same vehicle arms and drives."""
+    """No RC transmitter at all (a swarm flown without one): ArduPilot's pre-arm checks fail,
+    preflight's pre-arm row (SYS_STATUS) is a no-go, the link's arm is refused and the
+    autopilot says why; with FS_THR_ENABLE 0 the same vehicle passes, arms and drives."""
+    from swarm.config import load_scenario
+    from swarm.field.preflight import autopilot_rows
+
+    copter = kind == "ardupilot-copter"
+    sc = load_scenario(f"configs/paper-field{'-copters' if copter else ''}.toml")
     port = free_udp_port()
     with mock_vehicle(8, kind, [f"udpout:127.0.0.1:{port}"], truth.port,
                       extra=["--no-rc", "--param", f"FS_THR_ENABLE={fs_thr}"]):
         link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=8, watchdog_s=HELD)
         try:
             link.connect(10.0)
-            # the radio failsafe comes on RC_FS_TIMEOUT (1 s) after power-on
+            # the radio failsafe comes on RC_FS_TIMEOUT (1 s) after power-on; SYS_STATUS at 1 Hz
             assert truth.wait_for(lambda s: s[-1]["t"] - s[0]["t"] > 1.5, 10.0)
+            with link._cv:
+                assert link._cv.wait_for(lambda: link.state().prearm_ok is (not fs_thr), 3.0)
+            row = next(r for r in autopilot_rows(link, kind, sc)[0]
+                       if r.check == "autopilot pre-arm checks")
+            assert row.ok is (not fs_thr) and row.value.startswith(
+                "failing" if fs_thr else "passing"), row
             if fs_thr:
                 with pytest.raises(LinkError, match="arm refused: FAILED"):
                     link.arm()
                 with link._cv:
                     assert link._cv.wait_for(lambda: text in link.statustexts, 2.0), \
                         list(link.statustexts)
-            elif kind == "ardupilot-copter":
+            elif copter:
                 link.takeoff(2.0)
                 assert truth.wait_for(lambda s: s[-1]["z"] > 1.9, 10.0)
             else:

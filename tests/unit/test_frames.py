@@ -149,3 +149,13 @@ def test_rover_velocity_leads_the_heading_by_w_over_k_and_turns_on_the_spot():
 def test_latitude_and_longitude_zero_is_no_position_in_either_unit():
     assert frames.no_position(0, 0) and frames.no_position(0.0, 0.0)
     assert not frames.no_position(0, 1) and not frames.no_position(473977420, 0)
+
+
+def test_the_prearm_check_bit_of_sys_status():
+    """MAV_SYS_STATUS_PREARM_CHECK (0x10000000): not present, not reported; present but not
+    enabled (ArduPilot with ARMING_CHECK 0), passing; enabled, its health bit."""
+    bit = 0x10000000
+    assert frames.prearm_ok(0x21, 0x21, 0x21) is None
+    assert frames.prearm_ok(bit | 0x21, 0x21, 0x21) is True
+    assert frames.prearm_ok(bit, bit, bit) is True
+    assert frames.prearm_ok(bit | 0x21, bit | 0x21, 0x21) is False

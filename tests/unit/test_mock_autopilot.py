@@ -422,6 +422,29 @@ def test_ardupilot_without_rc_arms_only_with_the_radio_failsafe_off(kind, text):
     assert px4.ap.mode == "OFFBOARD" and px4.s.v_m_s > 0.9
 
 
+def test_the_prearm_check_bit_says_whether_an_arm_would_pass_and_ardupilot_repeats_why():
+    """SYS_STATUS's pre-arm health (Autopilot.prearm_ok): False where an arm would be refused
+    in the current mode (no RC on ArduPilot, PX4 in HOLD before its first fix), True once
+    armed; ArduPilot says the failing checks every 30 s while disarmed, the first 30 s after
+    boot (AP_Arming::update)."""
+    rover = _without_rc("ardupilot-rover")
+    assert not rover.ap.prearm_ok
+    assert not any(t.startswith("PreArm") for t in rover.ap.events)
+    rover.run(27.5)
+    assert rover.ap.events.count("PreArm: Radio failsafe on") == 1
+    rover.run(30.0)
+    assert rover.ap.events.count("PreArm: Radio failsafe on") == 2
+    assert _without_rc("ardupilot-rover", FS_THR_ENABLE=0).ap.prearm_ok
+    px4 = Sim("px4-rover")
+    px4.ap.position_ok = False
+    assert not px4.ap.prearm_ok
+    px4.ap.position_ok = True
+    assert px4.ap.prearm_ok and px4.arm() == MAV_RESULT_ACCEPTED and px4.ap.prearm_ok
+    rtl = Sim("ardupilot-copter")  # RTL is not armable, but that is an arm check in Copter
+    rtl.mode("RTL")
+    assert rtl.ap.prearm_ok and rtl.arm() == MAV_RESULT_FAILED
+
+
 def test_ardupilot_does_not_rearm_while_its_radio_failsafe_is_on():
     """RC lost after a run, the vehicle disarmed: "PreArm: Radio failsafe on" until it is back."""
     sim, _ = _guided_radio_lost("ardupilot-rover", FS_ACTION=0)
