@@ -76,6 +76,8 @@ def test_the_link_contract(truth, backend):
             st = link.state()
             assert (st.x_m, st.y_m) == pytest.approx((3.0, -2.0), abs=0.05)
             assert st.heading_rad == pytest.approx(math.pi / 2, abs=0.02)  # north, ENU
+            # SYS_STATUS (1 Hz): the autopilot's pre-arm verdict, passing in HOLD with a fix
+            assert _until(lambda: link.state().prearm_ok is True, 3.0), link.state().prearm_ok
             # the loop steps on a fresh position: wait_state counts them, and times out
             seen = link.wait_state(0, 2.0)
             assert seen >= 1 and link.wait_state(seen, 2.0) > seen
