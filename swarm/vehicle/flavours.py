@@ -423,7 +423,7 @@ PX4 = Flavour(
     modes=PX4_MODES,
     guided_mode="OFFBOARD",
     hold_mode="HOLD",
-    initial_mode="HOLD",
+    initial_mode="HOLD",  # UserModeIntention.hpp: AUTO_LOITER until a mode change
     setpoint_timeout_param="COM_OF_LOSS_T",
     setpoint_timeout_s=1.0,
     failsafe_changes_mode=True,
@@ -482,7 +482,7 @@ ARDUPILOT = Flavour(
            "SIMPLE": 7, "AUTO": 10, "RTL": 11, "SMART_RTL": 12, "GUIDED": 15},
     guided_mode="GUIDED",
     hold_mode="HOLD",
-    initial_mode="HOLD",
+    initial_mode="MANUAL",  # Rover/Parameters.cpp: INITIAL_MODE 0 (Manual)
     setpoint_timeout_param="GUID_TIMEOUT",
     setpoint_timeout_s=3.0,
     fence_check_period_s=0.1,
@@ -532,6 +532,7 @@ ARDUPILOT_COPTER = Flavour(
                  "RTL": 6, "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14,
                  "AUTOTUNE": 15, "POSHOLD": 16, "BRAKE": 17, "THROW": 18, "SMART_RTL": 21,
                  "FOLLOW": 23},
+       # ArduCopter/system.cpp init_ardupilot: set_mode(STABILIZE, INITIALISED)
        "hold_mode": "BRAKE", "initial_mode": "STABILIZE", "land_mode": "LAND",
        "takeoff_needs_guided": True, "auto_disarm_param": "DISARM_DELAY",
        "auto_disarm_s": 10.0,

@@ -45,7 +45,7 @@ def test_mavproxy_sees_mode_and_arming(tmp_path):
                       f"--state-basedir={tmp_path}"]) as mp:
             out = Lines(mp.stdout)
             assert out.wait("online system 1", 15.0), out.lines
-            assert out.wait("Mode HOLD", 10.0), out.lines
+            assert out.wait("Mode MANUAL", 10.0), out.lines  # Rover's INITIAL_MODE 0
             assert out.wait("Received", 10.0), out.lines  # parameter download finished
             link = MavlinkLink(f"udpin:127.0.0.1:{agent}", sysid=1)
             try:

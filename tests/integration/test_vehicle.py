@@ -617,7 +617,8 @@ def test_several_mocks_one_port_no_cross_talk(truth):
             t0 = time.monotonic()
             assert truth.wait_for(lambda s: any(x["sysid"] == 11 and x["rx"] > t0 + 2.0
                                                 for x in s), 10.0)
-            assert links[1].state().mode == "HOLD" and not links[1].state().armed
+            # an ArduPilot rover boots in MANUAL (INITIAL_MODE 0)
+            assert links[1].state().mode == "MANUAL" and not links[1].state().armed
     finally:
         for ln in links:
             ln.close()
@@ -940,6 +941,7 @@ def test_heartbeats_show_a_change_each_autopilots_way(autopilot):
     from swarm.vehicle import flavours as fl
 
     kind = fl.flavour(f"{autopilot}-rover")
+    other = "HOLD" if autopilot == "ardupilot" else "MANUAL"  # it boots in MANUAL, PX4 in HOLD
     port = free_udp_port()
     with mock_vehicle(24, autopilot, [f"udpout:127.0.0.1:{port}"]):
         conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=24,
@@ -959,7 +961,7 @@ def test_heartbeats_show_a_change_each_autopilots_way(autopilot):
                 assert _next(conn, ["HEARTBEAT"]) is not None
                 t_hb = time.monotonic()
                 if what == "mode":
-                    p1, p2, p3 = kind.set_mode_params("MANUAL", False)
+                    p1, p2, p3 = kind.set_mode_params(other, False)
                     conn.mav.command_long_send(24, 1, 176, 0, p1, p2, p3, 0, 0, 0, 0)
                 else:
                     conn.mav.command_long_send(24, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
@@ -968,7 +970,7 @@ def test_heartbeats_show_a_change_each_autopilots_way(autopilot):
                 hb = _next(conn, ["HEARTBEAT"])
                 early = time.monotonic() - t_hb < 0.7
                 if what == "mode":
-                    assert hb.custom_mode == kind.modes["MANUAL"]
+                    assert hb.custom_mode == kind.modes[other]
                 else:
                     assert hb.base_mode & fl.MODE_FLAG_SAFETY_ARMED
                 assert early == (what == "mode" and autopilot == "ardupilot")

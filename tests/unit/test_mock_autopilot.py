@@ -361,6 +361,12 @@ def test_ardupilot_rover_rc_loss_holds_after_fs_timeout_unless_fs_action_is_none
     later by FS_ACTION (2 out of the box: HOLD); 0 (the swarm's) says so and drives on; never
     in HOLD (without FS_OPTIONS bit 0), so a switch to GUIDED while RC is still gone acts
     then."""
+    manual = Sim("ardupilot-rover")  # it boots in MANUAL (INITIAL_MODE 0): not exempt
+    manual.arm()
+    manual.ap.set_rc(False, manual.t)
+    manual.run(3.0)
+    assert manual.ap.mode == "HOLD" and "Radio Failsafe" in manual.ap.events
+
     sim, lost = _guided_radio_lost("ardupilot-rover")
     assert 2.5 <= _left_guided_at(sim, lost, 3.0) <= 2.53
     assert sim.ap.mode == "HOLD" and "Radio Failsafe" in sim.ap.events
@@ -380,6 +386,7 @@ def test_ardupilot_rover_rc_loss_holds_after_fs_timeout_unless_fs_action_is_none
         assert (other.ap.mode == want) if want else not other.ap.armed, act
 
     held = Sim("ardupilot-rover")  # lost while holding: nothing until the mode leaves HOLD
+    held.mode("HOLD")
     held.arm()
     held.ap.set_rc(False, held.t)
     held.run(3.0)
