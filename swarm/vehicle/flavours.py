@@ -532,7 +532,7 @@ ARDUPILOT_COPTER = Flavour(
                  "RTL": 6, "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14,
                  "AUTOTUNE": 15, "POSHOLD": 16, "BRAKE": 17, "THROW": 18, "SMART_RTL": 21,
                  "FOLLOW": 23},
-       # ArduCopter/system.cpp init_ardupilot: set_mode(STABILIZE, INITIALISED)
+       # ArduCopter/system.cpp init_ardupilot: INITIAL_MODE, 0 (STABILIZE) by default
        "hold_mode": "BRAKE", "initial_mode": "STABILIZE", "land_mode": "LAND",
        "takeoff_needs_guided": True, "auto_disarm_param": "DISARM_DELAY",
        "auto_disarm_s": 10.0,
