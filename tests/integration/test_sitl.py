@@ -247,7 +247,12 @@ def test_a_target_leaving_the_fence_holds_the_swarm_inside_it(tmp_path):
         assert "fence of 4 vertices uploaded and read back" in log
         assert "hold none -> fence_target: holding: target closer than 9.21 m to the " \
             "geofence (the enclosure no longer fits)" in log
-    modes = {i: {r["mode"] for r in _truth(out, i)} for i in range(1, 6)}
+    # from the start on (before it, an ArduPilot rover is in its power-on MANUAL)
+    modes = {}
+    for i in range(1, 6):
+        rows = _truth(out, i)
+        first = next(k for k, r in enumerate(rows) if r["mode"] in ("OFFBOARD", "GUIDED"))
+        modes[i] = {r["mode"] for r in rows[first:]}
     assert all(m <= {"HOLD", "OFFBOARD", "GUIDED"} for m in modes.values()), modes
     _check_clean_stop(s, out)
 
