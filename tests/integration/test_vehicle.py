@@ -190,6 +190,19 @@ def test_px4_failsafe_hold_after_1s(truth):
     assert stopped - t_last == pytest.approx(1.0, abs=0.2)
 
 
+def _modes_while_driving(truth, link, t0: float, until: float) -> tuple[list, list[str]]:
+    """Send (1 m/s, 0) every period until ``until`` (monotonic s): the modes the link read,
+    each with its time after t0, and the autopilot's texts by then."""
+    modes = []
+    while time.monotonic() < until:  # a control loop, paced by the ground truth
+        link.send_setpoint(1.0, 0.0)
+        modes.append((time.monotonic() - t0, link.state().mode))
+        t1 = time.monotonic()
+        truth.wait_for(lambda s, t1=t1: s[-1]["rx"] > t1 + 0.04, 1.0)
+    with link._cv:
+        return modes, list(link.statustexts)
+
+
 @pytest.mark.parametrize("except_offboard", [True, False])
 def test_a_px4_rovers_rc_lost_in_offboard_fails_safe_unless_excepted(truth, except_offboard):
     """The pilot's transmitter goes out of range 1 s after arming while the rover drives in
@@ -208,15 +221,7 @@ def test_a_px4_rovers_rc_lost_in_offboard_fails_safe_unless_excepted(truth, exce
             link.arm()
             t_armed = time.monotonic()
             link.start_guided()
-            modes = []
-            t_end = t_armed + 4.0
-            while time.monotonic() < t_end:  # a control loop, paced by the ground truth
-                link.send_setpoint(1.0, 0.0)
-                modes.append((time.monotonic() - t_armed, link.state().mode))
-                t1 = time.monotonic()
-                truth.wait_for(lambda s, t1=t1: s[-1]["rx"] > t1 + 0.04, 1.0)
-            with link._cv:
-                texts = list(link.statustexts)
+            modes, texts = _modes_while_driving(truth, link, t_armed, t_armed + 4.0)
         finally:
             link.close()
     if except_offboard:
@@ -229,7 +234,6 @@ def test_a_px4_rovers_rc_lost_in_offboard_fails_safe_unless_excepted(truth, exce
     assert 1.2 <= t_hold <= 2.0 and 0.8 <= t_rtl - t_hold <= 1.3, (t_hold, t_rtl)
     assert all(m == "RTL" for t, m in modes if t > t_rtl), modes
     assert "Failsafe activated: entering Hold for 1 seconds" in texts, texts
-
 
 
 @pytest.mark.parametrize("kind", ["ardupilot-rover", "ardupilot-copter"])
@@ -256,14 +260,7 @@ def test_an_ardupilot_vehicles_rc_lost_in_guided_fails_safe_unless_set_up(truth,
                 link.arm()
                 t_armed = time.monotonic()
                 link.start_guided()
-            modes = []
-            while time.monotonic() < t_armed + at + 3.0:  # a control loop, paced by the truth
-                link.send_setpoint(1.0, 0.0)
-                modes.append((time.monotonic() - t_armed - at, link.state().mode))
-                t1 = time.monotonic()
-                truth.wait_for(lambda s, t1=t1: s[-1]["rx"] > t1 + 0.04, 1.0)
-            with link._cv:
-                texts = list(link.statustexts)
+            modes, texts = _modes_while_driving(truth, link, t_armed + at, t_armed + at + 3.0)
         finally:
             link.close()
     if set_up:
