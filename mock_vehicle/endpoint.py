@@ -190,6 +190,7 @@ class MockVehicle:
         self.takeover_requested = False
         self.deaf = False  # fault injection: a one-way link, nothing received is handled
         self.heartbeat_asked: list = []  # ports whose REQUEST_MESSAGE(HEARTBEAT) is queued
+        self.message_asked: list = []  # (port, message id) of ArduPilot's queued requests
         # PX4's vehicle_status publications (CURRENT_MODE): a count, when and what armed
         self.status_seq, self._status_t, self._status_armed = 0, -math.inf, False
         self._text_id = 0  # STATUSTEXT.id of the next long text
@@ -657,7 +658,22 @@ class MockVehicle:
                 conn.mav.home_position_send(frames.deg_to_e7(h[0]), frames.deg_to_e7(h[1]),
                                             int(h[2] * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
                 return MAV_RESULT_ACCEPTED
-            return MAV_RESULT_UNSUPPORTED
+            px4 = self.opt.flavour.name == "px4"
+            if what in self._streamed():
+                # once, on the asking port: PX4's stream request_message at once, before the
+                # ACK (DENIED when it has nothing to send); ArduPilot's send_message queues it
+                # (ACCEPTED; it follows the ACK, or never when it has nothing to send)
+                if px4 and self._unsendable(what):
+                    return MAV_RESULT_DENIED
+                if px4:
+                    self._message(what, self.boot_ms())(conn.mav)
+                elif not self._unsendable(what):
+                    self.message_asked.append((conn, what))
+                return MAV_RESULT_ACCEPTED
+            # PX4: no stream of that id (get_stream_name): DENIED; ArduPilot: no ap_message
+            # for it (mavlink_id_to_ap_message_id gives MSG_LAST): FAILED. The mock streams
+            # fewer messages than either: it answers so for the ones it lacks too
+            return MAV_RESULT_DENIED if px4 else MAV_RESULT_FAILED
         if c == MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._port(conn).set_interval(int(msg.param1), msg.param2,
                                                  self._default_intervals(), self._streamed())
@@ -760,6 +776,9 @@ class MockVehicle:
                             log.exception("error handling %s", msg.get_type())
                 self._all(self._heartbeat_to, self.heartbeat_asked)
                 self.heartbeat_asked.clear()
+                for c, what in self.message_asked:
+                    self._all(self._message(what, self.boot_ms()), [c])
+                self.message_asked.clear()
                 now_m = time.monotonic()
                 if self.takeover_requested:
                     self.takeover_requested = False

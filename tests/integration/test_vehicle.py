@@ -925,6 +925,38 @@ def _next(conn, types: list[str], timeout_s: float = 3.0):
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_request_message_sends_what_it_streams_and_refuses_the_rest_its_way(autopilot):
+    """REQUEST_MESSAGE (512) for a message the autopilot streams: ACCEPTED and sent once on the
+    asking port (PX4's CURRENT_MODE too); one it has no stream for: PX4 DENIED
+    (handle_request_message_command), ArduPilot FAILED (no ap_message for it)."""
+    from swarm.vehicle import flavours as fl
+    from swarm.vehicle.mavlink_env import mavutil
+
+    port = free_udp_port()
+    with mock_vehicle(25, autopilot, [f"udpout:127.0.0.1:{port}"]):
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=25,
+                                          source_component=191)
+        try:
+            assert _next(conn, ["HEARTBEAT"], 10.0) is not None  # an ArduPilot streams no more
+            asked = [(30, "ATTITUDE", 0)]  # ATTITUDE
+            asked += ([(fl.MSG_CURRENT_MODE, "CURRENT_MODE", 0), (74, None, 2)]
+                      if autopilot == "px4" else [(fl.MSG_CURRENT_MODE, None, 4), (74, None, 4)])
+            for msg_id, name, result in asked:  # 74 VFR_HUD: not streamed by the mock
+                conn.mav.command_long_send(25, 1, 512, 0, msg_id, 0, 0, 0, 0, 0, 0)
+                got = {}  # PX4 sends the message before its ACK, ArduPilot after
+                while (m := _next(conn, ["COMMAND_ACK"] + ([name] if name else []), 1.0)):
+                    got.setdefault(m.get_type(), m)
+                    if "COMMAND_ACK" in got and (not name or name in got):
+                        break
+                ack = got.get("COMMAND_ACK")
+                assert ack is not None and ack.command == 512 and ack.result == result, \
+                    (msg_id, ack)
+                assert not name or name in got, (name, got)
+        finally:
+            conn.close()
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 def test_heartbeats_show_a_change_each_autopilots_way(autopilot):
     """PX4 sends HEARTBEAT at 1 Hz only: an acknowledged mode change shows in the next periodic
     one. ArduPilot sends one more from set_mode at once; neither sends one for arming. Both
