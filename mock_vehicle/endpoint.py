@@ -189,8 +189,7 @@ class MockVehicle:
         self.running = True
         self.takeover_requested = False
         self.deaf = False  # fault injection: a one-way link, nothing received is handled
-        self.heartbeat_asked: list = []  # ports whose REQUEST_MESSAGE(HEARTBEAT) is queued
-        self.message_asked: list = []  # (port, message id) of ArduPilot's queued requests
+        self.asked: list = []  # (port, message id) of ArduPilot's queued REQUEST_MESSAGEs
         # PX4's vehicle_status publications (CURRENT_MODE): a count, when and what armed
         self.status_seq, self._status_t, self._status_armed = 0, -math.inf, False
         self._text_id = 0  # STATUSTEXT.id of the next long text
@@ -432,6 +431,12 @@ class MockVehicle:
         self._reported_position()
         return self.opt.flavour.name == "px4" and self.fix is not None and not self.fix.valid
 
+    def _send_asked(self, conn, msg_id: int) -> None:
+        """One requested message on one port (a heartbeat, or a streamed message)."""
+        send = self._heartbeat_to if msg_id == MSG_HEARTBEAT else self._message(msg_id,
+                                                                               self.boot_ms())
+        self._all(send, [conn])
+
     def _unsendable(self, msg_id: int) -> bool:
         """A message the autopilot has nothing for now: the positions while PX4 has none,
         and before the first fix the EKF origin (both), the home, and ArduPilot's local
@@ -635,21 +640,12 @@ class MockVehicle:
                                                 0, 0, b"\0" * 8,
                                                 b"\0" * 8, b"\0" * 8, 0, 0, self.opt.sysid)
                 return MAV_RESULT_ACCEPTED
-            if what in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION) and self._unsendable(what):
+            px4 = self.opt.flavour.name == "px4"
+            if what in (MSG_HOME_POSITION, *self._streamed()) and self._unsendable(what):
                 # PX4 MavlinkReceiver::handle_request_message_command: DENIED when the stream
                 # sent nothing; ArduPilot (GCS_Common.cpp handle_command_request_message)
-                # queues the message, ACCEPTED, and its sender returns without an origin
-                return (MAV_RESULT_DENIED if self.opt.flavour.name == "px4"
-                        else MAV_RESULT_ACCEPTED)
-            if what == MSG_HEARTBEAT:
-                # on the asking port only; PX4's stream sends it at once, before the ACK
-                # (mavlink_receiver.cpp handle_request_message_command); ArduPilot queues it
-                # (GCS_Common.cpp handle_command_request_message): it follows the ACK
-                if self.opt.flavour.name == "px4":
-                    self._heartbeat_to(conn.mav)
-                else:
-                    self.heartbeat_asked.append(conn)
-                return MAV_RESULT_ACCEPTED
+                # queues the message, ACCEPTED, and its sender returns with nothing to send
+                return MAV_RESULT_DENIED if px4 else MAV_RESULT_ACCEPTED
             if what == MSG_GPS_GLOBAL_ORIGIN:
                 self._message(MSG_GPS_GLOBAL_ORIGIN, self.boot_ms())(conn.mav)
                 return MAV_RESULT_ACCEPTED
@@ -658,17 +654,13 @@ class MockVehicle:
                 conn.mav.home_position_send(frames.deg_to_e7(h[0]), frames.deg_to_e7(h[1]),
                                             int(h[2] * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
                 return MAV_RESULT_ACCEPTED
-            px4 = self.opt.flavour.name == "px4"
-            if what in self._streamed():
+            if what == MSG_HEARTBEAT or what in self._streamed():
                 # once, on the asking port: PX4's stream request_message at once, before the
-                # ACK (DENIED when it has nothing to send); ArduPilot's send_message queues it
-                # (ACCEPTED; it follows the ACK, or never when it has nothing to send)
-                if px4 and self._unsendable(what):
-                    return MAV_RESULT_DENIED
+                # ACK; ArduPilot's send_message queues it, so it follows the ACK
                 if px4:
-                    self._message(what, self.boot_ms())(conn.mav)
-                elif not self._unsendable(what):
-                    self.message_asked.append((conn, what))
+                    self._send_asked(conn, what)
+                else:
+                    self.asked.append((conn, what))
                 return MAV_RESULT_ACCEPTED
             # PX4: no stream of that id (get_stream_name): DENIED; ArduPilot: no ap_message
             # for it (mavlink_id_to_ap_message_id gives MSG_LAST): FAILED. The mock streams
@@ -774,11 +766,9 @@ class MockVehicle:
                             self.handle(c, msg)
                         except Exception:  # a bad message must never kill the vehicle
                             log.exception("error handling %s", msg.get_type())
-                self._all(self._heartbeat_to, self.heartbeat_asked)
-                self.heartbeat_asked.clear()
-                for c, what in self.message_asked:
-                    self._all(self._message(what, self.boot_ms()), [c])
-                self.message_asked.clear()
+                for c, what in self.asked:
+                    self._send_asked(c, what)
+                self.asked.clear()
                 now_m = time.monotonic()
                 if self.takeover_requested:
                     self.takeover_requested = False
