@@ -10,6 +10,7 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
 	$(BIN)/python -m swarm.sim.exact_kernel  # compile the exact simulator once (~20 s)
+	$(BIN)/python -m swarm.core.kernels  # and the onboard core's kernels (~10 s)
 	touch $@
 
 .PHONY: setup run test bench

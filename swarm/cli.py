@@ -50,8 +50,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
                   f"{exact_kernel.cache_dir()}", file=sys.stderr)
         res = sim.simulate_exact(model, args.duration, integrator)
     else:
+        from swarm.core import kernels
         from swarm.sim import deployed as deployed_sim
 
+        if kernels.will_build():
+            print("swarm: compiling the onboard core's kernels once (about 10 s) into "
+                  f"{kernels.MODULE.cache_dir()}", file=sys.stderr)
         res = deployed_sim.simulate_deployed(model, args.duration, seed=args.seed)
     summary = results.summarize(res)
     results.write_outputs(res, args.out, summary)

@@ -12,13 +12,14 @@ IO_LIBS = {"zenoh", "pymavlink", "mavsdk", "matplotlib", "msgspec", "rich", "soc
            "datetime", "threading", "subprocess", "filterpy"}
 # the pure layers' exception: the one plotting module
 IO_ALLOWED = {"swarm.sim.plot": {"matplotlib"}}
-# what each pure layer may import from the package besides itself
+# what each pure layer may import from the package besides itself (swarm.compiled builds and
+# loads the optional compiled twins of its equations: code, never data)
 ALLOWED = {
-    "swarm.core": {"swarm.core", "swarm.errors"},
+    "swarm.core": {"swarm.core", "swarm.errors", "swarm.compiled"},
     "swarm.onboard": {"swarm.core", "swarm.onboard", "swarm.errors", "swarm.config",
                       "swarm.scenario", "swarm.gnss"},
     "swarm.sim": {"swarm.core", "swarm.onboard", "swarm.sim", "swarm.errors", "swarm.config",
-                  "swarm.scenario", "swarm.check", "swarm.gnss"},
+                  "swarm.scenario", "swarm.check", "swarm.gnss", "swarm.compiled"},
 }
 
 

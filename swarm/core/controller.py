@@ -47,7 +47,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from swarm.core import fence, law
+from swarm.core import fence, kernels, law
 from swarm.core.codes import Code
 from swarm.core.folds import finite_rows, max_last, min_last
 from swarm.core.geometry import arc_integrals, edge_lengths, turn_around_travel, wrap_angle
@@ -745,7 +745,12 @@ class BatchController:
         """For the rows ``sel``: (R', C) which candidate speeds keep each row's limits along
         the arc (|r + v I|^2 = c0 + v c1 + v^2 c2 at each arc point, I the own unit-speed
         displacement) and with room to stop after it (only the lower limits unless ``upper``),
-        and (R', C, S) the squared distances."""
+        and (R', C, S) the squared distances (only if not ``upper``: else an empty array)."""
+        fast = kernels.get()
+        if fast is not None:
+            return fast.row_check(rows.own[sel], rows.rel[sel], rows.vel[sel], rows.frac, ix, iy,
+                                  cand, np.cos(th_end), np.sin(th_end), self.amax, RESPONSE_S,
+                                  rows.lo[sel], rows.hi[sel], upper, not upper)
         own = rows.own[sel]
         r = rows.r(sel)
         Ix, Iy = ix[own], iy[own]  # (R', S)
@@ -893,6 +898,22 @@ class BatchController:
             pick = np.flatnonzero(~free & ~clear)
             own, h0, h1, lo, toward = own[pick], h0[pick], h1[pick], lo[pick], toward[pick]
             free = free[pick]
+        return self._orient_rows(own, h0, h1, lo, toward, free, cand, margins)
+
+    def _orient_rows(self, own: np.ndarray, h0: np.ndarray, h1: np.ndarray, lo: np.ndarray,
+                     toward: np.ndarray, free: np.ndarray, cand: np.ndarray,
+                     margins: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Rule 11's rows (R,) of agents ``own``: the height above the line at the arc points
+        is h0 + V h1 (R, S) for a candidate speed V, and a stop from V closes on it by
+        ``toward`` (R,) of its travel; (K, C) the candidates all an agent's rows allow (h never
+        below lo (R,) m, or the row ``free``), and (K, C) the least heights (inf without
+        ``margins``)."""
+        K = cand.shape[0]
+        fast = kernels.get()
+        if fast is not None:
+            return fast.orient_check(own, h0, h1, lo, toward, free, cand, self.amax, RESPONSE_S,
+                                     K, margins)
+        worst = np.full(cand.shape, np.inf)
         V = cand[own]  # (R, C)
         h = h0[:, None, :] + V[:, :, None] * h1[:, None, :]  # (R, C, S)
         stop = _stopping_distance(V, self.amax[own][:, None])

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm.core import kernels
+
 GATE_POS = 18.42  # chi^2(2) at 99.99 %
 GATE_POS_VEL = 23.51  # chi^2(4) at 99.99 %
 MAX_CONSECUTIVE_REJECTS = 3  # then the track restarts from the new measurement
@@ -191,6 +193,11 @@ class Tracks:
         self._append(idx, t, z, hv, x, P)
 
     def _append(self, idx, t, z, hv, x, P) -> None:
+        fast = kernels.get()
+        if fast is not None:
+            fast.append(idx, t, z, hv, x, P, self.head, self.n, self.t, self.x, self.P, self.ht,
+                        self.hz, self.hv, self.hx, self.hcov)
+            return
         full = self.n[idx] >= HISTORY
         slot = (self.head[idx] + self.n[idx]) % HISTORY
         self.head[idx] = np.where(full, (self.head[idx] + 1) % HISTORY, self.head[idx])
@@ -200,7 +207,12 @@ class Tracks:
         self.t[idx], self.x[idx], self.P[idx] = t, x, P
 
     def _filter(self, idx, t, z, hv, t0, x0, P0):
-        x, P = predict(x0, P0, np.maximum(t - t0, 0.0), self.q[idx])
+        dt = np.maximum(t - t0, 0.0)
+        fast = kernels.get()
+        if fast is not None:
+            return fast.filter_step(x0, P0, dt, self.q[idx], z, hv, self.r_pos[idx],
+                                    self.r_vel[idx])
+        x, P = predict(x0, P0, dt, self.q[idx])
         return update(x, P, z, hv, self.r_pos[idx], self.r_vel[idx])
 
     def _in_order(self, idx: np.ndarray, t: np.ndarray, z: np.ndarray, hv: np.ndarray) -> None:

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.config import Scenario, scenario_sha256
+from swarm.core import kernels
 from swarm.core.controller import HOLD_PERIODS
 from swarm.errors import ConfigError, LinkError
 from swarm.field import geofence, inbox, recording
@@ -158,6 +159,9 @@ class Agent:
         self.name = sc.name
         self.i = opt.agent
         self.core = OnboardCore(self.model, self.i)  # raises for an agent outside 1..N
+        if kernels.will_build():
+            log.info("agent %d: compiling the onboard core's kernels once (about 10 s)", self.i)
+        kernels.get()  # loaded (or compiled) now, not in the first control period
         if opt.backend == "mavsdk" and sc.copters:
             raise ConfigError("--backend", "the mavsdk backend drives PX4 rovers only: fly "
                                            "copters (takeoff, altitude hold, land) with pymavlink")

@@ -19,24 +19,13 @@ does).
 
 from __future__ import annotations
 
-import contextlib
-import functools
-import hashlib
-import importlib.machinery
-import importlib.util
-import logging
-import os
-import tempfile
-import warnings
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 
+from swarm import compiled
 from swarm.core import geometry, law, motion
 from swarm.sim import dop853_tableau as tab
-
-log = logging.getLogger(__name__)
 
 # status codes of integrate()
 FINISHED, LEFT_DOMAIN, STEP_TOO_SMALL, TOO_MANY_STEPS = 0, 1, 2, 3
@@ -52,49 +41,6 @@ _E5 = np.ascontiguousarray(tab.E5)
 _D = np.ascontiguousarray(tab.D)
 
 
-def _numba_installed() -> bool:
-    try:
-        return importlib.util.find_spec("numba") is not None
-    except ValueError:  # sys.modules["numba"] = None: imports of it are blocked
-        return False
-
-
-def available() -> bool:
-    """True when the compiled exact path can run: built already, or numba is installed."""
-    return _built_file().exists() or _numba_installed()
-
-
-def needs_build() -> bool:
-    """True when the first use here will compile (no module built for these sources yet)."""
-    return not _built_file().exists()
-
-
-@functools.cache
-def _sources_key() -> str:
-    h = hashlib.sha256()
-    for mod in (law, geometry, motion, tab):
-        h.update(Path(mod.__file__).read_bytes())
-    h.update(Path(__file__).read_bytes())
-    h.update(np.__version__.encode())
-    return h.hexdigest()[:16]
-
-
-def cache_dir() -> Path:
-    """$SWARM_NUMBA_CACHE, else the user's cache folder (~/.cache/swarm/numba), per key."""
-    root = os.environ.get("SWARM_NUMBA_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
-        "swarm", "numba")
-    return Path(root) / _sources_key()
-
-
-def _module_name() -> str:
-    return f"_swarm_exact_{_sources_key()}"
-
-
-def _built_file() -> Path:
-    return cache_dir() / (_module_name() + importlib.machinery.EXTENSION_SUFFIXES[0])
-
-
 _PURE = (law.performance, law.sigma_of_xi, law.dsigma_dxi, law.d2sigma_dxi2,
          law.transformed_errors, law.input_gain, law.input_gain_rate, law.heading_demand,
          law.heading_demand_rate, law.forward_speed, law.sigma_heading, law.turn_rate,
@@ -104,75 +50,6 @@ _SIG_CLOSED_LOOP = ("b1(f8, f8[::1], f8[::1], i8[:, ::1], f8[:, ::1], f8[:, ::1]
                     "f8[:, ::1], f8[:, ::1])")
 _SIG_INTEGRATE = ("Tuple((i8, f8[::1], f8[:, ::1], f8[:, ::1], i8, i8))(f8, f8[::1], f8, f8, "
                   "f8[::1], f8[::1], i8, i8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1])")
-
-
-@functools.cache
-def _register() -> None:
-    """Make the law's pointwise functions (and the kernel's own) callable from compiled code."""
-    from numba.extending import register_jitable
-
-    for f in (*_PURE, _rms, _scatter, _closed_loop, _stages, scratch):
-        register_jitable(f)
-
-
-@contextlib.contextmanager
-def _build_lock(folder: Path):
-    """One builder at a time per cache folder (campaign workers start together)."""
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / "build.lock", "w") as fh:
-        try:
-            import fcntl
-        except ImportError:  # not POSIX: no lock, the rename below is still atomic
-            yield
-            return
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
-def build() -> Path:
-    """Compile the ahead-of-time module into ``cache_dir()`` unless it is there; its path."""
-    target = _built_file()
-    with _build_lock(target.parent):
-        if target.exists():
-            return target
-        with warnings.catch_warnings():
-            # pycc is "pending deprecation" since numba 0.57; the fast extra pins numba's range
-            warnings.simplefilter("ignore")
-            from numba.pycc import CC
-        _register()
-        with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-            cc = CC(_module_name())
-            cc.output_dir = tmp
-            cc.verbose = False
-            cc.export("closed_loop", _SIG_CLOSED_LOOP)(_closed_loop)
-            cc.export("integrate", _SIG_INTEGRATE)(_integrate)
-            cc.compile()
-            os.replace(Path(tmp) / target.name, target)
-    return target
-
-
-def _load(path: Path) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(_module_name(), path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def _jit() -> tuple:
-    """The same functions compiled just in time, cached on disk beside the module's place."""
-    import numba
-
-    _register()
-    previous = numba.config.CACHE_DIR
-    numba.config.CACHE_DIR = str(cache_dir() / "jit")  # read when caching is enabled
-    try:
-        jit = numba.njit(cache=True, nogil=True)
-        return jit(_closed_loop), jit(_integrate)
-    finally:
-        numba.config.CACHE_DIR = previous
 
 
 def _rms(x):
@@ -406,29 +283,43 @@ def pack(ep: law.EdgeParams, hp: law.HeadingParams, target: motion.TargetMotion)
     return ends, edges, agents, tg
 
 
-_compiled: tuple | None = None
+_MODULE = compiled.CompiledModule(
+    "exact", {"closed_loop": (_closed_loop, _SIG_CLOSED_LOOP),
+              "integrate": (_integrate, _SIG_INTEGRATE)},
+    helpers=(*_PURE, _rms, _scatter, _closed_loop, _stages, scratch),
+    sources=tuple(m.__file__ for m in (law, geometry, motion, tab)) + (__file__,))
+
+
+def available() -> bool:
+    """True when the compiled exact path can run: built already, or numba is installed."""
+    return _MODULE.available()
+
+
+def needs_build() -> bool:
+    """True when the first use here will compile (no module built for these sources yet)."""
+    return _MODULE.needs_build()
+
+
+def cache_dir() -> Path:
+    """Where the module is built (``swarm.compiled.cache_root()``, per source version)."""
+    return _MODULE.cache_dir()
+
+
+def build() -> Path:
+    """Compile the ahead-of-time module unless it is built; its path."""
+    return _MODULE.build()
+
+
+def _jit() -> tuple:
+    """The same functions compiled just in time."""
+    j = _MODULE.jit()
+    return j.closed_loop, j.integrate
 
 
 def kernels() -> tuple:
     """(closed_loop, integrate): the built module's, building it on first use, else jitted."""
-    global _compiled
-    if _compiled is not None:
-        return _compiled
-    path = _built_file()
-    if not path.exists():
-        if not _numba_installed():
-            raise RuntimeError("the compiled exact simulator needs numba: "
-                               "pip install 'swarm-enclose[fast]'")
-        log.info("compiling the exact simulator's kernel into %s (once, ~20 s)", path.parent)
-        try:
-            path = build()
-        except Exception as exc:  # no C compiler, or a numba without pycc
-            log.warning("ahead-of-time build failed (%s); compiling just in time instead", exc)
-            _compiled = _jit()
-            return _compiled
-    mod = _load(path)
-    _compiled = (mod.closed_loop, mod.integrate)
-    return _compiled
+    mod = _MODULE.load()
+    return mod.closed_loop, mod.integrate
 
 
 if __name__ == "__main__":

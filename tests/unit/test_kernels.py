@@ -1,0 +1,199 @@
+"""The compiled kernels (swarm.core.kernels) give bit for bit what the numpy path gives."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarm.core import controller as ctl
+from swarm.core import estimation as est
+from swarm.core import kernels
+
+pytest.importorskip("numba")  # the dev install has it; without it there is one path only
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def both(f):
+    """f() on the numpy path, then on the compiled one; the process's default restored."""
+    out = []
+    try:
+        for compiled in (False, True):
+            kernels.use(compiled)
+            with np.errstate(all="ignore"):  # NaN and inf on purpose
+                out.append(f())
+    finally:
+        kernels._state.clear()
+    return out
+
+
+class _Filter:
+    """The parts of a BatchController the row checks read (its vehicles' braking)."""
+
+    _row_check = ctl.BatchController._row_check
+    _room_to_stop = ctl.BatchController._room_to_stop
+    _orient_rows = ctl.BatchController._orient_rows
+
+    def __init__(self, amax: np.ndarray) -> None:
+        self.amax = amax
+
+
+def _floats(rng, shape, scale, special, dyadic=False):
+    """Normal floats; ``dyadic``: small multiples of 1/4, whose sums and products are exact
+    (limits met with equality: where >= and > differ)."""
+    x = np.round(rng.normal(0.0, scale, shape) * 4) / 4 if dyadic else rng.normal(0.0, scale,
+                                                                                 shape)
+    if special and x.size:  # NaN and inf where a garbled or lost neighbour would put them
+        flat = x.reshape(-1)
+        picks = rng.integers(0, flat.size, max(1, flat.size // 20))
+        flat[picks] = rng.choice([np.nan, np.inf, -np.inf], picks.size)
+    return x
+
+
+def _same(a, b):
+    np.testing.assert_array_equal(a, b)  # NaN in the same places, every other bit the same
+    assert a.dtype == b.dtype and a.shape == b.shape
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 6), R=st.integers(0, 12),
+       special=st.booleans(), upper=st.booleans(), dyadic=st.booleans())
+def test_row_check_is_the_numpy_path_bit_for_bit(seed, K, R, special, upper, dyadic):
+    rng = np.random.default_rng(seed)
+    S, C = ctl.N_ARC_POINTS, ctl.N_SPEED_CANDIDATES + 1
+    frac = np.linspace(0.025, 0.1, S) if not dyadic else np.arange(1, S + 1) / 8
+    d = np.abs(_floats(rng, R, 5.0, False, dyadic)) + 0.25
+    rows = ctl._Rows(own=rng.integers(0, K, R), rel=_floats(rng, (R, 2), 4.0, special, dyadic),
+                     vel=_floats(rng, (R, 2), 1.0, special, dyadic), frac=frac, d=d,
+                     lo=d - np.abs(_floats(rng, R, 0.5, False, dyadic)),
+                     hi=np.where(rng.random(R) < 0.3, np.inf,
+                                 d + np.abs(_floats(rng, R, 0.5, False, dyadic))),
+                     d_min=np.zeros(R), d_max=np.full(R, np.inf), travel=np.zeros(R))
+    theta, w = rng.uniform(-np.pi, np.pi, K), rng.normal(0, 1.0, K)
+    if dyadic:  # the arc's integrals as exact numbers too (the check takes them as given)
+        ix, iy = _floats(rng, (K, S), 0.1, False, True), _floats(rng, (K, S), 0.1, False, True)
+    else:
+        ix, iy = ctl.arc_integrals(theta, w, frac)
+    cand = np.abs(_floats(rng, (K, C), 2.0, special, dyadic))
+    if dyadic:  # rows standing on their lower limit: |rel| = lo exactly at speed 0
+        cand[:, 0] = 0.0
+        on = rng.random(R) < 0.4
+        m = rng.integers(1, 8, R)
+        rows.rel[on] = np.c_[0.75 * m, 1.0 * m][on]
+        rows.vel[on] = 0.0
+        rows.lo[on] = 1.25 * m[on]
+    th_end = theta + w * 0.1
+    f = _Filter(np.abs(rng.normal(2.0, 1.0, K)) + 0.1)
+    sel = np.flatnonzero(rng.random(R) < 0.8)
+    (ok_n, dn2_n), (ok_c, dn2_c) = both(
+        lambda: f._row_check(rows, sel, ix, iy, cand, th_end, upper))
+    _same(ok_n, ok_c)
+    if not upper:  # the fallback's squared distances (the first pass does not want them)
+        _same(dn2_n, dn2_c)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 6), R=st.integers(0, 12),
+       special=st.booleans(), margins=st.booleans(), dyadic=st.booleans())
+def test_orientation_rows_are_the_numpy_path_bit_for_bit(seed, K, R, special, margins, dyadic):
+    rng = np.random.default_rng(seed)
+    S, C = ctl.N_ARC_POINTS, ctl.N_SPEED_CANDIDATES + 1
+    own = rng.integers(0, K, R)
+    h0 = _floats(rng, (R, S), 1.0, special, dyadic)
+    h1 = _floats(rng, (R, S), 0.1, special, dyadic)
+    lo, toward = _floats(rng, R, 0.5, special, dyadic), _floats(rng, R, 1.0, special, dyadic)
+    free = rng.random(R) < 0.3
+    cand = np.abs(_floats(rng, (K, C), 2.0, False, dyadic))
+    if dyadic and R:  # rows on their floor at speed 0 (where >= and > differ)
+        cand[:, 0] = 0.0
+        on = rng.random(R) < 0.4
+        lo[on] = np.min(h0, axis=1)[on]
+    f = _Filter(np.abs(rng.normal(2.0, 1.0, K)) + 0.1)
+    (ok_n, w_n), (ok_c, w_c) = both(
+        lambda: f._orient_rows(own, h0, h1, lo, toward, free, cand, margins))
+    _same(ok_n, ok_c)
+    _same(w_n, w_c)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 8), special=st.booleans())
+def test_the_kalman_step_is_predict_then_update_bit_for_bit(seed, K, special):
+    rng = np.random.default_rng(seed)
+    x = _floats(rng, (K, 2, 2), 10.0, special)
+    P = np.abs(_floats(rng, (K, 2, 3), 0.5, special))
+    dt, q = np.abs(rng.normal(0, 0.1, K)), np.abs(rng.normal(0, 1.0, K))
+    z, hv = _floats(rng, (K, 2, 2), 10.0, special), rng.random(K) < 0.5
+    r_pos, r_vel = np.abs(rng.normal(0.1, 0.05, K)), np.abs(rng.normal(0.2, 0.05, K))
+    with np.errstate(all="ignore"):
+        xp, Pp = est.predict(x, P, dt, q)
+        want = est.update(xp, Pp, z, hv, r_pos, r_vel)
+        got = kernels.MODULE.load().filter_step(x, P, dt, q, z, hv, r_pos, r_vel)
+    for a, b in zip(want, got):
+        _same(a, b)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 5), n=st.integers(1, 60))
+def test_tracks_fed_the_same_measurements_end_the_same(seed, K, n):
+    """In order, late (replayed), too old, gated, restarted, NaN: every array the same."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.exponential(0.05, (n, K)), axis=0) - rng.exponential(0.1, (n, K)) * (
+        rng.random((n, K)) < 0.2)  # some late
+    z = rng.normal(0, 1.0, (n, K, 2, 2)) + np.where(rng.random((n, K, 1, 1)) < 0.05, 50.0, 0.0)
+    z[rng.random((n, K)) < 0.02] = np.nan
+    hv = rng.random((n, K)) < 0.5
+
+    def feed():
+        tr = est.make_tracks(np.full(K, 1.0), np.full(K, 0.05), np.full(K, 0.1),
+                             np.full(K, 3.0))
+        for i in range(n):
+            pick = np.flatnonzero(rng_pick[i])
+            tr.add(pick, t[i, pick], z[i, pick], hv[i, pick])
+        return tr
+
+    rng_pick = rng.random((n, K)) < 0.7
+    a, b = both(feed)
+    for f in dataclasses.fields(a):
+        _same(getattr(a, f.name), getattr(b, f.name))
+    for name in ("t", "x", "P", "ht", "hz", "hv", "hx", "hcov", "head", "n", "accepted",
+                 "rejected", "replayed", "too_old", "restarts", "streak"):
+        _same(getattr(a, name), getattr(b, name))
+
+
+def test_the_deployed_simulator_runs_the_same_both_ways():
+    """Random scenarios (3-10 vehicles, every vehicle response), 15 s as one batch."""
+    import tempfile
+
+    from swarm.config import load_scenario
+    from swarm.scenario import build
+    from swarm.sim import deployed, montecarlo
+
+    with tempfile.TemporaryDirectory() as tmp:
+        scenarios = [load_scenario(p) for p in montecarlo.generate(12, 7, Path(tmp))]
+    models = [build(dataclasses.replace(
+        sc, vehicle=dataclasses.replace(sc.vehicle, control_rate_hz=20.0))) for sc in scenarios]
+    for response in deployed.VEHICLES.values():
+        a, b = both(lambda r=response: deployed.simulate_deployed_many(models, 15.0,
+                                                                         response=r))
+        for ra, rb in zip(a, b):
+            _same(ra.traj.p, rb.traj.p)
+            _same(ra.traj.v, rb.traj.v)
+            assert ra.checks == rb.checks
+
+
+def test_swarm_kernels_numpy_forces_the_numpy_path():
+    code = "from swarm.core import kernels; print(kernels.get() is None)"
+    run = lambda env: subprocess.run(  # noqa: E731
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
+        check=True, env=env).stdout.strip()
+    import os
+
+    assert run({**os.environ, "SWARM_KERNELS": "numpy"}) == "True"
+    assert run({k: v for k, v in os.environ.items() if k != "SWARM_KERNELS"}) == "False"
