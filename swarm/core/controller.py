@@ -38,6 +38,9 @@ time is an argument. The rules are documented in docs/controller.md:
 13. an agent on the mirror side of a triangle target-neighbour-self that is its to restore
    (``_mirrored``): no law term, the target's velocity plus feedback to its mirror image across
    the line target-neighbour (``_cross_back``), through the heading law and safety filter.
+
+The safety filter's limit rows and rule 11 run compiled where numba is installed
+(``swarm.core.kernels``), bit for bit what the numpy code here computes.
 """
 
 from __future__ import annotations
@@ -870,6 +873,14 @@ class BatchController:
         rows = rows[keep]
         if rows.size == 0:
             return ok, worst
+        fast = kernels.get()
+        if fast is not None:
+            th = theta + w * self.horizon_s
+            return fast.orientation(rows, b.owner, b.self_idx, b.target_idx, ep.a, ep.b,
+                                    b.orient, np.ascontiguousarray(P), np.ascontiguousarray(Pdot),
+                                    frac, ix, iy, np.cos(th), np.sin(th), self.mirrored, cand,
+                                    self.amax, RESPONSE_S, SAFETY_SHARE, ORIENT_FLOOR_M, CLEAR_M,
+                                    margins)
         own = b.owner[rows]
         me = b.self_idx[own]
         other = np.where(ep.a[rows] == me, ep.b[rows], ep.a[rows])
@@ -909,10 +920,6 @@ class BatchController:
         below lo (R,) m, or the row ``free``), and (K, C) the least heights (inf without
         ``margins``)."""
         K = cand.shape[0]
-        fast = kernels.get()
-        if fast is not None:
-            return fast.orient_check(own, h0, h1, lo, toward, free, cand, self.amax, RESPONSE_S,
-                                     K, margins)
         worst = np.full(cand.shape, np.inf)
         V = cand[own]  # (R, C)
         h = h0[:, None, :] + V[:, :, None] * h1[:, None, :]  # (R, C, S)

@@ -8,7 +8,9 @@ exactly two 2-state filters; they are written here in closed form with elementwi
 only (no matrix products, no reductions across tracks). A track computed alone and the same
 track inside a batch of thousands therefore give bit-identical estimates, which is what lets the
 deployed simulator and the onboard agent share this code. ``tests/unit/test_estimation.py``
-checks every step against filterpy's ``KalmanFilter`` on the 4-state form (to 1e-9).
+checks every step against filterpy's ``KalmanFilter`` on the 4-state form (to 1e-9). Where numba
+is installed, ``swarm.core.kernels`` runs the same arithmetic compiled (the filter, the gate,
+the ring), bit for bit; the out-of-sequence replay stays here.
 
 Each measurement carries its own timestamp (the sender's clock, corrected by the caller):
 the filter predicts by the true dt; a measurement older than the newest one applied is
@@ -172,6 +174,17 @@ class Tracks:
         has_vel = np.asarray(has_vel, dtype=bool)
         zz = z.copy()
         zz[..., 1] = np.where(has_vel[:, None], z[..., 1], 0.0)
+        fast = kernels.get()
+        if fast is not None:
+            idx, t, has_vel = (np.ascontiguousarray(a) for a in (idx, t, has_vel))
+            late = fast.add(idx, t, zz, has_vel, self.q, self.r_pos, self.r_vel,
+                            self.init_vel_std, GATE_POS, GATE_POS_VEL, MAX_CONSECUTIVE_REJECTS,
+                            self.head, self.n, self.streak, self.accepted, self.rejected,
+                            self.restarts, self.t, self.x, self.P, self.ht, self.hz, self.hv,
+                            self.hx, self.hcov)
+            for j in np.flatnonzero(late):
+                self._late(int(idx[j]), float(t[j]), zz[j], bool(has_vel[j]))
+            return
         finite = np.isfinite(t) & np.all(np.isfinite(zz), axis=(1, 2))
         self.rejected[idx[~finite]] += 1
         idx, t, zz, has_vel = idx[finite], t[finite], zz[finite], has_vel[finite]

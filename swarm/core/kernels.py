@@ -9,10 +9,13 @@ the path where numba is not installed; ``SWARM_KERNELS=numpy`` forces it.
 
 - ``row_check``: the safety filter's limit rows (``BatchController._row_check`` and
   ``_room_to_stop`` in ``swarm.core.controller``);
-- ``orient_check``: rule 11's candidate speeds (the end of ``BatchController._orientation_ok``);
+- ``orientation``: rule 11's lines and heights and the candidate speeds they allow
+  (``BatchController._orientation_ok`` and ``_orient_rows``);
 - ``filter_step``: a Kalman predict and update (``estimation.predict`` then
   ``estimation.update``);
-- ``append``: a measurement and its posterior into the tracks' rings (``Tracks._append``).
+- ``append``: a measurement and its posterior into the tracks' rings (``Tracks._append``);
+- ``add``: the tracks' measurements that start a track or come in time order, gated and
+  counted (``Tracks.add`` but its out-of-sequence replay, which stays numpy's).
 
 Transcendental functions (sin, cos, exp) stay outside: numpy may use its own SIMD versions
 where libm's would differ in the last bit; the callers pass their values in. ``math.hypot`` and
@@ -96,99 +99,228 @@ def row_check(own, rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, respons
     return ok, dn2
 
 
+def _kalman(x, P, k, z, j, t, q, h, r_pos, r_vel, xo, Po, o):
+    """Track k of (x, P) predicted t s ahead with noise q, then updated with measurement j of
+    z (its velocity only if h), into row o of (xo, Po); the squared Mahalanobis distance."""
+    rp2, rv2 = r_pos * r_pos, r_vel * r_vel
+    total = 0.0
+    for a in range(2):
+        # predict
+        p0, v0 = x[k, a, 0], x[k, a, 1]
+        pp0, pv0, vv0 = P[k, a, 0], P[k, a, 1], P[k, a, 2]
+        p = p0 + t * v0
+        v = v0
+        pp = pp0 + t * (2.0 * pv0 + t * vv0) + q * t * t * t / 3.0
+        pv = pv0 + t * vv0 + q * t * t / 2.0
+        vv = vv0 + q * t
+        # update
+        yp = z[j, a, 0] - p
+        yv = z[j, a, 1] - v if h else 0.0
+        s00 = pp + rp2
+        s01 = pv if h else 0.0
+        s11 = vv + rv2 if h else 1.0
+        det = s00 * s11 - s01 * s01
+        i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+        da = yp * (i00 * yp + i01 * yv) + yv * (i01 * yp + i11 * yv)
+        total = da if a == 0 else total + da
+        k_pp = pp * i00 + pv * i01
+        k_pv = pp * i01 + pv * i11 if h else 0.0
+        k_vp = pv * i00 + vv * i01
+        k_vv = pv * i01 + vv * i11 if h else 0.0
+        xo[o, a, 0] = p + k_pp * yp + k_pv * yv
+        xo[o, a, 1] = v + k_vp * yp + k_vv * yv
+        Po[o, a, 0] = pp - (k_pp * pp + k_pv * pv)
+        Po[o, a, 1] = pv - (k_pp * pv + k_pv * vv)
+        Po[o, a, 2] = vv - (k_vp * pv + k_vv * vv)
+    return total
+
+
 def filter_step(x, P, dt, q, z, hv, r_pos, r_vel):
     """``estimation.update(*estimation.predict(x, P, dt, q), z, hv, r_pos, r_vel)``: K tracks,
     x (K, 2, 2), P (K, 2, 3), z (K, 2, 2); dt, q, r_pos, r_vel (K,); hv (K,) bool."""
     K = x.shape[0]
     xo, Po, d2 = np.empty_like(x), np.empty_like(P), np.empty(K)
     for j in range(K):
-        t, qj, h = dt[j], q[j], hv[j]
-        rp2, rv2 = r_pos[j] * r_pos[j], r_vel[j] * r_vel[j]
-        total = 0.0
-        for a in range(2):
-            # predict
-            p0, v0 = x[j, a, 0], x[j, a, 1]
-            pp0, pv0, vv0 = P[j, a, 0], P[j, a, 1], P[j, a, 2]
-            p = p0 + t * v0
-            v = v0
-            pp = pp0 + t * (2.0 * pv0 + t * vv0) + qj * t * t * t / 3.0
-            pv = pv0 + t * vv0 + qj * t * t / 2.0
-            vv = vv0 + qj * t
-            # update
-            yp = z[j, a, 0] - p
-            yv = z[j, a, 1] - v if h else 0.0
-            s00 = pp + rp2
-            s01 = pv if h else 0.0
-            s11 = vv + rv2 if h else 1.0
-            det = s00 * s11 - s01 * s01
-            i00, i01, i11 = s11 / det, -s01 / det, s00 / det
-            da = yp * (i00 * yp + i01 * yv) + yv * (i01 * yp + i11 * yv)
-            total = da if a == 0 else total + da
-            k_pp = pp * i00 + pv * i01
-            k_pv = pp * i01 + pv * i11 if h else 0.0
-            k_vp = pv * i00 + vv * i01
-            k_vv = pv * i01 + vv * i11 if h else 0.0
-            xo[j, a, 0] = p + k_pp * yp + k_pv * yv
-            xo[j, a, 1] = v + k_vp * yp + k_vv * yv
-            Po[j, a, 0] = pp - (k_pp * pp + k_pv * pv)
-            Po[j, a, 1] = pv - (k_pp * pv + k_pv * vv)
-            Po[j, a, 2] = vv - (k_vp * pv + k_vv * vv)
-        d2[j] = total
+        d2[j] = _kalman(x, P, j, z, j, dt[j], q[j], hv[j], r_pos[j], r_vel[j], xo, Po, j)
     return xo, Po, d2
 
 
-def orient_check(own, h0, h1, lo, toward, free, cand, amax, response_s, K, margins):
-    """Rule 11 for the rows (R,) of agents ``own``: (K, C) the candidate speeds every row of
-    an agent allows, and (K, C) the least height over its rows (inf if none; only if
-    ``margins``, else all inf). h0, h1 (R, S) m and m per m/s: the height above the line at
-    the arc points is h0 + V h1; lo (R,) m the least allowed; toward (R,) the heading's
-    closing share; free (R,) bool rows that allow anything."""
-    R, S, C = own.shape[0], h0.shape[1], cand.shape[1]
+def _orient_row(i, k, h0, h1, lo, toward, free, cand, amax, response_s, margins, ok, worst):
+    """Rule 11's row i (of agent k) into ok and worst (K, C): the candidate speeds whose
+    heights h0 + V h1 (row i of (R, S)) and a stop closing on the line by ``toward`` of its
+    travel stay above lo (or any, if ``free``); the least heights if ``margins``."""
+    S, C = h0.shape[1], cand.shape[1]
+    closing = _maximum(toward, 0.0)
+    for c in range(C):
+        V = cand[k, c]
+        mn, nan = np.inf, False
+        for s in range(S):
+            h = h0[i, s] + V * h1[i, s]
+            nan |= h != h
+            mn = h if h < mn else mn
+        if nan:
+            mn = np.nan
+        stop = V * response_s + V * V / (2.0 * amax[k])
+        h_low = _minimum(mn, (h0[i, S - 1] + V * h1[i, S - 1]) - stop * closing)
+        if not (h_low >= lo or free):
+            ok[k, c] = False
+        if margins:
+            worst[k, c] = _minimum(worst[k, c], np.inf if free else h_low)
+
+
+def orientation(rows, owner, self_idx, target_idx, ea, eb, orient, P, Pdot, frac, ix, iy,
+                cos_end, sin_end, mirrored, cand, amax, response_s, share, floor, clear,
+                margins):
+    """Rule 11 whole (``BatchController._orientation_ok`` from its rows on): for each edge row
+    in ``rows`` (its agent ``owner``, ends ``ea``/``eb``, side ``orient``) the line from the
+    agent's target copy (P, Pdot (V, 2): moving along the arc's times frac (S,)) through the
+    neighbour, the agent's heights above it for its arc (ix, iy (K, S)) and a stop along its
+    heading then (cos_end, sin_end (K,)); ``share``, ``floor`` and ``clear`` are SAFETY_SHARE,
+    ORIENT_FLOOR_M and CLEAR_M. Returns (K, C) the candidate speeds all an agent's rows allow,
+    and (K, C) the least heights over its rows (inf if none, or without ``margins``)."""
+    K, C, S = cand.shape[0], cand.shape[1], frac.shape[0]
+    R = rows.shape[0]
     ok = np.ones((K, C), dtype=np.bool_)
     worst = np.full((K, C), np.inf)
+    h0, h1 = np.empty((1, S)), np.empty((1, S))
     for i in range(R):
-        k = own[i]
-        closing = _maximum(toward[i], 0.0)
-        for c in range(C):
-            V = cand[k, c]
+        e = rows[i]
+        k = owner[e]
+        me = self_idx[k]
+        other = eb[e] if ea[e] == me else ea[e]
+        tv = target_idx[k]
+        sgn = orient[e]
+        u0 = u1 = un = 0.0
+        for s in range(S):
+            p00 = P[tv, 0] + Pdot[tv, 0] * frac[s]
+            p01 = P[tv, 1] + Pdot[tv, 1] * frac[s]
+            u0 = P[other, 0] - p00
+            u1 = P[other, 1] - p01
+            un = _maximum(math.hypot(u0, u1), 1e-9)
+            r0 = P[me, 0] - p00
+            r1 = P[me, 1] - p01
+            h0[0, s] = sgn * (u0 * r1 - u1 * r0) / un
+            h1[0, s] = sgn * (u0 * iy[k, s] - u1 * ix[k, s]) / un
+        # now: the height of the agent above the line through the present positions
+        w0, w1 = P[other, 0] - P[tv, 0], P[other, 1] - P[tv, 1]
+        now = sgn * (w0 * (P[me, 1] - P[tv, 1]) - w1 * (P[me, 0] - P[tv, 0])) / _maximum(
+            math.hypot(w0, w1), 1e-9)
+        lo = now - share * _maximum(now - floor, 0.0)
+        n_x, n_y = -u1 / un, u0 / un  # the left normal of the line at the arc's end
+        toward = -sgn * (cos_end[k] * n_x + sin_end[k] * n_y)
+        free = not (now > 0.0) or mirrored[k]
+        if not margins:  # a row no candidate brings near its floor is not evaluated
+            if free:
+                continue
+            v_top = cand[k, 0]
+            for c in range(1, C):
+                v_top = _maximum(v_top, cand[k, c])
             mn, nan = np.inf, False
             for s in range(S):
-                h = h0[i, s] + V * h1[i, s]
-                nan |= h != h
-                mn = h if h < mn else mn
+                hl = h0[0, s] + v_top * _minimum(h1[0, s], 0.0)
+                nan |= hl != hl
+                mn = hl if hl < mn else mn
             if nan:
                 mn = np.nan
-            stop = V * response_s + V * V / (2.0 * amax[k])
-            h_low = _minimum(mn, (h0[i, S - 1] + V * h1[i, S - 1]) - stop * closing)
-            if not (h_low >= lo[i] or free[i]):
-                ok[k, c] = False
-            if margins:
-                worst[k, c] = _minimum(worst[k, c], np.inf if free[i] else h_low)
+            stop = v_top * response_s + v_top * v_top / (2.0 * amax[k])
+            last = h0[0, S - 1] + v_top * _minimum(h1[0, S - 1], 0.0)
+            if _minimum(mn, last - stop * _maximum(toward, 0.0)) >= lo + clear:
+                continue
+        _orient_row(0, k, h0, h1, lo, toward, free, cand, amax, response_s, margins, ok,
+                    worst)
     return ok, worst
+
+
+def _append_one(k, t, z, j, hv, x, P, o, head, n, last_t, last_x, last_P, ht, hz, hhv, hx,
+                hcov):
+    """Measurement j of (t, z, hv) and its posterior, row o of (x, P), into track k's ring
+    (its next slot, the oldest once full) and as its newest posterior."""
+    L = ht.shape[1]
+    slot = (head[k] + n[k]) % L
+    if n[k] >= L:
+        head[k] = (head[k] + 1) % L
+    n[k] = min(n[k] + 1, L)
+    ht[k, slot] = t[j]
+    hhv[k, slot] = hv[j]
+    last_t[k] = t[j]
+    for a in range(2):
+        for m in range(2):
+            hz[k, slot, a, m] = z[j, a, m]
+            hx[k, slot, a, m] = x[o, a, m]
+            last_x[k, a, m] = x[o, a, m]
+        for m in range(3):
+            hcov[k, slot, a, m] = P[o, a, m]
+            last_P[k, a, m] = P[o, a, m]
 
 
 def append(idx, t, z, hv, x, P, head, n, last_t, last_x, last_P, ht, hz, hhv, hx, hcov):
     """``Tracks._append`` in place: the measurements (J,) t, z, hv with their posteriors
-    x, P into tracks ``idx`` (unique): each ring's next slot (the oldest once full) and the
-    newest posterior."""
-    L = ht.shape[1]
+    x, P into tracks ``idx`` (unique)."""
     for j in range(idx.shape[0]):
+        _append_one(idx[j], t, z, j, hv, x, P, j, head, n, last_t, last_x, last_P, ht, hz, hhv,
+                    hx, hcov)
+
+
+def _start_one(k, t, z, j, hv, r_pos, r_vel, init_vel_std, xs, Ps, head, n, streak, last_t,
+               last_x, last_P, ht, hz, hhv, hx, hcov):
+    """``Tracks._start`` for measurement j into track k (``estimation.initial_state``); xs, Ps
+    are scratch (1, 2, 2) and (1, 2, 3)."""
+    vstd = r_vel[k] if hv[j] else init_vel_std[k]
+    for a in range(2):
+        xs[0, a, 0] = z[j, a, 0]
+        xs[0, a, 1] = z[j, a, 1] if hv[j] else 0.0
+        Ps[0, a, 0] = r_pos[k] * r_pos[k]
+        Ps[0, a, 1] = 0.0
+        Ps[0, a, 2] = vstd * vstd
+    n[k] = 0
+    head[k] = 0
+    streak[k] = 0
+    _append_one(k, t, z, j, hv, xs, Ps, 0, head, n, last_t, last_x, last_P, ht, hz, hhv, hx,
+                hcov)
+
+
+def add(idx, t, z, hv, q, r_pos, r_vel, init_vel_std, gate_pos, gate_pos_vel, max_rejects,
+        head, n, streak, accepted, rejected, restarts, last_t, last_x, last_P, ht, hz, hhv, hx,
+        hcov):
+    """``Tracks.add`` in place for the measurements that start a track or come in time order
+    (J,; tracks ``idx`` unique; z's velocity already zeroed where not ``hv``): finite or
+    rejected, gated, restarted after ``max_rejects`` rejections in a row. Returns (J,) bool:
+    the late ones, left for the caller's replay."""
+    J = idx.shape[0]
+    late = np.zeros(J, dtype=np.bool_)
+    xs, Ps = np.empty((1, 2, 2)), np.empty((1, 2, 3))
+    for j in range(J):
         k = idx[j]
-        slot = (head[k] + n[k]) % L
-        if n[k] >= L:
-            head[k] = (head[k] + 1) % L
-        n[k] = min(n[k] + 1, L)
-        ht[k, slot] = t[j]
-        hhv[k, slot] = hv[j]
-        last_t[k] = t[j]
+        finite = math.isfinite(t[j])
         for a in range(2):
             for m in range(2):
-                hz[k, slot, a, m] = z[j, a, m]
-                hx[k, slot, a, m] = x[j, a, m]
-                last_x[k, a, m] = x[j, a, m]
-            for m in range(3):
-                hcov[k, slot, a, m] = P[j, a, m]
-                last_P[k, a, m] = P[j, a, m]
+                finite = finite and math.isfinite(z[j, a, m])
+        if not finite:
+            rejected[k] += 1
+            continue
+        if n[k] == 0:
+            _start_one(k, t, z, j, hv, r_pos, r_vel, init_vel_std, xs, Ps, head, n, streak,
+                       last_t, last_x, last_P, ht, hz, hhv, hx, hcov)
+            accepted[k] += 1
+            continue
+        if t[j] < last_t[k]:
+            late[j] = True
+            continue
+        dt = _maximum(t[j] - last_t[k], 0.0)
+        d2 = _kalman(last_x, last_P, k, z, j, dt, q[k], hv[j], r_pos[k], r_vel[k], xs, Ps, 0)
+        if d2 <= (gate_pos_vel if hv[j] else gate_pos):
+            _append_one(k, t, z, j, hv, xs, Ps, 0, head, n, last_t, last_x, last_P, ht, hz,
+                        hhv, hx, hcov)
+            accepted[k] += 1
+            streak[k] = 0
+            continue
+        rejected[k] += 1
+        streak[k] += 1
+        if streak[k] > max_rejects:
+            restarts[k] += 1
+            _start_one(k, t, z, j, hv, r_pos, r_vel, init_vel_std, xs, Ps, head, n, streak,
+                       last_t, last_x, last_P, ht, hz, hhv, hx, hcov)
+    return late
 
 
 _SIG_ROW_CHECK = ("Tuple((b1[:, ::1], f8[:, :, ::1]))(i8[::1], f8[:, ::1], f8[:, ::1], f8[::1], "
@@ -196,19 +328,26 @@ _SIG_ROW_CHECK = ("Tuple((b1[:, ::1], f8[:, :, ::1]))(i8[::1], f8[:, ::1], f8[:,
                   "f8[::1], b1, b1)")
 _SIG_FILTER_STEP = ("Tuple((f8[:, :, ::1], f8[:, :, ::1], f8[::1]))(f8[:, :, ::1], f8[:, :, ::1], "
                     "f8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[::1], f8[::1])")
-
-_SIG_ORIENT_CHECK = ("Tuple((b1[:, ::1], f8[:, ::1]))(i8[::1], f8[:, ::1], f8[:, ::1], f8[::1], "
-                     "f8[::1], b1[::1], f8[:, ::1], f8[::1], f8, i8, b1)")
+_SIG_ADD = ("b1[::1](i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[::1], f8[::1], f8[::1], "
+            "f8[::1], f8, f8, i8, i8[::1], i8[::1], i8[::1], i8[::1], i8[::1], i8[::1], f8[::1], "
+            "f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], f8[:, :, :, ::1], b1[:, ::1], "
+            "f8[:, :, :, ::1], f8[:, :, :, ::1])")
+_SIG_ORIENTATION = ("Tuple((b1[:, ::1], f8[:, ::1]))(i8[::1], i8[::1], i8[::1], i8[::1], "
+                    "i8[::1], i8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], "
+                    "f8[:, ::1], f8[::1], f8[::1], b1[::1], f8[:, ::1], f8[::1], f8, f8, f8, f8, "
+                    "b1)")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
                "f8[:, :, :, ::1], b1[:, ::1], f8[:, :, :, ::1], f8[:, :, :, ::1])")
 
 MODULE = compiled.CompiledModule(
     "core", {"row_check": (row_check, _SIG_ROW_CHECK),
-             "orient_check": (orient_check, _SIG_ORIENT_CHECK),
+             "orientation": (orientation, _SIG_ORIENTATION),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
-             "append": (append, _SIG_APPEND)},
-    helpers=(_maximum, _minimum), sources=(__file__,))
+             "append": (append, _SIG_APPEND),
+             "add": (add, _SIG_ADD)},
+    helpers=(_maximum, _minimum, _orient_row, _kalman, _append_one, _start_one),
+    sources=(__file__,))
 
 _state: dict[str, object] = {}
 

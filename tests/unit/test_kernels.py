@@ -39,7 +39,6 @@ class _Filter:
 
     _row_check = ctl.BatchController._row_check
     _room_to_stop = ctl.BatchController._room_to_stop
-    _orient_rows = ctl.BatchController._orient_rows
 
     def __init__(self, amax: np.ndarray) -> None:
         self.amax = amax
@@ -99,25 +98,52 @@ def test_row_check_is_the_numpy_path_bit_for_bit(seed, K, R, special, upper, dya
         _same(dn2_n, dn2_c)
 
 
-@settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 6), R=st.integers(0, 12),
-       special=st.booleans(), margins=st.booleans(), dyadic=st.booleans())
-def test_orientation_rows_are_the_numpy_path_bit_for_bit(seed, K, R, special, margins, dyadic):
+class _Orientation(_Filter):
+    """A BatchController's rule 11 over random lines: what ``_orientation_ok`` reads."""
+
+    _orientation_ok = ctl.BatchController._orientation_ok
+    _orient_rows = ctl.BatchController._orient_rows
+
+    def __init__(self, rng, K: int, M: int, special: bool, dyadic: bool) -> None:
+        super().__init__(np.abs(rng.normal(2.0, 1.0, K)) + 0.1)
+        V = 3 * K
+        self_idx, target_idx = np.arange(K), K + np.arange(K)
+        owner = rng.integers(0, K, M)
+        other = rng.integers(2 * K, V, M)
+        mine = rng.random(M) < 0.5  # the agent at either end of its edge row
+        edges = type("Edges", (), {})()
+        edges.a = np.where(mine, self_idx[owner], other)
+        edges.b = np.where(mine, other, self_idx[owner])
+        self.b = type("Batch", (), {})()
+        self.b.edges, self.b.owner = edges, owner
+        self.b.self_idx, self.b.target_idx = self_idx, target_idx
+        self.b.orient = rng.choice([-1.0, 0.0, 1.0], M)
+        self._released, self._lone = rng.random(M) < 0.2, rng.random(V) < 0.2
+        self.mirrored = rng.random(K) < 0.2
+        self.horizon_s = 0.1
+        self.P = _floats(rng, (V, 2), 6.0, special, dyadic)
+        self.Pdot = _floats(rng, (V, 2), 1.0, special, dyadic)
+        if dyadic and M:  # an agent exactly on its line (height 0: neither side)
+            e = rng.integers(0, M)
+            k = owner[e]
+            self.P[self_idx[k]] = (self.P[target_idx[k]] + self.P[other[e]]) / 2
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 5), M=st.integers(0, 14),
+       special=st.booleans(), margins=st.booleans(), some=st.booleans(), dyadic=st.booleans())
+def test_rule_11_whole_is_the_numpy_path_bit_for_bit(seed, K, M, special, margins, some,
+                                                     dyadic):
     rng = np.random.default_rng(seed)
     S, C = ctl.N_ARC_POINTS, ctl.N_SPEED_CANDIDATES + 1
-    own = rng.integers(0, K, R)
-    h0 = _floats(rng, (R, S), 1.0, special, dyadic)
-    h1 = _floats(rng, (R, S), 0.1, special, dyadic)
-    lo, toward = _floats(rng, R, 0.5, special, dyadic), _floats(rng, R, 1.0, special, dyadic)
-    free = rng.random(R) < 0.3
-    cand = np.abs(_floats(rng, (K, C), 2.0, False, dyadic))
-    if dyadic and R:  # rows on their floor at speed 0 (where >= and > differ)
-        cand[:, 0] = 0.0
-        on = rng.random(R) < 0.4
-        lo[on] = np.min(h0, axis=1)[on]
-    f = _Filter(np.abs(rng.normal(2.0, 1.0, K)) + 0.1)
-    (ok_n, w_n), (ok_c, w_c) = both(
-        lambda: f._orient_rows(own, h0, h1, lo, toward, free, cand, margins))
+    f = _Orientation(rng, K, M, special, dyadic)
+    frac = np.linspace(0.025, 0.1, S)
+    theta, w = rng.uniform(-np.pi, np.pi, K), rng.normal(0, 1.0, K)
+    ix, iy = ctl.arc_integrals(theta, w, frac)
+    cand = np.abs(_floats(rng, (K, C), 2.0, False))
+    agents = rng.random(K) < 0.6 if some else None
+    (ok_n, w_n), (ok_c, w_c) = both(lambda: f._orientation_ok(
+        f.P, f.Pdot, ix, iy, cand, theta, w, frac, agents, margins=margins))
     _same(ok_n, ok_c)
     _same(w_n, w_c)
 
@@ -143,11 +169,19 @@ def test_the_kalman_step_is_predict_then_update_bit_for_bit(seed, K, special):
 @given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 5), n=st.integers(1, 60))
 def test_tracks_fed_the_same_measurements_end_the_same(seed, K, n):
     """In order, late (replayed), too old, gated, restarted, NaN: every array the same."""
+    _tracks_both_ways(seed, K, n)
+
+
+def _tracks_both_ways(seed: int, K: int, n: int) -> est.Tracks:
+    """K tracks fed n rounds of random measurements on each path: every array the same."""
     rng = np.random.default_rng(seed)
     t = np.cumsum(rng.exponential(0.05, (n, K)), axis=0) - rng.exponential(0.1, (n, K)) * (
         rng.random((n, K)) < 0.2)  # some late
+    again = np.flatnonzero(rng.random(n) < 0.1)
+    t[again[again > 0]] = t[again[again > 0] - 1]  # and some stamped as the one before
     z = rng.normal(0, 1.0, (n, K, 2, 2)) + np.where(rng.random((n, K, 1, 1)) < 0.05, 50.0, 0.0)
     z[rng.random((n, K)) < 0.02] = np.nan
+    z[n // 2:, rng.random(K) < 0.5] += 100.0  # a real jump: rejected, then restarted
     hv = rng.random((n, K)) < 0.5
 
     def feed():
@@ -165,6 +199,17 @@ def test_tracks_fed_the_same_measurements_end_the_same(seed, K, n):
     for name in ("t", "x", "P", "ht", "hz", "hv", "hx", "hcov", "head", "n", "accepted",
                  "rejected", "replayed", "too_old", "restarts", "streak"):
         _same(getattr(a, name), getattr(b, name))
+    return a
+
+
+def test_the_track_histories_cover_every_branch():
+    """The random histories above reach each branch at least once (else they prove little)."""
+    seen = {"rejected": 0, "replayed": 0, "too_old": 0, "restarts": 0}
+    for seed in range(30):
+        tr = _tracks_both_ways(seed, 4, 60)
+        for name in seen:
+            seen[name] += int(getattr(tr, name).sum())
+    assert all(v > 0 for v in seen.values()), seen
 
 
 def test_the_deployed_simulator_runs_the_same_both_ways():
