@@ -706,6 +706,14 @@ class BatchController:
         converge flipped, with two vehicles that share no edge on one spot (seen in SITL: 1-5
         at 0.11 m). A vehicle never heard of (or with a bad row) is not avoided."""
         b = self.b
+        fast = kernels.get()
+        if fast is not None:
+            o = fast.limit_rows(b.edges.a, b.edges.b, b.owner, b.self_idx, b.is_target_edge,
+                                self._lone, self._released, np.ascontiguousarray(P),
+                                np.ascontiguousarray(Pdot), self.wmax, d, b.d_min, b.d_max,
+                                self._coll_known, b.coll_a, b.coll_b, b.coll_owner, b.coll_dmin,
+                                float(frac[-1]), SAFETY_SHARE, SAFETY_FLOOR_M)
+            return _Rows(o[0], o[1], o[2], frac, *o[3:])
         ep = b.edges
         own = b.owner
         sign = np.where(ep.a == b.self_idx[own], 1.0, -1.0)  # p_self enters rel with this sign
@@ -742,6 +750,26 @@ class BatchController:
                      cat([hi_ok, np.full(c.size, np.inf)]), cat([b.d_min, b.coll_dmin[c]]),
                      cat([d_max, np.full(c.size, np.inf)]),
                      np.hypot(vel[:, 0], vel[:, 1]) * frac[-1])
+
+    def _rows_ok(self, rows: _Rows, live: np.ndarray, ix: np.ndarray, iy: np.ndarray,
+                 cand: np.ndarray, th_end: np.ndarray) -> np.ndarray:
+        """(K, C): the candidate speeds (cand[:, 0] nominal, cand[:, -1] the fastest) that keep
+        every limit row of their agent, for the agents ``live`` (K,) (the others all True)."""
+        fast = kernels.get()
+        if fast is not None:
+            return fast.rows_ok(rows.own, rows.rel, rows.vel, rows.frac, rows.d, rows.lo,
+                                rows.hi, rows.travel, live, ix, iy, cand, np.cos(th_end),
+                                np.sin(th_end), self.amax, RESPONSE_S, self.horizon_s, CLEAR_M)
+        # a row no candidate can bring near its limits (its distance moves at most the own
+        # travel and stop at the fastest candidate, plus the other end's predicted motion) is
+        # safe for all of them: only the others are evaluated (most of rule 10's pairs)
+        v_top = np.maximum(cand[:, 0], cand[:, -1])
+        reach = (v_top * self.horizon_s + _stopping_distance(v_top, self.amax))[rows.own] + \
+            rows.travel
+        clear = (rows.d - reach >= rows.lo + CLEAR_M) & (rows.d + reach <= rows.hi - CLEAR_M)
+        near = np.flatnonzero(live[rows.own] & ~clear)
+        ok_row, _ = self._row_check(rows, near, ix, iy, cand, th_end)
+        return _all_by_owner(ok_row, rows.own[near], cand.shape[0])
 
     def _row_check(self, rows: _Rows, sel: np.ndarray, ix: np.ndarray, iy: np.ndarray,
                    cand: np.ndarray, th_end: np.ndarray, upper: bool = True):
@@ -788,15 +816,7 @@ class BatchController:
         ix, iy = arc_integrals(theta, w, frac)  # (K, S)
         th_end = theta + w * dt
         live = ~skip
-        # a row no candidate can bring near its limits (its distance moves at most the own
-        # travel and stop at the fastest candidate, plus the other end's predicted motion) is
-        # safe for all of them: only the others are evaluated (most of rule 10's pairs)
-        v_top = np.maximum(v_nom, grid[:, -1])  # the fastest candidate
-        reach = (v_top * dt + _stopping_distance(v_top, self.amax))[rows.own] + rows.travel
-        clear = (rows.d - reach >= rows.lo + CLEAR_M) & (rows.d + reach <= rows.hi - CLEAR_M)
-        near = np.flatnonzero(live[rows.own] & ~clear)
-        ok_row, _ = self._row_check(rows, near, ix, iy, cand, th_end)
-        ok = _all_by_owner(ok_row, rows.own[near], K)
+        ok = self._rows_ok(rows, live, ix, iy, cand, th_end)
         ok_o, _ = self._orientation_ok(P, Pdot, ix, iy, cand, theta, w, frac, live,
                                        margins=False)
         ok &= ok_o

@@ -7,8 +7,11 @@ checks it on random inputs, the deployed simulator's trajectories with and witho
 agents' recordings replay bit for bit either way). The numpy original stays the reference and
 the path where numba is not installed; ``SWARM_KERNELS=numpy`` forces it.
 
-- ``row_check``: the safety filter's limit rows (``BatchController._row_check`` and
-  ``_room_to_stop`` in ``swarm.core.controller``);
+- ``limit_rows``: the distances the safety filter keeps, as rows
+  (``BatchController._limit_rows``);
+- ``row_check``, ``rows_ok``: the safety filter's limit rows (``BatchController._row_check``
+  and ``_room_to_stop`` in ``swarm.core.controller``; ``rows_ok`` the rows near their limits
+  of the live agents, and-ed per agent: ``_rows_ok``);
 - ``orientation``: rule 11's lines and heights and the candidate speeds they allow
   (``BatchController._orientation_ok`` and ``_orient_rows``);
 - ``filter_step``: a Kalman predict and update (``estimation.predict`` then
@@ -50,6 +53,45 @@ def _minimum(a, b):
     return a if a <= b else b
 
 
+def _row(i, k, rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, response_s, lo_i, hi_i,
+         upper, ok, o, combine, dn2, want_dn2, c0, c1, c2):
+    """Row i (of agent k) of ``row_check``: its candidates' verdicts into row o of ok (and-ed
+    into it if ``combine``), its squared distances into dn2[i] if ``want_dn2``; c0, c1, c2
+    scratch (S,)."""
+    S, C = frac.shape[0], cand.shape[1]
+    for s in range(S):
+        r0 = rel[i, 0] - vel[i, 0] * frac[s]
+        r1 = rel[i, 1] - vel[i, 1] * frac[s]
+        c0[s] = r0 * r0 + r1 * r1
+        c1[s] = 2.0 * (r0 * ix[k, s] + r1 * iy[k, s])
+        c2[s] = ix[k, s] * ix[k, s] + iy[k, s] * iy[k, s]
+    re0 = rel[i, 0] - vel[i, 0] * frac[S - 1]
+    re1 = rel[i, 1] - vel[i, 1] * frac[S - 1]
+    if not upper:
+        hi_i = np.inf
+    lo2, hi2 = lo_i * lo_i, hi_i * hi_i
+    for c in range(C):
+        V = cand[k, c]
+        mn, mx, nan = np.inf, -np.inf, False
+        for s in range(S):
+            d = c0[s] + V * (c1[s] + V * c2[s])
+            if want_dn2:
+                dn2[i, c, s] = d
+            nan |= d != d  # numpy's min and max are NaN then: every comparison False
+            mn = d if d < mn else mn
+            mx = d if d > mx else mx
+        good = not nan and mn >= lo2 and (not upper or mx <= hi2)
+        if good:  # the room to stop, only where the arc keeps the limits
+            rx = re0 + V * ix[k, S - 1]
+            ry = re1 + V * iy[k, S - 1]
+            d_end = _maximum(math.hypot(rx, ry), 1e-9)
+            along = (rx * cos_end[k] + ry * sin_end[k]) / d_end
+            stop = V * response_s + V * V / (2.0 * amax[k])
+            good = (d_end + stop * _maximum(along, 0.0) <= hi_i) and \
+                (d_end - stop * _maximum(-along, 0.0) >= lo_i)
+        ok[o, c] = (ok[o, c] and good) if combine else good
+
+
 def row_check(own, rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, response_s,
               lo, hi, upper, want_dn2):
     """The safety filter's rows (R,): which candidate speeds (R, C) keep each row's limits
@@ -64,39 +106,34 @@ def row_check(own, rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, respons
     dn2 = np.empty((R if want_dn2 else 0, C, S))
     c0, c1, c2 = np.empty(S), np.empty(S), np.empty(S)
     for i in range(R):
-        k = own[i]
-        for s in range(S):
-            r0 = rel[i, 0] - vel[i, 0] * frac[s]
-            r1 = rel[i, 1] - vel[i, 1] * frac[s]
-            c0[s] = r0 * r0 + r1 * r1
-            c1[s] = 2.0 * (r0 * ix[k, s] + r1 * iy[k, s])
-            c2[s] = ix[k, s] * ix[k, s] + iy[k, s] * iy[k, s]
-        re0 = rel[i, 0] - vel[i, 0] * frac[S - 1]
-        re1 = rel[i, 1] - vel[i, 1] * frac[S - 1]
-        lo_i = lo[i]
-        hi_i = hi[i] if upper else np.inf
-        lo2, hi2 = lo_i * lo_i, hi_i * hi_i
-        for c in range(C):
-            V = cand[k, c]
-            mn, mx, nan = np.inf, -np.inf, False
-            for s in range(S):
-                d = c0[s] + V * (c1[s] + V * c2[s])
-                if want_dn2:
-                    dn2[i, c, s] = d
-                nan |= d != d  # numpy's min and max are NaN then: every comparison False
-                mn = d if d < mn else mn
-                mx = d if d > mx else mx
-            good = not nan and mn >= lo2 and (not upper or mx <= hi2)
-            if good:  # the room to stop, only where the arc keeps the limits
-                rx = re0 + V * ix[k, S - 1]
-                ry = re1 + V * iy[k, S - 1]
-                d_end = _maximum(math.hypot(rx, ry), 1e-9)
-                along = (rx * cos_end[k] + ry * sin_end[k]) / d_end
-                stop = V * response_s + V * V / (2.0 * amax[k])
-                good = (d_end + stop * _maximum(along, 0.0) <= hi_i) and \
-                    (d_end - stop * _maximum(-along, 0.0) >= lo_i)
-            ok[i, c] = good
+        _row(i, own[i], rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, response_s,
+             lo[i], hi[i], upper, ok, i, False, dn2, want_dn2, c0, c1, c2)
     return ok, dn2
+
+
+def rows_ok(own, rel, vel, frac, d, lo, hi, travel, live, ix, iy, cand, cos_end, sin_end,
+            amax, response_s, horizon_s, clear):
+    """(K, C): the candidate speeds that keep every limit row of their agent (``row_check``
+    with upper limits, and-ed per agent), the agents ``live`` (K,) only, the others all True.
+    A row that no candidate can bring within ``clear`` (CLEAR_M) of its limits (its distance
+    d moves at most the fastest candidate's travel over ``horizon_s`` and stop, plus the other
+    end's ``travel``) is not evaluated."""
+    K, S, C = cand.shape[0], frac.shape[0], cand.shape[1]
+    ok = np.ones((K, C), dtype=np.bool_)
+    dn2 = np.empty((0, C, S))
+    c0, c1, c2 = np.empty(S), np.empty(S), np.empty(S)
+    for i in range(own.shape[0]):
+        k = own[i]
+        if not live[k]:
+            continue
+        v_top = _maximum(cand[k, 0], cand[k, C - 1])  # the nominal speed or the grid's top
+        reach = v_top * horizon_s + (v_top * response_s + v_top * v_top / (2.0 * amax[k])) \
+            + travel[i]
+        if d[i] - reach >= lo[i] + clear and d[i] + reach <= hi[i] - clear:
+            continue
+        _row(i, k, rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, response_s, lo[i],
+             hi[i], True, ok, k, True, dn2, False, c0, c1, c2)
+    return ok
 
 
 def _kalman(x, P, k, z, j, t, q, h, r_pos, r_vel, xo, Po, o):
@@ -166,6 +203,64 @@ def _orient_row(i, k, h0, h1, lo, toward, free, cand, amax, response_s, margins,
             ok[k, c] = False
         if margins:
             worst[k, c] = _minimum(worst[k, c], np.inf if free else h_low)
+
+
+def limit_rows(ea, eb, owner, self_idx, is_target, lone, released, P, Pdot, wmax, d, d_min,
+               d_max, coll_known, coll_a, coll_b, coll_owner, coll_dmin, t_last, share,
+               floor):
+    """``BatchController._limit_rows``: the safety filter's rows, each own edge (M,) and then
+    each known other vehicle of rule 10 (of coll_known (Mc,)), as (own, rel, vel, d, lo, hi,
+    d_min, d_max, travel); ``share`` and ``floor`` are SAFETY_SHARE and SAFETY_FLOOR_M, t_last
+    the arc's last time (s)."""
+    M = ea.shape[0]
+    R = M
+    for c in range(coll_known.shape[0]):
+        if coll_known[c]:
+            R += 1
+    own = np.empty(R, dtype=np.int64)
+    rel, vel = np.empty((R, 2)), np.empty((R, 2))
+    dd, lo, hi = np.empty(R), np.empty(R), np.empty(R)
+    dmn, dmx, travel = np.empty(R), np.empty(R), np.empty(R)
+    for e in range(M):
+        k = owner[e]
+        mine = ea[e] == self_idx[k]
+        sign = 1.0 if mine else -1.0
+        other = eb[e] if mine else ea[e]
+        tgt = is_target[e] or lone[other]
+        v_other = math.hypot(Pdot[other, 0], Pdot[other, 1])
+        sh = 1.0 if tgt else share
+        fl = floor + (v_other * math.pi / wmax[k] if tgt else 0.0)
+        own[e] = k
+        rel[e, 0] = (P[ea[e], 0] - P[eb[e], 0]) * sign
+        rel[e, 1] = (P[ea[e], 1] - P[eb[e], 1]) * sign
+        vel[e, 0] = Pdot[other, 0] if tgt else 0.0
+        vel[e, 1] = Pdot[other, 1] if tgt else 0.0
+        dd[e] = d[e]
+        lo[e] = d[e] - sh * _maximum(d[e] - d_min[e] - fl, 0.0)
+        hi[e] = np.inf if released[e] else d[e] + sh * _maximum(d_max[e] - d[e] - fl, 0.0)
+        dmn[e] = d_min[e]
+        dmx[e] = np.inf if released[e] else d_max[e]
+    i = M
+    for c in range(coll_known.shape[0]):
+        if not coll_known[c]:
+            continue
+        a, b = coll_a[c], coll_b[c]
+        r0, r1 = P[a, 0] - P[b, 0], P[a, 1] - P[b, 1]
+        dc = math.sqrt(r0 * r0 + r1 * r1)
+        sh = 1.0 if lone[b] else share
+        own[i] = coll_owner[c]
+        rel[i, 0], rel[i, 1] = r0, r1
+        vel[i, 0] = Pdot[b, 0] if lone[b] else 0.0
+        vel[i, 1] = Pdot[b, 1] if lone[b] else 0.0
+        dd[i] = dc
+        lo[i] = dc - sh * _maximum(dc - coll_dmin[c] - floor, 0.0)
+        hi[i] = np.inf
+        dmn[i] = coll_dmin[c]
+        dmx[i] = np.inf
+        i += 1
+    for r in range(R):
+        travel[r] = math.hypot(vel[r, 0], vel[r, 1]) * t_last
+    return own, rel, vel, dd, lo, hi, dmn, dmx, travel
 
 
 def orientation(rows, owner, self_idx, target_idx, ea, eb, orient, P, Pdot, frac, ix, iy,
@@ -326,6 +421,9 @@ def add(idx, t, z, hv, q, r_pos, r_vel, init_vel_std, gate_pos, gate_pos_vel, ma
 _SIG_ROW_CHECK = ("Tuple((b1[:, ::1], f8[:, :, ::1]))(i8[::1], f8[:, ::1], f8[:, ::1], f8[::1], "
                   "f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8, f8[::1], "
                   "f8[::1], b1, b1)")
+_SIG_ROWS_OK = ("b1[:, ::1](i8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+                "f8[::1], b1[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], "
+                "f8[::1], f8, f8, f8)")
 _SIG_FILTER_STEP = ("Tuple((f8[:, :, ::1], f8[:, :, ::1], f8[::1]))(f8[:, :, ::1], f8[:, :, ::1], "
                     "f8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[::1], f8[::1])")
 _SIG_ADD = ("b1[::1](i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[::1], f8[::1], f8[::1], "
@@ -336,17 +434,23 @@ _SIG_ORIENTATION = ("Tuple((b1[:, ::1], f8[:, ::1]))(i8[::1], i8[::1], i8[::1], 
                     "i8[::1], i8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], "
                     "f8[:, ::1], f8[::1], f8[::1], b1[::1], f8[:, ::1], f8[::1], f8, f8, f8, f8, "
                     "b1)")
+_SIG_LIMIT_ROWS = ("Tuple((i8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+                   "f8[::1], f8[::1]))(i8[::1], i8[::1], i8[::1], i8[::1], b1[::1], b1[::1], "
+                   "b1[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+                   "b1[::1], i8[::1], i8[::1], i8[::1], f8[::1], f8, f8, f8)")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
                "f8[:, :, :, ::1], b1[:, ::1], f8[:, :, :, ::1], f8[:, :, :, ::1])")
 
 MODULE = compiled.CompiledModule(
-    "core", {"row_check": (row_check, _SIG_ROW_CHECK),
+    "core", {"limit_rows": (limit_rows, _SIG_LIMIT_ROWS),
+             "row_check": (row_check, _SIG_ROW_CHECK),
+             "rows_ok": (rows_ok, _SIG_ROWS_OK),
              "orientation": (orientation, _SIG_ORIENTATION),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),
              "add": (add, _SIG_ADD)},
-    helpers=(_maximum, _minimum, _orient_row, _kalman, _append_one, _start_one),
+    helpers=(_maximum, _minimum, _row, _orient_row, _kalman, _append_one, _start_one),
     sources=(__file__,))
 
 _state: dict[str, object] = {}

@@ -37,8 +37,10 @@ def both(f):
 class _Filter:
     """The parts of a BatchController the row checks read (its vehicles' braking)."""
 
+    _rows_ok = ctl.BatchController._rows_ok
     _row_check = ctl.BatchController._row_check
     _room_to_stop = ctl.BatchController._room_to_stop
+    horizon_s = 0.1
 
     def __init__(self, amax: np.ndarray) -> None:
         self.amax = amax
@@ -66,6 +68,29 @@ def _same(a, b):
        special=st.booleans(), upper=st.booleans(), dyadic=st.booleans())
 def test_row_check_is_the_numpy_path_bit_for_bit(seed, K, R, special, upper, dyadic):
     rng = np.random.default_rng(seed)
+    f, rows, ix, iy, cand, th_end = _random_rows(rng, K, R, special, dyadic)
+    sel = np.flatnonzero(rng.random(R) < 0.8)
+    (ok_n, dn2_n), (ok_c, dn2_c) = both(
+        lambda: f._row_check(rows, sel, ix, iy, cand, th_end, upper))
+    _same(ok_n, ok_c)
+    if not upper:  # the fallback's squared distances (the first pass does not want them)
+        _same(dn2_n, dn2_c)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 6), R=st.integers(0, 12),
+       special=st.booleans(), dyadic=st.booleans())
+def test_the_rows_near_their_limits_are_the_numpy_path_bit_for_bit(seed, K, R, special, dyadic):
+    rng = np.random.default_rng(seed)
+    f, rows, ix, iy, cand, th_end = _random_rows(rng, K, R, special, dyadic)
+    live = rng.random(K) < 0.8
+    a, b = both(lambda: f._rows_ok(rows, live, ix, iy, cand, th_end))
+    _same(a, b)
+
+
+def _random_rows(rng, K: int, R: int, special: bool, dyadic: bool):
+    """A filter, R random limit rows of K agents, their arcs, candidate speeds, end headings;
+    ``dyadic``: exact numbers, some rows standing exactly on their lower limit."""
     S, C = ctl.N_ARC_POINTS, ctl.N_SPEED_CANDIDATES + 1
     frac = np.linspace(0.025, 0.1, S) if not dyadic else np.arange(1, S + 1) / 8
     d = np.abs(_floats(rng, R, 5.0, False, dyadic)) + 0.25
@@ -74,7 +99,8 @@ def test_row_check_is_the_numpy_path_bit_for_bit(seed, K, R, special, upper, dya
                      lo=d - np.abs(_floats(rng, R, 0.5, False, dyadic)),
                      hi=np.where(rng.random(R) < 0.3, np.inf,
                                  d + np.abs(_floats(rng, R, 0.5, False, dyadic))),
-                     d_min=np.zeros(R), d_max=np.full(R, np.inf), travel=np.zeros(R))
+                     d_min=np.zeros(R), d_max=np.full(R, np.inf),
+                     travel=np.abs(_floats(rng, R, 0.2, special, dyadic)))
     theta, w = rng.uniform(-np.pi, np.pi, K), rng.normal(0, 1.0, K)
     if dyadic:  # the arc's integrals as exact numbers too (the check takes them as given)
         ix, iy = _floats(rng, (K, S), 0.1, False, True), _floats(rng, (K, S), 0.1, False, True)
@@ -88,21 +114,17 @@ def test_row_check_is_the_numpy_path_bit_for_bit(seed, K, R, special, upper, dya
         rows.rel[on] = np.c_[0.75 * m, 1.0 * m][on]
         rows.vel[on] = 0.0
         rows.lo[on] = 1.25 * m[on]
-    th_end = theta + w * 0.1
     f = _Filter(np.abs(rng.normal(2.0, 1.0, K)) + 0.1)
-    sel = np.flatnonzero(rng.random(R) < 0.8)
-    (ok_n, dn2_n), (ok_c, dn2_c) = both(
-        lambda: f._row_check(rows, sel, ix, iy, cand, th_end, upper))
-    _same(ok_n, ok_c)
-    if not upper:  # the fallback's squared distances (the first pass does not want them)
-        _same(dn2_n, dn2_c)
+    return f, rows, ix, iy, cand, theta + w * f.horizon_s
 
 
-class _Orientation(_Filter):
-    """A BatchController's rule 11 over random lines: what ``_orientation_ok`` reads."""
+class _Batch(_Filter):
+    """A BatchController over random vehicles, edges and lines: what ``_limit_rows`` and
+    ``_orientation_ok`` read."""
 
     _orientation_ok = ctl.BatchController._orientation_ok
     _orient_rows = ctl.BatchController._orient_rows
+    _limit_rows = ctl.BatchController._limit_rows
 
     def __init__(self, rng, K: int, M: int, special: bool, dyadic: bool) -> None:
         super().__init__(np.abs(rng.normal(2.0, 1.0, K)) + 0.1)
@@ -120,13 +142,22 @@ class _Orientation(_Filter):
         self.b.orient = rng.choice([-1.0, 0.0, 1.0], M)
         self._released, self._lone = rng.random(M) < 0.2, rng.random(V) < 0.2
         self.mirrored = rng.random(K) < 0.2
-        self.horizon_s = 0.1
         self.P = _floats(rng, (V, 2), 6.0, special, dyadic)
         self.Pdot = _floats(rng, (V, 2), 1.0, special, dyadic)
         if dyadic and M:  # an agent exactly on its line (height 0: neither side)
             e = rng.integers(0, M)
             k = owner[e]
             self.P[self_idx[k]] = (self.P[target_idx[k]] + self.P[other[e]]) / 2
+        self.b.is_target_edge = rng.random(M) < 0.3
+        self.b.d_min = np.abs(rng.normal(1.0, 0.5, M))
+        self.b.d_max = self.b.d_min + np.abs(rng.normal(5.0, 2.0, M))
+        Mc = int(rng.integers(0, 3 * K + 1))  # rule 10's pairs
+        self.b.coll_owner = rng.integers(0, K, Mc)
+        self.b.coll_a = self_idx[self.b.coll_owner]
+        self.b.coll_b = rng.integers(2 * K, V, Mc)
+        self.b.coll_dmin = np.abs(rng.normal(0.5, 0.2, Mc))
+        self._coll_known = rng.random(Mc) < 0.7
+        self.wmax = np.abs(rng.normal(1.5, 0.5, K)) + 0.1
 
 
 @settings(max_examples=80, deadline=None)
@@ -136,7 +167,7 @@ def test_rule_11_whole_is_the_numpy_path_bit_for_bit(seed, K, M, special, margin
                                                      dyadic):
     rng = np.random.default_rng(seed)
     S, C = ctl.N_ARC_POINTS, ctl.N_SPEED_CANDIDATES + 1
-    f = _Orientation(rng, K, M, special, dyadic)
+    f = _Batch(rng, K, M, special, dyadic)
     frac = np.linspace(0.025, 0.1, S)
     theta, w = rng.uniform(-np.pi, np.pi, K), rng.normal(0, 1.0, K)
     ix, iy = ctl.arc_integrals(theta, w, frac)
@@ -146,6 +177,19 @@ def test_rule_11_whole_is_the_numpy_path_bit_for_bit(seed, K, M, special, margin
         f.P, f.Pdot, ix, iy, cand, theta, w, frac, agents, margins=margins))
     _same(ok_n, ok_c)
     _same(w_n, w_c)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 5), M=st.integers(0, 14),
+       special=st.booleans(), dyadic=st.booleans())
+def test_the_limit_rows_are_the_numpy_path_bit_for_bit(seed, K, M, special, dyadic):
+    rng = np.random.default_rng(seed)
+    f = _Batch(rng, K, M, special, dyadic)
+    d = np.abs(_floats(rng, M, 4.0, special, dyadic))
+    frac = np.linspace(0.025, 0.1, ctl.N_ARC_POINTS)
+    a, b = both(lambda: f._limit_rows(f.P, f.Pdot, d, frac))
+    for name in ("own", "rel", "vel", "frac", "d", "lo", "hi", "d_min", "d_max", "travel"):
+        _same(getattr(a, name), getattr(b, name))
 
 
 @settings(max_examples=60, deadline=None)
