@@ -129,9 +129,9 @@ class CompiledModule:
         self._register()
         previous = numba.config.CACHE_DIR
         numba.config.CACHE_DIR = str(self.cache_dir() / "jit")  # read when caching is enabled
-        try:
-            jit = numba.njit(cache=True, nogil=True)
-            return SimpleNamespace(**{n: jit(f) for n, (f, _) in self.exports.items()})
+        try:  # compiled now, for the exported types, not at a first call inside a loop
+            return SimpleNamespace(**{n: numba.njit(sig, cache=True, nogil=True)(f)
+                                      for n, (f, sig) in self.exports.items()})
         finally:
             numba.config.CACHE_DIR = previous
 
@@ -145,7 +145,7 @@ class CompiledModule:
             if not numba_installed():
                 raise RuntimeError(f"the compiled {self.stem} kernels need numba: "
                                    "pip install 'swarm-enclose[fast]'")
-            log.info("compiling the %s kernels into %s (once, ~20 s)", self.stem, path.parent)
+            log.info("compiling the %s kernels into %s (once)", self.stem, path.parent)
             try:
                 path = self.build()
             except Exception as exc:  # no C compiler, or a numba without pycc

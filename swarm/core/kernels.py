@@ -27,12 +27,15 @@ where libm's would differ in the last bit; the callers pass their values in. ``m
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 
 import numpy as np
 
 from swarm import compiled
+
+log = logging.getLogger(__name__)
 
 
 def _maximum(a, b):
@@ -466,10 +469,17 @@ def will_build() -> bool:
 
 
 def get():
-    """The compiled kernels (a module with the functions above), or None: the
-    numpy path (``SWARM_KERNELS=numpy``, or no module built and numba not installed)."""
+    """The compiled kernels (a module with the functions above), or None: the numpy path
+    (``SWARM_KERNELS=numpy``; no module built and numba not installed; or it cannot be built
+    nor loaded here, which is logged: the numpy path computes the same)."""
     if "k" not in _state:
-        _state["k"] = MODULE.load() if _wanted() else None
+        _state["k"] = None
+        if _wanted():
+            try:
+                _state["k"] = MODULE.load()
+            except Exception as exc:  # a cache folder not writable, a broken module, ...
+                log.warning("the compiled kernels cannot be used here (%s): numpy computes the "
+                            "same, slower", exc)
     return _state["k"]
 
 

@@ -286,3 +286,18 @@ def test_swarm_kernels_numpy_forces_the_numpy_path():
 
     assert run({**os.environ, "SWARM_KERNELS": "numpy"}) == "True"
     assert run({k: v for k, v in os.environ.items() if k != "SWARM_KERNELS"}) == "False"
+
+
+def test_kernels_that_cannot_be_loaded_leave_the_numpy_path_and_say_so(monkeypatch, caplog):
+    def broken():
+        raise OSError("read-only file system")
+
+    monkeypatch.setattr(kernels.MODULE, "load", broken)
+    monkeypatch.setattr(kernels.compiled, "numba_installed", lambda: True)
+    kernels._state.clear()
+    try:
+        with caplog.at_level("WARNING", logger="swarm.core.kernels"):
+            assert kernels.get() is None
+        assert "read-only file system" in caplog.text and "numpy computes the same" in caplog.text
+    finally:
+        kernels._state.clear()
