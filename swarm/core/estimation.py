@@ -150,8 +150,12 @@ class Tracks:
     def estimate(self, now) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position (K, 2), velocity (K, 2) and position std sqrt(P_xx + P_yy) (K,) at ``now``
         (scalar or (K,)), the tracks unchanged; NaN for tracks without a measurement."""
-        dt = np.maximum(np.broadcast_to(np.asarray(now, dtype=float), self.t.shape) - self.t,
-                        0.0)
+        now = np.broadcast_to(np.asarray(now, dtype=float), self.t.shape)
+        fast = kernels.get()
+        if fast is not None:
+            return fast.estimate(np.ascontiguousarray(now), self.t, self.x, self.P, self.q,
+                                 self.n)
+        dt = np.maximum(now - self.t, 0.0)
         dt = np.where(np.isfinite(dt), dt, 0.0)
         xp, Pp = predict(self.x, self.P, dt, self.q)
         ok = (self.n > 0)[:, None]

@@ -14,6 +14,7 @@ the path where numba is not installed; ``SWARM_KERNELS=numpy`` forces it.
   of the live agents, and-ed per agent: ``_rows_ok``);
 - ``orientation``: rule 11's lines and heights and the candidate speeds they allow
   (``BatchController._orientation_ok`` and ``_orient_rows``);
+- ``estimate``: the tracks predicted to now (``Tracks.estimate``);
 - ``filter_step``: a Kalman predict and update (``estimation.predict`` then
   ``estimation.update``);
 - ``append``: a measurement and its posterior into the tracks' rings (``Tracks._append``);
@@ -173,6 +174,30 @@ def _kalman(x, P, k, z, j, t, q, h, r_pos, r_vel, xo, Po, o):
         Po[o, a, 1] = pv - (k_pp * pv + k_pv * vv)
         Po[o, a, 2] = vv - (k_vp * pv + k_vv * vv)
     return total
+
+
+def estimate(now, t, x, P, q, n):
+    """``Tracks.estimate``: each track's position (K, 2), velocity (K, 2) and position std (K,)
+    predicted from its newest posterior (x, P at t (K,) s, noise q) to now (K,) s; NaN and inf
+    for tracks without a measurement (n == 0)."""
+    K = t.shape[0]
+    pos, vel, std = np.empty((K, 2)), np.empty((K, 2)), np.empty(K)
+    for k in range(K):
+        dt = _maximum(now[k] - t[k], 0.0)
+        if not math.isfinite(dt):
+            dt = 0.0
+        if n[k] == 0:
+            pos[k, 0] = pos[k, 1] = vel[k, 0] = vel[k, 1] = np.nan
+            std[k] = np.inf
+            continue
+        var = 0.0
+        for a in range(2):
+            pos[k, a] = x[k, a, 0] + dt * x[k, a, 1]
+            vel[k, a] = x[k, a, 1]
+            pp = P[k, a, 0] + dt * (2.0 * P[k, a, 1] + dt * P[k, a, 2]) + q[k] * dt * dt * dt / 3.0
+            var = pp if a == 0 else var + pp
+        std[k] = np.sqrt(var)
+    return pos, vel, std
 
 
 def filter_step(x, P, dt, q, z, hv, r_pos, r_vel):
@@ -427,6 +452,8 @@ _SIG_ROW_CHECK = ("Tuple((b1[:, ::1], f8[:, :, ::1]))(i8[::1], f8[:, ::1], f8[:,
 _SIG_ROWS_OK = ("b1[:, ::1](i8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], "
                 "f8[::1], b1[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], "
                 "f8[::1], f8, f8, f8)")
+_SIG_ESTIMATE = ("Tuple((f8[:, ::1], f8[:, ::1], f8[::1]))(f8[::1], f8[::1], f8[:, :, ::1], "
+                 "f8[:, :, ::1], f8[::1], i8[::1])")
 _SIG_FILTER_STEP = ("Tuple((f8[:, :, ::1], f8[:, :, ::1], f8[::1]))(f8[:, :, ::1], f8[:, :, ::1], "
                     "f8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[::1], f8[::1])")
 _SIG_ADD = ("b1[::1](i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[::1], f8[::1], f8[::1], "
@@ -450,6 +477,7 @@ MODULE = compiled.CompiledModule(
              "row_check": (row_check, _SIG_ROW_CHECK),
              "rows_ok": (rows_ok, _SIG_ROWS_OK),
              "orientation": (orientation, _SIG_ORIENTATION),
+             "estimate": (estimate, _SIG_ESTIMATE),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),
              "add": (add, _SIG_ADD)},

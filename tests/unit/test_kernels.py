@@ -231,13 +231,21 @@ def _tracks_both_ways(seed: int, K: int, n: int) -> est.Tracks:
     def feed():
         tr = est.make_tracks(np.full(K, 1.0), np.full(K, 0.05), np.full(K, 0.1),
                              np.full(K, 3.0))
+        seen = [tr.estimate(t[0].max())]  # before any measurement: NaN and inf
         for i in range(n):
             pick = np.flatnonzero(rng_pick[i])
             tr.add(pick, t[i, pick], z[i, pick], hv[i, pick])
-        return tr
+            seen.append(tr.estimate(now[i]))  # per track, some before their newest, some NaN
+        seen.append(tr.estimate(float(t.max()) + 0.3))  # one time for all
+        return tr, seen
 
     rng_pick = rng.random((n, K)) < 0.7
-    a, b = both(feed)
+    now = t + rng.normal(0.05, 0.1, (n, K))
+    now[rng.random((n, K)) < 0.05] = np.nan
+    (a, seen_a), (b, seen_b) = both(feed)
+    for ea, eb in zip(seen_a, seen_b):
+        for x, y in zip(ea, eb):
+            _same(x, y)
     for f in dataclasses.fields(a):
         _same(getattr(a, f.name), getattr(b, f.name))
     for name in ("t", "x", "P", "ht", "hz", "hv", "hx", "hcov", "head", "n", "accepted",
