@@ -683,7 +683,8 @@ class BatchController:
         self.relaxed_s += np.where(paused & act, dt, 0.0)
         return paused
 
-    def _room_to_stop(self, r_end, ix_end, iy_end, V, th_end, own, lo_ok, hi_ok) -> np.ndarray:
+    def _room_to_stop(self, r_end, ix_end, iy_end, V, cos_end, sin_end, own, lo_ok,
+                      hi_ok) -> np.ndarray:
         """(M, C): after the period the vehicle still moves at the candidate speed; what it
         covers while stopping, along the edge, must fit inside the same share of the margin.
         Without this a vehicle at 3 m/s reached a limit with 1.5 m of braking still to go
@@ -691,7 +692,7 @@ class BatchController:
         rx = r_end[:, None, 0] + V * ix_end[:, None]  # (M, C) relative position at the end
         ry = r_end[:, None, 1] + V * iy_end[:, None]
         d_end = np.maximum(np.hypot(rx, ry), 1e-9)
-        along = (rx * np.cos(th_end)[:, None] + ry * np.sin(th_end)[:, None]) / d_end
+        along = (rx * cos_end[:, None] + ry * sin_end[:, None]) / d_end
         stop = _stopping_distance(V, self.amax[own][:, None])
         return (d_end + stop * np.maximum(along, 0.0) <= hi_ok[:, None]) & \
             (d_end - stop * np.maximum(-along, 0.0) >= lo_ok[:, None])
@@ -752,14 +753,15 @@ class BatchController:
                      np.hypot(vel[:, 0], vel[:, 1]) * frac[-1])
 
     def _rows_ok(self, rows: _Rows, live: np.ndarray, ix: np.ndarray, iy: np.ndarray,
-                 cand: np.ndarray, th_end: np.ndarray) -> np.ndarray:
+                 cand: np.ndarray, end: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         """(K, C): the candidate speeds (cand[:, 0] nominal, cand[:, -1] the fastest) that keep
-        every limit row of their agent, for the agents ``live`` (K,) (the others all True)."""
+        every limit row of their agent, for the agents ``live`` (K,) (the others all True);
+        ``end``: cos and sin (K,) of each agent's heading after the horizon."""
         fast = kernels.get()
         if fast is not None:
             return fast.rows_ok(rows.own, rows.rel, rows.vel, rows.frac, rows.d, rows.lo,
-                                rows.hi, rows.travel, live, ix, iy, cand, np.cos(th_end),
-                                np.sin(th_end), self.amax, RESPONSE_S, self.horizon_s, CLEAR_M)
+                                rows.hi, rows.travel, live, ix, iy, cand, *end, self.amax,
+                                RESPONSE_S, self.horizon_s, CLEAR_M)
         # a row no candidate can bring near its limits (its distance moves at most the own
         # travel and stop at the fastest candidate, plus the other end's predicted motion) is
         # safe for all of them: only the others are evaluated (most of rule 10's pairs)
@@ -768,11 +770,11 @@ class BatchController:
             rows.travel
         clear = (rows.d - reach >= rows.lo + CLEAR_M) & (rows.d + reach <= rows.hi - CLEAR_M)
         near = np.flatnonzero(live[rows.own] & ~clear)
-        ok_row, _ = self._row_check(rows, near, ix, iy, cand, th_end)
+        ok_row, _ = self._row_check(rows, near, ix, iy, cand, end)
         return _all_by_owner(ok_row, rows.own[near], cand.shape[0])
 
     def _row_check(self, rows: _Rows, sel: np.ndarray, ix: np.ndarray, iy: np.ndarray,
-                   cand: np.ndarray, th_end: np.ndarray, upper: bool = True):
+                   cand: np.ndarray, end: tuple[np.ndarray, np.ndarray], upper: bool = True):
         """For the rows ``sel``: (R', C) which candidate speeds keep each row's limits along
         the arc (|r + v I|^2 = c0 + v c1 + v^2 c2 at each arc point, I the own unit-speed
         displacement) and with room to stop after it (only the lower limits unless ``upper``),
@@ -780,7 +782,7 @@ class BatchController:
         fast = kernels.get()
         if fast is not None:
             return fast.row_check(rows.own[sel], rows.rel[sel], rows.vel[sel], rows.frac, ix, iy,
-                                  cand, np.cos(th_end), np.sin(th_end), self.amax, RESPONSE_S,
+                                  cand, *end, self.amax, RESPONSE_S,
                                   rows.lo[sel], rows.hi[sel], upper, not upper)
         own = rows.own[sel]
         r = rows.r(sel)
@@ -792,7 +794,7 @@ class BatchController:
         dn2 = c0[:, None, :] + V * (c1[:, None, :] + V * c2[:, None, :])  # (R', C, S)
         lo, hi = rows.lo[sel], rows.hi[sel] if upper else np.full(sel.size, np.inf)
         ok = (min_last(dn2) >= (lo**2)[:, None]) & self._room_to_stop(
-            r[:, -1, :], Ix[:, -1], Iy[:, -1], V[..., 0], th_end[own], own, lo, hi)
+            r[:, -1, :], Ix[:, -1], Iy[:, -1], V[..., 0], end[0][own], end[1][own], own, lo, hi)
         if upper:
             ok &= max_last(dn2) <= (hi**2)[:, None]
         return ok, dn2
@@ -815,9 +817,10 @@ class BatchController:
         # own displacement along the arc for each candidate speed: v * integral of heading
         ix, iy = arc_integrals(theta, w, frac)  # (K, S)
         th_end = theta + w * dt
+        end = np.cos(th_end), np.sin(th_end)  # the heading after the horizon, for every check
         live = ~skip
-        ok = self._rows_ok(rows, live, ix, iy, cand, th_end)
-        ok_o, _ = self._orientation_ok(P, Pdot, ix, iy, cand, theta, w, frac, live,
+        ok = self._rows_ok(rows, live, ix, iy, cand, end)
+        ok_o, _ = self._orientation_ok(P, Pdot, ix, iy, cand, end, frac, live,
                                        margins=False)
         ok &= ok_o
         on_line = np.ones_like(ok)  # candidates that keep inside the fence line itself
@@ -838,13 +841,13 @@ class BatchController:
             # for a connectivity one and drove a vehicle at 3 m/s into one its pilot had
             # stopped: 2-3 at 0.04 m, the target edge 3_0 at 15.002 m)
             sel = np.flatnonzero(need[rows.own])
-            lower, dn2 = self._row_check(rows, sel, ix, iy, cand, th_end, upper=False)
+            lower, dn2 = self._row_check(rows, sel, ix, iy, cand, end, upper=False)
             dn = np.sqrt(np.maximum(dn2, 0.0))
             wm = min_last(np.minimum(dn - rows.d_min[sel][:, None, None],
                                      rows.d_max[sel][:, None, None] - dn))
             worst = np.full((K, C), np.inf)
             np.minimum.at(worst, rows.own[sel], wm)
-            worst = np.minimum(worst, self._orientation_ok(P, Pdot, ix, iy, cand, theta, w,
+            worst = np.minimum(worst, self._orientation_ok(P, Pdot, ix, iy, cand, end,
                                                            frac, need)[1])
             rank = np.where(on_line, worst, worst - LINE_PENALTY_M)
             rank = np.where(_all_by_owner(lower, rows.own[sel], K), rank, rank - LOWER_PENALTY_M)
@@ -857,7 +860,7 @@ class BatchController:
         return v, need, rank[np.arange(K), best]
 
     def _orientation_ok(self, P: np.ndarray, Pdot: np.ndarray, ix: np.ndarray, iy: np.ndarray,
-                        cand: np.ndarray, theta: np.ndarray, w: np.ndarray,
+                        cand: np.ndarray, end: tuple[np.ndarray, np.ndarray],
                         frac: np.ndarray, agents: np.ndarray | None = None,
                         margins: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Rule 11: (K, C) candidates that keep the agent on the desired side of the line from
@@ -874,7 +877,7 @@ class BatchController:
         the worst distances are not wanted, and a row no candidate can bring near its floor
         is not evaluated either."""
         b = self.b
-        K, C = theta.size, cand.shape[1]
+        K, C = cand.shape
         ok = np.ones((K, C), dtype=bool)
         worst = np.full((K, C), np.inf)
         rows = np.flatnonzero(b.orient != 0.0) if b.orient.size else np.zeros(0, np.intp)
@@ -895,10 +898,9 @@ class BatchController:
             return ok, worst
         fast = kernels.get()
         if fast is not None:
-            th = theta + w * self.horizon_s
             return fast.orientation(rows, b.owner, b.self_idx, b.target_idx, ep.a, ep.b,
                                     b.orient, np.ascontiguousarray(P), np.ascontiguousarray(Pdot),
-                                    frac, ix, iy, np.cos(th), np.sin(th), self.mirrored, cand,
+                                    frac, ix, iy, *end, self.mirrored, cand,
                                     self.amax, RESPONSE_S, SAFETY_SHARE, ORIENT_FLOOR_M, CLEAR_M,
                                     margins)
         own = b.owner[rows]
@@ -916,9 +918,8 @@ class BatchController:
         now, _ = _height(P[me], P[other], P[tv], sgn)
         lo = now - SAFETY_SHARE * np.maximum(now - ORIENT_FLOOR_M, 0.0)
         # while stopping from the candidate speed: the heading's component toward the line
-        th_end = theta[own] + w[own] * self.horizon_s
         n_x, n_y = -u[:, -1, 1] / un[:, -1], u[:, -1, 0] / un[:, -1]  # left normal of the line
-        toward = -sgn * (np.cos(th_end) * n_x + np.sin(th_end) * n_y)  # > 0: closing on it
+        toward = -sgn * (end[0][own] * n_x + end[1][own] * n_y)  # > 0: closing on it
         # on the wrong side (or unknown), or crossing back (rule 13): free to come back
         free = ~(now > 0.0) | self.mirrored[own]
         if not margins:  # h >= h0 + v_top min(h1, 0) for every candidate speed v in [0, v_top]

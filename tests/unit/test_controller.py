@@ -276,7 +276,8 @@ def _orientation_case(paper_model, h: float, heading_to_line: bool, with_frame: 
     frac = np.arange(1, ctl.N_ARC_POINTS + 1) / ctl.N_ARC_POINTS * LIMITS.dt_s
     ix, iy = arc_integrals(theta, np.zeros(1), frac)
     cand = np.linspace(0.0, 3.0, 13)[None, :]
-    ok, worst = b._orientation_ok(P, np.zeros_like(P), ix, iy, cand, theta, np.zeros(1), frac)
+    ok, worst = b._orientation_ok(P, np.zeros_like(P), ix, iy, cand,
+                                  (np.cos(theta), np.sin(theta)), frac)
     return cand[0], ok[0], worst[0]
 
 
@@ -455,11 +456,13 @@ def test_an_unheard_neighbour_spans_no_triangle(paper_model):
     frac = np.arange(1, ctl.N_ARC_POINTS + 1) / ctl.N_ARC_POINTS * LIMITS.dt_s
     ix, iy = arc_integrals(theta, np.zeros(1), frac)
     cand = np.linspace(0.0, 3.0, 13)[None, :]
-    ok, _ = b._orientation_ok(P, np.zeros_like(P), ix, iy, cand, theta, np.zeros(1), frac)
+    ok, _ = b._orientation_ok(P, np.zeros_like(P), ix, iy, cand,
+                              (np.cos(theta), np.sin(theta)), frac)
     assert not ok[0].all()
     b._lone = np.zeros(b.b.n_vertices, dtype=bool)
     b._lone[1] = True
-    ok, worst = b._orientation_ok(P, np.zeros_like(P), ix, iy, cand, theta, np.zeros(1), frac)
+    ok, worst = b._orientation_ok(P, np.zeros_like(P), ix, iy, cand,
+                                  (np.cos(theta), np.sin(theta)), frac)
     assert ok[0].all() and np.isinf(worst[0]).all()
 
 

@@ -68,10 +68,10 @@ def _same(a, b):
        special=st.booleans(), upper=st.booleans(), dyadic=st.booleans())
 def test_row_check_is_the_numpy_path_bit_for_bit(seed, K, R, special, upper, dyadic):
     rng = np.random.default_rng(seed)
-    f, rows, ix, iy, cand, th_end = _random_rows(rng, K, R, special, dyadic)
+    f, rows, ix, iy, cand, end = _random_rows(rng, K, R, special, dyadic)
     sel = np.flatnonzero(rng.random(R) < 0.8)
     (ok_n, dn2_n), (ok_c, dn2_c) = both(
-        lambda: f._row_check(rows, sel, ix, iy, cand, th_end, upper))
+        lambda: f._row_check(rows, sel, ix, iy, cand, end, upper))
     _same(ok_n, ok_c)
     if not upper:  # the fallback's squared distances (the first pass does not want them)
         _same(dn2_n, dn2_c)
@@ -82,14 +82,15 @@ def test_row_check_is_the_numpy_path_bit_for_bit(seed, K, R, special, upper, dya
        special=st.booleans(), dyadic=st.booleans())
 def test_the_rows_near_their_limits_are_the_numpy_path_bit_for_bit(seed, K, R, special, dyadic):
     rng = np.random.default_rng(seed)
-    f, rows, ix, iy, cand, th_end = _random_rows(rng, K, R, special, dyadic)
+    f, rows, ix, iy, cand, end = _random_rows(rng, K, R, special, dyadic)
     live = rng.random(K) < 0.8
-    a, b = both(lambda: f._rows_ok(rows, live, ix, iy, cand, th_end))
+    a, b = both(lambda: f._rows_ok(rows, live, ix, iy, cand, end))
     _same(a, b)
 
 
 def _random_rows(rng, K: int, R: int, special: bool, dyadic: bool):
-    """A filter, R random limit rows of K agents, their arcs, candidate speeds, end headings;
+    """A filter, R random limit rows of K agents, their arcs, candidate speeds, the cos and sin
+    of their end headings;
     ``dyadic``: exact numbers, some rows standing exactly on their lower limit."""
     S, C = ctl.N_ARC_POINTS, ctl.N_SPEED_CANDIDATES + 1
     frac = np.linspace(0.025, 0.1, S) if not dyadic else np.arange(1, S + 1) / 8
@@ -115,7 +116,8 @@ def _random_rows(rng, K: int, R: int, special: bool, dyadic: bool):
         rows.vel[on] = 0.0
         rows.lo[on] = 1.25 * m[on]
     f = _Filter(np.abs(rng.normal(2.0, 1.0, K)) + 0.1)
-    return f, rows, ix, iy, cand, theta + w * f.horizon_s
+    th_end = theta + w * f.horizon_s
+    return f, rows, ix, iy, cand, (np.cos(th_end), np.sin(th_end))
 
 
 class _Batch(_Filter):
@@ -173,8 +175,10 @@ def test_rule_11_whole_is_the_numpy_path_bit_for_bit(seed, K, M, special, margin
     ix, iy = ctl.arc_integrals(theta, w, frac)
     cand = np.abs(_floats(rng, (K, C), 2.0, False))
     agents = rng.random(K) < 0.6 if some else None
+    th_end = theta + w * f.horizon_s
+    end = np.cos(th_end), np.sin(th_end)
     (ok_n, w_n), (ok_c, w_c) = both(lambda: f._orientation_ok(
-        f.P, f.Pdot, ix, iy, cand, theta, w, frac, agents, margins=margins))
+        f.P, f.Pdot, ix, iy, cand, end, frac, agents, margins=margins))
     _same(ok_n, ok_c)
     _same(w_n, w_c)
 
