@@ -1,4 +1,5 @@
-"""CPU of 20 mock vehicles at 20 Hz telemetry, and setpoint-to-motion latency of one mock.
+"""CPU of 20 mock vehicles at 20 Hz telemetry (each read by a socket, as by its agent), the CPU
+of one pass of a mock's loop, and setpoint-to-motion latency of one mock.
 
 Prints its figures. Everything on 127.0.0.1; every process is stopped at the end.
 """
@@ -6,8 +7,11 @@ Prints its figures. Everything on 127.0.0.1; every process is stopped at the end
 from __future__ import annotations
 
 import os
+import select
+import socket
 import statistics
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -25,14 +29,32 @@ def cpu_seconds(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / TICK
 
 
+def _drain(socks: list[socket.socket], done: threading.Event) -> None:
+    """Read every mock's telemetry, as its agent would (a port nobody reads makes each send
+    an ICMP error, a cost no SITL run has)."""
+    while not done.is_set():
+        for s in select.select(socks, [], [], 0.2)[0]:
+            s.recv(65536)
+
+
 def cpu_of_mocks(n: int = 20, seconds: float = 10.0) -> None:
     from contextlib import ExitStack
 
     with ExitStack() as stack:
+        socks = []
+        for _ in range(n):
+            s = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        done = threading.Event()
+        reader = threading.Thread(target=_drain, args=(socks, done), daemon=True)
+        reader.start()
+        stack.callback(reader.join)
+        stack.callback(done.set)
         procs = [stack.enter_context(mock_vehicle(i + 1, "px4",
-                                                  [f"udpout:127.0.0.1:{free_udp_port()}"],
+                                                  [f"udpout:127.0.0.1:{s.getsockname()[1]}"],
                                                   extra=["--telemetry-rate", "20"]))
-                 for i in range(n)]
+                 for i, s in enumerate(socks)]
         time.sleep(2.0)  # let them start (benchmark pacing, not test synchronisation)
         c0 = [cpu_seconds(p.pid) for p in procs]
         t0 = time.monotonic()
@@ -44,6 +66,30 @@ def cpu_of_mocks(n: int = 20, seconds: float = 10.0) -> None:
     print(f"  CPU per process: median {statistics.median(per):.1f} %, max {max(per):.1f} % "
           f"of one core; total {sum(per):.0f} % (machine: {os.cpu_count()} cores = "
           f"{100 * os.cpu_count()} %)")
+
+
+def loop_cost(seconds: float = 5.0) -> None:
+    """CPU per pass of one mock's loop (receive, autopilot, physics, streams) run without
+    sleeping, in this process: the loop's own work, without the wake-ups and the cold caches
+    a 200 Hz loop also pays (those show in the per-process figure above)."""
+    from mock_vehicle import cli
+    from mock_vehicle.endpoint import MockVehicle
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
+        sink.bind(("127.0.0.1", 0))
+        args = ["--sysid", "1", "--autopilot", "px4", "--start", "0,0,90", "--telemetry-rate",
+                "20", "--physics-rate", "100000",
+                "--mavlink", f"udpout:127.0.0.1:{sink.getsockname()[1]}"]
+        v = MockVehicle(cli.options_from_args(cli.build_parser().parse_args(args)))
+        timer = threading.Timer(seconds, lambda: setattr(v, "running", False))
+        timer.start()
+        t0 = time.thread_time()
+        v.run()
+        cpu = time.thread_time() - t0
+        timer.cancel()
+    loops = v.counters["loops"]
+    print(f"one loop pass, never sleeping: {cpu / loops * 1e6:.1f} us of CPU ({loops} passes; "
+          f"at 200 Hz that is {cpu / loops * 200 * 100:.2f} % of a core)")
 
 
 def latency(trials: int = 20) -> None:
@@ -82,4 +128,5 @@ def latency(trials: int = 20) -> None:
 
 if __name__ == "__main__":
     cpu_of_mocks()
+    loop_cost()
     latency()

@@ -10,6 +10,7 @@ import json
 import logging
 import math
 import os
+import select
 import socket
 import time
 from dataclasses import dataclass, field, replace
@@ -153,7 +154,7 @@ class MockVehicle:
             self.ap.rc_ever_seen = False
             self.ap.set_rc(False, 0.0)
         self.state = dynamics.State(x, y, th, 0.0, 0.0)
-        self._limits_key: tuple | None = None  # the speed-change parameters _limits read
+        self._limits_stale = True  # _limits to read the parameters again
         self._limits_cached = opt.limits
         self.t0 = time.monotonic()
         self.conns = [mavutil.mavlink_connection(url, source_system=opt.sysid,
@@ -161,6 +162,7 @@ class MockVehicle:
                                                  autoreconnect=True)
                       for url in opt.endpoints]
         self.ports = [_Port(self._default_intervals()) for _ in self.conns]
+        self._streams_next = -math.inf  # monotonic s: the next message any port streams
         self._reported = None  # (state, position): the receiver's fix of this physics step
         self.receiver = gnss.Receiver(gnss_preset(opt.gnss), self.rng, opt.gnss_faults,
                                       opt.gnss_ttff_s)
@@ -194,7 +196,7 @@ class MockVehicle:
         self.status_seq, self._status_t, self._status_armed = 0, -math.inf, False
         self._text_id = 0  # STATUSTEXT.id of the next long text
         self.counters = {"commands": 0, "setpoints": 0, "ignored_other_target": 0,
-                         "ignored_setpoints": 0, "deaf_dropped": 0}
+                         "ignored_setpoints": 0, "deaf_dropped": 0, "loops": 0}
 
     # ------------------------------------------------------------------ helpers
     def _activate_signing(self, key: bytes | None) -> None:
@@ -354,6 +356,7 @@ class MockVehicle:
         if self.opt.flavour.mode_stream and (changed or armed != self._status_armed
                                              or now_m >= self._status_t + STATUS_PERIOD_S):
             self.status_seq += 1
+            self._streams_next = -math.inf
             self._status_t, self._status_armed = now_m, armed
 
     def streams(self, now_m: float) -> None:
@@ -363,34 +366,40 @@ class MockVehicle:
         sample with its estimator's time (found: the mock descheduled for 0.68 s between its
         physics step and sending stamped a 0.7 s old position as new; the agent's gate took
         the next, true one for a 1.2 m GNSS jump and held for good)."""
+        if now_m < self._streams_next:  # nothing due (the loop runs at the physics rate)
+            return
         tb = int((now_m - self.t0) * 1000) & 0xFFFFFFFF
+        soonest = math.inf
         for c, port in zip(self.conns, self.ports):
             for msg_id, interval in port.intervals.items():
-                if interval is None or now_m < port.due.get(msg_id, 0.0):
+                if interval is None:
+                    continue
+                if now_m < port.due.get(msg_id, 0.0):
+                    soonest = min(soonest, port.due[msg_id])
                     continue
                 if msg_id == MSG_CURRENT_MODE:
                     # sent only on a new vehicle_status; until one comes the stream stays due
                     # (streams/CURRENT_MODE.hpp send() returns false, mavlink_stream.cpp)
                     if port.status_sent == self.status_seq:
-                        continue
+                        continue  # a new publication resets _streams_next
                     port.status_sent = self.status_seq
                 port.due[msg_id] = next_due(port.due.get(msg_id, now_m), interval, now_m)
+                soonest = min(soonest, port.due[msg_id])
                 if self._unsendable(msg_id):
                     continue
                 try:
                     self._message(msg_id, tb)(c.mav)
                 except OSError as exc:  # peer not there yet (udpout) or gone
                     log.debug("send failed: %s", exc)
+        self._streams_next = soonest
 
     def _limits(self) -> dynamics.Limits:
         """The vehicle's own limits, its speed and turn rate changed no faster than its
         autopilot's parameters let the setpoint change (Flavour.speed_change_limits,
         turn_accel_limits: a default ArduPilot rover brakes at 1 m/s^2 and ramps its turn
         rate at 120 deg/s^2 whatever its motors could do)."""
-        fl = self.opt.flavour
-        names = fl.speed_change_params + fl.turn_accel_params
-        key = tuple(self.ap.params.get(n) for n in names)
-        if key != self._limits_key:
+        if self._limits_stale:  # read again after a PARAM_SET, not every physics step
+            fl = self.opt.flavour
             acc, dec = fl.speed_change_limits(self.ap.params)
             up, down = fl.turn_accel_limits(self.ap.params)
             base = self.opt.limits
@@ -399,7 +408,7 @@ class MockVehicle:
                 max_decel_m_s2=min(base.max_accel_m_s2, dec),
                 max_turn_accel_rad_s2=min(base.max_turn_accel_rad_s2, up),
                 max_turn_decel_rad_s2=min(base.max_turn_accel_rad_s2, down))
-            self._limits_key = key
+            self._limits_stale = False
         return self._limits_cached
 
     def _capped(self, v: float, w: float) -> tuple[float, float]:
@@ -487,6 +496,7 @@ class MockVehicle:
         t = msg.get_type()
         if t == "BAD_DATA" or not self._for_me(msg):
             return
+        self._streams_next = -math.inf  # a command may have changed a port's streams
         now = self.now()
         if t in ("COMMAND_LONG", "COMMAND_INT"):
             self.counters["commands"] += 1
@@ -522,6 +532,7 @@ class MockVehicle:
                 return
             self.ap.params[name] = frames.param_from_wire(float(msg.param_value), ptype,
                                                           fl_.param_bytewise)
+            self._limits_stale = True
             self._param_value(conn, name)
         elif t == "SETUP_SIGNING":
             self._setup_signing(msg)
@@ -743,6 +754,18 @@ class MockVehicle:
         self.ap.setpoint(speed, w, now)
 
     # ------------------------------------------------------------------ loop
+    def _readable(self) -> list:
+        """The ports with something to read, by one select() over their sockets (a port
+        without one is always read): pymavlink's non-blocking read of an empty port costs
+        ~0.1 ms, and the loop reads every port at the physics rate. Every read drains its port
+        to the last whole message, so a port with nothing new to read has nothing to parse."""
+        fds = [c.fd for c in self.conns]
+        try:
+            ready = set(select.select([fd for fd in fds if fd is not None], [], [], 0)[0])
+        except (OSError, ValueError):  # a socket closed under us: read all, as before
+            return self.conns
+        return [c for c, fd in zip(self.conns, fds) if fd is None or fd in ready]
+
     def run(self) -> None:
         dt = 1.0 / self.opt.physics_rate_hz
         t_next = time.monotonic()
@@ -751,7 +774,7 @@ class MockVehicle:
         self.heartbeat()
         try:
             while self.running:
-                for c in self.conns:
+                for c in self._readable():
                     while True:
                         try:
                             msg = c.recv_match(blocking=False)
@@ -806,6 +829,7 @@ class MockVehicle:
                 if now_m >= next_hb:
                     self.heartbeat()
                     next_hb += 1.0
+                self.counters["loops"] += 1
                 t_next += dt
                 sleep = t_next - time.monotonic()
                 if sleep > 0:
