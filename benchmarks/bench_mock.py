@@ -78,7 +78,7 @@ def loop_cost(seconds: float = 5.0) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
         sink.bind(("127.0.0.1", 0))
         args = ["--sysid", "1", "--autopilot", "px4", "--start", "0,0,90", "--telemetry-rate",
-                "20", "--physics-rate", "100000",
+                "20", "--loop-rate", "100000",
                 "--mavlink", f"udpout:127.0.0.1:{sink.getsockname()[1]}"]
         v = MockVehicle(cli.options_from_args(cli.build_parser().parse_args(args)))
         timer = threading.Timer(seconds, lambda: setattr(v, "running", False))
@@ -123,7 +123,8 @@ def latency(trials: int = 20) -> None:
     lat.sort()
     print(f"setpoint-to-motion latency (send -> first ground-truth sample moving), {len(lat)} "
           f"trials: median {statistics.median(lat):.1f} ms, p90 {lat[int(0.9 * len(lat)) - 1]:.1f}"
-          f" ms, max {lat[-1]:.1f} ms (physics at 200 Hz: one step is 5 ms)")
+          f" ms, max {lat[-1]:.1f} ms (ArduPilot Rover's loop at SCHED_LOOP_RATE 50 Hz: a "
+          f"setpoint waits up to 20 ms for the next pass)")
 
 
 if __name__ == "__main__":

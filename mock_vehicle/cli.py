@@ -98,7 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="how fast the turn rate can change, deg/s^2 (default: config or 360)")
     ap.add_argument("--lag", type=num.nonneg, default=0.1, help="response time constant, s")
     ap.add_argument("--telemetry-rate", type=num.positive, default=20.0, help="Hz")
-    ap.add_argument("--physics-rate", type=num.positive, default=200.0, help="Hz (>= 100)")
+    ap.add_argument("--physics-rate", type=num.positive, default=200.0,
+                    help="Hz (>= 100): the world is integrated in steps of at most 1/this")
+    ap.add_argument("--loop-rate", type=num.positive, default=None,
+                    help="Hz of the autopilot's loop (setpoints, failsafes, streams; default "
+                         "its own: ArduPilot SCHED_LOOP_RATE, 50 on Rover; PX4 rover 100; at "
+                         "most the physics rate)")
     ap.add_argument("--gnss", choices=sorted(PRESETS), default=None,
                     help="the receiver's error model (default: the config's [gnss] preset, "
                          "else exact)")
@@ -119,8 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
                                             "it, the next boot reads it (ArduPilot flavour)")
     ap.add_argument("--truth", type=_hostport, help="udp:HOST:PORT for ground-truth JSON")
     ap.add_argument("--truth-rate", type=num.positive, default=None,
-                    help="Hz of the ground-truth datagrams (default: every physics step; the "
-                         "truth file always has every step)")
+                    help="Hz of the ground-truth datagrams (default: every loop pass; the "
+                         "truth file always has every physics step)")
     ap.add_argument("--truth-file", help="CSV file for ground truth")
     ap.add_argument("--rc-loss", type=_rc_loss, default=None, metavar="AT[+FOR]",
                     help="the RC transmitter's signal lost AT s after the first arming, for "
@@ -211,6 +216,7 @@ def options_from_args(a: argparse.Namespace):
                    site=a.site or site, home=a.home,
                    start=(start[0], start[1], math.radians(start[2])), limits=lim,
                    telemetry_rate_hz=a.telemetry_rate, physics_rate_hz=a.physics_rate,
+                   loop_rate_hz=a.loop_rate,
                    gnss=a.gnss or gnss_name, gnss_faults=tuple(a.gnss_fault),
                    gnss_ttff_s=a.gnss_ttff,
                    target_motion=motion, signing_key=key, signing_store=a.signing_store,

@@ -1,7 +1,8 @@
 """pymavlink I/O of the mock vehicle: heartbeats, telemetry, commands, setpoints, signing, truth.
 
-The only I/O module of ``mock_vehicle``. One loop, driven by the monotonic clock: physics at
-``physics_rate_hz``, telemetry at ``telemetry_rate_hz``, 1 Hz status, non-blocking receive.
+The only I/O module of ``mock_vehicle``. One loop, driven by the monotonic clock, at the
+autopilot's own loop rate (``Flavour.loop_rate_hz``): setpoints taken, failsafes, streams due,
+the world integrated to the pass in steps of at most 1 / ``physics_rate_hz``.
 """
 
 from __future__ import annotations
@@ -76,7 +77,9 @@ class Options:
     home: tuple[float, float, float] | None = None
     limits: dynamics.Limits = field(default_factory=dynamics.Limits)
     telemetry_rate_hz: float = 20.0
-    physics_rate_hz: float = 200.0
+    physics_rate_hz: float = 200.0  # the world's integration steps (at least this many a second)
+    # the loop's rate (None: the autopilot's, Flavour.loop_rate_hz, at most physics_rate_hz)
+    loop_rate_hz: float | None = None
     gnss: str = "exact"  # a swarm.gnss preset: the receiver's error model
     gnss_faults: tuple[Fault, ...] = ()
     gnss_ttff_s: float = 0.0  # a cold start: no fix (no EKF origin, no home) for this long
@@ -86,7 +89,7 @@ class Options:
     signing_key: bytes | None = None  # a key already in the autopilot's storage
     signing_store: str | None = None  # the autopilot's storage for a provisioned key
     truth: tuple[str, int] | None = None  # UDP (host, port) for ground truth
-    truth_rate_hz: float | None = None  # its datagrams' rate (None: every physics step)
+    truth_rate_hz: float | None = None  # its datagrams' rate (None: every loop pass)
     truth_file: str | None = None  # every physics step
     params: dict[str, float] = field(default_factory=dict)
     battery_drain_per_min: float = 0.0  # percent of the pack per armed minute
@@ -104,6 +107,9 @@ class _Port:
     intervals: dict[int, float | None]
     due: dict[int, float] = field(default_factory=dict)
     status_sent: int = -1  # the vehicle_status publication CURRENT_MODE last carried
+    # s: ArduPilot streams a message at most at 0.8 x its loop rate (GCS_Common.cpp
+    # set_ap_message_interval: "send messages out at most 80% of main loop rate"); PX4: 0
+    min_interval_s: float = 0.0
 
     def set_interval(self, msg_id: int, interval_us: float,
                      defaults: dict[int, float | None], streamed: tuple[int, ...]) -> int:
@@ -118,7 +124,7 @@ class _Port:
         elif interval_us == 0:
             self.intervals[msg_id] = defaults.get(msg_id)
         else:
-            self.intervals[msg_id] = interval_us / 1e6
+            self.intervals[msg_id] = max(interval_us / 1e6, self.min_interval_s)
         self.due.pop(msg_id, None)
         return MAV_RESULT_ACCEPTED
 
@@ -126,7 +132,8 @@ class _Port:
         """REQUEST_DATA_STREAM (ArduPilot's SRx groups; 0 = every group)."""
         groups = STREAM_GROUPS.values() if stream_id == 0 else [STREAM_GROUPS.get(stream_id, ())]
         for msg_id in (m for g in groups for m in g):
-            self.intervals[msg_id] = 1.0 / rate_hz if start and rate_hz > 0 else None
+            self.intervals[msg_id] = (max(1.0 / rate_hz, self.min_interval_s)
+                                      if start and rate_hz > 0 else None)
             self.due.pop(msg_id, None)
 
 
@@ -161,9 +168,12 @@ class MockVehicle:
                                                  source_component=fl.MAV_COMP_ID_AUTOPILOT1,
                                                  autoreconnect=True)
                       for url in opt.endpoints]
-        self.ports = [_Port(self._default_intervals()) for _ in self.conns]
+        rate = opt.flavour.loop_rate_hz(self.ap.params)  # read at boot (SCHED_LOOP_RATE)
+        self.loop_rate_hz = opt.loop_rate_hz or min(rate or math.inf, opt.physics_rate_hz)
+        least = 1.0 / (0.8 * self.loop_rate_hz) if opt.flavour.name == "ardupilot" else 0.0
+        self.ports = [_Port(self._default_intervals(), min_interval_s=least) for _ in self.conns]
         self._streams_next = -math.inf  # monotonic s: the next message any port streams
-        self._reported = None  # (state, position): the receiver's fix of this physics step
+        self._reported = None  # (state, position): the receiver's fix of this loop pass
         self.receiver = gnss.Receiver(gnss_preset(opt.gnss), self.rng, opt.gnss_faults,
                                       opt.gnss_ttff_s)
         self.fix: gnss.Fix | None = None
@@ -274,7 +284,7 @@ class MockVehicle:
 
     def _reported_position(self) -> tuple[float, float, float, float, float, float]:
         """The position estimate of this instant (true position + the receiver's error) as
-        WGS-84 (lat, lon, alt AMSL) and NED about the EKF origin: one fix per physics step, so
+        WGS-84 (lat, lon, alt AMSL) and NED about the EKF origin: one fix per loop pass, so
         LOCAL_POSITION_NED, GLOBAL_POSITION_INT, GPS_RAW_INT and every port agree. Without a
         valid fix the estimate keeps the last fix's error (dead reckoning)."""
         if self._reported is None or self._reported[0] is not self.state:
@@ -366,7 +376,7 @@ class MockVehicle:
         sample with its estimator's time (found: the mock descheduled for 0.68 s between its
         physics step and sending stamped a 0.7 s old position as new; the agent's gate took
         the next, true one for a 1.2 m GNSS jump and held for good)."""
-        if now_m < self._streams_next:  # nothing due (the loop runs at the physics rate)
+        if now_m < self._streams_next:  # nothing due (most of the loop's passes)
             return
         tb = int((now_m - self.t0) * 1000) & 0xFFFFFFFF
         soonest = math.inf
@@ -398,7 +408,7 @@ class MockVehicle:
         autopilot's parameters let the setpoint change (Flavour.speed_change_limits,
         turn_accel_limits: a default ArduPilot rover brakes at 1 m/s^2 and ramps its turn
         rate at 120 deg/s^2 whatever its motors could do)."""
-        if self._limits_stale:  # read again after a PARAM_SET, not every physics step
+        if self._limits_stale:  # read again after a PARAM_SET, not every pass
             fl = self.opt.flavour
             acc, dec = fl.speed_change_limits(self.ap.params)
             up, down = fl.turn_accel_limits(self.ap.params)
@@ -475,10 +485,16 @@ class MockVehicle:
             except OSError:
                 pass
         if self.truth_fh is not None:
-            self.truth_fh.write(f"{t:.6f},{self.opt.sysid},{s.x_m:.6f},{s.y_m:.6f},"
-                                f"{s.z_m:.6f},{s.theta_rad:.6f},{s.v_m_s:.6f},{s.w_rad_s:.6f},"
-                                f"{self.ap.mode},{int(self.ap.armed)},{int(self.ap.landed)},"
-                                f"{self.ap.battery:.4f}\n")
+            self._truth_row(now_m)
+
+    def _truth_row(self, now_m: float) -> None:
+        """The truth file's row of the state at ``now_m`` (monotonic s)."""
+        s = self.state
+        t = time.time() + now_m - time.monotonic()
+        self.truth_fh.write(f"{t:.6f},{self.opt.sysid},{s.x_m:.6f},{s.y_m:.6f},"
+                            f"{s.z_m:.6f},{s.theta_rad:.6f},{s.v_m_s:.6f},{s.w_rad_s:.6f},"
+                            f"{self.ap.mode},{int(self.ap.armed)},{int(self.ap.landed)},"
+                            f"{self.ap.battery:.4f}\n")
 
     # ------------------------------------------------------------------ receiving
     def _for_me(self, msg) -> bool:
@@ -757,7 +773,7 @@ class MockVehicle:
     def _readable(self) -> list:
         """The ports with something to read, by one select() over their sockets (a port
         without one is always read): pymavlink's non-blocking read of an empty port costs
-        ~0.1 ms, and the loop reads every port at the physics rate. Every read drains its port
+        ~0.1 ms, and the loop reads every port every pass. Every read drains its port
         to the last whole message, so a port with nothing new to read has nothing to parse."""
         fds = [c.fd for c in self.conns]
         try:
@@ -766,8 +782,20 @@ class MockVehicle:
             return self.conns
         return [c for c, fd in zip(self.conns, fds) if fd is None or fd in ready]
 
+    def _integrate(self, v: float, w: float, vz: float, t0: float, t1: float) -> None:
+        """The world from t0 to t1 (monotonic s) with this pass's output (v m/s, w rad/s, vz
+        m/s) held, in steps of at most 1 / physics_rate_hz; the truth file gets every step
+        but the last (``truth``)."""
+        n = max(1, math.ceil((t1 - t0) * self.opt.physics_rate_hz - 1e-9))
+        h = (t1 - t0) / n
+        lim = self._limits()
+        for k in range(1, n + 1):
+            self.state = dynamics.step(self.state, v, w, h, lim, vz)
+            if k < n and self.truth_fh is not None:
+                self._truth_row(t0 + k * h)
+
     def run(self) -> None:
-        dt = 1.0 / self.opt.physics_rate_hz
+        dt = 1.0 / self.loop_rate_hz
         t_next = time.monotonic()
         next_hb = t_next
         last_phys = t_next
@@ -821,8 +849,7 @@ class MockVehicle:
                     self.state = self._target_state()
                 else:
                     v, w = self._capped(cmd.v, cmd.w)
-                    self.state = dynamics.step(self.state, v, w, now_m - last_phys,
-                                               self._limits(), cmd.vz)
+                    self._integrate(v, w, cmd.vz, last_phys, now_m)
                 last_phys = now_m
                 self.truth(now_m)
                 self.streams(now_m)

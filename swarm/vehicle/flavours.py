@@ -166,6 +166,17 @@ class Flavour:
     def kind(self) -> str:
         return f"{self.name}-{self.vehicle}"
 
+    def loop_rate_hz(self, params: dict[str, float]) -> float | None:
+        """Hz of the autopilot's loop that takes a setpoint to the motors, runs the failsafes
+        and (ArduPilot) sends the streams: ArduPilot's scheduler at SCHED_LOOP_RATE, 50 Hz on
+        Rover and 400 on Copter out of the box, held to 50-2000 at boot
+        (libraries/AP_Scheduler/AP_Scheduler.cpp); PX4's differential rover module every
+        10 ms (src/modules/rover_differential/RoverDifferential.cpp, ScheduleOnInterval); None
+        for a PX4 copter, whose controllers run at the estimator's rate."""
+        if self.name == "ardupilot":
+            return min(max(self._param(params, "SCHED_LOOP_RATE"), 50.0), 2000.0)
+        return 100.0 if self.vehicle == "rover" else None
+
     @property
     def speed_change_params(self) -> tuple[str, ...]:
         """The parameters that limit how fast the autopilot changes the speed it is sent in
@@ -503,14 +514,18 @@ ARDUPILOT = Flavour(
                     "ATC_ACCEL_MAX": 1.0, "ATC_DECEL_MAX": 0.0,
                     # ... AR_ATTCONTROL_STEER_RATE_MAX 120 deg/s, _TURN_MAX_G 0.6,
                     # AR_ATTCONTROL_STEER_ACCEL_MAX 120 deg/s^2
-                    "ATC_STR_RAT_MAX": 120.0, "ATC_TURN_MAX_G": 0.6, "ATC_STR_ACC_MAX": 120.0},
+                    "ATC_STR_RAT_MAX": 120.0, "ATC_TURN_MAX_G": 0.6, "ATC_STR_ACC_MAX": 120.0,
+                    # AP_Scheduler.cpp: SCHEDULER_DEFAULT_LOOP_RATE 50 but on Copter (400)
+                    "SCHED_LOOP_RATE": 50.0},
     # AP_Param types (Rover/Parameters.h: FS_GCS_ENABLE, FS_THR_ENABLE, FS_ACTION AP_Int8,
     # SYSID_THISMAV AP_Int16, FS_OPTIONS AP_Int32; AP_BattMonitor_Params.cpp: BATT_FS_LOW_ACT
-    # AP_Int8; AC_Fence.h: ENABLE, TYPE, ACTION AP_Int8); GCS_Param.cpp sends cast_to_float()
+    # AP_Int8; AC_Fence.h: ENABLE, TYPE, ACTION AP_Int8; AP_Scheduler.h: _loop_rate_hz
+    # AP_Int16); GCS_Param.cpp sends cast_to_float()
     param_types={"FS_GCS_ENABLE": PARAM_INT8, "SYSID_THISMAV": PARAM_INT16,
                  "FS_THR_ENABLE": PARAM_INT8, "FS_ACTION": PARAM_INT8, "FS_OPTIONS": PARAM_INT32,
                  "BATT_FS_LOW_ACT": PARAM_INT8, "FENCE_ENABLE": PARAM_INT8,
-                 "FENCE_TYPE": PARAM_INT8, "FENCE_ACTION": PARAM_INT8},
+                 "FENCE_TYPE": PARAM_INT8, "FENCE_ACTION": PARAM_INT8,
+                 "SCHED_LOOP_RATE": PARAM_INT16},
     param_bytewise=False,
     pilot_modes=("MANUAL", "ACRO", "STEERING"),
     failsafe_modes=("HOLD", "RTL", "SMART_RTL"),
@@ -547,7 +562,8 @@ ARDUPILOT_COPTER = Flavour(
                           "LAND_SPEED": 50.0, "RTL_ALT": 1500.0, "PILOT_SPEED_UP": 250.0,
                           "WPNAV_SPEED_DN": 150.0, "LAND_ALT_LOW": 1000.0,
                           # AC_Fence.cpp: Copter's FENCE_TYPE max altitude + circle + polygon
-                          "FENCE_TYPE": 7.0, "FENCE_ALT_MAX": 100.0},
+                          "FENCE_TYPE": 7.0, "FENCE_ALT_MAX": 100.0,
+                          "SCHED_LOOP_RATE": 400.0},
        # ArduCopter/Parameters.cpp: DISARM_DELAY AP_Int8, RTL_ALT AP_Int32, LAND_SPEED AP_Int16
        "param_types": {**{k: t for k, t in ARDUPILOT.param_types.items() if k != "FS_ACTION"},
                        "DISARM_DELAY": PARAM_INT8,

@@ -914,6 +914,45 @@ def test_streams_on_a_companion_port_follow_each_autopilot(autopilot):
             conn.close()
 
 
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_a_stream_leaves_on_the_autopilots_own_loop(autopilot):
+    """ArduPilot Rover sends its streams from its scheduler's loop, SCHED_LOOP_RATE 50 Hz, and
+    no faster than 0.8 of it (40 Hz); PX4's rover module and its streams run at 100 Hz. A 20 Hz
+    position stream keeps its rate on both, on 20 ms loop boundaries on ArduPilot (its samples
+    40 and 60 ms apart), 50 ms apart on PX4; 100 Hz asked is 40 Hz on ArduPilot."""
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    port = free_udp_port()
+    with mock_vehicle(24, autopilot, [f"udpout:127.0.0.1:{port}"]):
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=24,
+                                          source_component=191)
+        try:
+            assert conn.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
+            conn.mav.command_long_send(24, 1, 511, 0, 33, 50_000, 0, 0, 0, 0, 0)  # 20 Hz
+            conn.mav.command_long_send(24, 1, 511, 0, 30, 10_000, 0, 0, 0, 0, 0)  # 100 Hz
+            stamps, t_end = [], time.monotonic() + 2.5
+            while time.monotonic() < t_end:
+                m = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True,
+                                    timeout=max(0.01, t_end - time.monotonic()))
+                if m is not None:
+                    stamps.append(m.time_boot_ms)
+            attitude = _count(conn, "ATTITUDE", 1.0)
+        finally:
+            conn.close()
+    gaps = np.diff(stamps[5:])  # ms between samples, from the sample stamps (the pass's time)
+    assert gaps.size >= 30 and abs(gaps.mean() - 50.0) < 5.0
+    off = np.median(np.abs(gaps - 50.0))
+    if autopilot == "ardupilot":
+        assert off >= 7.0, gaps
+        assert 25 <= attitude <= 45
+    else:
+        assert off <= 3.0, gaps
+        assert attitude >= 60
+
+
 def _next(conn, types: list[str], timeout_s: float = 3.0):
     """The next message of one of ``types`` from the autopilot (component 1), or None."""
     t_end = time.monotonic() + timeout_s

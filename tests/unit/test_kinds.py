@@ -199,6 +199,18 @@ def test_speed_change_limits_per_kind(kind, params, limits):
     assert fl.flavour(kind).speed_change_limits(params) == limits
 
 
+@pytest.mark.parametrize("kind, params, rate", [
+    ("ardupilot-rover", {}, 50.0),  # SCHEDULER_DEFAULT_LOOP_RATE
+    ("ardupilot-copter", {}, 400.0),
+    ("ardupilot-rover", {"SCHED_LOOP_RATE": 10.0}, 50.0),  # held to 50-2000 at boot
+    ("ardupilot-rover", {"SCHED_LOOP_RATE": 5000.0}, 2000.0),
+    ("px4-rover", {}, 100.0),  # RoverDifferential: ScheduleOnInterval(10_ms)
+    ("px4-copter", {}, None),
+])
+def test_loop_rate_per_kind(kind, params, rate):
+    assert fl.flavour(kind).loop_rate_hz(params) == rate
+
+
 @pytest.mark.parametrize("kind", sorted(fl.KINDS))
 def test_tuned_params_give_the_asked_braking_and_turning(kind):
     f = fl.flavour(kind)
