@@ -174,6 +174,8 @@ class MockVehicle:
         self.ports = [_Port(self._default_intervals(), min_interval_s=least) for _ in self.conns]
         self._streams_next = -math.inf  # monotonic s: the next message any port streams
         self._reported = None  # (state, position): the receiver's fix of this loop pass
+        # the site frame to WGS-84 for a vehicle that moves a little between fixes (0.1 mm)
+        self._to_geodetic = frames.EnuToGeodetic(opt.site)
         self.receiver = gnss.Receiver(gnss_preset(opt.gnss), self.rng, opt.gnss_faults,
                                       opt.gnss_ttff_s)
         self.fix: gnss.Fix | None = None
@@ -297,9 +299,8 @@ class MockVehicle:
                                fix.satellites, fix.hdop)
             self.origin_set = self.origin_set or fix.valid
             self.fix = fix
-            lat, lon, alt = frames.enu_to_geodetic(s.x_m + fix.dx_m, s.y_m + fix.dy_m,
-                                                   self.home[2] - self.opt.site[2] + s.z_m,
-                                                   self.opt.site)
+            lat, lon, alt = self._to_geodetic(s.x_m + fix.dx_m, s.y_m + fix.dy_m,
+                                              self.home[2] - self.opt.site[2] + s.z_m)
             self._reported = (s, (lat, lon, alt, *frames.geodetic_to_ned(lat, lon, alt,
                                                                          self.home)))
         return self._reported[1]

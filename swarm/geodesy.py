@@ -7,6 +7,8 @@ plane, the same call in both directions; pyproj would bring PROJ for no gain her
 
 from __future__ import annotations
 
+import math
+
 Datum = tuple[float, float, float]  # a site's geodetic origin: latitude, longitude (deg), AMSL m
 
 
@@ -36,3 +38,43 @@ def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float,
 
     n, e, d = pymap3d.geodetic2ned(lat_deg, lon_deg, alt_m, *origin)
     return float(n), float(e), float(d)
+
+
+class EnuToGeodetic:
+    """``enu_to_geodetic`` for a point that moves a little between calls (a simulated vehicle's
+    fixes): exact at an anchor, and within ``radius_m`` of it the first-order expansion there
+    (its Jacobian from 1 m differences of the exact conversion), re-anchored beyond. Over 10 m
+    it stays within 1e-4 m of the exact conversion up to 80 deg of latitude (measured: 1e-5 m
+    at the equator, 2e-5 at 66 deg, 5e-5 at 80; test), a hundredth of GLOBAL_POSITION_INT's
+    1e-7 deg; pymap3d's ecef2geodetic costs ~0.15 ms warm and ~0.7 ms with the cold caches of
+    a loop that sleeps, and a mock vehicle converts 20-50 fixes a second."""
+
+    def __init__(self, datum: Datum, radius_m: float = 10.0) -> None:
+        self.datum = datum
+        self.radius_m = radius_m
+        self._anchor: tuple[float, float, float] | None = None
+        self._geo = (0.0, 0.0, 0.0)
+        self._jac = ((0.0, 0.0, 0.0),) * 3  # d(lat, lon, alt) / d(east, north, up), per m
+
+    def __call__(self, x_east_m: float, y_north_m: float,
+                 z_up_m: float) -> tuple[float, float, float]:
+        """ENU metres about the datum -> WGS-84 (lat deg, lon deg, altitude m AMSL)."""
+        p = (x_east_m, y_north_m, z_up_m)
+        a = self._anchor
+        if a is None or not math.dist(a, p) <= self.radius_m:  # NaN: exact (and re-anchored)
+            self._anchor_at(p)
+            return self._geo
+        d = (p[0] - a[0], p[1] - a[1], p[2] - a[2])
+        lat, lon, alt = (g + r[0] * d[0] + r[1] * d[1] + r[2] * d[2]
+                         for g, r in zip(self._geo, self._jac))
+        return lat, (lon + 180.0) % 360.0 - 180.0, alt
+
+    def _anchor_at(self, p: tuple[float, float, float]) -> None:
+        g = enu_to_geodetic(*p, self.datum)
+        steps = [enu_to_geodetic(*(p[i] + (k == i) for i in range(3)), self.datum)
+                 for k in range(3)]
+        # a step across the antimeridian: the longitude difference taken the short way
+        cols = [((s[0] - g[0]), (s[1] - g[1] + 180.0) % 360.0 - 180.0, s[2] - g[2])
+                for s in steps]
+        self._jac = tuple(tuple(c[i] for c in cols) for i in range(3))
+        self._anchor, self._geo = p, g

@@ -4,8 +4,8 @@ Each simulated vehicle is two processes: its agent (the control loop, the mesh, 
 link, telemetry) and its mock autopilot. Their cost was measured with
 ``benchmarks/bench_sitl.py`` on the project's 2-core CI machine (2026-12-18, 40 s runs, circle
 scenarios at 20 Hz): an agent 0.13-0.18 of a core (N = 5 and N = 10 alike: the fixed cost of
-a period dominates), a mock 0.055-0.065. At N = 5 every period held; at N = 10 the two cores
-were saturated (1005 missed periods). Another machine, or a heavier scenario, is measured
+a period dominates), a mock 0.055-0.065 (0.031-0.032 since 2026-12-24: MOCK_CORES). At N = 5
+every period held; at N = 10 the two cores were saturated (1005 missed periods). Another machine, or a heavier scenario, is measured
 against that by timing this scenario's own control step (``calibrate``) and scaling.
 """
 
@@ -21,7 +21,10 @@ from swarm.core import controller as ctl
 from swarm.scenario import ScenarioModel
 
 AGENT_CORES = 0.16  # of a core per agent at REF_RATE_HZ on the reference machine
-MOCK_CORES = 0.06  # per mock vehicle (its cost does not follow the control step)
+# per mock vehicle (its cost does not follow the control step): benchmarks/bench_mock.py
+# 2026-12-24, PX4 rovers at their 100 Hz loop, 0.031-0.032 each with 20 running (0.06
+# when the mock ran every kind at 200 Hz); copters, at 200 Hz, cost more
+MOCK_CORES = 0.04
 REF_RATE_HZ = 20.0
 # the calibration step (``calibrate``) of benchmarks/bench_sitl.py's 5-vehicle circle on the
 # reference machine, the same day (s; 0.90-0.96 ms in 5 runs)

@@ -14,7 +14,13 @@ import struct
 from swarm.core.geometry import wrap_angle
 
 # WGS-84 <-> the site plane: one implementation (swarm.geodesy), re-exported for the boundary
-from swarm.geodesy import Datum, enu_to_geodetic, geodetic_to_enu, geodetic_to_ned  # noqa: F401
+from swarm.geodesy import (  # noqa: F401
+    Datum,
+    EnuToGeodetic,
+    enu_to_geodetic,
+    geodetic_to_enu,
+    geodetic_to_ned,
+)
 
 
 def heading_to_yaw(theta_rad: float) -> float:

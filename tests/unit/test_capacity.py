@@ -19,12 +19,13 @@ from tests.conftest import ROOT
 MODEL = build(load_scenario(ROOT / "configs" / "paper-field.toml"))
 
 
-def test_the_reference_machine_holds_five_warns_of_ten_and_refuses_fourteen():
-    ref = capacity.REF_STEP_S  # the machine the costs were measured on
+def test_the_reference_machine_holds_five_warns_of_ten_and_refuses_sixteen():
+    ref = capacity.REF_STEP_S  # the machine the costs were measured on: 0.20 cores a vehicle
     assert capacity.check(MODEL, 5, cores=2, step_s=ref) == ("ok", "")
     verdict, why = capacity.check(MODEL, 10, cores=2, step_s=ref)
-    assert verdict == "tight" and "holds about 6" in why and "run late" in why
-    verdict, why = capacity.check(MODEL, 14, cores=2, step_s=ref)
+    assert verdict == "tight" and "holds about 7" in why and "run late" in why
+    assert capacity.check(MODEL, 14, cores=2, step_s=ref)[0] == "tight"
+    verdict, why = capacity.check(MODEL, 16, cores=2, step_s=ref)
     assert verdict == "over" and "--allow-late" in why
     # a machine twice as slow for the moment (seen in CI) still runs the five
     assert capacity.check(MODEL, 5, cores=2, step_s=2 * ref)[0] != "over"

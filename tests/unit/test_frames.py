@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from swarm.vehicle import frames
@@ -80,6 +80,27 @@ def test_geodesy_round_trip(x, y, z, lat0, lon0):
     datum = (lat0, lon0, 100.0)
     assert frames.geodetic_to_enu(*frames.enu_to_geodetic(x, y, z, datum), datum) == \
         pytest.approx((x, y, z), abs=1e-6)
+
+
+@given(st.floats(-3000, 3000), st.floats(-3000, 3000), st.floats(-50, 200),
+       st.floats(-80, 80), st.floats(-180, 180), st.floats(-10, 10), st.floats(-10, 10),
+       st.floats(-10, 10))
+@example(0.0, 0.0, 0.0, 0.0, 179.99995, 9.9, 0.0, 0.0)  # across the antimeridian from its anchor
+def test_a_moving_point_converts_as_the_exact_conversion(x, y, z, lat0, lon0, dx, dy, dz):
+    """Near its anchor the expansion is within 1e-4 m of pymap3d's conversion (mapped back to
+    ENU exactly, the antimeridian included); beyond the radius it is the exact conversion."""
+    from swarm.geodesy import EnuToGeodetic
+
+    datum = (lat0, lon0, 100.0)
+    conv = EnuToGeodetic(datum)
+    assert conv(x, y, z) == frames.enu_to_geodetic(x, y, z, datum)  # the anchor: exact
+    p = (x + dx, y + dy, z + dz)
+    lat, lon, alt = conv(*p)
+    assert -180.0 <= lon < 180.0
+    if math.dist((x, y, z), p) <= 10.0:
+        assert math.dist(frames.geodetic_to_enu(lat, lon, alt, datum), p) < 1e-4
+    else:
+        assert (lat, lon, alt) == frames.enu_to_geodetic(*p, datum)
 
 
 @pytest.mark.parametrize("value, ptype, wire_hex", [
