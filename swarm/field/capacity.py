@@ -5,8 +5,9 @@ link, telemetry) and its mock autopilot. Their cost was measured with
 ``benchmarks/bench_sitl.py`` on the project's 2-core CI machine (2026-12-18, 40 s runs, circle
 scenarios at 20 Hz): an agent 0.13-0.18 of a core (N = 5 and N = 10 alike: the fixed cost of
 a period dominates), a mock 0.055-0.065 (0.031-0.032 since 2026-12-24: MOCK_CORES). At N = 5
-every period held; at N = 10 the two cores were saturated (1005 missed periods). Another machine, or a heavier scenario, is measured
-against that by timing this scenario's own control step (``calibrate``) and scaling.
+every period held; at N = 10 the two cores were saturated (1005 missed periods). Another
+machine, or a heavier scenario, is measured against that by timing this scenario's own control
+step (``calibrate``) and scaling.
 """
 
 from __future__ import annotations
