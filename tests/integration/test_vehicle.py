@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 
@@ -880,38 +881,43 @@ def _count(conn, msg_type: str, window_s: float) -> int:
     return n
 
 
+@contextlib.contextmanager
+def _ground_station(sysid: int, autopilot: str):
+    """A mock vehicle and a raw pymavlink port on it, as a ground station's, from the
+    autopilot's first heartbeat on; both closed at the end."""
+    from swarm.vehicle.mavlink_env import mavutil
+
+    port = free_udp_port()
+    with mock_vehicle(sysid, autopilot, [f"udpout:127.0.0.1:{port}"]):
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=sysid,
+                                          source_component=191)
+        try:
+            assert _next(conn, ["HEARTBEAT"], 10.0) is not None
+            yield conn
+        finally:
+            conn.close()
+
+
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 def test_streams_on_a_companion_port_follow_each_autopilot(autopilot):
     """ArduPilot sends only HEARTBEAT on a port until asked (SRx rates 0); PX4 streams its
     onboard set by itself; both honour SET_MESSAGE_INTERVAL, ArduPilot REQUEST_DATA_STREAM."""
-    import os
-
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink import mavutil
-
-    port = free_udp_port()
-    with mock_vehicle(23, autopilot, [f"udpout:127.0.0.1:{port}"]):
-        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=23,
-                                          source_component=191)
-        try:
-            assert conn.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
-            unasked = _count(conn, "LOCAL_POSITION_NED", 1.5)
-            if autopilot == "ardupilot":
-                assert unasked == 0
-                conn.mav.request_data_stream_send(23, 1, 6, 4, 1)  # POSITION at 4 Hz
-                assert conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=3)
-            else:
-                assert unasked > 20  # 20 Hz by default
-            conn.mav.command_long_send(23, 1, 511, 0, 32, 100_000, 0, 0, 0, 0, 0)  # 10 Hz
-            ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
-            assert ack is not None and ack.command == 511 and ack.result == 0
-            assert 12 <= _count(conn, "LOCAL_POSITION_NED", 2.0) <= 22
-            conn.mav.command_long_send(23, 1, 511, 0, 32, -1, 0, 0, 0, 0, 0)  # off
-            conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
-            conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.2)  # in flight
-            assert _count(conn, "LOCAL_POSITION_NED", 1.0) == 0
-        finally:
-            conn.close()
+    with _ground_station(23, autopilot) as conn:
+        unasked = _count(conn, "LOCAL_POSITION_NED", 1.5)
+        if autopilot == "ardupilot":
+            assert unasked == 0
+            conn.mav.request_data_stream_send(23, 1, 6, 4, 1)  # POSITION at 4 Hz
+            assert conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=3)
+        else:
+            assert unasked > 20  # 20 Hz by default
+        conn.mav.command_long_send(23, 1, 511, 0, 32, 100_000, 0, 0, 0, 0, 0)  # 10 Hz
+        ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
+        assert ack is not None and ack.command == 511 and ack.result == 0
+        assert 12 <= _count(conn, "LOCAL_POSITION_NED", 2.0) <= 22
+        conn.mav.command_long_send(23, 1, 511, 0, 32, -1, 0, 0, 0, 0, 0)  # off
+        conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
+        conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.2)  # in flight
+        assert _count(conn, "LOCAL_POSITION_NED", 1.0) == 0
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
@@ -920,28 +926,16 @@ def test_a_stream_leaves_on_the_autopilots_own_loop(autopilot):
     no faster than 0.8 of it (40 Hz); PX4's rover module and its streams run at 100 Hz. A 20 Hz
     position stream keeps its rate on both, on 20 ms loop boundaries on ArduPilot (its samples
     40 and 60 ms apart), 50 ms apart on PX4; 100 Hz asked is 40 Hz on ArduPilot."""
-    import os
-
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink import mavutil
-
-    port = free_udp_port()
-    with mock_vehicle(24, autopilot, [f"udpout:127.0.0.1:{port}"]):
-        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=24,
-                                          source_component=191)
-        try:
-            assert conn.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
-            conn.mav.command_long_send(24, 1, 511, 0, 33, 50_000, 0, 0, 0, 0, 0)  # 20 Hz
-            conn.mav.command_long_send(24, 1, 511, 0, 30, 10_000, 0, 0, 0, 0, 0)  # 100 Hz
-            stamps, t_end = [], time.monotonic() + 2.5
-            while time.monotonic() < t_end:
-                m = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True,
-                                    timeout=max(0.01, t_end - time.monotonic()))
-                if m is not None:
-                    stamps.append(m.time_boot_ms)
-            attitude = _count(conn, "ATTITUDE", 1.0)
-        finally:
-            conn.close()
+    with _ground_station(24, autopilot) as conn:
+        conn.mav.command_long_send(24, 1, 511, 0, 33, 50_000, 0, 0, 0, 0, 0)  # 20 Hz
+        conn.mav.command_long_send(24, 1, 511, 0, 30, 10_000, 0, 0, 0, 0, 0)  # 100 Hz
+        stamps, t_end = [], time.monotonic() + 2.5
+        while time.monotonic() < t_end:
+            m = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True,
+                                timeout=max(0.01, t_end - time.monotonic()))
+            if m is not None:
+                stamps.append(m.time_boot_ms)
+        attitude = _count(conn, "ATTITUDE", 1.0)
     gaps = np.diff(stamps[5:])  # ms between samples, from the sample stamps (the pass's time)
     assert gaps.size >= 30 and abs(gaps.mean() - 50.0) < 5.0
     off = np.median(np.abs(gaps - 50.0))
@@ -969,30 +963,22 @@ def test_request_message_sends_what_it_streams_and_refuses_the_rest_its_way(auto
     asking port (PX4's CURRENT_MODE too); one it has no stream for: PX4 DENIED
     (handle_request_message_command), ArduPilot FAILED (no ap_message for it)."""
     from swarm.vehicle import flavours as fl
-    from swarm.vehicle.mavlink_env import mavutil
 
-    port = free_udp_port()
-    with mock_vehicle(25, autopilot, [f"udpout:127.0.0.1:{port}"]):
-        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=25,
-                                          source_component=191)
-        try:
-            assert _next(conn, ["HEARTBEAT"], 10.0) is not None  # an ArduPilot streams no more
-            asked = [(30, "ATTITUDE", 0)]  # ATTITUDE
-            asked += ([(fl.MSG_CURRENT_MODE, "CURRENT_MODE", 0), (74, None, 2)]
-                      if autopilot == "px4" else [(fl.MSG_CURRENT_MODE, None, 4), (74, None, 4)])
-            for msg_id, name, result in asked:  # 74 VFR_HUD: not streamed by the mock
-                conn.mav.command_long_send(25, 1, 512, 0, msg_id, 0, 0, 0, 0, 0, 0)
-                got = {}  # PX4 sends the message before its ACK, ArduPilot after
-                while (m := _next(conn, ["COMMAND_ACK"] + ([name] if name else []), 1.0)):
-                    got.setdefault(m.get_type(), m)
-                    if "COMMAND_ACK" in got and (not name or name in got):
-                        break
-                ack = got.get("COMMAND_ACK")
-                assert ack is not None and ack.command == 512 and ack.result == result, \
-                    (msg_id, ack)
-                assert not name or name in got, (name, got)
-        finally:
-            conn.close()
+    with _ground_station(25, autopilot) as conn:  # an ArduPilot streams nothing but heartbeats
+        asked = [(30, "ATTITUDE", 0)]  # ATTITUDE
+        asked += ([(fl.MSG_CURRENT_MODE, "CURRENT_MODE", 0), (74, None, 2)]
+                  if autopilot == "px4" else [(fl.MSG_CURRENT_MODE, None, 4), (74, None, 4)])
+        for msg_id, name, result in asked:  # 74 VFR_HUD: not streamed by the mock
+            conn.mav.command_long_send(25, 1, 512, 0, msg_id, 0, 0, 0, 0, 0, 0)
+            got = {}  # PX4 sends the message before its ACK, ArduPilot after
+            while (m := _next(conn, ["COMMAND_ACK"] + ([name] if name else []), 1.0)):
+                got.setdefault(m.get_type(), m)
+                if "COMMAND_ACK" in got and (not name or name in got):
+                    break
+            ack = got.get("COMMAND_ACK")
+            assert ack is not None and ack.command == 512 and ack.result == result, \
+                (msg_id, ack)
+            assert not name or name in got, (name, got)
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
@@ -1001,49 +987,37 @@ def test_heartbeats_show_a_change_each_autopilots_way(autopilot):
     one. ArduPilot sends one more from set_mode at once; neither sends one for arming. Both
     answer REQUEST_MESSAGE(HEARTBEAT) on the asking port: PX4 before its ACK, ArduPilot
     after."""
-    import os
-
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink import mavutil
-
     from swarm.vehicle import flavours as fl
 
     kind = fl.flavour(f"{autopilot}-rover")
     other = "HOLD" if autopilot == "ardupilot" else "MANUAL"  # it boots in MANUAL, PX4 in HOLD
-    port = free_udp_port()
-    with mock_vehicle(24, autopilot, [f"udpout:127.0.0.1:{port}"]):
-        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=24,
-                                          source_component=191)
-        try:
-            assert _next(conn, ["HEARTBEAT"], 10.0) is not None
-            _next(conn, ["HEARTBEAT"])  # a periodic one: the next is 1 s away
-            conn.mav.command_long_send(24, 1, 512, 0, 0, 0, 0, 0, 0, 0, 0)
-            order = []
-            while (m := _next(conn, ["HEARTBEAT", "COMMAND_ACK"], 0.5)) is not None:
-                order.append(m.get_type())
-            assert order == (["HEARTBEAT", "COMMAND_ACK"] if autopilot == "px4"
-                             else ["COMMAND_ACK", "HEARTBEAT"])
-            for what in ("mode", "arm"):
-                # the next heartbeat is a periodic one (the extra ones were read): the one
-                # after it comes 1 s later unless the change is announced at once
-                assert _next(conn, ["HEARTBEAT"]) is not None
-                t_hb = time.monotonic()
-                if what == "mode":
-                    p1, p2, p3 = kind.set_mode_params(other, False)
-                    conn.mav.command_long_send(24, 1, 176, 0, p1, p2, p3, 0, 0, 0, 0)
-                else:
-                    conn.mav.command_long_send(24, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
-                ack = _next(conn, ["COMMAND_ACK"])
-                assert ack is not None and ack.result == 0
-                hb = _next(conn, ["HEARTBEAT"])
-                early = time.monotonic() - t_hb < 0.7
-                if what == "mode":
-                    assert hb.custom_mode == kind.modes[other]
-                else:
-                    assert hb.base_mode & fl.MODE_FLAG_SAFETY_ARMED
-                assert early == (what == "mode" and autopilot == "ardupilot")
-        finally:
-            conn.close()
+    with _ground_station(24, autopilot) as conn:
+        _next(conn, ["HEARTBEAT"])  # a periodic one: the next is 1 s away
+        conn.mav.command_long_send(24, 1, 512, 0, 0, 0, 0, 0, 0, 0, 0)
+        order = []
+        while (m := _next(conn, ["HEARTBEAT", "COMMAND_ACK"], 0.5)) is not None:
+            order.append(m.get_type())
+        assert order == (["HEARTBEAT", "COMMAND_ACK"] if autopilot == "px4"
+                         else ["COMMAND_ACK", "HEARTBEAT"])
+        for what in ("mode", "arm"):
+            # the next heartbeat is a periodic one (the extra ones were read): the one
+            # after it comes 1 s later unless the change is announced at once
+            assert _next(conn, ["HEARTBEAT"]) is not None
+            t_hb = time.monotonic()
+            if what == "mode":
+                p1, p2, p3 = kind.set_mode_params(other, False)
+                conn.mav.command_long_send(24, 1, 176, 0, p1, p2, p3, 0, 0, 0, 0)
+            else:
+                conn.mav.command_long_send(24, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+            ack = _next(conn, ["COMMAND_ACK"])
+            assert ack is not None and ack.result == 0
+            hb = _next(conn, ["HEARTBEAT"])
+            early = time.monotonic() - t_hb < 0.7
+            if what == "mode":
+                assert hb.custom_mode == kind.modes[other]
+            else:
+                assert hb.base_mode & fl.MODE_FLAG_SAFETY_ARMED
+            assert early == (what == "mode" and autopilot == "ardupilot")
 
 
 def test_px4_sends_current_mode_on_a_change_only_as_often_as_its_interval(truth):
