@@ -65,6 +65,11 @@ PREARM_CHECK = frames.MAV_SYS_STATUS_PREARM_CHECK  # healthy when the vehicle wo
 SENSORS = 0x1 | 0x2 | 0x4 | 0x20 | PREARM_CHECK  # gyro, accel, mag, gps, prearm check
 
 
+def _wall(monotonic_s: float) -> float:
+    """The wall-clock time (Unix s) of a monotonic instant."""
+    return time.time() + monotonic_s - time.monotonic()
+
+
 @dataclass
 class Options:
     sysid: int
@@ -472,12 +477,11 @@ class MockVehicle:
         """Ground truth of the state integrated to ``now_m`` (monotonic), stamped with that
         instant on the wall clock: a process descheduled after the physics step must not
         stamp an old state as new."""
-        s = self.state
-        t = time.time() + now_m - time.monotonic()
         if self.truth_sock is not None and now_m >= self._truth_due:
             if self.opt.truth_rate_hz:
                 self._truth_due = next_due(self._truth_due, 1.0 / self.opt.truth_rate_hz, now_m)
-            rec = {"sysid": self.opt.sysid, "t": t, "x": s.x_m, "y": s.y_m,
+            s = self.state
+            rec = {"sysid": self.opt.sysid, "t": _wall(now_m), "x": s.x_m, "y": s.y_m,
                    "z": s.z_m, "theta": s.theta_rad, "v": s.v_m_s, "w": s.w_rad_s,
                    "mode": self.ap.mode, "armed": self.ap.armed, "landed": self.ap.landed,
                    "battery": self.ap.battery}
@@ -491,8 +495,7 @@ class MockVehicle:
     def _truth_row(self, now_m: float) -> None:
         """The truth file's row of the state at ``now_m`` (monotonic s)."""
         s = self.state
-        t = time.time() + now_m - time.monotonic()
-        self.truth_fh.write(f"{t:.6f},{self.opt.sysid},{s.x_m:.6f},{s.y_m:.6f},"
+        self.truth_fh.write(f"{_wall(now_m):.6f},{self.opt.sysid},{s.x_m:.6f},{s.y_m:.6f},"
                             f"{s.z_m:.6f},{s.theta_rad:.6f},{s.v_m_s:.6f},{s.w_rad_s:.6f},"
                             f"{self.ap.mode},{int(self.ap.armed)},{int(self.ap.landed)},"
                             f"{self.ap.battery:.4f}\n")
