@@ -814,11 +814,15 @@ class BatchController:
         C = N_SPEED_CANDIDATES + 1
         grid = _SPEED_FRACTIONS[None, :] * self.vmax[:, None]
         cand = np.concatenate([v_nom[:, None], grid], axis=1)  # (K, C)
-        # own displacement along the arc for each candidate speed: v * integral of heading
-        ix, iy = arc_integrals(theta, w, frac)  # (K, S)
-        th_end = theta + w * dt
-        end = np.cos(th_end), np.sin(th_end)  # the heading after the horizon, for every check
         live = ~skip
+        # own displacement along the arc for each candidate speed: v * integral of heading,
+        # and the heading after the horizon, for every check; a hard-turn retry evaluates only
+        # the agents still without a safe speed (a few of a batch), so only theirs are computed
+        ix, iy, end = _arcs(theta, w, frac, dt, None if nominal else np.flatnonzero(live))
+        fast = kernels.get()
+        if fast is not None:
+            return self._safety_filter_compiled(fast, P, Pdot, rows, frac, theta, w, cand, ix,
+                                                iy, end, v_nom, skip, nominal)
         ok = self._rows_ok(rows, live, ix, iy, cand, end)
         ok_o, _ = self._orientation_ok(P, Pdot, ix, iy, cand, end, frac, live,
                                        margins=False)
@@ -858,6 +862,25 @@ class BatchController:
         # the fallback's rank (penalties included) so that the hard-turn escapes
         # (_safe_command) compare like with like
         return v, need, rank[np.arange(K), best]
+
+    def _safety_filter_compiled(self, fast, P, Pdot, rows: _Rows, frac, theta, w, cand, ix, iy,
+                                end, v_nom, skip, nominal: bool):
+        """``_safety_filter`` from its arcs on, in one call of the compiled kernels."""
+        if self.fences:
+            in_fence, on_line = self._fence_ok(P, theta, w, cand, ix[:, -1], iy[:, -1])
+        else:
+            in_fence = on_line = np.ones(cand.shape, dtype=bool)
+        b = self.b
+        v, need, rank, ok0 = fast.safety_filter(
+            rows.own, rows.rel, rows.vel, rows.frac, rows.d, rows.lo, rows.hi, rows.d_min,
+            rows.d_max, rows.travel, ~skip, ix, iy, cand, *end, self.amax, RESPONSE_S,
+            self.horizon_s, CLEAR_M, b.owner, b.self_idx, b.target_idx, b.edges.a, b.edges.b,
+            b.orient, self._released, self._lone, np.ascontiguousarray(P),
+            np.ascontiguousarray(Pdot), self.mirrored, SAFETY_SHARE, ORIENT_FLOOR_M, in_fence,
+            on_line, v_nom, skip, LINE_PENALTY_M, LOWER_PENALTY_M)
+        if self.fences and nominal:
+            self.fence_limited = ok0 & ~in_fence[:, 0]
+        return v, need, rank
 
     def _orientation_ok(self, P: np.ndarray, Pdot: np.ndarray, ix: np.ndarray, iy: np.ndarray,
                         cand: np.ndarray, end: tuple[np.ndarray, np.ndarray],
@@ -993,6 +1016,25 @@ class _Rows:
     def r(self, sel: np.ndarray) -> np.ndarray:
         """(R', S, 2) m: p_self - p_other of the rows ``sel`` at each arc point."""
         return self.rel[sel][:, None, :] - self.vel[sel][:, None, :] * self.frac[None, :, None]
+
+
+def _arcs(theta: np.ndarray, w: np.ndarray, frac: np.ndarray, horizon_s: float,
+          agents: np.ndarray | None):
+    """(ix, iy) (K, S), the arc integrals at the times frac (S,) s, and (cos, sin) (K,) of the
+    heading after horizon_s, for the ``agents`` (indices; None: all); the others' rows are
+    the straight-ahead zero arc and heading east, never read."""
+    if agents is None or agents.size == theta.size:
+        ix, iy = arc_integrals(theta, w, frac)
+        th_end = theta + w * horizon_s
+        return ix, iy, (np.cos(th_end), np.sin(th_end))
+    K = theta.size
+    ix, iy = np.zeros((K, frac.size)), np.zeros((K, frac.size))
+    cos_end, sin_end = np.ones(K), np.zeros(K)
+    th, wk = theta[agents], w[agents]
+    ix[agents], iy[agents] = arc_integrals(th, wk, frac)
+    th_end = th + wk * horizon_s
+    cos_end[agents], sin_end[agents] = np.cos(th_end), np.sin(th_end)
+    return ix, iy, (cos_end, sin_end)
 
 
 def _all_by_owner(ok_row: np.ndarray, own: np.ndarray, K: int) -> np.ndarray:

@@ -14,6 +14,9 @@ the path where numba is not installed; ``SWARM_KERNELS=numpy`` forces it.
   of the live agents, and-ed per agent: ``_rows_ok``);
 - ``orientation``: rule 11's lines and heights and the candidate speeds they allow
   (``BatchController._orientation_ok`` and ``_orient_rows``);
+- ``safety_filter``: the safety filter from its arcs and fence verdicts on, with the ones
+  above and the fallback's ranking (``BatchController._safety_filter``);
+- ``own_fix``: the gate on the own reported position (``swarm.onboard.ownfix.OwnFix.step``);
 - ``estimate``: the tracks predicted to now (``Tracks.estimate``);
 - ``filter_step``: a Kalman predict and update (``estimation.predict`` then
   ``estimation.update``);
@@ -354,6 +357,176 @@ def orientation(rows, owner, self_idx, target_idx, ea, eb, orient, P, Pdot, frac
     return ok, worst
 
 
+def _line_rows(owner, self_idx, ea, eb, orient, released, lone, agents):
+    """Rule 11's edge rows of the ``agents`` (K,) bool: those with a side (orient != 0) to a
+    neighbour in the formation (not ``released``) and heard (not ``lone``)."""
+    M = ea.shape[0]
+    rows = np.empty(M, dtype=np.int64)
+    n = 0
+    for e in range(M):
+        if orient[e] == 0.0 or released[e] or not agents[owner[e]]:
+            continue
+        me = self_idx[owner[e]]
+        if lone[eb[e] if ea[e] == me else ea[e]]:
+            continue
+        rows[n] = e
+        n += 1
+    return rows[:n]
+
+
+def safety_filter(own, rel, vel, frac, d, lo, hi, d_min, d_max, travel, live, ix, iy, cand,
+                  cos_end, sin_end, amax, response_s, horizon_s, clear, owner, self_idx,
+                  target_idx, ea, eb, orient, released, lone, P, Pdot, mirrored, share,
+                  floor, in_fence, on_line, v_nom, skip, line_penalty, lower_penalty):
+    """``BatchController._safety_filter`` from its arcs and fence verdicts on: the limit rows
+    (own, ..., travel: ``_Rows``) and rule 11 for the agents ``live``, the candidates also
+    inside the fence (in_fence, on_line (K, C)), and the fallback's ranking where none is
+    safe. Returns (K,) the speed (m/s; 0 where ``skip``), whether the agent needed the
+    fallback, the chosen candidate's rank, and whether the nominal speed kept every row and
+    line (before the fence)."""
+    K, C = cand.shape[0], cand.shape[1]
+    S = frac.shape[0]
+    ok = rows_ok(own, rel, vel, frac, d, lo, hi, travel, live, ix, iy, cand, cos_end,
+                 sin_end, amax, response_s, horizon_s, clear)
+    ok_o, _ = orientation(_line_rows(owner, self_idx, ea, eb, orient, released, lone, live),
+                          owner, self_idx, target_idx, ea, eb, orient, P, Pdot, frac, ix, iy,
+                          cos_end, sin_end, mirrored, cand, amax, response_s, share, floor,
+                          clear, False)
+    ok0 = np.empty(K, dtype=np.bool_)
+    need = np.empty(K, dtype=np.bool_)
+    none_ok = np.empty(K, dtype=np.bool_)
+    any_need = False
+    for k in range(K):
+        some = False
+        for c in range(C):
+            ok[k, c] = ok[k, c] and ok_o[k, c]
+            if c == 0:
+                ok0[k] = ok[k, 0]
+            ok[k, c] = ok[k, c] and in_fence[k, c]
+            some |= ok[k, c]
+        none_ok[k] = not some
+        need[k] = not some and live[k]
+        any_need |= need[k]
+    rank = np.full((K, C), np.inf)
+    if any_need:
+        n = 0
+        for i in range(own.shape[0]):
+            n += need[own[i]]
+        sel = np.empty(n, dtype=np.int64)
+        n = 0
+        for i in range(own.shape[0]):
+            if need[own[i]]:
+                sel[n] = i
+                n += 1
+        lower, dn2 = row_check(own[sel], rel[sel], vel[sel], frac, ix, iy, cand, cos_end,
+                               sin_end, amax, response_s, lo[sel], hi[sel], False, True)
+        worst = np.full((K, C), np.inf)
+        low_ok = np.ones((K, C), dtype=np.bool_)
+        for j in range(sel.shape[0]):
+            r = sel[j]
+            k = own[r]
+            for c in range(C):
+                wm = 0.0
+                for s in range(S):
+                    dn = np.sqrt(_maximum(dn2[j, c, s], 0.0))
+                    m = _minimum(dn - d_min[r], d_max[r] - dn)
+                    wm = m if s == 0 else _minimum(wm, m)
+                worst[k, c] = _minimum(worst[k, c], wm)
+                low_ok[k, c] = low_ok[k, c] and lower[j, c]
+        _, worst_o = orientation(_line_rows(owner, self_idx, ea, eb, orient, released, lone,
+                                            need),
+                                 owner, self_idx, target_idx, ea, eb, orient, P, Pdot, frac,
+                                 ix, iy, cos_end, sin_end, mirrored, cand, amax, response_s,
+                                 share, floor, clear, True)
+        for k in range(K):
+            for c in range(C):
+                w = _minimum(worst[k, c], worst_o[k, c])
+                w = w if on_line[k, c] else w - line_penalty
+                rank[k, c] = w if low_ok[k, c] else w - lower_penalty
+    v, rb = np.empty(K), np.empty(K)
+    for k in range(K):
+        if none_ok[k]:  # np.argmax: the first NaN, else the first largest
+            best = 0
+            for c in range(C):
+                if rank[k, c] != rank[k, c]:
+                    best = c
+                    break
+                if rank[k, c] > rank[k, best]:
+                    best = c
+        else:  # the safe candidate closest to the nominal speed (np.argmin: NaN first)
+            best, gap = 0, np.inf
+            for c in range(C):
+                dist = abs(cand[k, c] - v_nom[k]) if ok[k, c] else np.inf
+                if dist != dist:
+                    best = c
+                    break
+                if c == 0 or dist < gap:
+                    best, gap = c, dist
+        v[k] = 0.0 if skip[k] else cand[k, best]
+        rb[k] = rank[k, best]
+    return v, need, rb, ok0
+
+
+def own_fix(t, x, y, vx, vy, fix_type, acc_m, now, use_now, configured, xy, v, tt,
+            rejecting_since, jump_m, rejected, cause, last_step, settle_until, c, codes):
+    """``OwnFix.step`` in place on its state (xy, v (K, 2), tt, ..., settle_until (K,)): this
+    period's reports, stamped t (K,) s; ``now`` our clock (read only if ``use_now``); c the
+    module's constants (FREEZE_S, SETTLE_S, REANCHOR_S, GATE_FLOOR_M, GATE_SIGMAS,
+    DEAD_RECKON_S, ACCURACY_FACTOR, ACCURACY_FLOOR_M, ACCURACY_RELEASE), ``codes`` its integer
+    ones (FIX_3D and the causes OK, GLITCH, NO_FIX, DEGRADED). Returns the hold causes (K,),
+    a new array."""
+    big = np.finfo(np.float64).max
+    K = t.shape[0]
+    out = np.empty(K, dtype=np.int8)
+    for k in range(K):
+        settling = False
+        if use_now:
+            if math.isfinite(last_step[k]) and now[k] - last_step[k] > c[0]:
+                settle_until[k] = now[k] + c[1]
+            last_step[k] = now[k]
+            settling = now[k] < settle_until[k]
+        have = math.isfinite(x[k]) and math.isfinite(y[k])
+        dt = t[k] - tt[k] if math.isfinite(tt[k]) else np.inf
+        # np.nan_to_num: NaN is 0, an infinity the largest float of its sign
+        vx_k = 0.0 if vx[k] != vx[k] else (big if vx[k] == np.inf else (
+            -big if vx[k] == -np.inf else vx[k]))
+        vy_k = 0.0 if vy[k] != vy[k] else (big if vy[k] == np.inf else (
+            -big if vy[k] == -np.inf else vy[k]))
+        held_for = _minimum(_maximum(dt, 0.0), c[2])  # np.clip: NaN stays NaN
+        px = xy[k, 0] + vx_k * held_for
+        py = xy[k, 1] + vy_k * held_for
+        acc = acc_m[k] if math.isfinite(acc_m[k]) else configured[k]
+        gate = _maximum(c[3], c[4] * acc)
+        d = math.hypot(x[k] - px, y[k] - py)
+        fresh = not (math.isfinite(xy[k, 0]) and math.isfinite(xy[k, 1])) or dt > c[2] or \
+            settling
+        accept = have and (fresh or d <= gate)
+        reject = have and not accept
+        if accept:
+            xy[k, 0], xy[k, 1] = x[k], y[k]
+            rejecting_since[k] = np.nan
+            jump_m[k] = 0.0
+        elif reject:
+            xy[k, 0], xy[k, 1] = px, py
+            if rejecting_since[k] != rejecting_since[k]:
+                rejecting_since[k] = t[k]
+            jump_m[k] = d
+            rejected[k] += 1
+        if have:
+            tt[k] = t[k]
+            v[k, 0], v[k, 1] = vx_k, vy_k
+        glitch = reject and t[k] - rejecting_since[k] > c[5]
+        no_fix = fix_type[k] >= 0 and fix_type[k] < codes[0]
+        limit = _maximum(c[6] * configured[k], c[7])
+        held = cause[k] == codes[4]
+        degraded = math.isfinite(acc_m[k]) and acc_m[k] > (c[8] * limit if held else limit)
+        code = codes[2] if glitch else codes[1]
+        code = codes[4] if degraded else code
+        out[k] = codes[3] if no_fix else code
+        cause[k] = out[k]
+    return out
+
+
 def _append_one(k, t, z, j, hv, x, P, o, head, n, last_t, last_x, last_P, ht, hz, hhv, hx,
                 hcov):
     """Measurement j of (t, z, hv) and its posterior, row o of (x, P), into track k's ring
@@ -468,6 +641,15 @@ _SIG_LIMIT_ROWS = ("Tuple((i8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8
                    "f8[::1], f8[::1]))(i8[::1], i8[::1], i8[::1], i8[::1], b1[::1], b1[::1], "
                    "b1[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], "
                    "b1[::1], i8[::1], i8[::1], i8[::1], f8[::1], f8, f8, f8)")
+_SIG_SAFETY_FILTER = ("Tuple((f8[::1], b1[::1], f8[::1], b1[::1]))(i8[::1], f8[:, ::1], "
+                      "f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+                      "f8[::1], b1[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], "
+                      "f8[::1], f8, f8, f8, i8[::1], i8[::1], i8[::1], i8[::1], i8[::1], "
+                      "f8[::1], b1[::1], b1[::1], f8[:, ::1], f8[:, ::1], b1[::1], f8, f8, "
+                      "b1[:, ::1], b1[:, ::1], f8[::1], b1[::1], f8, f8)")
+_SIG_OWN_FIX = ("i1[::1](f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], i8[::1], f8[::1], f8[::1], "
+                "b1, f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], i8[::1], "
+                "i1[::1], f8[::1], f8[::1], f8[::1], i8[::1])")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
                "f8[:, :, :, ::1], b1[:, ::1], f8[:, :, :, ::1], f8[:, :, :, ::1])")
@@ -477,11 +659,14 @@ MODULE = compiled.CompiledModule(
              "row_check": (row_check, _SIG_ROW_CHECK),
              "rows_ok": (rows_ok, _SIG_ROWS_OK),
              "orientation": (orientation, _SIG_ORIENTATION),
+             "safety_filter": (safety_filter, _SIG_SAFETY_FILTER),
+             "own_fix": (own_fix, _SIG_OWN_FIX),
              "estimate": (estimate, _SIG_ESTIMATE),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),
              "add": (add, _SIG_ADD)},
-    helpers=(_maximum, _minimum, _row, _orient_row, _kalman, _append_one, _start_one),
+    helpers=(_maximum, _minimum, _row, _orient_row, _kalman, _append_one, _start_one,
+             _line_rows, row_check, rows_ok, orientation),
     sources=(__file__,))
 
 _state: dict[str, object] = {}

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm.core import kernels
 from swarm.gnss import FIX_3D
 
 GATE_FLOOR_M = 1.0  # never gate tighter: velocity lag and message jitter at 3 m/s
@@ -38,6 +39,10 @@ ACCURACY_FLOOR_M = 0.05  # ... or this, whichever is larger
 ACCURACY_RELEASE = 0.8
 
 OK, GLITCH, NO_FIX, DEGRADED = 0, 1, 2, 3
+# the compiled step's (swarm.core.kernels.own_fix) constants, in its order
+_CONSTANTS = np.array([FREEZE_S, SETTLE_S, REANCHOR_S, GATE_FLOOR_M, GATE_SIGMAS, DEAD_RECKON_S,
+                       ACCURACY_FACTOR, ACCURACY_FLOOR_M, ACCURACY_RELEASE])
+_CODES = np.array([FIX_3D, OK, GLITCH, NO_FIX, DEGRADED], dtype=np.int64)
 
 
 @dataclass
@@ -47,6 +52,7 @@ class OwnFix:
     configured_m: np.ndarray  # (K,) the accuracy the scenario's margins assume, m
 
     def __post_init__(self) -> None:
+        self.configured_m = np.ascontiguousarray(self.configured_m, dtype=float)
         K = self.configured_m.size
         self.xy = np.full((K, 2), np.nan)
         self.v = np.zeros((K, 2))  # the newest reported velocity, m/s
@@ -69,6 +75,17 @@ class OwnFix:
         GLITCH (dead reckoning too long), NO_FIX or DEGRADED. ``fix_type`` < 0 and a NaN
         ``acc_m`` mean not reported (no gate on them); NaN positions (no telemetry) leave the
         estimate as it was. ``now`` (K,): our clock at this step (for the freeze rule)."""
+        fast = kernels.get()
+        if fast is not None and np.asarray(fix_type).dtype.kind in "iub":
+            K = self.configured_m.size
+            self.cause = fast.own_fix(
+                *(_vec(a, K, np.float64) for a in (t, x, y, vx, vy)),
+                _vec(fix_type, K, np.int64), _vec(acc_m, K, np.float64),
+                np.zeros(K) if now is None else _vec(now, K, np.float64), now is not None,
+                self.configured_m, self.xy, self.v, self.t, self.rejecting_since, self.jump_m,
+                self.rejected, self.cause, self.last_step, self.settle_until, _CONSTANTS,
+                _CODES)
+            return self.cause
         if now is not None:
             frozen = np.isfinite(self.last_step) & (now - self.last_step > FREEZE_S)
             self.settle_until = np.where(frozen, now + SETTLE_S, self.settle_until)
@@ -118,3 +135,9 @@ class OwnFix:
     def dead_reckoning(self) -> np.ndarray:
         """Agents (K,) currently rejecting their reports."""
         return np.isfinite(self.rejecting_since)
+
+
+def _vec(a, K: int, dtype) -> np.ndarray:
+    """a as a contiguous (K,) array of dtype (a scalar repeated)."""
+    a = np.asarray(a, dtype=dtype)
+    return np.ascontiguousarray(a if a.shape == (K,) else np.broadcast_to(a, (K,)))

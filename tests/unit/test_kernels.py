@@ -183,6 +183,69 @@ def test_rule_11_whole_is_the_numpy_path_bit_for_bit(seed, K, M, special, margin
     _same(w_n, w_c)
 
 
+class _Whole(_Batch):
+    """A BatchController for ``_safety_filter`` whole: speeds, a fence around some agents."""
+
+    _safety_filter = ctl.BatchController._safety_filter
+    _safety_filter_compiled = ctl.BatchController._safety_filter_compiled
+    _fence_ok = ctl.BatchController._fence_ok
+
+    def __init__(self, rng, K: int, M: int, special: bool, dyadic: bool, fenced: bool) -> None:
+        super().__init__(rng, K, M, special, dyadic)
+        # dyadic: speeds that are multiples of 1/4 (the nominal one and the grid's), so that
+        # two candidates can be equally near the nominal speed (the first one wins)
+        self.vmax = (rng.integers(1, 16, K) / 4.0 if dyadic
+                     else np.abs(rng.normal(2.0, 1.0, K)) + 0.1)
+        self.fences = []
+        if fenced:  # a square around the origin, for a random half of the agents
+            half = float(rng.uniform(3.0, 12.0))
+            poly = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
+            self.fences = [(poly, np.flatnonzero(rng.random(K) < 0.5), 0.5)]
+        self.fence_limited = np.zeros(K, dtype=bool)
+
+
+def _whole_both_ways(seed: int, K: int, M: int, special: bool, dyadic: bool, fenced: bool,
+                     nominal: bool):
+    """``_safety_filter`` on random vehicles, edges, lines and fence, both ways: the outputs
+    and the fence verdicts; asserted equal; also whether any agent needed the fallback."""
+    rng = np.random.default_rng(seed)
+    f = _Whole(rng, K, M, special, dyadic, fenced)
+    frac = np.linspace(0.025, 0.1, ctl.N_ARC_POINTS)
+    d = np.abs(_floats(rng, M, 4.0, special, dyadic)) + 0.1
+    theta, w = rng.uniform(-np.pi, np.pi, K), rng.normal(0, 1.0, K)
+    v_nom = np.abs(_floats(rng, K, 2.0, False, dyadic))
+    skip = rng.random(K) < 0.2
+
+    def run():
+        f.fence_limited = np.zeros(K, dtype=bool)
+        rows = f._limit_rows(f.P, f.Pdot, d, frac)
+        out = f._safety_filter(f.P, f.Pdot, rows, frac, theta, v_nom, w, skip, nominal)
+        return out, f.fence_limited.copy()
+
+    (a, fa), (b, fb) = both(run)
+    for x, y in zip(a, b):
+        _same(x, y)
+    _same(fa, fb)
+    return bool(np.any(a[1]))
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 5), M=st.integers(0, 14),
+       special=st.booleans(), dyadic=st.booleans(), fenced=st.booleans(),
+       nominal=st.booleans())
+def test_the_safety_filter_whole_is_the_numpy_path_bit_for_bit(seed, K, M, special, dyadic,
+                                                               fenced, nominal):
+    _whole_both_ways(seed, K, M, special, dyadic, fenced, nominal)
+
+
+def test_the_safety_filter_cases_reach_the_fallback_and_the_choice():
+    """The random cases above have agents with no safe speed (the fallback's ranking) and
+    with one (the choice nearest the nominal speed): else they prove little."""
+    needed = [_whole_both_ways(seed, 4, 10, False, False, seed % 2 == 0, True)
+              for seed in range(40)]
+    assert any(needed) and not all(needed), needed
+
+
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 5), M=st.integers(0, 14),
        special=st.booleans(), dyadic=st.booleans())
@@ -266,6 +329,64 @@ def test_the_track_histories_cover_every_branch():
         for name in seen:
             seen[name] += int(getattr(tr, name).sum())
     assert all(v > 0 for v in seen.values()), seen
+
+
+def _own_fix_both_ways(seed: int, K: int, n: int):
+    """n periods of random own reports (steady motion, jumps, gaps, NaN and inf, freezes of
+    our own loop, fix types, accuracies) through OwnFix both ways; every state after every
+    step the same. Returns the causes seen and the reports rejected."""
+    from swarm.onboard import ownfix
+
+    rng = np.random.default_rng(seed)
+    seen = set()
+    configured = np.abs(rng.normal(0.3, 0.2, K))
+    gates = [ownfix.OwnFix(configured.copy()) for _ in range(2)]
+    pos, now = rng.normal(0.0, 5.0, (K, 2)), 100.0
+    glitch_left, offset = 0, np.zeros((K, 2))
+    for _ in range(n):
+        now += 0.05 if rng.random() < 0.9 else float(rng.choice([0.6, 2.5, 0.0, -0.1]))
+        vel = rng.normal(0.0, 1.5, (K, 2))
+        pos = pos + vel * 0.05
+        if glitch_left == 0 and rng.random() < 0.03:  # a receiver off by metres for 3 s
+            glitch_left, offset = 60, rng.normal(0.0, 20.0, (K, 2))
+        glitch_left = max(glitch_left - 1, 0)
+        z = pos + np.where(rng.random((K, 1)) < 0.1, rng.normal(0.0, 20.0, (K, 2)), 0.0) + \
+            (offset if glitch_left else 0.0)
+        z = np.where(rng.random((K, 2)) < 0.05, rng.choice([np.nan, np.inf]), z)
+        v = np.where(rng.random((K, 2)) < 0.05, rng.choice([np.nan, np.inf, -np.inf]), vel)
+        age = np.where(rng.random(K) < 0.1, np.nan, rng.uniform(0.0, 0.1, K))
+        t = now - np.where(np.isfinite(age), age, 0.0)
+        fix = rng.choice([-1, 0, 2, 3, 3, 3, 6], K)
+        acc = np.where(rng.random(K) < 0.3, np.nan, np.abs(rng.normal(0.4, 0.4, K)))
+        use_now = rng.random() < 0.9
+        causes = []
+        for compiled, g in zip((False, True), gates):
+            kernels.use(compiled)
+            with np.errstate(all="ignore"):
+                causes.append(g.step(t, z[:, 0], z[:, 1], v[:, 0], v[:, 1], fix, acc,
+                                     np.full(K, now) if use_now else None))
+        kernels._state.clear()
+        _same(*causes)
+        for name in ("xy", "v", "t", "rejecting_since", "jump_m", "rejected", "cause",
+                     "last_step", "settle_until"):
+            _same(getattr(gates[0], name), getattr(gates[1], name))
+        seen |= set(causes[0].tolist())
+    return seen, int(gates[0].rejected.sum())
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 6))
+def test_the_own_fix_gate_is_the_numpy_path_bit_for_bit(seed, K):
+    _own_fix_both_ways(seed, K, 60)
+
+
+def test_the_own_fix_histories_reach_every_cause():
+    seen, rejected = set(), 0
+    for seed in range(10):
+        s, r = _own_fix_both_ways(seed, 4, 80)
+        seen |= s
+        rejected += r
+    assert seen == {0, 1, 2, 3} and rejected > 0, (seen, rejected)
 
 
 def test_the_deployed_simulator_runs_the_same_both_ways():
