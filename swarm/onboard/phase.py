@@ -67,6 +67,9 @@ def on_vehicle(phase: np.ndarray, armed: np.ndarray, guided: np.ndarray,
     by an operator command this step (its request not carried out yet: no verdict on it);
     ``retry``: a failed engage may be asked again (the caller counts the ENGAGE_TRIES)."""
     K = np.shape(phase)
+    if np.all(phase == Phase.RUNNING) and np.all(np.logical_and(armed, guided)):
+        # enclosing under our control (nearly every period): nothing changes, nothing to ask
+        return np.asarray(phase, dtype=np.int8).copy(), np.zeros(K, dtype=np.int8)
     landed = np.ones(K, dtype=bool) if landed is None else np.asarray(landed, dtype=bool)
     pilot = np.zeros(K, dtype=bool) if pilot is None else np.asarray(pilot, dtype=bool)
     at_layer = np.zeros(K, dtype=bool) if at_layer is None else np.asarray(at_layer, dtype=bool)

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as hs
 
 from swarm.config import VehicleConfig, load_scenario
@@ -71,6 +71,25 @@ def _vehicle(phase, armed, guided, failed=False, landed=True, pilot=False, at_la
                          np.array([failed]), np.array([landed]), np.array([pilot]),
                          np.array([at_layer]), np.array([just]))
     return Phase(int(n[0])), Request(int(r[0]))
+
+
+@settings(max_examples=50, deadline=None)
+@given(hs.integers(1, 6), hs.data())
+def test_agents_running_under_control_keep_running_as_the_whole_cycle_says(K, data):
+    """on_vehicle's shortcut (every agent RUNNING, armed and guided) gives what the whole
+    cycle gives them: the same inputs with one more agent, not running, take the long way."""
+    flags = [np.array(data.draw(hs.lists(hs.booleans(), min_size=K + 1, max_size=K + 1)))
+             for _ in range(6)]  # failed, landed, pilot, at_layer, just, retry
+    phases = np.array([P.RUNNING] * K + [data.draw(hs.sampled_from(list(Phase)))])
+    ones = np.ones(K + 1, bool)
+    if phases[-1] == P.RUNNING:
+        ones[-1] = False  # not under control: the long way
+    short = ph.on_vehicle(phases[:K], ones[:K], ones[:K], *(f[:K] for f in flags[:5]),
+                          retry=flags[5][:K])
+    whole = ph.on_vehicle(phases, ones, ones, *flags[:5], retry=flags[5])
+    for a, b in zip(short, whole):
+        np.testing.assert_array_equal(a, b[:K])
+        assert a.dtype == b.dtype == np.int8
 
 
 def test_no_command_keeps_the_phase_and_the_vehicle_moves_starting_on():
