@@ -458,6 +458,11 @@ class BatchController:
         rows = np.flatnonzero(b.restores & ~self._released)
         if rows.size == 0:
             return np.zeros(K, dtype=bool), pick
+        fast = kernels.get()
+        if fast is not None:
+            return fast.mirrored(rows, b.owner, b.self_idx, b.target_idx, b.edges.a, b.edges.b,
+                                 b.orient, np.ascontiguousarray(P), self.mirrored,
+                                 ORIENT_FLOOR_M, act, skip)
         own = b.owner[rows]
         me = b.self_idx[own]
         ep = b.edges
@@ -546,6 +551,14 @@ class BatchController:
         b = self.b
         K = b.self_idx.size
         ep = b.edges
+        fast = kernels.get()
+        if fast is not None:
+            reason, Pc, Pdc, d, self._coll_known = fast.validate(
+                np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(Pdot, dtype=float),
+                np.ascontiguousarray(theta, dtype=float),
+                np.ascontiguousarray(a0, dtype=float), b.self_idx, b.target_idx, ep.a, ep.b,
+                b.owner, b.coll_b, _VALIDATE_CODES)
+            return reason, Pc, Pdc, d
         reason = np.full(K, Reason.NONE, dtype=int)
         finite_v = finite_rows(P) & finite_rows(Pdot)
         bad = ~np.isfinite(theta) | ~finite_v[b.self_idx]
@@ -1035,6 +1048,11 @@ def _arcs(theta: np.ndarray, w: np.ndarray, frac: np.ndarray, horizon_s: float,
     th_end = th + wk * horizon_s
     cos_end[agents], sin_end[agents] = np.cos(th_end), np.sin(th_end)
     return ix, iy, (cos_end, sin_end)
+
+
+# the compiled input checks' reasons, in their order (swarm.core.kernels.validate)
+_VALIDATE_CODES = np.array([Reason.NONE, Reason.INVALID_OWN_STATE, Reason.INVALID_TARGET,
+                            Reason.INVALID_NEIGHBOUR, Reason.COINCIDENT], dtype=np.int64)
 
 
 def _all_by_owner(ok_row: np.ndarray, own: np.ndarray, K: int) -> np.ndarray:

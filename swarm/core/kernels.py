@@ -16,6 +16,8 @@ the path where numba is not installed; ``SWARM_KERNELS=numpy`` forces it.
   (``BatchController._orientation_ok`` and ``_orient_rows``);
 - ``safety_filter``: the safety filter from its arcs and fence verdicts on, with the ones
   above and the fallback's ranking (``BatchController._safety_filter``);
+- ``validate``, ``mirrored``: rule 6's input checks and rule 13's mirror test
+  (``BatchController._validate``, ``_mirrored``);
 - ``own_fix``: the gate on the own reported position (``swarm.onboard.ownfix.OwnFix.step``);
 - ``estimate``: the tracks predicted to now (``Tracks.estimate``);
 - ``filter_step``: a Kalman predict and update (``estimation.predict`` then
@@ -527,6 +529,83 @@ def own_fix(t, x, y, vx, vy, fix_type, acc_m, now, use_now, configured, xy, v, t
     return out
 
 
+def validate(P, Pdot, theta, a0, self_idx, target_idx, ea, eb, owner, coll_b, codes):
+    """``BatchController._validate``: (K,) each agent's reason (codes: NONE, INVALID_OWN_STATE,
+    INVALID_TARGET, INVALID_NEIGHBOUR, COINCIDENT), the vertex positions and velocities (V, 2)
+    with the rows that are not finite zeroed, (M,) the edge lengths (m) and (Mc,) rule 10's
+    vehicles heard of (a finite row)."""
+    V, K, M = P.shape[0], theta.shape[0], ea.shape[0]
+    finite = np.empty(V, dtype=np.bool_)
+    Pc, Pdc = np.empty((V, 2)), np.empty((V, 2))
+    for i in range(V):
+        finite[i] = (math.isfinite(P[i, 0]) and math.isfinite(P[i, 1])
+                     and math.isfinite(Pdot[i, 0]) and math.isfinite(Pdot[i, 1]))
+        for j in range(2):
+            Pc[i, j] = P[i, j] if finite[i] else 0.0
+            Pdc[i, j] = Pdot[i, j] if finite[i] else 0.0
+    reason = np.empty(K, dtype=np.int64)
+    bad_n = np.zeros(K, dtype=np.bool_)
+    close = np.zeros(K, dtype=np.bool_)
+    d = np.empty(M)
+    for e in range(M):
+        bad_n[owner[e]] |= not (finite[ea[e]] and finite[eb[e]])
+        d[e] = math.hypot(Pc[ea[e], 0] - Pc[eb[e], 0], Pc[ea[e], 1] - Pc[eb[e], 1])
+        close[owner[e]] |= d[e] < 1e-9
+    for k in range(K):
+        bad = not math.isfinite(theta[k]) or not finite[self_idx[k]]
+        bad_t = not finite[target_idx[k]] or not (math.isfinite(a0[k, 0])
+                                                  and math.isfinite(a0[k, 1]))
+        if bad:
+            reason[k] = codes[1]
+        elif bad_t:
+            reason[k] = codes[2]
+        elif bad_n[k]:
+            reason[k] = codes[3]
+        elif close[k]:
+            reason[k] = codes[4]
+        else:
+            reason[k] = codes[0]
+    known = np.empty(coll_b.shape[0], dtype=np.bool_)
+    for c in range(coll_b.shape[0]):
+        known[c] = finite[coll_b[c]]
+    return reason, Pc, Pdc, d, known
+
+
+def mirrored(rows, owner, self_idx, target_idx, ea, eb, orient, P, was, floor, act, skip):
+    """Rule 13 (``BatchController._mirrored``) on the restoring edge rows ``rows``: (K,) the
+    agents on the mirror side of a triangle they restore and their worst such row (-1 for
+    the others); ``was`` (K,) the agents crossing back already (updated in place where
+    ``act``)."""
+    K = self_idx.shape[0]
+    best = np.full(K, np.inf)
+    pick = np.full(K, -1, dtype=np.int64)
+    for i in range(rows.shape[0]):
+        e = rows[i]
+        k = owner[e]
+        me = self_idx[k]
+        other = eb[e] if ea[e] == me else ea[e]
+        tv = target_idx[k]
+        u0, u1 = P[other, 0] - P[tv, 0], P[other, 1] - P[tv, 1]
+        un = math.hypot(u0, u1)
+        r0, r1 = P[me, 0] - P[tv, 0], P[me, 1] - P[tv, 1]
+        h = orient[e] * (u0 * r1 - u1 * r0) / _maximum(un, 1e-9)
+        limit = floor if was[k] else 0.0
+        score = h if un > 1e-6 and h < limit else np.inf
+        if score < best[k]:  # per agent the first lowest
+            best[k] = score
+            pick[k] = e
+    mirror = np.empty(K, dtype=np.bool_)
+    for k in range(K):
+        if not math.isfinite(best[k]):  # a lowest of -inf (an overflow) picks nothing
+            pick[k] = -1
+        mirror[k] = pick[k] >= 0 and not skip[k]
+        if act[k]:
+            was[k] = mirror[k]
+        if not mirror[k]:
+            pick[k] = -1
+    return mirror, pick
+
+
 def _append_one(k, t, z, j, hv, x, P, o, head, n, last_t, last_x, last_P, ht, hz, hhv, hx,
                 hcov):
     """Measurement j of (t, z, hv) and its posterior, row o of (x, P), into track k's ring
@@ -650,6 +729,11 @@ _SIG_SAFETY_FILTER = ("Tuple((f8[::1], b1[::1], f8[::1], b1[::1]))(i8[::1], f8[:
 _SIG_OWN_FIX = ("i1[::1](f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], i8[::1], f8[::1], f8[::1], "
                 "b1, f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], i8[::1], "
                 "i1[::1], f8[::1], f8[::1], f8[::1], i8[::1])")
+_SIG_VALIDATE = ("Tuple((i8[::1], f8[:, ::1], f8[:, ::1], f8[::1], b1[::1]))(f8[:, ::1], "
+                 "f8[:, ::1], f8[::1], f8[:, ::1], i8[::1], i8[::1], i8[::1], i8[::1], i8[::1], "
+                 "i8[::1], i8[::1])")
+_SIG_MIRRORED = ("Tuple((b1[::1], i8[::1]))(i8[::1], i8[::1], i8[::1], i8[::1], i8[::1], "
+                 "i8[::1], f8[::1], f8[:, ::1], b1[::1], f8, b1[::1], b1[::1])")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
                "f8[:, :, :, ::1], b1[:, ::1], f8[:, :, :, ::1], f8[:, :, :, ::1])")
@@ -661,6 +745,8 @@ MODULE = compiled.CompiledModule(
              "orientation": (orientation, _SIG_ORIENTATION),
              "safety_filter": (safety_filter, _SIG_SAFETY_FILTER),
              "own_fix": (own_fix, _SIG_OWN_FIX),
+             "validate": (validate, _SIG_VALIDATE),
+             "mirrored": (mirrored, _SIG_MIRRORED),
              "estimate": (estimate, _SIG_ESTIMATE),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),

@@ -246,6 +246,50 @@ def test_the_safety_filter_cases_reach_the_fallback_and_the_choice():
     assert any(needed) and not all(needed), needed
 
 
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 5), M=st.integers(0, 14),
+       special=st.booleans(), dyadic=st.booleans())
+def test_the_input_checks_are_the_numpy_path_bit_for_bit(seed, K, M, special, dyadic):
+    rng = np.random.default_rng(seed)
+    f = _Batch(rng, K, M, special, dyadic)
+    if dyadic and M:  # an edge of length 0 (coincident vehicles)
+        e = int(rng.integers(0, M))
+        f.P[f.b.edges.a[e]] = f.P[f.b.edges.b[e]]
+    theta = np.where(rng.random(K) < 0.2, np.nan, rng.uniform(-np.pi, np.pi, K))
+    a0 = _floats(rng, (K, 2), 0.5, special)
+
+    def run():
+        out = ctl.BatchController._validate(f, f.P, f.Pdot, theta, a0)
+        return (*out, f._coll_known.copy())
+
+    a, b = both(run)
+    for x, y in zip(a, b):
+        _same(x, y)
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 5), M=st.integers(0, 14),
+       special=st.booleans(), dyadic=st.booleans())
+def test_the_mirror_test_is_the_numpy_path_bit_for_bit(seed, K, M, special, dyadic):
+    rng = np.random.default_rng(seed)
+    f = _Batch(rng, K, M, special, dyadic)
+    f.b.restores = rng.random(M) < 0.7
+    was = f.mirrored.copy()
+    act, skip = rng.random(K) < 0.8, rng.random(K) < 0.2
+    with np.errstate(all="ignore"):
+        P = np.where(np.isfinite(f.P), f.P, 0.0)  # rule 13 sees the checked rows
+    if special:  # coordinates so large that a height overflows to an infinity
+        P[rng.random(P.shape[0]) < 0.3] *= 1e300
+
+    def run():
+        f.mirrored = was.copy()
+        return (*ctl.BatchController._mirrored(f, P, act, skip), f.mirrored.copy())
+
+    a, b = both(run)
+    for x, y in zip(a, b):
+        _same(x, y)
+
+
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 5), M=st.integers(0, 14),
        special=st.booleans(), dyadic=st.booleans())
