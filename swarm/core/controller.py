@@ -1083,8 +1083,9 @@ def proof_horizon(periods: np.ndarray, dt_s: float) -> float:
     """How long (s) the safety filter proves a command for, given the newest control periods
     (s; the last LATE_WINDOW count): HOLD_PERIODS periods while each kept time (at most
     LATE_PERIODS periods), else the longest and one period more, at most MAX_HOLD_PERIODS."""
-    p = np.asarray(periods, dtype=float)[-LATE_WINDOW:]
-    longest = float(np.max(p[np.isfinite(p)], initial=0.0))
+    # plain floats: a few dozen, once a period (numpy's calls cost more than the work here)
+    longest = max([0.0, *(float(x) for x in list(periods)[-LATE_WINDOW:]
+                          if math.isfinite(x))])
     if longest <= LATE_PERIODS * dt_s:
         return HOLD_PERIODS * dt_s
     return min(longest + dt_s, MAX_HOLD_PERIODS * dt_s)

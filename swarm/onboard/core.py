@@ -221,7 +221,8 @@ class BatchCore:
         z = np.zeros(K) if inp.z is None else np.asarray(inp.z, dtype=float)
         landed = np.ones(K, dtype=bool) if inp.landed is None else np.asarray(inp.landed, bool)
         nxt, request, reset = ph.on_action(self.phase, action, self.copter, ~landed)
-        now_k = np.broadcast_to(np.asarray(inp.now, dtype=float), (K,))
+        now_k = (np.full(K, float(inp.now)) if np.ndim(inp.now) == 0
+                 else np.broadcast_to(np.asarray(inp.now, dtype=float), (K,)))
         self._prove_for_lateness(float(np.max(now_k)))
         if np.any(reset):
             self.controller.reset(reset)
@@ -371,15 +372,18 @@ class BatchCore:
     def _take_intent(self, k: np.ndarray, t: np.ndarray, intent: np.ndarray) -> None:
         """The newest state's word on what each track's vehicle does unheard (a late state
         does not overwrite a newer one); coast times capped at MAX_COAST_S."""
-        for j in np.argsort(t, kind="stable"):  # in time order: the newest last
-            if t[j] >= self._intent_t[k[j]]:
-                row = intent[j].copy()
-                if not (np.isfinite(row[4]) and row[4] >= 0.0):
-                    row[1:4] = np.nan
+        # plain floats: a handful of messages a period, where numpy's calls cost the most
+        tl, kl, rows = t.tolist(), k.tolist(), intent.tolist()
+        seen = self._intent_t
+        for j in np.argsort(t, kind="stable").tolist():  # in time order: the newest last
+            if tl[j] >= seen[kl[j]]:
+                row = rows[j]
+                if not (math.isfinite(row[4]) and row[4] >= 0.0):
+                    row[1] = row[2] = row[3] = math.nan
                     row[4] = DEFAULT_COAST_S
                 row[4] = min(row[4], MAX_COAST_S)
-                self.intent[k[j]] = row
-                self._intent_t[k[j]] = t[j]
+                self.intent[kl[j]] = row
+                seen[kl[j]] = tl[j]
 
     def _own_now(self, inp: BatchInputs, now: np.ndarray) -> np.ndarray:
         """The own heading (K,) carried from its report's stamp to ``now`` with the turn rate
