@@ -497,6 +497,11 @@ class OnboardCore:
         self.others = self.batch.others[0]  # tracked only to be avoided (rule 10)
         self._track_of = {int(s): k for k, s in enumerate(self.batch.track_source)}
         self.last: StepResult | None = None
+        # what the telemetry names and compares, once (plain values: a few a period)
+        self._track_names = [self._names(int(s)) for s in self.batch.track_source]
+        view = self.batch.views[0]
+        self._edge_rows = [(model.names[r], float(model.d_min[r]), float(model.d_max[r]),
+                            float(model.d_star[r])) for r in view.edge_rows]
 
     @property
     def braking_m_s2(self) -> float:
@@ -595,19 +600,17 @@ class OnboardCore:
         tr = bc.tracks
         pos, std = bc.estimates
         age = tr.age(inp.now)
-        tracks = tuple(TrackView(self._names(int(s)), TrackState(int(st)).name.lower(),
-                                 float(a), float(sd), float(p[0]), float(p[1]))
-                       for s, st, a, sd, p in zip(bc.track_source, out.track_state, age, std,
-                                                  pos))
+        tracks = tuple(TrackView(name, _TRACK_STATES[st], a, sd, p[0], p[1])
+                       for name, st, a, sd, p in zip(self._track_names,
+                                                     out.track_state.tolist(), age.tolist(),
+                                                     std.tolist(), pos.tolist()))
         edges = []
         b = bc.batch
-        view = bc.views[0]
-        for r, a, bb in zip(view.edge_rows, b.edges.a, b.edges.b):
-            d = float(np.hypot(*(out.P[a] - out.P[bb])))
+        rel = out.P[b.edges.a] - out.P[b.edges.b]
+        for (name, d_min, d_max, d_star), d in zip(self._edge_rows,
+                                                   np.hypot(rel[:, 0], rel[:, 1]).tolist()):
             if math.isfinite(d):
-                edges.append(EdgeView(self.model.names[r], d, float(min(
-                    d - self.model.d_min[r], self.model.d_max[r] - d)),
-                    d - float(self.model.d_star[r])))
+                edges.append(EdgeView(name, d, min(d - d_min, d_max - d), d - d_star))
         return CoreTelemetry(Phase(int(out.phase[0])).name.lower(),
                              ctl.Status(int(out.status[0])).name.lower(),
                              self._reason(inp, out), float(out.e_theta[0]), tuple(edges), tracks,
@@ -732,6 +735,9 @@ class OnboardCore:
 
 __all__ = ["Action", "BatchCore", "BatchInputs", "BatchOutputs", "Inputs", "OnboardCore",
            "Phase", "Request", "Setpoint", "StepResult"]
+
+
+_TRACK_STATES = {int(st): st.name.lower() for st in TrackState}
 
 
 def _lower(limit: np.ndarray, value: float) -> None:
