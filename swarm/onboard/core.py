@@ -350,10 +350,14 @@ class BatchCore:
             self.left[k] = False
             order = np.argsort(k, kind="stable")
             ks = k[order]
-            first = np.flatnonzero(np.concatenate(([True], ks[1:] != ks[:-1])))
-            rank = np.empty(k.size, dtype=np.intp)
-            runs = np.concatenate((first[1:], [k.size])) - first  # each agent's count
-            rank[order] = np.arange(k.size) - np.repeat(first, runs)
+            new_track = ks[1:] != ks[:-1]
+            if new_track.all():  # one message per track (nearly every period): one round
+                rank = np.zeros(k.size, dtype=np.intp)
+            else:
+                first = np.flatnonzero(np.concatenate(([True], new_track)))
+                rank = np.empty(k.size, dtype=np.intp)
+                runs = np.concatenate((first[1:], [k.size])) - first  # each agent's count
+                rank[order] = np.arange(k.size) - np.repeat(first, runs)
             formation = (np.ones(k.size, dtype=bool) if inp.obs_formation is None
                          else np.asarray(inp.obs_formation, dtype=bool))
             if inp.obs_std is not None:  # the newest reported accuracy sets each track's R

@@ -128,8 +128,9 @@ class OwnFix:
         """The trusted positions (K, 2) carried from their stamps to ``now`` (s) with the
         reported velocity, at most ``max_s`` ahead (the neighbours' and the target's estimates
         are predicted to now: the own position must be of the same instant)."""
-        with np.errstate(invalid="ignore"):
-            dt = np.clip(np.where(np.isfinite(self.t), now - self.t, 0.0), 0.0, max_s)
+        with np.errstate(invalid="ignore"):  # np.clip's result, without its Python wrapper
+            dt = np.minimum(np.maximum(np.where(np.isfinite(self.t), now - self.t, 0.0), 0.0),
+                            max_s)
         return self.xy + self.v * dt[:, None]
 
     def dead_reckoning(self) -> np.ndarray:
