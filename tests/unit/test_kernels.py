@@ -63,6 +63,13 @@ def _same(a, b):
     assert a.dtype == b.dtype and a.shape == b.shape
 
 
+def _same_each(a, b):
+    """_same for each pair of two tuples of outputs."""
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        _same(x, y)
+
+
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 6), R=st.integers(0, 12),
        special=st.booleans(), upper=st.booleans(), dyadic=st.booleans())
@@ -223,8 +230,7 @@ def _whole_both_ways(seed: int, K: int, M: int, special: bool, dyadic: bool, fen
         return out, f.fence_limited.copy()
 
     (a, fa), (b, fb) = both(run)
-    for x, y in zip(a, b):
-        _same(x, y)
+    _same_each(a, b)
     _same(fa, fb)
     return bool(np.any(a[1]))
 
@@ -262,9 +268,7 @@ def test_the_input_checks_are_the_numpy_path_bit_for_bit(seed, K, M, special, dy
         out = ctl.BatchController._validate(f, f.P, f.Pdot, theta, a0)
         return (*out, f._coll_known.copy())
 
-    a, b = both(run)
-    for x, y in zip(a, b):
-        _same(x, y)
+    _same_each(*both(run))
 
 
 @settings(max_examples=80, deadline=None)
@@ -285,9 +289,7 @@ def test_the_mirror_test_is_the_numpy_path_bit_for_bit(seed, K, M, special, dyad
         f.mirrored = was.copy()
         return (*ctl.BatchController._mirrored(f, P, act, skip), f.mirrored.copy())
 
-    a, b = both(run)
-    for x, y in zip(a, b):
-        _same(x, y)
+    _same_each(*both(run))
 
 
 @settings(max_examples=60, deadline=None)
