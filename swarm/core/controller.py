@@ -636,6 +636,12 @@ class BatchController:
         """Rule 4: the paper's heading law inside the bound, heading recovery outside it."""
         h = self.b.heading
         e = wrap_angle(theta - law.desired_heading(u_cmd))
+        fast = kernels.get()
+        if fast is not None:
+            return e, *fast.heading(np.ascontiguousarray(u_cmd), np.ascontiguousarray(du_cmd),
+                                    e, np.cos(e), self.recovering, act, h.e_bar, h.kh1, h.kh2,
+                                    self.wmax, self.wacc, self.vmax, RECOVERY_EXIT,
+                                    law.EPS_U**2)
         rec = np.where(self.recovering, np.abs(e) >= RECOVERY_EXIT * h.e_bar,
                        np.abs(e) >= h.e_bar)
         self.recovering = np.where(act, rec, self.recovering)

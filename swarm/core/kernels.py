@@ -18,6 +18,8 @@ the path where numba is not installed; ``SWARM_KERNELS=numpy`` forces it.
   above and the fallback's ranking (``BatchController._safety_filter``);
 - ``validate``, ``mirrored``: rule 6's input checks and rule 13's mirror test
   (``BatchController._validate``, ``_mirrored``);
+- ``heading``: rule 4's heading law and recovery from the heading errors and their cosines on
+  (``BatchController._heading``; ``law.heading_demand_rate``, ``law.turn_rate``);
 - ``own_fix``: the gate on the own reported position (``swarm.onboard.ownfix.OwnFix.step``);
 - ``estimate``: the tracks predicted to now (``Tracks.estimate``);
 - ``filter_step``: a Kalman predict and update (``estimation.predict`` then
@@ -606,6 +608,64 @@ def mirrored(rows, owner, self_idx, target_idx, ea, eb, orient, P, was, floor, a
     return mirror, pick
 
 
+def heading(u, du, e, cos_e, recovering, act, e_bar, kh1, kh2, wmax, wacc, vmax, exit_frac,
+            eps_u2):
+    """Rule 4 (``BatchController._heading``) from the heading errors e (K,) rad and their
+    cosines on: (K,) the speed (m/s) and turn rate (rad/s) demanded, whether in heading
+    recovery (``recovering`` updated in place where ``act``), turn rate and speed saturated.
+    u, du (K, 2) the commanded velocity and its rate; exit_frac RECOVERY_EXIT; eps_u the
+    law's zero-u threshold, squared."""
+    K = e.shape[0]
+    v_nom, w = np.empty(K), np.empty(K)
+    rec = np.empty(K, dtype=np.bool_)
+    turn_sat, v_sat = np.empty(K, dtype=np.bool_), np.empty(K, dtype=np.bool_)
+    for k in range(K):
+        ek = e[k]
+        rec[k] = abs(ek) >= exit_frac * e_bar[k] if recovering[k] else abs(ek) >= e_bar[k]
+        if act[k]:
+            recovering[k] = rec[k]
+        e_in = 0.0 if rec[k] else ek
+        # law.heading_demand_rate
+        ux, uy, dux, duy = u[k, 0], u[k, 1], du[k, 0], du[k, 1]
+        n2 = ux * ux + uy * uy
+        small = 1.0 if n2 < eps_u2 else 0.0
+        rate_d = (ux * duy - uy * dux) / (n2 + small * (1.0 - n2)) * (1.0 - small)
+        # law.turn_rate
+        eb2 = e_bar[k] * e_bar[k]
+        s = eb2 * e_in / (eb2 - e_in * e_in)
+        q = (eb2 - e_in * e_in) / eb2
+        sgn = np.nan if s != s else (1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0))
+        w_nom = -kh1[k] * eb2 * s - kh2[k] * (q * q) * sgn * np.sqrt(abs(s)) + rate_d
+        if rec[k]:
+            se = np.nan if ek != ek else (1.0 if ek > 0.0 else (-1.0 if ek < 0.0 else 0.0))
+            wk = -se * wmax[k]
+        else:
+            wk = w_nom
+        # the turn-rate ramp's cap (ArduPilot's heading controller's rule)
+        ramp = math.isfinite(wacc[k])
+        cap = np.sqrt(2.0 * (wacc[k] if ramp else 0.0) * abs(ek))
+        if ramp and math.isfinite(cap):
+            wk = rate_d + _clip(wk - rate_d, -cap, cap)
+        ucn = math.hypot(ux, uy)
+        if rec[k]:
+            vk = _maximum(ucn * cos_e[k], 0.0)
+        else:
+            vk = ucn / cos_e[k]
+        turn_sat[k] = abs(wk) > wmax[k]
+        w[k] = _clip(wk if math.isfinite(wk) else 0.0, -wmax[k], wmax[k])
+        v_sat[k] = vk > vmax[k]
+        v_nom[k] = _clip(vk if math.isfinite(vk) else 0.0, 0.0, vmax[k])
+    return v_nom, w, rec, turn_sat, v_sat
+
+
+def _clip(x, lo, hi):
+    """``np.clip`` of a float: NaN stays NaN, x kept where it equals a bound."""
+    if x != x:
+        return x
+    x = lo if x < lo else x
+    return hi if x > hi else x
+
+
 def _append_one(k, t, z, j, hv, x, P, o, head, n, last_t, last_x, last_P, ht, hz, hhv, hx,
                 hcov):
     """Measurement j of (t, z, hv) and its posterior, row o of (x, P), into track k's ring
@@ -734,6 +794,9 @@ _SIG_VALIDATE = ("Tuple((i8[::1], f8[:, ::1], f8[:, ::1], f8[::1], b1[::1]))(f8[
                  "i8[::1], i8[::1])")
 _SIG_MIRRORED = ("Tuple((b1[::1], i8[::1]))(i8[::1], i8[::1], i8[::1], i8[::1], i8[::1], "
                  "i8[::1], f8[::1], f8[:, ::1], b1[::1], f8, b1[::1], b1[::1])")
+_SIG_HEADING = ("Tuple((f8[::1], f8[::1], b1[::1], b1[::1], b1[::1]))(f8[:, ::1], f8[:, ::1], "
+                "f8[::1], f8[::1], b1[::1], b1[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+                "f8[::1], f8[::1], f8, f8)")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
                "f8[:, :, :, ::1], b1[:, ::1], f8[:, :, :, ::1], f8[:, :, :, ::1])")
@@ -747,11 +810,12 @@ MODULE = compiled.CompiledModule(
              "own_fix": (own_fix, _SIG_OWN_FIX),
              "validate": (validate, _SIG_VALIDATE),
              "mirrored": (mirrored, _SIG_MIRRORED),
+             "heading": (heading, _SIG_HEADING),
              "estimate": (estimate, _SIG_ESTIMATE),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),
              "add": (add, _SIG_ADD)},
-    helpers=(_maximum, _minimum, _row, _orient_row, _kalman, _append_one, _start_one,
+    helpers=(_maximum, _minimum, _clip, _row, _orient_row, _kalman, _append_one, _start_one,
              _line_rows, row_check, rows_ok, orientation),
     sources=(__file__,))
 

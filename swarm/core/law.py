@@ -32,7 +32,7 @@ import numpy as np
 
 from swarm.core.geometry import wrap_pi
 
-_EPS_U = 1e-12  # |u| below this: theta_id = 0 and theta_id_dot = 0 (the paper's u_i = 0 case)
+EPS_U = 1e-12  # |u| below this: theta_id = 0 and theta_id_dot = 0 (the paper's u_i = 0 case)
 
 
 # ---------------------------------------------------------------- Section III: bounds
@@ -248,13 +248,13 @@ def virtual_input_rate(st: EdgeState, p: EdgeParams, Pdot: np.ndarray, agents: n
 
 def heading_demand(ux, uy):
     """Pointwise theta_id = atan2(u_y, u_x), 0 where |u| < 1e-12 (eq. 21), rad."""
-    return np.arctan2(uy, ux) * (np.hypot(ux, uy) >= _EPS_U)
+    return np.arctan2(uy, ux) * (np.hypot(ux, uy) >= EPS_U)
 
 
 def heading_demand_rate(ux, uy, dux, duy):
     """Pointwise theta_id_dot = (u_x du_y - u_y du_x) / |u|^2, 0 where u = 0, rad/s."""
     n2 = ux**2 + uy**2
-    small = n2 < _EPS_U**2
+    small = n2 < EPS_U**2
     return (ux * duy - uy * dux) / (n2 + small * (1.0 - n2)) * (1.0 - small)
 
 

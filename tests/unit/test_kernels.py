@@ -435,6 +435,45 @@ def test_the_own_fix_histories_reach_every_cause():
     assert seen == {0, 1, 2, 3} and rejected > 0, (seen, rejected)
 
 
+class _Heading:
+    """The parts of a BatchController that rule 4 reads: its agents' heading constants, limits
+    and recovery memory."""
+
+    _heading = ctl.BatchController._heading
+
+    def __init__(self, rng, K: int) -> None:
+        self.b = type("Batch", (), {})()
+        self.b.heading = type("Heading", (), {})()
+        self.b.heading.e_bar = rng.uniform(0.3, 1.5, K)
+        self.b.heading.kh1 = rng.uniform(0.1, 2.0, K)
+        self.b.heading.kh2 = rng.uniform(0.1, 2.0, K)
+        self.wmax = rng.uniform(0.2, 3.0, K)
+        self.vmax = rng.uniform(0.5, 5.0, K)
+        self.wacc = np.where(rng.random(K) < 0.3, np.inf, rng.uniform(0.5, 10.0, K))
+        self.recovering = rng.random(K) < 0.3
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 8), special=st.booleans())
+def test_the_heading_law_is_the_numpy_path_bit_for_bit(seed, K, special):
+    """Rule 4 from the commanded velocity on: inside the bound, in recovery, at the ramp's cap,
+    saturated, u near zero; NaN and inf where a bad input would put them."""
+    rng = np.random.default_rng(seed)
+    f = _Heading(rng, K)
+    u = _floats(rng, (K, 2), 2.0, special) * np.where(rng.random((K, 1)) < 0.1, 1e-13, 1.0)
+    du = _floats(rng, (K, 2), 3.0, special)
+    theta = np.where(rng.random(K) < 0.1 if special else np.zeros(K, bool), np.nan,
+                     rng.uniform(-np.pi, np.pi, K))
+    act = rng.random(K) < 0.8
+    was = f.recovering.copy()
+
+    def run():
+        f.recovering = was.copy()
+        return (*f._heading(u, du, theta, act), f.recovering.copy())
+
+    _same_each(*both(run))
+
+
 def test_the_deployed_simulator_runs_the_same_both_ways():
     """Random scenarios (3-10 vehicles, every vehicle response), 15 s as one batch."""
     import tempfile
