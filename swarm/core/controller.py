@@ -390,12 +390,8 @@ class BatchController:
         reinit, params = self._managed_funnel(d, ~fallback & act)
         if np.any(rel):  # rule 7: no law term on a released edge
             params = replace(params, k=np.where(rel, 0.0, params.k))
-        st = law.edge_state(Pc, params, self.funnel.tau)
-        # outside the (re-initialised) box only for hard-limit breaches: fall back
-        out = np.bincount(b.owner, ~st.in_domain & ~rel, K) > 0
+        u_cmd, s_speed, out, du_cmd = self._command(Pc, Pdc, d, params, rel, act)
         v0 = Pdc[b.target_idx]
-        u_cmd, s_speed = self._feedforward(st, params, Pdc, d)
-        du_cmd = self._command_rate(u_cmd, act)
         back = out & ~fallback
         if np.any(back):  # rule 12: no law beyond a hard limit; drive back inside instead
             u_cmd = np.where(back[:, None], self._back_inside(Pc, d, v0, rel), u_cmd)
@@ -424,6 +420,29 @@ class BatchController:
         status[rec] = Status.HEADING_RECOVERY
         status[reason != Reason.NONE] = Status.FALLBACK
         return BatchOutput(v, w, status, reason, np.where(fb, np.nan, e), paused, reinit, limited)
+
+    def _command(self, Pc: np.ndarray, Pdc: np.ndarray, d: np.ndarray, params: law.EdgeParams,
+                 rel: np.ndarray, act: np.ndarray):
+        """Rules 1-3 at the funnel's bounds ``params``: (K, 2) the command u_cmd (m/s), (K,) its
+        scale toward the speed cap, (K,) the agents with an edge beyond the funnel's domain
+        (a hard-limit breach), (K, 2) the command's rate (m/s^2)."""
+        b = self.b
+        K = b.self_idx.size
+        fast = kernels.get()
+        if fast is not None:
+            dt = self.lim.dt_s
+            beta, _ = law.performance(self.funnel.tau, params.beta0, params.beta_inf,
+                                      params.gamma)
+            return fast.feedforward(
+                Pc, Pdc, params.a, params.b, params.d_star, params.xi_under, params.xi_over,
+                params.k, beta, b.self_idx, b.target_idx, b.owner, rel, d,
+                SPEED_HEADROOM * self.vmax, min(STEP_FRACTION / dt, FEEDBACK_RATE),
+                dt / (RATE_FILTER_S + dt), dt, self.u_prev, self.du_rate, act)
+        st = law.edge_state(Pc, params, self.funnel.tau)
+        # outside the (re-initialised) box only for hard-limit breaches: fall back
+        out = np.bincount(b.owner, ~st.in_domain & ~rel, K) > 0
+        u_cmd, s_speed = self._feedforward(st, params, Pdc, d)
+        return u_cmd, s_speed, out, self._command_rate(u_cmd, act)
 
     def _back_inside(self, P: np.ndarray, d: np.ndarray, v0: np.ndarray,
                      released: np.ndarray) -> np.ndarray:

@@ -18,6 +18,9 @@ the path where numba is not installed; ``SWARM_KERNELS=numpy`` forces it.
   above and the fallback's ranking (``BatchController._safety_filter``);
 - ``validate``, ``mirrored``: rule 6's input checks and rule 13's mirror test
   (``BatchController._validate``, ``_mirrored``);
+- ``feedforward``: rule 3 from the funnel on: the edges' transformed errors, the law's input,
+  the command within its caps and its rate (``law.edge_state``, ``law.virtual_input``,
+  ``BatchController._feedforward``, ``_command_rate``);
 - ``heading``: rule 4's heading law and recovery from the heading errors and their cosines on
   (``BatchController._heading``; ``law.heading_demand_rate``, ``law.turn_rate``);
 - ``own_fix``: the gate on the own reported position (``swarm.onboard.ownfix.OwnFix.step``);
@@ -62,6 +65,15 @@ def _minimum(a, b):
     if b != b:
         return b
     return a if a <= b else b
+
+
+def _div(a, b):
+    """a / b as numpy divides: by zero an infinity or NaN, where compiled code would raise."""
+    if b != 0.0:
+        return a / b
+    if a != a or a == 0.0:
+        return np.nan
+    return math.copysign(np.inf, a) * math.copysign(1.0, b)
 
 
 def _row(i, k, rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, response_s, lo_i, hi_i,
@@ -629,10 +641,10 @@ def heading(u, du, e, cos_e, recovering, act, e_bar, kh1, kh2, wmax, wacc, vmax,
         ux, uy, dux, duy = u[k, 0], u[k, 1], du[k, 0], du[k, 1]
         n2 = ux * ux + uy * uy
         small = 1.0 if n2 < eps_u2 else 0.0
-        rate_d = (ux * duy - uy * dux) / (n2 + small * (1.0 - n2)) * (1.0 - small)
+        rate_d = _div(ux * duy - uy * dux, n2 + small * (1.0 - n2)) * (1.0 - small)
         # law.turn_rate
         eb2 = e_bar[k] * e_bar[k]
-        s = eb2 * e_in / (eb2 - e_in * e_in)
+        s = _div(eb2 * e_in, eb2 - e_in * e_in)
         q = (eb2 - e_in * e_in) / eb2
         sgn = np.nan if s != s else (1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0))
         w_nom = -kh1[k] * eb2 * s - kh2[k] * (q * q) * sgn * np.sqrt(abs(s)) + rate_d
@@ -650,7 +662,7 @@ def heading(u, du, e, cos_e, recovering, act, e_bar, kh1, kh2, wmax, wacc, vmax,
         if rec[k]:
             vk = _maximum(ucn * cos_e[k], 0.0)
         else:
-            vk = ucn / cos_e[k]
+            vk = _div(ucn, cos_e[k])
         turn_sat[k] = abs(wk) > wmax[k]
         w[k] = _clip(wk if math.isfinite(wk) else 0.0, -wmax[k], wmax[k])
         v_sat[k] = vk > vmax[k]
@@ -664,6 +676,75 @@ def _clip(x, lo, hi):
         return x
     x = lo if x < lo else x
     return hi if x > hi else x
+
+
+def feedforward(P, Pdot, ea, eb, d_star, xu, xo, gain_k, beta, self_idx, target_idx, owner,
+                released, d, vcap, step_cap, alpha, dt, u_prev, du_rate, act):
+    """Rule 3 from the funnel on (``law.edge_state``'s errors, ``law.virtual_input``,
+    ``BatchController._feedforward`` and ``_command_rate``): the edges' transformed errors at
+    beta (M,), the law's u, the command u_cmd (K, 2) m/s within the speed cap vcap (K,) and the
+    step cap step_cap (1/s) times the largest edge error, its scale toward the speed cap (K,),
+    the agents with an edge outside the funnel's domain (K,) and the command's low-passed rate
+    (K, 2) m/s^2 (alpha = dt / (RATE_FILTER_S + dt)); u_prev and du_rate (K, 2) updated in
+    place for the agents ``act``."""
+    M, K, V = ea.shape[0], self_idx.shape[0], P.shape[0]
+    summed = np.zeros(2 * V)
+    fx, fy = np.empty(M), np.empty(M)
+    out = np.zeros(K, dtype=np.bool_)
+    e_max = np.zeros(K)
+    for e in range(M):
+        px = P[ea[e], 0] - P[eb[e], 0]
+        py = P[ea[e], 1] - P[eb[e], 1]
+        d2 = px * px + py * py
+        eta = d2 - d_star[e] * d_star[e]
+        xi = _div(eta, beta[e])
+        A = xo[e] * xu[e]
+        den = (xo[e] - xi) * (xu[e] + xi)
+        s1 = _div(A * (A + xi * xi), den * den)
+        sigma = _div(xo[e] * xu[e] * xi, (xo[e] - xi) * (xu[e] + xi))
+        zeta = _div(s1, beta[e])
+        if not (xi > -xu[e] and xi < xo[e]) and not released[e]:
+            out[owner[e]] = True
+        gain = gain_k[e] * zeta * sigma
+        fx[e], fy[e] = gain * px, gain * py
+        err = 0.0 if released[e] else abs(d[e] - d_star[e])
+        e_max[owner[e]] = _maximum(e_max[owner[e]], err)
+    for e in range(M):  # np.bincount's order: every edge's end a, then every edge's end b
+        summed[2 * ea[e]] += fx[e]
+        summed[2 * ea[e] + 1] += fy[e]
+    for e in range(M):
+        summed[2 * eb[e]] += -fx[e]
+        summed[2 * eb[e] + 1] += -fy[e]
+    u_cmd, du, s_speed = np.empty((K, 2)), np.empty((K, 2)), np.empty(K)
+    for k in range(K):
+        v00, v01 = Pdot[target_idx[k], 0], Pdot[target_idx[k], 1]
+        me = self_idx[k]
+        g0 = (v00 - summed[2 * me]) - v00
+        g1 = (v01 - summed[2 * me + 1]) - v01
+        gn = math.hypot(g0, g1)
+        # _max_scale: the largest s >= 0 with |v0 + s g| <= vcap
+        A = g0 * g0 + g1 * g1
+        B = 2.0 * (v00 * g0 + v01 * g1)
+        C = v00 * v00 + v01 * v01 - vcap[k] * vcap[k]
+        disc = B * B - 4.0 * A * C
+        sk = _div(-B + np.sqrt(_maximum(disc, 0.0)), 2.0 * A) if A > 0 else np.inf
+        s_speed[k] = 0.0 if C > 0 else _maximum(sk, 0.0)
+        s_step = _div(step_cap * e_max[k], gn) if gn > 0 else 1.0
+        sc = _clip(_minimum(_minimum(s_speed[k], s_step), 1.0), 0.0, 1.0)
+        sc = sc if math.isfinite(sc) else 0.0
+        u_cmd[k, 0] = v00 + sc * (g0 if math.isfinite(g0) else 0.0)
+        u_cmd[k, 1] = v01 + sc * (g1 if math.isfinite(g1) else 0.0)
+        # _command_rate
+        r0 = _div(u_cmd[k, 0] - u_prev[k, 0], dt)
+        r1 = _div(u_cmd[k, 1] - u_prev[k, 1], dt)
+        fresh = math.isfinite(r0) and math.isfinite(r1)
+        du[k, 0] = du_rate[k, 0] + alpha * (r0 - du_rate[k, 0]) if fresh else 0.0
+        du[k, 1] = du_rate[k, 1] + alpha * (r1 - du_rate[k, 1]) if fresh else 0.0
+        ok = act[k] and math.isfinite(u_cmd[k, 0]) and math.isfinite(u_cmd[k, 1])
+        for a in range(2):
+            u_prev[k, a] = u_cmd[k, a] if ok else np.nan
+            du_rate[k, a] = du[k, a] if ok else 0.0
+    return u_cmd, s_speed, out, du
 
 
 def _append_one(k, t, z, j, hv, x, P, o, head, n, last_t, last_x, last_P, ht, hz, hhv, hx,
@@ -797,6 +878,10 @@ _SIG_MIRRORED = ("Tuple((b1[::1], i8[::1]))(i8[::1], i8[::1], i8[::1], i8[::1], 
 _SIG_HEADING = ("Tuple((f8[::1], f8[::1], b1[::1], b1[::1], b1[::1]))(f8[:, ::1], f8[:, ::1], "
                 "f8[::1], f8[::1], b1[::1], b1[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
                 "f8[::1], f8[::1], f8, f8)")
+_SIG_FEEDFORWARD = ("Tuple((f8[:, ::1], f8[::1], b1[::1], f8[:, ::1]))(f8[:, ::1], f8[:, ::1], "
+                    "i8[::1], i8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], i8[::1], "
+                    "i8[::1], i8[::1], b1[::1], f8[::1], f8[::1], f8, f8, f8, f8[:, ::1], "
+                    "f8[:, ::1], b1[::1])")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
                "f8[:, :, :, ::1], b1[:, ::1], f8[:, :, :, ::1], f8[:, :, :, ::1])")
@@ -811,11 +896,12 @@ MODULE = compiled.CompiledModule(
              "validate": (validate, _SIG_VALIDATE),
              "mirrored": (mirrored, _SIG_MIRRORED),
              "heading": (heading, _SIG_HEADING),
+             "feedforward": (feedforward, _SIG_FEEDFORWARD),
              "estimate": (estimate, _SIG_ESTIMATE),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),
              "add": (add, _SIG_ADD)},
-    helpers=(_maximum, _minimum, _clip, _row, _orient_row, _kalman, _append_one, _start_one,
+    helpers=(_maximum, _minimum, _clip, _div, _row, _orient_row, _kalman, _append_one, _start_one,
              _line_rows, row_check, rows_ok, orientation),
     sources=(__file__,))
 

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from swarm.core import controller as ctl
 from swarm.core import estimation as est
-from swarm.core import kernels
+from swarm.core import kernels, law
 
 pytest.importorskip("numba")  # the dev install has it; without it there is one path only
 
@@ -470,6 +470,83 @@ def test_the_heading_law_is_the_numpy_path_bit_for_bit(seed, K, special):
     def run():
         f.recovering = was.copy()
         return (*f._heading(u, du, theta, act), f.recovering.copy())
+
+    _same_each(*both(run))
+
+
+def test_the_kernels_divide_as_numpy_does_by_zero():
+    """Compiled code raises ZeroDivisionError where numpy gives an infinity or NaN: the kernels'
+    divisions that can meet a zero go through ``_div`` (plain Python, compiled as it is)."""
+    values = [1.5, -1.5, 0.0, -0.0, np.inf, -np.inf, np.nan]
+    for a in values:
+        for b in [0.0, -0.0, 2.0, -2.0, np.inf, np.nan]:
+            with np.errstate(all="ignore"):
+                want = np.float64(a) / np.float64(b)
+            got = kernels._div(a, b)
+            assert (np.isnan(want) and np.isnan(got)) or (
+                got == want and np.signbit(got) == np.signbit(want)), (a, b, got, want)
+
+
+class _Command:
+    """The parts of a BatchController that rules 1-3 read: its agents' edges, funnel clocks,
+    speed limits and command memory."""
+
+    _command = ctl.BatchController._command
+    _feedforward = ctl.BatchController._feedforward
+    _command_rate = ctl.BatchController._command_rate
+
+    def __init__(self, rng, K: int, M: int, dyadic: bool) -> None:
+        V = 3 * K
+        owner = np.sort(rng.integers(0, K, M))
+        other = rng.integers(K, V, M)  # a neighbour's or the target's row
+        mine = rng.random(M) < 0.5
+        self.b = type("Batch", (), {})()
+        self.b.owner, self.b.n_vertices = owner, V
+        self.b.self_idx, self.b.target_idx = np.arange(K), K + np.arange(K)
+        a = np.where(mine, owner, other)
+        bb = np.where(mine, other, owner)
+        d_star = np.round(rng.uniform(1.0, 6.0, M) * 4) / 4 if dyadic else rng.uniform(1, 6, M)
+        beta0 = np.round(rng.uniform(1.0, 4.0, M) * 4) / 4 if dyadic else rng.uniform(1, 4, M)
+        self.params = law.EdgeParams(a, bb, d_star, rng.uniform(0.5, 20.0, M),
+                                     rng.uniform(0.5, 20.0, M), rng.uniform(0.0, 2.0, M),
+                                     beta0, beta0 / 8, rng.uniform(0.1, 2.0, M))
+        self.lim = type("Limits", (), {"dt_s": float(rng.choice([0.05, 0.02, 0.1]))})()
+        self.vmax = rng.uniform(0.5, 4.0, K)
+        # at tau = 0 beta is beta0 exactly: an edge's error on the funnel's bound divides by 0
+        self.funnel = type("Funnel", (), {})()
+        self.funnel.tau = np.where(rng.random(M) < 0.5, 0.0, rng.uniform(0.0, 30.0, M))
+        self.u_prev = np.where(rng.random((K, 1)) < 0.3, np.nan, rng.normal(0.0, 1.0, (K, 2)))
+        self.du_rate = rng.normal(0.0, 0.5, (K, 2))
+        self._released = rng.random(M) < 0.2
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 5), M=st.integers(0, 12),
+       special=st.booleans(), dyadic=st.booleans())
+def test_the_law_and_its_command_are_the_numpy_path_bit_for_bit(seed, K, M, special, dyadic):
+    """Rules 1-3 from the funnel's bounds on: inside the funnel, on its bound (a division by
+    zero), beyond it, released edges, a target faster than the speed cap, the first period."""
+    rng = np.random.default_rng(seed)
+    f = _Command(rng, K, M, dyadic)
+    V = 3 * K
+    Pc = _floats(rng, (V, 2), 4.0, False, dyadic)
+    Pdc = _floats(rng, (V, 2), 1.5, special, dyadic) * np.where(rng.random((V, 1)) < 0.2, 5, 1)
+    p = f.params
+    rel = Pc[p.a] - Pc[p.b]
+    d = np.hypot(rel[:, 0], rel[:, 1])
+    if dyadic and M:  # some edges exactly on the funnel's upper bound at tau = 0
+        on = (f.funnel.tau == 0.0) & (rng.random(M) < 0.5)
+        xo = np.where(on, (d * d - p.d_star * p.d_star) / p.beta0, p.xi_over)
+        f.params = p = dataclasses.replace(p, xi_over=np.where(xo > 0, xo, p.xi_over))
+    if np.any(f._released):
+        f.params = p = dataclasses.replace(p, k=np.where(f._released, 0.0, p.k))
+    act = rng.random(K) < 0.8
+    was = f.u_prev.copy(), f.du_rate.copy()
+
+    def run():
+        f.u_prev, f.du_rate = was[0].copy(), was[1].copy()
+        return (*f._command(Pc, Pdc, d, p, f._released, act), f.u_prev.copy(),
+                f.du_rate.copy())
 
     _same_each(*both(run))
 
