@@ -603,7 +603,13 @@ class BatchController:
         K = b.self_idx.size
         first = ~fs.initialised & ok[b.owner]
         near = np.zeros_like(first)
-        if np.any(first | fs.initialised):
+        fast = kernels.get()
+        if fast is not None:
+            beta, _ = law.performance(fs.tau, ep.beta0, ep.beta_inf, ep.gamma)
+            near, reinit = fast.funnel_near(d, ep.d_star, beta, fs.xi_under, fs.xi_over,
+                                            fs.initialised, ok, self._released, b.owner, K,
+                                            FUNNEL_GUARD)
+        elif np.any(first | fs.initialised):
             beta, _ = law.performance(fs.tau, ep.beta0, ep.beta_inf, ep.gamma)
             xi = (d * d - ep.d_star**2) / beta
             near = (xi >= FUNNEL_GUARD * fs.xi_over) | (xi <= -FUNNEL_GUARD * fs.xi_under)
@@ -615,7 +621,8 @@ class BatchController:
             fs.xi_over = np.where(renew, xo, fs.xi_over)
             fs.tau = np.where(renew, 0.0, fs.tau)
             fs.initialised = fs.initialised | first
-        reinit = np.bincount(b.owner, near, K).astype(int)
+        if fast is None:
+            reinit = np.bincount(b.owner, near, K).astype(int)
         self.reinit_count += reinit
         return reinit, ep.with_bounds(fs.xi_under, fs.xi_over)
 
@@ -713,6 +720,11 @@ class BatchController:
         b, fs, dt = self.b, self.funnel, self.lim.dt_s
         ep = b.edges
         beta_next, _ = law.performance(fs.tau + dt, ep.beta0, ep.beta_inf, ep.gamma)
+        fast = kernels.get()
+        if fast is not None:
+            return fast.advance_clocks(d, ep.d_star, beta_next, fs.xi_under, fs.xi_over, fs.tau,
+                                       limited, self._released, act, b.owner, self.relaxed_s,
+                                       dt, FUNNEL_GUARD)
         xi_next = (d * d - ep.d_star**2) / beta_next
         tight = (xi_next >= FUNNEL_GUARD * fs.xi_over) | (xi_next <= -FUNNEL_GUARD * fs.xi_under)
         pause = limited[b.owner] | (tight & ~self._released)

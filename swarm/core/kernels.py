@@ -18,6 +18,8 @@ the path where numba is not installed; ``SWARM_KERNELS=numpy`` forces it.
   above and the fallback's ranking (``BatchController._safety_filter``);
 - ``validate``, ``mirrored``: rule 6's input checks and rule 13's mirror test
   (``BatchController._validate``, ``_mirrored``);
+- ``funnel_near``, ``advance_clocks``: rule 1's guard and clocks
+  (``BatchController._managed_funnel``, ``_advance_clocks``; beta from numpy's exp);
 - ``feedforward``: rule 3 from the funnel on: the edges' transformed errors, the law's input,
   the command within its caps and its rate (``law.edge_state``, ``law.virtual_input``,
   ``BatchController._feedforward``, ``_command_rate``);
@@ -747,6 +749,46 @@ def feedforward(P, Pdot, ea, eb, d_star, xu, xo, gain_k, beta, self_idx, target_
     return u_cmd, s_speed, out, du
 
 
+def funnel_near(d, d_star, beta, xi_under, xi_over, initialised, ok, released, owner, K,
+                guard):
+    """Rule 1's guard (``BatchController._managed_funnel``): (M,) the initialised edges of the
+    agents ``ok`` (K,) whose error at beta (M,) reached ``guard`` (FUNNEL_GUARD) of a bound,
+    not released, and (K,) their count per agent."""
+    M = d.shape[0]
+    near = np.zeros(M, dtype=np.bool_)
+    count = np.zeros(K, dtype=np.int64)
+    for e in range(M):
+        if not (initialised[e] and ok[owner[e]] and not released[e]):
+            continue
+        xi = _div(d[e] * d[e] - d_star[e] * d_star[e], beta[e])
+        near[e] = xi >= guard * xi_over[e] or xi <= -guard * xi_under[e]
+        count[owner[e]] += near[e]
+    return near, count
+
+
+def advance_clocks(d, d_star, beta_next, xi_under, xi_over, tau, limited, released, act, owner,
+                   relaxed_s, dt, guard):
+    """Rule 1's clocks (``BatchController._advance_clocks``): each edge's tau (M,) advances by
+    dt unless its agent's command was ``limited`` (K,) or its next sample (at beta_next (M,))
+    nears the guard; in place, the active agents' only; (K,) the agents paused, whose
+    ``relaxed_s`` grows by dt (in place, where ``act``)."""
+    M, K = d.shape[0], act.shape[0]
+    paused = np.zeros(K, dtype=np.bool_)
+    for e in range(M):
+        xi = _div(d[e] * d[e] - d_star[e] * d_star[e], beta_next[e])
+        tight = xi >= guard * xi_over[e] or xi <= -guard * xi_under[e]
+        pause = limited[owner[e]] or (tight and not released[e])
+        if not (pause or not act[owner[e]]):
+            tau[e] = tau[e] + dt
+        paused[owner[e]] |= pause
+    for k in range(K):
+        if paused[k] and act[k]:
+            relaxed_s[k] = relaxed_s[k] + dt
+        else:
+            relaxed_s[k] = relaxed_s[k] + 0.0
+    return paused
+
+
 def _append_one(k, t, z, j, hv, x, P, o, head, n, last_t, last_x, last_P, ht, hz, hhv, hx,
                 hcov):
     """Measurement j of (t, z, hv) and its posterior, row o of (x, P), into track k's ring
@@ -882,6 +924,10 @@ _SIG_FEEDFORWARD = ("Tuple((f8[:, ::1], f8[::1], b1[::1], f8[:, ::1]))(f8[:, ::1
                     "i8[::1], i8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], i8[::1], "
                     "i8[::1], i8[::1], b1[::1], f8[::1], f8[::1], f8, f8, f8, f8[:, ::1], "
                     "f8[:, ::1], b1[::1])")
+_SIG_FUNNEL_NEAR = ("Tuple((b1[::1], i8[::1]))(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+                    "b1[::1], b1[::1], b1[::1], i8[::1], i8, f8)")
+_SIG_ADVANCE_CLOCKS = ("b1[::1](f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], b1[::1], "
+                       "b1[::1], b1[::1], i8[::1], f8[::1], f8, f8)")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
                "f8[:, :, :, ::1], b1[:, ::1], f8[:, :, :, ::1], f8[:, :, :, ::1])")
@@ -897,6 +943,8 @@ MODULE = compiled.CompiledModule(
              "mirrored": (mirrored, _SIG_MIRRORED),
              "heading": (heading, _SIG_HEADING),
              "feedforward": (feedforward, _SIG_FEEDFORWARD),
+             "funnel_near": (funnel_near, _SIG_FUNNEL_NEAR),
+             "advance_clocks": (advance_clocks, _SIG_ADVANCE_CLOCKS),
              "estimate": (estimate, _SIG_ESTIMATE),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),

@@ -488,12 +488,14 @@ def test_the_kernels_divide_as_numpy_does_by_zero():
 
 
 class _Command:
-    """The parts of a BatchController that rules 1-3 read: its agents' edges, funnel clocks,
-    speed limits and command memory."""
+    """The parts of a BatchController that rules 1-3 read: its agents' edges, funnel clocks and
+    bounds, speed limits and command memory."""
 
     _command = ctl.BatchController._command
     _feedforward = ctl.BatchController._feedforward
     _command_rate = ctl.BatchController._command_rate
+    _managed_funnel = ctl.BatchController._managed_funnel
+    _advance_clocks = ctl.BatchController._advance_clocks
 
     def __init__(self, rng, K: int, M: int, dyadic: bool) -> None:
         V = 3 * K
@@ -547,6 +549,38 @@ def test_the_law_and_its_command_are_the_numpy_path_bit_for_bit(seed, K, M, spec
         f.u_prev, f.du_rate = was[0].copy(), was[1].copy()
         return (*f._command(Pc, Pdc, d, p, f._released, act), f.u_prev.copy(),
                 f.du_rate.copy())
+
+    _same_each(*both(run))
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 5), M=st.integers(0, 12),
+       dyadic=st.booleans())
+def test_the_funnels_guard_and_clocks_are_the_numpy_path_bit_for_bit(seed, K, M, dyadic):
+    """Rule 1: first steps, edges at and beyond the guard (re-initialised), limited and
+    inactive agents, released edges; ten periods in a row, every state after each the same."""
+    rng = np.random.default_rng(seed)
+    f = _Command(rng, K, M, dyadic)
+    f.b.edges = f.params
+    f.b.d_min = f.params.d_star * rng.uniform(0.2, 0.9, M)
+    f.b.d_max = f.params.d_star * rng.uniform(1.1, 3.0, M)
+    f.b.mu = 0.5
+    f.funnel = ctl.FunnelState(np.ones(M), np.ones(M), np.zeros(M), rng.random(M) < 0.5)
+    f.reinit_count, f.relaxed_s = np.zeros(K, dtype=int), np.zeros(K)
+    steps = [(f.params.d_star * rng.uniform(0.5, 1.6, M), rng.random(K) < 0.8,
+              rng.random(K) < 0.3, rng.random(K) < 0.8) for _ in range(10)]
+    start = dataclasses.replace(f.funnel)
+
+    def run():
+        f.funnel = dataclasses.replace(start)
+        f.reinit_count, f.relaxed_s = np.zeros(K, dtype=int), np.zeros(K)
+        out = []
+        for d, ok, limited, act in steps:
+            reinit, params = f._managed_funnel(d, ok)
+            paused = f._advance_clocks(d, limited, act)
+            out += [reinit, params.xi_under, params.xi_over, paused, f.funnel.tau.copy(),
+                    f.funnel.initialised.copy(), f.reinit_count.copy(), f.relaxed_s.copy()]
+        return out
 
     _same_each(*both(run))
 
