@@ -33,9 +33,12 @@ the path where numba is not installed; ``SWARM_KERNELS=numpy`` forces it.
 - ``add``: the tracks' measurements that start a track or come in time order, gated and
   counted (``Tracks.add`` but its out-of-sequence replay, which stays numpy's).
 
-Transcendental functions (sin, cos, exp) stay outside: numpy may use its own SIMD versions
-where libm's would differ in the last bit; the callers pass their values in. ``math.hypot`` and
-``np.hypot`` are both the C library's.
+Transcendental functions (sin, cos, exp, arctan2) stay outside: numpy may use its own SIMD
+versions where libm's would differ in the last bit; the callers pass their values in. Compiled,
+``math.hypot`` and ``np.hypot`` are both the C library's (CPython's own ``math.hypot`` is not).
+Compiled code raises ZeroDivisionError where numpy divides by zero into an infinity or NaN
+(the ahead-of-time compiler's error model is Python's): a division whose divisor is not kept
+from zero by construction goes through ``_div``.
 """
 
 from __future__ import annotations
