@@ -9,8 +9,8 @@ $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
-	$(BIN)/python -m swarm.sim.exact_kernel  # compile the exact simulator once (~20 s)
-	$(BIN)/python -m swarm.core.kernels  # and the onboard core's kernels (~10 s)
+	$(BIN)/python -m swarm.sim.exact_kernel  # compile the exact simulator once (~25 s)
+	$(BIN)/python -m swarm.core.kernels  # and the onboard core's kernels (~25 s)
 	touch $@
 
 .PHONY: setup run test bench

@@ -54,7 +54,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         from swarm.sim import deployed as deployed_sim
 
         if kernels.will_build():
-            print("swarm: compiling the onboard core's kernels once (about 10 s) into "
+            print("swarm: compiling the onboard core's kernels once (about 25 s) into "
                   f"{kernels.MODULE.cache_dir()}", file=sys.stderr)
         res = deployed_sim.simulate_deployed(model, args.duration, seed=args.seed)
     summary = results.summarize(res)

@@ -964,7 +964,7 @@ def _wanted() -> bool:
 
 
 def will_build() -> bool:
-    """True when the first ``get()`` here compiles the module (about 10 s, once per version)."""
+    """True when the first ``get()`` here compiles the module (about 25 s, once per version)."""
     return "k" not in _state and _wanted() and MODULE.needs_build()
 
 

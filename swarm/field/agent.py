@@ -160,7 +160,7 @@ class Agent:
         self.i = opt.agent
         self.core = OnboardCore(self.model, self.i)  # raises for an agent outside 1..N
         if kernels.will_build():
-            log.info("agent %d: compiling the onboard core's kernels once (about 10 s)", self.i)
+            log.info("agent %d: compiling the onboard core's kernels once (about 25 s)", self.i)
         kernels.get()  # loaded (or compiled) now, not in the first control period
         if opt.backend == "mavsdk" and sc.copters:
             raise ConfigError("--backend", "the mavsdk backend drives PX4 rovers only: fly "
