@@ -9,8 +9,10 @@ $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
-	$(BIN)/python -m swarm.sim.exact_kernel  # compile the exact simulator once (~25 s)
-	$(BIN)/python -m swarm.core.kernels  # and the onboard core's kernels (~25 s)
+	# the exact simulator's and the onboard core's compiled modules, once, side by side (~25 s
+	# each); a failure of either stops the set-up
+	$(BIN)/python -m swarm.sim.exact_kernel & exact=$$!; \
+	  $(BIN)/python -m swarm.core.kernels && wait $$exact
 	touch $@
 
 .PHONY: setup run test bench
