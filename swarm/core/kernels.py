@@ -81,6 +81,28 @@ def _div(a, b):
     return math.copysign(np.inf, a) * math.copysign(1.0, b)
 
 
+def _sign(a):
+    """``np.sign`` of a float: NaN for NaN, 0 for either zero."""
+    if a != a:
+        return a
+    return 1.0 if a > 0.0 else (-1.0 if a < 0.0 else 0.0)
+
+
+def _nan_to_num(a):
+    """``np.nan_to_num`` of a float: NaN is 0, an infinity the largest float of its sign."""
+    if a != a:
+        return 0.0
+    if a == np.inf:
+        return np.finfo(np.float64).max
+    return -np.finfo(np.float64).max if a == -np.inf else a
+
+
+def _at_guard(d, d_star, beta, xi_under, xi_over, guard):
+    """Rule 1: an edge of length d whose error at beta has reached ``guard`` of a bound."""
+    xi = _div(d * d - d_star * d_star, beta)
+    return xi >= guard * xi_over or xi <= -guard * xi_under
+
+
 def _row(i, k, rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, response_s, lo_i, hi_i,
          upper, ok, o, combine, dn2, want_dn2, c0, c1, c2):
     """Row i (of agent k) of ``row_check``: its candidates' verdicts into row o of ok (and-ed
@@ -496,7 +518,6 @@ def own_fix(t, x, y, vx, vy, fix_type, acc_m, now, use_now, configured, xy, v, t
     DEAD_RECKON_S, ACCURACY_FACTOR, ACCURACY_FLOOR_M, ACCURACY_RELEASE), ``codes`` its integer
     ones (FIX_3D and the causes OK, GLITCH, NO_FIX, DEGRADED). Returns the hold causes (K,),
     a new array."""
-    big = np.finfo(np.float64).max
     K = t.shape[0]
     out = np.empty(K, dtype=np.int8)
     for k in range(K):
@@ -508,11 +529,7 @@ def own_fix(t, x, y, vx, vy, fix_type, acc_m, now, use_now, configured, xy, v, t
             settling = now[k] < settle_until[k]
         have = math.isfinite(x[k]) and math.isfinite(y[k])
         dt = t[k] - tt[k] if math.isfinite(tt[k]) else np.inf
-        # np.nan_to_num: NaN is 0, an infinity the largest float of its sign
-        vx_k = 0.0 if vx[k] != vx[k] else (big if vx[k] == np.inf else (
-            -big if vx[k] == -np.inf else vx[k]))
-        vy_k = 0.0 if vy[k] != vy[k] else (big if vy[k] == np.inf else (
-            -big if vy[k] == -np.inf else vy[k]))
+        vx_k, vy_k = _nan_to_num(vx[k]), _nan_to_num(vy[k])
         held_for = _minimum(_maximum(dt, 0.0), c[2])  # np.clip: NaN stays NaN
         px = xy[k, 0] + vx_k * held_for
         py = xy[k, 1] + vy_k * held_for
@@ -651,11 +668,9 @@ def heading(u, du, e, cos_e, recovering, act, e_bar, kh1, kh2, wmax, wacc, vmax,
         eb2 = e_bar[k] * e_bar[k]
         s = _div(eb2 * e_in, eb2 - e_in * e_in)
         q = (eb2 - e_in * e_in) / eb2
-        sgn = np.nan if s != s else (1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0))
-        w_nom = -kh1[k] * eb2 * s - kh2[k] * (q * q) * sgn * np.sqrt(abs(s)) + rate_d
+        w_nom = -kh1[k] * eb2 * s - kh2[k] * (q * q) * _sign(s) * np.sqrt(abs(s)) + rate_d
         if rec[k]:
-            se = np.nan if ek != ek else (1.0 if ek > 0.0 else (-1.0 if ek < 0.0 else 0.0))
-            wk = -se * wmax[k]
+            wk = -_sign(ek) * wmax[k]
         else:
             wk = w_nom
         # the turn-rate ramp's cap (ArduPilot's heading controller's rule)
@@ -706,7 +721,7 @@ def feedforward(P, Pdot, ea, eb, d_star, xu, xo, gain_k, beta, self_idx, target_
         A = xo[e] * xu[e]
         den = (xo[e] - xi) * (xu[e] + xi)
         s1 = _div(A * (A + xi * xi), den * den)
-        sigma = _div(xo[e] * xu[e] * xi, (xo[e] - xi) * (xu[e] + xi))
+        sigma = _div(A * xi, den)  # law.sigma_of_xi: (xo xu) xi / ((xo - xi)(xu + xi))
         zeta = _div(s1, beta[e])
         if not (xi > -xu[e] and xi < xo[e]) and not released[e]:
             out[owner[e]] = True
@@ -763,8 +778,7 @@ def funnel_near(d, d_star, beta, xi_under, xi_over, initialised, ok, released, o
     for e in range(M):
         if not (initialised[e] and ok[owner[e]] and not released[e]):
             continue
-        xi = _div(d[e] * d[e] - d_star[e] * d_star[e], beta[e])
-        near[e] = xi >= guard * xi_over[e] or xi <= -guard * xi_under[e]
+        near[e] = _at_guard(d[e], d_star[e], beta[e], xi_under[e], xi_over[e], guard)
         count[owner[e]] += near[e]
     return near, count
 
@@ -778,8 +792,7 @@ def advance_clocks(d, d_star, beta_next, xi_under, xi_over, tau, limited, releas
     M, K = d.shape[0], act.shape[0]
     paused = np.zeros(K, dtype=np.bool_)
     for e in range(M):
-        xi = _div(d[e] * d[e] - d_star[e] * d_star[e], beta_next[e])
-        tight = xi >= guard * xi_over[e] or xi <= -guard * xi_under[e]
+        tight = _at_guard(d[e], d_star[e], beta_next[e], xi_under[e], xi_over[e], guard)
         pause = limited[owner[e]] or (tight and not released[e])
         if not (pause or not act[owner[e]]):
             tau[e] = tau[e] + dt
@@ -952,8 +965,8 @@ MODULE = compiled.CompiledModule(
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),
              "add": (add, _SIG_ADD)},
-    helpers=(_maximum, _minimum, _clip, _div, _row, _orient_row, _kalman, _append_one, _start_one,
-             _line_rows, row_check, rows_ok, orientation),
+    helpers=(_maximum, _minimum, _clip, _div, _sign, _nan_to_num, _at_guard, _row, _orient_row,
+             _kalman, _append_one, _start_one, _line_rows, row_check, rows_ok, orientation),
     sources=(__file__,))
 
 _state: dict[str, object] = {}
