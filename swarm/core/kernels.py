@@ -805,6 +805,131 @@ def advance_clocks(d, d_star, beta_next, xi_under, xi_over, tau, limited, releas
     return paused
 
 
+def track_policy(n, left, t, now_t, owner, stale_after, coll_only, is_target, own_fix, K,
+                 coast_after, codes):
+    """The onboard core's loss/staleness policy (``BatchCore._policy``: ``policy.track_states``,
+    ``hold_causes``, ``coasting``) for T tracks with n (T,) measurements, newest at t (T,) s,
+    at their owners' clocks now_t (T,) s: (T,) TrackState, (K,) hold cause (the own fix's
+    included), (T,) age s, (T,) coasted. codes: FRESH, NEVER_SEEN, STALE, LEFT, HOLD_NONE,
+    HOLD_NEVER_SEEN, HOLD_TARGET_LOST, HOLD_OWN_FIX, the own fix's OK."""
+    fresh, never_seen, stale, gone = codes[0], codes[1], codes[2], codes[3]
+    T = n.shape[0]
+    states = np.empty(T, dtype=np.int8)
+    age = np.empty(T)
+    coast = np.empty(T, dtype=np.bool_)
+    never = np.zeros(K, dtype=np.bool_)
+    lost = np.zeros(K, dtype=np.bool_)
+    for j in range(T):
+        a = now_t[j] - t[j]
+        age[j] = a
+        st = fresh
+        if a > stale_after[j]:
+            st = stale
+        if left[j]:
+            st = gone
+        if not n[j] > 0:
+            st = never_seen
+        states[j] = st
+        unheard = st in (stale, gone)
+        coast[j] = (unheard or (st == fresh and a > coast_after)) and not is_target[j]
+        if not coll_only[j]:  # tracked only to be avoided: never a cause to hold
+            never[owner[j]] |= st == never_seen
+            lost[owner[j]] |= unheard and is_target[j]
+    hold = np.empty(K, dtype=np.int8)
+    for k in range(K):
+        cause = codes[6] if lost[k] else codes[4]
+        cause = codes[5] if never[k] else cause
+        hold[k] = codes[7] if cause == codes[4] and own_fix[k] != codes[8] else cause
+    return states, hold, age, coast
+
+
+def gate(hold, now, go_at, link_ok, own_age, has_age, phase, own_fix, departed, track_vertex,
+         V, ea, eb, stale_s, codes):
+    """Who the onboard core's controller commands (``BatchCore._gate``): (K,) the hold cause
+    with the start time's, the own state fresh (own_age (K,) s at most stale_s, where
+    ``has_age``), running, active, held, giving way; (M,) the edges released by a departed
+    track's vertex. codes: HOLD_NONE, HOLD_START_TIME, HOLD_FENCE_TARGET, HOLD_OWN_FIX, the own
+    fix's GLITCH, Phase.RUNNING."""
+    K = hold.shape[0]
+    out = np.empty(K, dtype=np.int8)
+    fresh, running, active = (np.empty(K, dtype=np.bool_), np.empty(K, dtype=np.bool_),
+                              np.empty(K, dtype=np.bool_))
+    held, give_way = np.empty(K, dtype=np.bool_), np.empty(K, dtype=np.bool_)
+    for k in range(K):
+        h = codes[1] if hold[k] == codes[0] and now[k] < go_at[k] else hold[k]
+        out[k] = h
+        fresh[k] = link_ok[k] and (own_age[k] <= stale_s if has_age else True)
+        running[k] = phase[k] == codes[5] and fresh[k]
+        active[k] = running[k] and h == codes[0]
+        held[k] = running[k] and not active[k]
+        give_way[k] = held[k] and (h == codes[2] or (h == codes[3] and own_fix[k] == codes[4]))
+    gone = np.zeros(V, dtype=np.bool_)
+    for j in range(track_vertex.shape[0]):
+        gone[track_vertex[j]] = departed[j]
+    M = ea.shape[0]
+    released = np.empty(M, dtype=np.bool_)
+    for e in range(M):
+        released[e] = gone[ea[e]] or gone[eb[e]]
+    return out, fresh, running, active, held, give_way, released
+
+
+def setpoints(v_c, w_c, status_c, reason_c, e_c, active, held, fresh, hv, hw, z, copter, layer,
+              max_climb, gain, phase, stale_status, stale_reason, codes):
+    """What the onboard core sends and reports (``BatchCore._setpoints``), (K,): v m/s, w
+    rad/s (the controller's where ``active``, else the hold's hv, hw), vz m/s up (copters:
+    gain (1/s) times the height to the layer, within max_climb), streamed, status, reason and
+    e_theta rad (the stale command's where ``held``). codes: Phase.STARTING, Phase.RUNNING."""
+    K = v_c.shape[0]
+    v, w, vz, e_theta = np.empty(K), np.empty(K), np.empty(K), np.empty(K)
+    stream = np.empty(K, dtype=np.bool_)
+    status, reason = np.empty(K, dtype=np.int64), np.empty(K, dtype=np.int64)
+    for k in range(K):
+        climb = _clip(gain * (layer[k] - z[k]), -max_climb[k], max_climb[k]) if copter[k] \
+            else 0.0
+        stream[k] = (phase[k] == codes[0] or phase[k] == codes[1]) and fresh[k]
+        v[k] = v_c[k] if active[k] else hv[k]
+        w[k] = w_c[k] if active[k] else hw[k]
+        vz[k] = climb if stream[k] and math.isfinite(climb) else 0.0
+        status[k] = stale_status if held[k] else status_c[k]
+        reason[k] = stale_reason if held[k] else reason_c[k]
+        e_theta[k] = e_c[k] if active[k] else np.nan
+    return v, w, vz, stream, status, reason, e_theta
+
+
+def _wrap_pi(a):
+    """``geometry.wrap_pi`` of a float: numpy's float remainder (fmod, exact in any correct
+    implementation, then the divisor's sign), into (-pi, pi]."""
+    b = 2.0 * np.pi
+    m = np.fmod(a + np.pi, b)
+    if m != 0.0:
+        if (b < 0.0) != (m < 0.0):
+            m += b
+    else:
+        m = math.copysign(0.0, b)
+    w = m - np.pi
+    return w + 2.0 * np.pi * (1.0 if w <= -np.pi else 0.0)
+
+
+def own_heading(h, own_age, now, head, head_t, head_w, gap_s, stale_s):
+    """``BatchCore._own_now``: the own headings h (K,) rad reported own_age (K,) s before now
+    (K,) s, carried to now with the turn rate of the last two reports (head, head_t, head_w
+    (K,) updated in place; reports gap_s or more apart give no rate), at most stale_s ahead."""
+    K = h.shape[0]
+    out = np.empty(K)
+    for k in range(K):
+        age = own_age[k] if math.isfinite(own_age[k]) else 0.0
+        t_rep = now[k] - age
+        new = math.isfinite(h[k]) and t_rep > head_t[k] + 1e-9
+        gap = t_rep - head_t[k]
+        w = _div(_wrap_pi(h[k] - head[k]), gap) if gap < gap_s else 0.0
+        if new:
+            head_w[k] = w if math.isfinite(w) else 0.0
+            head[k] = h[k]
+            head_t[k] = t_rep
+        out[k] = h[k] + head_w[k] * _clip(age, 0.0, stale_s)
+    return out
+
+
 def _append_one(k, t, z, j, hv, x, P, o, head, n, last_t, last_x, last_P, ht, hz, hhv, hx,
                 hcov):
     """Measurement j of (t, z, hv) and its posterior, row o of (x, P), into track k's ring
@@ -944,6 +1069,16 @@ _SIG_FUNNEL_NEAR = ("Tuple((b1[::1], i8[::1]))(f8[::1], f8[::1], f8[::1], f8[::1
                     "b1[::1], b1[::1], b1[::1], i8[::1], i8, f8)")
 _SIG_ADVANCE_CLOCKS = ("b1[::1](f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], b1[::1], "
                        "b1[::1], b1[::1], i8[::1], f8[::1], f8, f8)")
+_SIG_TRACK_POLICY = ("Tuple((i1[::1], i1[::1], f8[::1], b1[::1]))(i8[::1], b1[::1], f8[::1], "
+                     "f8[::1], i8[::1], f8[::1], b1[::1], b1[::1], i1[::1], i8, f8, i8[::1])")
+_SIG_GATE = ("Tuple((i1[::1], b1[::1], b1[::1], b1[::1], b1[::1], b1[::1], b1[::1]))(i1[::1], "
+             "f8[::1], f8[::1], b1[::1], f8[::1], b1, i1[::1], i1[::1], b1[::1], i8[::1], i8, "
+             "i8[::1], i8[::1], f8, i8[::1])")
+_SIG_SETPOINTS = ("Tuple((f8[::1], f8[::1], f8[::1], b1[::1], i8[::1], i8[::1], f8[::1]))("
+                  "f8[::1], f8[::1], i8[::1], i8[::1], f8[::1], b1[::1], b1[::1], b1[::1], "
+                  "f8[::1], f8[::1], f8[::1], b1[::1], f8[::1], f8[::1], f8, i1[::1], i8, i8, "
+                  "i8[::1])")
+_SIG_OWN_HEADING = ("f8[::1](f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8)")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
                "f8[:, :, :, ::1], b1[:, ::1], f8[:, :, :, ::1], f8[:, :, :, ::1])")
@@ -961,12 +1096,17 @@ MODULE = compiled.CompiledModule(
              "feedforward": (feedforward, _SIG_FEEDFORWARD),
              "funnel_near": (funnel_near, _SIG_FUNNEL_NEAR),
              "advance_clocks": (advance_clocks, _SIG_ADVANCE_CLOCKS),
+             "track_policy": (track_policy, _SIG_TRACK_POLICY),
+             "gate": (gate, _SIG_GATE),
+             "setpoints": (setpoints, _SIG_SETPOINTS),
+             "own_heading": (own_heading, _SIG_OWN_HEADING),
              "estimate": (estimate, _SIG_ESTIMATE),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),
              "add": (add, _SIG_ADD)},
-    helpers=(_maximum, _minimum, _clip, _div, _sign, _nan_to_num, _at_guard, _row, _orient_row,
-             _kalman, _append_one, _start_one, _line_rows, row_check, rows_ok, orientation),
+    helpers=(_maximum, _minimum, _clip, _div, _sign, _nan_to_num, _at_guard, _wrap_pi, _row,
+             _orient_row, _kalman, _append_one, _start_one, _line_rows, row_check, rows_ok,
+             orientation),
     sources=(__file__,))
 
 _state: dict[str, object] = {}

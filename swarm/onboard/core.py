@@ -26,14 +26,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm.core import controller as ctl
-from swarm.core import fence
+from swarm.core import fence, kernels
 from swarm.core.estimation import make_tracks
 from swarm.core.geometry import wrap_angle
 from swarm.gnss import FIX_NAMES, fence_margin
 from swarm.onboard import ownfix, policy
 from swarm.onboard import phase as ph
 from swarm.onboard.inputs import Action, Inputs, Phase, Request, Setpoint, TrackState
-from swarm.onboard.ownfix import OwnFix
+from swarm.onboard.ownfix import OwnFix, as_vector
 from swarm.scenario import ScenarioModel
 
 # Track noise. Neighbours publish their autopilot's position and velocity; a unicycle at 3 m/s
@@ -242,54 +242,105 @@ class BatchCore:
         request = np.where(request != Request.NONE, request, vehicle_request).astype(np.int8)
         self._observe(inp)
         own_fix = self._own_fix(inp, now_k)
-        tr = self.tracks
         now_t = now_k[self.track_owner]
-        states = policy.track_states(tr.initialised, self.left, tr.age(now_t), self.stale_after)
-        # a vehicle tracked only to be avoided (rule 10) never makes an agent hold: not heard
-        # of, it is not avoided (it may be out of radio range, or not started)
-        hold = policy.hold_causes(np.where(self.track_coll_only, TrackState.FRESH, states),
-                                  self.track_is_target, self.track_owner, K)
+        states, hold, age, still = self._policy(now_t, own_fix)
         heading = self._own_now(inp, now_k)
-        P, Pd, lone = self._vertices(inp, states, now_t, now_k)
-        hold = np.where((hold == policy.HOLD_NONE) & (own_fix != ownfix.OK),
-                        policy.HOLD_OWN_FIX, hold).astype(np.int8)
+        P, Pd, lone = self._vertices(inp, still, age, now_t, now_k)
         hold = self._fence_target(P, hold)
-        hold = np.where((hold == policy.HOLD_NONE) & (now_k < self.go_at), policy.HOLD_START_TIME,
-                        hold).astype(np.int8)
-        # never command from a stale own state (after a freeze the link's cache is old)
-        fresh = inp.link_ok if inp.own_age is None else inp.link_ok & (inp.own_age <= OWN_STALE_S)
-        running = (self.phase == Phase.RUNNING) & fresh
-        active = running & (hold == policy.HOLD_NONE)
-        rv = np.zeros(self.batch.n_vertices, dtype=bool)
-        rv[self.track_vertex] = self.departed
-        released = rv[self._edge_a] | rv[self._edge_b]
+        hold, fresh, running, active, held, give_way, released = self._gate(inp, hold, now_k,
+                                                                            own_fix)
         with np.errstate(all="ignore"):
             out = self.controller.step_arrays(P, Pd, heading, self._a0, active, released, lone)
-        held = running & ~active
         # rule 9: a holding agent that still knows where it is gives way to the target: held
         # for the fence, or dead-reckoning through a GNSS glitch (found: standing still for a
         # glitch, vehicle 2 was run into by the target, 0.798 m against a 0.8 m limit). With no
         # fix, a degraded one or a lost track there is nothing trustworthy to move by.
-        give_way = held & ((hold == policy.HOLD_FENCE_TARGET)
-                           | ((hold == policy.HOLD_OWN_FIX) & (own_fix == ownfix.GLITCH)))
         if np.any(give_way):
             with np.errstate(all="ignore"):
                 hv, hw = self.controller.hold_safely(P, Pd, heading, give_way)
         else:
             hv = hw = np.zeros(K)
-        stale = _STALE
+        v, w, vz, stream, status, reason, e_theta = self._setpoints(out, active, held, fresh,
+                                                                    hv, hw, z)
+        return BatchOutputs(v=v, w=w, vz=vz, stream=stream, request=request,
+                            phase=self.phase.copy(), status=status, reason=reason, hold=hold,
+                            e_theta=e_theta, track_state=states, P=P,
+                            own_xy=self.own.xy.copy(), own_fix=own_fix)
+
+    def _policy(self, now_t: np.ndarray, own_fix: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The loss/staleness policy at the tracks' owners' clocks now_t (T,) s: each track's
+        TrackState (T,), each agent's hold cause (K,; the own fix's included), the tracks' ages
+        (T,) s and the tracks coasted (T,) (``swarm.onboard.policy``)."""
+        tr = self.tracks
+        fast = kernels.get()
+        if fast is not None:
+            return fast.track_policy(tr.n, self.left, tr.t, now_t, self.track_owner,
+                                     self.stale_after, self.track_coll_only,
+                                     self.track_is_target, own_fix, self.K,
+                                     policy.COAST_AFTER_S, _POLICY_CODES)
+        age = tr.age(now_t)
+        states = policy.track_states(tr.initialised, self.left, age, self.stale_after)
+        # a vehicle tracked only to be avoided (rule 10) never makes an agent hold: not heard
+        # of, it is not avoided (it may be out of radio range, or not started)
+        hold = policy.hold_causes(np.where(self.track_coll_only, TrackState.FRESH, states),
+                                  self.track_is_target, self.track_owner, self.K)
+        hold = np.where((hold == policy.HOLD_NONE) & (own_fix != ownfix.OK),
+                        policy.HOLD_OWN_FIX, hold).astype(np.int8)
+        return states, hold, age, policy.coasting(states, self.track_is_target, age)
+
+    def _gate(self, inp: BatchInputs, hold: np.ndarray, now: np.ndarray, own_fix: np.ndarray
+              ) -> tuple[np.ndarray, ...]:
+        """Who the controller commands: (K,) the hold cause (the start time's added), the own
+        state fresh, running, active (running, not holding), held (running, holding), giving
+        way (rule 9), and (M,) the edges released (a neighbour that left the formation)."""
+        b = self.batch
+        fast = kernels.get()
+        if fast is not None:
+            K = self.K
+            has_age = inp.own_age is not None
+            return fast.gate(hold, as_vector(now, K, np.float64), self.go_at,
+                             as_vector(inp.link_ok, K, np.bool_),
+                             as_vector(inp.own_age if has_age else 0.0, K, np.float64), has_age,
+                             self.phase, own_fix, self.departed, self.track_vertex,
+                             b.n_vertices, self._edge_a, self._edge_b, OWN_STALE_S,
+                             _GATE_CODES)
+        hold = np.where((hold == policy.HOLD_NONE) & (now < self.go_at), policy.HOLD_START_TIME,
+                        hold).astype(np.int8)
+        # never command from a stale own state (after a freeze the link's cache is old)
+        fresh = inp.link_ok if inp.own_age is None else inp.link_ok & (inp.own_age <= OWN_STALE_S)
+        running = (self.phase == Phase.RUNNING) & fresh
+        active = running & (hold == policy.HOLD_NONE)
+        rv = np.zeros(b.n_vertices, dtype=bool)
+        rv[self.track_vertex] = self.departed
+        released = rv[self._edge_a] | rv[self._edge_b]
+        held = running & ~active
+        give_way = held & ((hold == policy.HOLD_FENCE_TARGET)
+                           | ((hold == policy.HOLD_OWN_FIX) & (own_fix == ownfix.GLITCH)))
+        return hold, fresh, running, active, held, give_way, released
+
+    def _setpoints(self, out: ctl.BatchOutput, active: np.ndarray, held: np.ndarray,
+                   fresh: np.ndarray, hv: np.ndarray, hw: np.ndarray, z: np.ndarray
+                   ) -> tuple[np.ndarray, ...]:
+        """(K,) what is sent and reported: v (m/s), w (rad/s), vz (m/s up: copters hold their
+        layer), streamed, status, reason, e_theta (rad): the controller's for the active
+        agents, the hold's (give way or stand still) for the held ones."""
+        fast = kernels.get()
+        if fast is not None:
+            return fast.setpoints(out.v, out.w, out.status, out.reason, out.e_theta, active,
+                                  held, fresh, hv, hw, as_vector(z, self.K, np.float64),
+                                  self.copter, self.layer, self.max_climb, ALTITUDE_GAIN,
+                                  self.phase, int(_STALE.status), int(_STALE.reason),
+                                  _SETPOINT_CODES)
         with np.errstate(invalid="ignore"):
             vz = np.where(self.copter, np.clip(ALTITUDE_GAIN * (self.layer - z), -self.max_climb,
                                                self.max_climb), 0.0)
         stream = ((self.phase == Phase.STARTING) | (self.phase == Phase.RUNNING)) & fresh
-        return BatchOutputs(
-            v=np.where(active, out.v, hv), w=np.where(active, out.w, hw),
-            vz=np.where(stream & np.isfinite(vz), vz, 0.0), stream=stream,
-            request=request, phase=self.phase.copy(),
-            status=np.where(held, int(stale.status), out.status),
-            reason=np.where(held, int(stale.reason), out.reason), hold=hold,
-            e_theta=np.where(active, out.e_theta, np.nan), track_state=states, P=P,
-            own_xy=self.own.xy.copy(), own_fix=own_fix)
+        return (np.where(active, out.v, hv), np.where(active, out.w, hw),
+                np.where(stream & np.isfinite(vz), vz, 0.0), stream,
+                np.where(held, int(_STALE.status), out.status),
+                np.where(held, int(_STALE.reason), out.reason),
+                np.where(active, out.e_theta, np.nan))
 
     def _prove_for_lateness(self, now: float) -> None:
         """The safety filter's proof horizon from the newest control periods (the steps' own
@@ -399,6 +450,13 @@ class BatchCore:
         h = np.asarray(inp.heading, dtype=float)
         if inp.own_age is None:
             return h
+        fast = kernels.get()
+        if fast is not None:
+            K = self.K
+            return fast.own_heading(as_vector(h, K, np.float64),
+                                    as_vector(inp.own_age, K, np.float64),
+                                    as_vector(now, K, np.float64), self._head, self._head_t,
+                                    self._head_w, TURN_RATE_GAP_S, OWN_STALE_S)
         with np.errstate(invalid="ignore", divide="ignore"):  # gap 0: not a new report
             age = np.where(np.isfinite(inp.own_age), inp.own_age, 0.0)
             t_rep = now - age
@@ -410,16 +468,17 @@ class BatchCore:
         self._head_t = np.where(new, t_rep, self._head_t)
         return h + self._head_w * np.clip(age, 0.0, OWN_STALE_S)
 
-    def _vertices(self, inp: BatchInputs, states: np.ndarray, now_t: np.ndarray,
-                  now: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _vertices(self, inp: BatchInputs, coasting: np.ndarray, age: np.ndarray,
+                  now_t: np.ndarray, now: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The controller's vertex arrays: own positions (carried to now) and the policy's
-        estimates, and (V,) the vertices coasted (unheard: they avoid nobody)."""
+        estimates (the tracks ``coasting`` (T,) coasted ``age`` (T,) s after their newest
+        state), and (V,) the vertices coasted (unheard: they avoid nobody)."""
         b = self.batch
         tr = self.tracks
         pos, vel, std = tr.estimate(now_t)
         self.estimates = (pos, std)  # this step's track estimates, before coasting (telemetry)
-        age = tr.age(now_t)
-        still = np.flatnonzero(policy.coasting(states, self.track_is_target, age))
+        still = np.flatnonzero(coasting)
         if still.size:
             pos, vel = pos.copy(), vel.copy()
             it = self.intent[still]
@@ -742,6 +801,14 @@ __all__ = ["Action", "BatchCore", "BatchInputs", "BatchOutputs", "Inputs", "Onbo
 
 
 _TRACK_STATES = {int(st): st.name.lower() for st in TrackState}
+# the compiled twins' constants (swarm.core.kernels track_policy, gate, setpoints), in order
+_POLICY_CODES = np.array([TrackState.FRESH, TrackState.NEVER_SEEN, TrackState.STALE,
+                          TrackState.LEFT, policy.HOLD_NONE, policy.HOLD_NEVER_SEEN,
+                          policy.HOLD_TARGET_LOST, policy.HOLD_OWN_FIX, ownfix.OK],
+                         dtype=np.int64)
+_GATE_CODES = np.array([policy.HOLD_NONE, policy.HOLD_START_TIME, policy.HOLD_FENCE_TARGET,
+                        policy.HOLD_OWN_FIX, ownfix.GLITCH, Phase.RUNNING], dtype=np.int64)
+_SETPOINT_CODES = np.array([Phase.STARTING, Phase.RUNNING], dtype=np.int64)
 
 
 def _lower(limit: np.ndarray, value: float) -> None:

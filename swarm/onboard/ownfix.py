@@ -79,9 +79,9 @@ class OwnFix:
         if fast is not None and np.asarray(fix_type).dtype.kind in "iub":
             K = self.configured_m.size
             self.cause = fast.own_fix(
-                *(_vec(a, K, np.float64) for a in (t, x, y, vx, vy)),
-                _vec(fix_type, K, np.int64), _vec(acc_m, K, np.float64),
-                np.zeros(K) if now is None else _vec(now, K, np.float64), now is not None,
+                *(as_vector(a, K, np.float64) for a in (t, x, y, vx, vy)),
+                as_vector(fix_type, K, np.int64), as_vector(acc_m, K, np.float64),
+                np.zeros(K) if now is None else as_vector(now, K, np.float64), now is not None,
                 self.configured_m, self.xy, self.v, self.t, self.rejecting_since, self.jump_m,
                 self.rejected, self.cause, self.last_step, self.settle_until, _CONSTANTS,
                 _CODES)
@@ -138,7 +138,7 @@ class OwnFix:
         return np.isfinite(self.rejecting_since)
 
 
-def _vec(a, K: int, dtype) -> np.ndarray:
+def as_vector(a, K: int, dtype) -> np.ndarray:
     """a as a contiguous (K,) array of dtype (a scalar repeated)."""
     a = np.asarray(a, dtype=dtype)
     return np.ascontiguousarray(a if a.shape == (K,) else np.broadcast_to(a, (K,)))

@@ -585,6 +585,125 @@ def test_the_funnels_guard_and_clocks_are_the_numpy_path_bit_for_bit(seed, K, M,
     _same_each(*both(run))
 
 
+def _core(seed: int, copters: bool = False):
+    """A BatchCore of two scenarios (paper.toml, its field version; copters if asked), its
+    flight phases, liveliness, departures and start times at random."""
+    from swarm.config import load_scenario
+    from swarm.onboard.core import BatchCore
+    from swarm.scenario import build
+
+    rng = np.random.default_rng(seed)
+    models = []
+    for name in ("paper.toml", "paper-field.toml"):
+        sc = load_scenario(ROOT / "configs" / name)
+        sc = dataclasses.replace(sc, vehicle=dataclasses.replace(sc.vehicle,
+                                                                 control_rate_hz=20.0))
+        models.append(build(sc))
+    core = BatchCore([(m, list(range(m.n))) for m in models])
+    K, T = core.K, core.tracks.size
+    if copters:
+        core.copter = rng.random(K) < 0.7
+        core.layer = rng.uniform(0.0, 20.0, K)
+        core.max_climb = rng.uniform(0.5, 3.0, K)
+    core.phase = rng.integers(0, 7, K).astype(np.int8)
+    core.left = rng.random(T) < 0.2
+    core.departed = rng.random(T) < 0.2
+    core.go_at = np.where(rng.random(K) < 0.5, -np.inf, rng.uniform(0.0, 20.0, K))
+    core.track_coll_only = rng.random(T) < 0.3
+    return core, rng
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), dyadic=st.booleans())
+def test_the_onboard_policy_is_the_numpy_path_bit_for_bit(seed, dyadic):
+    """Track states, hold causes, ages and the tracks coasted: never seen, stale at exactly
+    its limit, left, coasting at exactly COAST_AFTER_S, the own fix's hold."""
+    core, rng = _core(seed)
+    K, T = core.K, core.tracks.size
+    core.tracks.n = np.where(rng.random(T) < 0.2, 0, rng.integers(1, 5, T))
+    # dyadic: stamps and ages multiples of 1/16 s, so that ages meet the limits exactly
+    t = rng.integers(0, 160, T) / 16 if dyadic else rng.uniform(0.0, 10.0, T)
+    core.tracks.t = np.where(rng.random(T) < 0.05, -np.inf, t)
+    now_t = core.tracks.t + (rng.integers(0, 32, T) / 16 if dyadic else rng.exponential(0.5, T))
+    now_t = np.where(rng.random(T) < 0.05, np.nan, now_t)
+    own_fix = rng.integers(0, 4, K).astype(np.int8) * (rng.random(K) < 0.3)
+    _same_each(*both(lambda: core._policy(now_t, own_fix.astype(np.int8))))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), aged=st.booleans())
+def test_the_onboard_gate_is_the_numpy_path_bit_for_bit(seed, aged):
+    """Who is commanded: every hold cause, the start time's, an own state at exactly its age
+    limit, NaN and inf ages, every phase, departed neighbours' released edges."""
+    import types
+
+    from swarm.onboard.core import OWN_STALE_S
+
+    core, rng = _core(seed)
+    K = core.K
+    hold = rng.integers(0, 6, K).astype(np.int8) * (rng.random(K) < 0.5).astype(np.int8)
+    now = rng.uniform(0.0, 20.0, K)
+    core.go_at = np.where(rng.random(K) < 0.3, now, core.go_at)  # starting exactly now
+    age = rng.choice([0.0, 0.01, OWN_STALE_S, 0.7, np.nan, np.inf], K)
+    inp = types.SimpleNamespace(link_ok=rng.random(K) < 0.8, own_age=age if aged else None)
+    own_fix = rng.integers(0, 4, K).astype(np.int8)
+    _same_each(*both(lambda: core._gate(inp, hold.copy(), now, own_fix)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), special=st.booleans())
+def test_the_onboard_setpoints_are_the_numpy_path_bit_for_bit(seed, special):
+    """What is sent: the controller's or the hold's command, copters' climb within its limit
+    (at exactly it, NaN heights), streamed in the phases that stream."""
+    core, rng = _core(seed, copters=True)
+    K = core.K
+    out = ctl.BatchOutput(_floats(rng, K, 2.0, special), _floats(rng, K, 1.0, special),
+                          rng.integers(0, 4, K), rng.integers(0, 8, K),
+                          _floats(rng, K, 1.0, special), np.zeros(K, bool), np.zeros(K, bool),
+                          np.zeros(K, bool))
+    active = rng.random(K) < 0.5
+    held = ~active & (rng.random(K) < 0.5)
+    fresh = rng.random(K) < 0.8
+    hv, hw = _floats(rng, K, 1.0, special), _floats(rng, K, 1.0, special)
+    z = core.layer - np.where(rng.random(K) < 0.2, core.max_climb, rng.normal(0.0, 3.0, K))
+    z = np.where(special & (rng.random(K) < 0.2), np.nan, z)
+    _same_each(*both(lambda: core._setpoints(out, active, held, fresh, hv, hw, z)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 12), special=st.booleans())
+def test_the_own_heading_carried_to_now_is_the_numpy_path_bit_for_bit(seed, n, special):
+    """n periods of own reports: turning through +-pi (at exactly pi), repeated stamps (gap 0),
+    reports TURN_RATE_GAP_S apart, NaN and inf headings and ages."""
+    import types
+
+    from swarm.onboard.core import TURN_RATE_GAP_S
+
+    rng = np.random.default_rng(seed)
+    K = 5
+    steps = []
+    now = np.zeros(K)
+    for _ in range(n):
+        now = now + rng.choice([0.0, 1 / 16, TURN_RATE_GAP_S, 1.0], K)  # exact sums
+        h = rng.choice([np.pi, -np.pi, 0.0, 3.0, -3.0, 7.0], K) + (
+            0.0 if rng.random() < 0.5 else rng.normal(0.0, 1.0, K))
+        age = rng.choice([0.0, 1 / 32, 0.5, 0.75], K)
+        if special:
+            h = np.where(rng.random(K) < 0.2, rng.choice([np.nan, np.inf, -np.inf], K), h)
+            age = np.where(rng.random(K) < 0.2, rng.choice([np.nan, np.inf], K), age)
+        steps.append((types.SimpleNamespace(heading=h, own_age=age), now.copy()))
+
+    def run():
+        core, _ = _core(seed)
+        core.K = K
+        core._head, core._head_t, core._head_w = (np.full(K, np.nan), np.full(K, -np.inf),
+                                                  np.zeros(K))
+        out = [core._own_now(inp, t) for inp, t in steps]
+        return (*out, core._head, core._head_t, core._head_w)
+
+    _same_each(*both(run))
+
+
 def test_the_deployed_simulator_runs_the_same_both_ways():
     """Random scenarios (3-10 vehicles, every vehicle response), 15 s as one batch."""
     import tempfile
