@@ -14,11 +14,12 @@ Datum = tuple[float, float, float]  # a site's geodetic origin: latitude, longit
 
 def enu_to_geodetic(x_east_m: float, y_north_m: float, z_up_m: float,
                     datum: Datum) -> tuple[float, float, float]:
-    """ENU metres about the datum -> WGS-84 (lat deg, lon deg, altitude m AMSL)."""
+    """ENU metres about the datum -> WGS-84 (lat deg, lon deg in [-180, 180), altitude m
+    AMSL)."""
     import pymap3d
 
     lat, lon, alt = pymap3d.enu2geodetic(x_east_m, y_north_m, z_up_m, *datum)
-    return float(lat), float(lon), float(alt)
+    return float(lat), _wrap_lon(float(lon)), float(alt)
 
 
 def geodetic_to_enu(lat_deg: float, lon_deg: float, alt_m: float,
@@ -67,14 +68,21 @@ class EnuToGeodetic:
         d = (p[0] - a[0], p[1] - a[1], p[2] - a[2])
         lat, lon, alt = (g + r[0] * d[0] + r[1] * d[1] + r[2] * d[2]
                          for g, r in zip(self._geo, self._jac))
-        return lat, (lon + 180.0) % 360.0 - 180.0, alt
+        return lat, _wrap_lon(lon), alt
 
     def _anchor_at(self, p: tuple[float, float, float]) -> None:
         g = enu_to_geodetic(*p, self.datum)
         steps = [enu_to_geodetic(*(p[i] + (k == i) for i in range(3)), self.datum)
                  for k in range(3)]
         # a step across the antimeridian: the longitude difference taken the short way
-        cols = [((s[0] - g[0]), (s[1] - g[1] + 180.0) % 360.0 - 180.0, s[2] - g[2])
+        cols = [((s[0] - g[0]), _wrap_lon(s[1] - g[1]), s[2] - g[2])
                 for s in steps]
         self._jac = tuple(tuple(c[i] for c in cols) for i in range(3))
         self._anchor, self._geo = p, g
+
+
+def _wrap_lon(lon_deg: float) -> float:
+    """A longitude (deg) into [-180, 180): a float's % rounds a value just below -180 up to
+    +180 (-1e-14 % 360 == 360.0), which is taken back once more."""
+    w = (lon_deg + 180.0) % 360.0 - 180.0
+    return w - 360.0 if w >= 180.0 else w

@@ -86,6 +86,7 @@ def test_geodesy_round_trip(x, y, z, lat0, lon0):
        st.floats(-80, 80), st.floats(-180, 180), st.floats(-10, 10), st.floats(-10, 10),
        st.floats(-10, 10))
 @example(0.0, 0.0, 0.0, 0.0, 179.99995, 9.9, 0.0, 0.0)  # across the antimeridian from its anchor
+@example(0.0, 0.0, 0.0, 0.0, 180.0, 0.0, 1.0, 10.0)  # a hair below -180: % rounds it to +180
 def test_a_moving_point_converts_as_the_exact_conversion(x, y, z, lat0, lon0, dx, dy, dz):
     """Near its anchor the expansion is within 1e-4 m of pymap3d's conversion (mapped back to
     ENU exactly, the antimeridian included); beyond the radius it is the exact conversion."""
