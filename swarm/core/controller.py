@@ -404,22 +404,43 @@ class BatchController:
             s_speed = np.where(mirror, 1.0, s_speed)
         e, v_nom, w, rec, turn_sat, v_sat = self._heading(u_cmd, du_cmd, theta, act)
         v, w, unsafe, filtered = self._safe_command(Pc, Pdc, d, theta, v_nom, w, fallback)
+        v, w, fb, limited, clocks = self._verdict(reason, unsafe, back, mirror, v, w, s_speed,
+                                                  turn_sat, v_sat, filtered, rec)
+        paused = self._advance_clocks(d, clocks, act)
+        status, e = self._status(limited, paused, rec, reason, fb, e)
+        return BatchOutput(v, w, status, reason, e, paused, reinit, limited)
+
+    def _verdict(self, reason, unsafe, back, mirror, v, w, s_speed, turn_sat, v_sat, filtered,
+                 rec) -> tuple[np.ndarray, ...]:
+        """Before the clocks, (K,): ``reason`` (in place) with the safety filter's, rule 12's
+        and rule 13's where none came before; the command (m/s, rad/s), zero for a fallback;
+        fell back; limited (speed, turn or filter); the funnel clocks to pause."""
+        fast = kernels.get()
+        if fast is not None:
+            return fast.verdict(reason, unsafe, back, mirror, v, w, s_speed, turn_sat, v_sat,
+                                filtered, rec, _VERDICT_CODES)
         reason[unsafe & (reason == Reason.NONE)] = Reason.NO_SAFE_SPEED
         reason[back & (reason == Reason.NONE)] = Reason.BEYOND_LIMITS
         reason[mirror & (reason == Reason.NONE)] = Reason.MIRRORED
         fb = (reason != Reason.NONE) & (reason != Reason.NO_SAFE_SPEED) & \
             (reason != Reason.BEYOND_LIMITS) & (reason != Reason.MIRRORED)
-        v = np.where(fb, 0.0, v)
-        w = np.where(fb, 0.0, w)
         speed_sat = s_speed < 1.0
         limited = speed_sat | turn_sat | v_sat | filtered
-        paused = self._advance_clocks(d, limited | rec | fb | mirror, act)
-        status = np.full(K, Status.NOMINAL, dtype=int)
+        return (np.where(fb, 0.0, v), np.where(fb, 0.0, w), fb, limited,
+                limited | rec | fb | mirror)
+
+    def _status(self, limited, paused, rec, reason, fb, e) -> tuple[np.ndarray, np.ndarray]:
+        """(K,) the step's Status (the most severe that applies) and heading error (rad; NaN
+        for a fallback)."""
+        fast = kernels.get()
+        if fast is not None:
+            return fast.status(limited, paused, rec, reason, fb, e, _STATUS_CODES)
+        status = np.full(reason.shape, Status.NOMINAL, dtype=int)
         status[limited] = Status.SATURATED
         status[paused & (status < Status.FUNNEL_RELAXED)] = Status.FUNNEL_RELAXED
         status[rec] = Status.HEADING_RECOVERY
         status[reason != Reason.NONE] = Status.FALLBACK
-        return BatchOutput(v, w, status, reason, np.where(fb, np.nan, e), paused, reinit, limited)
+        return status, np.where(fb, np.nan, e)
 
     def _command(self, Pc: np.ndarray, Pdc: np.ndarray, d: np.ndarray, params: law.EdgeParams,
                  rel: np.ndarray, act: np.ndarray):
@@ -1088,6 +1109,10 @@ def _arcs(theta: np.ndarray, w: np.ndarray, frac: np.ndarray, horizon_s: float,
 
 
 # the compiled input checks' reasons, in their order (swarm.core.kernels.validate)
+_VERDICT_CODES = np.array([Reason.NONE, Reason.NO_SAFE_SPEED, Reason.BEYOND_LIMITS,
+                           Reason.MIRRORED], dtype=np.int64)
+_STATUS_CODES = np.array([Status.NOMINAL, Status.SATURATED, Status.FUNNEL_RELAXED,
+                          Status.HEADING_RECOVERY, Status.FALLBACK, Reason.NONE], dtype=np.int64)
 _VALIDATE_CODES = np.array([Reason.NONE, Reason.INVALID_OWN_STATE, Reason.INVALID_TARGET,
                             Reason.INVALID_NEIGHBOUR, Reason.COINCIDENT], dtype=np.int64)
 

@@ -690,6 +690,54 @@ def heading(u, du, e, cos_e, recovering, act, e_bar, kh1, kh2, wmax, wacc, vmax,
     return v_nom, w, rec, turn_sat, v_sat
 
 
+def verdict(reason, unsafe, back, mirror, v, w, s_speed, turn_sat, v_sat, filtered, rec,
+            codes):
+    """The controller's verdict before its clocks (``BatchController._verdict``), (K,): reason
+    (in place) with the safety filter's, rule 12's and rule 13's where none came before; the
+    command (m/s, rad/s) zeroed for a fallback; fell back, limited, and the clocks paused
+    (limited, in recovery, fallen back or mirrored). codes: Reason.NONE, NO_SAFE_SPEED,
+    BEYOND_LIMITS, MIRRORED."""
+    none = codes[0]
+    K = reason.shape[0]
+    vo, wo = np.empty(K), np.empty(K)
+    fb, limited, clocks = (np.empty(K, dtype=np.bool_), np.empty(K, dtype=np.bool_),
+                           np.empty(K, dtype=np.bool_))
+    for k in range(K):
+        r = reason[k]
+        if unsafe[k] and r == none:
+            r = codes[1]
+        if back[k] and r == none:
+            r = codes[2]
+        if mirror[k] and r == none:
+            r = codes[3]
+        reason[k] = r
+        fb[k] = r != none and r != codes[1] and r != codes[2] and r != codes[3]
+        vo[k] = 0.0 if fb[k] else v[k]
+        wo[k] = 0.0 if fb[k] else w[k]
+        limited[k] = s_speed[k] < 1.0 or turn_sat[k] or v_sat[k] or filtered[k]
+        clocks[k] = limited[k] or rec[k] or fb[k] or mirror[k]
+    return vo, wo, fb, limited, clocks
+
+
+def status(limited, paused, rec, reason, fb, e, codes):
+    """The controller's status (``BatchController._status``) and heading error (K,; NaN for a
+    fallback). codes: Status.NOMINAL, SATURATED, FUNNEL_RELAXED, HEADING_RECOVERY, FALLBACK,
+    Reason.NONE."""
+    K = reason.shape[0]
+    st, eo = np.empty(K, dtype=np.int64), np.empty(K)
+    for k in range(K):
+        s = codes[1] if limited[k] else codes[0]
+        if paused[k] and s < codes[2]:
+            s = codes[2]
+        if rec[k]:
+            s = codes[3]
+        if reason[k] != codes[5]:
+            s = codes[4]
+        st[k] = s
+        eo[k] = np.nan if fb[k] else e[k]
+    return st, eo
+
+
 def _clip(x, lo, hi):
     """``np.clip`` of a float: NaN stays NaN, x kept where it equals a bound."""
     if x != x:
@@ -1078,6 +1126,11 @@ _SIG_SETPOINTS = ("Tuple((f8[::1], f8[::1], f8[::1], b1[::1], i8[::1], i8[::1], 
                   "f8[::1], f8[::1], i8[::1], i8[::1], f8[::1], b1[::1], b1[::1], b1[::1], "
                   "f8[::1], f8[::1], f8[::1], b1[::1], f8[::1], f8[::1], f8, i1[::1], i8, i8, "
                   "i8[::1])")
+_SIG_VERDICT = ("Tuple((f8[::1], f8[::1], b1[::1], b1[::1], b1[::1]))(i8[::1], b1[::1], b1[::1], "
+                "b1[::1], f8[::1], f8[::1], f8[::1], b1[::1], b1[::1], b1[::1], b1[::1], "
+                "i8[::1])")
+_SIG_STATUS = ("Tuple((i8[::1], f8[::1]))(b1[::1], b1[::1], b1[::1], i8[::1], b1[::1], f8[::1], "
+               "i8[::1])")
 _SIG_OWN_HEADING = ("f8[::1](f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8)")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
@@ -1096,6 +1149,8 @@ MODULE = compiled.CompiledModule(
              "feedforward": (feedforward, _SIG_FEEDFORWARD),
              "funnel_near": (funnel_near, _SIG_FUNNEL_NEAR),
              "advance_clocks": (advance_clocks, _SIG_ADVANCE_CLOCKS),
+             "verdict": (verdict, _SIG_VERDICT),
+             "status": (status, _SIG_STATUS),
              "track_policy": (track_policy, _SIG_TRACK_POLICY),
              "gate": (gate, _SIG_GATE),
              "setpoints": (setpoints, _SIG_SETPOINTS),

@@ -613,41 +613,36 @@ class OnboardCore:
         """One control period: plain data in, setpoint, telemetry and events out."""
         bc = self.batch
         own = inp.own
-        obs = [o for o in inp.observations if o.source in self._track_of]
-        z = np.array([[[o.x_m, o.vx_m_s], [o.y_m, o.vy_m_s]] for o in obs]).reshape(-1, 2, 2)
+        track_of = self._track_of
+        obs = [o for o in inp.observations if o.source in track_of]
+        # one array each of the messages' and the own state's numbers, sliced (a few values
+        # a period: numpy's calls cost more than the work)
+        m = np.array([(track_of[o.source], o.t_s, o.x_m, o.vx_m_s, o.y_m, o.vy_m_s, o.formation,
+                       o.pos_std_m, o.heading_rad, o.cmd_v_m_s, o.cmd_w_rad_s, o.turn_s,
+                       o.coast_s) for o in obs], dtype=float).reshape(-1, 13)
         offsets = np.array([inp.clock_offsets_s.get(int(s), 0.0) for s in bc.track_source])
-        live = [lv for lv in inp.liveliness if lv.source in self._track_of]
+        live = [lv for lv in inp.liveliness if lv.source in track_of]
         nan = math.nan
+        f = np.array([own.x_m, own.y_m, own.heading_rad, inp.now - own.t_s, own.z_m,
+                      own.vx_m_s, own.vy_m_s, own.pos_std_m] if own
+                     else [nan, nan, nan, math.inf, nan, 0.0, 0.0, nan])
+        flag = np.array([*((own.armed, own.guided, own.link_ok, own.landed,
+                            own.mode_class == "pilot") if own
+                           else (False, False, False, True, False)),
+                         bool(inp.request_failed)], dtype=bool)
+        code = np.array([int(inp.action), own.fix_type if own else -1])
         bi = BatchInputs(
-            now=inp.now,
-            x=np.array([own.x_m if own else nan]), y=np.array([own.y_m if own else nan]),
-            heading=np.array([own.heading_rad if own else nan]),
-            armed=np.array([bool(own and own.armed)]),
-            guided=np.array([bool(own and own.guided)]),
-            link_ok=np.array([bool(own and own.link_ok)]),
-            own_age=np.array([inp.now - own.t_s if own else math.inf]),
-            z=np.array([own.z_m if own else nan]),
-            landed=np.array([bool(own.landed) if own else True]),
-            pilot=np.array([bool(own and own.mode_class == "pilot")]),
-            obs_track=np.array([self._track_of[o.source] for o in obs], dtype=np.intp),
-            obs_t=np.array([o.t_s for o in obs], dtype=float), obs_z=z,
-            obs_has_vel=np.array([math.isfinite(o.vx_m_s) and math.isfinite(o.vy_m_s)
-                                  for o in obs], dtype=bool),
-            obs_formation=np.array([o.formation for o in obs], dtype=bool),
-            left=np.array([self._track_of[lv.source] for lv in live if not lv.alive],
-                          dtype=np.intp),
-            joined=np.array([self._track_of[lv.source] for lv in live if lv.alive],
-                            dtype=np.intp),
-            action=np.array([int(inp.action)]), failed=np.array([bool(inp.request_failed)]),
-            offsets=offsets,
-            own_vx=np.array([own.vx_m_s if own else 0.0]),
-            own_vy=np.array([own.vy_m_s if own else 0.0]),
-            fix_type=np.array([own.fix_type if own else -1]),
-            own_acc=np.array([own.pos_std_m if own else nan]),
-            obs_std=np.array([o.pos_std_m for o in obs], dtype=float),
-            obs_intent=np.array([(o.heading_rad, o.cmd_v_m_s, o.cmd_w_rad_s, o.turn_s,
-                                  o.coast_s) for o in obs], dtype=float).reshape(-1, 5),
-            start_epoch=np.array([inp.start_epoch_s]))
+            now=inp.now, x=f[0:1], y=f[1:2], heading=f[2:3], armed=flag[0:1],
+            guided=flag[1:2], link_ok=flag[2:3], own_age=f[3:4], z=f[4:5], landed=flag[3:4],
+            pilot=flag[4:5], obs_track=m[:, 0].astype(np.intp), obs_t=m[:, 1],
+            obs_z=m[:, 2:6].reshape(-1, 2, 2),
+            obs_has_vel=np.isfinite(m[:, 3]) & np.isfinite(m[:, 5]),
+            obs_formation=m[:, 6] != 0.0,
+            left=np.array([track_of[lv.source] for lv in live if not lv.alive], dtype=np.intp),
+            joined=np.array([track_of[lv.source] for lv in live if lv.alive], dtype=np.intp),
+            action=code[0:1], failed=flag[5:6], offsets=offsets, own_vx=f[5:6],
+            own_vy=f[6:7], fix_type=code[1:2], own_acc=f[7:8], obs_std=m[:, 7],
+            obs_intent=m[:, 8:13], start_epoch=np.array([inp.start_epoch_s]))
         prev = self.last
         out = bc.step(bi)
         sp = Setpoint(float(out.v[0]), float(out.w[0]), bool(out.stream[0]),

@@ -585,6 +585,28 @@ def test_the_funnels_guard_and_clocks_are_the_numpy_path_bit_for_bit(seed, K, M,
     _same_each(*both(run))
 
 
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), K=st.integers(1, 8), special=st.booleans())
+def test_the_controllers_verdict_and_status_are_the_numpy_path_bit_for_bit(seed, K, special):
+    """The step's end: each reason from before and from the filter, rules 12 and 13, the
+    fallback's zero command, the limits, a speed scale of exactly 1, every status."""
+    rng = np.random.default_rng(seed)
+    reason = rng.choice(np.array(list(ctl.Reason), dtype=np.int64), K) * (rng.random(K) < 0.5)
+    flags = [rng.random(K) < 0.3 for _ in range(8)]
+    unsafe, back, mirror, turn_sat, v_sat, filtered, rec, paused = flags
+    v, w, e = (_floats(rng, K, 2.0, special) for _ in range(3))
+    s_speed = rng.choice([0.5, 1.0, 1.5, np.nan if special else 0.0], K)
+    c = ctl.BatchController
+
+    def run():
+        r = reason.copy()
+        out = c._verdict(None, r, unsafe, back, mirror, v, w, s_speed, turn_sat, v_sat,
+                         filtered, rec)
+        return (*out, r, *c._status(None, out[3], paused, rec, r, out[2], e))
+
+    _same_each(*both(run))
+
+
 def _core(seed: int, copters: bool = False):
     """A BatchCore of two scenarios (paper.toml, its field version; copters if asked), its
     flight phases, liveliness, departures and start times at random."""
