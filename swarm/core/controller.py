@@ -388,17 +388,17 @@ class BatchController:
         reason, Pc, Pdc, d = self._validate(P, Pdot, theta, a0)
         fallback = reason != Reason.NONE
         reinit, params = self._managed_funnel(d, ~fallback & act)
-        if np.any(rel):  # rule 7: no law term on a released edge
+        if rel.any():  # rule 7: no law term on a released edge
             params = replace(params, k=np.where(rel, 0.0, params.k))
         u_cmd, s_speed, out, du_cmd = self._command(Pc, Pdc, d, params, rel, act)
         v0 = Pdc[b.target_idx]
         back = out & ~fallback
-        if np.any(back):  # rule 12: no law beyond a hard limit; drive back inside instead
+        if back.any():  # rule 12: no law beyond a hard limit; drive back inside instead
             u_cmd = np.where(back[:, None], self._back_inside(Pc, d, v0, rel), u_cmd)
             du_cmd = np.where(back[:, None], 0.0, du_cmd)
             s_speed = np.where(back, 1.0, s_speed)
         mirror, pick = self._mirrored(Pc, act, fallback | back)
-        if np.any(mirror):  # rule 13: no law on the mirror side; cross back to the own side
+        if mirror.any():  # rule 13: no law on the mirror side; cross back to the own side
             u_cmd = self._cross_back(Pc, Pdc, pick, u_cmd)
             du_cmd = np.where(mirror[:, None], 0.0, du_cmd)
             s_speed = np.where(mirror, 1.0, s_speed)
@@ -636,7 +636,7 @@ class BatchController:
             near = (xi >= FUNNEL_GUARD * fs.xi_over) | (xi <= -FUNNEL_GUARD * fs.xi_under)
             near &= fs.initialised & ok[b.owner] & ~self._released
         renew = first | near
-        if np.any(renew):
+        if renew.any():
             xu, xo = _bounds_from_errors(d, ep.d_star, b.d_min, b.d_max, b.mu, ep.beta0)
             fs.xi_under = np.where(renew, xu, fs.xi_under)
             fs.xi_over = np.where(renew, xo, fs.xi_over)
@@ -717,7 +717,7 @@ class BatchController:
         rows = self._limit_rows(Pc, Pdc, d, frac)
         v, unsafe, worst = self._safety_filter(Pc, Pdc, rows, frac, theta, v_nom, w, skip)
         w_nominal = w.copy()
-        if np.any(unsafe):
+        if unsafe.any():
             # no safe speed on this arc: try turning hard either way (escape a closing target),
             # the way the law turns first; the other way only if it is clearly better (found:
             # standing 33 deg off the target's bearing, an agent turned the other way round on
@@ -1146,8 +1146,8 @@ def proof_horizon(periods: np.ndarray, dt_s: float) -> float:
     (s; the last LATE_WINDOW count): HOLD_PERIODS periods while each kept time (at most
     LATE_PERIODS periods), else the longest and one period more, at most MAX_HOLD_PERIODS."""
     # plain floats: a few dozen, once a period (numpy's calls cost more than the work here)
-    longest = max([0.0, *(float(x) for x in list(periods)[-LATE_WINDOW:]
-                          if math.isfinite(x))])
+    longest = max(0.0, float(max(filter(math.isfinite, list(periods)[-LATE_WINDOW:]),
+                                 default=0.0)))
     if longest <= LATE_PERIODS * dt_s:
         return HOLD_PERIODS * dt_s
     return min(longest + dt_s, MAX_HOLD_PERIODS * dt_s)

@@ -194,7 +194,7 @@ class Tracks:
         idx, t, zz, has_vel = idx[finite], t[finite], zz[finite], has_vel[finite]
         new = self.n[idx] == 0
         late = ~new & (t < self.t[idx])
-        if np.any(new):
+        if new.any():
             self._start(idx[new], t[new], zz[new], has_vel[new])
             self.accepted[idx[new]] += 1
         cur = ~new & ~late
@@ -246,7 +246,7 @@ class Tracks:
         self.rejected[bad] += 1
         self.streak[bad] += 1
         jump = self.streak[idx] > MAX_CONSECUTIVE_REJECTS
-        if np.any(jump):
+        if jump.any():
             self.restarts[idx[jump]] += 1
             self._start(idx[jump], t[jump], z[jump], hv[jump])
 

@@ -224,7 +224,7 @@ class BatchCore:
         now_k = (np.full(K, float(inp.now)) if np.ndim(inp.now) == 0
                  else np.broadcast_to(np.asarray(inp.now, dtype=float), (K,)))
         self._prove_for_lateness(float(np.max(now_k)))
-        if np.any(reset):
+        if reset.any():
             self.controller.reset(reset)
             self._start_time(reset, now_k, inp.start_epoch)
         at_layer = z >= self.layer - ph.LAYER_TOLERANCE_M
@@ -255,7 +255,7 @@ class BatchCore:
         # for the fence, or dead-reckoning through a GNSS glitch (found: standing still for a
         # glitch, vehicle 2 was run into by the target, 0.798 m against a 0.8 m limit). With no
         # fix, a degraded one or a lost track there is nothing trustworthy to move by.
-        if np.any(give_way):
+        if give_way.any():
             with np.errstate(all="ignore"):
                 hv, hw = self.controller.hold_safely(P, Pd, heading, give_way)
         else:
