@@ -13,6 +13,7 @@ snapshot. SIGTERM/SIGINT: the vehicle is told to hold, the mesh closed, files fl
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import logging
 import math
@@ -297,6 +298,11 @@ class Agent:
             sync.start()
             stack.callback(sync.join, 2.0)
             stack.callback(self._sync_stop.set)
+            # what is set up by now lives as long as the agent: kept out of the collector's
+            # scans, a full collection looks at what the loop makes only (replayed steps: 13 ms
+            # once in ~2900 periods without this, none with it; docs/onboard.md)
+            gc.collect()
+            gc.freeze()
             self._loop()
         return 0
 
