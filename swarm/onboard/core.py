@@ -562,6 +562,9 @@ class OnboardCore:
         self.last: StepResult | None = None
         # what the telemetry names and compares, once (plain values: a few a period)
         self._track_names = [self._names(int(s)) for s in self.batch.track_source]
+        self._track_words = [("target" if s == 0 else f"neighbour {s}", bool(coll)) for s, coll
+                             in zip(self.batch.track_source.tolist(),
+                                    self.batch.track_coll_only.tolist())]
         view = self.batch.views[0]
         self._edge_rows = [(model.names[r], float(model.d_min[r]), float(model.d_max[r]),
                             float(model.d_star[r])) for r in view.edge_rows]
@@ -669,12 +672,12 @@ class OnboardCore:
                                                    np.hypot(rel[:, 0], rel[:, 1]).tolist()):
             if math.isfinite(d):
                 edges.append(EdgeView(name, d, min(d - d_min, d_max - d), d - d_star))
-        return CoreTelemetry(Phase(int(out.phase[0])).name.lower(),
-                             ctl.Status(int(out.status[0])).name.lower(),
+        return CoreTelemetry(_PHASE_NAMES[int(out.phase[0])],
+                             _STATUS_NAMES[int(out.status[0])],
                              self._reason(inp, out), float(out.e_theta[0]), tuple(edges), tracks,
-                             float(bc.controller.relaxed_s[0]), int(tr.accepted.sum()),
-                             int(tr.rejected.sum()), int(tr.replayed.sum()),
-                             int(tr.too_old.sum()), self._own_fix_state(int(out.own_fix[0])),
+                             float(bc.controller.relaxed_s[0]), sum(tr.accepted.tolist()),
+                             sum(tr.rejected.tolist()), sum(tr.replayed.tolist()),
+                             sum(tr.too_old.tolist()), self._own_fix_state(int(out.own_fix[0])),
                              int(bc.own.rejected[0]), float(bc.own.jump_m[0]),
                              policy.HOLD_NAMES[int(out.hold[0])],
                              bool(bc.controller.fence_limited[0]))
@@ -708,19 +711,17 @@ class OnboardCore:
                     Phase.RETURNING: f"returning to launch: {z:.1f} m"}[phase]
         parts = []
         bc = self.batch
-        for s, st, coll in zip(bc.track_source, out.track_state, bc.track_coll_only):
+        for (what, coll), st in zip(self._track_words, out.track_state.tolist()):
             if coll:  # avoided only (rule 10): its loss does not change what the agent does
                 continue
-            what = "target" if s == 0 else f"neighbour {s}"
-            st = TrackState(int(st))
             if st == TrackState.NEVER_SEEN:
                 parts.append(f"no estimate of {what} yet")
             elif st == TrackState.LEFT:
                 parts.append(f"{what} left the mesh")
             elif st == TrackState.STALE:
                 parts.append(f"{what} estimate stale")
-        gone = [f"neighbour {s} left the formation (its edges released, collision kept)"
-                for s, dep in zip(bc.track_source, bc.departed) if dep]
+        gone = [f"{what} left the formation (its edges released, collision kept)"
+                for (what, _), dep in zip(self._track_words, bc.departed.tolist()) if dep]
         hold = int(out.hold[0])
         if hold == policy.HOLD_OWN_FIX:
             parts.append(self._own_fix_words(inp, int(out.own_fix[0])))
@@ -737,7 +738,7 @@ class OnboardCore:
             parts.append("at the geofence: speed limited to stay inside")
         if int(out.hold[0]) == policy.HOLD_NONE:
             parts = [p + ", coasted on its last setpoint to a stop" for p in parts]
-            return "; ".join([ctl.Reason(int(out.reason[0])).name.lower()] + parts + gone)
+            return "; ".join([_REASON_NAMES[int(out.reason[0])]] + parts + gone)
         return "holding: " + "; ".join(parts + gone)
 
     def _own_fix_words(self, inp: Inputs, cause: int) -> str:
@@ -796,6 +797,9 @@ __all__ = ["Action", "BatchCore", "BatchInputs", "BatchOutputs", "Inputs", "Onbo
 
 
 _TRACK_STATES = {int(st): st.name.lower() for st in TrackState}
+_PHASE_NAMES = {int(p): p.name.lower() for p in Phase}
+_STATUS_NAMES = {int(st): st.name.lower() for st in ctl.Status}
+_REASON_NAMES = {int(r): r.name.lower() for r in ctl.Reason}
 # the compiled twins' constants (swarm.core.kernels track_policy, gate, setpoints), in order
 _POLICY_CODES = np.array([TrackState.FRESH, TrackState.NEVER_SEEN, TrackState.STALE,
                           TrackState.LEFT, policy.HOLD_NONE, policy.HOLD_NEVER_SEEN,
