@@ -55,21 +55,23 @@ log = logging.getLogger(__name__)
 
 
 def _maximum(a, b):
-    """``np.maximum`` of two floats: NaN on either side is the result."""
+    """``np.maximum`` of two floats: NaN on either side is the result; b where they are equal
+    (np.maximum(-0.0, 0.0) is 0.0, np.maximum(0.0, -0.0) is -0.0)."""
     if a != a:
         return a
     if b != b:
         return b
-    return a if a >= b else b
+    return a if a > b else b
 
 
 def _minimum(a, b):
-    """``np.minimum`` of two floats: NaN on either side is the result."""
+    """``np.minimum`` of two floats: NaN on either side is the result; b where they are
+    equal."""
     if a != a:
         return a
     if b != b:
         return b
-    return a if a <= b else b
+    return a if a < b else b
 
 
 def _div(a, b):

@@ -59,8 +59,10 @@ def _floats(rng, shape, scale, special, dyadic=False):
 
 
 def _same(a, b):
-    np.testing.assert_array_equal(a, b)  # NaN in the same places, every other bit the same
+    np.testing.assert_array_equal(a, b)  # NaN in the same places, every other value the same
     assert a.dtype == b.dtype and a.shape == b.shape
+    if a.dtype.kind == "f":  # and the zeros' signs (equal values above; a NaN's is no value)
+        np.testing.assert_array_equal(np.signbit(a) & ~np.isnan(a), np.signbit(b) & ~np.isnan(b))
 
 
 def _same_each(a, b):
@@ -485,6 +487,26 @@ def test_the_kernels_divide_as_numpy_does_by_zero():
             got = kernels._div(a, b)
             assert (np.isnan(want) and np.isnan(got)) or (
                 got == want and np.signbit(got) == np.signbit(want)), (a, b, got, want)
+
+
+def test_the_kernels_maximum_minimum_clip_and_sign_are_numpys_on_zeros_and_nan():
+    """numpy's maximum and minimum give the second argument where the two are equal (zeros of
+    either sign), the first NaN; its clip keeps x where it equals a bound; its sign is 0 for
+    either zero. The kernels' helpers (plain Python, compiled as they are) do the same."""
+    values = [1.5, -1.5, 0.0, -0.0, np.inf, -np.inf, np.nan]
+
+    def same(got, want):
+        return (np.isnan(want) and np.isnan(got)) or (
+            got == want and np.signbit(got) == np.signbit(want))
+
+    for a in values:
+        assert same(kernels._sign(a), np.sign(np.float64(a))), a
+        for b in values:
+            for mine, theirs in ((kernels._maximum, np.maximum), (kernels._minimum, np.minimum)):
+                assert same(mine(a, b), theirs(np.float64(a), np.float64(b))), (mine, a, b)
+            if not np.isnan(b):
+                assert same(kernels._clip(a, -abs(b), abs(b)),
+                            np.clip(np.float64(a), -abs(b), abs(b))), (a, b)
 
 
 class _Command:
