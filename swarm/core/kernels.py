@@ -946,6 +946,33 @@ def setpoints(v_c, w_c, status_c, reason_c, e_c, active, held, fresh, hv, hw, z,
     return v, w, vz, stream, status, reason, e_theta
 
 
+def vertices(self_idx, track_vertex, V, own_xy, own_v, own_t, now, carry, max_s, pos, vel,
+             coasting):
+    """The onboard core's vertex arrays (``BatchCore._vertices`` from the estimates on): (V, 2)
+    positions, each agent's own (own_xy (K, 2) m, carried with own_v (K, 2) m/s from own_t to
+    now (K,) s, at most max_s, where ``carry``: ``OwnFix.at``) and each track's (pos (T, 2)),
+    (V, 2) velocities (vel (T, 2); zero at the agents' own rows), (V,) the tracks coasted."""
+    P, Pd = np.empty((V, 2)), np.zeros((V, 2))
+    lone = np.zeros(V, dtype=np.bool_)
+    for k in range(self_idx.shape[0]):
+        r = self_idx[k]
+        if carry:
+            dt = now[k] - own_t[k] if math.isfinite(own_t[k]) else 0.0
+            dt = _minimum(_maximum(dt, 0.0), max_s)
+            for a in range(2):
+                P[r, a] = own_xy[k, a] + own_v[k, a] * dt
+        else:
+            for a in range(2):
+                P[r, a] = own_xy[k, a]
+    for j in range(track_vertex.shape[0]):
+        r = track_vertex[j]
+        for a in range(2):
+            P[r, a] = pos[j, a]
+            Pd[r, a] = vel[j, a]
+        lone[r] = coasting[j]
+    return P, Pd, lone
+
+
 def _wrap_pi(a):
     """``geometry.wrap_pi`` of a float: numpy's float remainder (fmod, exact in any correct
     implementation, then the divisor's sign), into (-pi, pi]."""
@@ -1133,6 +1160,8 @@ _SIG_VERDICT = ("Tuple((f8[::1], f8[::1], b1[::1], b1[::1], b1[::1]))(i8[::1], b
                 "i8[::1])")
 _SIG_STATUS = ("Tuple((i8[::1], f8[::1]))(b1[::1], b1[::1], b1[::1], i8[::1], b1[::1], f8[::1], "
                "i8[::1])")
+_SIG_VERTICES = ("Tuple((f8[:, ::1], f8[:, ::1], b1[::1]))(i8[::1], i8[::1], i8, f8[:, ::1], "
+                 "f8[:, ::1], f8[::1], f8[::1], b1, f8, f8[:, ::1], f8[:, ::1], b1[::1])")
 _SIG_OWN_HEADING = ("f8[::1](f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8)")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
@@ -1157,6 +1186,7 @@ MODULE = compiled.CompiledModule(
              "gate": (gate, _SIG_GATE),
              "setpoints": (setpoints, _SIG_SETPOINTS),
              "own_heading": (own_heading, _SIG_OWN_HEADING),
+             "vertices": (vertices, _SIG_VERTICES),
              "estimate": (estimate, _SIG_ESTIMATE),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),

@@ -478,7 +478,7 @@ class BatchCore:
         tr = self.tracks
         pos, vel, std = tr.estimate(now_t)
         self.estimates = (pos, std)  # this step's track estimates, before coasting (telemetry)
-        still = np.flatnonzero(coasting)
+        still = np.flatnonzero(coasting) if coasting.any() else _NONE
         if still.size:
             pos, vel = pos.copy(), vel.copy()
             it = self.intent[still]
@@ -486,6 +486,12 @@ class BatchCore:
                 pos[still], vel[still] = policy.coasted(
                     tr.x[still, :, 0], tr.x[still, :, 1], it[:, 0], it[:, 1], it[:, 2],
                     it[:, 3], it[:, 4], self.track_amax[still], age[still])
+        fast = kernels.get()
+        if fast is not None:
+            own = self.own
+            return fast.vertices(b.self_idx, self.track_vertex, b.n_vertices, own.xy, own.v,
+                                 own.t, as_vector(now, self.K, np.float64),
+                                 inp.own_age is not None, OWN_STALE_S, pos, vel, coasting)
         P = np.empty((b.n_vertices, 2))
         Pd = np.zeros((b.n_vertices, 2))
         # the trusted own position (ownfix), carried to now like the estimates
@@ -797,6 +803,7 @@ __all__ = ["Action", "BatchCore", "BatchInputs", "BatchOutputs", "Inputs", "Onbo
 
 
 _TRACK_STATES = {int(st): st.name.lower() for st in TrackState}
+_NONE = np.zeros(0, dtype=np.intp)  # no tracks (indices)
 _PHASE_NAMES = {int(p): p.name.lower() for p in Phase}
 _STATUS_NAMES = {int(st): st.name.lower() for st in ctl.Status}
 _REASON_NAMES = {int(r): r.name.lower() for r in ctl.Reason}

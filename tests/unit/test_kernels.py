@@ -715,6 +715,37 @@ def test_the_onboard_setpoints_are_the_numpy_path_bit_for_bit(seed, special):
 
 
 @settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), carry=st.booleans(), special=st.booleans())
+def test_the_onboard_vertices_are_the_numpy_path_bit_for_bit(seed, carry, special):
+    """The controller's vertex arrays: own positions carried to now (at exactly the limit, from
+    no fix yet, stamps ahead of now), the tracks' estimates, coasted tracks (their intents
+    said or not)."""
+    import types
+
+    from swarm.onboard.core import OWN_STALE_S
+
+    core, rng = _core(seed)
+    K, T = core.K, core.tracks.size
+    tr = core.tracks
+    tr.n = np.where(rng.random(T) < 0.2, 0, 1)
+    tr.t = rng.integers(0, 160, T) / 16
+    tr.x = _floats(rng, (T, 2, 2), 5.0, False)  # finite: the tracks take finite messages only
+    tr.P = np.abs(_floats(rng, (T, 2, 3), 0.5, False))
+    core.intent = np.where(rng.random((T, 5)) < 0.3, np.nan, rng.uniform(0.0, 2.0, (T, 5)))
+    own = core.own
+    own.xy = _floats(rng, (K, 2), 10.0, special)
+    own.v = _floats(rng, (K, 2), 2.0, special)
+    own.t = np.where(rng.random(K) < 0.2, -np.inf, rng.integers(0, 160, K) / 16)
+    now = own.t + rng.choice([0.0, 1 / 16, OWN_STALE_S, 1.0, -0.25], K)
+    now = np.where(np.isfinite(now), now, 5.0)
+    now_t = now[core.track_owner]
+    age = now_t - tr.t
+    coasting = rng.random(T) < 0.3
+    inp = types.SimpleNamespace(own_age=np.zeros(K) if carry else None)
+    _same_each(*both(lambda: core._vertices(inp, coasting, age, now_t, now)))
+
+
+@settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 12), special=st.booleans())
 def test_the_own_heading_carried_to_now_is_the_numpy_path_bit_for_bit(seed, n, special):
     """n periods of own reports: turning through +-pi (at exactly pi), repeated stamps (gap 0),
