@@ -973,6 +973,32 @@ def vertices(self_idx, track_vertex, V, own_xy, own_v, own_t, now, carry, max_s,
     return P, Pd, lone
 
 
+def observe(k, t, offsets, has_offsets, std, has_std, r_floor, r_pos, formation, left,
+            departed):
+    """The onboard core's messages (``BatchCore._observe`` but the tracks' updates and the
+    intents): (J,) their stamps less their sources' clock offsets (T,) s where
+    ``has_offsets``, their rounds (a track's r-th message of this step is in round r) and the
+    number of rounds; in place, per track: heard (``left`` False), the newest reported
+    accuracy (std (J,) m, where finite and ``has_std``) as r_pos, at least r_floor (T,), and
+    ``departed`` as the newest message's ``formation`` says."""
+    J = k.shape[0]
+    tt = np.empty(J)
+    rank = np.empty(J, dtype=np.int64)
+    count = np.zeros(r_floor.shape[0], dtype=np.int64)
+    rounds = 0
+    for j in range(J):
+        kj = k[j]
+        tt[j] = t[j] - offsets[kj] if has_offsets else t[j]
+        left[kj] = False
+        rank[j] = count[kj]
+        count[kj] += 1
+        rounds = max(rounds, count[kj])
+        if has_std and math.isfinite(std[j]):
+            r_pos[kj] = _maximum(std[j], r_floor[kj])
+        departed[kj] = not formation[j]
+    return tt, rank, rounds
+
+
 def _wrap_pi(a):
     """``geometry.wrap_pi`` of a float: numpy's float remainder (fmod, exact in any correct
     implementation, then the divisor's sign), into (-pi, pi]."""
@@ -1162,6 +1188,8 @@ _SIG_STATUS = ("Tuple((i8[::1], f8[::1]))(b1[::1], b1[::1], b1[::1], i8[::1], b1
                "i8[::1])")
 _SIG_VERTICES = ("Tuple((f8[:, ::1], f8[:, ::1], b1[::1]))(i8[::1], i8[::1], i8, f8[:, ::1], "
                  "f8[:, ::1], f8[::1], f8[::1], b1, f8, f8[:, ::1], f8[:, ::1], b1[::1])")
+_SIG_OBSERVE = ("Tuple((f8[::1], i8[::1], i8))(i8[::1], f8[::1], f8[::1], b1, f8[::1], b1, "
+                "f8[::1], f8[::1], b1[::1], b1[::1], b1[::1])")
 _SIG_OWN_HEADING = ("f8[::1](f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8)")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
@@ -1187,6 +1215,7 @@ MODULE = compiled.CompiledModule(
              "setpoints": (setpoints, _SIG_SETPOINTS),
              "own_heading": (own_heading, _SIG_OWN_HEADING),
              "vertices": (vertices, _SIG_VERTICES),
+             "observe": (observe, _SIG_OBSERVE),
              "estimate": (estimate, _SIG_ESTIMATE),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),

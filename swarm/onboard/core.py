@@ -185,6 +185,7 @@ class BatchCore:
         self.tracks = make_tracks(noise["q"], noise["r_pos"], noise["r_vel"],
                                   noise["init_vel_std"])
         self.left = np.zeros(T, dtype=bool)
+        self._no_offsets = np.zeros(T)  # s: no clock offsets given
         self.departed = np.zeros(T, dtype=bool)  # the neighbour left the formation
         # what each unheard vehicle does (policy.coasted), from its newest state: heading,
         # setpoint forward speed, turn rate, turning time, coast time (the longest setpoint
@@ -394,7 +395,27 @@ class BatchCore:
         """Observations into the tracks in arrival order (round r = each track's r-th message of
         this step), then liveliness."""
         k = np.asarray(inp.obs_track, dtype=np.intp)
-        if k.size:
+        fast = kernels.get()
+        if k.size and fast is not None:
+            J = k.size
+            has_std = inp.obs_std is not None
+            t, rank, rounds = fast.observe(
+                np.ascontiguousarray(k), as_vector(inp.obs_t, J, np.float64),
+                self._no_offsets if inp.offsets is None
+                else as_vector(inp.offsets, self.tracks.size, np.float64),
+                inp.offsets is not None,
+                as_vector(inp.obs_std if has_std else 0.0, J, np.float64), has_std,
+                self.r_floor, self.tracks.r_pos,
+                as_vector(True if inp.obs_formation is None else inp.obs_formation, J, np.bool_),
+                self.left, self.departed)
+            if inp.obs_intent is not None:
+                self._take_intent(k, t, np.asarray(inp.obs_intent, dtype=float))
+            if rounds == 1:  # one message per track (nearly every period)
+                self.tracks.add(k, t, inp.obs_z, inp.obs_has_vel)
+            for r in range(rounds if rounds > 1 else 0):
+                j = rank == r
+                self.tracks.add(k[j], t[j], inp.obs_z[j], inp.obs_has_vel[j])
+        elif k.size:
             t = np.asarray(inp.obs_t, dtype=float)
             if inp.offsets is not None:
                 t = t - inp.offsets[k]

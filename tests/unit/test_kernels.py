@@ -715,6 +715,42 @@ def test_the_onboard_setpoints_are_the_numpy_path_bit_for_bit(seed, special):
 
 
 @settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 4), given_all=st.booleans())
+def test_the_onboard_observations_are_the_numpy_path_bit_for_bit(seed, n, given_all):
+    """n periods of messages into the tracks: several to one track in a period (rounds), late
+    ones, clock offsets, reported accuracies (NaN: none), departures, liveliness; or only
+    what must be given."""
+    from swarm.onboard.core import BatchInputs
+
+    rng = np.random.default_rng(seed)
+    T = _core(seed)[0].tracks.size
+    periods = []
+    for p in range(n):
+        J = int(rng.integers(0, 2 * T))
+        k = rng.integers(0, T, J)
+        kw = dict(obs_track=k, obs_t=p + rng.uniform(-0.3, 0.05, J),
+                  obs_z=rng.normal(0.0, 5.0, (J, 2, 2)), obs_has_vel=rng.random(J) < 0.7,
+                  left=rng.integers(0, T, int(rng.integers(0, 3))),
+                  joined=rng.integers(0, T, int(rng.integers(0, 3))))
+        if given_all:
+            kw.update(offsets=rng.normal(0.0, 0.01, T), obs_formation=rng.random(J) < 0.8,
+                      obs_std=np.where(rng.random(J) < 0.3, np.nan, rng.uniform(0.0, 0.2, J)))
+        periods.append(kw)
+
+    def run():
+        core, _ = _core(seed)
+        none = np.zeros(core.K)
+        for kw in periods:
+            core._observe(BatchInputs(now=0.0, x=none, y=none, heading=none, armed=none,
+                                      guided=none, link_ok=none, **kw))
+        tr = core.tracks
+        return (tr.t, tr.x, tr.P, tr.n, tr.accepted, tr.rejected, tr.replayed, tr.too_old,
+                tr.r_pos, core.left, core.departed)
+
+    _same_each(*both(run))
+
+
+@settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), carry=st.booleans(), special=st.booleans())
 def test_the_onboard_vertices_are_the_numpy_path_bit_for_bit(seed, carry, special):
     """The controller's vertex arrays: own positions carried to now (at exactly the limit, from
