@@ -999,6 +999,77 @@ def observe(k, t, offsets, has_offsets, std, has_std, r_floor, r_pos, formation,
     return tt, rank, rounds
 
 
+def flight_cycle(phase, action, copter, landed, armed, guided, failed, pilot, z, layer, tol,
+                 engage_left, tries, codes):
+    """The onboard core's flight cycle (``BatchCore._flight_cycle``: ``phase.on_action``, then
+    ``phase.on_vehicle``, the engage retries): (K,) the next phase, the vehicle request, the
+    agents started, the engages left to retry (tries in all). A copter is at its layer within
+    tol of it (z, layer (K,) m). codes: Phase IDLE, STARTING, RUNNING, HOLDING, STOPPED,
+    PREEMPTED, TAKING_OFF, LANDING, RETURNING; Action START, HOLD, STOP, LAND, RTL; Request
+    NONE, ENGAGE, HOLD, STOP, TAKEOFF, LAND, RTL."""
+    idle, starting, running, holding, stopped = codes[0], codes[1], codes[2], codes[3], codes[4]
+    preempted, taking_off, landing, returning = codes[5], codes[6], codes[7], codes[8]
+    a_start, a_hold, a_stop, a_land, a_rtl = codes[9], codes[10], codes[11], codes[12], codes[13]
+    r_none, r_engage, r_hold, r_stop = codes[14], codes[15], codes[16], codes[17]
+    r_takeoff, r_land, r_rtl = codes[18], codes[19], codes[20]
+    K = phase.shape[0]
+    out, req_out = np.empty(K, dtype=np.int8), np.empty(K, dtype=np.int8)
+    reset, left = np.empty(K, dtype=np.bool_), np.empty(K, dtype=np.int8)
+    for k in range(K):
+        # the operator's action
+        flying = copter[k] and not landed[k]
+        ground_copter = copter[k] and not flying
+        nxt, req, act = phase[k], r_none, action[k]
+        if act == a_start:
+            nxt = taking_off if ground_copter else starting
+            req = r_takeoff if ground_copter else r_engage
+        elif act == a_hold:
+            nxt, req = holding, r_hold
+        elif act == a_stop:
+            nxt = holding if flying else stopped
+            req = r_hold if flying else r_stop
+        elif act == a_land:
+            nxt = landing if flying else stopped
+            req = r_land if flying else r_stop
+        elif act == a_rtl:
+            nxt, req = returning, r_rtl
+        reset[k] = act == a_start
+        # the autopilot's report
+        settled = req == r_none
+        retry = engage_left[k] > 0
+        ag = armed[k] and guided[k]
+        is_starting = nxt == starting
+        n = running if is_starting and ag else nxt
+        if nxt == running and not ag:
+            n = preempted
+        if is_starting and failed[k] and not retry:
+            n = idle
+        vreq = r_engage if is_starting and failed[k] and retry else 0
+        tk = nxt == taking_off and settled
+        if tk and armed[k] and z[k] >= layer[k] - tol and not failed[k]:
+            n, vreq = starting, r_engage
+        if tk and failed[k]:
+            n = idle
+        if tk and not failed[k] and (not armed[k] or pilot[k]):
+            n = preempted
+        down = nxt in (landing, returning) and settled
+        if down and not failed[k] and landed[k] and not armed[k]:
+            n = stopped
+        if down and not failed[k] and pilot[k]:
+            n = preempted
+        if down and failed[k]:
+            n = idle
+        if nxt == holding and settled and pilot[k]:
+            n = preempted
+        out[k] = n
+        # each new engage may be retried tries - 1 times
+        again = is_starting and failed[k] and retry and vreq == r_engage
+        fresh = (not settled and is_starting) or (vreq == r_engage and not again)
+        left[k] = tries - 1 if fresh else engage_left[k] - (1 if again else 0)
+        req_out[k] = req if req != r_none else vreq
+    return out, req_out, reset, left
+
+
 def _wrap_pi(a):
     """``geometry.wrap_pi`` of a float: numpy's float remainder (fmod, exact in any correct
     implementation, then the divisor's sign), into (-pi, pi]."""
@@ -1190,6 +1261,9 @@ _SIG_VERTICES = ("Tuple((f8[:, ::1], f8[:, ::1], b1[::1]))(i8[::1], i8[::1], i8,
                  "f8[:, ::1], f8[::1], f8[::1], b1, f8, f8[:, ::1], f8[:, ::1], b1[::1])")
 _SIG_OBSERVE = ("Tuple((f8[::1], i8[::1], i8))(i8[::1], f8[::1], f8[::1], b1, f8[::1], b1, "
                 "f8[::1], f8[::1], b1[::1], b1[::1], b1[::1])")
+_SIG_FLIGHT_CYCLE = ("Tuple((i1[::1], i1[::1], b1[::1], i1[::1]))(i1[::1], i8[::1], b1[::1], "
+                     "b1[::1], b1[::1], b1[::1], b1[::1], b1[::1], f8[::1], f8[::1], f8, "
+                     "i1[::1], i8, i8[::1])")
 _SIG_OWN_HEADING = ("f8[::1](f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8)")
 _SIG_APPEND = ("void(i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[:, :, ::1], f8[:, :, ::1], "
                "i8[::1], i8[::1], f8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
@@ -1216,6 +1290,7 @@ MODULE = compiled.CompiledModule(
              "own_heading": (own_heading, _SIG_OWN_HEADING),
              "vertices": (vertices, _SIG_VERTICES),
              "observe": (observe, _SIG_OBSERVE),
+             "flight_cycle": (flight_cycle, _SIG_FLIGHT_CYCLE),
              "estimate": (estimate, _SIG_ESTIMATE),
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),

@@ -221,26 +221,13 @@ class BatchCore:
         failed = np.zeros(K, dtype=bool) if inp.failed is None else inp.failed
         z = np.zeros(K) if inp.z is None else np.asarray(inp.z, dtype=float)
         landed = np.ones(K, dtype=bool) if inp.landed is None else np.asarray(inp.landed, bool)
-        nxt, request, reset = ph.on_action(self.phase, action, self.copter, ~landed)
+        request, reset = self._flight_cycle(inp, action, failed, z, landed)
         now_k = (np.full(K, float(inp.now)) if np.ndim(inp.now) == 0
                  else np.broadcast_to(np.asarray(inp.now, dtype=float), (K,)))
         self._prove_for_lateness(float(np.max(now_k)))
         if reset.any():
             self.controller.reset(reset)
             self._start_time(reset, now_k, inp.start_epoch)
-        at_layer = z >= self.layer - ph.LAYER_TOLERANCE_M
-        just = request != Request.NONE
-        retry = self.engage_left > 0
-        self.phase, vehicle_request = ph.on_vehicle(
-            nxt, inp.armed, inp.guided, failed, landed, inp.pilot, at_layer, just=just,
-            retry=retry)
-        # each new engage (a start, a copter at its layer) may be retried ENGAGE_TRIES - 1 times
-        again = (nxt == Phase.STARTING) & failed & retry & (vehicle_request == Request.ENGAGE)
-        fresh_engage = (just & (nxt == Phase.STARTING)) | \
-            ((vehicle_request == Request.ENGAGE) & ~again)
-        self.engage_left = np.where(fresh_engage, ph.ENGAGE_TRIES - 1,
-                                    self.engage_left - again).astype(np.int8)
-        request = np.where(request != Request.NONE, request, vehicle_request).astype(np.int8)
         self._observe(inp)
         own_fix = self._own_fix(inp, now_k)
         now_t = now_k[self.track_owner]
@@ -267,6 +254,37 @@ class BatchCore:
                             phase=self.phase.copy(), status=status, reason=reason, hold=hold,
                             e_theta=e_theta, track_state=states, P=P,
                             own_xy=self.own.xy.copy(), own_fix=own_fix)
+
+    def _flight_cycle(self, inp: BatchInputs, action: np.ndarray, failed: np.ndarray,
+                      z: np.ndarray, landed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The flight phases after the operator's actions and the autopilot's reports
+        (``swarm.onboard.phase``), each new engage (a start, a copter at its layer) retried up
+        to ENGAGE_TRIES - 1 times: (K,) this step's vehicle request, the agents started."""
+        fast = kernels.get()
+        if fast is not None:
+            K = self.K
+            self.phase, request, reset, self.engage_left = fast.flight_cycle(
+                self.phase, as_vector(action, K, np.int64), self.copter,
+                as_vector(landed, K, np.bool_), as_vector(inp.armed, K, np.bool_),
+                as_vector(inp.guided, K, np.bool_), as_vector(failed, K, np.bool_),
+                as_vector(False if inp.pilot is None else inp.pilot, K, np.bool_),
+                as_vector(z, K, np.float64), self.layer, ph.LAYER_TOLERANCE_M,
+                self.engage_left, ph.ENGAGE_TRIES, _CYCLE_CODES)
+            return request, reset
+        nxt, request, reset = ph.on_action(self.phase, action, self.copter, ~landed)
+        at_layer = z >= self.layer - ph.LAYER_TOLERANCE_M
+        just = request != Request.NONE
+        retry = self.engage_left > 0
+        self.phase, vehicle_request = ph.on_vehicle(
+            nxt, inp.armed, inp.guided, failed, landed, inp.pilot, at_layer, just=just,
+            retry=retry)
+        again = (nxt == Phase.STARTING) & failed & retry & (vehicle_request == Request.ENGAGE)
+        fresh_engage = (just & (nxt == Phase.STARTING)) | \
+            ((vehicle_request == Request.ENGAGE) & ~again)
+        self.engage_left = np.where(fresh_engage, ph.ENGAGE_TRIES - 1,
+                                    self.engage_left - again).astype(np.int8)
+        request = np.where(request != Request.NONE, request, vehicle_request).astype(np.int8)
+        return request, reset
 
     def _policy(self, now_t: np.ndarray, own_fix: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -836,6 +854,12 @@ _POLICY_CODES = np.array([TrackState.FRESH, TrackState.NEVER_SEEN, TrackState.ST
 _GATE_CODES = np.array([policy.HOLD_NONE, policy.HOLD_START_TIME, policy.HOLD_FENCE_TARGET,
                         policy.HOLD_OWN_FIX, ownfix.GLITCH, Phase.RUNNING], dtype=np.int64)
 _SETPOINT_CODES = np.array([Phase.STARTING, Phase.RUNNING], dtype=np.int64)
+_CYCLE_CODES = np.array([Phase.IDLE, Phase.STARTING, Phase.RUNNING, Phase.HOLDING,
+                         Phase.STOPPED, Phase.PREEMPTED, Phase.TAKING_OFF, Phase.LANDING,
+                         Phase.RETURNING, Action.START, Action.HOLD, Action.STOP,
+                         Action.LAND, Action.RTL, Request.NONE, Request.ENGAGE, Request.HOLD,
+                         Request.STOP, Request.TAKEOFF, Request.LAND, Request.RTL],
+                        dtype=np.int64)
 
 
 def _lower(limit: np.ndarray, value: float) -> None:

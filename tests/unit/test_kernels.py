@@ -714,6 +714,42 @@ def test_the_onboard_setpoints_are_the_numpy_path_bit_for_bit(seed, special):
     _same_each(*both(lambda: core._setpoints(out, active, held, fresh, hv, hw, z)))
 
 
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 6), pilot=st.booleans())
+def test_the_flight_cycle_is_the_numpy_path_bit_for_bit(seed, n, pilot):
+    """n periods of every operator action in every phase, rovers and copters on the ground and
+    in the air, at their layer or not (at exactly its tolerance), armed, guided, refused
+    requests and their retries, a pilot's mode (or none reported)."""
+    from swarm.onboard import phase as ph
+    from swarm.onboard.core import BatchInputs
+
+    rng = np.random.default_rng(seed)
+    core, _ = _core(seed, copters=True)
+    K = core.K
+    first = core.phase.copy()
+    periods = []
+    for _ in range(n):
+        z = core.layer - rng.choice([0.0, ph.LAYER_TOLERANCE_M, 1.0, 5.0], K)
+        periods.append(dict(
+            action=rng.integers(0, 6, K) * (rng.random(K) < 0.4), failed=rng.random(K) < 0.3,
+            z=z, landed=rng.random(K) < 0.5, armed=rng.random(K) < 0.7,
+            guided=rng.random(K) < 0.7, pilot=(rng.random(K) < 0.2) if pilot else None))
+
+    def run():
+        core.phase = first.copy()
+        core.engage_left = np.zeros(K, dtype=np.int8)
+        out = []
+        for p in periods:
+            inp = BatchInputs(now=0.0, x=np.zeros(K), y=np.zeros(K), heading=np.zeros(K),
+                              link_ok=np.ones(K, bool), armed=p["armed"], guided=p["guided"],
+                              pilot=p["pilot"])
+            out += [*core._flight_cycle(inp, p["action"], p["failed"], p["z"], p["landed"]),
+                    core.phase.copy(), core.engage_left.copy()]
+        return out
+
+    _same_each(*both(run))
+
+
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 4), given_all=st.booleans())
 def test_the_onboard_observations_are_the_numpy_path_bit_for_bit(seed, n, given_all):
