@@ -606,7 +606,8 @@ class OnboardCore:
         self._track_of = {int(s): k for k, s in enumerate(self.batch.track_source)}
         self.last: StepResult | None = None
         # what the telemetry names and compares, once (plain values: a few a period)
-        self._track_names = [self._names(int(s)) for s in self.batch.track_source]
+        self._sources = self.batch.track_source.tolist()  # each track's source (ints)
+        self._track_names = [self._names(s) for s in self._sources]
         self._track_words = [("target" if s == 0 else f"neighbour {s}", bool(coll)) for s, coll
                              in zip(self.batch.track_source.tolist(),
                                     self.batch.track_coll_only.tolist())]
@@ -668,7 +669,8 @@ class OnboardCore:
         m = np.array([(track_of[o.source], o.t_s, o.x_m, o.vx_m_s, o.y_m, o.vy_m_s, o.formation,
                        o.pos_std_m, o.heading_rad, o.cmd_v_m_s, o.cmd_w_rad_s, o.turn_s,
                        o.coast_s) for o in obs], dtype=float).reshape(-1, 13)
-        offsets = np.array([inp.clock_offsets_s.get(int(s), 0.0) for s in bc.track_source])
+        get = inp.clock_offsets_s.get
+        offsets = np.array([get(s, 0.0) for s in self._sources], dtype=float)
         live = [lv for lv in inp.liveliness if lv.source in track_of]
         nan = math.nan
         f = np.array([own.x_m, own.y_m, own.heading_rad, inp.now - own.t_s, own.z_m,
