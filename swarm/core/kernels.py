@@ -25,7 +25,14 @@ the path where numba is not installed; ``SWARM_KERNELS=numpy`` forces it.
   ``BatchController._feedforward``, ``_command_rate``);
 - ``heading``: rule 4's heading law and recovery from the heading errors and their cosines on
   (``BatchController._heading``; ``law.heading_demand_rate``, ``law.turn_rate``);
+- ``verdict``, ``status``: the controller step's end (``BatchController._verdict``,
+  ``_status``);
 - ``own_fix``: the gate on the own reported position (``swarm.onboard.ownfix.OwnFix.step``);
+- ``flight_cycle``, ``observe``, ``track_policy``, ``vertices``, ``gate``, ``setpoints``,
+  ``own_heading``: the onboard core's bookkeeping around the controller: the flight phases, the
+  messages, the loss/staleness policy, the vertex arrays, who is commanded, what is sent, the
+  own heading carried to now (``swarm.onboard.core.BatchCore._flight_cycle``, ``_observe``,
+  ``_policy``, ``_vertices``, ``_gate``, ``_setpoints``, ``_own_now``);
 - ``estimate``: the tracks predicted to now (``Tracks.estimate``);
 - ``filter_step``: a Kalman predict and update (``estimation.predict`` then
   ``estimation.update``);
