@@ -430,9 +430,10 @@ class BatchCore:
                 self._take_intent(k, t, np.asarray(inp.obs_intent, dtype=float))
             if rounds == 1:  # one message per track (nearly every period)
                 self.tracks.add(k, t, inp.obs_z, inp.obs_has_vel)
-            for r in range(rounds if rounds > 1 else 0):
-                j = rank == r
-                self.tracks.add(k[j], t[j], inp.obs_z[j], inp.obs_has_vel[j])
+            else:
+                for r in range(rounds):
+                    j = rank == r
+                    self.tracks.add(k[j], t[j], inp.obs_z[j], inp.obs_has_vel[j])
         elif k.size:
             t = np.asarray(inp.obs_t, dtype=float)
             if inp.offsets is not None:
@@ -608,9 +609,8 @@ class OnboardCore:
         # what the telemetry names and compares, once (plain values: a few a period)
         self._sources = self.batch.track_source.tolist()  # each track's source (ints)
         self._track_names = [self._names(s) for s in self._sources]
-        self._track_words = [("target" if s == 0 else f"neighbour {s}", bool(coll)) for s, coll
-                             in zip(self.batch.track_source.tolist(),
-                                    self.batch.track_coll_only.tolist())]
+        self._track_words = [("target" if s == 0 else f"neighbour {s}", coll) for s, coll
+                             in zip(self._sources, self.batch.track_coll_only.tolist())]
         view = self.batch.views[0]
         self._edge_rows = [(model.names[r], float(model.d_min[r]), float(model.d_max[r]),
                             float(model.d_star[r])) for r in view.edge_rows]
