@@ -157,15 +157,17 @@ def test_pymavlink_ardupilot_guided_circle(truth):
 
 
 def _last_setpoint_then_stop(truth, link, sysid: int, v: float) -> tuple[float, float]:
-    """Stream, stop streaming, return (time of last setpoint, time the vehicle stopped)."""
+    """Stream, stop streaming, return (time of last setpoint, time the vehicle stopped), wall
+    clock s: the stop at the instant of the mock's state (its truth stamp ``t``), not when the
+    test's receiver got it (under load that came up to 0.2 s later)."""
     link.send_setpoint(v, 0.0)
     assert truth.wait_for(lambda s: any(x["sysid"] == sysid and x["v"] > 0.9 * v for x in s),
                           timeout_s=10.0)
     link.stop_stream()
-    t_last = time.monotonic()
-    assert truth.wait_for(lambda s: any(x["sysid"] == sysid and x["rx"] > t_last and
+    t_last = time.time()
+    assert truth.wait_for(lambda s: any(x["sysid"] == sysid and x["t"] > t_last and
                                         x["v"] < 0.8 * v for x in s), timeout_s=10.0)
-    stopped = next(x["rx"] for x in truth.of(sysid) if x["rx"] > t_last and x["v"] < 0.8 * v)
+    stopped = next(x["t"] for x in truth.of(sysid) if x["t"] > t_last and x["v"] < 0.8 * v)
     return t_last, stopped
 
 
@@ -180,8 +182,8 @@ def test_px4_failsafe_hold_after_1s(truth):
             link.start_guided()
             t_last, stopped = _last_setpoint_then_stop(truth, link, 3, 1.0)
             assert truth.wait_for(lambda s: any(x["sysid"] == 3 and x["mode"] == "HOLD"
-                                                and x["rx"] > t_last for x in s), 5.0)
-            t_hold = next(x["rx"] for x in truth.of(3) if x["rx"] > t_last and x["mode"] == "HOLD")
+                                                and x["t"] > t_last for x in s), 5.0)
+            t_hold = next(x["t"] for x in truth.of(3) if x["t"] > t_last and x["mode"] == "HOLD")
             with link._cv:
                 assert link._cv.wait_for(
                     lambda: any("Failsafe" in s for s in link.statustexts), timeout=2.0)
@@ -332,7 +334,7 @@ def test_ardupilot_failsafe_stop_after_3s_stays_guided(truth):
             link.arm()
             link.start_guided()
             t_last, stopped = _last_setpoint_then_stop(truth, link, 4, 1.0)
-            assert truth.wait_for(lambda s: any(x["sysid"] == 4 and x["rx"] > stopped + 0.3
+            assert truth.wait_for(lambda s: any(x["sysid"] == 4 and x["t"] > stopped + 0.3
                                                 for x in s), 5.0)
             assert link.state().mode == "GUIDED"
             assert any("target not received" in s for s in link.statustexts)
