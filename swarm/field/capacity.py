@@ -2,12 +2,14 @@
 
 Each simulated vehicle is two processes: its agent (the control loop, the mesh, the MAVLink
 link, telemetry) and its mock autopilot. Their cost was measured with
-``benchmarks/bench_sitl.py`` on the project's 2-core CI machine (2026-12-18, 40 s runs, circle
-scenarios at 20 Hz): an agent 0.13-0.18 of a core (N = 5 and N = 10 alike: the fixed cost of
-a period dominates), a mock 0.055-0.065 (0.031-0.032 since 2026-12-24: MOCK_CORES). At N = 5
-every period held; at N = 10 the two cores were saturated (1005 missed periods). Another
-machine, or a heavier scenario, is measured against that by timing this scenario's own control
-step (``calibrate``) and scaling.
+``benchmarks/bench_sitl.py`` on the project's 2-core CI machine (30 s runs, circle scenarios at
+20 Hz, 2026-12-25, with the compiled kernels): an agent 0.075-0.084 of a core at N = 5,
+0.113-0.115 at N = 8 and 10 (the machine shared), a mock 0.031-0.032 (2026-12-24: MOCK_CORES).
+At N = 5 every period held but the start's; at N = 8 0.17 % were missed, at N = 10 0.3-0.7 %.
+Another machine, or a heavier scenario, is measured against that by timing this scenario's own
+control step (``calibrate``) and scaling. (Until 2026-12-25 the figures were those of the
+numpy path, 0.16 of a core against a 0.96 ms step: the compiled kernels made the timed step
+3x faster and the agent 1.3x, so this check took the machine for twice as big as it is.)
 """
 
 from __future__ import annotations
@@ -19,17 +21,22 @@ import time
 import numpy as np
 
 from swarm.core import controller as ctl
+from swarm.core import kernels
 from swarm.scenario import ScenarioModel
 
-AGENT_CORES = 0.16  # of a core per agent at REF_RATE_HZ on the reference machine
+AGENT_CORES = 0.12  # of a core per agent at REF_RATE_HZ on the reference machine (shared)
+# the same on the numpy path (no numba: a field install; 2026-12-18, 40 s runs: 0.13-0.18)
+AGENT_CORES_NUMPY = 0.16
 # per mock vehicle (its cost does not follow the control step): benchmarks/bench_mock.py
 # 2026-12-24, PX4 rovers at their 100 Hz loop, 0.031-0.032 each with 20 running (0.06
 # when the mock ran every kind at 200 Hz); copters, at 200 Hz, cost more
 MOCK_CORES = 0.04
 REF_RATE_HZ = 20.0
 # the calibration step (``calibrate``) of benchmarks/bench_sitl.py's 5-vehicle circle on the
-# reference machine, the same day (s; 0.90-0.96 ms in 5 runs)
-REF_STEP_S = 0.00096
+# reference machine, the same day (s; 0.28-0.30 ms quiet, 0.48-0.62 ms in minutes the VM was
+# slower: 18 runs in three processes)
+REF_STEP_S = 0.0003
+REF_STEP_S_NUMPY = 0.00096  # on the numpy path (2026-12-18: 0.90-0.96 ms in 5 runs)
 USABLE = 0.75  # of the cores: the supervisor, the recorder, the target and the kernel need the rest
 # refused beyond this many times the cores: the estimate moves by up to 2x with a shared
 # machine's momentary speed (a CI run timed the step at 2.0 ms, twice its usual), and a
@@ -130,11 +137,21 @@ def calibrate(model: ScenarioModel) -> float:
     return float(np.median(times, axis=1).min())
 
 
+def reference() -> tuple[float, float]:
+    """(an agent's cores, the calibration step s) on the reference machine, for the path this
+    process's controller runs: the compiled kernels make the timed step 3x faster and an agent
+    only 1.3x cheaper, so each path is scaled against its own."""
+    if kernels.get() is not None:
+        return AGENT_CORES, REF_STEP_S
+    return AGENT_CORES_NUMPY, REF_STEP_S_NUMPY
+
+
 def cores_per_vehicle(model: ScenarioModel, step_s: float | None = None) -> float:
     """Estimated cores one vehicle (agent and mock) of this scenario takes on this machine."""
     step_s = calibrate(model) if step_s is None else step_s
     rate = model.scenario.vehicle.control_rate_hz / REF_RATE_HZ
-    return AGENT_CORES * rate * step_s / REF_STEP_S + MOCK_CORES
+    agent, ref = reference()
+    return agent * rate * step_s / ref + MOCK_CORES
 
 
 def check(model: ScenarioModel, n: int, cores: int | None = None,

@@ -12,6 +12,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from swarm.config import load_scenario
+from swarm.core import kernels
 from swarm.field import capacity
 from swarm.scenario import build
 from tests.conftest import ROOT
@@ -19,13 +20,35 @@ from tests.conftest import ROOT
 MODEL = build(load_scenario(ROOT / "configs" / "paper-field.toml"))
 
 
-def test_the_reference_machine_holds_five_warns_of_ten_and_refuses_sixteen():
-    ref = capacity.REF_STEP_S  # the machine the costs were measured on: 0.20 cores a vehicle
+def test_the_reference_machine_holds_eight_warns_of_ten_and_refuses_nineteen():
+    if not kernels.MODULE.available():
+        pytest.skip("no numba: the compiled path's figures do not apply")
+    kernels.use(True)  # the compiled path's figures (the dev install's)
+    try:
+        _reference_machine_verdicts()
+    finally:
+        kernels._state.clear()
+
+
+def test_on_the_numpy_path_the_reference_machine_holds_seven_and_refuses_sixteen():
+    kernels.use(False)  # a field install's (no numba): its own figures, 0.20 cores a vehicle
+    try:
+        ref = capacity.reference()[1]
+        assert capacity.check(MODEL, 7, cores=2, step_s=ref) == ("ok", "")
+        assert capacity.check(MODEL, 15, cores=2, step_s=ref)[0] == "tight"
+        assert capacity.check(MODEL, 16, cores=2, step_s=ref)[0] == "over"
+    finally:
+        kernels._state.clear()
+
+
+def _reference_machine_verdicts():
+    ref = capacity.reference()[1]  # the machine the costs were measured on: 0.16 cores a vehicle
     assert capacity.check(MODEL, 5, cores=2, step_s=ref) == ("ok", "")
+    assert capacity.check(MODEL, 8, cores=2, step_s=ref) == ("ok", "")
     verdict, why = capacity.check(MODEL, 10, cores=2, step_s=ref)
-    assert verdict == "tight" and "holds about 7" in why and "run late" in why
-    assert capacity.check(MODEL, 14, cores=2, step_s=ref)[0] == "tight"
-    verdict, why = capacity.check(MODEL, 16, cores=2, step_s=ref)
+    assert verdict == "tight" and "holds about 9" in why and "run late" in why
+    assert capacity.check(MODEL, 18, cores=2, step_s=ref)[0] == "tight"
+    verdict, why = capacity.check(MODEL, 19, cores=2, step_s=ref)
     assert verdict == "over" and "--allow-late" in why
     # a machine twice as slow for the moment (seen in CI) still runs the five
     assert capacity.check(MODEL, 5, cores=2, step_s=2 * ref)[0] != "over"
