@@ -1108,11 +1108,12 @@ def _arcs(theta: np.ndarray, w: np.ndarray, frac: np.ndarray, horizon_s: float,
     return ix, iy, (cos_end, sin_end)
 
 
-# the compiled input checks' reasons, in their order (swarm.core.kernels.validate)
+# the compiled step end's codes, in their order (swarm.core.kernels.verdict, status)
 _VERDICT_CODES = np.array([Reason.NONE, Reason.NO_SAFE_SPEED, Reason.BEYOND_LIMITS,
                            Reason.MIRRORED], dtype=np.int64)
 _STATUS_CODES = np.array([Status.NOMINAL, Status.SATURATED, Status.FUNNEL_RELAXED,
                           Status.HEADING_RECOVERY, Status.FALLBACK, Reason.NONE], dtype=np.int64)
+# the compiled input checks' reasons, in their order (swarm.core.kernels.validate)
 _VALIDATE_CODES = np.array([Reason.NONE, Reason.INVALID_OWN_STATE, Reason.INVALID_TARGET,
                             Reason.INVALID_NEIGHBOUR, Reason.COINCIDENT], dtype=np.int64)
 

@@ -57,6 +57,8 @@ import os
 import numpy as np
 
 from swarm import compiled
+from swarm.core import geometry
+from swarm.core.geometry import wrap_pi
 
 log = logging.getLogger(__name__)
 
@@ -1077,20 +1079,6 @@ def flight_cycle(phase, action, copter, landed, armed, guided, failed, pilot, z,
     return out, req_out, reset, left
 
 
-def _wrap_pi(a):
-    """``geometry.wrap_pi`` of a float: numpy's float remainder (fmod, exact in any correct
-    implementation, then the divisor's sign), into (-pi, pi]."""
-    b = 2.0 * np.pi
-    m = np.fmod(a + np.pi, b)
-    if m != 0.0:
-        if (b < 0.0) != (m < 0.0):
-            m += b
-    else:
-        m = math.copysign(0.0, b)
-    w = m - np.pi
-    return w + 2.0 * np.pi * (1.0 if w <= -np.pi else 0.0)
-
-
 def own_heading(h, own_age, now, head, head_t, head_w, gap_s, stale_s):
     """``BatchCore._own_now``: the own headings h (K,) rad reported own_age (K,) s before now
     (K,) s, carried to now with the turn rate of the last two reports (head, head_t, head_w
@@ -1102,7 +1090,7 @@ def own_heading(h, own_age, now, head, head_t, head_w, gap_s, stale_s):
         t_rep = now[k] - age
         new = math.isfinite(h[k]) and t_rep > head_t[k] + 1e-9
         gap = t_rep - head_t[k]
-        w = _div(_wrap_pi(h[k] - head[k]), gap) if gap < gap_s else 0.0
+        w = _div(wrap_pi(h[k] - head[k]), gap) if gap < gap_s else 0.0
         if new:
             head_w[k] = w if math.isfinite(w) else 0.0
             head[k] = h[k]
@@ -1302,10 +1290,10 @@ MODULE = compiled.CompiledModule(
              "filter_step": (filter_step, _SIG_FILTER_STEP),
              "append": (append, _SIG_APPEND),
              "add": (add, _SIG_ADD)},
-    helpers=(_maximum, _minimum, _clip, _div, _sign, _nan_to_num, _at_guard, _wrap_pi, _row,
+    helpers=(_maximum, _minimum, _clip, _div, _sign, _nan_to_num, _at_guard, wrap_pi, _row,
              _orient_row, _kalman, _append_one, _start_one, _line_rows, row_check, rows_ok,
              orientation),
-    sources=(__file__,))
+    sources=(__file__, geometry.__file__))
 
 _state: dict[str, object] = {}
 
