@@ -63,6 +63,12 @@ from swarm.core.geometry import wrap_pi
 log = logging.getLogger(__name__)
 
 
+def as_vector(a, K: int, dtype) -> np.ndarray:
+    """A kernel's argument: a as a contiguous (K,) array of dtype (a scalar repeated)."""
+    a = np.asarray(a, dtype=dtype)
+    return np.ascontiguousarray(a if a.shape == (K,) else np.broadcast_to(a, (K,)))
+
+
 def _maximum(a, b):
     """``np.maximum`` of two floats: NaN on either side is the result; b where they are equal
     (np.maximum(-0.0, 0.0) is 0.0, np.maximum(0.0, -0.0) is -0.0)."""

@@ -29,11 +29,12 @@ from swarm.core import controller as ctl
 from swarm.core import fence, kernels
 from swarm.core.estimation import make_tracks
 from swarm.core.geometry import wrap_angle
+from swarm.core.kernels import as_vector
 from swarm.gnss import FIX_NAMES, fence_margin
 from swarm.onboard import ownfix, policy
 from swarm.onboard import phase as ph
 from swarm.onboard.inputs import Action, Inputs, Phase, Request, Setpoint, TrackState
-from swarm.onboard.ownfix import OwnFix, as_vector
+from swarm.onboard.ownfix import OwnFix
 from swarm.scenario import ScenarioModel
 
 # Track noise. Neighbours publish their autopilot's position and velocity; a unicycle at 3 m/s

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.core import kernels
+from swarm.core.kernels import as_vector
 from swarm.gnss import FIX_3D
 
 GATE_FLOOR_M = 1.0  # never gate tighter: velocity lag and message jitter at 3 m/s
@@ -136,9 +137,3 @@ class OwnFix:
     def dead_reckoning(self) -> np.ndarray:
         """Agents (K,) currently rejecting their reports."""
         return np.isfinite(self.rejecting_since)
-
-
-def as_vector(a, K: int, dtype) -> np.ndarray:
-    """a as a contiguous (K,) array of dtype (a scalar repeated)."""
-    a = np.asarray(a, dtype=dtype)
-    return np.ascontiguousarray(a if a.shape == (K,) else np.broadcast_to(a, (K,)))
