@@ -97,7 +97,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--max-turn-accel", type=num.positive, default=None,
                     help="how fast the turn rate can change, deg/s^2 (default: config or 360)")
     ap.add_argument("--lag", type=num.nonneg, default=0.1, help="response time constant, s")
-    ap.add_argument("--telemetry-rate", type=num.positive, default=20.0, help="Hz")
+    ap.add_argument("--telemetry-rate", type=num.positive, default=None,
+                    help="Hz of the position and attitude streams before anyone asks for "
+                         "another (default: the autopilot's own: PX4's onboard set, "
+                         "ATTITUDE 100, GLOBAL_POSITION_INT 50, LOCAL_POSITION_NED 30; "
+                         "ArduPilot streams nothing until asked)")
     ap.add_argument("--physics-rate", type=num.positive, default=200.0,
                     help="Hz (>= 100): the world is integrated in steps of at most 1/this")
     ap.add_argument("--loop-rate", type=num.positive, default=None,

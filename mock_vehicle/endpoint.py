@@ -59,6 +59,13 @@ POSITION_MSGS = (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT)
 # GPS_RAW_INT is in EXTENDED_STATUS, libraries/GCS_MAVLink/GCS_Common.cpp STREAM_EXTENDED_STATUS)
 STREAM_GROUPS = {2: (MSG_SYS_STATUS, MSG_GPS_RAW_INT),
                  6: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED), 10: (MSG_ATTITUDE,)}
+# PX4 src/modules/mavlink/mavlink_main.cpp streams_mode_onboard (Hz there), of the messages the
+# mock sends; GPS_RAW_INT is "unlimited" there (each receiver report): the mock's receiver
+# reports at 5 Hz (an assumed, common rate)
+PX4_ONBOARD_INTERVALS = {MSG_ATTITUDE: 1 / 100.0, MSG_GLOBAL_POSITION_INT: 1 / 50.0,
+                         MSG_LOCAL_POSITION_NED: 1 / 30.0, MSG_SYS_STATUS: 1 / 5.0,
+                         MSG_EXTENDED_SYS_STATE: 1 / 5.0, MSG_GPS_RAW_INT: 1 / 5.0,
+                         MSG_CURRENT_MODE: 1 / 0.5}
 MSG_AUTOPILOT_VERSION = 148
 MSG_HOME_POSITION = 242
 PREARM_CHECK = frames.MAV_SYS_STATUS_PREARM_CHECK  # healthy when the vehicle would arm
@@ -81,7 +88,8 @@ class Options:
     # where it powers up: its home and EKF origin (None: its start position, at site altitude)
     home: tuple[float, float, float] | None = None
     limits: dynamics.Limits = field(default_factory=dynamics.Limits)
-    telemetry_rate_hz: float = 20.0
+    # the position and attitude streams' rate before anyone asks (None: the autopilot's own)
+    telemetry_rate_hz: float | None = None
     physics_rate_hz: float = 200.0  # the world's integration steps (at least this many a second)
     # the loop's rate (None: the autopilot's, Flavour.loop_rate_hz, at most physics_rate_hz)
     loop_rate_hz: float | None = None
@@ -618,13 +626,17 @@ class MockVehicle:
         log.info("fence of %d vertices stored", len(verts))
 
     def _default_intervals(self) -> dict[int, float | None]:
+        """What a port streams before anyone asks (s per message): PX4's onboard set
+        (mavlink_main.cpp streams_mode_onboard) of what the mock sends, ArduPilot nothing."""
         if not self.opt.flavour.streams_by_default:
             return {}
-        tel = 1.0 / self.opt.telemetry_rate_hz
-        out = {MSG_LOCAL_POSITION_NED: tel, MSG_ATTITUDE: tel, MSG_GLOBAL_POSITION_INT: tel,
-               MSG_SYS_STATUS: 1.0, MSG_EXTENDED_SYS_STATE: 1.0, MSG_GPS_RAW_INT: 1.0}
-        if self.opt.flavour.mode_stream:
-            out[MSG_CURRENT_MODE] = 2.0  # mavlink_main.cpp streams_mode_onboard: 0.5 Hz
+        out = dict(PX4_ONBOARD_INTERVALS)
+        if self.opt.telemetry_rate_hz is not None:
+            tel = 1.0 / self.opt.telemetry_rate_hz
+            out.update({MSG_LOCAL_POSITION_NED: tel, MSG_ATTITUDE: tel,
+                        MSG_GLOBAL_POSITION_INT: tel})
+        if not self.opt.flavour.mode_stream:
+            out.pop(MSG_CURRENT_MODE)
         return out
 
     def _streamed(self) -> tuple[int, ...]:

@@ -24,6 +24,7 @@ class BootClock:
         self._offset = math.inf  # our monotonic time minus the sender's boot time, s
         self._last_boot_s = -math.inf
         self._offset_rx = -math.inf
+        self.reboots = 0  # times the sender's boot time went back
 
     def measured_at(self, rx: float, time_boot_ms: float) -> float:
         """Our monotonic time (s) at which a sample received at ``rx`` (monotonic s) and
@@ -31,6 +32,7 @@ class BootClock:
         boot = float(time_boot_ms) / 1000.0
         if boot < self._last_boot_s:
             self._offset = math.inf
+            self.reboots += 1
         self._last_boot_s = boot
         allowed = self._offset + CLOCK_DRIFT * max(0.0, rx - self._offset_rx)
         self._offset = min(allowed, rx - boot)

@@ -62,6 +62,7 @@ MAV_CMD_REQUEST_MESSAGE = 512
 HEARTBEAT_ASK_S = 0.2
 MSG_CURRENT_MODE = 436  # PX4 1.14+: the mode as it changes (Flavour.mode_stream)
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MESSAGE_INTERVAL_OFF = -1.0  # its param2 for "stop sending" (0 is the default rate)
 # the links ask for CURRENT_MODE at their control period; it then comes at 2 Hz and at each
 # change. Slower than this or none this long: ask again (mode_stream_slow), at most this often
 # (a firmware without the message answers each ask with FAILED)

@@ -271,6 +271,7 @@ class MavlinkLink:
         self.refused_setpoints = 0  # not sent: the stream lapsed and the mode was not read again
         self.tx_errors = 0  # transmit rounds that failed (logged; the thread goes on)
         self._next_stream_req = -math.inf
+        self._streams_for = -1  # the autopilot boot (BootClock.reboots) our streams were asked of
         self._stop = threading.Event()
         self._was_ok = False
         self.lost_count = 0
@@ -490,9 +491,12 @@ class MavlinkLink:
                 log.warning("vehicle %d: link lost (no heartbeat for %.1f s)", self.sysid,
                             now - self._hb_t)
                 self._cv.notify_all()
-            # heartbeats but no telemetry (a fresh or rebooted autopilot, an ArduPilot port
-            # whose SRx rates are 0): ask for the streams again, once a second
-            ask = ok and now - self._tel_t > STREAM_RETRY_S and now >= self._next_stream_req
+            # asked once an autopilot is heard, and again after its reboot: PX4 streams its
+            # onboard set by itself (ATTITUDE at 100 Hz, GLOBAL_POSITION_INT at 50, ...: more
+            # than the loop reads), ArduPilot its saved SRx groups; and once a second while
+            # heartbeats come without telemetry (an ArduPilot port whose SRx rates are 0)
+            ask = ok and now >= self._next_stream_req and (
+                self._streams_for != self._boot.reboots or now - self._tel_t > STREAM_RETRY_S)
             # PX4 sends CURRENT_MODE at 2 Hz once asked (vehicle_status's rate); older than
             # that: a reboot reset its interval, or (rarely) a firmware without it
             f = self.flavour
@@ -501,29 +505,36 @@ class MavlinkLink:
                         and now >= self._next_mode_req)
         if ask:
             self._next_stream_req = now + STREAM_RETRY_S
+            self._streams_for = self._boot.reboots
             self.request_streams()
         elif ask_mode:
             self._next_mode_req = now + fl.MODE_STREAM_RETRY_S
             self._set_interval(fl.MSG_CURRENT_MODE, 1e6 / self.setpoint_rate_hz)
 
     def request_streams(self) -> None:
-        """SET_MESSAGE_INTERVAL for what the agent reads (both autopilots honour it), and
-        ArduPilot's REQUEST_DATA_STREAM groups too for firmware without it. Not waited for:
-        the telemetry arriving is the acknowledgement (``_check_health`` repeats it)."""
+        """ArduPilot's REQUEST_DATA_STREAM groups (for firmware without SET_MESSAGE_INTERVAL),
+        then SET_MESSAGE_INTERVAL for what the agent reads (both autopilots honour it) and off
+        for LOCAL_POSITION_NED, which it does not read (about each vehicle's own EKF origin:
+        the site frame comes from GLOBAL_POSITION_INT). In that order: a group request sets
+        every message of its group again (ArduPilot GCS_Common.cpp handle_request_data_stream
+        -> initialise_message_intervals_for_stream), so the intervals after it are the ones
+        kept; the other way round GPS_RAW_INT fell to the status group's 1 Hz and the unread
+        local position took 20 messages a second of a telemetry radio. Not waited for: the
+        telemetry arriving is the acknowledgement (``_check_health`` repeats it)."""
+        if self.flavour is not None and not self.flavour.streams_by_default:
+            rate = int(round(self.setpoint_rate_hz))
+            for stream_id, hz in ((6, rate), (10, rate), (2, 1)):  # POSITION, EXTRA1, STATUS
+                self.hub.send(self.sysid, lambda m, s=stream_id, r=hz: m.request_data_stream_send(
+                    self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, s, r, 1))
         period_us = 1e6 / self.setpoint_rate_hz
-        wanted = [(32, period_us), (30, period_us), (33, period_us), (1, 1e6), (245, 1e6),
-                  (24, 2e5)]
+        wanted = [(33, period_us), (30, period_us), (1, 1e6), (245, 1e6), (24, 2e5),
+                  (32, fl.MESSAGE_INTERVAL_OFF)]
         if self.flavour is not None and self.flavour.mode_stream:
             # a mode change (a pilot's switch, a failsafe) heard within a control period
             wanted.append((fl.MSG_CURRENT_MODE, period_us))
             self._next_mode_req = time.monotonic() + fl.MODE_STREAM_RETRY_S
         for msg_id, us in wanted:
             self._set_interval(msg_id, us)
-        if self.flavour is not None and not self.flavour.streams_by_default:
-            rate = int(round(self.setpoint_rate_hz))
-            for stream_id, hz in ((6, rate), (10, rate), (2, 1)):  # POSITION, EXTRA1, STATUS
-                self.hub.send(self.sysid, lambda m, s=stream_id, r=hz: m.request_data_stream_send(
-                    self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, s, r, 1))
 
     def _set_interval(self, msg_id: int, interval_us: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL, not waited for."""

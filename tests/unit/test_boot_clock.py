@@ -32,4 +32,6 @@ def test_drift_cannot_make_fresh_data_look_old_and_a_reboot_starts_again():
     # the allowed drift (CLOCK_DRIFT s/s) covers: a fresh sample still looks fresh
     assert 1000 * CLOCK_DRIFT >= 0.1
     assert c.measured_at(1000.0, 999_900) == pytest.approx(1000.0)
+    assert c.reboots == 0
     assert c.measured_at(2000.0, 500) == pytest.approx(2000.0)  # rebooted: as received
+    assert c.reboots == 1  # counted: the link asks for its streams again (they were reset)
