@@ -160,6 +160,19 @@ class MavsdkLink:
         except Exception as exc:  # the autopilot's own rate then; the loop copes with either
             log.warning("vehicle %d: position rate %g Hz not set: %s", self.sysid,
                         self.position_rate_hz, exc)
+        try:  # the turn rate (ATTITUDE) too: PX4's onboard set streams it at 100 Hz, each a
+            # Python callback here for nothing (the loop reads one a period)
+            await asyncio.wait_for(self.telemetry.set_rate_attitude_euler(
+                self.position_rate_hz), 3.0)
+        except Exception as exc:
+            log.warning("vehicle %d: attitude rate %g Hz not set: %s", self.sysid,
+                        self.position_rate_hz, exc)
+        try:  # ... and ATTITUDE_QUATERNION (50 Hz there) off: MAVSDK calls the same watcher
+            # for it (telemetry_impl.cpp process_attitude_quaternion); -1 stops a stream
+            # (system_impl.cpp make_command_msg_rate)
+            await asyncio.wait_for(self.telemetry.set_rate_attitude_quaternion(-1.0), 3.0)
+        except Exception as exc:  # not streamed at all (the mock sends none): nothing to stop
+            log.debug("vehicle %d: ATTITUDE_QUATERNION not stopped: %s", self.sysid, exc)
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
         self._loop.create_task(self._watch_position())

@@ -1180,3 +1180,35 @@ def test_the_link_gets_what_it_reads_at_its_rates_and_not_the_local_position(tmp
     assert 17.0 <= rate.get("ATTITUDE", 0) <= 23.0, rate
     assert 4.0 <= rate.get("GPS_RAW_INT", 0) <= 6.0, rate
     assert "LOCAL_POSITION_NED" not in counts, rate
+
+
+def test_the_mavsdk_link_gets_position_and_attitude_at_its_rate(tmp_path):
+    """MAVSDK asks PX4 for the position and the attitude at the control rate: PX4's onboard
+    set streams ATTITUDE at 100 Hz and GLOBAL_POSITION_INT at 50 (the mock the same until
+    asked), each a Python callback of the link's for nothing."""
+    from pymavlink import mavutil
+
+    from swarm.vehicle.mavsdk_link import MavsdkLink
+
+    port = free_udp_port()
+    tlog = tmp_path / "link.tlog"
+    with mock_vehicle(6, "px4", [f"udpout:127.0.0.1:{port}"], None, "0,0,0"):
+        link = MavsdkLink(f"udpin://127.0.0.1:{port}", sysid=6, tlog=str(tlog),
+                          position_rate_hz=20.0)
+        try:
+            link.connect(10.0)
+            seen = link.wait_state(0, 1.0)
+            t0 = time.time() + 1.0  # the requests taken by then
+            while time.time() < t0 + 3.0:  # a window of the streams, read as they come
+                seen = link.wait_state(seen, 1.0)
+            t1 = time.time()
+        finally:
+            link.close()
+    log = mavutil.mavlink_connection(str(tlog))
+    counts: dict[str, int] = {}
+    while (m := log.recv_match()) is not None:
+        if t0 <= m._timestamp <= t1 and m.get_srcSystem() == 6:
+            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    rate = {k: v / (t1 - t0) for k, v in counts.items()}
+    assert 17.0 <= rate.get("GLOBAL_POSITION_INT", 0) <= 23.0, rate
+    assert 17.0 <= rate.get("ATTITUDE", 0) <= 23.0, rate
