@@ -1146,6 +1146,29 @@ def test_a_loop_stepping_at_the_stream_rate_sends_each_setpoint_once(tmp_path, a
     assert 17.0 <= rate <= 24.0, f"{rate:.1f} setpoints/s for a 20 Hz loop"
 
 
+def _stream_rates(link, tlog, sysid: int) -> dict[str, float]:
+    """Connect the link, then the rates (msg/s) of the autopilot's messages in its tlog over a
+    3 s window, from 1 s after the first position (the requests taken by then: the first
+    ACKs come within 0.1 s); the streams are read as they come meanwhile."""
+    from pymavlink import mavutil
+
+    try:
+        link.connect(10.0)
+        seen = link.wait_state(0, 1.0)
+        t0 = time.time() + 1.0
+        while time.time() < t0 + 3.0:
+            seen = link.wait_state(seen, 1.0)
+        t1 = time.time()
+    finally:
+        link.close()
+    log = mavutil.mavlink_connection(str(tlog))
+    counts: dict[str, int] = {}
+    while (m := log.recv_match()) is not None:
+        if t0 <= m._timestamp <= t1 and m.get_srcSystem() == sysid:
+            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    return {k: v / (t1 - t0) for k, v in counts.items()}
+
+
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_the_link_gets_what_it_reads_at_its_rates_and_not_the_local_position(tmp_path,
                                                                              autopilot):
@@ -1153,62 +1176,29 @@ def test_the_link_gets_what_it_reads_at_its_rates_and_not_the_local_position(tmp
     attitude at the control rate, GPS_RAW_INT at 5 Hz, and no LOCAL_POSITION_NED (not read:
     about each vehicle's own EKF origin). ArduPilot's REQUEST_DATA_STREAM sets each message of
     its group again, so it goes before the intervals: asked the other way round GPS_RAW_INT
-    came at the status group's 1 Hz and the local position at 20 Hz."""
-    from pymavlink import mavutil
-
+    came at the status group's 1 Hz and the local position at 20 Hz. PX4 is asked too: its
+    onboard set streams ATTITUDE at 100 Hz, GLOBAL_POSITION_INT at 50 (the mock the same)."""
     port = free_udp_port()
     tlog = tmp_path / "link.tlog"
     with mock_vehicle(5, autopilot, [f"udpout:127.0.0.1:{port}"], None, "0,0,0"):
-        link = MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=5, tlog=str(tlog),
-                           setpoint_rate_hz=20.0)
-        try:
-            link.connect(10.0)
-            seen = link.wait_state(0, 1.0)
-            t0 = time.time() + 1.0  # the requests taken by then (the first ACKs within 0.1 s)
-            while time.time() < t0 + 3.0:  # a window of the streams, read as they come
-                seen = link.wait_state(seen, 1.0)
-            t1 = time.time()
-        finally:
-            link.close()
-    log = mavutil.mavlink_connection(str(tlog))
-    counts: dict[str, int] = {}
-    while (m := log.recv_match()) is not None:
-        if t0 <= m._timestamp <= t1 and m.get_srcSystem() == 5:
-            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
-    rate = {k: v / (t1 - t0) for k, v in counts.items()}
+        rate = _stream_rates(MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=5, tlog=str(tlog),
+                                         setpoint_rate_hz=20.0), tlog, 5)
     assert 17.0 <= rate.get("GLOBAL_POSITION_INT", 0) <= 23.0, rate
     assert 17.0 <= rate.get("ATTITUDE", 0) <= 23.0, rate
     assert 4.0 <= rate.get("GPS_RAW_INT", 0) <= 6.0, rate
-    assert "LOCAL_POSITION_NED" not in counts, rate
+    assert "LOCAL_POSITION_NED" not in rate, rate
 
 
 def test_the_mavsdk_link_gets_position_and_attitude_at_its_rate(tmp_path):
     """MAVSDK asks PX4 for the position and the attitude at the control rate: PX4's onboard
     set streams ATTITUDE at 100 Hz and GLOBAL_POSITION_INT at 50 (the mock the same until
     asked), each a Python callback of the link's for nothing."""
-    from pymavlink import mavutil
-
     from swarm.vehicle.mavsdk_link import MavsdkLink
 
     port = free_udp_port()
     tlog = tmp_path / "link.tlog"
     with mock_vehicle(6, "px4", [f"udpout:127.0.0.1:{port}"], None, "0,0,0"):
-        link = MavsdkLink(f"udpin://127.0.0.1:{port}", sysid=6, tlog=str(tlog),
-                          position_rate_hz=20.0)
-        try:
-            link.connect(10.0)
-            seen = link.wait_state(0, 1.0)
-            t0 = time.time() + 1.0  # the requests taken by then
-            while time.time() < t0 + 3.0:  # a window of the streams, read as they come
-                seen = link.wait_state(seen, 1.0)
-            t1 = time.time()
-        finally:
-            link.close()
-    log = mavutil.mavlink_connection(str(tlog))
-    counts: dict[str, int] = {}
-    while (m := log.recv_match()) is not None:
-        if t0 <= m._timestamp <= t1 and m.get_srcSystem() == 6:
-            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
-    rate = {k: v / (t1 - t0) for k, v in counts.items()}
+        rate = _stream_rates(MavsdkLink(f"udpin://127.0.0.1:{port}", sysid=6, tlog=str(tlog),
+                                        position_rate_hz=20.0), tlog, 6)
     assert 17.0 <= rate.get("GLOBAL_POSITION_INT", 0) <= 23.0, rate
     assert 17.0 <= rate.get("ATTITUDE", 0) <= 23.0, rate
