@@ -318,6 +318,15 @@ class MockVehicle:
                                                                          self.home)))
         return self._reported[1]
 
+    def _estimate_xy(self) -> tuple[float, float]:
+        """Where the autopilot believes it is (ENU m): the true position plus the newest fix's
+        error, as reported. The autopilot's own checks and guidance run on this, not on the
+        truth: the fence, home set at arming, RTL and landing (PX4 navigator/geofence.cpp
+        checks the navigator's global position, the EKF's; ArduPilot AC_Fence.cpp the AHRS's
+        get_relative_position_NE_home). Between fixes the newest one's error is kept."""
+        s, f = self.state, self.fix
+        return (s.x_m, s.y_m) if f is None else (s.x_m + f.dx_m, s.y_m + f.dy_m)
+
     def _message(self, msg_id: int, tb: int):
         """A sender for one streamed message (planar state converted at the MAVLink edge)."""
         s = self.state
@@ -656,7 +665,7 @@ class MockVehicle:
     def _command(self, conn, msg, now: float) -> int:
         c = msg.command
         if c == MAV_CMD_COMPONENT_ARM_DISARM:
-            return self.ap.arm(msg.param1 > 0.5, now, (self.state.x_m, self.state.y_m),
+            return self.ap.arm(msg.param1 > 0.5, now, self._estimate_xy(),
                                force=msg.param2 == fl.FORCE_DISARM_MAGIC)  # NaN from MAVSDK
         if c == MAV_CMD_DO_SET_MODE:
             return self.ap.set_mode(msg.param2, msg.param3, now)
@@ -848,7 +857,7 @@ class MockVehicle:
                     self.ap.set_rc(not at <= since < at + span, self.now())
                 s = self.state
                 self.ap.position_ok = self.origin_set
-                cmd = self.ap.tick(self.now(), s.theta_rad, s.x_m, s.y_m, s.z_m,
+                cmd = self.ap.tick(self.now(), s.theta_rad, *self._estimate_xy(), s.z_m,
                                    now_m - last_phys)
                 for text in self.ap.events:
                     self._statustext(text)

@@ -165,6 +165,33 @@ def test_the_fence_round_trips_and_a_breach_gets_the_autopilots_action(autopilot
             link.close()
 
 
+@pytest.mark.parametrize("autopilot, breach_mode", [("px4", "HOLD"), ("ardupilot", "RTL")])
+def test_a_breach_is_the_estimates_not_the_truths(autopilot, breach_mode):
+    """Both autopilots check the fence on their estimate (PX4's navigator position, ArduPilot's
+    AHRS): a GNSS glitch of 5 m east, 1 s after arming, takes a vehicle standing 3 m inside the
+    east side over it, and the breach action comes although it has not moved."""
+    sc = load_scenario(FENCED)
+    port = free_udp_port()
+    with mock_vehicle(10, autopilot, [f"udpout:127.0.0.1:{port}"], None, "27,0,0",
+                      extra=["--config", str(FENCED), "--agent", "1",
+                             "--gnss-fault", "glitch:5,0@1+60"]):
+        link = _link(port, 10)
+        try:
+            geofence.install(link, sc)
+            link.arm()
+            link.start_guided()
+            deadline = time.monotonic() + 8
+            while link.state().mode == link.flavour.guided_mode and time.monotonic() < deadline:
+                link.send_setpoint(0.0, 0.0)  # standing still
+                time.sleep(0.05)  # the setpoint stream's own rate
+            st = link.state()
+            assert st.mode == breach_mode
+            assert any(t.startswith("Geofence breached: polygon") for t in link.statustexts)
+            assert st.x_m == pytest.approx(32.0, abs=0.3)  # the estimate it reports, outside
+        finally:
+            link.close()
+
+
 @pytest.mark.parametrize("autopilot, refusal", [("px4", "DENIED"), ("ardupilot", "FAILED")])
 def test_arming_outside_the_fence_is_refused(autopilot, refusal):
     sc = load_scenario(FENCED)
