@@ -14,6 +14,7 @@ row with its ``error``; the campaign goes on.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import sys
@@ -203,9 +204,18 @@ def run_chunk(mode: str, chunk: Chunk, vehicle: str = "exact") -> list[Row]:
                 rows.update({n: _error_row(n, exc) for n, _ in group})
                 continue
             wall = (time.perf_counter() - t0) / len(group)
-            rows.update({n: {**_row(results.summarize(r), n, wall), "vehicle": vehicle}
+            rows.update({n: {**_row(results.summarize(r), n, wall), "vehicle": vehicle,
+                             "response": response_of(vehicle)}
                          for (n, _), r in zip(group, res)})
     return [rows[n] for n, _ in loaded]
+
+
+def response_of(vehicle: str) -> dict[str, Any]:
+    """The definition of a ``--vehicle`` response (``deployed.VEHICLES``), as its rows keep it:
+    a resumed campaign must run what it ran with, not only a response of the same name."""
+    from swarm.sim.deployed import VEHICLES
+
+    return dataclasses.asdict(VEHICLES[vehicle])
 
 
 def _row(s: Row, name: str, wall: float) -> Row:
@@ -320,6 +330,12 @@ def run(folder: Path, mode: str, out: Path, jobs: int = 2, scheduler: str | None
     if mode == "deployed" and ran - {vehicle}:
         raise ConfigError("--vehicle", f"{path} was run with --vehicle {', '.join(sorted(ran))}: "
                                        f"resume it with that, or use another --out")
+    # rows from before the definitions were kept: only the exact unicycle never changed
+    kept = [r.get("response", response_of("exact") if vehicle == "exact" else None)
+            for r in before if "error" not in r]
+    if mode == "deployed" and any(k != response_of(vehicle) for k in kept):
+        raise ConfigError("--vehicle", f"{path} was run with another definition of --vehicle "
+                                       f"{vehicle} (an older release's): use another --out")
     done = {r.get("file") for r in before}
     todo = [(c, names) for c, names in src.chunks(size, mode == "deployed")
             if not all(n in done for n in names)]

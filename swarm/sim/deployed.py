@@ -49,13 +49,20 @@ class Response:
     # it at the scenario's max_turn_rate (RO_YAW_RATE_LIM as the scenario's mocks carry) and
     # its yaw controller asks bearing_gain x (slewed setpoint - heading), within that rate
     bearing_gain: float = 0.0
+    # s: within its period a command acts this much after it is sent (the autopilot's loop
+    # takes a setpoint at its next pass: up to one loop period; the worst case is taken)
+    loop_delay_s: float = 0.0
 
 
 # the vehicle responses a campaign can run with: the paper's exact unicycle, the mock
 # vehicle's (mock_vehicle --lag default 0.1 s, braking at the scenario's max_accel, turning
-# up to its max_turn_accel_deg), and the mock's PX4 rover (the SIH airframe's RO_YAW_P 5)
-VEHICLES = {"exact": Response(), "mock": Response(lag_s=0.1, accel_limited=True),
-            "px4-rover": Response(lag_s=0.1, accel_limited=True, bearing_gain=5.0)}
+# up to its max_turn_accel_deg, a setpoint taken at the next pass of ArduPilot Rover's 50 Hz
+# loop, the slower of the two), and the mock's PX4 rover (the SIH airframe's RO_YAW_P 5, its
+# rover module's 100 Hz loop)
+VEHICLES = {"exact": Response(),
+            "mock": Response(lag_s=0.1, accel_limited=True, loop_delay_s=0.02),
+            "px4-rover": Response(lag_s=0.1, accel_limited=True, bearing_gain=5.0,
+                                  loop_delay_s=0.01)}
 
 
 @dataclass
@@ -198,39 +205,67 @@ class Bearing:
         return np.clip(self.gain * wrap_angle(self.slewed - theta), -self.rate, self.rate)
 
 
+@dataclass
+class Held:
+    """The command a vehicle still follows for the first ``until_s`` of a period (the one sent
+    a period before, which the autopilot's loop has not replaced yet): (v, w) (K,) m/s, rad/s,
+    and a PX4 rover's bearing then (K,) rad, or None."""
+
+    v: np.ndarray
+    w: np.ndarray
+    until_s: float
+    bearing_target: np.ndarray | None = None
+
+
 def _respond(p: np.ndarray, theta: np.ndarray, va: np.ndarray, wa: np.ndarray,
              v: np.ndarray, w: np.ndarray, tau: np.ndarray, lag_s: float,
              amax: np.ndarray | None = None, wacc: np.ndarray | None = None,
-             bearing: Bearing | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                      np.ndarray]:
+             bearing: Bearing | None = None, held: Held | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Poses (S, K, 2), headings (S, K) at the substep times tau of a period commanded (v, w)
     from actual speed and turn rate (va, wa), which follow with the first-order lag (the speed
     by at most amax (K,) m/s^2, the turn rate by at most wacc (K,) rad/s^2, where given; the
-    turn rate toward a PX4 rover's yaw controller's instead of w, with a bearing); returns
-    them with the actual (va, wa) at the period's end. Exact arcs when lag_s is 0 and amax,
-    wacc and bearing are None."""
-    if lag_s <= 0.0 and amax is None and wacc is None and bearing is None:
+    turn rate toward a PX4 rover's yaw controller's instead of w, with a bearing); with
+    ``held``, its command until held.until_s and (v, w) after it. Returns the poses with the
+    actual (va, wa) at the period's end. Exact arcs when lag_s is 0 and amax, wacc, bearing
+    and held are None."""
+    if lag_s <= 0.0 and amax is None and wacc is None and bearing is None and held is None:
         ps, ths = arc(p, theta, v, w, tau)
         return ps, ths, v, w
     ps, ths = np.empty((tau.size, *p.shape)), np.empty((tau.size, theta.size))
+    target = bearing.target if bearing is not None else None
     prev = 0.0
     for k, tk in enumerate(tau):
-        h = tk - prev
-        a = 1.0 - math.exp(-h / lag_s) if lag_s > 0.0 else 1.0
-        dv = a * (v - va)
-        if amax is not None:
-            dv = np.clip(dv, -amax * h, amax * h)
-        if bearing is not None:
-            w = bearing.turn_rate(theta, h)
-        dw = a * (w - wa)
-        if wacc is not None:
-            dw = np.clip(dw, -wacc * h, wacc * h)
-        va, wa = va + dv, wa + dw
-        q, th = arc(p, theta, va, wa, np.array([h]))
-        p, theta = q[0], th[0]
+        # a substep the held command's end falls in is driven in two pieces
+        cuts = [held.until_s] if held is not None and prev < held.until_s < tk else []
+        for t0, t1 in zip([prev, *cuts], [*cuts, tk]):
+            old = held is not None and t1 <= held.until_s
+            vc, wc = (held.v, held.w) if old else (v, w)
+            if bearing is not None:
+                bearing.target = held.bearing_target if old else target
+            p, theta, va, wa = _follow(p, theta, va, wa, vc, wc, t1 - t0, lag_s, amax, wacc,
+                                       bearing)
         ps[k], ths[k] = p, theta
         prev = tk
+    if bearing is not None:
+        bearing.target = target
     return ps, ths, va, wa
+
+
+def _follow(p, theta, va, wa, v, w, h: float, lag_s: float, amax, wacc, bearing):
+    """One piece of ``_respond``: h s toward (v, w) from (va, wa); the pose and (va, wa)."""
+    a = 1.0 - math.exp(-h / lag_s) if lag_s > 0.0 else 1.0
+    dv = a * (v - va)
+    if amax is not None:
+        dv = np.clip(dv, -amax * h, amax * h)
+    if bearing is not None:
+        w = bearing.turn_rate(theta, h)
+    dw = a * (w - wa)
+    if wacc is not None:
+        dw = np.clip(dw, -wacc * h, wacc * h)
+    va, wa = va + dv, wa + dw
+    q, th = arc(p, theta, va, wa, np.array([h]))
+    return q[0], th[0], va, wa
 
 
 def simulate_deployed_many(models: list[ScenarioModel], duration: float | None = None,
@@ -269,6 +304,7 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
     v = np.zeros(A)
     va, wa = np.zeros(A), np.zeros(A)  # the vehicles' actual speed and turn rate
     late = deque([(np.zeros(A), np.zeros(A))] * response.delay_periods)
+    taken = (np.zeros(A), np.zeros(A))  # the command the autopilots' loops act on
     seen = deque()  # the poses the agents are told, oldest first
     log = _Log(models, lay, n_steps, n_sub, log_every)
     n_sat = np.zeros(A, dtype=np.int64)
@@ -300,11 +336,17 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
             log.sample(0.0, p, theta, v, w, out.e_theta, out.status)
         late.append((v, w))
         vc, wc = late.popleft()
+        held = None
+        if response.loop_delay_s > 0.0:  # the previous command until the loop takes this one
+            # at most a period: a loop slower than the control rate acts a period late
+            held = Held(*taken, min(response.loop_delay_s, dt),
+                        None if steer is None else steer.target.copy())
+            taken = (vc, wc)
         if steer is not None:  # sent as a bearing led from the heading of now (the link's)
             steer.target = theta + wc / response.bearing_gain
         ps, ths, va, wa = _respond(p, theta, va, wa, vc, wc, tau, response.lag_s,
                                    *((amax, wacc) if response.accel_limited else (None, None)),
-                                   steer)
+                                   steer, held)
         # every substep is checked
         sub_t = t + tau
         Vs = np.concatenate([ps, np.stack([targets.position(x) for x in sub_t])], axis=1)

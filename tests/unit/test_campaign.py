@@ -68,6 +68,14 @@ def test_a_campaign_runs_with_the_mock_vehicles_response_and_keeps_it_on_resume(
         campaign.run(folder, "deployed", out, jobs=1, vehicle="mock")
     with pytest.raises(ConfigError, match="one of exact, mock, px4-rover"):
         campaign.run(folder, "deployed", out, jobs=1, vehicle="truck")
+    # each row keeps the response's definition: a mock campaign of an older release (its
+    # rows without one, or another) is not resumed with today's
+    assert all(r["response"] == campaign.response_of("mock") for r in mock)
+    assert mock[0]["response"]["loop_delay_s"] == 0.02
+    older = [{k: v for k, v in r.items() if k != "response"} for r in mock]
+    (out / campaign.RESULTS).write_text("".join(json.dumps(r) + "\n" for r in older))
+    with pytest.raises(ConfigError, match="another definition of --vehicle mock"):
+        campaign.run(folder, "deployed", out, jobs=1, vehicle="mock")
     # the PX4 rover's steering (a bearing, its yaw setpoint slewed) is a response of its own
     px4 = campaign.run_chunk("deployed", chunk, "px4-rover")
     assert [r["vehicle"] for r in px4] == ["px4-rover"] * 2

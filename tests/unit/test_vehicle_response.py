@@ -59,8 +59,13 @@ def test_the_mock_response_is_the_mock_vehicles():
     from mock_vehicle.dynamics import Limits
     from swarm.sim.deployed import VEHICLES
 
+    from swarm.vehicle import flavours as fl
+
     mock = VEHICLES["mock"]
     assert mock.accel_limited and mock.delay_periods == 0
+    # a setpoint waits up to one loop pass: ArduPilot Rover's (the slower); the PX4 rover's
+    assert mock.loop_delay_s == 1.0 / fl.flavour("ardupilot-rover").loop_rate_hz({})
+    assert VEHICLES["px4-rover"].loop_delay_s == 1.0 / fl.flavour("px4-rover").loop_rate_hz({})
     assert mock.lag_s == Limits().lag_s == mock_parser().get_default("lag")
     from swarm.config import VehicleConfig  # the mock's own turn ramp is the scenario default
     assert Limits().max_turn_accel_rad_s2 == VehicleConfig().max_turn_accel_rad_s2
@@ -84,3 +89,30 @@ def test_a_px4_rovers_bearing_builds_its_turn_at_the_slew_and_drops_at_once():
                            np.zeros(1), np.array([1.0]), TAU[:40], 0.0, None, None, b)
     assert wa[0] == pytest.approx(1.0 - np.exp(-5.0 * 0.2), abs=0.02)  # at 0.2 s
     assert VEHICLES["px4-rover"].bearing_gain == 5.0  # the SIH airframe's RO_YAW_P
+
+
+def test_a_held_command_is_driven_until_the_loop_takes_the_new_one():
+    """Response.loop_delay_s: the command of the period before until ``until_s``, then the new
+    one, the substep it falls in driven in two pieces; exact arcs either side."""
+    from swarm.sim.deployed import Held
+
+    tau = np.arange(1, 6) * 0.01  # a 50 ms period in 10 ms substeps
+    held = Held(np.array([1.0]), np.array([0.0]), 0.025)
+    ps, _, va, _ = _respond(np.zeros((1, 2)), np.zeros(1), np.array([1.0]), np.zeros(1),
+                            np.array([2.0]), np.zeros(1), tau, 0.0, held=held)
+    # 25 ms at 1 m/s, then 25 ms at 2 m/s: 0.075 m; at 20 ms still the old command
+    assert ps[-1, 0, 0] == pytest.approx(0.075, abs=1e-12)
+    assert ps[1, 0, 0] == pytest.approx(0.02, abs=1e-12)
+    assert ps[2, 0, 0] == pytest.approx(0.025 + 0.005 * 2.0, abs=1e-12)
+    assert va[0] == 2.0
+    # turning: the held turn rate first, then the new one (the heading's integral)
+    held = Held(np.array([1.0]), np.array([1.0]), 0.02)
+    _, ths, _, _ = _respond(np.zeros((1, 2)), np.zeros(1), np.ones(1), np.ones(1),
+                            np.ones(1), np.array([-1.0]), tau, 0.0, held=held)
+    assert ths[-1, 0] == pytest.approx(0.02 - 0.03, abs=1e-12)
+    # nothing held (until 0): the new command throughout, as without one
+    ref, _ = arc(np.zeros((1, 2)), np.zeros(1), np.array([2.0]), np.array([0.5]), tau)
+    ps, _, _, _ = _respond(np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.zeros(1),
+                           np.array([2.0]), np.array([0.5]), tau, 0.0,
+                           held=Held(np.ones(1), np.zeros(1), 0.0))
+    np.testing.assert_allclose(ps, ref, atol=1e-12)
