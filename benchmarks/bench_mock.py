@@ -1,4 +1,5 @@
-"""CPU of 20 mock vehicles at 20 Hz telemetry (each read by a socket, as by its agent), the CPU
+"""CPU of 20 mock vehicles streaming what an agent asks (each read by a socket, as by its
+agent, which asks it for the link's streams: ``mavlink_link.wanted_streams``), the CPU
 of one pass of a mock's loop, and setpoint-to-motion latency of one mock.
 
 Prints its figures. Everything on 127.0.0.1; every process is stopped at the end.
@@ -29,12 +30,31 @@ def cpu_seconds(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / TICK
 
 
-def _drain(socks: list[socket.socket], done: threading.Event) -> None:
+def _requests(autopilot: str, sysid: int) -> bytes:
+    """The stream requests an agent's link sends this autopilot (``wanted_streams``), encoded."""
+    from swarm.vehicle import flavours as fl
+    from swarm.vehicle.mavlink_env import mavutil
+    from swarm.vehicle.mavlink_link import wanted_streams
+
+    mav = mavutil.mavlink.MAVLink(None, srcSystem=200, srcComponent=191)
+    groups, intervals = wanted_streams(fl.flavour(autopilot), 20.0)
+    out = [mav.request_data_stream_encode(sysid, 1, s, hz, 1).pack(mav) for s, hz in groups]
+    out += [mav.command_long_encode(sysid, 1, fl.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(m),
+                                    float(us), 0, 0, 0, 0, 0).pack(mav) for m, us in intervals]
+    return b"".join(out)
+
+
+def _drain(socks: list[socket.socket], done: threading.Event,
+           ask: dict[socket.socket, bytes], got: list[int]) -> None:
     """Read every mock's telemetry, as its agent would (a port nobody reads makes each send
-    an ICMP error, a cost no SITL run has)."""
+    an ICMP error, a cost no SITL run has), having asked each for the streams its agent
+    asks for (``ask``) at its first datagram; ``got[0]`` counts the datagrams."""
     while not done.is_set():
         for s in select.select(socks, [], [], 0.2)[0]:
-            s.recv(65536)
+            _, addr = s.recvfrom(65536)
+            got[0] += 1
+            if s in ask:
+                s.sendto(ask.pop(s), addr)
 
 
 def cpu_of_mocks(n: int = 20, seconds: float = 10.0) -> None:
@@ -47,22 +67,24 @@ def cpu_of_mocks(n: int = 20, seconds: float = 10.0) -> None:
             s.bind(("127.0.0.1", 0))
             socks.append(s)
         done = threading.Event()
-        reader = threading.Thread(target=_drain, args=(socks, done), daemon=True)
+        ask = {s: _requests("px4", i + 1) for i, s in enumerate(socks)}
+        got = [0]
+        reader = threading.Thread(target=_drain, args=(socks, done, ask, got), daemon=True)
         reader.start()
         stack.callback(reader.join)
         stack.callback(done.set)
         procs = [stack.enter_context(mock_vehicle(i + 1, "px4",
-                                                  [f"udpout:127.0.0.1:{s.getsockname()[1]}"],
-                                                  extra=["--telemetry-rate", "20"]))
+                                                  [f"udpout:127.0.0.1:{s.getsockname()[1]}"]))
                  for i, s in enumerate(socks)]
         time.sleep(2.0)  # let them start (benchmark pacing, not test synchronisation)
-        c0 = [cpu_seconds(p.pid) for p in procs]
+        c0, g0 = [cpu_seconds(p.pid) for p in procs], got[0]
         t0 = time.monotonic()
         time.sleep(seconds)
-        c1 = [cpu_seconds(p.pid) for p in procs]
+        c1, g1 = [cpu_seconds(p.pid) for p in procs], got[0]
         wall = time.monotonic() - t0
     per = [(b - a) / wall * 100 for a, b in zip(c0, c1)]
-    print(f"{n} mock vehicles, 20 Hz telemetry, 200 Hz physics, {wall:.1f} s:")
+    print(f"{n} mock vehicles streaming what an agent asks ({(g1 - g0) / wall / n:.0f} "
+          f"datagrams a second each), 200 Hz physics, {wall:.1f} s:")
     print(f"  CPU per process: median {statistics.median(per):.1f} %, max {max(per):.1f} % "
           f"of one core; total {sum(per):.0f} % (machine: {os.cpu_count()} cores = "
           f"{100 * os.cpu_count()} %)")

@@ -202,6 +202,26 @@ class _Waiter:
     result: int | None = None
 
 
+def wanted_streams(flavour: fl.Flavour | None, rate_hz: float
+                   ) -> tuple[list[tuple[int, int]], list[tuple[int, float]]]:
+    """What the link asks of an autopilot, in its order (``MavlinkLink.request_streams``):
+    ArduPilot's REQUEST_DATA_STREAM groups (stream id, Hz), then SET_MESSAGE_INTERVAL
+    (message id, interval us; -1 off) for GLOBAL_POSITION_INT and ATTITUDE at the control rate,
+    SYS_STATUS and EXTENDED_SYS_STATE at 1 Hz, GPS_RAW_INT at 5 Hz, LOCAL_POSITION_NED off and
+    PX4's CURRENT_MODE at the control rate."""
+    groups = []
+    if flavour is not None and not flavour.streams_by_default:
+        rate = int(round(rate_hz))
+        groups = [(6, rate), (10, rate), (2, 1)]  # POSITION, EXTRA1, EXTENDED_STATUS
+    period_us = 1e6 / rate_hz
+    intervals = [(33, period_us), (30, period_us), (1, 1e6), (245, 1e6), (24, 2e5),
+                 (32, fl.MESSAGE_INTERVAL_OFF)]
+    if flavour is not None and flavour.mode_stream:
+        # a mode change (a pilot's switch, a failsafe) heard within a control period
+        intervals.append((fl.MSG_CURRENT_MODE, period_us))
+    return groups, intervals
+
+
 class MavlinkLink:
     """One vehicle's autopilot over pymavlink (the pymavlink backend of ``VehicleLink``)."""
 
@@ -521,19 +541,13 @@ class MavlinkLink:
         kept; the other way round GPS_RAW_INT fell to the status group's 1 Hz and the unread
         local position took 20 messages a second of a telemetry radio. Not waited for: the
         telemetry arriving is the acknowledgement (``_check_health`` repeats it)."""
-        if self.flavour is not None and not self.flavour.streams_by_default:
-            rate = int(round(self.setpoint_rate_hz))
-            for stream_id, hz in ((6, rate), (10, rate), (2, 1)):  # POSITION, EXTRA1, STATUS
-                self.hub.send(self.sysid, lambda m, s=stream_id, r=hz: m.request_data_stream_send(
-                    self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, s, r, 1))
-        period_us = 1e6 / self.setpoint_rate_hz
-        wanted = [(33, period_us), (30, period_us), (1, 1e6), (245, 1e6), (24, 2e5),
-                  (32, fl.MESSAGE_INTERVAL_OFF)]
+        groups, intervals = wanted_streams(self.flavour, self.setpoint_rate_hz)
+        for stream_id, hz in groups:
+            self.hub.send(self.sysid, lambda m, s=stream_id, r=hz: m.request_data_stream_send(
+                self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, s, r, 1))
         if self.flavour is not None and self.flavour.mode_stream:
-            # a mode change (a pilot's switch, a failsafe) heard within a control period
-            wanted.append((fl.MSG_CURRENT_MODE, period_us))
             self._next_mode_req = time.monotonic() + fl.MODE_STREAM_RETRY_S
-        for msg_id, us in wanted:
+        for msg_id, us in intervals:
             self._set_interval(msg_id, us)
 
     def _set_interval(self, msg_id: int, interval_us: float) -> None:
