@@ -37,7 +37,7 @@ from swarm.field import geofence, inbox, recording
 from swarm.mesh import keys, limits
 from swarm.mesh import messages as msg
 from swarm.mesh.zenoh_mesh import Impairment, ZenohMesh
-from swarm.onboard.core import OnboardCore, StepResult
+from swarm.onboard.core import MAX_AHEAD_S, OnboardCore, StepResult
 from swarm.onboard.inputs import Inputs, OwnState, Request
 from swarm.scenario import build
 from swarm.vehicle.flavours import param_text
@@ -284,6 +284,7 @@ class Agent:
             self._check_turning()
             self._check_turn_accel()
             self._check_speed()
+            self._plan_ahead()
             self.pacer = Pacer(self.dt, self.link)
             try:
                 for line in geofence.install(self.link, self.opt.scenario):
@@ -438,6 +439,19 @@ class Agent:
                       math.degrees(self.core.turn_rate_rad_s), param_text(got),
                       veh.max_speed_m_s)
             self.core.limit_speed(top)
+
+    def _plan_ahead(self) -> None:
+        """Plan each command for when the autopilot's loop acts on it: one loop period after
+        it is sent at worst (Flavour.loop_delay_s; ArduPilot's SCHED_LOOP_RATE read, its
+        default if unreadable). Measured in the deployed simulator (docs/controller.md): a
+        20 ms delay planned for keeps most of the convergence a delay costs."""
+        fl = self.link.flavour
+        got = self._autopilot_params(fl.loop_rate_params, "loop-rate") or {}
+        delay = min(fl.loop_delay_s(got), MAX_AHEAD_S)
+        self.core.plan_ahead(delay)
+        if delay > 0.0:
+            log.info("agent %d: planning each command %.0f ms ahead (the autopilot's loop)",
+                     self.i, delay * 1e3)
 
     def _check_drive(self) -> None:
         """Whether the autopilot will drive at all (Flavour.drive_faults: a PX4 rover's
@@ -671,7 +685,7 @@ class Agent:
             now, own, [recording.Sample(now, k, b) for k, b in samples],
             [(k, a) for k, a in alive], inp.request_failed,
             {str(k): v for k, v in inp.clock_offsets_s.items()}, sp.v_m_s, sp.w_rad_s,
-            sp.stream, int(sp.request), sp.vz_m_s))
+            sp.stream, int(sp.request), sp.vz_m_s, self.core.batch.ahead_s))
 
     def _overload(self, per: list[float]) -> str:
         """The overload state for telemetry; its changes go to the log."""

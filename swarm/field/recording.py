@@ -69,6 +69,7 @@ class Step(msgspec.Struct, tag="step"):
     stream: bool
     request: int
     vz_m_s: float = 0.0
+    plan_ahead_s: float = 0.0  # the core's plan-ahead (OnboardCore.plan_ahead) this step
 
 
 Frame = Header | Step

@@ -63,6 +63,8 @@ def core_inputs(run: Path, agent: int,
                                       f"{n_rec}: a what-if retunes the same swarm (its "
                                       f"neighbours' recorded states would not fit)")
     core = OnboardCore(build(sc), agent)
+    if steps:  # set once, at the autopilot's connect, before the first step
+        core.plan_ahead(steps[0].plan_ahead_s)
     sources = set(core.neighbours) | {0} | set(core.others)
     counters = inbox.Counters()
     gate = inbox.CommandGate()  # the agent's replay protection, from the same start

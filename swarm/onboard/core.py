@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -45,6 +45,8 @@ from swarm.scenario import ScenarioModel
 # jitter, quantisation); the configured GNSS accuracy and each sender's reported one raise it.
 NEIGHBOUR_NOISE = dict(q=20.0, r_pos=0.05, r_vel=0.1, init_vel_std=3.0)
 OWN_STALE_S = 0.5  # s: an own state older than this is not commanded from (link lost)
+# s: the longest plan-ahead (an autopilot loop's delay; ArduPilot's slowest loop, 50 Hz, is 20 ms)
+MAX_AHEAD_S = 0.1
 _STALE = ctl.stale_command()  # what a holding agent reports
 TURN_RATE_GAP_S = 0.5  # s: two own reports further apart give no turn rate
 ALTITUDE_GAIN = 1.0  # 1/s: a copter's climb rate toward its layer (limited by max_climb_rate)
@@ -205,6 +207,9 @@ class BatchCore:
         self._a0 = np.zeros((self.K, 2))  # the CV tracks estimate no target acceleration
         self.own = OwnFix(np.array(acc, dtype=float))
         self.go_at = np.full(self.K, -np.inf)  # the last start's common start time, s
+        # s: every agent plans for this much after now, when its autopilot's loop will act on
+        # the command (``plan_ahead``); 0: at now
+        self.ahead_s = 0.0
         self._head = np.full(self.K, np.nan)  # the newest own heading report, rad
         self._head_t = np.full(self.K, -np.inf)  # ... its stamp, s
         self._head_w = np.zeros(self.K)  # the turn rate of the last two reports, rad/s
@@ -217,6 +222,8 @@ class BatchCore:
     # -------------------------------------------------------------- one step
     def step(self, inp: BatchInputs) -> BatchOutputs:
         """Advance every agent by one control period (see the module docstring)."""
+        if self.ahead_s > 0.0:
+            inp = self._ahead(inp)
         K = self.K
         action = np.zeros(K, dtype=np.intp) if inp.action is None else inp.action
         failed = np.zeros(K, dtype=bool) if inp.failed is None else inp.failed
@@ -255,6 +262,14 @@ class BatchCore:
                             phase=self.phase.copy(), status=status, reason=reason, hold=hold,
                             e_theta=e_theta, track_state=states, P=P,
                             own_xy=self.own.xy.copy(), own_fix=own_fix)
+
+    def _ahead(self, inp: BatchInputs) -> BatchInputs:
+        """The inputs as of ``ahead_s`` after now: the command sent now acts from then (the
+        autopilot's loop takes it at its next pass), the one before is driven until then,
+        proven by its own step. So the tracks are estimated then, and the own state is that
+        much older: carried there by its velocity and turn rate, as a late one is."""
+        age = 0.0 if inp.own_age is None else inp.own_age
+        return replace(inp, now=inp.now + self.ahead_s, own_age=age + self.ahead_s)
 
     def _flight_cycle(self, inp: BatchInputs, action: np.ndarray, failed: np.ndarray,
                       z: np.ndarray, landed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -615,6 +630,14 @@ class OnboardCore:
         view = self.batch.views[0]
         self._edge_rows = [(model.names[r], float(model.d_min[r]), float(model.d_max[r]),
                             float(model.d_star[r])) for r in view.edge_rows]
+
+    def plan_ahead(self, delay_s: float) -> None:
+        """Plan each command for delay_s after it is sent (the autopilot's loop delay: a
+        setpoint waits for its loop's next pass), 0 <= delay_s <= MAX_AHEAD_S."""
+        if not (math.isfinite(delay_s) and 0.0 <= delay_s <= MAX_AHEAD_S):
+            raise ValueError(f"a plan-ahead delay must be 0 to {MAX_AHEAD_S:g} s, "
+                             f"got {delay_s!r}")
+        self.batch.ahead_s = float(delay_s)
 
     @property
     def braking_m_s2(self) -> float:

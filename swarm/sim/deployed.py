@@ -20,7 +20,7 @@ import numpy as np
 from swarm.core.controller import Status
 from swarm.core.geometry import arc, edge_lengths, wrap_angle
 from swarm.core.motion import TargetMotion
-from swarm.onboard.core import BatchCore, BatchInputs
+from swarm.onboard.core import MAX_AHEAD_S, BatchCore, BatchInputs
 from swarm.onboard.inputs import Action
 from swarm.scenario import ScenarioModel
 from swarm.sim.result import Checks, SimResult, Trajectory, check_duration
@@ -52,6 +52,12 @@ class Response:
     # s: within its period a command acts this much after it is sent (the autopilot's loop
     # takes a setpoint at its next pass: up to one loop period; the worst case is taken)
     loop_delay_s: float = 0.0
+
+    @property
+    def plan_ahead_s(self) -> float:
+        """What the agents' cores plan ahead for it (the agent's ``_plan_ahead``: the loop
+        delay, at most MAX_AHEAD_S), s."""
+        return min(self.loop_delay_s, MAX_AHEAD_S)
 
 
 # the vehicle responses a campaign can run with: the paper's exact unicycle, the mock
@@ -272,6 +278,7 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
                            seed: int = 0, response: Response = Response()) -> list[SimResult]:
     """Run several scenarios with the same control rate as one vectorised batch."""
     core = BatchCore([(m, list(range(m.n))) for m in models])
+    core.ahead_s = response.plan_ahead_s
     dt = core.dt
     what = "sim.duration" if duration is None else "--duration"
     if duration is None and len({m.scenario.sim.duration_s for m in models}) > 1:
@@ -320,11 +327,12 @@ def simulate_deployed_many(models: list[ScenarioModel], duration: float | None =
             seen.popleft()
         t_own, p_own, th_own, v_own = seen[0]
         aged = response.own_age_periods > 0
+        moving = aged or core.ahead_s > 0.0  # the own velocity: the pose carried with it
         out = core.step(BatchInputs(
             now=t, x=p_own[:, 0], y=p_own[:, 1], heading=th_own, armed=ones, guided=ones,
             link_ok=ones, own_age=np.full(A, t - t_own) if aged else None,
-            own_vx=v_own * np.cos(th_own) if aged else None,
-            own_vy=v_own * np.sin(th_own) if aged else None,
+            own_vx=v_own * np.cos(th_own) if moving else None,
+            own_vy=v_own * np.sin(th_own) if moving else None,
             z=core.layer, landed=~core.copter,  # planar: copters fly at their layers
             obs_track=track, obs_t=ts, obs_z=zz, obs_has_vel=hvv,
             action=np.full(A, Action.START if k == 0 else Action.NONE)))

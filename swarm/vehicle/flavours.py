@@ -179,6 +179,17 @@ class Flavour:
         return 100.0 if self.vehicle == "rover" else None
 
     @property
+    def loop_rate_params(self) -> tuple[str, ...]:
+        """The parameters ``loop_rate_hz`` reads."""
+        return ("SCHED_LOOP_RATE",) if self.name == "ardupilot" else ()
+
+    def loop_delay_s(self, params: dict[str, float]) -> float:
+        """The longest a setpoint waits for the loop's next pass (one loop period), s; 0 for
+        a loop not modelled (a PX4 copter's)."""
+        rate = self.loop_rate_hz(params)
+        return 1.0 / rate if rate else 0.0
+
+    @property
     def speed_change_params(self) -> tuple[str, ...]:
         """The parameters that limit how fast the autopilot changes the speed it is sent in
         the guided/offboard velocity control (``speed_change_limits``)."""

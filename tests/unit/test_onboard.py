@@ -610,3 +610,47 @@ def test_a_late_step_lengthens_the_proof_horizon_until_it_leaves_the_window(core
     at(t - 1.0)  # back: the late period is forgotten with the rest
     at(t - 1.0 + c.batch.dt)
     assert ctrl.horizon_s == base
+
+
+def test_a_core_planning_ahead_plans_as_one_told_it_is_later():
+    """OnboardCore.plan_ahead(d): each command is planned for d s after now (the autopilot's
+    loop acts on it then): the same setpoints as a core stepped at now + d with the same own
+    states (each d s older, carried there by its velocity and turn rate), to the rounding of
+    the ages' sums."""
+    m = build(load_scenario(FIELD))
+    ahead, plain, now = OnboardCore(m, 2), OnboardCore(m, 2), OnboardCore(m, 2)
+    ahead.plan_ahead(0.02)
+    rng = np.random.default_rng(4)
+    p, th = m.p_init[1].copy(), float(m.theta_init[1])
+    moved = differs = 0
+    for k in range(60):
+        t = 0.05 * k
+        p = p + rng.normal(0.0, 0.02, 2) + 0.05 * np.array([math.cos(th), math.sin(th)])
+        th += float(rng.normal(0.0, 0.05))
+        own = OwnState(t - 0.01, *p, th, 0.4 * math.cos(th), 0.4 * math.sin(th), True, True,
+                       True)
+        obs = _everyone(m, t - 0.03)
+        act = Action.START if k == 1 else Action.NONE
+        a = ahead.step(Inputs(t, own, obs, action=act)).setpoint
+        b = plain.step(Inputs(t + 0.02, own, obs, action=act)).setpoint
+        assert (a.stream, a.request) == (b.stream, b.request), k
+        assert (a.v_m_s, a.w_rad_s) == pytest.approx((b.v_m_s, b.w_rad_s), rel=1e-9,
+                                                     abs=1e-12), k
+        moved += a.stream and a.v_m_s != 0.0
+        c = now.step(Inputs(t, own, obs, action=act)).setpoint
+        differs += abs(c.w_rad_s - a.w_rad_s) > 1e-6
+    assert moved > 10  # it drove: the comparison is not of zero setpoints
+    assert differs > 5  # and planning for 20 ms later is not planning for now
+    for bad in (-0.01, math.nan, math.inf, 0.5):
+        with pytest.raises(ValueError, match="plan-ahead"):
+            ahead.plan_ahead(bad)
+
+
+def test_the_loop_delay_planned_for_is_each_autopilots_loop_period():
+    from swarm.vehicle import flavours as fl
+
+    assert fl.flavour("ardupilot-rover").loop_delay_s({}) == 1.0 / 50.0  # SCHED_LOOP_RATE 50
+    assert fl.flavour("ardupilot-rover").loop_delay_s({"SCHED_LOOP_RATE": 400.0}) == 0.0025
+    assert fl.flavour("ardupilot-rover").loop_rate_params == ("SCHED_LOOP_RATE",)
+    assert fl.flavour("px4-rover").loop_delay_s({}) == 0.01  # the rover module's 100 Hz
+    assert fl.flavour("px4-copter").loop_delay_s({}) == 0.0  # not modelled

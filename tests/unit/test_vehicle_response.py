@@ -66,6 +66,8 @@ def test_the_mock_response_is_the_mock_vehicles():
     # a setpoint waits up to one loop pass: ArduPilot Rover's (the slower); the PX4 rover's
     assert mock.loop_delay_s == 1.0 / fl.flavour("ardupilot-rover").loop_rate_hz({})
     assert VEHICLES["px4-rover"].loop_delay_s == 1.0 / fl.flavour("px4-rover").loop_rate_hz({})
+    # ... and the simulated agents plan for it, as the agent does (Agent._plan_ahead)
+    assert mock.plan_ahead_s == fl.flavour("ardupilot-rover").loop_delay_s({})
     assert mock.lag_s == Limits().lag_s == mock_parser().get_default("lag")
     from swarm.config import VehicleConfig  # the mock's own turn ramp is the scenario default
     assert Limits().max_turn_accel_rad_s2 == VehicleConfig().max_turn_accel_rad_s2
