@@ -58,7 +58,6 @@ def test_the_mock_response_is_the_mock_vehicles():
     from mock_vehicle.cli import build_parser as mock_parser
     from mock_vehicle.dynamics import Limits
     from swarm.sim.deployed import VEHICLES
-
     from swarm.vehicle import flavours as fl
 
     mock = VEHICLES["mock"]
