@@ -52,7 +52,8 @@ def core_inputs(run: Path, agent: int,
                 config: str | None = None) -> tuple[OnboardCore, list[tuple[Inputs, Any]]]:
     """A fresh core for the recording's agent (its stored scenario, or ``config``) and every
     recorded step as (the core's Inputs, the recorded step), decoded as the agent did."""
-    header, steps = recording.read(recording_path(run, agent))
+    header, frames = recording.read(recording_path(run, agent))
+    steps = list(frames)
     if header.agent != agent:
         raise RecordingError(f"the recording is of agent {header.agent}, not {agent}")
     sc = load_scenario(config) if config else _stored_scenario(header)

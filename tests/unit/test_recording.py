@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import struct
+
 import pytest
 
 from swarm.errors import RecordingError
@@ -30,7 +32,10 @@ def test_a_damaged_frame_names_where_it_is(tmp_path):
     p = tmp_path / "a.inputs"
     _write(p, 5)
     data = bytearray(p.read_bytes())
-    data[-20:-12] = b"\xc1" * 8  # 0xc1: never used in msgpack
+    off = 0
+    for _ in range(5):  # the header and four steps: to the fifth frame
+        off += 4 + struct.unpack_from("<I", data, off)[0]
+    data[off + 4:off + 12] = b"\xc1" * 8  # its body's first bytes; 0xc1: never used in msgpack
     p.write_bytes(bytes(data))
     with pytest.raises(RecordingError, match=r"a\.inputs: frame 5 \(byte \d+\) is damaged .*"
                                              r"cannot be replayed from there"):
