@@ -100,14 +100,23 @@ class MavlinkTarget(FixQueue):
         self._boot = BootClock()
         self._last_fix_m = -math.inf
         self._next_req = -math.inf
+        self._heard = False  # a message from the tracker came (its address known)
+        self._asked_for = -1  # the tracker's boot (BootClock.reboots) the streams were asked of
         self._thread = threading.Thread(target=self._read, name="target-rx", daemon=True)
         self._thread.start()
 
     def _read(self) -> None:
         while not self._stop.is_set():
             now_m = time.monotonic()
-            if now_m - self._last_fix_m > STREAM_RETRY_S and now_m >= self._next_req:
+            # asked once the tracker is heard and after its reboot (a PX4 tracker streams its
+            # onboard set by itself: GLOBAL_POSITION_INT at 50 Hz, not this source's rate),
+            # and while no fix comes (an ArduPilot port streams nothing until asked)
+            if now_m >= self._next_req and (
+                    now_m - self._last_fix_m > STREAM_RETRY_S
+                    or (self._heard and self._asked_for != self._boot.reboots)):
                 self._next_req = now_m + STREAM_RETRY_S
+                if self._heard:
+                    self._asked_for = self._boot.reboots
                 self._request_streams()
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.1)
@@ -116,6 +125,7 @@ class MavlinkTarget(FixQueue):
                 continue
             if msg is None or msg.get_srcSystem() != self.sysid:
                 continue
+            self._heard = True
             t = msg.get_type()
             if t == "GPS_RAW_INT":
                 self._h_acc = frames.mm_to_m(getattr(msg, "h_acc", 0))

@@ -91,6 +91,30 @@ def _gga(lat: float, lon: float, quality: int) -> str:
                                          "20", "0.6", "488.0", "M", "47.0", "M", "", "")))
 
 
+def test_a_tracker_is_asked_for_its_fixes_at_the_sources_rate():
+    """A PX4 tracker streams GLOBAL_POSITION_INT at 50 Hz by itself (its onboard set; the mock
+    the same): the source asks it for its own rate once it hears it, or every agent would get
+    the target five times as often as meant (it did: the source asked only while no fix
+    came)."""
+    src_port = free_udp_port()
+    with _tracker([src_port]):
+        target = MavlinkTarget(f"udpin:127.0.0.1:{src_port}", 200, SITE, rate_hz=10.0)
+        try:
+            assert _fixes(target, 5)
+            t_end = time.monotonic() + 1.0  # the request taken by then
+            while time.monotonic() < t_end:
+                target.poll()
+                time.sleep(0.05)  # draining the queue while the stream settles
+            n, t0 = 0, time.monotonic()
+            while time.monotonic() < t0 + 3.0:
+                n += len(target.poll())
+                time.sleep(0.05)  # draining the queue over the measured window
+            rate = n / (time.monotonic() - t0)
+        finally:
+            target.close()
+    assert 8.0 <= rate <= 12.0, f"{rate:.1f} fixes a second at a 10 Hz source"
+
+
 def test_an_nmea_receiver_over_udp_gives_site_metres_and_its_accuracy():
     import socket
 
