@@ -204,8 +204,9 @@ def run_chunk(mode: str, chunk: Chunk, vehicle: str = "exact") -> list[Row]:
                 rows.update({n: _error_row(n, exc) for n, _ in group})
                 continue
             wall = (time.perf_counter() - t0) / len(group)
+            kept = response_of(vehicle)
             rows.update({n: {**_row(results.summarize(r), n, wall), "vehicle": vehicle,
-                             "response": response_of(vehicle)}
+                             "response": kept}
                          for (n, _), r in zip(group, res)})
     return [rows[n] for n, _ in loaded]
 
@@ -331,9 +332,10 @@ def run(folder: Path, mode: str, out: Path, jobs: int = 2, scheduler: str | None
         raise ConfigError("--vehicle", f"{path} was run with --vehicle {', '.join(sorted(ran))}: "
                                        f"resume it with that, or use another --out")
     # rows from before the definitions were kept: only the exact unicycle never changed
-    kept = [r.get("response", response_of("exact") if vehicle == "exact" else None)
+    now_def = response_of(vehicle)
+    kept = [r.get("response", now_def if vehicle == "exact" else None)
             for r in before if "error" not in r]
-    if mode == "deployed" and any(k != response_of(vehicle) for k in kept):
+    if mode == "deployed" and any(k != now_def for k in kept):
         raise ConfigError("--vehicle", f"{path} was run with another definition of --vehicle "
                                        f"{vehicle} (an older release's): use another --out")
     done = {r.get("file") for r in before}

@@ -63,6 +63,9 @@ HEARTBEAT_ASK_S = 0.2
 MSG_CURRENT_MODE = 436  # PX4 1.14+: the mode as it changes (Flavour.mode_stream)
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MESSAGE_INTERVAL_OFF = -1.0  # its param2 for "stop sending" (0 is the default rate)
+# the streamed messages the links ask for (MAVLink common ids)
+MSG_SYS_STATUS, MSG_GPS_RAW_INT, MSG_ATTITUDE = 1, 24, 30
+MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT, MSG_EXTENDED_SYS_STATE = 32, 33, 245
 # the links ask for CURRENT_MODE at their control period; it then comes at 2 Hz and at each
 # change. Slower than this or none this long: ask again (mode_stream_slow), at most this often
 # (a firmware without the message answers each ask with FAILED)

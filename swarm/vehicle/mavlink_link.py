@@ -214,8 +214,9 @@ def wanted_streams(flavour: fl.Flavour | None, rate_hz: float
         rate = int(round(rate_hz))
         groups = [(6, rate), (10, rate), (2, 1)]  # POSITION, EXTRA1, EXTENDED_STATUS
     period_us = 1e6 / rate_hz
-    intervals = [(33, period_us), (30, period_us), (1, 1e6), (245, 1e6), (24, 2e5),
-                 (32, fl.MESSAGE_INTERVAL_OFF)]
+    intervals = [(fl.MSG_GLOBAL_POSITION_INT, period_us), (fl.MSG_ATTITUDE, period_us),
+                 (fl.MSG_SYS_STATUS, 1e6), (fl.MSG_EXTENDED_SYS_STATE, 1e6),
+                 (fl.MSG_GPS_RAW_INT, 2e5), (fl.MSG_LOCAL_POSITION_NED, fl.MESSAGE_INTERVAL_OFF)]
     if flavour is not None and flavour.mode_stream:
         # a mode change (a pilot's switch, a failsafe) heard within a control period
         intervals.append((fl.MSG_CURRENT_MODE, period_us))

@@ -25,8 +25,6 @@ from swarm.vehicle.mavlink_env import mavutil
 
 log = logging.getLogger("swarm.target")
 
-MAV_CMD_SET_MESSAGE_INTERVAL = fl.MAV_CMD_SET_MESSAGE_INTERVAL
-MSG_GLOBAL_POSITION_INT, MSG_GPS_RAW_INT, MSG_LOCAL_POSITION_NED = 33, 24, 32
 STREAM_RETRY_S = 1.0
 MAX_QUEUED = 256
 # m: a target fix farther from the site datum than this is a wrong fix (or a wrong [site]),
@@ -161,10 +159,10 @@ class MavlinkTarget(FixQueue):
             m.heartbeat_send(6, 8, 0, 0, 4)  # GCS, no autopilot: lets routers route to us
             for stream, hz in ((6, int(round(self.rate_hz))), (2, 5)):
                 m.request_data_stream_send(self.sysid, 1, stream, hz, 1)
-            for msg_id, us in ((MSG_GLOBAL_POSITION_INT, 1e6 / self.rate_hz),
-                               (MSG_GPS_RAW_INT, 2e5),
-                               (MSG_LOCAL_POSITION_NED, fl.MESSAGE_INTERVAL_OFF)):
-                m.command_long_send(self.sysid, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+            for msg_id, us in ((fl.MSG_GLOBAL_POSITION_INT, 1e6 / self.rate_hz),
+                               (fl.MSG_GPS_RAW_INT, 2e5),
+                               (fl.MSG_LOCAL_POSITION_NED, fl.MESSAGE_INTERVAL_OFF)):
+                m.command_long_send(self.sysid, 1, fl.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                     float(msg_id), float(us), 0, 0, 0, 0, 0)
         except OSError as exc:  # udpout peer not there yet
             log.debug("target source: stream request failed: %s", exc)
