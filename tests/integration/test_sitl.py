@@ -376,7 +376,7 @@ def test_monitor_shows_every_agent(tmp_path):
     assert leftovers(str(out)) == []
 
 
-def test_secured_mixed_fleet_60s_converges(tmp_path):
+def test_secured_mixed_fleet_converges(tmp_path):
     """The bundles of configs/fleet-local.toml: mTLS + ACL mesh, signed MAVLink for the pymavlink
     vehicles, PX4 rovers 1, 2 and 5 (5 on MAVSDK) steering by velocity, ArduPilot 3 and 4 by
     turn rate, each mock booted at its start with its own EKF origin and an RTK receiver (the
@@ -384,14 +384,16 @@ def test_secured_mixed_fleet_60s_converges(tmp_path):
     the start time and enclose it within 0.3 m on ground truth, inside the fence; at the end
     each stops and disarms; every agent's recorded inputs replay to its setpoints bit for bit.
     Each mock boots with its bundle's autopilot parameter file, as a vehicle set up from it.
-    (One run for the secured and the mixed claims: each 60 s run costs CI 80 s.)"""
+    (One run for the secured and the mixed claims: each 60 s run cost CI 80 s. 45 s: on
+    paper-field.toml the largest edge error is under 0.1 m from about 36 s on, after the
+    target's speed-up at 31 s; measured 2026-12-25 on a 60 s `make run`.)"""
     b = tmp_path / "bundles"
     r = subprocess.run([sys.executable, "-m", "swarm", "deploy", "render",
                         str(ROOT / "configs" / "fleet-local.toml"), "--out", str(b),
                         "--install-prefix", str(b)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     out = tmp_path / "run"
-    s = sitl(out, FIELD, 60, "--bundles", str(b))
+    s = sitl(out, FIELD, 45, "--bundles", str(b))
     _assert_limits(s, out)
     # from about 5 m at the start; measured 0.09-0.17 m when the agents missed under 10 periods
     # in the minute, 0.21-0.23 m when this machine was slower (45-110 missed, 4-7 % message
