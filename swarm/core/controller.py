@@ -832,7 +832,7 @@ class BatchController:
         if fast is not None:
             return fast.rows_ok(rows.own, rows.rel, rows.vel, rows.frac, rows.d, rows.lo,
                                 rows.hi, rows.travel, live, ix, iy, cand, *end, self.amax,
-                                RESPONSE_S, self.horizon_s, CLEAR_M)
+                                RESPONSE_S, self.horizon_s, CLEAR_M, cand.shape[1])
         # a row no candidate can bring near its limits (its distance moves at most the own
         # travel and stop at the fastest candidate, plus the other end's predicted motion) is
         # safe for all of them: only the others are evaluated (most of rule 10's pairs)
@@ -996,7 +996,7 @@ class BatchController:
                                     b.orient, np.ascontiguousarray(P), np.ascontiguousarray(Pdot),
                                     frac, ix, iy, *end, self.mirrored, cand,
                                     self.amax, RESPONSE_S, SAFETY_SHARE, ORIENT_FLOOR_M, CLEAR_M,
-                                    margins)
+                                    margins, C)
         own = b.owner[rows]
         me = b.self_idx[own]
         other = np.where(ep.a[rows] == me, ep.b[rows], ep.a[rows])

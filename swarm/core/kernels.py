@@ -121,11 +121,11 @@ def _at_guard(d, d_star, beta, xi_under, xi_over, guard):
 
 
 def _row(i, k, rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, response_s, lo_i, hi_i,
-         upper, ok, o, combine, dn2, want_dn2, c0, c1, c2):
-    """Row i (of agent k) of ``row_check``: its candidates' verdicts into row o of ok (and-ed
-    into it if ``combine``), its squared distances into dn2[i] if ``want_dn2``; c0, c1, c2
-    scratch (S,)."""
-    S, C = frac.shape[0], cand.shape[1]
+         upper, ok, o, combine, dn2, want_dn2, c0, c1, c2, nc):
+    """Row i (of agent k) of ``row_check``: its first ``nc`` candidates' verdicts into row o of
+    ok (and-ed into it if ``combine``), its squared distances into dn2[i] if ``want_dn2``;
+    c0, c1, c2 scratch (S,)."""
+    S = frac.shape[0]
     for s in range(S):
         r0 = rel[i, 0] - vel[i, 0] * frac[s]
         r1 = rel[i, 1] - vel[i, 1] * frac[s]
@@ -137,7 +137,7 @@ def _row(i, k, rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, response_s,
     if not upper:
         hi_i = np.inf
     lo2, hi2 = lo_i * lo_i, hi_i * hi_i
-    for c in range(C):
+    for c in range(nc):
         V = cand[k, c]
         mn, mx, nan = np.inf, -np.inf, False
         for s in range(S):
@@ -174,17 +174,18 @@ def row_check(own, rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, respons
     c0, c1, c2 = np.empty(S), np.empty(S), np.empty(S)
     for i in range(R):
         _row(i, own[i], rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, response_s,
-             lo[i], hi[i], upper, ok, i, False, dn2, want_dn2, c0, c1, c2)
+             lo[i], hi[i], upper, ok, i, False, dn2, want_dn2, c0, c1, c2, C)
     return ok, dn2
 
 
 def rows_ok(own, rel, vel, frac, d, lo, hi, travel, live, ix, iy, cand, cos_end, sin_end,
-            amax, response_s, horizon_s, clear):
+            amax, response_s, horizon_s, clear, nc):
     """(K, C): the candidate speeds that keep every limit row of their agent (``row_check``
-    with upper limits, and-ed per agent), the agents ``live`` (K,) only, the others all True.
-    A row that no candidate can bring within ``clear`` (CLEAR_M) of its limits (its distance
-    d moves at most the fastest candidate's travel over ``horizon_s`` and stop, plus the other
-    end's ``travel``) is not evaluated."""
+    with upper limits, and-ed per agent), the agents ``live`` (K,) only, the others all True;
+    only the first ``nc`` candidates (the others left True). A row that no candidate can
+    bring within ``clear`` (CLEAR_M) of its limits (its distance d moves at most the fastest
+    candidate's travel over ``horizon_s`` and stop, plus the other end's ``travel``) is not
+    evaluated."""
     K, S, C = cand.shape[0], frac.shape[0], cand.shape[1]
     ok = np.ones((K, C), dtype=np.bool_)
     dn2 = np.empty((0, C, S))
@@ -199,7 +200,7 @@ def rows_ok(own, rel, vel, frac, d, lo, hi, travel, live, ix, iy, cand, cos_end,
         if d[i] - reach >= lo[i] + clear and d[i] + reach <= hi[i] - clear:
             continue
         _row(i, k, rel, vel, frac, ix, iy, cand, cos_end, sin_end, amax, response_s, lo[i],
-             hi[i], True, ok, k, True, dn2, False, c0, c1, c2)
+             hi[i], True, ok, k, True, dn2, False, c0, c1, c2, nc)
     return ok
 
 
@@ -273,13 +274,15 @@ def filter_step(x, P, dt, q, z, hv, r_pos, r_vel):
     return xo, Po, d2
 
 
-def _orient_row(i, k, h0, h1, lo, toward, free, cand, amax, response_s, margins, ok, worst):
-    """Rule 11's row i (of agent k) into ok and worst (K, C): the candidate speeds whose
-    heights h0 + V h1 (row i of (R, S)) and a stop closing on the line by ``toward`` of its
-    travel stay above lo (or any, if ``free``); the least heights if ``margins``."""
-    S, C = h0.shape[1], cand.shape[1]
+def _orient_row(i, k, h0, h1, lo, toward, free, cand, amax, response_s, margins, ok, worst,
+                nc):
+    """Rule 11's row i (of agent k) into ok and worst (K, C): the first ``nc`` candidate
+    speeds whose heights h0 + V h1 (row i of (R, S)) and a stop closing on the line by
+    ``toward`` of its travel stay above lo (or any, if ``free``); the least heights if
+    ``margins``."""
+    S = h0.shape[1]
     closing = _maximum(toward, 0.0)
-    for c in range(C):
+    for c in range(nc):
         V = cand[k, c]
         mn, nan = np.inf, False
         for s in range(S):
@@ -356,14 +359,15 @@ def limit_rows(ea, eb, owner, self_idx, is_target, lone, released, P, Pdot, wmax
 
 def orientation(rows, owner, self_idx, target_idx, ea, eb, orient, P, Pdot, frac, ix, iy,
                 cos_end, sin_end, mirrored, cand, amax, response_s, share, floor, clear,
-                margins):
+                margins, nc):
     """Rule 11 whole (``BatchController._orientation_ok`` from its rows on): for each edge row
     in ``rows`` (its agent ``owner``, ends ``ea``/``eb``, side ``orient``) the line from the
     agent's target copy (P, Pdot (V, 2): moving along the arc's times frac (S,)) through the
     neighbour, the agent's heights above it for its arc (ix, iy (K, S)) and a stop along its
     heading then (cos_end, sin_end (K,)); ``share``, ``floor`` and ``clear`` are SAFETY_SHARE,
     ORIENT_FLOOR_M and CLEAR_M. Returns (K, C) the candidate speeds all an agent's rows allow,
-    and (K, C) the least heights over its rows (inf if none, or without ``margins``)."""
+    and (K, C) the least heights over its rows (inf if none, or without ``margins``); only
+    the first ``nc`` candidates are evaluated (the others left True and inf)."""
     K, C, S = cand.shape[0], cand.shape[1], frac.shape[0]
     R = rows.shape[0]
     ok = np.ones((K, C), dtype=np.bool_)
@@ -413,7 +417,7 @@ def orientation(rows, owner, self_idx, target_idx, ea, eb, orient, P, Pdot, frac
             if _minimum(mn, last - stop * _maximum(toward, 0.0)) >= lo + clear:
                 continue
         _orient_row(0, k, h0, h1, lo, toward, free, cand, amax, response_s, margins, ok,
-                    worst)
+                    worst, nc)
     return ok, worst
 
 
@@ -446,23 +450,39 @@ def safety_filter(own, rel, vel, frac, d, lo, hi, d_min, d_max, travel, live, ix
     line (before the fence)."""
     K, C = cand.shape[0], cand.shape[1]
     S = frac.shape[0]
+    # the nominal speed first: an agent it keeps safe (most, most of the time) takes it
+    # whatever the others give, so only the rest evaluate them all (the same choice)
     ok = rows_ok(own, rel, vel, frac, d, lo, hi, travel, live, ix, iy, cand, cos_end,
-                 sin_end, amax, response_s, horizon_s, clear)
+                 sin_end, amax, response_s, horizon_s, clear, 1)
     ok_o, _ = orientation(_line_rows(owner, self_idx, ea, eb, orient, released, lone, live),
                           owner, self_idx, target_idx, ea, eb, orient, P, Pdot, frac, ix, iy,
                           cos_end, sin_end, mirrored, cand, amax, response_s, share, floor,
-                          clear, False)
+                          clear, False, 1)
     ok0 = np.empty(K, dtype=np.bool_)
-    need = np.empty(K, dtype=np.bool_)
-    none_ok = np.empty(K, dtype=np.bool_)
+    rest = np.empty(K, dtype=np.bool_)
+    any_rest = False
+    for k in range(K):
+        ok0[k] = ok[k, 0] and ok_o[k, 0]
+        rest[k] = not (ok0[k] and in_fence[k, 0])
+        any_rest |= rest[k]
+    if any_rest:
+        live_rest = live & rest
+        ok = rows_ok(own, rel, vel, frac, d, lo, hi, travel, live_rest, ix, iy, cand, cos_end,
+                     sin_end, amax, response_s, horizon_s, clear, C)
+        ok_o, _ = orientation(_line_rows(owner, self_idx, ea, eb, orient, released, lone,
+                                         live_rest),
+                              owner, self_idx, target_idx, ea, eb, orient, P, Pdot, frac, ix,
+                              iy, cos_end, sin_end, mirrored, cand, amax, response_s, share,
+                              floor, clear, False, C)
+    need = np.zeros(K, dtype=np.bool_)
+    none_ok = np.zeros(K, dtype=np.bool_)
     any_need = False
     for k in range(K):
+        if not rest[k]:
+            continue
         some = False
         for c in range(C):
-            ok[k, c] = ok[k, c] and ok_o[k, c]
-            if c == 0:
-                ok0[k] = ok[k, 0]
-            ok[k, c] = ok[k, c] and in_fence[k, c]
+            ok[k, c] = ok[k, c] and ok_o[k, c] and in_fence[k, c]
             some |= ok[k, c]
         none_ok[k] = not some
         need[k] = not some and live[k]
@@ -497,7 +517,7 @@ def safety_filter(own, rel, vel, frac, d, lo, hi, d_min, d_max, travel, live, ix
                                             need),
                                  owner, self_idx, target_idx, ea, eb, orient, P, Pdot, frac,
                                  ix, iy, cos_end, sin_end, mirrored, cand, amax, response_s,
-                                 share, floor, clear, True)
+                                 share, floor, clear, True, C)
         for k in range(K):
             for c in range(C):
                 w = _minimum(worst[k, c], worst_o[k, c])
@@ -505,7 +525,9 @@ def safety_filter(own, rel, vel, frac, d, lo, hi, d_min, d_max, travel, live, ix
                 rank[k, c] = w if low_ok[k, c] else w - lower_penalty
     v, rb = np.empty(K), np.empty(K)
     for k in range(K):
-        if none_ok[k]:  # np.argmax: the first NaN, else the first largest
+        if not rest[k]:
+            best = 0
+        elif none_ok[k]:  # np.argmax: the first NaN, else the first largest
             best = 0
             for c in range(C):
                 if rank[k, c] != rank[k, c]:
@@ -1202,7 +1224,7 @@ _SIG_ROW_CHECK = ("Tuple((b1[:, ::1], f8[:, :, ::1]))(i8[::1], f8[:, ::1], f8[:,
                   "f8[::1], b1, b1)")
 _SIG_ROWS_OK = ("b1[:, ::1](i8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], "
                 "f8[::1], b1[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], "
-                "f8[::1], f8, f8, f8)")
+                "f8[::1], f8, f8, f8, i8)")
 _SIG_ESTIMATE = ("Tuple((f8[:, ::1], f8[:, ::1], f8[::1]))(f8[::1], f8[::1], f8[:, :, ::1], "
                  "f8[:, :, ::1], f8[::1], i8[::1])")
 _SIG_FILTER_STEP = ("Tuple((f8[:, :, ::1], f8[:, :, ::1], f8[::1]))(f8[:, :, ::1], f8[:, :, ::1], "
@@ -1214,7 +1236,7 @@ _SIG_ADD = ("b1[::1](i8[::1], f8[::1], f8[:, :, ::1], b1[::1], f8[::1], f8[::1],
 _SIG_ORIENTATION = ("Tuple((b1[:, ::1], f8[:, ::1]))(i8[::1], i8[::1], i8[::1], i8[::1], "
                     "i8[::1], i8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], "
                     "f8[:, ::1], f8[::1], f8[::1], b1[::1], f8[:, ::1], f8[::1], f8, f8, f8, f8, "
-                    "b1)")
+                    "b1, i8)")
 _SIG_LIMIT_ROWS = ("Tuple((i8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], "
                    "f8[::1], f8[::1]))(i8[::1], i8[::1], i8[::1], i8[::1], b1[::1], b1[::1], "
                    "b1[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], "

@@ -234,7 +234,9 @@ def _whole_both_ways(seed: int, K: int, M: int, special: bool, dyadic: bool, fen
     (a, fa), (b, fb) = both(run)
     _same_each(a, b)
     _same(fa, fb)
-    return bool(np.any(a[1]))
+    moving = ~skip & ~a[1]
+    return bool(np.any(a[1])), bool(np.any(moving & (a[0] == v_nom))), \
+        bool(np.any(moving & (a[0] != v_nom)))
 
 
 @settings(max_examples=100, deadline=None)
@@ -248,10 +250,14 @@ def test_the_safety_filter_whole_is_the_numpy_path_bit_for_bit(seed, K, M, speci
 
 def test_the_safety_filter_cases_reach_the_fallback_and_the_choice():
     """The random cases above have agents with no safe speed (the fallback's ranking) and
-    with one (the choice nearest the nominal speed): else they prove little."""
-    needed = [_whole_both_ways(seed, 4, 10, False, False, seed % 2 == 0, True)
-              for seed in range(40)]
+    with one (the choice nearest the nominal speed), the nominal speed itself (the kernel
+    evaluates it first, and the other candidates only for the agents it does not keep safe)
+    and another: else they prove little."""
+    cases = [_whole_both_ways(seed, 4, 10, False, False, seed % 2 == 0, True)
+             for seed in range(40)]
+    needed, nominal, other = (list(x) for x in zip(*cases))
     assert any(needed) and not all(needed), needed
+    assert any(nominal) and any(other), (nominal, other)
 
 
 @settings(max_examples=80, deadline=None)
