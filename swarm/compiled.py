@@ -62,12 +62,16 @@ def _build_lock(folder: Path):
 
 class CompiledModule:
     """Functions ``exports`` (name -> (function, pycc signature)) compiled together; ``helpers``
-    are the plain functions they call (made callable from compiled code); ``sources`` the
-    files whose text keys the build."""
+    are the plain functions they call (made callable from compiled code), those also in
+    ``inline`` inlined into their callers by numba (a call passing many arrays costs their
+    reference counts: 130 ns of a 150 ns track update); ``sources`` the files whose text
+    keys the build."""
 
     def __init__(self, stem: str, exports: dict[str, tuple[Callable, str]],
-                 helpers: tuple[Callable, ...], sources: tuple[str, ...]) -> None:
+                 helpers: tuple[Callable, ...], sources: tuple[str, ...],
+                 inline: tuple[Callable, ...] = ()) -> None:
         self.stem, self.exports, self.helpers, self.sources = stem, exports, helpers, sources
+        self.inline = inline
         self._loaded: SimpleNamespace | ModuleType | None = None
 
     @functools.cached_property
@@ -100,7 +104,7 @@ class CompiledModule:
         from numba.extending import register_jitable
 
         for f in self.helpers:
-            register_jitable(f)
+            register_jitable(inline="always" if f in self.inline else "never")(f)
 
     def build(self) -> Path:
         """Compile the ahead-of-time module into ``cache_dir()`` unless it is there; its path."""

@@ -1321,7 +1321,9 @@ MODULE = compiled.CompiledModule(
     helpers=(_maximum, _minimum, _clip, _div, _sign, _nan_to_num, _at_guard, wrap_pi, _row,
              _orient_row, _kalman, _append_one, _start_one, _line_rows, row_check, rows_ok,
              orientation),
-    sources=(__file__, geometry.__file__))
+    sources=(__file__, geometry.__file__),
+    # the per-row and per-measurement helpers, called in the batch's innermost loops
+    inline=(_row, _orient_row, _kalman, _append_one))
 
 _state: dict[str, object] = {}
 
