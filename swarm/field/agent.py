@@ -685,7 +685,8 @@ class Agent:
             now, own, [recording.Sample(now, k, b) for k, b in samples],
             [(k, a) for k, a in alive], inp.request_failed,
             {str(k): v for k, v in inp.clock_offsets_s.items()}, sp.v_m_s, sp.w_rad_s,
-            sp.stream, int(sp.request), sp.vz_m_s, self.core.batch.ahead_s))
+            sp.stream, int(sp.request), sp.vz_m_s, self.core.batch.ahead_s,
+            self.core.autopilot_limits))
 
     def _overload(self, per: list[float]) -> str:
         """The overload state for telemetry; its changes go to the log."""

@@ -70,6 +70,9 @@ class Step(msgspec.Struct, tag="step"):
     request: int
     vz_m_s: float = 0.0
     plan_ahead_s: float = 0.0  # the core's plan-ahead (OnboardCore.plan_ahead) this step
+    # what the autopilot lowered the core's limits to (OnboardCore.autopilot_limits; older
+    # recordings: none)
+    autopilot_limits: tuple[float, ...] = (math.inf,) * 4
 
 
 Frame = Header | Step

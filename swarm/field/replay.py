@@ -52,7 +52,8 @@ def core_inputs(run: Path, agent: int,
                 config: str | None = None) -> tuple[OnboardCore, list[tuple[Inputs, Any]]]:
     """A fresh core for the recording's agent (its stored scenario, or ``config``) and every
     recorded step as (the core's Inputs, the recorded step), decoded as the agent did."""
-    header, frames = recording.read(recording_path(run, agent))
+    path = recording_path(run, agent)
+    header, frames = recording.read(path)
     steps = list(frames)
     if header.agent != agent:
         raise RecordingError(f"the recording is of agent {header.agent}, not {agent}")
@@ -65,7 +66,12 @@ def core_inputs(run: Path, agent: int,
                                       f"neighbours' recorded states would not fit)")
     core = OnboardCore(build(sc), agent)
     if steps:  # set once, at the autopilot's connect, before the first step
-        core.plan_ahead(steps[0].plan_ahead_s)
+        try:
+            core.plan_ahead(steps[0].plan_ahead_s)
+            core.limit_to(steps[0].autopilot_limits)
+        except ValueError as exc:
+            raise RecordingError(f"{path}: its first step's settings cannot be replayed: "
+                                 f"{exc}") from None
     sources = set(core.neighbours) | {0} | set(core.others)
     counters = inbox.Counters()
     gate = inbox.CommandGate()  # the agent's replay protection, from the same start

@@ -47,6 +47,8 @@ NEIGHBOUR_NOISE = dict(q=20.0, r_pos=0.05, r_vel=0.1, init_vel_std=3.0)
 OWN_STALE_S = 0.5  # s: an own state older than this is not commanded from (link lost)
 # s: the longest plan-ahead (an autopilot loop's delay; ArduPilot's slowest loop, 50 Hz, is 20 ms)
 MAX_AHEAD_S = 0.1
+# the vehicle limits an autopilot may lower (OnboardCore.limit_<name>), in a recording's order
+AUTOPILOT_LIMITS = ("speed", "turn_rate", "braking", "turn_accel")
 _STALE = ctl.stale_command()  # what a holding agent reports
 TURN_RATE_GAP_S = 0.5  # s: two own reports further apart give no turn rate
 ALTITUDE_GAIN = 1.0  # 1/s: a copter's climb rate toward its layer (limited by max_climb_rate)
@@ -630,6 +632,28 @@ class OnboardCore:
         view = self.batch.views[0]
         self._edge_rows = [(model.names[r], float(model.d_min[r]), float(model.d_max[r]),
                             float(model.d_star[r])) for r in view.edge_rows]
+        # the autopilot's own limits the core was lowered to (limit_*; inf: not lowered)
+        self._lowered = dict.fromkeys(AUTOPILOT_LIMITS, math.inf)
+
+    @property
+    def autopilot_limits(self) -> tuple[float, ...]:
+        """What the limit_* calls lowered, in AUTOPILOT_LIMITS' order (speed m/s, turn rate
+        rad/s, braking m/s^2, turn acceleration rad/s^2; inf where not lowered): what a
+        replay of this core's steps needs besides its inputs."""
+        return tuple(self._lowered[k] for k in AUTOPILOT_LIMITS)
+
+    def limit_to(self, limits: tuple[float, ...]) -> None:
+        """Lower the core as ``autopilot_limits`` says another core was."""
+        if len(limits) != len(AUTOPILOT_LIMITS):
+            raise ValueError(f"{len(AUTOPILOT_LIMITS)} autopilot limits "
+                             f"({', '.join(AUTOPILOT_LIMITS)}) expected, got {limits!r}")
+        for name, value in zip(AUTOPILOT_LIMITS, limits):
+            if math.isfinite(value):
+                getattr(self, f"limit_{name}")(value)
+
+    def _note(self, name: str, value: float) -> None:
+        if value > 0.0:  # as _lower: a limit that is not one changes nothing
+            self._lowered[name] = min(self._lowered[name], float(value))
 
     def plan_ahead(self, delay_s: float) -> None:
         """Plan each command for delay_s after it is sent (the autopilot's loop delay: a
@@ -648,6 +672,7 @@ class OnboardCore:
         """Plan every stop at no more than decel_m_s2 (what the autopilot lets its setpoint
         slow down at, when that is less than the scenario's vehicle.max_accel)."""
         _lower(self.batch.controller.amax, decel_m_s2)
+        self._note("braking", decel_m_s2)
 
     @property
     def speed_m_s(self) -> float:
@@ -658,6 +683,7 @@ class OnboardCore:
         """Drive at no more than v_m_s (the autopilot's own limit, when below the scenario's
         vehicle.max_speed)."""
         _lower(self.batch.controller.vmax, v_m_s)
+        self._note("speed", v_m_s)
 
     @property
     def turn_rate_rad_s(self) -> float:
@@ -668,6 +694,7 @@ class OnboardCore:
         """Turn at no more than w_rad_s (the autopilot's own limit, when below the scenario's
         vehicle.max_turn_rate)."""
         _lower(self.batch.controller.wmax, w_rad_s)
+        self._note("turn_rate", w_rad_s)
 
     @property
     def turn_accel_rad_s2(self) -> float:
@@ -678,6 +705,7 @@ class OnboardCore:
         """Plan the heading law's approach with no more than a_rad_s2 (the autopilot's own
         turn-rate ramp, when below the scenario's vehicle.max_turn_accel_deg)."""
         _lower(self.batch.controller.wacc, a_rad_s2)
+        self._note("turn_accel", a_rad_s2)
 
     def _names(self, source: int) -> str:
         return "target" if source == 0 else str(source)

@@ -124,9 +124,9 @@ def _replays_exactly(out: Path, tmp_path: Path, timing: list[tuple[bool, str]]) 
     for i, p in zip((1, 3, 5), plain):
         assert p.returncode == 0, p.stdout + p.stderr
         steps[i] = int(p.stdout.split(":")[1].split()[0])
-        # 60 s at 20 Hz: 1200 periods when the loop keeps time (fewer, never under half, on a
-        # starved machine: 664 in a CI run)
-        assert steps[i] > 600 and " 0 setpoint mismatches" in p.stdout, p.stdout
+        # 45 s at 20 Hz: 900 periods when the loop keeps time (fewer, never under half, on a
+        # starved machine: 664 of a 60 s run's 1200 in a CI run)
+        assert steps[i] > 450 and " 0 setpoint mismatches" in p.stdout, p.stdout
         # each period starts on the vehicle's fresh position (through either backend): the
         # own state a step acts on is a few ms old, not up to a 50 ms stream period
         _, recorded = recording.read(out / "inputs" / f"agent_{i}.inputs")
@@ -584,3 +584,8 @@ def test_an_external_vehicle_joins_a_sitl_run(tmp_path):
     assert "the autopilot drives at most 1.80 m/s turning at 90 deg/s" in log4, log4
     assert "will not drive" not in log4
     _check_clean_stop(s, out)
+    # their cores planned with their autopilots' lower limits; a replay does too (found: the
+    # recordings kept the inputs but not the limits, and both replays mismatched)
+    replay = [sys.executable, "-m", "swarm", "replay", str(out), "--agent"]
+    for p in run_together([replay + ["4"], replay + ["5"]], timeout_s=120):
+        assert p.returncode == 0 and " 0 setpoint mismatches" in p.stdout, p.stdout + p.stderr

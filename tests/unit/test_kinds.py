@@ -309,6 +309,19 @@ def test_the_core_plans_its_stops_with_the_autopilot_braking_when_it_is_lower():
     assert core.speed_m_s == 3.0
     core.limit_speed(1.8)  # a PX4 rover at its airframe's RO_SPEED_LIM
     assert core.speed_m_s == 1.8
+    # what a replay needs: the values the autopilot lowered (those that changed nothing too,
+    # which lower nothing again), and a fresh core lowered by them plans the same
+    lowered = core.autopilot_limits
+    assert lowered == (1.8, 0.5 * w, 1.0, fl.flavour("ardupilot-rover").turn_accel_limit({}))
+    again = OnboardCore(build(load_scenario(ROOT / "configs" / "paper.toml")), 1)
+    assert again.autopilot_limits == (math.inf,) * 4
+    again.limit_to(lowered)
+    assert (again.speed_m_s, again.turn_rate_rad_s, again.braking_m_s2,
+            again.turn_accel_rad_s2) == (core.speed_m_s, core.turn_rate_rad_s,
+                                         core.braking_m_s2, core.turn_accel_rad_s2)
+    assert again.autopilot_limits == lowered
+    with pytest.raises(ValueError, match="4 autopilot limits"):
+        again.limit_to((1.0,))
 
 
 def test_param_text_names_what_was_read_or_that_nothing_was():

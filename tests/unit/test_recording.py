@@ -67,3 +67,30 @@ def test_a_what_if_with_another_number_of_agents_is_refused(tmp_path):
         replay.core_inputs(p, 2, str(tmp_path / "four.toml"))
     core, steps = replay.core_inputs(p, 2, str(ROOT / "configs" / "paper-field.toml"))
     assert steps == []
+
+
+def test_the_first_steps_settings_are_the_replays_and_bad_ones_are_a_clear_error(tmp_path):
+    """The plan-ahead and the autopilot's limits of the first step set the replay's core (an
+    agent whose autopilot lowered its limits replayed without them mismatched); a recording
+    whose settings no core takes is a RecordingError, not a traceback."""
+    import math
+
+    from swarm.field import replay
+    from tests.conftest import ROOT
+
+    field = (ROOT / "configs" / "paper-field.toml").read_text()
+
+    def one(path, **kw) -> None:
+        with rec.Writer(path, rec.Header(rec.VERSION, 2, "paper-field", "ab" * 32, field)) as w:
+            w.write(rec.Step(0.0, None, [], [], "", {}, 0.0, 0.0, False, 0, **kw))
+
+    p = tmp_path / "a.inputs"
+    one(p, plan_ahead_s=0.02, autopilot_limits=(1.8, math.inf, 1.0, math.inf))
+    core, steps = replay.core_inputs(p, 2)
+    assert len(steps) == 1 and core.batch.ahead_s == 0.02
+    assert core.speed_m_s == 1.8 and core.braking_m_s2 == 1.0
+    assert core.autopilot_limits == (1.8, math.inf, 1.0, math.inf)
+    for kw in ({"autopilot_limits": (1.0, 2.0)}, {"plan_ahead_s": 5.0}):
+        one(p, **kw)
+        with pytest.raises(RecordingError, match="first step's settings cannot be replayed"):
+            replay.core_inputs(p, 2)
