@@ -46,6 +46,14 @@ MSG_HEARTBEAT = 0
 MSG_GPS_GLOBAL_ORIGIN = 49
 MSG_GPS_RAW_INT = 24
 MSG_CURRENT_MODE = fl.MSG_CURRENT_MODE
+MSG_ATTITUDE_QUATERNION, MSG_HIGHRES_IMU, MSG_ODOMETRY = 31, 105, 331
+MSG_RC_CHANNELS, MSG_VFR_HUD = 65, 74
+# PX4's fast onboard streams no link reads (flavours.Flavour.unread_streams): sent by the PX4
+# flavour, as PX4 sends them, so that their cost and their turning off are those of PX4
+PX4_EXTRA = (MSG_ATTITUDE_QUATERNION, MSG_HIGHRES_IMU, MSG_ODOMETRY, MSG_RC_CHANNELS,
+             MSG_VFR_HUD)
+MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
+GRAVITY_M_S2 = 9.80665
 STREAMED = (MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT,
             MSG_EXTENDED_SYS_STATE, MSG_GPS_GLOBAL_ORIGIN, MSG_GPS_RAW_INT)
 # PX4 Commander publishes vehicle_status at 2 Hz and at once on a change (Commander.cpp: "publish
@@ -65,7 +73,9 @@ STREAM_GROUPS = {2: (MSG_SYS_STATUS, MSG_GPS_RAW_INT),
 PX4_ONBOARD_INTERVALS = {MSG_ATTITUDE: 1 / 100.0, MSG_GLOBAL_POSITION_INT: 1 / 50.0,
                          MSG_LOCAL_POSITION_NED: 1 / 30.0, MSG_SYS_STATUS: 1 / 5.0,
                          MSG_EXTENDED_SYS_STATE: 1 / 5.0, MSG_GPS_RAW_INT: 1 / 5.0,
-                         MSG_CURRENT_MODE: 1 / 0.5}
+                         MSG_CURRENT_MODE: 1 / 0.5, MSG_ATTITUDE_QUATERNION: 1 / 50.0,
+                         MSG_HIGHRES_IMU: 1 / 50.0, MSG_ODOMETRY: 1 / 30.0,
+                         MSG_RC_CHANNELS: 1 / 20.0, MSG_VFR_HUD: 1 / 10.0}
 MSG_AUTOPILOT_VERSION = 148
 MSG_HOME_POSITION = 242
 PREARM_CHECK = frames.MAV_SYS_STATUS_PREARM_CHECK  # healthy when the vehicle would arm
@@ -371,6 +381,8 @@ class MockVehicle:
             o = self.home
             return lambda m: m.gps_global_origin_send(
                 frames.deg_to_e7(o[0]), frames.deg_to_e7(o[1]), int(round(o[2] * 1000)), 0)
+        if msg_id in PX4_EXTRA:
+            return self._px4_extra(msg_id, tb, yaw)
         if msg_id == MSG_CURRENT_MODE:
             ap = self.ap
             std = PX4_STANDARD_MODES.get(ap.mode, 0)
@@ -382,6 +394,29 @@ class MockVehicle:
             return lambda m: m.current_mode_send(std, ap.custom_mode, intended)
         landed = self.ap.landed_state
         return lambda m: m.extended_sys_state_send(0, landed)
+
+    def _px4_extra(self, msg_id: int, tb: int, yaw: float):
+        """A sender for one of PX4's fast onboard streams no link reads (PX4_EXTRA), with
+        plausible values for a level vehicle: the link's cost of them is their parsing."""
+        s = self.state
+        _, _, alt, n, e, d = self._reported_position()
+        rate = frames.turn_rate_to_yaw_rate(s.w_rad_s)
+        q = frames.yaw_to_quaternion(yaw)
+        if msg_id == MSG_ATTITUDE_QUATERNION:
+            return lambda m: m.attitude_quaternion_send(tb, *q, 0.0, 0.0, rate)
+        if msg_id == MSG_HIGHRES_IMU:  # body FRD: at rest the accelerometer reads -g on z
+            return lambda m: m.highres_imu_send(tb * 1000, 0.0, 0.0, -GRAVITY_M_S2, 0.0, 0.0,
+                                                rate, 0.2, 0.0, 0.4, 1013.25, 0.0, alt, 20.0,
+                                                0x1FFF)
+        if msg_id == MSG_ODOMETRY:  # the local position (its EKF origin), body-frame velocity
+            unknown = [math.nan] + [0.0] * 20  # MAVLink: NaN first, the covariance unknown
+            return lambda m: m.odometry_send(tb * 1000, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD,
+                                             n, e, d, q, s.v_m_s, 0.0, -s.vz_m_s, 0.0, 0.0,
+                                             rate, unknown, unknown)
+        if msg_id == MSG_RC_CHANNELS:  # centred sticks (none while the receiver sends nothing)
+            return lambda m: m.rc_channels_send(tb, 8, *([1500] * 8), *([65535] * 10), 255)
+        heading = int(round(math.degrees(yaw))) % 360
+        return lambda m: m.vfr_hud_send(0.0, abs(s.v_m_s), heading, 0, alt, s.vz_m_s)
 
     def _publish_status(self, now_m: float, changed: bool) -> None:
         """PX4's vehicle_status: at STATUS_PERIOD_S, and at once on a mode or arming change."""
@@ -483,8 +518,11 @@ class MockVehicle:
         """A message the autopilot has nothing for now: the positions while PX4 has none,
         and before the first fix the EKF origin (both), the home, and ArduPilot's local
         position (GCS_Common.cpp send_local_position and send_gps_global_origin return
-        without an origin; its GLOBAL_POSITION_INT is sent, zero)."""
-        if msg_id in POSITION_MSGS and self._position_invalid():
+        without an origin; its GLOBAL_POSITION_INT is sent, zero); PX4's RC_CHANNELS while its
+        receiver sends nothing (no input_rc publication)."""
+        if msg_id in (*POSITION_MSGS, MSG_ODOMETRY) and self._position_invalid():
+            return True
+        if msg_id == MSG_RC_CHANNELS and self.ap.rc_lost_t is not None:
             return True
         if self.origin_set:
             return False
@@ -650,7 +688,8 @@ class MockVehicle:
 
     def _streamed(self) -> tuple[int, ...]:
         """The messages SET_MESSAGE_INTERVAL may set on this autopilot."""
-        return STREAMED + ((MSG_CURRENT_MODE,) if self.opt.flavour.mode_stream else ())
+        return STREAMED + ((MSG_CURRENT_MODE,) + PX4_EXTRA if self.opt.flavour.mode_stream
+                           else ())
 
     def _port(self, conn) -> _Port:
         return self.ports[self.conns.index(conn)]

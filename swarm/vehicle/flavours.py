@@ -66,6 +66,11 @@ MESSAGE_INTERVAL_OFF = -1.0  # its param2 for "stop sending" (0 is the default r
 # the streamed messages the links ask for (MAVLink common ids)
 MSG_SYS_STATUS, MSG_GPS_RAW_INT, MSG_ATTITUDE = 1, 24, 30
 MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT, MSG_EXTENDED_SYS_STATE = 32, 33, 245
+# streamed by PX4's onboard set at high rates and read by neither link (MAVLink common ids)
+MSG_ATTITUDE_QUATERNION, MSG_RC_CHANNELS, MSG_VFR_HUD = 31, 65, 74
+MSG_HIGHRES_IMU, MSG_ODOMETRY = 105, 331
+PX4_UNREAD_STREAMS = (MSG_ATTITUDE_QUATERNION, MSG_HIGHRES_IMU, MSG_ODOMETRY, MSG_RC_CHANNELS,
+                      MSG_VFR_HUD)
 # the links ask for CURRENT_MODE at their control period; it then comes at 2 Hz and at each
 # change. Slower than this or none this long: ask again (mode_stream_slow), at most this often
 # (a firmware without the message answers each ask with FAILED)
@@ -135,6 +140,10 @@ class Flavour:
     # PX4 streams its onboard-mode set on a companion port by itself; ArduPilot streams on a
     # port only what its SRx_ parameters or a REQUEST_DATA_STREAM / SET_MESSAGE_INTERVAL ask
     streams_by_default: bool = True
+    # what that set streams fast that the agent does not read (turned off unless the link
+    # forwards to a ground station, which shows them): PX4 mavlink_main.cpp streams_mode_onboard
+    # ATTITUDE_QUATERNION 50 Hz, HIGHRES_IMU 50, ODOMETRY 30, RC_CHANNELS 20, VFR_HUD 10
+    unread_streams: tuple[int, ...] = ()
     # PX4 (1.14+) streams CURRENT_MODE (436) on each vehicle_status update, which Commander
     # publishes at 2 Hz and at once on a mode or arming change (Commander.cpp), no more often
     # than the stream's interval (0.5 Hz by default; SET_MESSAGE_INTERVAL raises it, unlike
@@ -473,6 +482,7 @@ PX4 = Flavour(
     failsafe_modes=("HOLD", "RTL", "LAND"),
     pilot_mode="POSCTL",
     mode_stream=True,
+    unread_streams=PX4_UNREAD_STREAMS,
     no_arm_modes=("RTL", "LAND"),  # and DESCEND, TERMINATION, ORBIT, ...: not in the mock
     arm_mode="HOLD",
     # mavlink_receiver.cpp: any other frame is "SET_POSITION_TARGET_LOCAL_NED coordinate frame

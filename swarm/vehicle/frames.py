@@ -28,6 +28,12 @@ def heading_to_yaw(theta_rad: float) -> float:
     return wrap_angle(math.pi / 2.0 - theta_rad)
 
 
+def yaw_to_quaternion(yaw_rad: float) -> tuple[float, float, float, float]:
+    """NED yaw (rad), level -> the body-to-NED attitude quaternion (w, x, y, z) of MAVLink's
+    ATTITUDE_QUATERNION and ODOMETRY."""
+    return math.cos(yaw_rad / 2.0), 0.0, 0.0, math.sin(yaw_rad / 2.0)
+
+
 def yaw_to_heading(yaw_rad: float) -> float:
     """NED yaw (CW from north, rad) -> ENU heading (CCW from east, rad), wrapped to (-pi, pi]."""
     return wrap_angle(math.pi / 2.0 - yaw_rad)

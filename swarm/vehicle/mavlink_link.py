@@ -202,13 +202,14 @@ class _Waiter:
     result: int | None = None
 
 
-def wanted_streams(flavour: fl.Flavour | None, rate_hz: float
+def wanted_streams(flavour: fl.Flavour | None, rate_hz: float, forwarding: bool = False
                    ) -> tuple[list[tuple[int, int]], list[tuple[int, float]]]:
     """What the link asks of an autopilot, in its order (``MavlinkLink.request_streams``):
     ArduPilot's REQUEST_DATA_STREAM groups (stream id, Hz), then SET_MESSAGE_INTERVAL
     (message id, interval us; -1 off) for GLOBAL_POSITION_INT and ATTITUDE at the control rate,
-    SYS_STATUS and EXTENDED_SYS_STATE at 1 Hz, GPS_RAW_INT at 5 Hz, LOCAL_POSITION_NED off and
-    PX4's CURRENT_MODE at the control rate."""
+    SYS_STATUS and EXTENDED_SYS_STATE at 1 Hz, GPS_RAW_INT at 5 Hz, LOCAL_POSITION_NED off,
+    PX4's CURRENT_MODE at the control rate and, unless ``forwarding`` to a ground station,
+    PX4's other fast onboard streams off (``Flavour.unread_streams``)."""
     groups = []
     if flavour is not None and not flavour.streams_by_default:
         rate = int(round(rate_hz))
@@ -220,6 +221,8 @@ def wanted_streams(flavour: fl.Flavour | None, rate_hz: float
     if flavour is not None and flavour.mode_stream:
         # a mode change (a pilot's switch, a failsafe) heard within a control period
         intervals.append((fl.MSG_CURRENT_MODE, period_us))
+    if flavour is not None and not forwarding:
+        intervals += [(m, fl.MESSAGE_INTERVAL_OFF) for m in flavour.unread_streams]
     return groups, intervals
 
 
@@ -540,9 +543,13 @@ class MavlinkLink:
         every message of its group again (ArduPilot GCS_Common.cpp handle_request_data_stream
         -> initialise_message_intervals_for_stream), so the intervals after it are the ones
         kept; the other way round GPS_RAW_INT fell to the status group's 1 Hz and the unread
-        local position took 20 messages a second of a telemetry radio. Not waited for: the
-        telemetry arriving is the acknowledgement (``_check_health`` repeats it)."""
-        groups, intervals = wanted_streams(self.flavour, self.setpoint_rate_hz)
+        local position took 20 messages a second of a telemetry radio. PX4's other fast
+        onboard streams are turned off too unless the link forwards to a ground station
+        (160 messages a second the agent's receive thread would parse for nothing). Not
+        waited for: the telemetry arriving is the acknowledgement (``_check_health`` repeats
+        it)."""
+        groups, intervals = wanted_streams(self.flavour, self.setpoint_rate_hz,
+                                           self.hub.gcs is not None)
         for stream_id, hz in groups:
             self.hub.send(self.sysid, lambda m, s=stream_id, r=hz: m.request_data_stream_send(
                 self.sysid, fl.MAV_COMP_ID_AUTOPILOT1, s, r, 1))

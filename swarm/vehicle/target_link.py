@@ -152,16 +152,20 @@ class MavlinkTarget(FixQueue):
     def _request_streams(self) -> None:
         """ArduPilot's REQUEST_DATA_STREAM groups POSITION and EXTENDED_STATUS, then
         SET_MESSAGE_INTERVAL (both autopilots; after the groups, which set each of their
-        messages again on ArduPilot: MavlinkLink.request_streams), LOCAL_POSITION_NED off (not
-        read); a tracker that streams by itself ignores them."""
+        messages again on ArduPilot: MavlinkLink.request_streams), off for what it does not
+        read and a PX4 tracker streams fast by itself (LOCAL_POSITION_NED, ATTITUDE at 100 Hz,
+        flavours.PX4_UNREAD_STREAMS: the tracker's flavour is not known; an autopilot without
+        one of them refuses that request); a tracker that streams by itself and ignores them
+        is read as it comes."""
         try:
             m = self.conn.mav
             m.heartbeat_send(6, 8, 0, 0, 4)  # GCS, no autopilot: lets routers route to us
             for stream, hz in ((6, int(round(self.rate_hz))), (2, 5)):
                 m.request_data_stream_send(self.sysid, 1, stream, hz, 1)
+            off = (fl.MSG_LOCAL_POSITION_NED, fl.MSG_ATTITUDE, *fl.PX4_UNREAD_STREAMS)
             for msg_id, us in ((fl.MSG_GLOBAL_POSITION_INT, 1e6 / self.rate_hz),
                                (fl.MSG_GPS_RAW_INT, 2e5),
-                               (fl.MSG_LOCAL_POSITION_NED, fl.MESSAGE_INTERVAL_OFF)):
+                               *((m_id, fl.MESSAGE_INTERVAL_OFF) for m_id in off)):
                 m.command_long_send(self.sysid, 1, fl.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                     float(msg_id), float(us), 0, 0, 0, 0, 0)
         except OSError as exc:  # udpout peer not there yet

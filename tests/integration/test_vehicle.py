@@ -968,9 +968,11 @@ def test_request_message_sends_what_it_streams_and_refuses_the_rest_its_way(auto
 
     with _ground_station(25, autopilot) as conn:  # an ArduPilot streams nothing but heartbeats
         asked = [(30, "ATTITUDE", 0)]  # ATTITUDE
-        asked += ([(fl.MSG_CURRENT_MODE, "CURRENT_MODE", 0), (74, None, 2)]
-                  if autopilot == "px4" else [(fl.MSG_CURRENT_MODE, None, 4), (74, None, 4)])
-        for msg_id, name, result in asked:  # 74 VFR_HUD: not streamed by the mock
+        asked += ([(fl.MSG_CURRENT_MODE, "CURRENT_MODE", 0), (74, "VFR_HUD", 0), (66, None, 2)]
+                  if autopilot == "px4" else [(fl.MSG_CURRENT_MODE, None, 4), (66, None, 4)])
+        # 74 VFR_HUD: in PX4's onboard set (the mock's PX4 streams it); 66
+        # REQUEST_DATA_STREAM: a request, no autopilot streams it
+        for msg_id, name, result in asked:
             conn.mav.command_long_send(25, 1, 512, 0, msg_id, 0, 0, 0, 0, 0, 0)
             got = {}  # PX4 sends the message before its ACK, ArduPilot after
             while (m := _next(conn, ["COMMAND_ACK"] + ([name] if name else []), 1.0)):
@@ -1187,6 +1189,27 @@ def test_the_link_gets_what_it_reads_at_its_rates_and_not_the_local_position(tmp
     assert 17.0 <= rate.get("ATTITUDE", 0) <= 23.0, rate
     assert 4.0 <= rate.get("GPS_RAW_INT", 0) <= 6.0, rate
     assert "LOCAL_POSITION_NED" not in rate, rate
+    # nor PX4's other fast onboard streams (160 a second; ArduPilot sends none unasked)
+    assert not set(rate) & set(PX4_UNREAD), rate
+
+
+# PX4's fast onboard streams no link reads (Flavour.unread_streams), as pymavlink names them
+PX4_UNREAD = ("ATTITUDE_QUATERNION", "HIGHRES_IMU", "ODOMETRY", "RC_CHANNELS", "VFR_HUD")
+
+
+def test_a_link_forwarding_to_a_ground_station_leaves_px4s_other_streams_on(tmp_path):
+    """With a ground station behind the agent (``--gcs``), PX4's other onboard streams are
+    what it shows (attitude, IMU, sticks): the link leaves them at PX4's rates (the mock's
+    PX4 streams them as PX4 does: 50, 50, 30, 20 and 10 Hz) and asks only its own."""
+    port = free_udp_port()
+    tlog = tmp_path / "link.tlog"
+    with mock_vehicle(5, "px4", [f"udpout:127.0.0.1:{port}"], None, "0,0,0"):
+        rate = _stream_rates(MavlinkLink(f"udpin:127.0.0.1:{port}", sysid=5, tlog=str(tlog),
+                                         setpoint_rate_hz=20.0,
+                                         gcs=f"udpout:127.0.0.1:{free_udp_port()}"), tlog, 5)
+    assert 17.0 <= rate.get("ATTITUDE", 0) <= 23.0, rate
+    for name, hz in zip(PX4_UNREAD, (50, 50, 30, 20, 10)):
+        assert 0.8 * hz <= rate.get(name, 0) <= 1.2 * hz, (name, rate)
 
 
 def test_the_mavsdk_link_gets_position_and_attitude_at_its_rate(tmp_path):
@@ -1202,3 +1225,5 @@ def test_the_mavsdk_link_gets_position_and_attitude_at_its_rate(tmp_path):
                                         position_rate_hz=20.0), tlog, 6)
     assert 17.0 <= rate.get("GLOBAL_POSITION_INT", 0) <= 23.0, rate
     assert 17.0 <= rate.get("ATTITUDE", 0) <= 23.0, rate
+    # and ATTITUDE_QUATERNION off (50 Hz in PX4's onboard set; MAVSDK runs the same callback)
+    assert "ATTITUDE_QUATERNION" not in rate, rate

@@ -29,6 +29,23 @@ def test_heading_yaw_known_values(theta_deg, yaw_deg):
         pytest.approx(0.0, abs=1e-12)
 
 
+@pytest.mark.parametrize("yaw_deg, q", [(0, (1, 0, 0, 0)),
+                                        (90, (math.sqrt(0.5), 0, 0, math.sqrt(0.5))),
+                                        (180, (0, 0, 0, 1)), (-90, (math.sqrt(0.5), 0, 0,
+                                                                    -math.sqrt(0.5)))])
+def test_a_level_yaw_is_its_quaternion(yaw_deg, q):
+    """MAVLink's attitude quaternion (w, x, y, z), body to NED: a level vehicle turned by yaw
+    about the down axis."""
+    assert frames.yaw_to_quaternion(math.radians(yaw_deg)) == pytest.approx(q, abs=1e-12)
+
+
+@given(st.floats(-math.pi, math.pi))
+def test_a_level_quaternion_is_a_unit_one_back_to_its_yaw(yaw):
+    w, x, y, z = frames.yaw_to_quaternion(yaw)
+    assert w * w + x * x + y * y + z * z == pytest.approx(1.0) and x == y == 0.0
+    assert frames.wrap_angle(2.0 * math.atan2(z, w) - yaw) == pytest.approx(0.0, abs=1e-12)
+
+
 def test_turn_rate_sign():
     # counter-clockwise (left) turn in ENU is a negative (anticlockwise) NED yaw rate
     assert frames.turn_rate_to_yaw_rate(0.5) == -0.5
