@@ -99,6 +99,7 @@ class MavlinkTarget(FixQueue):
         self._last_fix_m = -math.inf
         self._next_req = -math.inf
         self._heard = False  # a message from the tracker came (its address known)
+        self.heard = 0  # messages from the tracker, of any kind (what its streams cost here)
         self._asked_for = -1  # the tracker's boot (BootClock.reboots) the streams were asked of
         self._thread = threading.Thread(target=self._read, name="target-rx", daemon=True)
         self._thread.start()
@@ -124,6 +125,7 @@ class MavlinkTarget(FixQueue):
             if msg is None or msg.get_srcSystem() != self.sysid:
                 continue
             self._heard = True
+            self.heard += 1
             t = msg.get_type()
             if t == "GPS_RAW_INT":
                 self._h_acc = frames.mm_to_m(getattr(msg, "h_acc", 0))

@@ -105,14 +105,19 @@ def test_a_tracker_is_asked_for_its_fixes_at_the_sources_rate():
             while time.monotonic() < t_end:
                 target.poll()
                 time.sleep(0.05)  # draining the queue while the stream settles
-            n, t0 = 0, time.monotonic()
+            n, t0, heard0 = 0, time.monotonic(), target.heard
             while time.monotonic() < t0 + 3.0:
                 n += len(target.poll())
                 time.sleep(0.05)  # draining the queue over the measured window
             rate = n / (time.monotonic() - t0)
+            heard = (target.heard - heard0) / (time.monotonic() - t0)
         finally:
             target.close()
     assert 8.0 <= rate <= 12.0, f"{rate:.1f} fixes a second at a 10 Hz source"
+    # and nothing it does not read comes fast: ATTITUDE (100 Hz) and PX4's other fast onboard
+    # streams (160 a second) asked off; left: the fixes, GPS_RAW_INT 5, SYS_STATUS and
+    # EXTENDED_SYS_STATE 5 each, CURRENT_MODE, HEARTBEAT (about 27 a second)
+    assert heard < 45.0, f"{heard:.0f} messages a second from the tracker"
 
 
 def test_an_nmea_receiver_over_udp_gives_site_metres_and_its_accuracy():
