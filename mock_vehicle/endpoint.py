@@ -40,11 +40,13 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 MAV_CMD_GET_HOME_POSITION = 410
 MAV_CMD_MISSION_START = 300
-MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT = 1, 30, 32, 33
-MSG_EXTENDED_SYS_STATE = 245
+MSG_SYS_STATUS, MSG_ATTITUDE = fl.MSG_SYS_STATUS, fl.MSG_ATTITUDE
+MSG_LOCAL_POSITION_NED = fl.MSG_LOCAL_POSITION_NED
+MSG_GLOBAL_POSITION_INT = fl.MSG_GLOBAL_POSITION_INT
+MSG_EXTENDED_SYS_STATE = fl.MSG_EXTENDED_SYS_STATE
 MSG_HEARTBEAT = 0
 MSG_GPS_GLOBAL_ORIGIN = 49
-MSG_GPS_RAW_INT = 24
+MSG_GPS_RAW_INT = fl.MSG_GPS_RAW_INT
 MSG_CURRENT_MODE = fl.MSG_CURRENT_MODE
 MSG_ATTITUDE_QUATERNION, MSG_HIGHRES_IMU = fl.MSG_ATTITUDE_QUATERNION, fl.MSG_HIGHRES_IMU
 MSG_ODOMETRY, MSG_RC_CHANNELS, MSG_VFR_HUD = fl.MSG_ODOMETRY, fl.MSG_RC_CHANNELS, fl.MSG_VFR_HUD
@@ -686,9 +688,11 @@ class MockVehicle:
         return out
 
     def _streamed(self) -> tuple[int, ...]:
-        """The messages SET_MESSAGE_INTERVAL may set on this autopilot."""
-        return STREAMED + ((MSG_CURRENT_MODE,) + PX4_EXTRA if self.opt.flavour.mode_stream
-                           else ())
+        """The messages SET_MESSAGE_INTERVAL may set on this autopilot: PX4's onboard set
+        (PX4_EXTRA among them) where it streams by default."""
+        f = self.opt.flavour
+        return (STREAMED + ((MSG_CURRENT_MODE,) if f.mode_stream else ())
+                + (PX4_EXTRA if f.streams_by_default else ()))
 
     def _port(self, conn) -> _Port:
         return self.ports[self.conns.index(conn)]

@@ -195,6 +195,7 @@ def run_chunk(mode: str, chunk: Chunk, vehicle: str = "exact") -> list[Row]:
         for n, m in models:
             key = (m.scenario.vehicle.control_rate_hz, m.scenario.sim.duration_s)
             batches.setdefault(key, []).append((n, m))
+        kept = response_of(vehicle)
         for group in batches.values():
             t0 = time.perf_counter()
             try:
@@ -204,7 +205,6 @@ def run_chunk(mode: str, chunk: Chunk, vehicle: str = "exact") -> list[Row]:
                 rows.update({n: _error_row(n, exc) for n, _ in group})
                 continue
             wall = (time.perf_counter() - t0) / len(group)
-            kept = response_of(vehicle)
             rows.update({n: {**_row(results.summarize(r), n, wall), "vehicle": vehicle,
                              "response": kept}
                          for (n, _), r in zip(group, res)})

@@ -632,15 +632,10 @@ class OnboardCore:
         view = self.batch.views[0]
         self._edge_rows = [(model.names[r], float(model.d_min[r]), float(model.d_max[r]),
                             float(model.d_star[r])) for r in view.edge_rows]
-        # the autopilot's own limits the core was lowered to (limit_*; inf: not lowered)
-        self._lowered = dict.fromkeys(AUTOPILOT_LIMITS, math.inf)
-
-    @property
-    def autopilot_limits(self) -> tuple[float, ...]:
-        """What the limit_* calls lowered, in AUTOPILOT_LIMITS' order (speed m/s, turn rate
-        rad/s, braking m/s^2, turn acceleration rad/s^2; inf where not lowered): what a
-        replay of this core's steps needs besides its inputs."""
-        return tuple(self._lowered[k] for k in AUTOPILOT_LIMITS)
+        # what the limit_* calls lowered, in AUTOPILOT_LIMITS' order (speed m/s, turn rate
+        # rad/s, braking m/s^2, turn acceleration rad/s^2; inf where not lowered): what a
+        # replay of this core's steps needs besides its inputs (recorded every step)
+        self.autopilot_limits: tuple[float, ...] = (math.inf,) * len(AUTOPILOT_LIMITS)
 
     def limit_to(self, limits: tuple[float, ...]) -> None:
         """Lower the core as ``autopilot_limits`` says another core was."""
@@ -651,9 +646,16 @@ class OnboardCore:
             if math.isfinite(value):
                 getattr(self, f"limit_{name}")(value)
 
-    def _note(self, name: str, value: float) -> None:
-        if value > 0.0:  # as _lower: a limit that is not one changes nothing
-            self._lowered[name] = min(self._lowered[name], float(value))
+    def _lower(self, name: str, limit: np.ndarray, value: float) -> None:
+        """Lower the vehicle's entry of a controller limit (K = 1) to value where that is
+        positive and below it (an autopilot that allows more changes nothing), and note it
+        in ``autopilot_limits``."""
+        if value > 0.0:
+            limit[0] = min(limit[0], float(value))
+            i = AUTOPILOT_LIMITS.index(name)
+            lowered = list(self.autopilot_limits)
+            lowered[i] = min(lowered[i], float(value))
+            self.autopilot_limits = tuple(lowered)
 
     def plan_ahead(self, delay_s: float) -> None:
         """Plan each command for delay_s after it is sent (the autopilot's loop delay: a
@@ -671,8 +673,7 @@ class OnboardCore:
     def limit_braking(self, decel_m_s2: float) -> None:
         """Plan every stop at no more than decel_m_s2 (what the autopilot lets its setpoint
         slow down at, when that is less than the scenario's vehicle.max_accel)."""
-        _lower(self.batch.controller.amax, decel_m_s2)
-        self._note("braking", decel_m_s2)
+        self._lower("braking", self.batch.controller.amax, decel_m_s2)
 
     @property
     def speed_m_s(self) -> float:
@@ -682,8 +683,7 @@ class OnboardCore:
     def limit_speed(self, v_m_s: float) -> None:
         """Drive at no more than v_m_s (the autopilot's own limit, when below the scenario's
         vehicle.max_speed)."""
-        _lower(self.batch.controller.vmax, v_m_s)
-        self._note("speed", v_m_s)
+        self._lower("speed", self.batch.controller.vmax, v_m_s)
 
     @property
     def turn_rate_rad_s(self) -> float:
@@ -693,8 +693,7 @@ class OnboardCore:
     def limit_turn_rate(self, w_rad_s: float) -> None:
         """Turn at no more than w_rad_s (the autopilot's own limit, when below the scenario's
         vehicle.max_turn_rate)."""
-        _lower(self.batch.controller.wmax, w_rad_s)
-        self._note("turn_rate", w_rad_s)
+        self._lower("turn_rate", self.batch.controller.wmax, w_rad_s)
 
     @property
     def turn_accel_rad_s2(self) -> float:
@@ -704,8 +703,7 @@ class OnboardCore:
     def limit_turn_accel(self, a_rad_s2: float) -> None:
         """Plan the heading law's approach with no more than a_rad_s2 (the autopilot's own
         turn-rate ramp, when below the scenario's vehicle.max_turn_accel_deg)."""
-        _lower(self.batch.controller.wacc, a_rad_s2)
-        self._note("turn_accel", a_rad_s2)
+        self._lower("turn_accel", self.batch.controller.wacc, a_rad_s2)
 
     def _names(self, source: int) -> str:
         return "target" if source == 0 else str(source)
@@ -915,9 +913,3 @@ _CYCLE_CODES = np.array([Phase.IDLE, Phase.STARTING, Phase.RUNNING, Phase.HOLDIN
                          Request.STOP, Request.TAKEOFF, Request.LAND, Request.RTL],
                         dtype=np.int64)
 
-
-def _lower(limit: np.ndarray, value: float) -> None:
-    """Lower the one vehicle's entry of a controller limit (K = 1) to value where that is
-    positive and below it (an autopilot that allows more changes nothing)."""
-    if value > 0.0:
-        limit[0] = min(limit[0], float(value))
