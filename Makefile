@@ -9,7 +9,7 @@ $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
-	# the exact simulator's and the onboard core's compiled modules, once, side by side (~25 s
+	# the exact simulator's and the onboard core's compiled modules, once, side by side (~35 s
 	# each); a failure of either stops the set-up
 	$(BIN)/python -m swarm.sim.exact_kernel & exact=$$!; \
 	  $(BIN)/python -m swarm.core.kernels && wait $$exact
